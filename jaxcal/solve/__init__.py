@@ -1,0 +1,1 @@
+"""Manifold least squares on optimistix (filled in by the foundation issue)."""
