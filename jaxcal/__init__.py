@@ -1,16 +1,37 @@
 """jaxcal: differentiable calibration of robots and their sensors, in JAX.
 
-Importing jaxcal enables float64 in JAX (``jax_enable_x64``): calibration needs it. Everything
-public is re-exported here; the implementation lives in private modules.
+``import jaxcal`` turns on float64 in JAX (``jax_enable_x64``; through the ``JAX_ENABLE_X64``
+environment variable when JAX is not imported yet, so child processes inherit it). The public API is
+loaded on first attribute access, so ``import jaxcal.devices`` (recorders, serial adapters) starts
+without importing JAX at all.
 """
 
-import jax as _jax
+import os as _os
+import sys as _sys
 
-_jax.config.update("jax_enable_x64", True)
-
-from . import lie, solve  # noqa: E402
-# SOLVE_PLACEHOLDER
+_os.environ["JAX_ENABLE_X64"] = "1"
+if "jax" in _sys.modules:  # JAX came first: flip the flag in place.
+    _sys.modules["jax"].config.update("jax_enable_x64", True)
 
 __version__ = "0.1.0"
 
-__all__ = ["lie", "solve", "Pose", "Solution", "least_squares"]
+
+def __getattr__(name):
+    # PEP 562 lazy re-export of the public API defined in jaxcal._api.
+    if name.startswith("__"):
+        raise AttributeError(name)
+    import importlib
+
+    api = importlib.import_module("jaxcal._api")
+    try:
+        value = getattr(api, name)
+    except AttributeError:
+        raise AttributeError(f"module 'jaxcal' has no attribute {name!r}") from None
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    import importlib
+
+    return sorted(set(globals()) | set(importlib.import_module("jaxcal._api").__all__))

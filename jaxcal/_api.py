@@ -1,0 +1,17 @@
+"""The public API of jaxcal (re-exports only; ``jaxcal/__init__.py`` serves these names lazily)."""
+
+import jax as _jax
+
+_jax.config.update("jax_enable_x64", True)
+
+from . import geometry, handeye, io, learn, lie, sim, solve, study  # noqa: E402
+from .geometry import *  # noqa: E402,F401,F403
+from .handeye import *  # noqa: E402,F401,F403
+from .solve import Pose, Solution, least_squares  # noqa: E402
+
+__all__ = (
+    ["geometry", "handeye", "io", "learn", "lie", "sim", "solve", "study"]
+    + ["Pose", "Solution", "least_squares"]
+    + list(handeye.__all__)
+    + list(geometry.__all__)
+)

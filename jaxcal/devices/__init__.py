@@ -1,0 +1,67 @@
+"""Live data from calibration hardware: decoders, serial sessions, a crash-safe recorder, simulators.
+
+Three layers, each usable alone: pure incremental decoders (``feed(bytes) -> records``, never raising
+on garbage), serial transports (``serial.serial_for_url``: a device path, a pty path or ``loop://``)
+and sessions (handshake, timeouts, retries, reconnect, clean stop). Imports numpy, pyserial and the
+standard library only, never jax, so a recorder starts fast.
+"""
+
+from ._ild1700 import (
+    DAT_OUT_OFF,
+    DAT_OUT_ON,
+    GET_INFO,
+    ILD1700_ERRORS,
+    ILD1700Decoder,
+    ILD1700Reading,
+    encode_ild1700,
+    ild1700_command,
+    ild1700_distance_mm,
+    ild1700_raw_from_distance,
+)
+from ._ndi import (
+    NDI_ERRORS,
+    NDIDecoder,
+    NDIFrame,
+    NDIHandle,
+    NDIReply,
+    crc16,
+    encode_bx,
+    encode_ndi_reply,
+    encode_tx,
+)
+from ._robot_stream import (
+    CONVENTIONS,
+    RobotPose,
+    RobotStreamDecoder,
+    encode_robot_pose,
+    euler_to_matrix,
+    matrix_to_euler,
+)
+
+__all__ = [
+    "DAT_OUT_OFF",
+    "DAT_OUT_ON",
+    "GET_INFO",
+    "ILD1700_ERRORS",
+    "ILD1700Decoder",
+    "ILD1700Reading",
+    "encode_ild1700",
+    "ild1700_command",
+    "ild1700_distance_mm",
+    "ild1700_raw_from_distance",
+    "NDI_ERRORS",
+    "NDIDecoder",
+    "NDIFrame",
+    "NDIHandle",
+    "NDIReply",
+    "crc16",
+    "encode_bx",
+    "encode_ndi_reply",
+    "encode_tx",
+    "CONVENTIONS",
+    "RobotPose",
+    "RobotStreamDecoder",
+    "encode_robot_pose",
+    "euler_to_matrix",
+    "matrix_to_euler",
+]

@@ -1,0 +1,3 @@
+"""jaxcal.io (see DESIGN.md)."""
+
+__all__: list[str] = []

@@ -1,0 +1,3 @@
+"""jaxcal.learn (see DESIGN.md)."""
+
+__all__: list[str] = []

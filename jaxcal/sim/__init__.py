@@ -1,0 +1,14 @@
+"""Simulators with ground truth: robots, sensors, noise and scenes for every calibration problem."""
+
+from ._arm import *  # noqa: F401,F403
+from ._arm import __all__ as _arm_all
+from ._cells import *  # noqa: F401,F403
+from ._cells import __all__ as _cells_all
+from ._geometry import *  # noqa: F401,F403
+from ._geometry import __all__ as _geometry_all
+from ._handeye import *  # noqa: F401,F403
+from ._handeye import __all__ as _handeye_all
+from ._parallel import *  # noqa: F401,F403
+from ._parallel import __all__ as _parallel_all
+
+__all__ = list(_handeye_all) + list(_cells_all) + list(_geometry_all) + list(_arm_all) + list(_parallel_all)

@@ -1,0 +1,3 @@
+"""jaxcal.study (see DESIGN.md)."""
+
+__all__: list[str] = []
