@@ -7,4 +7,6 @@ from ._axxb import __all__ as _axxb_all
 from ._axyb import *  # noqa: F401,F403
 from ._axyb import __all__ as _axyb_all
 
-__all__ = list(_axxb_all) + list(_axyb_all) + list(_axbycz_all)
+from ._result import CalibrationResult  # noqa: E402
+
+__all__ = ["CalibrationResult"] + list(_axxb_all) + list(_axyb_all) + list(_axbycz_all)
