@@ -29,6 +29,7 @@ from ._ndi import (
     encode_ndi_reply,
     encode_tx,
 )
+from ._recorder import Recorder, read_recording
 from ._robot_stream import (
     CONVENTIONS,
     RobotPose,
@@ -58,6 +59,8 @@ __all__ = [
     "encode_bx",
     "encode_ndi_reply",
     "encode_tx",
+    "Recorder",
+    "read_recording",
     "CONVENTIONS",
     "RobotPose",
     "RobotStreamDecoder",

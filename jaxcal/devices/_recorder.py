@@ -1,0 +1,170 @@
+"""Crash-safe, append-only recording of device samples as JSON lines."""
+
+from __future__ import annotations
+
+import json
+import os
+import threading
+import time
+from typing import Any, Callable, Iterator
+
+__all__ = ["Recorder", "read_recording"]
+
+
+def _last_complete_line(path: str) -> tuple[int, bytes]:
+    """(byte size up to and including the last newline, that last complete line)."""
+    size = os.path.getsize(path)
+    with open(path, "rb") as f:
+        pos, tail = size, b""
+        while pos > 0:
+            step = min(4096, pos)
+            pos -= step
+            f.seek(pos)
+            tail = f.read(step) + tail
+            if tail.count(b"\n") >= 2 or pos == 0:
+                break
+    end = tail.rfind(b"\n")
+    if end < 0:
+        return 0, b""
+    start = tail.rfind(b"\n", 0, end) + 1
+    return size - len(tail) + end + 1, tail[start:end]
+
+
+class Recorder:
+    """Append samples to ``path``, one JSON object per line, syncing to disk in batches.
+
+    Each line is ``{"n": index, "t": host receive time (s, Unix epoch), "device": name,
+    "frame": device frame counter or null, "data": record}``. Lines are handed to the OS and
+    ``fsync``-ed at least every ``sync_interval_s`` seconds (by a background thread, so a slow disk
+    never stalls the reader) and on :meth:`close`; a killed process loses at most the batch not yet
+    synced. Reopening an existing file resumes it: a torn last line (a kill during a write) is cut off
+    and numbering continues.
+
+    Args:
+        path: the ``.jsonl`` file, created if missing.
+        sync_interval_s: longest time a written sample waits before it is on disk.
+        on_sync: optional callback ``(n_synced)`` after every sync (used for progress displays).
+    """
+
+    def __init__(
+        self,
+        path: str | os.PathLike,
+        *,
+        sync_interval_s: float = 0.5,
+        on_sync: Callable[[int], None] | None = None,
+    ) -> None:
+        self.path = os.fspath(path)
+        self.sync_interval_s = float(sync_interval_s)
+        self._on_sync = on_sync
+        self._lock = threading.Lock()
+        self._pending: list[bytes] = []
+        self._error: BaseException | None = None
+        self._n = 0
+        if os.path.exists(self.path):
+            keep, last = _last_complete_line(self.path)
+            if keep != os.path.getsize(self.path):
+                os.truncate(self.path, keep)  # drop a torn tail so the next line starts clean
+            try:
+                self._n = int(json.loads(last)["n"]) + 1 if last else 0
+            except (ValueError, KeyError, TypeError):
+                self._n = sum(1 for _ in open(self.path, "rb"))
+        self.n_synced = self._n
+        self._fd = os.open(self.path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+        self._closed = threading.Event()
+        self._thread = threading.Thread(target=self._sync_loop, name="jaxcal-recorder", daemon=True)
+        self._thread.start()
+
+    @property
+    def n_written(self) -> int:
+        """Samples accepted so far (synced or pending), including those of a resumed file."""
+        return self._n
+
+    def write(
+        self,
+        sample: Any = None,
+        *,
+        data: Any = None,
+        t: float | None = None,
+        device: str | None = None,
+        frame: int | None = None,
+    ) -> None:
+        """Queue one sample: a session :class:`~jaxcal.devices.Sample`, or ``data`` (a dict or a
+        record with ``to_json``) with optional host time ``t``, ``device`` and ``frame``."""
+        if self._error is not None:
+            raise OSError(f"recorder for {self.path} failed") from self._error
+        if self._closed.is_set():
+            raise ValueError("recorder is closed")
+        if sample is not None:
+            t, device, frame, data = sample.t, sample.device, sample.frame, sample.record
+        if hasattr(data, "to_json"):
+            data = data.to_json()
+        with self._lock:
+            obj = {"n": self._n, "t": time.time() if t is None else t, "device": device, "frame": frame,
+                   "data": data}
+            self._pending.append(json.dumps(obj, separators=(",", ":")).encode() + b"\n")
+            self._n += 1
+
+    def sync(self) -> None:
+        """Write the pending batch and fsync it now."""
+        with self._lock:
+            batch, self._pending = self._pending, []
+            n = self._n
+        if batch:
+            data = b"".join(batch)
+            while data:  # os.write may write less than asked
+                data = data[os.write(self._fd, data) :]
+            os.fsync(self._fd)
+        self.n_synced = n
+        if self._on_sync is not None and batch:
+            self._on_sync(n)
+
+    def _sync_loop(self) -> None:
+        while not self._closed.wait(self.sync_interval_s / 2):
+            try:
+                self.sync()
+            except BaseException as e:  # surfaced by the next write()
+                self._error = e
+                return
+
+    def close(self) -> None:
+        """Sync everything and close the file (idempotent)."""
+        if self._closed.is_set():
+            return
+        self._closed.set()
+        self._thread.join()
+        try:
+            self.sync()
+        finally:
+            os.close(self._fd)
+
+    def __enter__(self) -> "Recorder":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def read_recording(path: str | os.PathLike, *, device: str | None = None) -> list[dict]:
+    """All complete records of a recording, in order, optionally of one device.
+
+    A torn last line (the process was killed while writing it) is skipped; a corrupt line elsewhere
+    raises ``ValueError`` naming the file and line, since it means the file was damaged otherwise.
+    """
+    return list(_iter_recording(os.fspath(path), device))
+
+
+def _iter_recording(path: str, device: str | None) -> Iterator[dict]:
+    with open(path, "rb") as f:
+        lines = f.read().split(b"\n")
+    last = len(lines) - 1  # after the final newline: b"" or a torn line
+    for i, line in enumerate(lines):
+        if not line:
+            continue
+        try:
+            obj = json.loads(line)
+        except ValueError:
+            if i == last:
+                return
+            raise ValueError(f"{path}:{i + 1}: not a JSON line") from None
+        if device is None or obj.get("device") == device:
+            yield obj

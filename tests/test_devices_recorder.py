@@ -1,0 +1,106 @@
+"""Recorder: round trip, periodic sync, resume after a torn line, and SIGKILL of a live recording."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+
+import pytest
+
+from jaxcal.devices import ILD1700Reading, Recorder, read_recording
+
+
+def test_round_trip_exact(tmp_path) -> None:
+    path = tmp_path / "r.jsonl"
+    with Recorder(path) as rec:
+        rec.write(data=ILD1700Reading(100, 1.25, None), t=12.5, device="ild1700", frame=None)
+        rec.write(data={"a": [1, 2]}, t=13.0, device="robot", frame=7)
+    rows = read_recording(path)
+    assert rows == [
+        {"n": 0, "t": 12.5, "device": "ild1700", "frame": None,
+         "data": {"raw": 100, "distance_mm": 1.25, "error": None}},
+        {"n": 1, "t": 13.0, "device": "robot", "frame": 7, "data": {"a": [1, 2]}},
+    ]
+    assert read_recording(path, device="robot") == rows[1:]
+
+
+def test_synced_within_interval_without_close(tmp_path) -> None:
+    path = tmp_path / "r.jsonl"
+    rec = Recorder(path, sync_interval_s=0.2)
+    try:
+        rec.write(data={"i": 1}, t=1.0)
+        deadline = time.monotonic() + 5.0
+        while time.monotonic() < deadline and not path.read_bytes():
+            time.sleep(0.02)
+        assert json.loads(path.read_bytes())["data"] == {"i": 1}
+        assert rec.n_synced == 1
+    finally:
+        rec.close()
+
+
+def test_resume_cuts_torn_line(tmp_path) -> None:
+    path = tmp_path / "r.jsonl"
+    with Recorder(path) as rec:
+        for i in range(3):
+            rec.write(data={"i": i}, t=float(i))
+    with open(path, "ab") as f:
+        f.write(b'{"n":3,"t":3.0,"dev')  # a kill in the middle of a write
+    assert [r["n"] for r in read_recording(path)] == [0, 1, 2]  # readers skip the torn line
+    with Recorder(path) as rec:
+        assert rec.n_written == 3
+        rec.write(data={"i": 3}, t=3.0)
+    assert [(r["n"], r["data"]["i"]) for r in read_recording(path)] == [(i, i) for i in range(4)]
+
+
+def test_corrupt_middle_line_is_an_error(tmp_path) -> None:
+    path = tmp_path / "r.jsonl"
+    path.write_bytes(b'{"n":0}\nnot json\n{"n":2}\n')
+    with pytest.raises(ValueError, match=r"r.jsonl:2"):
+        read_recording(path)
+
+
+WRITER = textwrap.dedent(
+    """
+    import sys, time
+    from jaxcal.devices import Recorder
+    def report(n):
+        print(n, flush=True)
+    rec = Recorder(sys.argv[1], sync_interval_s=0.1, on_sync=report)
+    i = 0
+    while True:
+        rec.write(data={"i": i, "pad": "x" * (i % 50)}, t=float(i), device="sim", frame=i)
+        i += 1
+        if i % 50 == 0:
+            time.sleep(0.002)
+    """
+)
+
+
+def test_sigkill_loses_nothing_synced(tmp_path) -> None:
+    path = tmp_path / "killed.jsonl"
+    proc = subprocess.Popen([sys.executable, "-c", WRITER, str(path)], stdout=subprocess.PIPE, text=True)
+    synced = 0
+    try:
+        deadline = time.monotonic() + 30.0
+        reports = 0
+        while time.monotonic() < deadline and reports < 5:
+            line = proc.stdout.readline()
+            if not line:
+                break
+            synced, reports = int(line), reports + 1
+        assert reports == 5, "the recording subprocess did not report syncs"
+        os.kill(proc.pid, signal.SIGKILL)
+    finally:
+        proc.kill()
+        proc.wait(timeout=10)
+        proc.stdout.close()
+    assert proc.returncode == -signal.SIGKILL
+    rows = read_recording(path)  # every complete line parses; a torn last one is skipped
+    assert len(rows) >= synced > 0
+    assert [r["n"] for r in rows] == list(range(len(rows)))
+    assert all(r["data"] == {"i": r["n"], "pad": "x" * (r["n"] % 50)} and r["frame"] == r["n"] for r in rows)
