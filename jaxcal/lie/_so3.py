@@ -74,9 +74,17 @@ def inverse(q: Float[ArrayLike, "... 4"]) -> Float[Array, "... 4"]:
 
 
 def canonical(q: Float[ArrayLike, "... 4"]) -> Float[Array, "... 4"]:
-    """Pick the representative with ``w >= 0`` of ``{q, -q}``."""
+    """Pick the representative with ``w >= 0`` of ``{q, -q}``; at exactly ``w = 0`` (180 degrees) the
+    first non-zero of ``x, y, z`` is made positive, so the choice is deterministic."""
     q = jnp.asarray(q)
-    return jnp.where(q[..., :1] < 0.0, -q, q)
+    # Sign of the first non-zero component, scanning w, x, y, z.
+    sign = jnp.ones(q.shape[:-1], q.dtype)
+    decided = jnp.zeros(q.shape[:-1], bool)
+    for k in range(4):
+        c = q[..., k]
+        sign = jnp.where(~decided & (c < 0.0), -1.0, sign)
+        decided = decided | (c != 0.0)
+    return q * sign[..., None]
 
 
 def normalize(q: Float[ArrayLike, "... 4"]) -> Float[Array, "... 4"]:
