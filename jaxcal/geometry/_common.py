@@ -1,0 +1,162 @@
+"""Shared pieces of the geometric fits: unit-vector charts, covariance from a residual Jacobian,
+batching over leading dimensions, eager status checks."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float
+
+from .. import _checks
+from ..solve import _status
+
+
+def normalize(v: Float[Array, "... 3"]) -> Float[Array, "... 3"]:
+    return v / jnp.linalg.norm(v, axis=-1, keepdims=True)
+
+
+def perp_basis(u: Float[Array, " 3"]) -> tuple[Array, Array]:
+    """Two unit vectors ``e1, e2`` with ``(u, e1, e2)`` right-handed orthonormal.
+
+    Piecewise smooth in ``u`` (it picks the coordinate axis least aligned with ``u``); used for chart
+    bases, which are held constant while differentiating.
+    """
+    a = jnp.abs(u)
+    ref = jnp.where(
+        (a[0] <= a[1]) & (a[0] <= a[2]),
+        jnp.array([1.0, 0.0, 0.0]),
+        jnp.where(a[1] <= a[2], jnp.array([0.0, 1.0, 0.0]), jnp.array([0.0, 0.0, 1.0])),
+    )
+    e1 = normalize(jnp.cross(u, ref))
+    e2 = jnp.cross(u, e1)
+    return e1, e2
+
+
+def chart_unit(u: Array, e1: Array, e2: Array, ab: Float[Array, " 2"]) -> Array:
+    """Unit vector ``normalize(u + a e1 + b e2)``: a 2-parameter chart of the sphere around ``u``."""
+    return normalize(u + ab[0] * e1 + ab[1] * e2)
+
+
+def perp_pair(u: Array, e1: Array) -> tuple[Array, Array]:
+    """An orthonormal pair spanning the plane perpendicular to ``u`` (``e1`` projected, then
+    ``u x e1``): smooth in ``u`` for fixed ``e1`` near the chart centre."""
+    f1 = normalize(e1 - jnp.dot(e1, u) * u)
+    return f1, jnp.cross(u, f1)
+
+
+def gauss_covariance(J: Float[Array, "m p"], s2, rank_tol: float = 1e-9):
+    """``s^2 (J^T J)^-1`` with the driver's conventions: pseudo-inverse over the determined
+    eigen-directions, ``inf`` variance on parameters that touch an undetermined one.
+
+    Returns ``(cov, std, rank, condition, info)``.
+    """
+    p = J.shape[-1]
+    info = J.T @ J
+    evals, evecs = jnp.linalg.eigh(info)
+    lam_max = jnp.maximum(evals[-1], 1e-300)
+    good = evals > rank_tol * lam_max
+    rank = jnp.sum(good)
+    inv = jnp.where(good, 1.0 / jnp.where(good, evals, 1.0), 0.0)
+    cov = s2 * (evecs * inv) @ evecs.T
+    undetermined = jnp.sum(jnp.where(good, 0.0, evecs**2), axis=-1) > 1e-6
+    diag = jnp.where(undetermined, jnp.inf, jnp.diagonal(cov))
+    cov = cov.at[jnp.diag_indices(p)].set(diag)
+    condition = jnp.where(rank == p, evals[-1] / jnp.where(rank == p, evals[0], 1.0), jnp.inf)
+    return cov, jnp.sqrt(diag), rank, condition, info
+
+
+def noise_variance(r: Array, n_params: int, sigma) -> Array:
+    """``s^2``: the known ``sigma**2`` when given, else ``|r|^2 / (m - p)``."""
+    if sigma is not None:
+        return jnp.asarray(sigma, dtype=r.dtype) ** 2
+    m = r.size
+    return jnp.sum(r * r) / max(m - n_params, 1)
+
+
+def combine_status(*codes) -> Array:
+    """First non-OK code in order of precedence (non-finite, degenerate, then the rest)."""
+    codes = [jnp.asarray(c, jnp.int32) for c in codes]
+    out = jnp.asarray(_status.OK, jnp.int32)
+    for c in reversed(codes):
+        out = jnp.where(c != _status.OK, c, out)
+    return out
+
+
+def nonfinite_status(*arrays) -> Array:
+    ok = jnp.asarray(True)
+    for a in arrays:
+        ok = ok & jnp.all(jnp.isfinite(a))
+    return jnp.where(ok, _status.OK, _status.NONFINITE).astype(jnp.int32)
+
+
+def batched(core: Callable, arrays: tuple, event_ndims: tuple[int, ...]):
+    """Apply ``core`` (one problem) over the leading batch dimensions of ``arrays``.
+
+    ``event_ndims[k]`` is the number of trailing dimensions of one problem's ``arrays[k]`` (``None``
+    entries in ``arrays`` are passed through unbatched). Batch shapes must agree.
+    """
+    batch = None
+    for a, nd in zip(arrays, event_ndims):
+        if a is None:
+            continue
+        b = tuple(jnp.shape(a)[: jnp.ndim(a) - nd])
+        if batch is None:
+            batch = b
+        elif b != batch:
+            raise ValueError(f"inputs have different batch shapes: {batch} and {b}")
+    if not batch:
+        return core(*arrays)
+    flat = [None if a is None else jnp.reshape(a, (-1, *jnp.shape(a)[len(batch):])) for a in arrays]
+    axes = [None if a is None else 0 for a in flat]
+    out = jax.vmap(core, in_axes=axes)(*flat)
+    return jax.tree_util.tree_map(lambda x: jnp.reshape(x, (*batch, *jnp.shape(x)[1:])), out)
+
+
+def raise_if_bad(result, what: str, messages: dict[int, str] | None = None, eager: bool = True):
+    """Eagerly raise ``ValueError`` for degenerate/non-finite results (not for MAX_STEPS or rank
+    warnings, which stay in ``status``). ``messages`` overrides the text per status code."""
+    if not eager:
+        return result
+    code = np.asarray(result.status_code)
+    for bad in (_status.NONFINITE, _status.DEGENERATE, _status.TOO_FEW):
+        if np.any(code == bad):
+            text = (messages or {}).get(bad, _status.message(bad))
+            idx = "" if code.ndim == 0 else f" (batch index {tuple(int(i) for i in np.argwhere(code == bad)[0])})"
+            raise ValueError(f"{what}: {text}{idx}")
+    return result
+
+
+def check_points(name: str, P, min_count: int) -> bool:
+    """Validate ``(..., N, 3)`` points eagerly; return True when running eagerly (not traced).
+    The point count is static, so too few points raise even under ``jit``."""
+    _checks.check_trailing_shape(name, P, (-1, 3))
+    n = np.shape(P)[-2]
+    if n < min_count:
+        raise ValueError(f"{name}: need at least {min_count} points, got {n}")
+    if _checks.is_traced(P):
+        return False
+    _checks.check_finite(name, P)
+    return True
+
+
+def std_line(name: str, value, std, fmt: str = "{:.6g}", unit: str = "") -> str:
+    v = np.ravel(np.asarray(value))
+    s = np.ravel(np.asarray(std))
+    u = f" {unit}" if unit else ""
+    if s.size == v.size:
+        return f"{name}{u}: " + "  ".join(f"{fmt.format(a)} ± {b:.3g}" for a, b in zip(v, s))
+    return f"{name}{u}: " + "  ".join(fmt.format(a) for a in v)
+
+
+def header(result, kind: str) -> list[str] | None:
+    """First summary lines; returns the batch summary (a list) when ``result`` is batched."""
+    code = np.asarray(result.status_code)
+    if code.ndim > 0:
+        codes, counts = np.unique(code, return_counts=True)
+        lines = [f"{kind}: batch of {code.size} fits"]
+        lines += [f"  {n:6d} x {_status.message(c)}" for c, n in zip(codes, counts)]
+        return lines
+    return None

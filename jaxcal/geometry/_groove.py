@@ -1,0 +1,239 @@
+"""Tool frame from two orthogonal V-grooves traced with a tracked probe (ALGORITHMS.md §4.2).
+
+``"svd"`` is the seed's method: two independent line fits, ``X = d_x``, ``Z = normalize(d_x x d_y)``,
+``Y = Z x X``, origin the touched point. ``"odr"`` fits one rigid frame to both point sets at once
+(X-groove points on the frame's x axis, Y-groove points on its y axis, the touched origin on its
+origin), so the axes are orthogonal by construction and the 6x6 covariance comes from the fit.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float
+
+from .. import _checks
+from ..lie import _se3 as se3
+from ..solve import _status
+from ..solve._least_squares import least_squares
+from ..solve._manifold import Pose
+from . import _common as C
+from . import _line
+from ._frame import FrameFit
+
+_PARALLEL_SIN = 0.05  # |d_x x d_y| below this (about 2.9 deg) counts as parallel grooves
+
+
+def _line_parts(points, hint, sigma):
+    out = _line._core(points, hint, sigma, 1e-9)
+    c, d, basis, cov, std, rms, s2, rank, cond, code = out
+    return c, d, basis, cov, s2, code
+
+
+def _common_perpendicular(c1, d1, c2, d2):
+    # ALGORITHMS.md §4.2 step 4: closest points of two skew lines and their midpoint.
+    w0 = c1 - c2
+    b, e1, e2 = d1 @ d2, d1 @ w0, d2 @ w0
+    den = jnp.maximum(1.0 - b * b, 1e-300)
+    s = (b * e2 - e1) / den
+    t = (e2 - b * e1) / den
+    P1, P2 = c1 + s * d1, c2 + t * d2
+    return 0.5 * (P1 + P2), jnp.linalg.norm(P1 - P2)
+
+
+def _frame_from_lines(c1, d1, c2, d2, origin):
+    z = C.normalize(jnp.cross(d1, d2))
+    y = jnp.cross(z, d1)
+    o = _common_perpendicular(c1, d1, c2, d2)[0] if origin is None else origin
+    return se3.from_rt(jnp.stack([d1, y, z], axis=-1), o)
+
+
+def _core(px, py, origin, hx, hy, sigma, origin_sigma, method):
+    c1, d1, B1, S1, s21, code1 = _line_parts(px, hx, sigma)
+    c2, d2, B2, S2, s22, code2 = _line_parts(py, hy, sigma)
+    nx, ny = px.shape[0], py.shape[0]
+    cross = jnp.linalg.norm(jnp.cross(d1, d2))
+    parallel = cross < _PARALLEL_SIN
+    ortho_err = jnp.abs(jnp.pi / 2 - jnp.arccos(jnp.clip(d1 @ d2, -1.0, 1.0)))
+    gap = _common_perpendicular(c1, d1, c2, d2)[1]
+    # Pooled per-coordinate noise of the two line fits (or the known sigma).
+    s2 = (s21 * (2 * nx - 4) + s22 * (2 * ny - 4)) / (2 * nx + 2 * ny - 8) if sigma is None else jnp.asarray(sigma) ** 2
+    so2 = s2 if origin_sigma is None else jnp.asarray(origin_sigma) ** 2
+
+    if method == "svd":
+        T = _frame_from_lines(c1, d1, c2, d2, origin)
+        E1, E2 = B1, B2
+
+        def build(delta):
+            u1 = C.chart_unit(d1, E1[0], E1[1], delta[0:2])
+            q1 = c1 + delta[2] * E1[0] + delta[3] * E1[1]
+            u2 = C.chart_unit(d2, E2[0], E2[1], delta[4:6])
+            q2 = c2 + delta[6] * E2[0] + delta[7] * E2[1]
+            o = None if origin is None else origin + delta[8:11]
+            return se3.local(T, _frame_from_lines(q1, u1, q2, u2, o))
+
+        k = 8 if origin is None else 11
+        J = jax.jacfwd(build)(jnp.zeros(k))
+        blocks = [S1, S2] + ([] if origin is None else [so2 * jnp.eye(3)])
+        Sin = jax.scipy.linalg.block_diag(*blocks)
+        cov = J @ Sin @ J.T
+        ev = jnp.linalg.eigvalsh(cov)
+        rank = jnp.sum(ev > 1e-12 * jnp.maximum(ev[-1], 1e-300))
+        cond = jnp.where(ev[0] > 0, ev[-1] / jnp.where(ev[0] > 0, ev[0], 1.0), jnp.inf)
+        q1 = px - c1
+        q2 = py - c2
+        r = jnp.concatenate([
+            jnp.linalg.norm(q1 - (q1 @ d1)[:, None] * d1, axis=-1),
+            jnp.linalg.norm(q2 - (q2 @ d2)[:, None] * d2, axis=-1),
+        ])
+        rms = jnp.sqrt(jnp.mean(r * r))
+        steps = jnp.array(0)
+        code_fit = C.nonfinite_status(T, cov)
+        noise = s2
+    else:
+        T0 = jax.lax.stop_gradient(_frame_from_lines(c1, d1, c2, d2, origin))
+        w_pts = 1.0 if sigma is None else 1.0 / jnp.asarray(sigma)
+        # Origin residual weighted by its own noise relative to the points' (whitened when known).
+        w_o = w_pts if origin_sigma is None else (
+            (jnp.sqrt(jax.lax.stop_gradient(s2)) if sigma is None else 1.0) / jnp.sqrt(so2))
+
+        def residual(x, data):
+            px_, py_, o_ = data
+            Ti = se3.inverse(x["T"].T)
+            qx = se3.apply(Ti, px_)
+            qy = se3.apply(Ti, py_)
+            parts = [w_pts * qx[:, 1:].ravel(), w_pts * qy[:, 0::2].ravel()]
+            if o_ is not None:
+                parts.append(w_o * se3.apply(Ti, o_))
+            return jnp.concatenate(parts)
+
+        sol = least_squares(residual, {"T": Pose(T0)}, (px, py, origin),
+                            method="lm", noise="estimate" if sigma is None else "known")
+        T = sol.x["T"]
+        cov, rank, cond, steps, code_fit = sol.covariance, sol.rank, sol.condition, sol.num_steps, sol.status_code
+        noise = sol.noise_variance * (1.0 if sigma is None else jnp.asarray(sigma) ** 2)
+        Ti = se3.inverse(T)
+        r = jnp.concatenate([
+            jnp.linalg.norm(se3.apply(Ti, px)[:, 1:], axis=-1),
+            jnp.linalg.norm(se3.apply(Ti, py)[:, 0::2], axis=-1),
+        ])
+        rms = jnp.sqrt(jnp.mean(r * r))
+    code = C.combine_status(
+        C.nonfinite_status(px, py, *( [] if origin is None else [origin])),
+        code1, code2, jnp.where(parallel, _status.DEGENERATE, _status.OK), code_fit,
+    )
+    std = jnp.sqrt(jnp.diagonal(cov))
+    return T, cov, std, rms, noise, ortho_err, gap, rank, cond, steps, code
+
+
+_core_jit = jax.jit(_core, static_argnums=(7,))
+
+
+def groove_frame(points_x: Float[Array, "... N 3"], points_y: Float[Array, "... M 3"],
+                 origin: Float[Array, "... 3"] | None = None, method: str = "odr", *,
+                 x_hint=None, y_hint=None, sigma: float | None = None,
+                 origin_sigma: float | None = None, unit: str = "") -> FrameFit:
+    """Tool frame from probe-tip points along its X and Y grooves (and a touched origin point).
+
+    Args:
+        points_x, points_y: ``(..., N, 3)`` probe-tip points along the tool's X groove and Y groove,
+            in one frame (camera or marker frame), ``N >= 3``.
+        origin: ``(..., 3)`` the touched origin point; ``None`` puts the origin at the midpoint of the
+            grooves' common perpendicular (``"svd"``) or at the grooves' intersection (``"odr"``).
+        method: ``"svd"`` (seed: two line fits, X kept exact, Y re-orthogonalised; covariance
+            propagated to first order from the line fits and the origin noise) or ``"odr"`` (one rigid
+            frame fitted to all points by the foundation LM; axes orthogonal by construction).
+        x_hint, y_hint: ``(3,)`` nominal directions of the axes; default first -> last point of each
+            groove.
+        sigma: known per-coordinate noise of the groove points (estimated from residuals by default);
+            origin_sigma: per-coordinate noise of the origin point (default: as the groove points).
+
+    Returns:
+        :class:`FrameFit` with ``T`` the tool frame in the points' frame (``T_cam_tool`` for camera
+        points, ``T_marker_tool`` for marker-frame points) and a 6x6 right-perturbation covariance.
+
+    Raises:
+        ValueError: eagerly, for bad shapes, NaN/inf, fewer than 3 points per groove, points without a
+        line, or (nearly) parallel grooves (less than about 3 degrees apart).
+    """
+    if method not in ("svd", "odr"):
+        raise ValueError(f"groove_frame: method must be 'svd' or 'odr', got {method!r}")
+    eager = C.check_points("groove_frame points_x", points_x, 3)
+    eager = C.check_points("groove_frame points_y", points_y, 3) and eager
+    if origin is not None:
+        _checks.check_trailing_shape("groove_frame origin", origin, (3,))
+        _checks.check_finite("groove_frame origin", origin)
+    f64 = lambda a: None if a is None else jnp.asarray(a, dtype=jnp.float64)
+    px, py, o = f64(points_x), f64(points_y), f64(origin)
+    hx, hy = f64(x_hint), f64(y_hint)
+    out = C.batched(lambda a, b, c: _core_jit(a, b, c, hx, hy, sigma, origin_sigma, method),
+                    (px, py, o), (2, 2, 1))
+    res = FrameFit(*out, method=f"groove-{method}", unit=unit)
+    return C.raise_if_bad(res, "groove_frame", {
+        _status.DEGENERATE: "the grooves are (nearly) parallel or a groove's points do not form a line",
+    }, eager)
+
+
+def probe_tips(T_cam_probe: Float[Array, "... N 4 4"], tip: Float[Array, "3"],
+               T_cam_marker: Float[Array, "... 4 4"] | None = None) -> Array:
+    """Probe-tip points ``T_cam_probe @ tip`` (camera frame), or in the marker frame
+    ``inv(T_cam_marker) @ T_cam_probe @ tip`` when the marker pose is given (one pose, or one per
+    probe pose). ``tip`` is in the probe's frame (e.g. from :func:`pivot_calibration`)."""
+    _checks.check_poses("probe_tips T_cam_probe", T_cam_probe)
+    p = se3.apply(jnp.asarray(T_cam_probe, jnp.float64), jnp.asarray(tip, jnp.float64))
+    if T_cam_marker is None:
+        return p
+    _checks.check_poses("probe_tips T_cam_marker", T_cam_marker)
+    M = jnp.asarray(T_cam_marker, jnp.float64)
+    if M.ndim == 2:
+        return se3.apply(se3.inverse(M)[None] if p.ndim == 2 else se3.inverse(M), p)
+    return se3.apply(se3.inverse(M), p)
+
+
+def mean_pose(T: Float[Array, "K 4 4"], iterations: int = 3) -> tuple[Array, Array]:
+    """Mean of nearby poses (iterated right-tangent average) and the covariance of that mean
+    (sample covariance of the tangents / K, right perturbation)."""
+    T = jnp.asarray(T, jnp.float64)
+    M = T[0]
+    for _ in range(iterations):
+        M = se3.retract(M, jnp.mean(se3.local(M[None], T), axis=0))
+    d = se3.local(M[None], T)
+    K = T.shape[0]
+    cov = (d.T @ d) / max(K - 1, 1) / K
+    return M, cov
+
+
+def tool_frame_from_probe(T_cam_probe_x: Float[Array, "N 4 4"], T_cam_probe_y: Float[Array, "M 4 4"],
+                          T_cam_probe_origin: Float[Array, "... 4 4"] | None,
+                          T_cam_marker: Float[Array, "... 4 4"], tip: Float[Array, "3"],
+                          method: str = "odr", **kwargs) -> FrameFit:
+    """``T_marker_tool`` from tracker poses: the probe traced along the tool's X and Y grooves (and
+    touching its origin; several touches are averaged) while the tool's marker is tracked.
+
+    The probe tips are mapped to the marker frame (``inv(T_cam_marker) @ T_cam_probe @ tip``), so the
+    groove frame fitted there is ``T_marker_tool = inv(T_cam_marker) @ T_cam_tool``. ``T_cam_marker``
+    is one pose or a ``(K, 4, 4)`` stack of the static tool's marker, averaged; with ``K >= 2`` the
+    spread of that average is added to the covariance. ``tip``: the probe tip in the probe's frame
+    (:func:`pivot_calibration`). Extra keyword arguments go to :func:`groove_frame`.
+    """
+    _checks.check_poses("tool_frame_from_probe T_cam_marker", T_cam_marker)
+    M = jnp.asarray(T_cam_marker, jnp.float64)
+    cov_m = jnp.zeros((6, 6))
+    if M.ndim == 3:
+        M, cov_m = mean_pose(M) if M.shape[0] > 1 else (M[0], cov_m)
+    px = probe_tips(T_cam_probe_x, tip, M)
+    py = probe_tips(T_cam_probe_y, tip, M)
+    o = None
+    if T_cam_probe_origin is not None:
+        po = probe_tips(jnp.reshape(jnp.asarray(T_cam_probe_origin, jnp.float64), (-1, 4, 4)), tip, M)
+        o = jnp.mean(po, axis=0)
+        if po.shape[0] > 1 and "origin_sigma" not in kwargs and kwargs.get("sigma") is not None:
+            kwargs["origin_sigma"] = kwargs["sigma"] / np.sqrt(po.shape[0])
+    fit = groove_frame(px, py, o, method, **kwargs)
+    # T_marker_tool = exp(-eps) T_hat for marker noise eps (right): adds Ad(T^-1) S Ad(T^-1)^T.
+    A = se3.adjoint(se3.inverse(fit.T))
+    cov = fit.covariance + A @ cov_m @ A.T
+    import equinox as eqx
+
+    return eqx.tree_at(lambda f: (f.covariance, f.std), fit, (cov, jnp.sqrt(jnp.diagonal(cov))))

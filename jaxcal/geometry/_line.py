@@ -1,0 +1,135 @@
+"""3-D line by orthogonal distance regression (total least squares; ALGORITHMS.md §4.1)."""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float, Int
+
+from ..solve import _status
+from . import _common as C
+
+
+class LineFit(eqx.Module):
+    """A fitted 3-D line with its uncertainty (arrays may carry leading batch dimensions).
+
+    Attributes:
+        point: ``(3,)`` point on the line (the centroid of the points), in the points' frame.
+        direction: ``(3,)`` unit direction, oriented first point -> last point (or along ``hint``).
+        basis: ``(2, 3)`` unit vectors ``e1, e2`` perpendicular to ``direction``: the chart of the
+            covariance.
+        covariance: ``(4, 4)`` covariance of ``[a, b, s, t]`` where the perturbed line has direction
+            ``normalize(direction + a e1 + b e2)`` (a, b in rad to first order) through
+            ``point + s e1 + t e2`` (length unit).
+        std: ``(4,)`` square roots of its diagonal.
+        residual_rms: RMS orthogonal distance of the points to the line.
+        noise_variance: ``s^2`` scaling the covariance (per perpendicular coordinate).
+        rank, condition: of ``J^T J``; num_points; status_code (``jaxcal.solve.status``).
+    """
+
+    point: Float[Array, "3"]
+    direction: Float[Array, "3"]
+    basis: Float[Array, "2 3"]
+    covariance: Float[Array, "4 4"]
+    std: Float[Array, "4"]
+    residual_rms: Float[Array, ""]
+    noise_variance: Float[Array, ""]
+    rank: Int[Array, ""]
+    condition: Float[Array, ""]
+    status_code: Int[Array, ""]
+    num_points: int = eqx.field(static=True)
+    unit: str = eqx.field(static=True, default="")
+
+    @property
+    def status(self):
+        return _status.message(self.status_code)
+
+    @property
+    def direction_covariance(self) -> Array:
+        """``(3, 3)`` covariance of the unit direction (rank 2, tangent to the sphere)."""
+        E = self.basis
+        return jnp.einsum("...ki,...kl,...lj->...ij", E, self.covariance[..., :2, :2], E)
+
+    @property
+    def point_covariance(self) -> Array:
+        """``(3, 3)`` covariance of ``point`` perpendicular to the line (rank 2)."""
+        E = self.basis
+        return jnp.einsum("...ki,...kl,...lj->...ij", E, self.covariance[..., 2:, 2:], E)
+
+    def summary(self) -> str:
+        lines = C.header(self, "line")
+        if lines is not None:
+            return "\n".join(lines)
+        ang = np.degrees(np.sqrt(np.linalg.eigvalsh(np.asarray(self.covariance)[:2, :2]).clip(0)))
+        return "\n".join([
+            f"line fit: {self.status}   points: {self.num_points}",
+            C.std_line("point", self.point, [], unit=self.unit),
+            C.std_line("direction", self.direction, []),
+            f"1-sigma direction (deg, principal): {ang[1]:.3g} {ang[0]:.3g}",
+            f"1-sigma point perpendicular ({self.unit or 'length'}): {float(self.std[2]):.3g} {float(self.std[3]):.3g}",
+            f"residual RMS: {float(self.residual_rms):.4g}   rank: {int(self.rank)} of 4",
+        ])
+
+
+def line_residuals(u, p, e1, e2, delta, points):
+    """Perpendicular offsets ``(N, 2)`` of the points from the line in the chart ``delta = [a,b,s,t]``."""
+    u2 = C.chart_unit(u, e1, e2, delta[:2])
+    p2 = p + delta[2] * e1 + delta[3] * e2
+    f1, f2 = C.perp_pair(u2, e1)
+    q = points - p2
+    return jnp.stack([q @ f1, q @ f2], axis=-1)
+
+
+def _orient(d, points, hint):
+    ref = points[-1] - points[0] if hint is None else jnp.asarray(hint, d.dtype)
+    return jnp.where(jnp.dot(d, ref) < 0, -d, d)
+
+
+def _core(points, hint, sigma, rank_tol):
+    c = jnp.mean(points, axis=0)
+    q = points - c
+    S = q.T @ q
+    lam, V = jnp.linalg.eigh(S)  # ascending: lam[2] is the line's spread
+    d = _orient(V[:, 2], points, hint)
+    e1, e2 = C.perp_basis(jax.lax.stop_gradient(d))
+    fn = lambda delta: line_residuals(d, c, e1, e2, delta, points).ravel()
+    r = fn(jnp.zeros(4))
+    s2 = C.noise_variance(r, 4, sigma)
+    cov, std, rank, cond, _ = C.gauss_covariance(jax.jacfwd(fn)(jnp.zeros(4)), s2, rank_tol)
+    # Degenerate when the spread along the line does not dominate (lam1 ~ lam2) or is zero.
+    degenerate = (lam[2] <= 0) | (lam[1] > 0.5 * lam[2])
+    code = C.combine_status(C.nonfinite_status(points, r), jnp.where(degenerate, _status.DEGENERATE, _status.OK))
+    return (c, d, jnp.stack([e1, e2]), cov, std, jnp.sqrt(jnp.mean(r * r) * 2), s2, rank, cond, code)
+
+
+_core_jit = jax.jit(_core, static_argnums=(3,))
+
+
+def fit_line(points: Float[Array, "... N 3"], *, hint=None, sigma: float | None = None,
+             rank_tol: float = 1e-9, unit: str = "") -> LineFit:
+    """Orthogonal-distance (total least squares) 3-D line through ``points``.
+
+    The estimate is the centroid and the principal axis of the scatter (exact ODR for isotropic
+    Gaussian noise); the covariance is ``s^2 (J^T J)^-1`` of the perpendicular residuals in a minimal
+    4-parameter chart (see :class:`LineFit`). Differentiable with respect to ``points``.
+
+    Args:
+        points: ``(..., N, 3)`` points in one frame, ``N >= 3``; leading dimensions are a batch.
+        hint: optional ``(3,)`` direction the result should point along (default first -> last point).
+        sigma: known per-coordinate noise (length unit); by default estimated from the residuals.
+        unit: length unit for :meth:`LineFit.summary`.
+
+    Raises:
+        ValueError: eagerly, for bad shapes, NaN/inf, fewer than 3 points, or points without a
+        dominant direction (all coincident, or spread in a plane as much as along a line).
+    """
+    eager = C.check_points("fit_line points", points, 3)
+    P = jnp.asarray(points, dtype=jnp.float64)
+    hint = None if hint is None else jnp.asarray(hint, dtype=jnp.float64)
+    out = C.batched(lambda x: _core_jit(x, hint, sigma, rank_tol), (P,), (2,))
+    res = LineFit(*out[:-1], status_code=out[-1], num_points=int(P.shape[-2]), unit=unit)
+    return C.raise_if_bad(res, "fit_line", {
+        _status.DEGENERATE: "points have no dominant direction (coincident, or as spread across as along)"
+    }, eager)

@@ -1,0 +1,120 @@
+"""Plane by orthogonal distance regression (ALGORITHMS.md §4.3)."""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float, Int
+
+from ..solve import _status
+from . import _common as C
+
+
+class PlaneFit(eqx.Module):
+    """A fitted plane ``{x : normal . x = offset}`` with its uncertainty.
+
+    Attributes:
+        point: ``(3,)`` point on the plane (the centroid), in the points' frame.
+        normal: ``(3,)`` unit normal, oriented along ``hint`` or, by default, towards the frame's
+            origin (the side a sensor at the origin sees).
+        offset: ``normal . point``.
+        basis: ``(2, 3)`` in-plane unit vectors ``e1, e2``.
+        covariance: ``(3, 3)`` covariance of ``[a, b, h]``: perturbed normal
+            ``normalize(normal + a e1 + b e2)`` (rad, first order), point shifted by ``h`` along the
+            normal (length unit).
+        std, residual_rms (RMS point-to-plane distance), noise_variance, rank, condition, status_code.
+    """
+
+    point: Float[Array, "3"]
+    normal: Float[Array, "3"]
+    offset: Float[Array, ""]
+    basis: Float[Array, "2 3"]
+    covariance: Float[Array, "3 3"]
+    std: Float[Array, "3"]
+    residual_rms: Float[Array, ""]
+    noise_variance: Float[Array, ""]
+    rank: Int[Array, ""]
+    condition: Float[Array, ""]
+    status_code: Int[Array, ""]
+    num_points: int = eqx.field(static=True)
+    unit: str = eqx.field(static=True, default="")
+
+    @property
+    def status(self):
+        return _status.message(self.status_code)
+
+    @property
+    def normal_covariance(self) -> Array:
+        """``(3, 3)`` covariance of the unit normal (rank 2)."""
+        E = self.basis
+        return jnp.einsum("...ki,...kl,...lj->...ij", E, self.covariance[..., :2, :2], E)
+
+    def summary(self) -> str:
+        lines = C.header(self, "plane")
+        if lines is not None:
+            return "\n".join(lines)
+        ang = np.degrees(np.sqrt(np.linalg.eigvalsh(np.asarray(self.covariance)[:2, :2]).clip(0)))
+        return "\n".join([
+            f"plane fit: {self.status}   points: {self.num_points}",
+            C.std_line("point", self.point, [], unit=self.unit),
+            C.std_line("normal", self.normal, []),
+            f"1-sigma normal tilt (deg, principal): {ang[1]:.3g} {ang[0]:.3g}",
+            f"1-sigma offset along normal ({self.unit or 'length'}): {float(self.std[2]):.3g}",
+            f"residual RMS: {float(self.residual_rms):.4g}   rank: {int(self.rank)} of 3",
+        ])
+
+
+def plane_residuals(n, p, e1, e2, delta, points):
+    """Signed distances ``(N,)`` of the points to the plane in the chart ``delta = [a, b, h]``."""
+    n2 = C.chart_unit(n, e1, e2, delta[:2])
+    return (points - (p + delta[2] * n)) @ n2
+
+
+def _core(points, hint, sigma, rank_tol):
+    c = jnp.mean(points, axis=0)
+    q = points - c
+    lam, V = jnp.linalg.eigh(q.T @ q)
+    n = V[:, 0]
+    ref = -c if hint is None else jnp.asarray(hint, n.dtype)
+    # Fallback orientation when the plane passes through the origin: largest component positive.
+    ref = jnp.where(jnp.abs(jnp.dot(n, ref)) > 1e-12 * (1 + jnp.linalg.norm(c)), ref, n * jnp.sign(n[jnp.argmax(jnp.abs(n))]))
+    n = jnp.where(jnp.dot(n, ref) < 0, -n, n)
+    e1, e2 = C.perp_basis(jax.lax.stop_gradient(n))
+    fn = lambda delta: plane_residuals(n, c, e1, e2, delta, points)
+    r = fn(jnp.zeros(3))
+    s2 = C.noise_variance(r, 3, sigma)
+    cov, std, rank, cond, _ = C.gauss_covariance(jax.jacfwd(fn)(jnp.zeros(3)), s2, rank_tol)
+    # Collinear (or coincident) points: the second in-plane spread vanishes next to the first.
+    degenerate = lam[1] <= 1e-10 * jnp.maximum(lam[2], 1e-300)
+    code = C.combine_status(C.nonfinite_status(points, r), jnp.where(degenerate, _status.DEGENERATE, _status.OK))
+    return (c, n, jnp.dot(n, c), jnp.stack([e1, e2]), cov, std, jnp.sqrt(jnp.mean(r * r)), s2, rank, cond, code)
+
+
+_core_jit = jax.jit(_core, static_argnums=(3,))
+
+
+def fit_plane(points: Float[Array, "... N 3"], *, hint=None, sigma: float | None = None,
+              rank_tol: float = 1e-9, unit: str = "") -> PlaneFit:
+    """Orthogonal-distance plane through ``points`` (centroid and least-scatter eigenvector).
+
+    Exact ODR for isotropic Gaussian noise; covariance ``s^2 (J^T J)^-1`` of the point-to-plane
+    distances in a minimal 3-parameter chart (:class:`PlaneFit`). Differentiable w.r.t. ``points``.
+
+    Args:
+        points: ``(..., N, 3)``, ``N >= 3``, not collinear; leading dimensions are a batch.
+        hint: optional ``(3,)`` direction the normal should point along.
+        sigma: known noise of the distances (length unit); estimated by default.
+
+    Raises:
+        ValueError: eagerly, for bad shapes, NaN/inf, fewer than 3 points, or collinear points.
+    """
+    eager = C.check_points("fit_plane points", points, 3)
+    P = jnp.asarray(points, dtype=jnp.float64)
+    hint = None if hint is None else jnp.asarray(hint, dtype=jnp.float64)
+    out = C.batched(lambda x: _core_jit(x, hint, sigma, rank_tol), (P,), (2,))
+    res = PlaneFit(*out[:-1], status_code=out[-1], num_points=int(P.shape[-2]), unit=unit)
+    return C.raise_if_bad(res, "fit_plane", {
+        _status.DEGENERATE: "points are collinear (or coincident): a plane is not determined"
+    }, eager)
