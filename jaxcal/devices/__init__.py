@@ -68,3 +68,12 @@ __all__ = [
     "euler_to_matrix",
     "matrix_to_euler",
 ]
+
+from ._transport import DeviceError, Sample, SerialLink  # noqa: E402
+from ._session import Session  # noqa: E402
+from ._ild1700_session import ILD1700  # noqa: E402
+from ._polaris_session import NDIError, PolarisTracker  # noqa: E402
+from ._robot_session import RobotPoseStream  # noqa: E402
+
+__all__ += ["DeviceError", "Sample", "SerialLink", "Session", "ILD1700", "NDIError", "PolarisTracker",
+            "RobotPoseStream"]

@@ -98,6 +98,10 @@ class ILD1700Decoder:
         self.readings = 0
         self._high: int | None = None
 
+    def reset(self) -> None:
+        """Forget a half-received word (after a reconnect); counters are kept."""
+        self._high = None
+
     def feed(self, data: bytes) -> list[ILD1700Reading]:
         out: list[ILD1700Reading] = []
         high = self._high

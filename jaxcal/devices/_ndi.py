@@ -248,6 +248,10 @@ class NDIDecoder:
         self.dropped_bytes = 0
         self._buf = bytearray()
 
+    def reset(self) -> None:
+        """Forget a half-received reply (after a reconnect); counters are kept."""
+        self._buf.clear()
+
     def feed(self, data: bytes) -> list[NDIRecord]:
         self._buf += data
         out: list[NDIRecord] = []

@@ -151,6 +151,10 @@ class RobotStreamDecoder:
         self.dropped_bytes = 0
         self._buf = bytearray()
 
+    def reset(self) -> None:
+        """Forget a half-received reply (after a reconnect); counters are kept."""
+        self._buf.clear()
+
     def feed(self, data: bytes) -> list[RobotPose]:
         buf = self._buf
         buf += data

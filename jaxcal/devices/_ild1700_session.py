@@ -1,0 +1,113 @@
+"""ILD1700 session: stop the stream, query the sensor, restart the stream, read readings."""
+
+from __future__ import annotations
+
+import struct
+import time
+
+from ._ild1700 import DAT_OUT_OFF, DAT_OUT_ON, GET_INFO, ILD1700Decoder, ild1700_command
+from ._session import Session
+from ._transport import DeviceError, Sample
+
+__all__ = ["ILD1700"]
+
+
+def find_ild1700_reply(buf: bytes, word: int) -> tuple[bool, bytes, int] | None:
+    """Find the reply to command ``word`` in ``buf``: (ok, payload or error word, end index), or None
+    while incomplete. Replies echo ``"ILD1"`` and the command with 0x8000 (error: 0xC000) set."""
+    cmd = word >> 16
+    for flag, ok in ((0x8000, True), (0xC000, False)):
+        i = buf.find(b"ILD1" + struct.pack(">H", cmd | flag))
+        if i >= 0 and len(buf) >= i + 8:
+            (length,) = struct.unpack_from(">H", buf, i + 6)
+            end = i + 4 * max(length, 2)
+            if len(buf) >= end:
+                return ok, bytes(buf[i + 8 : end]), end
+    return None
+
+
+class ILD1700(Session):
+    """A Micro-Epsilon optoNCDT 1700 on a serial port (RS-422 adapter), 8N1.
+
+    Start-up flushes stale input; with ``configure`` (default) it stops the output stream
+    (DAT_OUT_OFF), reads GET_INFO into :attr:`info` and restarts the stream (DAT_OUT_ON). Samples
+    carry :class:`~jaxcal.devices.ILD1700Reading` records, ``frame`` a running count (the sensor
+    has no counter) and ``t`` the host time the chunk containing the reading arrived.
+
+    Args:
+        port: a serial URL (device path, pty path, ``loop://``).
+        measuring_range_mm: MR of the model (50 for an ILD1700-50).
+        baudrate: the sensor's baud rate (factory default 115200).
+        configure: send the commands above; False only listens.
+        retries: how often a command is resent without a reply.
+    """
+
+    device = "ild1700"
+
+    def __init__(
+        self,
+        port: str,
+        measuring_range_mm: float = 50.0,
+        *,
+        baudrate: int = 115200,
+        configure: bool = True,
+        retries: int = 3,
+        reply_timeout_s: float = 0.5,
+        **session_options,
+    ) -> None:
+        super().__init__(port, baudrate=baudrate, **session_options)
+        self._decoder = ILD1700Decoder(measuring_range_mm)
+        self.configure = configure
+        self.retries = retries
+        self.reply_timeout_s = reply_timeout_s
+        self.info: dict[str, object] = {}
+        self._count = 0
+
+    @property
+    def decoder(self) -> ILD1700Decoder:
+        return self._decoder
+
+    def command(self, word: int) -> tuple[bytes, bytes]:
+        """Send a command; return (payload, bytes that followed the reply). Raises DeviceError."""
+        for _ in range(self.retries + 1):
+            self.link.write(ild1700_command(word))
+            buf = b""
+            end = time.monotonic() + self.reply_timeout_s
+            while time.monotonic() < end:
+                buf += self.link.read()
+                found = find_ild1700_reply(buf, word)
+                if found is not None:
+                    ok, payload, stop = found
+                    if not ok:
+                        (code,) = struct.unpack(">I", payload[:4].rjust(4, b"\0"))
+                        raise DeviceError(f"ILD1700 rejected command 0x{word:08X}: error 0x{code:X}")
+                    return payload, buf[stop:]
+        raise DeviceError(f"ILD1700: no reply to command 0x{word:08X}")
+
+    def _startup(self) -> None:
+        self.link.flush_input()
+        self._decoder.reset()
+        if not self.configure:
+            return
+        self.command(DAT_OUT_OFF)
+        self.link.flush_input(quiet_s=0.02, max_s=0.5)  # readings already in flight
+        payload, _ = self.command(GET_INFO)
+        if len(payload) >= 16:
+            serial_no, article, mr, version = struct.unpack(">III4s", payload[:16])
+            self.info = {"serial_number": serial_no, "article": article, "measuring_range_mm": mr,
+                         "version": version.decode("ascii", "replace")}
+        _, rest = self.command(DAT_OUT_ON)
+        self._pending = rest  # the stream starts right after the reply
+
+    def _shutdown(self) -> None:
+        pass  # leave the sensor streaming: that is its power-up state
+
+    def _poll(self) -> list[Sample]:
+        data = getattr(self, "_pending", b"") + self.link.read()
+        self._pending = b""
+        t = time.time()
+        out = []
+        for r in self._decoder.feed(data):
+            out.append(Sample(t, self.device, self._count, r))
+            self._count += 1
+        return out

@@ -1,0 +1,191 @@
+"""NDI Polaris session: reset, baud change, tool loading, tracking by TX or BX polling, clean stop."""
+
+from __future__ import annotations
+
+import os
+import time
+
+from ._ndi import NDI_ERRORS, NDIDecoder, NDIFrame, NDIRecord, NDIReply
+from ._session import Session
+from ._transport import DeviceError, Sample
+
+__all__ = ["PolarisTracker", "NDIError"]
+
+# baud -> the digit COMM expects (Combined API guide, COMM).
+_COMM_CODE = {9600: "0", 14400: "1", 19200: "2", 38400: "3", 57600: "4", 115200: "5", 921600: "6",
+              1228739: "7", 230400: "A"}
+_RESET_BAUDS = (9600, 115200, 921600, 230400, 57600, 38400, 19200, 14400)
+
+
+class NDIError(DeviceError):
+    """An ``ERRORxx`` reply; ``code`` the number."""
+
+    def __init__(self, command: str, code: int) -> None:
+        self.code = code
+        super().__init__(f"NDI {command!r}: ERROR{code:02X} ({NDI_ERRORS.get(code, 'see the API guide')})")
+
+
+class PolarisTracker(Session):
+    """An NDI Polaris (Combined API) on a serial port.
+
+    Start-up: serial break and wait for ``RESET`` (a tracker at any baud rate returns to 9600); if no
+    reply comes, ``RESET 0`` is tried at the usual baud rates. Then ``COMM`` to ``baudrate``,
+    ``INIT``, per tool ``PHRQ`` and ``PVWR`` (the ROM file in 64-byte chunks), ``PINIT`` and
+    ``PENA`` for the handles that ``PHSR`` reports, and ``TSTART``. Iterating polls ``BX 0001`` (or
+    ``TX 0001``) and yields each new tracker frame once; :meth:`close` sends ``TSTOP``.
+
+    Samples carry :class:`~jaxcal.devices.NDIFrame` records (poses of the tools in the tracker frame,
+    mm), ``frame`` the tracker's frame number and ``t`` the host receive time. :attr:`tools` maps port
+    handles to the tool ROM names.
+
+    Args:
+        port: serial URL. tools: ROM files (paths or bytes). mode: ``"bx"`` or ``"tx"``.
+        baudrate: rate to switch to after reset. break_wait_s: how long to wait for ``RESET`` after
+        the break. reply_timeout_s, retries: per command.
+    """
+
+    device = "polaris"
+
+    def __init__(
+        self,
+        port: str,
+        tools: list[str | os.PathLike | bytes] = (),  # type: ignore[assignment]
+        *,
+        mode: str = "bx",
+        baudrate: int = 115200,
+        break_wait_s: float = 3.0,
+        reply_timeout_s: float = 1.0,
+        retries: int = 3,
+        **session_options,
+    ) -> None:
+        if mode not in ("bx", "tx"):
+            raise ValueError("mode must be 'bx' or 'tx'")
+        if baudrate not in _COMM_CODE:
+            raise ValueError(f"baudrate must be one of {sorted(_COMM_CODE)}")
+        super().__init__(port, baudrate=9600, **session_options)
+        self.target_baudrate = baudrate
+        self.mode = mode
+        self.break_wait_s = break_wait_s
+        self.reply_timeout_s = reply_timeout_s
+        self.retries = retries
+        self._roms = [(t if isinstance(t, bytes) else open(t, "rb").read(),
+                       "rom" if isinstance(t, bytes) else os.path.basename(os.fspath(t))) for t in tools]
+        self._decoder = NDIDecoder()
+        self.tools: dict[int, str] = {}
+        self._last_frame: int | None = None
+
+    @property
+    def decoder(self) -> NDIDecoder:
+        return self._decoder
+
+    # -- command / reply ----------------------------------------------------------------------------
+    def _await(self, timeout_s: float) -> NDIRecord | None:
+        end = time.monotonic() + timeout_s
+        crc0 = self._decoder.crc_errors
+        while time.monotonic() < end:
+            recs = self._decoder.feed(self.link.read())
+            if recs:
+                return recs[-1]
+            if self._decoder.crc_errors != crc0:
+                return None  # a damaged reply: ask again at once
+        return None
+
+    def command(self, text: str, timeout_s: float | None = None) -> NDIRecord:
+        """Send one command (no CRC form, ``NAME args``) and return its reply; ``ERRORxx`` raises
+        :class:`NDIError`, silence or damaged replies are retried ``retries`` times."""
+        for _ in range(self.retries + 1):
+            self.link.port.reset_input_buffer()  # a late reply to an earlier try must not answer this one
+            self._decoder.reset()
+            self.link.write(text.encode("ascii") + b"\r")
+            rec = self._await(self.reply_timeout_s if timeout_s is None else timeout_s)
+            if rec is None:
+                continue
+            if isinstance(rec, NDIReply) and rec.kind == "error":
+                if rec.code in (0x04, 0x05):  # the command was garbled or timed out: resend
+                    continue
+                raise NDIError(text, rec.code or 0)
+            return rec
+        raise DeviceError(f"NDI: no valid reply to {text!r}")
+
+    def _okay(self, text: str) -> None:
+        rec = self.command(text)
+        if not (isinstance(rec, NDIReply) and rec.kind == "okay"):
+            raise DeviceError(f"NDI: {text!r} answered {rec!r}, expected OKAY")
+
+    def _text(self, text: str) -> str:
+        rec = self.command(text)
+        if not isinstance(rec, NDIReply) or rec.kind != "text":
+            raise DeviceError(f"NDI: {text!r} answered {rec!r}")
+        return rec.text
+
+    # -- start-up -----------------------------------------------------------------------------------
+    def _reset(self) -> None:
+        self.link.set_baudrate(9600)
+        self.link.flush_input()
+        self._decoder.reset()
+        if self.break_wait_s > 0:
+            self.link.port.send_break(0.25)
+            rec = self._await(self.break_wait_s)
+            if isinstance(rec, NDIReply) and rec.kind == "reset":
+                return
+        for baud in _RESET_BAUDS:  # no break on this line (e.g. a pty): reset by command
+            self.link.set_baudrate(baud)
+            self.link.flush_input()
+            self.link.write(b"RESET 0\r")
+            time.sleep(0.02)
+            self.link.set_baudrate(9600)  # the tracker answers at 9600 after a reset
+            self._decoder.reset()
+            rec = self._await(0.3)
+            if isinstance(rec, NDIReply) and rec.kind == "reset":
+                return
+            try:
+                self.command("APIREV ", timeout_s=0.3)  # the RESET reply may have been missed
+                return
+            except DeviceError:
+                continue
+        raise DeviceError("NDI: no reply to a reset at any baud rate")
+
+    def _startup(self) -> None:
+        self._reset()
+        self._okay(f"COMM {_COMM_CODE[self.target_baudrate]}0000")
+        time.sleep(0.05)
+        self.link.set_baudrate(self.target_baudrate)
+        self._okay("INIT ")
+        self.tools = {}
+        for rom, name in self._roms:
+            hid = int(self._text("PHRQ *********1****")[:2], 16)
+            for addr in range(0, len(rom), 64):
+                chunk = rom[addr : addr + 64].ljust(64, b"\0")
+                self._okay(f"PVWR {hid:02X}{addr:04X}{chunk.hex().upper()}")
+            self.tools[hid] = name
+        for hid in self._phsr("02"):
+            try:
+                self._okay(f"PINIT {hid:02X}")
+            except NDIError as e:
+                if e.code != 0x0D or hid in self.tools:
+                    raise
+                self._okay(f"PHF {hid:02X}")  # leaked by a PHRQ whose reply was lost: free it
+        for hid in self._phsr("03"):
+            self._okay(f"PENA {hid:02X}D")
+        self._okay("TSTART ")
+        self._last_frame = None
+
+    def _phsr(self, which: str) -> list[int]:
+        text = self._text(f"PHSR {which}")
+        n = int(text[:2], 16)
+        return [int(text[2 + 5 * i : 4 + 5 * i], 16) for i in range(n)]
+
+    def _shutdown(self) -> None:
+        self.command("TSTOP ")
+
+    # -- tracking -----------------------------------------------------------------------------------
+    def _poll(self) -> list[Sample]:
+        rec = self.command(f"{self.mode.upper()} 0001")
+        t = time.time()
+        if not isinstance(rec, NDIFrame):
+            raise DeviceError(f"NDI: tracking reply expected, got {rec!r}")
+        if rec.frame is not None and rec.frame == self._last_frame:
+            time.sleep(0.002)  # polled faster than the camera's frame rate
+            return []
+        self._last_frame = rec.frame
+        return [Sample(t, self.device, rec.frame, rec)]

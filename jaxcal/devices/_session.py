@@ -1,0 +1,136 @@
+"""The session loop shared by the devices: iterate samples, survive stalls and unplugged cables."""
+
+from __future__ import annotations
+
+import threading
+import time
+from typing import Iterator
+
+import serial
+
+from ._transport import DeviceError, Sample, SerialLink
+
+__all__ = ["Session"]
+
+
+class Session:
+    """Base of the device sessions. Use as a context manager, then iterate :meth:`samples`.
+
+    On a read error (cable pulled), or when no record arrives for ``stall_timeout_s``, the session
+    closes the port, reopens it (waiting up to ``reconnect_timeout_s`` for the device to reappear),
+    repeats the start-up and carries on; ``reconnects`` counts this. Samples already yielded are never
+    affected. With ``reconnect=False`` such errors propagate instead.
+    """
+
+    device = "device"
+
+    def __init__(
+        self,
+        port: str,
+        *,
+        baudrate: int,
+        timeout_s: float = 0.05,
+        reconnect: bool = True,
+        reconnect_timeout_s: float = 10.0,
+        stall_timeout_s: float = 2.0,
+    ) -> None:
+        self.link = SerialLink(port, baudrate, timeout_s)
+        self.reconnect = reconnect
+        self.reconnect_timeout_s = reconnect_timeout_s
+        self.stall_timeout_s = stall_timeout_s
+        self.reconnects = 0
+        self.samples_out = 0
+        self._stop = threading.Event()
+        self._last_record = time.monotonic()
+
+    # -- hooks ------------------------------------------------------------------------------------
+    def _startup(self) -> None:
+        """Handshake after (re)opening the port."""
+
+    def _shutdown(self) -> None:
+        """Leave the device in a clean state before closing."""
+
+    def _poll(self) -> list[Sample]:
+        """Read once (waiting at most the port timeout) and return the new samples."""
+        raise NotImplementedError
+
+    @property
+    def decoder(self):  # pragma: no cover - overridden
+        raise NotImplementedError
+
+    # -- lifecycle ----------------------------------------------------------------------------------
+    def open(self) -> "Session":
+        self.link.open()
+        try:
+            self._startup()
+        except BaseException:
+            self.link.close()
+            raise
+        self._last_record = time.monotonic()
+        return self
+
+    def close(self) -> None:
+        """Stop the device cleanly (best effort) and close the port (idempotent)."""
+        self._stop.set()
+        if self.link.port is not None:
+            try:
+                self._shutdown()
+            except (OSError, serial.SerialException, DeviceError):
+                pass
+        self.link.close()
+
+    def stop(self) -> None:
+        """Make :meth:`samples` return soon (safe from another thread or a signal handler)."""
+        self._stop.set()
+
+    def __enter__(self) -> "Session":
+        return self.open()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # -- samples -----------------------------------------------------------------------------------
+    def samples(self, duration_s: float | None = None, max_samples: int | None = None) -> Iterator[Sample]:
+        """Yield samples until :meth:`stop`/:meth:`close`, ``duration_s`` seconds or ``max_samples``."""
+        end = None if duration_s is None else time.monotonic() + duration_s
+        n = 0
+        while not self._stop.is_set() and (end is None or time.monotonic() < end):
+            try:
+                if self.link.port is None:
+                    raise serial.SerialException("port closed")
+                batch = self._poll()
+                if batch:
+                    self._last_record = time.monotonic()
+                elif time.monotonic() - self._last_record > self.stall_timeout_s:
+                    raise DeviceError(f"{self.device}: no data for {self.stall_timeout_s} s")
+            except (OSError, serial.SerialException, DeviceError) as e:
+                if not self.reconnect or self._stop.is_set():
+                    raise
+                self._recover(e)
+                continue
+            for s in batch:
+                yield s
+                self.samples_out += 1
+                n += 1
+                if max_samples is not None and n >= max_samples:
+                    return
+
+    def __iter__(self) -> Iterator[Sample]:
+        return self.samples()
+
+    def _recover(self, error: BaseException) -> None:
+        deadline = time.monotonic() + self.reconnect_timeout_s
+        while not self._stop.is_set():
+            try:
+                self.link.reopen(max(0.1, deadline - time.monotonic()))
+                self.decoder.reset()
+                self._startup()
+                self.reconnects += 1
+                self._last_record = time.monotonic()
+                return
+            except (OSError, serial.SerialException, DeviceError) as e:
+                if time.monotonic() > deadline:
+                    self.link.close()
+                    raise DeviceError(f"{self.device}: lost and not back within "
+                                      f"{self.reconnect_timeout_s} s ({error})") from e
+                time.sleep(0.1)

@@ -1,0 +1,111 @@
+"""Serial transport shared by the sessions: ``serial.serial_for_url`` with reconnection."""
+
+from __future__ import annotations
+
+import time
+from typing import NamedTuple
+
+import serial
+
+__all__ = ["DeviceError", "Sample", "SerialLink"]
+
+
+class DeviceError(RuntimeError):
+    """A device did not answer as its protocol requires (after the retries)."""
+
+
+class Sample(NamedTuple):
+    """One record from a session.
+
+    Attributes:
+        t: host receive time, seconds since the Unix epoch (``time.time()`` when the bytes that
+            completed the record were read).
+        device: ``"ild1700"``, ``"polaris"`` or ``"robot"``.
+        frame: the device's frame counter (tracker frame number, robot line counter), or the
+            session's running count for a device without one (ILD1700).
+        record: the decoded record.
+    """
+
+    t: float
+    device: str
+    frame: int | None
+    record: object
+
+
+class SerialLink:
+    """A serial port opened by URL (``/dev/ttyUSB0``, a pty path, ``loop://``) that can be reopened.
+
+    Reads return what is available (waiting at most ``timeout_s`` for the first byte); an unplugged
+    device raises :class:`serial.SerialException` from :meth:`read`/:meth:`write`, and
+    :meth:`reopen` waits for it to come back.
+    """
+
+    def __init__(self, url: str, baudrate: int, timeout_s: float = 0.05) -> None:
+        self.url = url
+        self.baudrate = baudrate
+        self.timeout_s = timeout_s
+        self.port: serial.SerialBase | None = None
+        self.reconnects = 0
+
+    def open(self) -> None:
+        self.port = serial.serial_for_url(self.url, baudrate=self.baudrate, timeout=self.timeout_s,
+                                          write_timeout=2.0)
+
+    def close(self) -> None:
+        if self.port is not None:
+            try:
+                self.port.close()
+            except (OSError, serial.SerialException):
+                pass
+            self.port = None
+
+    def reopen(self, timeout_s: float) -> None:
+        """Close, then try to open again until ``timeout_s`` passes (raises the last error)."""
+        self.close()
+        self.reconnects += 1
+        deadline = time.monotonic() + timeout_s
+        delay = 0.05
+        while True:
+            try:
+                self.open()
+                return
+            except (OSError, serial.SerialException):
+                if time.monotonic() + delay > deadline:
+                    raise
+                time.sleep(delay)
+                delay = min(delay * 2, 0.5)
+
+    def set_baudrate(self, baudrate: int) -> None:
+        self.baudrate = baudrate
+        if self.port is not None:
+            self.port.baudrate = baudrate
+
+    def read(self) -> bytes:
+        assert self.port is not None
+        data = self.port.read(1)
+        if data:
+            n = self.port.in_waiting
+            if n:
+                data += self.port.read(n)
+        return data
+
+    def write(self, data: bytes) -> None:
+        assert self.port is not None
+        self.port.write(data)
+        self.port.flush()
+
+    def flush_input(self, quiet_s: float = 0.0, max_s: float = 1.0) -> int:
+        """Discard stale input; with ``quiet_s``, until the line has been silent that long. Returns
+        the number of bytes discarded (as far as they were read)."""
+        assert self.port is not None
+        self.port.reset_input_buffer()
+        n = 0
+        if quiet_s > 0:
+            end = time.monotonic() + max_s
+            last = time.monotonic()
+            while time.monotonic() < end and time.monotonic() - last < quiet_s:
+                chunk = self.read()
+                if chunk:
+                    n += len(chunk)
+                    last = time.monotonic()
+        return n
