@@ -1,0 +1,94 @@
+"""Cube-corner work object from points on three faces (ALGORITHMS.md §4.7), refined as one rigid frame."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+from ..lie import _se3 as se3
+from ..solve import _status
+from ..solve._least_squares import least_squares
+from ..solve._manifold import Pose
+from . import _common as C
+from . import _plane
+from ._frame import FrameFit
+
+
+def _nearest_rotation(M):
+    U, _, Vt = jnp.linalg.svd(M)
+    d = jnp.sign(jnp.linalg.det(U @ Vt))
+    return U @ jnp.diag(jnp.array([1.0, 1.0, 1.0]).at[2].set(d)) @ Vt
+
+
+def _core(pa, pb, pc, sigma):
+    faces = (pa, pb, pc)
+    normals, offsets, codes = [], [], []
+    for k, P in enumerate(faces):
+        others = jnp.concatenate([faces[j] for j in range(3) if j != k])
+        c, n, h, *_, code = _plane._core(P, None, None, 1e-9)
+        # Orient inward: the other faces' points lie on the positive side of this face.
+        n = jnp.where(jnp.dot(jnp.mean(others, 0) - c, n) < 0, -n, n)
+        normals.append(n)
+        offsets.append(jnp.dot(n, c))
+        codes.append(code)
+    N = jnp.stack(normals)  # rows n_k^T
+    h = jnp.stack(offsets)
+    detN = jnp.linalg.det(N)
+    corner0 = jnp.linalg.solve(jnp.where(jnp.abs(detN) > 1e-3, N, jnp.eye(3)), h)
+    R0 = _nearest_rotation(N.T)
+    T0 = jax.lax.stop_gradient(se3.from_rt(R0, corner0))
+    cosines = jnp.abs(jnp.array([N[0] @ N[1], N[0] @ N[2], N[1] @ N[2]]))
+    ortho = jnp.max(jnp.arcsin(jnp.clip(cosines, 0.0, 1.0)))
+    w = 1.0 if sigma is None else 1.0 / sigma
+
+    def residual(x, data):
+        Ti = se3.inverse(x["T"].T)
+        return w * jnp.concatenate([se3.apply(Ti, P)[:, k] for k, P in enumerate(data)])
+
+    sol = least_squares(residual, {"T": Pose(T0)}, faces, method="lm",
+                        noise="estimate" if sigma is None else "known")
+    T = sol.x["T"]
+    r = sol.residuals / w
+    gap = jnp.sqrt(jnp.mean((N @ T[:3, 3] - h) ** 2))
+    # Faces nearly parallel, or given in left-handed order (det < 0): no consistent corner frame.
+    bad = (jnp.abs(detN) < 0.5) | (detN < 0)
+    code = C.combine_status(C.nonfinite_status(pa, pb, pc), *codes,
+                            jnp.where(bad, _status.DEGENERATE, _status.OK), sol.status_code)
+    s2 = sol.noise_variance * (1.0 if sigma is None else sigma**2)
+    return (T, sol.covariance, sol.std, jnp.sqrt(jnp.mean(r * r)), s2, ortho, gap, sol.rank,
+            sol.condition, sol.num_steps, code)
+
+
+_core_jit = jax.jit(_core)
+
+
+def fit_cube_corner(points_a: Float[Array, "... N 3"], points_b: Float[Array, "... M 3"],
+                    points_c: Float[Array, "... K 3"], *, sigma: float | None = None,
+                    unit: str = "") -> FrameFit:
+    """Frame at a cube corner from points on its three faces.
+
+    The faces ``a, b, c`` become the planes ``x = 0, y = 0, z = 0`` of the returned frame, whose axes
+    point into the cube (along the edges), so ``(a, b, c)`` must be given in right-handed order.
+    Three plane fits, the corner ``N p = h`` and the nearest rotation to the normals start a joint LM
+    over the frame (faces orthogonal by construction) with point-to-face distances as residuals.
+
+    Returns:
+        :class:`FrameFit` (``T`` = ``T_data_corner``, 6x6 right-perturbation covariance;
+        ``orthogonality_error``: largest non-orthogonality of the raw normals; ``gap``: RMS offset of
+        the raw planes at the fitted corner).
+
+    Raises:
+        ValueError: eagerly, for bad shapes, NaN/inf, fewer than 3 points per face, collinear face
+        points, (nearly) parallel faces, or faces in left-handed order.
+    """
+    eager = True
+    for name, P in (("points_a", points_a), ("points_b", points_b), ("points_c", points_c)):
+        eager = C.check_points(f"fit_cube_corner {name}", P, 3) and eager
+    f64 = lambda a: jnp.asarray(a, jnp.float64)
+    out = C.batched(lambda a, b, c: _core_jit(a, b, c, sigma), (f64(points_a), f64(points_b), f64(points_c)), (2, 2, 2))
+    res = FrameFit(*out, method="cube-corner", unit=unit)
+    return C.raise_if_bad(res, "fit_cube_corner", {
+        _status.DEGENERATE: "faces are collinear, (nearly) parallel, or given in left-handed order "
+        "(swap two faces)",
+    }, eager)

@@ -1,0 +1,107 @@
+"""Pivot calibration of a tool tip (ALGORITHMS.md §4.5): linear least squares, then LM with covariance."""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float, Int
+
+from .. import _checks
+from ..solve import _status
+from ..solve._least_squares import least_squares
+from . import _common as C
+
+
+class PivotFit(eqx.Module):
+    """Tool tip and pivot point from poses pivoting about a fixed point.
+
+    Attributes:
+        tip: ``(3,)`` the tip in the tool's (marker's) frame.
+        pivot: ``(3,)`` the pivot point in the tracker's (camera's) frame.
+        covariance: ``(6, 6)`` of ``[tip, pivot]`` (length unit squared).
+        std: ``(6,)``. residual_rms: RMS of ``|R_i tip + t_i - pivot|``.
+        sigma_min: smallest singular value of the stacked ``[R_i, -I]`` (near 0: rotations about one
+            axis only). noise_variance, rank, condition, num_steps, status_code, unit.
+    """
+
+    tip: Float[Array, "3"]
+    pivot: Float[Array, "3"]
+    covariance: Float[Array, "6 6"]
+    std: Float[Array, "6"]
+    residual_rms: Float[Array, ""]
+    sigma_min: Float[Array, ""]
+    noise_variance: Float[Array, ""]
+    rank: Int[Array, ""]
+    condition: Float[Array, ""]
+    num_steps: Int[Array, ""]
+    status_code: Int[Array, ""]
+    unit: str = eqx.field(static=True, default="")
+
+    @property
+    def status(self):
+        return _status.message(self.status_code)
+
+    def summary(self) -> str:
+        lines = C.header(self, "pivot")
+        if lines is not None:
+            return "\n".join(lines)
+        s = np.asarray(self.std)
+        return "\n".join([
+            f"pivot calibration: {self.status}   steps: {int(self.num_steps)}",
+            C.std_line("tip (tool frame)", self.tip, s[:3], unit=self.unit),
+            C.std_line("pivot (tracker frame)", self.pivot, s[3:], unit=self.unit),
+            f"residual RMS: {float(self.residual_rms):.4g}   sigma_min: {float(self.sigma_min):.4g}"
+            f"   rank: {int(self.rank)} of 6",
+        ])
+
+
+def _core(T, sigma):
+    R, t = T[:, :3, :3], T[:, :3, 3]
+    n = T.shape[0]
+    # Stack [R_i, -I][tip; pivot] = -t_i (3n x 6), solved by SVD least squares.
+    A = jnp.concatenate([R, -jnp.broadcast_to(jnp.eye(3), (n, 3, 3))], axis=-1).reshape(3 * n, 6)
+    U, S, Vt = jnp.linalg.svd(A, full_matrices=False)
+    good = S > 1e-9 * S[0]
+    x = Vt.T @ (jnp.where(good, 1.0 / jnp.where(good, S, 1.0), 0.0) * (U.T @ (-t.reshape(-1))))
+    x0 = jax.lax.stop_gradient(x)
+
+    def residual(x, data):
+        R_, t_ = data
+        return (jnp.einsum("nij,j->ni", R_, x["tip"]) + t_ - x["pivot"]) * (1.0 if sigma is None else 1.0 / sigma)
+
+    sol = least_squares(residual, {"tip": x0[:3], "pivot": x0[3:]}, (R, t), method="gn",
+                        noise="estimate" if sigma is None else "known", recentre=0, max_steps=8)
+    r = jnp.einsum("nij,j->ni", R, sol.x["tip"]) + t - sol.x["pivot"]
+    degenerate = S[-1] < 1e-6 * S[0]
+    code = C.combine_status(C.nonfinite_status(T), jnp.where(degenerate, _status.DEGENERATE, _status.OK), sol.status_code)
+    s2 = sol.noise_variance * (1.0 if sigma is None else sigma**2)
+    return (sol.x["tip"], sol.x["pivot"], sol.covariance, sol.std, jnp.sqrt(jnp.mean(jnp.sum(r * r, -1))),
+            S[-1], s2, sol.rank, sol.condition, sol.num_steps, code)
+
+
+_core_jit = jax.jit(_core)
+
+
+def pivot_calibration(T_cam_marker: Float[Array, "... N 4 4"], *, sigma: float | None = None,
+                      unit: str = "") -> PivotFit:
+    """Tip offset and pivot point from ``N >= 3`` poses of a tool pivoting about its tip.
+
+    Model: ``R_i tip + t_i = pivot`` for each pose ``T_cam_marker_i = (R_i, t_i)``. Linear least
+    squares on the stacked ``[R_i, -I]`` gives the estimate, a Gauss-Newton pass of the foundation
+    driver the covariance ``s^2 (J^T J)^-1`` (``sigma``: known per-coordinate residual noise).
+
+    Raises:
+        ValueError: eagerly, for bad poses, fewer than 3 poses, or rotations about a single axis
+        (the tip's and pivot's components along it trade off).
+    """
+    _checks.check_poses("pivot_calibration T_cam_marker", T_cam_marker, min_count=3)
+    eager = not _checks.is_traced(T_cam_marker)
+    T = jnp.asarray(T_cam_marker, jnp.float64)
+    out = C.batched(lambda a: _core_jit(a, sigma), (T,), (3,))
+    res = PivotFit(*out, unit=unit)
+    return C.raise_if_bad(res, "pivot_calibration", {
+        _status.DEGENERATE: "the poses rotate about a single axis (or not at all): tilt the tool about "
+        "at least two different axes",
+    }, eager)
