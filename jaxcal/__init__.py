@@ -16,12 +16,18 @@ if "jax" in _sys.modules:  # JAX came first: flip the flag in place.
 __version__ = "0.1.0"
 
 
+_SUBPACKAGES = ("cli", "devices", "geometry", "handeye", "io", "learn", "lie", "sim", "solve", "study")
+
+
 def __getattr__(name):
-    # PEP 562 lazy re-export of the public API defined in jaxcal._api.
-    if name.startswith("__"):
+    # PEP 562 lazy re-export of the public API defined in jaxcal._api. Private names fall through to
+    # the import system (so `from jaxcal import _checks` imports the submodule, no cycle).
+    if name.startswith("_"):
         raise AttributeError(name)
     import importlib
 
+    if name in _SUBPACKAGES:
+        return importlib.import_module(f"jaxcal.{name}")
     api = importlib.import_module("jaxcal._api")
     try:
         value = getattr(api, name)

@@ -1,0 +1,212 @@
+"""The manifold least-squares driver on a problem with known truth: a rigid pose from 3-D point pairs
+(``q_i = T p_i + noise``), plus a mixed pose + vector problem."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxcal as jc
+from jaxcal.lie import se3, so3
+from jaxcal.solve import status
+
+SIGMA = 0.01
+N_POINTS = 25
+T_TRUE = se3.exp(jnp.array([0.4, -1.1, 0.7, 0.3, -0.2, 0.5]))
+POINTS = jax.random.normal(jax.random.PRNGKey(1), (N_POINTS, 3))
+
+
+def point_residual(x, data):
+    P, Q = data
+    return se3.apply(x["T"].T, P) - Q  # (n, 3): one block per point
+
+
+def measure(key, n_trials=None):
+    shape = (N_POINTS, 3) if n_trials is None else (n_trials, N_POINTS, 3)
+    return se3.apply(T_TRUE, POINTS) + SIGMA * jax.random.normal(key, shape)
+
+
+def solve_points(Q, method="lm", **kw):
+    return jc.least_squares(point_residual, {"T": jc.Pose(jnp.eye(4))}, (POINTS, Q), method=method, **kw)
+
+
+# Compiled once for the whole module.
+batched = jax.jit(jax.vmap(solve_points))
+
+
+@pytest.fixture(scope="module")
+def monte_carlo():
+    Qs = measure(jax.random.PRNGKey(2), 600)
+    return Qs, batched(Qs)
+
+
+def test_recovers_truth_noise_free_from_far_start():
+    Q = se3.apply(T_TRUE, POINTS)
+    sol = solve_points(Q)
+    assert sol.status == "ok"
+    np.testing.assert_allclose(sol.x["T"], T_TRUE, atol=1e-10)
+    assert float(sol.rms) < 1e-10
+    sol_gn = solve_points(Q, method="gn")
+    np.testing.assert_allclose(sol_gn.x["T"], T_TRUE, atol=1e-10)
+
+
+def test_closed_form_agreement_on_noisy_data():
+    # Independent truth for the noisy optimum: Kabsch/Umeyama (SVD) solves this problem exactly.
+    Q = np.asarray(measure(jax.random.PRNGKey(3)))
+    P = np.asarray(POINTS)
+    pc, qc = P.mean(0), Q.mean(0)
+    U, _, Vt = np.linalg.svd((Q - qc).T @ (P - pc))
+    R = U @ np.diag([1, 1, np.linalg.det(U @ Vt)]) @ Vt
+    t = qc - R @ pc
+    sol = solve_points(Q)
+    np.testing.assert_allclose(sol.x["T"][:3, :3], R, atol=1e-9)
+    np.testing.assert_allclose(sol.x["T"][:3, 3], t, atol=1e-9)
+
+
+def test_covariance_matches_monte_carlo_spread(monte_carlo):
+    _, sols = monte_carlo
+    assert np.all(np.asarray(sols.status_code) == status.OK)
+    err = jax.vmap(lambda T: se3.local(T_TRUE, T))(sols.x["T"])  # right-tangent error at truth
+    empirical = np.std(np.asarray(err), axis=0)
+    predicted = np.sqrt(np.mean(np.asarray(sols.std) ** 2, axis=0))
+    ratio = predicted / empirical
+    assert np.all((ratio > 0.8) & (ratio < 1.25)), ratio
+    # Whole-vector consistency: mean NEES close to 6 for 6 dof.
+    nees = jnp.einsum("bi,bij,bj->b", err, jnp.linalg.inv(sols.covariance), err)
+    assert 5.0 < float(jnp.mean(nees)) < 7.2
+    # s^2 estimates the noise variance.
+    np.testing.assert_allclose(np.mean(np.asarray(sols.noise_variance)), SIGMA**2, rtol=0.05)
+
+
+def test_known_noise_gives_same_covariance_as_estimated(monte_carlo):
+    Qs, sols = monte_carlo
+    known = jc.least_squares(
+        point_residual, {"T": jc.Pose(jnp.eye(4))}, (POINTS, Qs[0]), weights=1.0 / SIGMA, noise="known"
+    )
+    assert float(known.noise_variance) == 1.0
+    # (J^T W J)^-1 with the true sigma vs s^2 (J^T J)^-1: equal up to s^2 / sigma^2.
+    scale = float(sols.noise_variance[0]) / SIGMA**2
+    np.testing.assert_allclose(np.asarray(sols.covariance[0]), scale * np.asarray(known.covariance), rtol=1e-6)
+    np.testing.assert_allclose(known.x["T"], sols.x["T"][0], atol=1e-10)
+
+
+def test_vmap_equals_python_loop(monte_carlo):
+    Qs, sols = monte_carlo
+    for i in range(3):
+        one = solve_points(Qs[i])
+        np.testing.assert_allclose(one.x["T"], sols.x["T"][i], atol=1e-11)
+        np.testing.assert_allclose(one.covariance, sols.covariance[i], rtol=1e-8, atol=1e-16)
+
+
+def test_implicit_gradient_matches_central_differences():
+    Q = measure(jax.random.PRNGKey(4))
+    solve_jit = jax.jit(solve_points)
+
+    def f(Q):
+        T = solve_jit(Q).x["T"]
+        return T[0, 3] + 0.5 * T[1, 2]  # mixes translation and rotation
+
+    g = jax.jit(jax.grad(f))(Q)
+    eps = 1e-4  # the map is smooth; this step keeps FD truncation and solver tolerance far below 1e-5
+    for (i, j) in [(0, 0), (3, 1), (17, 2), (24, 0)]:
+        E = jnp.zeros_like(Q).at[i, j].set(eps)
+        fd = (f(Q + E) - f(Q - E)) / (2 * eps)
+        np.testing.assert_allclose(g[i, j], fd, rtol=1e-5, atol=1e-12)
+
+
+def test_singular_problem_reports_rank_deficiency():
+    # Collinear points: the rotation about their line is not determined.
+    line = jnp.linspace(-1.0, 1.0, 12)[:, None] * jnp.array([1.0, 0.0, 0.0])
+    Q = se3.apply(T_TRUE, line) + 1e-3 * jax.random.normal(jax.random.PRNGKey(5), (12, 3))
+    sol = jc.least_squares(point_residual, {"T": jc.Pose(jnp.eye(4))}, (line, Q))
+    assert int(sol.status_code) == status.RANK_DEFICIENT
+    assert "rank deficient" in sol.status
+    assert int(sol.rank) == 5
+    assert np.isinf(float(sol.std[0]))  # rotation about x (the line) is undetermined
+    assert np.all(np.isfinite(np.asarray(sol.std[3:])))  # translation is determined
+    assert np.isinf(float(sol.condition))
+
+
+def test_robust_loss_rejects_gross_outliers():
+    Q = measure(jax.random.PRNGKey(6))
+    bad = jnp.arange(N_POINTS) % 5 == 0  # 20 % outliers of 0.5 (50 sigma)
+    Q_out = Q + jnp.where(bad[:, None], 0.5, 0.0)
+    clean = solve_points(Q)
+    plain = solve_points(Q_out)
+    for loss in ("huber", "cauchy"):
+        robust = solve_points(Q_out, robust=loss)
+        err_r = se3.distance(robust.x["T"], T_TRUE)[1]
+        err_c = se3.distance(clean.x["T"], T_TRUE)[1]
+        err_p = se3.distance(plain.x["T"], T_TRUE)[1]
+        assert err_r < 0.2 * err_p
+        if loss == "cauchy":  # redescending: outliers lose almost all influence
+            assert err_r < 3.0 * err_c + 1e-3
+        w = np.asarray(robust.robust_weights)
+        assert w[np.asarray(bad)].max() < w[~np.asarray(bad)].min()
+
+
+def test_mixed_pose_and_vector_unknowns():
+    # q = s R p + t with an unknown scale s (a similarity), solved as Pose + scalar vector.
+    s_true = 1.7
+    Q = s_true * (POINTS @ T_TRUE[:3, :3].T) + T_TRUE[:3, 3]
+
+    def residual(x, P):
+        T, s = x["T"].T, x["scale"][0]
+        return s * (P @ T[:3, :3].T) + T[:3, 3] - Q
+
+    sol = jc.least_squares(residual, {"T": jc.Pose(jnp.eye(4)), "scale": jnp.array([1.0])}, POINTS)
+    assert sol.status == "ok"
+    np.testing.assert_allclose(sol.x["scale"], [s_true], atol=1e-10)
+    np.testing.assert_allclose(sol.x["T"], T_TRUE, atol=1e-10)
+    assert sol.covariance.shape == (7, 7)
+    text = sol.summary()
+    assert "1-sigma rotation (deg" in text and "scale:" in text
+
+
+def test_summary_reports_degrees_and_unit(monte_carlo):
+    Qs, _ = monte_carlo
+    sol = jc.least_squares(point_residual, {"T": jc.Pose(jnp.eye(4))}, (POINTS, Qs[0]), unit="m")
+    text = sol.summary()
+    assert "status: ok" in text and "translation m" in text
+    deg = np.degrees(np.asarray(sol.std[:3]))
+    assert f"{deg[0]:.4g}" in text
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        ({"method": "bfgs"}, "method must be"),
+        ({"robust": "tukey"}, "robust must be"),
+        ({"noise": "guess"}, "noise must be"),
+    ],
+)
+def test_bad_options_raise(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        solve_points(measure(jax.random.PRNGKey(0)), **kwargs)
+
+
+def test_bad_inputs_raise_clear_errors():
+    Q = measure(jax.random.PRNGKey(0))
+    with pytest.raises(ValueError, match="not finite"):
+        solve_points(Q.at[3, 1].set(jnp.nan))
+    not_rotation = jnp.eye(4).at[0, 0].set(2.0)
+    with pytest.raises(ValueError, match="not a rigid transform"):
+        jc.least_squares(point_residual, {"T": jc.Pose(not_rotation)}, (POINTS, Q))
+    with pytest.raises(ValueError, match="cannot determine"):
+        jc.least_squares(point_residual, {"T": jc.Pose(jnp.eye(4))}, (POINTS[:1], Q[:1]))
+
+
+def test_under_jit_problems_become_status_codes():
+    Q = measure(jax.random.PRNGKey(0)).at[2, 2].set(jnp.nan)
+    sol = jax.jit(solve_points)(Q)
+    assert int(sol.status_code) == status.NONFINITE
+    assert sol.status.startswith("non-finite")
+
+
+def test_large_initial_rotation_converges():
+    # 170 degrees away from the truth: the re-centred solve still converges.
+    T0 = T_TRUE @ se3.exp(jnp.array([0.0, 0.0, np.radians(170.0), 0.5, 0.5, 0.5]))
+    Q = se3.apply(T_TRUE, POINTS)
+    sol = jc.least_squares(point_residual, {"T": jc.Pose(T0)}, (POINTS, Q))
+    np.testing.assert_allclose(sol.x["T"], T_TRUE, atol=1e-9)
+    assert bool(so3.is_rotation(sol.x["T"][:3, :3], 1e-12))
