@@ -5,6 +5,7 @@ from ._cube import fit_cube_corner
 from ._cylinder import CylinderFit, fit_cylinder
 from ._frame import FrameFit
 from ._groove import groove_frame, mean_pose, probe_tips, tool_frame_from_probe
+from ._laser import LaserFit, calibrate_laser, laser_points
 from ._line import LineFit, fit_line
 from ._pivot import PivotFit, pivot_calibration
 from ._plane import PlaneFit, fit_plane
@@ -27,4 +28,7 @@ __all__: list[str] = [
     "CylinderFit",
     "fit_cylinder",
     "fit_cube_corner",
+    "LaserFit",
+    "calibrate_laser",
+    "laser_points",
 ]

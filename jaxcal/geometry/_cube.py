@@ -46,7 +46,7 @@ def _core(pa, pb, pc, sigma):
         Ti = se3.inverse(x["T"].T)
         return w * jnp.concatenate([se3.apply(Ti, P)[:, k] for k, P in enumerate(data)])
 
-    sol = least_squares(residual, {"T": Pose(T0)}, faces, method="lm",
+    sol = least_squares(residual, {"T": Pose(T0)}, faces, method="lm", recentre=0,
                         noise="estimate" if sigma is None else "known")
     T = sol.x["T"]
     r = sol.residuals / w

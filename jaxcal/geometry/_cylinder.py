@@ -141,7 +141,7 @@ def _core(points, hint, sigma, method, max_steps):
             b, P = data
             return w * cylinder_residuals(*b, delta, P)
 
-        sol = least_squares(residual, jnp.zeros(5), (base, points), method="lm",
+        sol = least_squares(residual, jnp.zeros(5), (base, points), method="lm", recentre=0,
                             noise="estimate" if sigma is None else "known", max_steps=max_steps)
         d = sol.x
         u = _orient(C.chart_unit(base[0], base[2], base[3], d[:2]), hint)

@@ -108,7 +108,7 @@ def _core(px, py, origin, hx, hy, sigma, origin_sigma, method):
                 parts.append(w_o * se3.apply(Ti, o_))
             return jnp.concatenate(parts)
 
-        sol = least_squares(residual, {"T": Pose(T0)}, (px, py, origin),
+        sol = least_squares(residual, {"T": Pose(T0)}, (px, py, origin), recentre=0,
                             method="lm", noise="estimate" if sigma is None else "known")
         T = sol.x["T"]
         cov, rank, cond, steps, code_fit = sol.covariance, sol.rank, sol.condition, sol.num_steps, sol.status_code

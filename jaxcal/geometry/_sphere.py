@@ -72,7 +72,7 @@ def _core(points, sigma, method):
     fn = lambda x, P: w * _residual(x, P)
     x0 = {"center": jax.lax.stop_gradient(c0), "radius": jax.lax.stop_gradient(R0)}
     if method == "lm":
-        sol = least_squares(fn, x0, points, method="lm", noise="estimate" if sigma is None else "known")
+        sol = least_squares(fn, x0, points, method="lm", recentre=0, noise="estimate" if sigma is None else "known")
         c, R = sol.x["center"], sol.x["radius"]
         cov, std, rank, cond, steps, code_fit = sol.covariance, sol.std, sol.rank, sol.condition, sol.num_steps, sol.status_code
     else:
