@@ -1,3 +1,21 @@
-"""jaxcal.io (see DESIGN.md)."""
+"""Pose and point files, published data-set readers, and stream alignment."""
 
-__all__: list[str] = []
+from ._align import AlignedPoses, align_streams, estimate_time_offset, interpolate_poses, select_spread_poses
+from ._posefile import PoseFileError, PoseSeries, load_points, load_poses, save_poses
+from ._readers import from_rt, load_ethz, load_visp_yaml
+
+__all__ = [
+    "PoseSeries",
+    "PoseFileError",
+    "load_poses",
+    "save_poses",
+    "load_points",
+    "load_ethz",
+    "load_visp_yaml",
+    "from_rt",
+    "align_streams",
+    "estimate_time_offset",
+    "interpolate_poses",
+    "select_spread_poses",
+    "AlignedPoses",
+]

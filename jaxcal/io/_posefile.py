@@ -1,0 +1,254 @@
+"""Pose and point files in the DESIGN.md formats (CSV with header, JSON), with errors that name the
+file, line and column of a bad value."""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from ..lie import _so3 as so3
+
+_QUAT_COLUMNS = ("x", "y", "z", "qw", "qx", "qy", "qz")
+_MATRIX_COLUMNS = tuple(f"m{i}{j}" for i in range(4) for j in range(4))
+_UNIT_TOL = 1e-3  # |q| - 1 beyond this is a corrupt quaternion, not rounding
+_ORTHO_TOL = 1e-4  # |R^T R - I| beyond this is not a rotation matrix
+
+
+@dataclasses.dataclass(frozen=True)
+class PoseSeries:
+    """Poses read from a file.
+
+    Attributes:
+        T: ``(N, 4, 4)`` poses (``T_a_b``: frame b in frame a, as the file's columns say).
+        t: ``(N,)`` time stamps in seconds, or ``None`` when the file has none.
+        unit: the length unit of the translations (``"mm"``, ``"m"``, or ``""`` when unknown).
+        source: the file it came from.
+    """
+
+    T: np.ndarray
+    t: np.ndarray | None = None
+    unit: str = ""
+    source: str = ""
+
+    def __len__(self) -> int:
+        return len(self.T)
+
+    def __array__(self, dtype=None, copy=None):
+        return self.T if dtype is None else self.T.astype(dtype)
+
+
+class PoseFileError(ValueError):
+    """A pose or point file could not be read; the message names the file, line and column."""
+
+
+def _where(path, line, column=None) -> str:
+    col = f", column {column}" if column is not None else ""
+    return f"{path}: line {line}{col}"
+
+
+def _parse_float(path, line, col_name, text) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise PoseFileError(f"{_where(path, line, col_name)}: not a number: {text.strip()!r}") from None
+    if not math.isfinite(value):
+        raise PoseFileError(f"{_where(path, line, col_name)}: not finite: {text.strip()!r}")
+    return value
+
+
+def _unit_quaternion(path, line, q: np.ndarray) -> np.ndarray:
+    n = float(np.linalg.norm(q))
+    if abs(n - 1.0) > _UNIT_TOL:
+        raise PoseFileError(f"{_where(path, line, 'qw..qz')}: quaternion is not unit (norm {n:.6f})")
+    return q / n
+
+
+def poses_from_quaternions(q: np.ndarray, xyz: np.ndarray) -> np.ndarray:
+    """``(N, 4, 4)`` poses from ``(N, 4)`` unit quaternions ``(w, x, y, z)`` and ``(N, 3)`` positions."""
+    T = np.tile(np.eye(4), (len(q), 1, 1))
+    T[:, :3, :3] = np.asarray(so3.to_matrix(np.asarray(q, dtype=float)))
+    T[:, :3, 3] = xyz
+    return T
+
+
+def _check_matrix(path, line, T: np.ndarray) -> np.ndarray:
+    R = T[:3, :3]
+    err = float(np.abs(R.T @ R - np.eye(3)).max())
+    if err > _ORTHO_TOL or np.linalg.det(R) < 0:
+        raise PoseFileError(
+            f"{_where(path, line, 'm00..m22')}: rotation block is not orthonormal with det +1 "
+            f"(|R^T R - I| = {err:.2e}, det = {np.linalg.det(R):.6f})"
+        )
+    if np.abs(T[3] - [0, 0, 0, 1]).max() > _ORTHO_TOL:
+        raise PoseFileError(f"{_where(path, line, 'm30..m33')}: bottom row is not [0, 0, 0, 1]")
+    return T
+
+
+def _columns_for_width(width: int) -> tuple[str, ...] | None:
+    return {
+        7: _QUAT_COLUMNS,
+        8: ("t", *_QUAT_COLUMNS),
+        16: _MATRIX_COLUMNS,
+        17: ("t", *_MATRIX_COLUMNS),
+    }.get(width)
+
+
+def _is_header(row: list[str]) -> bool:
+    try:
+        [float(c) for c in row]
+    except ValueError:
+        return True
+    return False
+
+
+def load_poses(path, unit: str | None = None) -> PoseSeries:
+    """Read poses from a CSV or JSON file (DESIGN.md "Pose files").
+
+    CSV: a header naming the columns ``x,y,z,qw,qx,qy,qz`` (optionally a leading ``t`` in seconds) or
+    ``m00..m33`` (row-major matrix); without a header the column count (7, 8, 16 or 17) decides.
+    JSON: ``{"unit": "mm", "poses": [[[4x4]], ...], "t": [...]?}``.
+
+    Args:
+        unit: the length unit of the file. CSV files carry none, so this names it; for JSON it must
+            agree with the file's own ``"unit"`` (nothing is ever converted silently).
+
+    Raises:
+        PoseFileError (a ``ValueError``): naming the file, line and column of the first bad value.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise PoseFileError(f"{path}: no such file")
+    if path.suffix.lower() == ".json":
+        return _load_json(path, unit)
+    return _load_csv(path, unit)
+
+
+def _load_csv(path: Path, unit: str | None) -> PoseSeries:
+    with path.open(newline="") as fh:
+        rows = [(i + 1, row) for i, row in enumerate(csv.reader(fh)) if row and not row[0].lstrip().startswith("#")]
+    if not rows:
+        raise PoseFileError(f"{path}: no poses in file")
+    first_line, first = rows[0]
+    if _is_header(first):
+        columns = tuple(c.strip().lower() for c in first)
+        rows = rows[1:]
+        if set(columns) >= set(_QUAT_COLUMNS):
+            kind = "quat"
+        elif set(columns) >= set(_MATRIX_COLUMNS):
+            kind = "matrix"
+        else:
+            raise PoseFileError(
+                f"{_where(path, first_line)}: header {','.join(columns)!r} names neither "
+                f"{','.join(_QUAT_COLUMNS)} nor m00..m33"
+            )
+    else:
+        columns = _columns_for_width(len(first))
+        if columns is None:
+            raise PoseFileError(
+                f"{_where(path, first_line)}: {len(first)} columns without a header; expected 7 "
+                "(x,y,z,qw,qx,qy,qz), 8 (t first), 16 (m00..m33) or 17 (t first)"
+            )
+        kind = "quat" if "qw" in columns else "matrix"
+    has_t = "t" in columns
+    poses, quats, stamps = [], [], []
+    for line, row in rows:
+        if len(row) != len(columns):
+            raise PoseFileError(f"{_where(path, line)}: {len(row)} values, header has {len(columns)}")
+        values = {name: _parse_float(path, line, name, text) for name, text in zip(columns, row)}
+        if kind == "quat":
+            q = np.array([values["qw"], values["qx"], values["qy"], values["qz"]])
+            quats.append(_unit_quaternion(path, line, q))
+            poses.append([values["x"], values["y"], values["z"]])
+        else:
+            T = np.array([values[c] for c in _MATRIX_COLUMNS]).reshape(4, 4)
+            poses.append(_check_matrix(path, line, T))
+        if has_t:
+            stamps.append(values["t"])
+    if not poses:
+        raise PoseFileError(f"{path}: no poses in file")
+    T = poses_from_quaternions(np.stack(quats), np.asarray(poses)) if kind == "quat" else np.stack(poses)
+    t = np.asarray(stamps) if has_t else None
+    return PoseSeries(T, t, unit or "", str(path))
+
+
+def _load_json(path: Path, unit: str | None) -> PoseSeries:
+    try:
+        doc = json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise PoseFileError(f"{_where(path, exc.lineno, exc.colno)}: invalid JSON: {exc.msg}") from None
+    if not isinstance(doc, dict) or "poses" not in doc:
+        raise PoseFileError(f"{path}: expected an object with a 'poses' list")
+    file_unit = str(doc.get("unit", ""))
+    if unit is not None and file_unit and unit != file_unit:
+        raise PoseFileError(f"{path}: file unit is {file_unit!r}, caller asked for {unit!r} (no silent conversion)")
+    poses = []
+    for i, M in enumerate(doc["poses"]):
+        try:
+            T = np.asarray(M, dtype=float)
+        except (TypeError, ValueError):
+            raise PoseFileError(f"{path}: poses[{i}]: not a numeric 4x4 matrix") from None
+        if T.shape != (4, 4):
+            raise PoseFileError(f"{path}: poses[{i}]: expected 4x4, got shape {T.shape}")
+        if not np.all(np.isfinite(T)):
+            raise PoseFileError(f"{path}: poses[{i}]: contains NaN or infinity")
+        poses.append(_check_matrix(path, f"poses[{i}]", T))
+    if not poses:
+        raise PoseFileError(f"{path}: no poses in file")
+    t = np.asarray(doc["t"], dtype=float) if "t" in doc else None
+    if t is not None and t.shape != (len(poses),):
+        raise PoseFileError(f"{path}: 't' has {t.size} stamps for {len(poses)} poses")
+    return PoseSeries(np.stack(poses), t, file_unit or unit or "", str(path))
+
+
+def save_poses(path, T, t=None, unit: str = "", fmt: str | None = None) -> None:
+    """Write poses ``(N, 4, 4)`` (and optional stamps ``t`` in s) as CSV (``x,y,z,qw,qx,qy,qz``,
+    quaternion ``w >= 0``, full precision) or JSON (by the suffix, or ``fmt="csv"|"json"``)."""
+    path = Path(path)
+    T = np.asarray(T, dtype=float)
+    if T.ndim != 3 or T.shape[1:] != (4, 4):
+        raise ValueError(f"save_poses: expected poses of shape (N, 4, 4), got {T.shape}")
+    fmt = fmt or ("json" if path.suffix.lower() == ".json" else "csv")
+    if t is not None:
+        t = np.asarray(t, dtype=float)
+        if t.shape != (len(T),):
+            raise ValueError(f"save_poses: {t.size} stamps for {len(T)} poses")
+    if fmt == "json":
+        doc = {"unit": unit, "poses": T.tolist()}
+        if t is not None:
+            doc["t"] = t.tolist()
+        path.write_text(json.dumps(doc))
+        return
+    with path.open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow((["t"] if t is not None else []) + list(_QUAT_COLUMNS))
+        quats = np.asarray(so3.from_matrix(T[:, :3, :3]))  # w >= 0
+        for i, Ti in enumerate(T):
+            row = [*Ti[:3, 3], *quats[i]]
+            w.writerow(([repr(float(t[i]))] if t is not None else []) + [repr(float(v)) for v in row])
+
+
+def load_points(path) -> np.ndarray:
+    """Read points ``(N, 3)`` from a CSV file with columns ``x,y,z`` (header optional)."""
+    path = Path(path)
+    if not path.exists():
+        raise PoseFileError(f"{path}: no such file")
+    with path.open(newline="") as fh:
+        rows = [(i + 1, row) for i, row in enumerate(csv.reader(fh)) if row and not row[0].lstrip().startswith("#")]
+    if rows and _is_header(rows[0][1]):
+        cols = [c.strip().lower() for c in rows[0][1]]
+        if cols[:3] != ["x", "y", "z"]:
+            raise PoseFileError(f"{_where(path, rows[0][0])}: expected header x,y,z, got {','.join(cols)!r}")
+        rows = rows[1:]
+    pts = []
+    for line, row in rows:
+        if len(row) < 3:
+            raise PoseFileError(f"{_where(path, line)}: expected 3 values x,y,z, got {len(row)}")
+        pts.append([_parse_float(path, line, name, text) for name, text in zip("xyz", row[:3])])
+    if not pts:
+        raise PoseFileError(f"{path}: no points in file")
+    return np.asarray(pts)
