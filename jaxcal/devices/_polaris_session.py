@@ -90,11 +90,11 @@ class PolarisTracker(Session):
                 return None  # a damaged reply: ask again at once
         return None
 
-    def command(self, text: str, timeout_s: float | None = None) -> NDIRecord:
+    def command(self, text: str, timeout_s: float | None = None, retries: int | None = None) -> NDIRecord:
         """Send one command (no CRC form, ``NAME args``) and return its reply; ``ERRORxx`` raises
         :class:`NDIError`, silence or damaged replies are retried ``retries`` times."""
-        for _ in range(self.retries + 1):
-            self.link.port.reset_input_buffer()  # a late reply to an earlier try must not answer this one
+        for _ in range((self.retries if retries is None else retries) + 1):
+            self.link.reset_input()  # a late reply to an earlier try must not answer this one
             self._decoder.reset()
             self.link.write(text.encode("ascii") + b"\r")
             rec = self._await(self.reply_timeout_s if timeout_s is None else timeout_s)
@@ -120,26 +120,28 @@ class PolarisTracker(Session):
 
     # -- start-up -----------------------------------------------------------------------------------
     def _reset(self) -> None:
+        last = self.link.baudrate  # where a tracker that lost only its host still listens
         self.link.set_baudrate(9600)
         self.link.flush_input()
         self._decoder.reset()
         if self.break_wait_s > 0:
-            self.link.port.send_break(0.25)
+            self.link.send_break(0.25)
             rec = self._await(self.break_wait_s)
             if isinstance(rec, NDIReply) and rec.kind == "reset":
                 return
-        for baud in _RESET_BAUDS:  # no break on this line (e.g. a pty): reset by command
+        bauds = [9600] + [last] * (last != 9600) + [b for b in _RESET_BAUDS if b not in (9600, last)]
+        for baud in bauds:  # no break on this line (e.g. a pty): reset by command
             self.link.set_baudrate(baud)
             self.link.flush_input()
             self.link.write(b"RESET 0\r")
             time.sleep(0.02)
             self.link.set_baudrate(9600)  # the tracker answers at 9600 after a reset
             self._decoder.reset()
-            rec = self._await(0.3)
+            rec = self._await(0.25)
             if isinstance(rec, NDIReply) and rec.kind == "reset":
                 return
             try:
-                self.command("APIREV ", timeout_s=0.3)  # the RESET reply may have been missed
+                self.command("APIREV ", timeout_s=0.25, retries=0)  # the RESET reply may have been lost
                 return
             except DeviceError:
                 continue
@@ -147,9 +149,7 @@ class PolarisTracker(Session):
 
     def _startup(self) -> None:
         self._reset()
-        self._okay(f"COMM {_COMM_CODE[self.target_baudrate]}0000")
-        time.sleep(0.05)
-        self.link.set_baudrate(self.target_baudrate)
+        self._comm()
         self._okay("INIT ")
         self.tools = {}
         for rom, name in self._roms:
@@ -164,11 +164,38 @@ class PolarisTracker(Session):
             except NDIError as e:
                 if e.code != 0x0D or hid in self.tools:
                     raise
-                self._okay(f"PHF {hid:02X}")  # leaked by a PHRQ whose reply was lost: free it
+                try:
+                    self._okay(f"PHF {hid:02X}")  # leaked by a PHRQ whose reply was lost: free it
+                except NDIError as e2:
+                    if e2.code != 0x08:  # 08: already gone (the OKAY of an earlier try was lost)
+                        raise
         for hid in self._phsr("03"):
             self._okay(f"PENA {hid:02X}D")
         self._okay("TSTART ")
         self._last_frame = None
+
+    def _comm(self) -> None:
+        """Switch both ends to ``target_baudrate``. If the OKAY is lost the tracker may have switched
+        already (a resent COMM at 9600 would go unheard), so probe at the new rate before retrying."""
+        for _ in range(self.retries + 1):
+            self.link.set_baudrate(9600)
+            try:
+                rec = self.command(f"COMM {_COMM_CODE[self.target_baudrate]}0000", retries=0)
+                if isinstance(rec, NDIReply) and rec.kind == "okay":
+                    time.sleep(0.05)  # let the tracker change its rate
+                    self.link.set_baudrate(self.target_baudrate)
+                    return
+            except NDIError:
+                raise
+            except DeviceError:
+                pass
+            self.link.set_baudrate(self.target_baudrate)
+            try:
+                self.command("APIREV ", timeout_s=0.3, retries=1)
+                return
+            except DeviceError:
+                continue
+        raise DeviceError(f"NDI: could not change to {self.target_baudrate} baud")
 
     def _phsr(self, which: str) -> list[int]:
         text = self._text(f"PHSR {which}")

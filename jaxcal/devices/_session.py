@@ -60,9 +60,17 @@ class Session:
 
     # -- lifecycle ----------------------------------------------------------------------------------
     def open(self) -> "Session":
-        self.link.open()
+        """Open the port and run the start-up; with ``reconnect``, a device that drops out during
+        start-up is waited for like one lost later."""
+        self._stop.clear()
         try:
+            self.link.open()
             self._startup()
+        except (OSError, serial.SerialException, DeviceError) as e:
+            if not self.reconnect:
+                self.link.close()
+                raise
+            self._recover(e)
         except BaseException:
             self.link.close()
             raise

@@ -2,10 +2,17 @@
 
 from __future__ import annotations
 
+import functools
 import time
-from typing import NamedTuple
+from typing import Callable, NamedTuple, TypeVar
 
 import serial
+
+try:  # termios errors (not OSError) come from tcflush/tcsetattr on a vanished port
+    from termios import error as _TermiosError
+except ImportError:  # pragma: no cover - Windows
+    class _TermiosError(Exception):  # type: ignore[no-redef]
+        pass
 
 __all__ = ["DeviceError", "Sample", "SerialLink"]
 
@@ -32,6 +39,22 @@ class Sample(NamedTuple):
     record: object
 
 
+F = TypeVar("F", bound=Callable)
+
+
+def _port_errors(fn: F) -> F:
+    """Report every way a vanished port fails as :class:`serial.SerialException`."""
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        try:
+            return fn(*args, **kwargs)
+        except (_TermiosError, OSError) as e:
+            raise serial.SerialException(f"{fn.__name__}: {e}") from e
+
+    return wrapper  # type: ignore[return-value]
+
+
 class SerialLink:
     """A serial port opened by URL (``/dev/ttyUSB0``, a pty path, ``loop://``) that can be reopened.
 
@@ -47,6 +70,7 @@ class SerialLink:
         self.port: serial.SerialBase | None = None
         self.reconnects = 0
 
+    @_port_errors
     def open(self) -> None:
         self.port = serial.serial_for_url(self.url, baudrate=self.baudrate, timeout=self.timeout_s,
                                           write_timeout=2.0)
@@ -75,11 +99,13 @@ class SerialLink:
                 time.sleep(delay)
                 delay = min(delay * 2, 0.5)
 
+    @_port_errors
     def set_baudrate(self, baudrate: int) -> None:
         self.baudrate = baudrate
         if self.port is not None:
             self.port.baudrate = baudrate
 
+    @_port_errors
     def read(self) -> bytes:
         assert self.port is not None
         data = self.port.read(1)
@@ -89,11 +115,24 @@ class SerialLink:
                 data += self.port.read(n)
         return data
 
+    @_port_errors
     def write(self, data: bytes) -> None:
         assert self.port is not None
         self.port.write(data)
         self.port.flush()
 
+    @_port_errors
+    def send_break(self, duration_s: float = 0.25) -> None:
+        assert self.port is not None
+        self.port.send_break(duration_s)
+
+    @_port_errors
+    def reset_input(self) -> None:
+        """Discard what the OS has buffered (no waiting)."""
+        assert self.port is not None
+        self.port.reset_input_buffer()
+
+    @_port_errors
     def flush_input(self, quiet_s: float = 0.0, max_s: float = 1.0) -> int:
         """Discard stale input; with ``quiet_s``, until the line has been silent that long. Returns
         the number of bytes discarded (as far as they were read)."""

@@ -53,6 +53,8 @@ class PolarisSimulator(PtySimulator):
         self.occlusion_s = occlusion_s
         self.check_baud = check_baud
         self.commands: list[str] = []  # every command understood, for tests and logs
+        # Per TSTART: (Unix time of frame 0, {handle: (state, tool index)}), for checking recordings.
+        self.runs: list[tuple[float, dict[int, tuple[str, int]]]] = []
         super().__init__(faults, path)
 
     def on_connect(self) -> None:
@@ -63,6 +65,7 @@ class PolarisSimulator(PtySimulator):
         self.initialised = False
         self.tracking = False
         self.handles: dict[int, dict] = {}
+        self.roms: dict[int, bytes] = {}  # tool index -> ROM bytes as loaded (this connection)
         self._inbuf = b""
         self._t_start = time.time()
 
@@ -164,6 +167,7 @@ class PolarisSimulator(PtySimulator):
             self.handles[hid]["index"] = sum(1 for h in self.handles.values() if h["rom"])
         rom.extend(b"\0" * max(0, addr + 64 - len(rom)))
         rom[addr : addr + 64] = chunk
+        self.roms[self.handles[hid]["index"]] = bytes(rom)
         self._reply(b"OKAY")
 
     def _cmd_PHSR(self, args: str) -> None:
@@ -185,7 +189,7 @@ class PolarisSimulator(PtySimulator):
         hid = self._handle(args)
         if hid is None:
             return self._reply(b"ERROR08")
-        if self.handles[hid]["state"] != "initialised":
+        if self.handles[hid]["state"] not in ("initialised", "enabled"):  # repeated PENA: fine
             return self._reply(b"ERROR0E")
         self.handles[hid]["state"] = "enabled"
         self._reply(b"OKAY")
@@ -200,8 +204,11 @@ class PolarisSimulator(PtySimulator):
     def _cmd_TSTART(self, args: str) -> None:
         if not self.initialised:
             return self._reply(b"ERROR10")
+        if self.tracking:  # a repeated TSTART (its OKAY was lost) keeps the running frame count
+            return self._reply(b"OKAY")
         self.tracking = True
         self._t_start = time.time()
+        self.runs.append((self._t_start, {h: (v["state"], v["index"]) for h, v in self.handles.items()}))
         self._reply(b"OKAY")
 
     def _cmd_TSTOP(self, args: str) -> None:
@@ -215,29 +222,34 @@ class PolarisSimulator(PtySimulator):
         self._track(encode_bx)
 
     # -- tracking ------------------------------------------------------------------------------------
-    def frame_handles(self, frame: int) -> dict[int, NDIHandle]:
-        """What the tracker reports for ``frame`` (frames count from TSTART at ``frame_rate_hz``)."""
-        t = self._t_start + frame / self.frame_rate_hz
+    def frame_handles(self, frame: int, run: int | None = None) -> dict[int, NDIHandle]:
+        """What the tracker reports for ``frame`` (frames count from TSTART at ``frame_rate_hz``) of
+        tracking run ``run`` (an index into :attr:`runs`; default the current state)."""
+        if run is None:
+            t0, handles = self._t_start, {h: (v["state"], v["index"]) for h, v in self.handles.items()}
+        else:
+            t0, handles = self.runs[run]
+        t = t0 + frame / self.frame_rate_hz
         out: dict[int, NDIHandle] = {}
-        for hid, h in self.handles.items():
-            if h["state"] != "enabled":
+        for hid, (state, index) in handles.items():
+            if state != "enabled":
                 out[hid] = NDIHandle("disabled")
                 continue
-            if h["index"] == 0:
+            if index == 0:
                 if (t % self.occlusion_period_s) < self.occlusion_s:
                     out[hid] = NDIHandle("missing", port_status=_PORT_OK, frame=frame)
                     continue
                 T = self.scene.T_cam_marker(t)
             else:
                 T = np.eye(4)
-                T[:3, 3] = (100.0 * h["index"], -50.0, -1500.0)
+                T[:3, 3] = (100.0 * index, -50.0, -1500.0)
             q = tuple(float(v) for v in quaternion_from_matrix(T[:3, :3]))
             out[hid] = NDIHandle("ok", q, tuple(float(v) for v in T[:3, 3]), 0.12, _PORT_OK, frame)  # type: ignore[arg-type]
         return out
 
-    def frame_time(self, frame: int) -> float:
-        """Unix time at which ``frame`` was measured."""
-        return self._t_start + frame / self.frame_rate_hz
+    def frame_time(self, frame: int, run: int | None = None) -> float:
+        """Unix time at which ``frame`` of tracking run ``run`` (default the current) was measured."""
+        return (self._t_start if run is None else self.runs[run][0]) + frame / self.frame_rate_hz
 
     def _track(self, encode) -> None:
         if not self.tracking:
