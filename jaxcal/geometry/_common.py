@@ -160,3 +160,27 @@ def header(result, kind: str) -> list[str] | None:
         lines += [f"  {n:6d} x {_status.message(c)}" for c, n in zip(codes, counts)]
         return lines
     return None
+
+
+def scatter_eigenvalues(P) -> np.ndarray:
+    """Ascending eigenvalues of the centred scatter of concrete ``(..., N, 3)`` points (numpy), for
+    eager degeneracy checks before anything is compiled."""
+    P = np.asarray(P, np.float64)
+    q = P - P.mean(axis=-2, keepdims=True)
+    return np.linalg.eigvalsh(np.swapaxes(q, -1, -2) @ q)
+
+
+def principal_axes(P) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Numpy centroid, ascending scatter eigenvalues and eigenvectors (columns) of ``(..., N, 3)``."""
+    P = np.asarray(P, np.float64)
+    c = P.mean(axis=-2, keepdims=True)
+    q = P - c
+    lam, V = np.linalg.eigh(np.swapaxes(q, -1, -2) @ q)
+    return c[..., 0, :], lam, V
+
+
+def first_bad(mask) -> str:
+    mask = np.asarray(mask)
+    if mask.ndim == 0:
+        return ""
+    return f" (batch index {tuple(int(i) for i in np.argwhere(mask)[0])})"

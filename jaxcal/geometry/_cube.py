@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Float
 
 from ..lie import _se3 as se3
@@ -85,6 +86,23 @@ def fit_cube_corner(points_a: Float[Array, "... N 3"], points_b: Float[Array, ".
     eager = True
     for name, P in (("points_a", points_a), ("points_b", points_b), ("points_c", points_c)):
         eager = C.check_points(f"fit_cube_corner {name}", P, 3) and eager
+    if eager:
+        faces = [np.asarray(p, np.float64) for p in (points_a, points_b, points_c)]
+        normals = []
+        for k, P in enumerate(faces):
+            c, lam, V = C.principal_axes(P)
+            if np.any(lam[..., 1] <= 1e-10 * np.maximum(lam[..., 2], 1e-300)):
+                raise ValueError(f"fit_cube_corner: face {'abc'[k]} points are collinear")
+            n = V[..., :, 0]
+            others = np.concatenate([faces[j] for j in range(3) if j != k], axis=-2).mean(axis=-2)
+            s = np.sign(np.sum((others - c) * n, axis=-1, keepdims=True))
+            normals.append(n * np.where(s == 0, 1.0, s))
+        det = np.linalg.det(np.stack(normals, axis=-2))
+        if np.any(np.abs(det) < 0.5):
+            raise ValueError("fit_cube_corner: two faces are (nearly) parallel" + C.first_bad(np.abs(det) < 0.5))
+        if np.any(det < 0):
+            raise ValueError("fit_cube_corner: faces given in left-handed order (a, b, c must be the "
+                             "x, y, z faces): swap two faces" + C.first_bad(det < 0))
     f64 = lambda a: jnp.asarray(a, jnp.float64)
     out = C.batched(lambda a, b, c: _core_jit(a, b, c, sigma), (f64(points_a), f64(points_b), f64(points_c)), (2, 2, 2))
     res = FrameFit(*out, method="cube-corner", unit=unit)

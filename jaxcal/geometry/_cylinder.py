@@ -184,6 +184,11 @@ def fit_cylinder(points: Float[Array, "... N 3"], method: str = "lm", *, hint=No
     if method not in ("lm", "quadric"):
         raise ValueError(f"fit_cylinder: method must be 'lm' or 'quadric', got {method!r}")
     eager = C.check_points("fit_cylinder points", points, 9)
+    if eager:
+        lam = C.scatter_eigenvalues(points)
+        bad = lam[..., 0] <= 1e-10 * np.maximum(lam[..., 2], 1e-300)
+        if np.any(bad):
+            raise ValueError("fit_cylinder: points are coplanar: no cylinder is determined" + C.first_bad(bad))
     P = jnp.asarray(points, jnp.float64)
     hint = None if hint is None else jnp.asarray(hint, jnp.float64)
     out = C.batched(lambda a: _core_jit(a, hint, sigma, method, max_steps), (P,), (2,))

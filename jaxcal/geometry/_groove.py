@@ -164,6 +164,18 @@ def groove_frame(points_x: Float[Array, "... N 3"], points_y: Float[Array, "... 
     if origin is not None:
         _checks.check_trailing_shape("groove_frame origin", origin, (3,))
         _checks.check_finite("groove_frame origin", origin)
+    if eager:
+        for name, P in (("points_x", points_x), ("points_y", points_y)):
+            lam = C.scatter_eigenvalues(P)
+            bad = (lam[..., 2] <= 0) | (lam[..., 1] > 0.5 * lam[..., 2])
+            if np.any(bad):
+                raise ValueError(f"groove_frame: {name} do not form a line" + C.first_bad(bad))
+        d1 = C.principal_axes(points_x)[2][..., :, 2]
+        d2 = C.principal_axes(points_y)[2][..., :, 2]
+        bad = np.linalg.norm(np.cross(d1, d2), axis=-1) < _PARALLEL_SIN
+        if np.any(bad):
+            raise ValueError("groove_frame: the X and Y grooves are (nearly) parallel (less than about "
+                             "3 degrees apart)" + C.first_bad(bad))
     f64 = lambda a: None if a is None else jnp.asarray(a, dtype=jnp.float64)
     px, py, o = f64(points_x), f64(points_y), f64(origin)
     hx, hy = f64(x_hint), f64(y_hint)

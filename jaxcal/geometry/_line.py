@@ -126,6 +126,12 @@ def fit_line(points: Float[Array, "... N 3"], *, hint=None, sigma: float | None 
         dominant direction (all coincident, or spread in a plane as much as along a line).
     """
     eager = C.check_points("fit_line points", points, 3)
+    if eager:
+        lam = C.scatter_eigenvalues(points)
+        bad = (lam[..., 2] <= 0) | (lam[..., 1] > 0.5 * lam[..., 2])
+        if np.any(bad):
+            raise ValueError("fit_line: points have no dominant direction (coincident, or as spread "
+                             "across as along)" + C.first_bad(bad))
     P = jnp.asarray(points, dtype=jnp.float64)
     hint = None if hint is None else jnp.asarray(hint, dtype=jnp.float64)
     out = C.batched(lambda x: _core_jit(x, hint, sigma, rank_tol), (P,), (2,))

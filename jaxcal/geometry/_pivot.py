@@ -98,6 +98,15 @@ def pivot_calibration(T_cam_marker: Float[Array, "... N 4 4"], *, sigma: float |
     """
     _checks.check_poses("pivot_calibration T_cam_marker", T_cam_marker, min_count=3)
     eager = not _checks.is_traced(T_cam_marker)
+    if eager:
+        R = np.asarray(T_cam_marker, np.float64)[..., :3, :3]
+        # sigma_min of [R_i, -I] vanishes iff all R_i share a fixed axis: that of (R_i - mean R).
+        D = (R - R.mean(axis=-3, keepdims=True)).reshape(*R.shape[:-3], -1, 3)
+        S = np.linalg.svd(D, compute_uv=False)
+        bad = S[..., -1] < 1e-6 * np.maximum(S[..., 0], 1e-300)
+        if np.any(bad):
+            raise ValueError("pivot_calibration: the poses rotate about a single axis (or not at all): "
+                             "tilt the tool about at least two different axes" + C.first_bad(bad))
     T = jnp.asarray(T_cam_marker, jnp.float64)
     out = C.batched(lambda a: _core_jit(a, sigma), (T,), (3,))
     res = PivotFit(*out, unit=unit)

@@ -111,6 +111,12 @@ def fit_plane(points: Float[Array, "... N 3"], *, hint=None, sigma: float | None
         ValueError: eagerly, for bad shapes, NaN/inf, fewer than 3 points, or collinear points.
     """
     eager = C.check_points("fit_plane points", points, 3)
+    if eager:
+        lam = C.scatter_eigenvalues(points)
+        bad = lam[..., 1] <= 1e-10 * np.maximum(lam[..., 2], 1e-300)
+        if np.any(bad):
+            raise ValueError("fit_plane: points are collinear (or coincident): a plane is not determined"
+                             + C.first_bad(bad))
     P = jnp.asarray(points, dtype=jnp.float64)
     hint = None if hint is None else jnp.asarray(hint, dtype=jnp.float64)
     out = C.batched(lambda x: _core_jit(x, hint, sigma, rank_tol), (P,), (2,))

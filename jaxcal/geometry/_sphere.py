@@ -105,6 +105,11 @@ def fit_sphere(points: Float[Array, "... N 3"], method: str = "lm", *, sigma: fl
     if method not in ("lm", "kasa"):
         raise ValueError(f"fit_sphere: method must be 'lm' or 'kasa', got {method!r}")
     eager = C.check_points("fit_sphere points", points, 4)
+    if eager:
+        lam = C.scatter_eigenvalues(points)
+        bad = lam[..., 0] <= 1e-10 * np.maximum(lam[..., 2], 1e-300)
+        if np.any(bad):
+            raise ValueError("fit_sphere: points are coplanar: the sphere's centre is not determined" + C.first_bad(bad))
     P = jnp.asarray(points, jnp.float64)
     out = C.batched(lambda a: _core_jit(a, sigma, method), (P,), (2,))
     res = SphereFit(*out, method=method, unit=unit)

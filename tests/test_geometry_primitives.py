@@ -1,0 +1,162 @@
+"""Line, plane, sphere and pivot fits against simulated ground truth: exact on noise-free data,
+reported 1-sigma matching Monte-Carlo errors, clear errors on degenerate input, gradients vs finite
+differences."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxcal as jc
+from jaxcal.lie import se3
+
+KEY = jax.random.PRNGKey(20261212)
+TRIALS = 300
+
+
+def _unit(v):
+    v = jnp.asarray(v, jnp.float64)
+    return v / jnp.linalg.norm(v)
+
+
+def _coverage(err, std):
+    """Per component: RMS Monte-Carlo error over RMS reported 1-sigma (ideal 1)."""
+    return np.sqrt(np.mean(np.asarray(err) ** 2, 0)) / np.sqrt(np.mean(np.asarray(std) ** 2, 0))
+
+
+def _batch(clean, sigma, key, trials=TRIALS):
+    """Element 0 the noise-free simulated data, then ``trials`` copies with fresh Gaussian noise
+    (a fixed design): one compiled call covers the exactness and the Monte-Carlo checks."""
+    noisy = clean + sigma * jax.random.normal(key, (trials, *clean.shape))
+    return jnp.concatenate([clean[None], noisy])
+
+
+# ------------------------------------------------------------------------------------------- line
+P_LINE, U_LINE = jnp.array([3.0, -2.0, 10.0]), _unit([1.0, 2.0, -0.5])
+SIG_LINE = 0.1
+
+
+def test_line_exact_coverage_and_closed_form():
+    P = _batch(jc.sim.line_points(KEY, P_LINE, U_LINE, n=30, length=40.0), SIG_LINE, KEY)
+    f = jc.fit_line(P)
+    assert np.all(f.status_code == 0)
+    # noise-free: exact, oriented first -> last point, centroid on the line
+    np.testing.assert_allclose(f.direction[0], U_LINE, atol=1e-12)
+    q = f.point[0] - P_LINE
+    assert np.linalg.norm(q - (q @ U_LINE) * U_LINE) < 1e-10
+    assert float(f.residual_rms[0]) < 1e-10
+    f1 = jax.tree_util.tree_map(lambda x: x[1], f)
+    assert "line fit" in f1.summary()
+    # noisy: Monte-Carlo errors in the estimate's chart vs the reported 1-sigma
+    e1, e2 = f.basis[1:, 0], f.basis[1:, 1]
+    a = jnp.einsum("j,nj->n", U_LINE, e1)
+    b = jnp.einsum("j,nj->n", U_LINE, e2)
+    pt = f.point[1:]
+    near = P_LINE + jnp.einsum("nj,j->n", pt - P_LINE, U_LINE)[:, None] * U_LINE
+    s = jnp.einsum("nj,nj->n", near - pt, e1)
+    t = jnp.einsum("nj,nj->n", near - pt, e2)
+    cov = _coverage(jnp.stack([a, b, s, t], -1), f.std[1:])
+    assert np.all((cov > 0.8) & (cov < 1.25)), cov
+    # ALGORITHMS.md §4.1: var(direction) = sigma^2 / sum_i s_i^2
+    ss = jnp.sum(jnp.linspace(-20, 20, 30) ** 2)
+    np.testing.assert_allclose(np.sqrt(np.mean(f.std[1:, 0] ** 2)), SIG_LINE / np.sqrt(ss), rtol=0.05)
+
+
+def test_line_gradient_matches_finite_differences():
+    P = jc.sim.line_points(jax.random.fold_in(KEY, 2), P_LINE, U_LINE, n=30, noise=0.1)
+    V = jax.random.normal(jax.random.fold_in(KEY, 3), P.shape)
+    h = 1e-6
+    fn = jax.jit(lambda X: jc.fit_line(X).direction[0])
+    g = jax.grad(fn)(P)
+    fd = (fn(P + h * V) - fn(P - h * V)) / (2 * h)
+    np.testing.assert_allclose(jnp.sum(g * V), fd, rtol=1e-5, atol=1e-10)
+
+
+def test_line_rejects_bad_input():
+    P = jc.sim.line_points(KEY, P_LINE, U_LINE, n=30)
+    with pytest.raises(ValueError, match="at least 3"):
+        jc.fit_line(P[:2])
+    with pytest.raises(ValueError, match="NaN"):
+        jc.fit_line(P.at[4, 1].set(jnp.nan))
+    with pytest.raises(ValueError, match="shape"):
+        jc.fit_line(P[:, :2])
+    with pytest.raises(ValueError, match="dominant direction"):
+        jc.fit_line(jnp.broadcast_to(P_LINE, (30, 3)))
+
+
+# ------------------------------------------------------------------------------------------ plane
+N_PLANE = _unit([0.2, -0.3, 1.0])
+C_PLANE = jnp.array([5.0, 1.0, 80.0])
+
+
+def test_plane_exact_coverage_under_jit():
+    sigma = 0.05
+    P = _batch(jc.sim.plane_points(KEY, C_PLANE, N_PLANE, n=50), sigma, jax.random.fold_in(KEY, 4))
+    f = jax.jit(lambda X: jc.fit_plane(X, hint=N_PLANE))(P)
+    np.testing.assert_allclose(f.normal[0], N_PLANE, atol=1e-12)
+    np.testing.assert_allclose(f.offset[0], C_PLANE @ N_PLANE, atol=1e-9)
+    e1, e2 = f.basis[1:, 0], f.basis[1:, 1]
+    a = jnp.einsum("j,nj->n", N_PLANE, e1)
+    b = jnp.einsum("j,nj->n", N_PLANE, e2)
+    h = jnp.einsum("j,nj->n", N_PLANE, C_PLANE - f.point[1:])
+    cov = _coverage(jnp.stack([a, b, h], -1), f.std[1:])
+    assert np.all((cov > 0.8) & (cov < 1.25)), cov
+
+
+def test_plane_degenerate_inputs():
+    with pytest.raises(ValueError, match="collinear"):
+        jc.fit_plane(jc.sim.line_points(KEY, C_PLANE, N_PLANE, n=50))
+    with pytest.raises(ValueError, match="at least 3"):
+        jc.fit_plane(jnp.ones((2, 3)))
+
+
+# ----------------------------------------------------------------------------------------- sphere
+C_SPH, R_SPH = jnp.array([10.0, -5.0, 30.0]), 12.7
+
+
+def test_sphere_exact_and_cap_coverage():
+    sigma = 0.02
+    P = _batch(jc.sim.sphere_points(KEY, C_SPH, R_SPH, n=40, cap_angle=1.0), sigma, jax.random.fold_in(KEY, 5))
+    f = jc.fit_sphere(P)
+    assert np.all(f.status_code == 0)
+    np.testing.assert_allclose(f.center[0], C_SPH, atol=1e-9)
+    np.testing.assert_allclose(f.radius[0], R_SPH, atol=1e-9)
+    err = jnp.concatenate([f.center[1:] - C_SPH, (f.radius[1:] - R_SPH)[:, None]], -1)
+    cov = _coverage(err, f.std[1:])
+    assert np.all((cov > 0.8) & (cov < 1.25)), cov
+    # unbiased radius: mean error within 4 standard errors
+    assert abs(float(np.mean(err[:, 3]))) < 4 * float(np.std(err[:, 3])) / np.sqrt(TRIALS)
+
+
+def test_sphere_degenerate_inputs():
+    P = jc.sim.sphere_points(KEY, C_SPH, R_SPH, n=40)
+    with pytest.raises(ValueError, match="coplanar"):
+        jc.fit_sphere(P.at[:, 2].set(1.0))
+    with pytest.raises(ValueError, match="at least 4"):
+        jc.fit_sphere(P[:3])
+
+
+# ------------------------------------------------------------------------------------------ pivot
+TIP, PIVOT = jnp.array([4.0, -3.0, 140.0]), jnp.array([20.0, 30.0, -900.0])
+
+
+def test_pivot_exact_and_coverage():
+    clean = jc.sim.pivot_poses(KEY, TIP, PIVOT, n=30)
+    noise = 0.25 / np.sqrt(3) * jax.random.normal(jax.random.fold_in(KEY, 6), (TRIALS, 30, 3))
+    T = jnp.concatenate([clean[None], jnp.broadcast_to(clean, (TRIALS, 30, 4, 4)).at[..., :3, 3].add(noise)])
+    f = jc.pivot_calibration(T)
+    np.testing.assert_allclose(f.tip[0], TIP, atol=1e-9)
+    np.testing.assert_allclose(f.pivot[0], PIVOT, atol=1e-9)
+    err = jnp.concatenate([f.tip[1:] - TIP, f.pivot[1:] - PIVOT], -1)
+    cov = _coverage(err, f.std[1:])
+    assert np.all((cov > 0.8) & (cov < 1.25)), cov
+
+
+def test_pivot_single_axis_is_rejected():
+    ang = jnp.linspace(-0.5, 0.5, 30)
+    R = jax.vmap(lambda a: jc.lie.so3.exp_matrix(jnp.array([0.0, a, 0.0])))(ang)
+    T1 = se3.from_rt(R, PIVOT - jnp.einsum("nij,j->ni", R, TIP))
+    with pytest.raises(ValueError, match="single axis"):
+        jc.pivot_calibration(T1)
