@@ -77,3 +77,20 @@ from ._robot_session import RobotPoseStream  # noqa: E402
 
 __all__ += ["DeviceError", "Sample", "SerialLink", "Session", "ILD1700", "NDIError", "PolarisTracker",
             "RobotPoseStream"]
+from ._record import record  # noqa: E402
+from ._collect import (  # noqa: E402
+    collect_hand_eye,
+    collect_laser,
+    distances_from_recording,
+    interpolate_poses,
+    pair_pose_distance,
+    pair_poses,
+    poses_from_recording,
+    save_points,
+    save_poses,
+)
+from ._quat import matrix_from_quaternion, pose_from_quaternion, quaternion_from_matrix  # noqa: E402
+
+__all__ += ["record", "collect_hand_eye", "collect_laser", "distances_from_recording", "interpolate_poses",
+            "pair_pose_distance", "pair_poses", "poses_from_recording", "save_points", "save_poses",
+            "matrix_from_quaternion", "pose_from_quaternion", "quaternion_from_matrix"]

@@ -112,7 +112,9 @@ class Session:
                 elif time.monotonic() - self._last_record > self.stall_timeout_s:
                     raise DeviceError(f"{self.device}: no data for {self.stall_timeout_s} s")
             except (OSError, serial.SerialException, DeviceError) as e:
-                if not self.reconnect or self._stop.is_set():
+                if self._stop.is_set():
+                    return
+                if not self.reconnect:
                     raise
                 self._recover(e)
                 continue

@@ -1,0 +1,278 @@
+"""Collectors: pair recorded streams by host time and save them as jaxcal pose and point files.
+
+Pose files (DESIGN.md): CSV with header ``t,x,y,z,qw,qx,qy,qz`` (t in seconds, lengths in the data's
+unit, quaternion w >= 0), or JSON ``{"unit": "mm", "poses": [4x4, ...], "t": [...]}``; point files:
+CSV ``x,y,z``. A CSV file gets a sidecar ``<file>.meta.json`` stating its unit and origin, since CSV
+has no place for it.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from typing import Iterable, Sequence
+
+import numpy as np
+
+from ._quat import matrix_from_quaternion, pose_from_quaternion, quaternion_from_matrix
+from ._recorder import read_recording
+from ._robot_stream import euler_to_matrix
+
+__all__ = [
+    "poses_from_recording",
+    "distances_from_recording",
+    "interpolate_poses",
+    "pair_poses",
+    "pair_pose_distance",
+    "save_poses",
+    "save_points",
+    "collect_hand_eye",
+    "collect_laser",
+]
+
+Rows = Sequence[dict]
+
+
+def _rows(sources: str | os.PathLike | Rows | Iterable) -> list[dict]:
+    """Records from a recording path, a list of paths, or already-read rows."""
+    if isinstance(sources, (str, os.PathLike)):
+        return read_recording(sources)
+    out: list[dict] = []
+    for s in sources:
+        if isinstance(s, dict):
+            out.append(s)
+        else:
+            out += read_recording(s)
+    return out
+
+
+def poses_from_recording(
+    sources, device: str, *, handle: int | str | None = None, convention: str = "kuka"
+) -> tuple[np.ndarray, np.ndarray]:
+    """Host times (N,) in s and poses (N, 4, 4) in mm of one device, sorted by time.
+
+    ``device="robot"``: ``T_base_flange`` from the pose lines (``convention`` for a, b, c).
+    ``device="polaris"``: ``T_cam_tool`` of port ``handle`` (int or hex string; default the only
+    handle that is ever ``ok``), only frames where it was tracked.
+    """
+    rows = [r for r in _rows(sources) if r.get("device") == device]
+    ts, Ts = [], []
+    if device == "robot":
+        for r in rows:
+            x, y, z, a, b, c = r["data"]["xyzabc"]
+            T = np.eye(4)
+            T[:3, :3] = euler_to_matrix(a, b, c, convention)
+            T[:3, 3] = (x, y, z)
+            ts.append(r["t"])
+            Ts.append(T)
+    elif device == "polaris":
+        key = None if handle is None else (f"{handle:02X}" if isinstance(handle, int) else handle.upper())
+        if key is None:
+            seen = {h for r in rows for h, v in r["data"]["handles"].items() if v["status"] == "ok"}
+            if len(seen) != 1:
+                raise ValueError(f"recording has tracked handles {sorted(seen)}: choose one with handle=")
+            key = seen.pop()
+        qs, ps = [], []
+        for r in rows:
+            h = r["data"]["handles"].get(key)
+            if h is not None and h["status"] == "ok":
+                ts.append(r["t"])
+                qs.append(h["quaternion"])
+                ps.append(h["translation"])
+        Ts = list(pose_from_quaternion(np.array(qs).reshape(-1, 4), np.array(ps).reshape(-1, 3)))
+    else:
+        raise ValueError(f"no poses in device {device!r} records (robot or polaris)")
+    t = np.asarray(ts, dtype=float)
+    T = np.asarray(Ts, dtype=float).reshape(-1, 4, 4)
+    order = np.argsort(t, kind="stable")
+    return t[order], T[order]
+
+
+def distances_from_recording(sources, device: str = "ild1700") -> tuple[np.ndarray, np.ndarray]:
+    """Host times (N,) in s and laser distances (N,) in mm (readings with an error are skipped)."""
+    rows = [r for r in _rows(sources) if r.get("device") == device and r["data"].get("distance_mm") is not None]
+    t = np.array([r["t"] for r in rows], dtype=float)
+    d = np.array([r["data"]["distance_mm"] for r in rows], dtype=float)
+    order = np.argsort(t, kind="stable")
+    return t[order], d[order]
+
+
+def _slerp(q0: np.ndarray, q1: np.ndarray, a: np.ndarray) -> np.ndarray:
+    dot = np.sum(q0 * q1, axis=-1, keepdims=True)
+    q1 = np.where(dot < 0, -q1, q1)  # shortest arc
+    dot = np.abs(dot)
+    th = np.arccos(np.clip(dot, -1.0, 1.0))
+    s = np.sin(th)
+    small = s < 1e-9
+    w0 = np.where(small, 1 - a, np.sin((1 - a) * th) / np.where(small, 1, s))
+    w1 = np.where(small, a, np.sin(a * th) / np.where(small, 1, s))
+    q = w0 * q0 + w1 * q1
+    return q / np.linalg.norm(q, axis=-1, keepdims=True)
+
+
+def interpolate_poses(
+    t: np.ndarray, T: np.ndarray, at: np.ndarray, *, method: str = "interpolate", max_gap_s: float = 0.05
+) -> tuple[np.ndarray, np.ndarray]:
+    """Poses of a stream ``(t (N,), T (N,4,4))`` at times ``at`` (M,).
+
+    ``method="interpolate"``: translation linear and rotation slerp between the two samples around
+    each time, if they are at most ``max_gap_s`` apart. ``"nearest"``: the nearest sample, if it is
+    within ``max_gap_s``. Returns (mask (M,) of times that got a pose, poses (K,4,4) for those).
+    """
+    t, T, at = np.asarray(t, float), np.asarray(T, float), np.asarray(at, float)
+    if method not in ("interpolate", "nearest"):
+        raise ValueError("method must be 'interpolate' or 'nearest'")
+    if len(t) == 0:
+        return np.zeros(len(at), bool), np.zeros((0, 4, 4))
+    if method == "nearest":
+        j = np.clip(np.searchsorted(t, at), 1, max(len(t) - 1, 1))
+        left = np.maximum(j - 1, 0)
+        pick = np.where(np.abs(at - t[left]) <= np.abs(t[np.minimum(j, len(t) - 1)] - at), left,
+                        np.minimum(j, len(t) - 1))
+        ok = np.abs(t[pick] - at) <= max_gap_s
+        return ok, T[pick[ok]]
+    j = np.searchsorted(t, at, side="right")
+    ok = (j > 0) & (j < len(t))
+    i0, i1 = np.clip(j - 1, 0, len(t) - 1), np.clip(j, 0, len(t) - 1)
+    ok &= (t[i1] - t[i0]) <= max_gap_s
+    exact = (j > 0) & (t[np.clip(j - 1, 0, len(t) - 1)] == at)  # on a sample: no neighbour needed
+    ok |= exact
+    i0, i1, a = i0[ok], i1[ok], np.zeros(int(ok.sum()))
+    span = t[i1] - t[i0]
+    a = np.where(span > 0, (at[ok] - t[i0]) / np.where(span > 0, span, 1), 0.0)[:, None]
+    q = _slerp(quaternion_from_matrix(T[i0, :3, :3]), quaternion_from_matrix(T[i1, :3, :3]), a)
+    out = np.zeros((len(i0), 4, 4))
+    out[:, :3, :3] = matrix_from_quaternion(q)
+    out[:, :3, 3] = (1 - a) * T[i0, :3, 3] + a * T[i1, :3, 3]
+    out[:, 3, 3] = 1.0
+    return ok, out
+
+
+def pair_poses(
+    t_robot: np.ndarray,
+    T_robot: np.ndarray,
+    t_tracker: np.ndarray,
+    T_tracker: np.ndarray,
+    *,
+    latency_s: float = 0.0,
+    method: str = "interpolate",
+    max_gap_s: float = 0.05,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Pair each tracker pose with the robot pose at the same moment.
+
+    A tracker sample received at host time ``t`` was measured at ``t - latency_s`` relative to the
+    robot stream (``latency_s`` the tracker's extra delay; negative if the robot's is larger). The
+    robot stream is resampled there (see :func:`interpolate_poses`). Returns (t (K,) the tracker
+    times, T_base_flange (K,4,4), T_cam_tool (K,4,4)).
+    """
+    t_tracker = np.asarray(t_tracker, float)
+    ok, T_r = interpolate_poses(t_robot, T_robot, t_tracker - latency_s, method=method, max_gap_s=max_gap_s)
+    return t_tracker[ok], T_r, np.asarray(T_tracker, float)[ok]
+
+
+def pair_pose_distance(
+    t_robot: np.ndarray,
+    T_robot: np.ndarray,
+    t_laser: np.ndarray,
+    d_laser: np.ndarray,
+    *,
+    latency_s: float = 0.0,
+    method: str = "interpolate",
+    max_gap_s: float = 0.05,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Pair each laser distance with the robot pose when it was measured (``latency_s`` as in
+    :func:`pair_poses`). Returns (t (K,), T_base_flange (K,4,4), distance_mm (K,))."""
+    t_laser = np.asarray(t_laser, float)
+    ok, T_r = interpolate_poses(t_robot, T_robot, t_laser - latency_s, method=method, max_gap_s=max_gap_s)
+    return t_laser[ok], T_r, np.asarray(d_laser, float)[ok]
+
+
+def _sidecar(path: str, meta: dict) -> None:
+    with open(path + ".meta.json", "w") as f:
+        json.dump(meta, f, indent=1)
+
+
+def save_poses(path: str | os.PathLike, T: np.ndarray, t: np.ndarray | None = None, *, unit: str = "mm",
+               source: str = "") -> None:
+    """Write poses (N,4,4) as a jaxcal pose file: ``.json`` -> the JSON format, else CSV
+    ``[t,]x,y,z,qw,qx,qy,qz`` (quaternion w >= 0) with a ``.meta.json`` sidecar naming the unit."""
+    path = os.fspath(path)
+    T = np.asarray(T, float).reshape(-1, 4, 4)
+    if path.endswith(".json"):
+        obj: dict = {"unit": unit, "poses": T.tolist()}
+        if t is not None:
+            obj["t"] = np.asarray(t, float).tolist()
+        with open(path, "w") as f:
+            json.dump(obj, f)
+        return
+    q = quaternion_from_matrix(T[:, :3, :3])
+    cols = np.concatenate([T[:, :3, 3], q], axis=1)
+    header = "x,y,z,qw,qx,qy,qz"
+    if t is not None:
+        cols = np.concatenate([np.asarray(t, float)[:, None], cols], axis=1)
+        header = "t," + header
+    np.savetxt(path, cols, delimiter=",", header=header, comments="", fmt="%.17g")
+    _sidecar(path, {"unit": unit, "columns": header.split(","), "time": "s, host receive time (Unix epoch)"
+                    if t is not None else None, "source": source})
+
+
+def save_points(path: str | os.PathLike, P: np.ndarray, *, unit: str = "mm", frame: str = "", source: str = "") -> None:
+    """Write points (N,3) as CSV ``x,y,z`` with a ``.meta.json`` sidecar (unit, frame)."""
+    path = os.fspath(path)
+    np.savetxt(path, np.asarray(P, float).reshape(-1, 3), delimiter=",", header="x,y,z", comments="", fmt="%.17g")
+    _sidecar(path, {"unit": unit, "columns": ["x", "y", "z"], "frame": frame, "source": source})
+
+
+def collect_hand_eye(
+    sources,
+    out_robot: str | os.PathLike,
+    out_tracker: str | os.PathLike,
+    *,
+    handle: int | str | None = None,
+    latency_s: float = 0.0,
+    method: str = "interpolate",
+    max_gap_s: float = 0.05,
+    convention: str = "kuka",
+) -> int:
+    """Pair robot and tracker poses from recordings and write two pose files with matching rows:
+    ``out_robot`` (T_base_flange, i.e. T_base_gripper) and ``out_tracker`` (T_cam_tool, i.e.
+    T_cam_target), ready for ``jaxcal calibrate hand-eye``. Returns the number of pairs."""
+    rows = _rows(sources)
+    t_r, T_r = poses_from_recording(rows, "robot", convention=convention)
+    t_c, T_c = poses_from_recording(rows, "polaris", handle=handle)
+    t, A, B = pair_poses(t_r, T_r, t_c, T_c, latency_s=latency_s, method=method, max_gap_s=max_gap_s)
+    save_poses(out_robot, A, t, source="robot pose stream, T_base_flange")
+    save_poses(out_tracker, B, t, source="NDI tracker, T_cam_tool")
+    return len(t)
+
+
+def collect_laser(
+    sources,
+    out_poses: str | os.PathLike,
+    out_points: str | os.PathLike,
+    *,
+    T_flange_laser: np.ndarray | None = None,
+    offset_mm: float = 0.0,
+    latency_s: float = 0.0,
+    method: str = "interpolate",
+    max_gap_s: float = 0.05,
+    convention: str = "kuka",
+) -> int:
+    """Pair laser distances with robot poses and write the poses (T_base_flange per reading) and the
+    measured points: in the laser frame ``(0, 0, offset_mm + d)`` (beam along +z, ``offset_mm`` from
+    the laser origin to the start of its measuring range), or, given ``T_flange_laser``, in the robot
+    base frame. Returns the number of pairs."""
+    rows = _rows(sources)
+    t_r, T_r = poses_from_recording(rows, "robot", convention=convention)
+    t_l, d = distances_from_recording(rows)
+    t, T, d = pair_pose_distance(t_r, T_r, t_l, d, latency_s=latency_s, method=method, max_gap_s=max_gap_s)
+    P = np.zeros((len(d), 4))
+    P[:, 2] = offset_mm + d
+    P[:, 3] = 1.0
+    frame = "laser"
+    if T_flange_laser is not None:
+        P = np.einsum("nij,nj->ni", T @ np.asarray(T_flange_laser, float), P)
+        frame = "robot base"
+    save_poses(out_poses, T, t, source="robot pose stream, T_base_flange at each laser reading")
+    save_points(out_points, P[:, :3], frame=frame, source="ILD1700 laser distances")
+    return len(t)

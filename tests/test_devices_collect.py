@@ -1,0 +1,123 @@
+"""Collectors: interpolation against analytic trajectories, file formats, and an end-to-end
+recording of the simulated robot, tracker and laser checked against the scene's ground truth."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from jaxcal.devices import (
+    ILD1700,
+    PolarisTracker,
+    Recorder,
+    RobotPoseStream,
+    collect_hand_eye,
+    collect_laser,
+    interpolate_poses,
+    pair_poses,
+    quaternion_from_matrix,
+    record,
+    save_points,
+    save_poses,
+)
+from jaxcal.devices.sim import ILD1700Simulator, PolarisSimulator, RobotSimulator, Scene
+
+
+def rot_z(th: float) -> np.ndarray:
+    c, s = np.cos(th), np.sin(th)
+    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
+
+
+def trajectory(t: np.ndarray) -> np.ndarray:
+    """Constant-rate rotation about z and linear translation: slerp/lerp reproduce it exactly."""
+    T = np.tile(np.eye(4), (len(t), 1, 1))
+    for k, tk in enumerate(t):
+        T[k, :3, :3] = rot_z(0.8 * tk)
+        T[k, :3, 3] = [10.0 + 50.0 * tk, -3.0 * tk, 7.0]
+    return T
+
+
+def test_interpolation_exact_on_constant_rate_motion() -> None:
+    t = np.arange(0.0, 2.0, 0.01)
+    at = np.array([0.005, 0.5, 0.7531, t[-1], t[-1] + 0.005, -0.1])
+    ok, T = interpolate_poses(t, trajectory(t), at, max_gap_s=0.02)
+    assert ok.tolist() == [True, True, True, True, False, False]  # nothing outside the samples
+    np.testing.assert_allclose(T, trajectory(at[ok]), atol=1e-12)
+    ok, T = interpolate_poses(t, trajectory(t), np.array([0.504, 0.506, 3.0]), method="nearest", max_gap_s=0.01)
+    assert ok.tolist() == [True, True, False]
+    np.testing.assert_allclose(T, trajectory(np.array([0.50, 0.51])), atol=1e-12)
+
+
+def test_pair_poses_applies_latency() -> None:
+    t_r = np.arange(0.0, 3.0, 0.004)
+    t_c = np.arange(0.5, 2.5, 1 / 60)
+    latency = 0.023
+    truth = trajectory(t_c - latency)
+    t, A, B = pair_poses(t_r, trajectory(t_r), t_c, truth, latency_s=latency)
+    assert len(t) == len(t_c)
+    np.testing.assert_allclose(A, B, atol=1e-12)
+
+
+def test_file_formats(tmp_path) -> None:
+    T = trajectory(np.array([0.0, 1.0, 4.0]))
+    T[2, :3, :3] = np.diag([1.0, -1.0, -1.0])  # 180 deg about x: q = (0, 1, 0, 0), w >= 0
+    save_poses(tmp_path / "p.csv", T, np.array([1.0, 2.0, 3.0]))
+    lines = (tmp_path / "p.csv").read_text().splitlines()
+    assert lines[0] == "t,x,y,z,qw,qx,qy,qz" and len(lines) == 4
+    rows = np.loadtxt(tmp_path / "p.csv", delimiter=",", skiprows=1)
+    np.testing.assert_allclose(rows[:, 1:4], T[:, :3, 3])
+    np.testing.assert_allclose(rows[1, 4:], [np.cos(0.4), 0, 0, np.sin(0.4)], atol=1e-15)
+    np.testing.assert_allclose(rows[2, 4:], [0, 1, 0, 0], atol=1e-15)
+    assert (rows[:, 4] >= 0).all()
+    assert json.loads((tmp_path / "p.csv.meta.json").read_text())["unit"] == "mm"
+    save_poses(tmp_path / "p.json", T)
+    obj = json.loads((tmp_path / "p.json").read_text())
+    assert obj["unit"] == "mm" and np.allclose(obj["poses"], T)
+    save_points(tmp_path / "x.csv", np.array([[1.0, 2.0, 3.5]]))
+    assert (tmp_path / "x.csv").read_text().splitlines() == ["x,y,z", "1,2,3.5"]
+
+
+def test_recorded_robot_and_tracker_pair_to_scene_truth(tmp_path) -> None:
+    scene = Scene(period_s=20.0)
+    out = tmp_path / "cell.jsonl"
+    with RobotSimulator(rate_hz=250.0, scene=scene) as rsim, PolarisSimulator(scene=scene, occlusion_s=0.0) as psim:
+        with RobotPoseStream(rsim.path) as robot, PolarisTracker(psim.path, tools=[b"marker"], break_wait_s=0.0) as cam:
+            with Recorder(out) as rec:
+                counts = record([robot, cam], rec, duration_s=1.5)
+    assert counts["robot"] > 200 and counts["polaris"] > 50
+    n = collect_hand_eye(out, tmp_path / "robot.csv", tmp_path / "tracker.csv")
+    assert n > 50
+    A = np.loadtxt(tmp_path / "robot.csv", delimiter=",", skiprows=1)
+    B = np.loadtxt(tmp_path / "tracker.csv", delimiter=",", skiprows=1)
+    assert A.shape == B.shape == (n, 8) and (A[:, 0] == B[:, 0]).all()
+    from jaxcal.devices import pose_from_quaternion
+
+    TA, TB = pose_from_quaternion(A[:, 4:], A[:, 1:4]), pose_from_quaternion(B[:, 4:], B[:, 1:4])
+    # The cell's truth: T_cam_tool = T_cam_base T_base_flange X. Host-time jitter (a few ms at
+    # < 60 mm/s) bounds the disagreement; a wrong pairing would be off by centimetres.
+    pred = scene.T_cam_base @ TA @ scene.T_flange_marker
+    err_t = np.linalg.norm(pred[:, :3, 3] - TB[:, :3, 3], axis=1)
+    cos = (np.einsum("nij,nij->n", pred[:, :3, :3], TB[:, :3, :3]) - 1) / 2
+    err_r = np.degrees(np.arccos(np.clip(cos, -1, 1)))
+    assert np.median(err_t) < 1.0 and err_t.max() < 3.0, (np.median(err_t), err_t.max())
+    assert err_r.max() < 0.5
+
+
+def test_recorded_robot_and_laser_hit_the_table(tmp_path) -> None:
+    scene = Scene(period_s=20.0)
+    out = tmp_path / "laser.jsonl"
+    with RobotSimulator(rate_hz=250.0, scene=scene) as rsim, ILD1700Simulator(rate_hz=500.0, scene=scene) as lsim:
+        with RobotPoseStream(rsim.path) as robot, ILD1700(lsim.path) as laser:
+            with Recorder(out) as rec:
+                record([robot, laser], rec, duration_s=1.2)
+    n = collect_laser(out, tmp_path / "poses.csv", tmp_path / "points.csv", T_flange_laser=scene.T_flange_laser,
+                      offset_mm=scene.laser_offset_mm)
+    assert n > 300
+    P = np.loadtxt(tmp_path / "points.csv", delimiter=",", skiprows=1)
+    # Every laser point lies on the table z = 0 (ILD quantisation ~3 um, host-time jitter < 0.1 mm).
+    assert np.abs(P[:, 2] - scene.table_z_mm).max() < 0.3
+    n2 = collect_laser(out, tmp_path / "p2.csv", tmp_path / "q2.csv")
+    Q = np.loadtxt(tmp_path / "q2.csv", delimiter=",", skiprows=1)
+    assert n2 == n and np.allclose(Q[:, :2], 0) and (Q[:, 2] >= 0).all() and (Q[:, 2] <= 50.5).all()
