@@ -1,0 +1,169 @@
+"""``jaxcal simulate`` and ``jaxcal record``: argument parsing and the foreground loops."""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import threading
+import time
+from typing import Callable
+
+from ._recorder import Recorder
+from ._record import record
+from ._transport import DeviceError
+
+__all__ = ["simulate_command", "record_command"]
+
+DEVICES = ("ild1700", "polaris", "robot")
+
+
+def _run_parser(parser: argparse.ArgumentParser, argv: list[str]) -> argparse.Namespace | int:
+    try:
+        return parser.parse_args(argv)
+    except SystemExit as e:  # --help or a usage error: report the exit code instead of exiting
+        return int(e.code or 0)
+
+
+def _on_stop_signals(callback: Callable[[], None]) -> Callable[[], None]:
+    """Call ``callback`` on SIGINT/SIGTERM (main thread only); returns a function undoing it."""
+    if threading.current_thread() is not threading.main_thread():
+        return lambda: None
+    old = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    for s in old:
+        signal.signal(s, lambda *_: callback())
+
+    def restore() -> None:
+        for s, h in old.items():
+            signal.signal(s, h)
+
+    return restore
+
+
+def simulate_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="jaxcal simulate",
+        description="Serve a simulated device on a pseudo-terminal (prints its path) until Ctrl-C.",
+    )
+    p.add_argument("device", choices=DEVICES)
+    p.add_argument("--link", help="path of the symbolic link to create (default: a temporary one)")
+    p.add_argument("--duration", type=float, default=None, metavar="SECONDS", help="stop after this long")
+    p.add_argument("--rate", type=float, default=None, help="readings or poses per second (ild1700, robot)")
+    p.add_argument("--split", type=float, default=0.0, metavar="P", help="probability a frame is split")
+    p.add_argument("--garbage", type=float, default=0.0, metavar="P", help="probability of noise before a frame")
+    p.add_argument("--corrupt", type=float, default=0.0, metavar="P", help="probability of a bad checksum")
+    p.add_argument("--stall", type=float, default=0.0, metavar="P", help="probability of a stall before a frame")
+    p.add_argument("--stall-seconds", type=float, default=0.3)
+    p.add_argument("--disconnect-after", type=float, default=None, metavar="SECONDS",
+                   help="pull the cable this long after each connection starts")
+    p.add_argument("--disconnects", type=int, default=1, help="how many times to disconnect")
+    p.add_argument("--seed", type=int, default=0)
+    return p
+
+
+def simulate_command(argv: list[str]) -> int:
+    """``jaxcal simulate ild1700|polaris|robot [options]``; returns the exit code."""
+    args = _run_parser(simulate_parser(), argv)
+    if isinstance(args, int):
+        return args
+    from .sim import Faults, ILD1700Simulator, PolarisSimulator, RobotSimulator
+
+    faults = Faults(split=args.split, garbage=args.garbage, corrupt=args.corrupt, stall=args.stall,
+                    stall_s=args.stall_seconds, disconnect_after_s=args.disconnect_after,
+                    max_disconnects=args.disconnects, seed=args.seed)
+    if args.device == "ild1700":
+        sim = ILD1700Simulator(faults, path=args.link, **({"rate_hz": args.rate} if args.rate else {}))
+    elif args.device == "robot":
+        sim = RobotSimulator(faults, path=args.link, **({"rate_hz": args.rate} if args.rate else {}))
+    else:
+        sim = PolarisSimulator(faults, path=args.link)
+    restore = _on_stop_signals(sim._stop.set)
+    try:
+        print(sim.path, flush=True)
+        print(f"simulating {args.device} on {sim.path}; Ctrl-C to stop", file=sys.stderr, flush=True)
+        sim.serve(args.duration)
+    finally:
+        sim.stop()
+        restore()
+        s = sim.stats
+        print(f"sent {s.frames_sent} frames ({s.frames_corrupted} corrupted), {s.disconnects} disconnects",
+              file=sys.stderr, flush=True)
+    return 0
+
+
+def record_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="jaxcal record",
+        description="Record a device to a JSON-lines file (crash-safe: synced every 0.5 s).",
+    )
+    p.add_argument("--device", choices=DEVICES, required=True)
+    p.add_argument("--port", required=True, help="serial URL: /dev/ttyUSB0, a pty path, loop://, socket://...")
+    p.add_argument("--out", required=True, help="output .jsonl (appended to if it exists)")
+    p.add_argument("--duration", type=float, default=None, metavar="SECONDS")
+    p.add_argument("--baud", type=int, default=None, help="baud rate (ild1700, robot: the line's; polaris: target)")
+    p.add_argument("--tool", action="append", default=[], metavar="ROM", help="polaris tool ROM file (repeat)")
+    p.add_argument("--mode", choices=("bx", "tx"), default="bx", help="polaris reply format")
+    p.add_argument("--no-break", action="store_true", help="polaris: reset by command, not by a serial break")
+    p.add_argument("--measuring-range", type=float, default=50.0, metavar="MM", help="ild1700 range in mm")
+    p.add_argument("--convention", default="kuka", help="robot angle convention: kuka, staubli, rotvec")
+    p.add_argument("--reconnect-timeout", type=float, default=10.0, metavar="SECONDS",
+                   help="how long to wait for an unplugged device to come back")
+    p.add_argument("--quiet", action="store_true", help="no live counter")
+    return p
+
+
+def _open_session(args: argparse.Namespace):
+    from ._ild1700_session import ILD1700
+    from ._polaris_session import PolarisTracker
+    from ._robot_session import RobotPoseStream
+
+    baud = {"reconnect_timeout_s": args.reconnect_timeout}
+    if args.baud is not None:
+        baud["baudrate"] = args.baud
+    if args.device == "ild1700":
+        return ILD1700(args.port, args.measuring_range, **baud)
+    if args.device == "robot":
+        return RobotPoseStream(args.port, convention=args.convention, **baud)
+    return PolarisTracker(args.port, tools=args.tool, mode=args.mode, break_wait_s=0.0 if args.no_break else 3.0,
+                          **baud)
+
+
+def record_command(argv: list[str]) -> int:
+    """``jaxcal record --device D --port URL --out FILE.jsonl [--duration S]``; returns the exit code."""
+    args = _run_parser(record_parser(), argv)
+    if isinstance(args, int):
+        return args
+    stop = threading.Event()
+    restore = _on_stop_signals(stop.set)
+    t0 = time.monotonic()
+    last = [t0, 0]
+    try:
+        session = _open_session(args)
+        with session, Recorder(args.out) as rec:
+            first = rec.n_written
+
+            def progress(counts: dict[str, int]) -> None:
+                if args.quiet:
+                    return
+                now, n = time.monotonic(), counts[args.device]
+                rate = (n - last[1]) / max(now - last[0], 1e-9)
+                last[0], last[1] = now, n
+                dec = session.decoder
+                dropped = getattr(dec, "dropped_bytes", 0)
+                bad = getattr(dec, "crc_errors", getattr(dec, "checksum_errors", 0))
+                sys.stderr.write(f"\r{args.device}: {n} samples  {rate:7.1f}/s  bad checksums {bad}  "
+                                 f"dropped bytes {dropped}  reconnects {session.reconnects}  "
+                                 f"synced {rec.n_synced - first}   ")
+                sys.stderr.flush()
+
+            counts = record([session], rec, duration_s=args.duration, stop=stop, on_progress=progress)
+        if not args.quiet:
+            sys.stderr.write("\n")
+        print(f"recorded {counts[args.device]} {args.device} samples to {args.out} "
+              f"in {time.monotonic() - t0:.1f} s", file=sys.stderr)
+        return 0
+    except (DeviceError, OSError) as e:
+        print(f"\njaxcal record: {e}", file=sys.stderr)
+        return 1
+    finally:
+        restore()

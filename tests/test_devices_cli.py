@@ -1,0 +1,81 @@
+"""``jaxcal simulate`` / ``jaxcal record`` as functions and as ``python -m jaxcal.devices``."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+from jaxcal.devices import read_recording
+from jaxcal.devices._cli import record_command, simulate_command
+
+
+def test_help_and_usage_errors(capsys) -> None:
+    assert simulate_command(["--help"]) == 0
+    assert "jaxcal simulate" in capsys.readouterr().out
+    assert record_command(["--help"]) == 0
+    assert "jaxcal record" in capsys.readouterr().out
+    assert record_command(["--device", "laser"]) == 2
+    assert simulate_command(["toaster"]) == 2
+
+
+def start_simulator(device: str, *extra: str) -> tuple[subprocess.Popen, str]:
+    proc = subprocess.Popen([sys.executable, "-m", "jaxcal.devices", "simulate", device, "--duration", "20", *extra],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    path = proc.stdout.readline().strip()
+    assert path, proc.stderr.read()
+    return proc, path
+
+
+def stop_simulator(proc: subprocess.Popen) -> None:
+    proc.send_signal(signal.SIGTERM)
+    try:
+        assert proc.wait(timeout=10) == 0
+    finally:
+        proc.kill()
+        proc.wait()
+        proc.stdout.close()
+        proc.stderr.close()
+
+
+def test_simulate_then_record(tmp_path, capsys) -> None:
+    proc, path = start_simulator("robot", "--garbage", "0.05", "--corrupt", "0.05", "--rate", "200")
+    try:
+        assert os.path.islink(path)
+        out = tmp_path / "robot.jsonl"
+        assert record_command(["--device", "robot", "--port", path, "--out", str(out), "--duration", "1.2"]) == 0
+        err = capsys.readouterr().err
+        assert "samples" in err and "/s" in err and "bad checksums" in err
+        rows = read_recording(out)
+        assert len(rows) > 100 and all(r["device"] == "robot" for r in rows)
+        seqs = [r["frame"] for r in rows]
+        assert seqs == sorted(seqs) and len(set(seqs)) == len(seqs)
+    finally:
+        stop_simulator(proc)
+    assert not os.path.lexists(path)  # the simulator cleaned up on SIGTERM
+
+
+def test_record_polaris_by_module(tmp_path) -> None:
+    proc, path = start_simulator("polaris")
+    try:
+        rom = tmp_path / "tool.rom"
+        rom.write_bytes(b"\x01" * 100)
+        out = tmp_path / "cam.jsonl"
+        rc = subprocess.run([sys.executable, "-m", "jaxcal.devices", "record", "--device", "polaris", "--port", path,
+                             "--out", str(out), "--duration", "1.0", "--tool", str(rom), "--no-break", "--quiet"],
+                            capture_output=True, text=True, timeout=30)
+        assert rc.returncode == 0, rc.stderr
+        rows = read_recording(out)
+        assert len(rows) > 20 and all(r["data"]["handles"]["0A"]["status"] in ("ok", "missing") for r in rows)
+    finally:
+        stop_simulator(proc)
+
+
+def test_record_reports_unreachable_port(tmp_path, capsys) -> None:
+    t0 = time.monotonic()
+    rc = record_command(["--device", "ild1700", "--port", str(tmp_path / "nope"), "--out", str(tmp_path / "x.jsonl"),
+                         "--duration", "1", "--quiet", "--reconnect-timeout", "0.5"])
+    assert rc == 1 and "jaxcal record" in capsys.readouterr().err
+    assert time.monotonic() - t0 < 5
