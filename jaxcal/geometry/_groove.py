@@ -8,6 +8,8 @@ origin), so the axes are orthogonal by construction and the 6x6 covariance comes
 
 from __future__ import annotations
 
+from functools import partial
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -203,6 +205,7 @@ def probe_tips(T_cam_probe: Float[Array, "... N 4 4"], tip: Float[Array, "3"],
     return se3.apply(se3.inverse(M), p)
 
 
+@partial(jax.jit, static_argnames=("iterations",))
 def mean_pose(T: Float[Array, "K 4 4"], iterations: int = 3) -> tuple[Array, Array]:
     """Mean of nearby poses (iterated right-tangent average) and the covariance of that mean
     (sample covariance of the tangents / K, right perturbation)."""

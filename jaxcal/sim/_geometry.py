@@ -9,6 +9,7 @@ are out of range, so they run eagerly).
 
 from __future__ import annotations
 
+from functools import partial
 from typing import NamedTuple
 
 import jax
@@ -55,6 +56,7 @@ def _basis(u):
     return e1, jnp.cross(u, e1)
 
 
+@partial(jax.jit, static_argnames=("n",))
 def line_points(key, point, direction, n: int = 30, length: float = 40.0, noise: float = 0.0):
     """``n`` points evenly along ``[-length/2, length/2]`` of the line, ordered along ``direction``,
     with isotropic Gaussian noise ``noise`` per coordinate. Returns ``(n, 3)``."""
@@ -63,6 +65,7 @@ def line_points(key, point, direction, n: int = 30, length: float = 40.0, noise:
     return P + noise * jax.random.normal(key, P.shape)
 
 
+@partial(jax.jit, static_argnames=("n",))
 def plane_points(key, point, normal, n: int = 50, size: float = 40.0, noise: float = 0.0):
     """``n`` points uniform in a ``size x size`` square of the plane centred at ``point``."""
     k1, k2 = jax.random.split(key)
@@ -72,6 +75,7 @@ def plane_points(key, point, normal, n: int = 50, size: float = 40.0, noise: flo
     return P + noise * jax.random.normal(k2, P.shape)
 
 
+@partial(jax.jit, static_argnames=("n",))
 def sphere_points(key, center, radius, n: int = 50, cap_angle: float = np.pi, axis=(0.0, 0.0, 1.0),
                   noise: float = 0.0):
     """``n`` points uniform on the spherical cap of half-angle ``cap_angle`` (pi: whole sphere) about
@@ -87,6 +91,7 @@ def sphere_points(key, center, radius, n: int = 50, cap_angle: float = np.pi, ax
     return P + noise * jax.random.normal(k3, P.shape)
 
 
+@partial(jax.jit, static_argnames=("n",))
 def cylinder_points(key, point, axis, radius, n: int = 200, arc: float = 2 * np.pi,
                     length: float = 40.0, noise: float = 0.0, arc_center: float = 0.0):
     """``n`` points uniform on a cylinder patch: angles in ``arc_center +- arc/2`` (rad, measured in
@@ -102,6 +107,7 @@ def cylinder_points(key, point, axis, radius, n: int = 200, arc: float = 2 * np.
     return P + noise * jax.random.normal(k3, P.shape)
 
 
+@partial(jax.jit, static_argnames=("n_per_face",))
 def cube_corner_points(key, T_base_corner, n_per_face: int = 40, size: float = 40.0,
                        margin: float = 3.0, noise: float = 0.0):
     """Points on the three faces ``x=0, y=0, z=0`` of a cube corner frame (the cube in the positive
@@ -134,6 +140,7 @@ class GrooveScene(NamedTuple):
     T_cam_tool: Array
 
 
+@partial(jax.jit, static_argnames=("n_per_groove",))
 def groove_plate(key, T_cam_tool, n_per_groove: int = 30, length: float = 40.0, start: float = 5.0,
                  noise_rms: float = POLARIS_NOISE_RMS, anisotropy=(1.0, 1.0, 1.0)) -> GrooveScene:
     """A groove plate: points at ``start .. start+length`` along the tool's x and y axes (ordered
@@ -170,6 +177,7 @@ def _noisy_pose(key, T, rot_noise, trans_noise_rms, anisotropy):
     return se3.from_rt(R, T[..., :3, 3] + dt)
 
 
+@partial(jax.jit, static_argnames=("n_per_groove", "n_origin", "n_marker"))
 def groove_probe_session(key, T_cam_marker, T_marker_tool, tip, n_per_groove: int = 30,
                          length: float = 40.0, start: float = 5.0, n_origin: int = 1, n_marker: int = 10,
                          trans_noise_rms: float = POLARIS_NOISE_RMS, rot_noise: float = 0.0,
@@ -200,6 +208,7 @@ def groove_probe_session(key, T_cam_marker, T_marker_tool, tip, n_per_groove: in
     return ProbeSession(Tx, Ty, To, Ms, jnp.asarray(T_marker_tool, jnp.float64), tip)
 
 
+@partial(jax.jit, static_argnames=("n",))
 def pivot_poses(key, tip, pivot, n: int = 40, max_angle: float = 0.6, rot_noise: float = 0.0,
                 trans_noise_rms: float = 0.0, anisotropy=(1.0, 1.0, 1.0)):
     """``n`` tracker poses ``T_cam_marker`` of a tool pivoting with its tip (``tip`` in the marker
@@ -220,6 +229,7 @@ class LaserScan(NamedTuple):
     num_dropped: int
 
 
+@jax.jit
 def laser_poses(key, aim_points, origin, direction, standoff=(55.0, 85.0), max_tilt: float = 0.4):
     """Flange poses that point the beam (``origin``, ``direction`` in the flange frame) at each of
     ``aim_points`` (``(n, 3)``, base frame) from a stand-off uniform in ``standoff``, the beam tilted

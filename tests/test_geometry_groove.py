@@ -1,0 +1,86 @@
+"""Groove-line tool frame (SVD and ODR) and the probe/marker helper against simulated truth."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxcal as jc
+from jaxcal.lie import se3
+
+KEY = jax.random.PRNGKey(9)
+TRIALS = 300
+T_CAM_TOOL = se3.from_rt(jc.lie.so3.exp_matrix(jnp.array([0.4, -1.1, 2.0])), jnp.array([40.0, -25.0, 950.0]))
+SIGMA = jc.sim.POLARIS_NOISE_RMS / np.sqrt(3)  # per coordinate
+
+
+def _coverage(err, std):
+    return np.sqrt(np.mean(np.asarray(err) ** 2, 0)) / np.sqrt(np.mean(np.asarray(std) ** 2, 0))
+
+
+@pytest.fixture(scope="module")
+def batch():
+    clean = jc.sim.groove_plate(KEY, T_CAM_TOOL, n_per_groove=20, length=40.0, noise_rms=0.0)
+    ks = jax.random.split(jax.random.fold_in(KEY, 1), 3)
+    add = lambda k, a: jnp.concatenate([a[None], a + SIGMA * jax.random.normal(k, (TRIALS, *a.shape))])
+    return add(ks[0], clean.points_x), add(ks[1], clean.points_y), add(ks[2], clean.origin)
+
+
+@pytest.mark.parametrize("method", ["svd", "odr"])
+def test_groove_exact_and_coverage(batch, method):
+    px, py, o = batch
+    f = jc.groove_frame(px, py, o, method=method)
+    assert np.all(f.status_code == 0)
+    np.testing.assert_allclose(f.T[0], T_CAM_TOOL, atol=1e-9)
+    err = se3.local(f.T[1:], T_CAM_TOOL)
+    cov = _coverage(err, f.std[1:])
+    assert np.all((cov > 0.8) & (cov < 1.25)), (method, cov)
+
+
+def test_odr_no_worse_than_svd(batch):
+    px, py, o = batch
+    errs = {}
+    for m in ("svd", "odr"):
+        f = jc.groove_frame(px, py, o, method=m)
+        ang, dist = se3.distance(f.T[1:], T_CAM_TOOL)
+        errs[m] = (np.sqrt(np.mean(ang**2)), np.sqrt(np.mean(dist**2)))
+    # ODR uses both grooves for every axis and the orthogonality constraint
+    assert errs["odr"][0] <= errs["svd"][0] * 1.02
+    assert errs["odr"][1] <= errs["svd"][1] * 1.02
+
+
+def test_odr_gradient_under_jit_matches_finite_differences(batch):
+    px, py, o = (a[1] for a in batch)
+    fn = jax.jit(lambda X: jc.groove_frame(X, py, o, method="odr").T[0, 3])
+    V = jax.random.normal(jax.random.fold_in(KEY, 7), px.shape)
+    g = jax.grad(fn)(px)
+    h = 1e-5
+    fd = (fn(px + h * V) - fn(px - h * V)) / (2 * h)
+    np.testing.assert_allclose(jnp.sum(g * V), fd, rtol=1e-4, atol=1e-8)
+
+
+def test_groove_degenerate_inputs(batch):
+    px, py, o = (a[0] for a in batch)
+    with pytest.raises(ValueError, match="parallel"):
+        jc.groove_frame(px, px + 3.0, o)
+    with pytest.raises(ValueError, match="at least 3"):
+        jc.groove_frame(px[:2], py, o)
+    with pytest.raises(ValueError, match="method"):
+        jc.groove_frame(px, py, o, method="qr")
+    with pytest.raises(ValueError, match="NaN"):
+        jc.groove_frame(px, py, o.at[0].set(jnp.nan))
+
+
+def test_probe_helper_recovers_marker_tool_exactly():
+    T_cam_marker = se3.from_rt(jc.lie.so3.exp_matrix(jnp.array([0.1, 0.3, -0.2])), jnp.array([-60.0, 10.0, 1000.0]))
+    T_marker_tool = se3.from_rt(jc.lie.so3.exp_matrix(jnp.array([0.2, -0.1, 0.5])), jnp.array([30.0, -20.0, 55.0]))
+    tip_true = jnp.array([0.5, -1.0, 160.0])
+    # the probe tip comes from a pivot calibration first
+    piv = jc.pivot_calibration(jc.sim.pivot_poses(KEY, tip_true, jnp.array([0.0, 0.0, 900.0]), n=30))
+    s = jc.sim.groove_probe_session(KEY, T_cam_marker, T_marker_tool, tip_true, n_per_groove=20,
+                                    trans_noise_rms=0.0, n_marker=3)
+    f = jc.tool_frame_from_probe(s.T_cam_probe_x, s.T_cam_probe_y, s.T_cam_probe_origin, s.T_cam_marker, piv.tip)
+    np.testing.assert_allclose(f.T, T_marker_tool, atol=1e-9)
+    assert "groove-odr" in f.summary()
