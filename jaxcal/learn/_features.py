@@ -7,6 +7,7 @@ Euclidean errors in the data's length unit.
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Float
 
@@ -15,12 +16,14 @@ from ..lie import se3, so3
 __all__ = ["pose_to_vector", "vector_to_pose"]
 
 
+@jax.jit
 def pose_to_vector(T: Float[ArrayLike, "... 4 4"]) -> Float[Array, "... 6"]:
     """``(..., 4, 4)`` poses to ``(..., 6)`` vectors ``[rotvec (rad), t]``."""
     R, t = se3.to_rt(jnp.asarray(T))
     return jnp.concatenate([so3.log_matrix(R), t], axis=-1)
 
 
+@jax.jit
 def vector_to_pose(v: Float[ArrayLike, "... 6"]) -> Float[Array, "... 4 4"]:
     """Inverse of :func:`pose_to_vector`."""
     v = jnp.asarray(v)

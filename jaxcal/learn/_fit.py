@@ -59,6 +59,49 @@ def _loss(model: PECNN, z, y):
     return jnp.mean((pred - y) ** 2)
 
 
+@eqx.filter_jit
+def _init_models(keys, norm, linear_skip, dtype, kwargs):
+    return eqx.filter_vmap(lambda k: PECNN(k, norm=norm, linear_skip=linear_skip, dtype=dtype, **dict(kwargs)))(keys)
+
+
+@eqx.filter_jit
+def _opt_init(params):
+    # Adam's state does not depend on the learning rate, which is passed to each epoch instead.
+    return eqx.filter_vmap(optax.adam(1.0).init)(params)
+
+
+def _member_epoch(p, s, best_p, best_v, since, k, epoch, static, data, lr, n_batches, bs, has_val):
+    zx_tr, zy_tr, zx_va, zy_va = data
+    optim = optax.adam(lr)
+    n_train = zx_tr.shape[0]
+    idx = jax.random.permutation(jax.random.fold_in(k, epoch), n_train)[: n_batches * bs].reshape(n_batches, bs)
+
+    def step(carry, batch):
+        p, s = carry
+        loss, g = eqx.filter_value_and_grad(lambda q: _loss(eqx.combine(q, static), zx_tr[batch], zy_tr[batch]))(p)
+        updates, s = optim.update(g, s, p)
+        return (eqx.apply_updates(p, updates), s), loss
+
+    (p, s), _ = jax.lax.scan(step, (p, s), idx)
+    m = eqx.combine(p, static)
+    train = _loss(m, zx_tr, zy_tr)
+    val = _loss(m, zx_va, zy_va) if has_val else jnp.asarray(jnp.nan, train.dtype)
+    better = (val < best_v) if has_val else jnp.asarray(True)
+    best_p = jax.tree_util.tree_map(lambda new, old: jnp.where(better, new, old), p, best_p)
+    best_v = jnp.where(better, val, best_v) if has_val else best_v
+    since = jnp.where(better, 0, since + 1)
+    return p, s, best_p, best_v, since, train, val
+
+
+@eqx.filter_jit
+def _epoch(params, opt_state, best_p, best_v, since, keys, epoch, static, data, lr, n_batches, bs, has_val):
+    # One epoch for every member at once; `static` holds the (stacked) normalisation, so it is
+    # vmapped too. Module level, so repeated fits with equal shapes reuse the compiled code.
+    fn = lambda *a: _member_epoch(*a, n_batches, bs, has_val)  # noqa: E731
+    return eqx.filter_vmap(fn, in_axes=(0, 0, 0, 0, 0, 0, None, 0, None, None))(
+        params, opt_state, best_p, best_v, since, keys, epoch, static, data, lr)
+
+
 class _Progress:
     def __init__(self, total, enabled):
         self.total, self.enabled, self.t0 = total, enabled, time.perf_counter()
@@ -107,7 +150,7 @@ def fit_pecnn(
     epochs. ``n_models > 1`` trains an ensemble under ``jax.vmap``: member ``i`` uses the key
     ``jax.random.split(key, n_models)[i]`` and gives exactly what ``fit_pecnn(..., key=that key,
     split_key=key)`` gives alone. ``linear_skip`` adds an affine skip path started at the least-squares
-    fit (not in the paper). ``progress``: a carriage-return progress line on stderr (default: only when
+    fit with a zero output layer (not in the paper). ``progress``: a carriage-return progress line on stderr (default: only when
     stderr is a terminal). Other keyword arguments go to :class:`PECNN`.
     """
     xb = _as_vectors("B", B)
@@ -138,52 +181,29 @@ def fit_pecnn(
     zx_va, zy_va = zx[val_idx].astype(dtype), zy[val_idx].astype(dtype)
 
     member_keys = key[None] if n_models == 1 else jax.random.split(key, n_models)
-    init_keys, data_keys = jax.vmap(lambda k: jax.random.split(k, 2))(member_keys).transpose(1, 0, *range(2, member_keys.ndim + 1))
-
-    def make(k):
-        m = PECNN(k, norm=norm, linear_skip=linear_skip, dtype=dtype, **model_kwargs)
-        if linear_skip:
-            # Least-squares affine map in normalised space: [zx, 1] W ~ zy.
-            design = jnp.concatenate([zx[train_idx], jnp.ones((n_train, 1))], axis=1)
-            W = jnp.linalg.lstsq(design, zy[train_idx])[0]
-            m = eqx.tree_at(lambda m: (m.skip.weight, m.skip.bias), m, (W[:6].T.astype(dtype), W[6].astype(dtype)))
-        return m
-
-    models = eqx.filter_vmap(make)(init_keys)
+    init_keys, data_keys = jax.vmap(lambda k: jax.random.split(k, 2))(member_keys).swapaxes(0, 1)
+    models = _init_models(init_keys, norm, linear_skip, dtype, tuple(sorted(model_kwargs.items())))
+    if linear_skip:
+        # Least-squares affine map in normalised space, [zx, 1] W ~ zy; zero output layer, so the
+        # model starts exactly at the affine fit and the CNN learns the rest.
+        design = jnp.concatenate([zx[train_idx], jnp.ones((n_train, 1))], axis=1)
+        W = jnp.linalg.lstsq(design, zy[train_idx])[0]
+        k = n_models
+        models = eqx.tree_at(
+            lambda m: (m.skip.weight, m.skip.bias, m.fcs[-1].weight),
+            models,
+            (jnp.broadcast_to(W[:6].T, (k, 6, 6)).astype(dtype), jnp.broadcast_to(W[6], (k, 6)).astype(dtype),
+             jnp.zeros_like(models.fcs[-1].weight)),
+        )
     # Train everything but the normalisation.
     spec = jax.tree_util.tree_map(eqx.is_inexact_array, models)
     spec = eqx.tree_at(lambda m: m.norm, spec, replace_fn=lambda s: jax.tree_util.tree_map(lambda _: False, s))
     params, static = eqx.partition(models, spec)
-    optim = optax.adam(learning_rate)
-    opt_state = eqx.filter_vmap(lambda p: optim.init(p))(params)
-
+    opt_state = _opt_init(params)
     bs = min(batch_size, n_train)
     n_batches = n_train // bs
     has_val = n_val > 0
-
-    def member_epoch(p, s, best_p, best_v, since, k, epoch, static_norm):
-        idx = jax.random.permutation(jax.random.fold_in(k, epoch), n_train)[: n_batches * bs].reshape(n_batches, bs)
-
-        def step(carry, batch):
-            p, s = carry
-            loss, g = eqx.filter_value_and_grad(lambda q: _loss(eqx.combine(q, static_norm), zx_tr[batch], zy_tr[batch]))(p)
-            updates, s = optim.update(g, s, p)
-            return (eqx.apply_updates(p, updates), s), loss
-
-        (p, s), _ = jax.lax.scan(step, (p, s), idx)
-        m = eqx.combine(p, static_norm)
-        train = _loss(m, zx_tr, zy_tr)
-        val = _loss(m, zx_va, zy_va) if has_val else jnp.asarray(jnp.nan, train.dtype)
-        better = (val < best_v) if has_val else jnp.asarray(True)
-        best_p = jax.tree_util.tree_map(lambda new, old: jnp.where(better, new, old), p, best_p)
-        best_v = jnp.where(better, val, best_v) if has_val else best_v
-        since = jnp.where(better, 0, since + 1)
-        return p, s, best_p, best_v, since, train, val
-
-    @eqx.filter_jit
-    def epoch_fn(params, opt_state, best_p, best_v, since, keys, epoch, static_members):
-        return eqx.filter_vmap(member_epoch, in_axes=(0, 0, 0, 0, 0, 0, None, 0))(
-            params, opt_state, best_p, best_v, since, keys, epoch, static_members)
+    lr = jnp.asarray(learning_rate, dtype)
 
     # `static` still holds the (stacked) normalisation arrays: it is vmapped along with the params.
     best_p = params
@@ -196,8 +216,9 @@ def fit_pecnn(
     t0 = time.perf_counter()
     epochs_run = 0
     for epoch in range(epochs):
-        params, opt_state, best_p, best_v, since, tr, va = epoch_fn(
-            params, opt_state, best_p, best_v, since, data_keys, jnp.asarray(epoch), static)
+        params, opt_state, best_p, best_v, since, tr, va = _epoch(
+            params, opt_state, best_p, best_v, since, data_keys, jnp.asarray(epoch), static,
+            (zx_tr, zy_tr, zx_va, zy_va), lr, n_batches, bs, has_val)
         tr, va, since_np = np.asarray(tr), np.asarray(va), np.asarray(since)
         best_epoch = np.where(since_np == 0, epoch, best_epoch)
         train_hist.append(tr)

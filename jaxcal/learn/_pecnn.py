@@ -64,7 +64,8 @@ def _kaiming(key, layer, dtype):
     # He et al. 2015: W ~ N(0, 2 / fan_in), zero bias.
     w = layer.weight
     fan_in = math.prod(w.shape[1:])
-    new_w = jax.random.normal(key, w.shape, dtype) * jnp.sqrt(2.0 / fan_in).astype(dtype)
+    # Drawn in float64 then cast, so float32 and float64 models start from the same weights.
+    new_w = (jax.random.normal(key, w.shape, jnp.float64) * jnp.sqrt(2.0 / fan_in)).astype(dtype)
     layer = eqx.tree_at(lambda l: l.weight, layer, new_w)
     if layer.bias is not None:
         layer = eqx.tree_at(lambda l: l.bias, layer, jnp.zeros_like(layer.bias))
@@ -161,9 +162,7 @@ class PECNN(eqx.Module):
         the training pairs)."""
         _checks.check_trailing_shape("B", B, (4, 4))
         _checks.check_finite("B", B)
-        v = pose_to_vector(B)
-        out = jax.vmap(self)(v.reshape(-1, 6)).reshape(v.shape)
-        return vector_to_pose(out)
+        return _predict(self, jnp.asarray(B, jnp.float64))
 
 
 class PECNNEnsemble(eqx.Module):
@@ -192,12 +191,21 @@ class PECNNEnsemble(eqx.Module):
         ``return_spread`` also the members' sd of the 6-vector ``[rotvec (rad), t]`` (``(..., 6)``)."""
         _checks.check_trailing_shape("B", B, (4, 4))
         _checks.check_finite("B", B)
-        v = pose_to_vector(B)
-        outs = jax.vmap(self.members_call)(v.reshape(-1, 6))  # (N, K, 6)
-        mean = vector_to_pose(outs.mean(1).reshape(v.shape))
-        if return_spread:
-            return mean, outs.std(1).reshape(v.shape)
-        return mean
+        mean, spread = _predict_ensemble(self, jnp.asarray(B, jnp.float64))
+        return (mean, spread) if return_spread else mean
+
+
+@eqx.filter_jit
+def _predict(model: PECNN, B):
+    v = pose_to_vector(B)
+    return vector_to_pose(jax.vmap(model)(v.reshape(-1, 6)).reshape(v.shape))
+
+
+@eqx.filter_jit
+def _predict_ensemble(model: PECNNEnsemble, B):
+    v = pose_to_vector(B)
+    outs = jax.vmap(model.members_call)(v.reshape(-1, 6))  # (N, K, 6)
+    return vector_to_pose(outs.mean(1).reshape(v.shape)), outs.std(1).reshape(v.shape)
 
 
 def param_count(model: PECNN | PECNNEnsemble) -> int:

@@ -46,6 +46,14 @@ def save_pecnn(path: str | os.PathLike, model: PECNN | PECNNEnsemble) -> None:
         eqx.tree_serialise_leaves(f, model)
 
 
+@eqx.filter_jit
+def _skeleton(k, kw):
+    make = lambda key: PECNN(key, **dict(kw))  # noqa: E731
+    if k:
+        return PECNNEnsemble(eqx.filter_vmap(make)(jax.random.split(jax.random.PRNGKey(0), k)))
+    return make(jax.random.PRNGKey(0))
+
+
 def load_pecnn(path: str | os.PathLike) -> PECNN | PECNNEnsemble:
     """Read a model written by :func:`save_pecnn`."""
     with open(path, "rb") as f:
@@ -59,9 +67,5 @@ def load_pecnn(path: str | os.PathLike) -> PECNN | PECNNEnsemble:
         header.pop("format")
         kw = dict(header, channels=tuple(header["channels"]), fc_widths=tuple(header["fc_widths"]),
                   activation=_ACTIVATIONS[header["activation"]], dtype=jnp.dtype(header["dtype"]))
-        make = lambda key: PECNN(key, **kw)  # noqa: E731
-        if k:
-            skeleton = PECNNEnsemble(eqx.filter_vmap(make)(jax.random.split(jax.random.PRNGKey(0), k)))
-        else:
-            skeleton = make(jax.random.PRNGKey(0))
+        skeleton = _skeleton(k, tuple(sorted(kw.items())))
         return eqx.tree_deserialise_leaves(f, skeleton)
