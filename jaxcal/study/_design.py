@@ -1,0 +1,146 @@
+"""Pose-set design: choose measurements that minimise the predicted calibration uncertainty.
+
+D-optimality (maximise ``log det M``, ``M = sum_k J_k^T J_k`` of whitened per-measurement Jacobians;
+ALGORITHMS.md §7) is invariant to re-scaling the parameters, so rad and mm mix safely.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import jaxopt
+import numpy as np
+
+
+class Selection(NamedTuple):
+    """Result of :func:`select_poses`: chosen candidate ``indices`` (k,), ``log_det`` of the
+    information of the chosen set, and ``exchanges`` made after the greedy pass."""
+
+    indices: np.ndarray
+    log_det: float
+    exchanges: int
+
+
+def _logdet(M):
+    sign, val = jnp.linalg.slogdet(M)
+    return jnp.where(sign > 0, val, -jnp.inf)
+
+
+@jax.jit
+def _gains(M, blocks):
+    # log det(M + J^T J) - log det M = log det(I + J M^-1 J^T) (matrix determinant lemma).
+    Minv = jnp.linalg.inv(M)
+    S = jnp.eye(blocks.shape[1]) + jnp.einsum("nip,pq,njq->nij", blocks, Minv, blocks)
+    return jax.vmap(_logdet)(S)
+
+
+def select_poses(
+    candidate_jacobians, k: int, *, ridge: float = 1e-9, exchange_passes: int = 2, required=()
+) -> Selection:
+    """Greedy D-optimal selection of ``k`` of ``N`` candidate measurements, then Fedorov exchange.
+
+    Args:
+        candidate_jacobians: ``(N, m, p)`` whitened Jacobian block of each candidate measurement with
+            respect to the ``p`` calibration parameters (e.g. :func:`hand_eye_pose_jacobians`).
+        k: how many to choose (``p <= k * m`` for an identifiable set).
+        ridge: ``ridge * I`` regularises the empty start (relative to the mean block information).
+        exchange_passes: passes of single swaps (selected <-> unselected) that increase ``log det``.
+        required: candidate indices that must be in the set (e.g. a home pose).
+    """
+    J = jnp.asarray(candidate_jacobians, dtype=float)
+    if J.ndim != 3:
+        raise ValueError(f"candidate_jacobians must be (N, m, p), got shape {J.shape}")
+    n, m, p = J.shape
+    if not 1 <= k <= n:
+        raise ValueError(f"k must be between 1 and the number of candidates {n}, got {k}")
+    if not bool(jnp.all(jnp.isfinite(J))):
+        raise ValueError("candidate_jacobians contain NaN or infinity")
+    info = jnp.einsum("nip,niq->npq", J, J)
+    scale = float(jnp.trace(info.mean(0))) / p
+    M = ridge * max(scale, 1e-300) * jnp.eye(p)
+    chosen = [int(i) for i in required]
+    for i in chosen:
+        M = M + info[i]
+    mask = np.zeros(n, bool)
+    mask[chosen] = True
+    while len(chosen) < k:
+        g = np.array(_gains(M, J))
+        g[mask] = -np.inf
+        best = int(np.argmax(g))
+        chosen.append(best)
+        mask[best] = True
+        M = M + info[best]
+    # Fedorov exchange: swap a chosen measurement for an unchosen one while log det improves.
+    base = ridge * max(scale, 1e-300) * jnp.eye(p)
+    exchanges = 0
+    for _ in range(exchange_passes):
+        improved = False
+        for pos in range(len(required), k):
+            out = chosen[pos]
+            M_without = M - info[out]
+            g = np.array(_gains(M_without, J))
+            g[mask] = -np.inf
+            cand = int(np.argmax(g))
+            if np.isfinite(g[cand]) and g[cand] > float(_logdet(M) - _logdet(M_without)) + 1e-12:
+                chosen[pos] = cand
+                mask[out], mask[cand] = False, True
+                M = M_without + info[cand]
+                exchanges += 1
+                improved = True
+        if not improved:
+            break
+    total = base + info[np.asarray(chosen)].sum(0)
+    return Selection(np.asarray(chosen), float(_logdet(total)), exchanges)
+
+
+def refine_design(
+    params0, jacobian_fn: Callable, lower, upper, *, maxiter: int = 50, ridge: float = 1e-9
+):
+    """Gradient-based refinement of continuous measurement parameters (e.g. joint angles ``(k, 6)``)
+    inside box limits, maximising ``log det sum_i J(params_i)^T J(params_i)`` with ``jaxopt.LBFGSB``.
+
+    Args:
+        params0: ``(k, d)`` starting parameters (e.g. from :func:`select_poses`).
+        jacobian_fn: ``(d,) -> (m, p)`` whitened Jacobian of one measurement at those parameters.
+        lower, upper: ``(d,)`` or ``(k, d)`` bounds.
+
+    Returns:
+        ``(params (k, d), log_det_start, log_det_end)``.
+    """
+    params0 = jnp.asarray(params0, dtype=float)
+    lower = jnp.broadcast_to(jnp.asarray(lower, float), params0.shape)
+    upper = jnp.broadcast_to(jnp.asarray(upper, float), params0.shape)
+
+    def neg_logdet(params):
+        J = jax.vmap(jacobian_fn)(params)
+        M = jnp.einsum("kip,kiq->pq", J, J)
+        p = M.shape[0]
+        return -_logdet(M + ridge * jnp.trace(M) / p * jnp.eye(p))
+
+    solver = jaxopt.LBFGSB(fun=neg_logdet, maxiter=maxiter)
+    start = float(-neg_logdet(params0))
+    res = solver.run(jnp.clip(params0, lower, upper), bounds=(lower, upper))
+    end = float(-neg_logdet(res.params))
+    if not end >= start:  # never return a worse design than the start
+        return params0, start, start
+    return res.params, start, end
+
+
+def hand_eye_pose_jacobians(
+    T_base_gripper, X, Y, rotation_sigma: float, translation_sigma: float, setup: str = "eye_in_hand"
+):
+    """``(N, 6, 12)`` whitened Jacobians of the maximum-likelihood hand-eye residual (one camera pose
+    per robot pose; unknowns X then Y, right perturbations) at nominal ``X = T_gripper_cam`` and
+    ``Y = T_base_target`` (eye-to-hand: ``T_base_cam`` and ``T_gripper_target``), for
+    :func:`select_poses`. Noise: ``rotation_sigma`` rad and ``translation_sigma`` length units."""
+    from ..handeye import _axxb_pose, _motions
+
+    G = _motions.robot_poses(jnp.asarray(T_base_gripper, float), setup)
+    X, Y = jnp.asarray(X, float), jnp.asarray(Y, float)
+    C = _motions.predicted_cam_target(X, Y, G)
+    _, J = _axxb_pose.jacobian(X, Y, G, C)
+    w = jnp.concatenate([jnp.full(3, 1.0 / rotation_sigma), jnp.full(3, 1.0 / translation_sigma)])
+    return J * w[None, :, None]

@@ -1,0 +1,226 @@
+"""Vectorised Monte-Carlo noise sweeps: every trial of a noise level solved in one compiled call,
+chunked to bound memory and sharded across all local devices."""
+
+from __future__ import annotations
+
+import functools
+import sys
+import time
+from collections.abc import Callable, Mapping
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+from jaxtyping import Array, Float, Int
+
+from ..lie import _se3 as se3
+from ..solve import _status
+
+
+class Sweep(eqx.Module):
+    """Tidy results of :func:`monte_carlo` for one solver.
+
+    Attributes (``L`` noise levels x ``T`` trials):
+        noise_levels: ``(L,)`` the swept noise scale (whatever the problem generator takes).
+        tangent_error: ``(L, T, 6)`` right-tangent error ``log(X_true^-1 X_hat)``, [rot (rad), trans].
+        std: ``(L, T, 6)`` the solver's reported 1-sigma in the same coordinates (nan if none).
+        rotation_error: ``(L, T)`` rotation angle of ``R_true^T R_hat`` (rad).
+        translation_error: ``(L, T)`` ``|t_hat - t_true|`` (data's length unit).
+        status: ``(L, T)`` status codes.
+        name: the solver's name.
+    """
+
+    noise_levels: Float[Array, " L"]
+    tangent_error: Float[Array, "L T 6"]
+    std: Float[Array, "L T 6"]
+    rotation_error: Float[Array, "L T"]
+    translation_error: Float[Array, "L T"]
+    status: Int[Array, "L T"]
+    name: str = eqx.field(static=True, default="")
+
+    def ok(self) -> np.ndarray:
+        return np.asarray(self.status) == _status.OK
+
+    def coverage(self) -> np.ndarray:
+        """``(L, 6)`` fraction of ok trials whose error lies within the reported 1-sigma, per degree
+        of freedom (nominal 0.683 for a correct Gaussian covariance)."""
+        e, s, ok = np.abs(np.asarray(self.tangent_error)), np.asarray(self.std), self.ok()
+        inside = (e <= s) & ok[..., None]
+        return inside.sum(1) / np.maximum(ok.sum(1), 1)[:, None]
+
+    def std_ratio(self) -> np.ndarray:
+        """``(L, 6)`` RMS reported 1-sigma over the empirical RMS error (1 is ideal)."""
+        ok = self.ok()[..., None]
+        e2 = np.where(ok, np.asarray(self.tangent_error) ** 2, 0.0).sum(1)
+        s2 = np.where(ok, np.asarray(self.std) ** 2, 0.0).sum(1)
+        return np.sqrt(s2 / np.maximum(e2, 1e-300))
+
+    def table(self, unit: str = "") -> str:
+        """Median errors, reported 1-sigma (median norm) and coverage per noise level."""
+        u = f" {unit}" if unit else ""
+        lines = [
+            f"{self.name or 'solver'}: noise | median rot err (deg) | median trans err{u} | "
+            f"coverage rot / trans | ok"
+        ]
+        cov = self.coverage()
+        for i, level in enumerate(np.asarray(self.noise_levels)):
+            ok = self.ok()[i]
+            r = np.degrees(np.median(np.asarray(self.rotation_error)[i][ok])) if ok.any() else np.nan
+            t = np.median(np.asarray(self.translation_error)[i][ok]) if ok.any() else np.nan
+            lines.append(
+                f"  {level:10.4g} | {r:12.5g} | {t:12.5g} | {cov[i, :3].mean():.3f} / {cov[i, 3:].mean():.3f} | "
+                f"{ok.sum()}/{ok.size}"
+            )
+        return "\n".join(lines)
+
+
+def _default_extract(result):
+    """X, its 6x6 covariance block and status from a CalibrationResult-like object."""
+    X = result.X
+    cov = getattr(result, "covariance", None)
+    std = jnp.full(6, jnp.nan) if cov is None else jnp.sqrt(jnp.diagonal(cov)[..., :6])
+    return X, std, result.status_code
+
+
+def _errors(X_hat, X_true):
+    e = se3.local(X_true, X_hat)
+    ang, dist = se3.distance(X_true, X_hat)
+    return e, ang, dist
+
+
+@functools.lru_cache(maxsize=32)
+def _compiled(problem, solve, extract):
+    """One jitted, vmapped trial function per (problem, solver, extract): repeated sweeps reuse it."""
+
+    def one(k, level):
+        data, X_true = problem(k, level)
+        X, std, code = extract(solve(data))
+        e, ang, dist = _errors(X, X_true)
+        return e, std, ang, dist, code
+
+    return jax.jit(jax.vmap(one, in_axes=(0, None)))
+
+
+def _mesh():
+    devices = np.asarray(jax.local_devices())
+    return Mesh(devices, ("trials",)), len(devices)
+
+
+def monte_carlo(
+    problem: Callable,
+    noise_levels,
+    n_trials: int,
+    key: jax.Array,
+    solver: Callable | Mapping[str, Callable],
+    *,
+    chunk_size: int = 1024,
+    extract: Callable = _default_extract,
+    progress: bool | None = None,
+) -> Sweep | dict[str, Sweep]:
+    """Solve ``n_trials`` noisy problems per noise level and collect errors against the truth.
+
+    Args:
+        problem: ``(key, noise_level) -> (data, X_true)``, a pure JAX function (vmapped over keys).
+        noise_levels: sequence of scalars passed to ``problem``.
+        n_trials: trials per noise level (the same keys for every solver, so solvers are compared on
+            identical problems).
+        key: the sweep's ``jax.random`` key.
+        solver: ``data -> result`` (``result.X``, ``result.covariance``, ``result.status_code``, as
+            every jaxcal calibration returns), or a dict ``name -> solver`` to compare several.
+        chunk_size: trials per compiled call (bounds memory); each chunk is sharded over all local
+            devices along the trial axis (CPU devices, GPUs: unchanged code).
+        extract: ``result -> (X, std (6,), status)`` for custom result types.
+        progress: print a progress line to stderr (default: when stderr is a terminal).
+
+    Returns:
+        A :class:`Sweep` (or a dict of them for a dict of solvers).
+    """
+    if n_trials < 1:
+        raise ValueError(f"n_trials must be >= 1, got {n_trials}")
+    levels = np.atleast_1d(np.asarray(noise_levels, dtype=float))
+    if levels.ndim != 1 or not np.all(np.isfinite(levels)):
+        raise ValueError("noise_levels must be a finite 1-D sequence of scalars")
+    solvers = dict(solver) if isinstance(solver, Mapping) else {"": solver}
+    if progress is None:
+        progress = sys.stderr.isatty()
+    mesh, n_dev = _mesh()
+    sharding = NamedSharding(mesh, PartitionSpec("trials"))
+    chunk = max(n_dev, (min(chunk_size, n_trials) + n_dev - 1) // n_dev * n_dev)
+
+    compiled = {name: _compiled(problem, s, extract) for name, s in solvers.items()}
+    out = {name: [[] for _ in range(5)] for name in solvers}
+    total = len(levels) * len(solvers) * ((n_trials + chunk - 1) // chunk)
+    done, t0 = 0, time.perf_counter()
+    for li, level in enumerate(levels):
+        keys = jax.random.split(jax.random.fold_in(key, li), n_trials)
+        for name, fn in compiled.items():
+            parts = [[] for _ in range(5)]
+            for start in range(0, n_trials, chunk):
+                k = keys[start : start + chunk]
+                n = k.shape[0]
+                if n < chunk:  # pad so every call has the compiled shape; padding is dropped below
+                    k = jnp.concatenate([k, jnp.broadcast_to(k[-1:], (chunk - n, *k.shape[1:]))])
+                k = jax.device_put(k, sharding)
+                res = jax.device_get(fn(k, jnp.asarray(level)))
+                for j in range(5):
+                    parts[j].append(np.asarray(res[j])[:n])
+                done += 1
+                if progress:
+                    rate = done / max(time.perf_counter() - t0, 1e-9)
+                    sys.stderr.write(f"\rmonte_carlo: {done}/{total} chunks  ({rate:.2f} chunks/s)")
+                    sys.stderr.flush()
+            for j in range(5):
+                out[name][j].append(np.concatenate(parts[j]))
+    if progress:
+        sys.stderr.write("\n")
+    sweeps = {
+        name: Sweep(
+            noise_levels=jnp.asarray(levels),
+            tangent_error=jnp.asarray(np.stack(v[0])),
+            std=jnp.asarray(np.stack(v[1])),
+            rotation_error=jnp.asarray(np.stack(v[2])),
+            translation_error=jnp.asarray(np.stack(v[3])),
+            status=jnp.asarray(np.stack(v[4])),
+            name=name,
+        )
+        for name, v in out.items()
+    }
+    return sweeps if isinstance(solver, Mapping) else sweeps[""]
+
+
+def plot_sweep(sweeps: Sweep | Mapping[str, Sweep], path, unit: str = "", title: str = "") -> str:
+    """PNG of median rotation and translation error vs noise for each solver, with the band of the
+    median predicted 1-sigma (norm of the rotation / translation parts) where a solver reports one."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    sweeps = {s.name or "solver": s for s in ([sweeps] if isinstance(sweeps, Sweep) else sweeps.values())}
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    for name, s in sweeps.items():
+        x = np.asarray(s.noise_levels)
+        ok = s.ok()
+        for ax, err, sl in ((axes[0], np.degrees(np.asarray(s.rotation_error)), slice(0, 3)),
+                            (axes[1], np.asarray(s.translation_error), slice(3, 6))):
+            med = np.array([np.median(err[i][ok[i]]) if ok[i].any() else np.nan for i in range(len(x))])
+            (line,) = ax.plot(x, med, marker="o", label=name)
+            std = np.linalg.norm(np.asarray(s.std)[..., sl], axis=-1)
+            if sl.start == 0:
+                std = np.degrees(std)
+            if np.isfinite(std).any():
+                pred = np.array([np.nanmedian(std[i][ok[i]]) if ok[i].any() else np.nan for i in range(len(x))])
+                ax.fill_between(x, 0, pred, color=line.get_color(), alpha=0.15)
+    axes[0].set(xlabel="noise level", ylabel="median rotation error (deg)")
+    axes[1].set(xlabel="noise level", ylabel=f"median translation error{' (' + unit + ')' if unit else ''}")
+    for ax in axes:
+        ax.grid(True, alpha=0.3)
+        ax.legend()
+    if title:
+        fig.suptitle(title + "  (shaded: median predicted 1-sigma)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return str(path)
