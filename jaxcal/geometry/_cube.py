@@ -47,7 +47,8 @@ def _core(pa, pb, pc, sigma):
         Ti = se3.inverse(x["T"].T)
         return w * jnp.concatenate([se3.apply(Ti, P)[:, k] for k, P in enumerate(data)])
 
-    sol = least_squares(residual, {"T": Pose(T0)}, faces, method="lm", recentre=0,
+    # Gauss-Newton: the closed-form start is at noise level, so no damping is needed.
+    sol = least_squares(residual, {"T": Pose(T0)}, faces, method="gn", recentre=0, max_steps=20,
                         noise="estimate" if sigma is None else "known")
     T = sol.x["T"]
     r = sol.residuals / w

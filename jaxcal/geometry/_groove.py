@@ -110,8 +110,9 @@ def _core(px, py, origin, hx, hy, sigma, origin_sigma, method):
                 parts.append(w_o * se3.apply(Ti, o_))
             return jnp.concatenate(parts)
 
-        sol = least_squares(residual, {"T": Pose(T0)}, (px, py, origin), recentre=0,
-                            method="lm", noise="estimate" if sigma is None else "known")
+        # Gauss-Newton: the SVD frame starts it at noise level, so no damping is needed.
+        sol = least_squares(residual, {"T": Pose(T0)}, (px, py, origin), recentre=0, max_steps=20,
+                            method="gn", noise="estimate" if sigma is None else "known")
         T = sol.x["T"]
         cov, rank, cond, steps, code_fit = sol.covariance, sol.rank, sol.condition, sol.num_steps, sol.status_code
         noise = sol.noise_variance * (1.0 if sigma is None else jnp.asarray(sigma) ** 2)
