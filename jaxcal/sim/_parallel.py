@@ -252,9 +252,10 @@ def parallel_robot_dataset(
         # Camera beside the platform centre looking up (z up) with a small tilt.
         X = se3.from_rt(so3.exp_matrix(jnp.array([0.05, -0.03, 0.4])), jnp.array([60.0, -25.0, 40.0]))
     _checks.check_poses("X", X)
-    return _simulate(k_sim, robot.scaled(nonrigid_scale), jnp.asarray(X, jnp.float64), n_positions,
-                     n_attitudes, n_test, tuple(box), tuple(angles), nonrigid_scale, tuple(camera_noise),
-                     camera_depth_scale, camera_tilt, target_distance)
+    f = lambda v: jnp.asarray(v, jnp.float64)  # noqa: E731  (arrays, not static: no recompiles)
+    return _simulate(k_sim, robot.scaled(nonrigid_scale), f(X), n_positions, n_attitudes, n_test, f(box),
+                     f(angles), f(nonrigid_scale), f(camera_noise), f(camera_depth_scale), f(camera_tilt),
+                     f(target_distance))
 
 
 @eqx.filter_jit
