@@ -35,10 +35,10 @@ def test_synced_within_interval_without_close(tmp_path) -> None:
     try:
         rec.write(data={"i": 1}, t=1.0)
         deadline = time.monotonic() + 5.0
-        while time.monotonic() < deadline and not path.read_bytes():
+        while time.monotonic() < deadline and rec.n_synced < 1:
             time.sleep(0.02)
+        assert rec.n_synced == 1  # without close() or more writes: the timer synced it
         assert json.loads(path.read_bytes())["data"] == {"i": 1}
-        assert rec.n_synced == 1
     finally:
         rec.close()
 

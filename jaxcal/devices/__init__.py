@@ -81,6 +81,7 @@ from ._record import record  # noqa: E402
 from ._collect import (  # noqa: E402
     collect_hand_eye,
     collect_laser,
+    device_clock,
     distances_from_recording,
     interpolate_poses,
     pair_pose_distance,
@@ -91,6 +92,6 @@ from ._collect import (  # noqa: E402
 )
 from ._quat import matrix_from_quaternion, pose_from_quaternion, quaternion_from_matrix  # noqa: E402
 
-__all__ += ["record", "collect_hand_eye", "collect_laser", "distances_from_recording", "interpolate_poses",
+__all__ += ["record", "collect_hand_eye", "collect_laser", "device_clock", "distances_from_recording", "interpolate_poses",
             "pair_pose_distance", "pair_poses", "poses_from_recording", "save_points", "save_poses",
             "matrix_from_quaternion", "pose_from_quaternion", "quaternion_from_matrix"]

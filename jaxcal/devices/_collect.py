@@ -19,6 +19,7 @@ from ._recorder import read_recording
 from ._robot_stream import euler_to_matrix
 
 __all__ = [
+    "device_clock",
     "poses_from_recording",
     "distances_from_recording",
     "interpolate_poses",
@@ -46,16 +47,64 @@ def _rows(sources: str | os.PathLike | Rows | Iterable) -> list[dict]:
     return out
 
 
+def device_clock(t_host: np.ndarray, ticks: np.ndarray, tick_s: float, *, window_s: float = 10.0) -> np.ndarray:
+    """Times on the host clock (s) from a device's own counter, free of host-side delivery jitter.
+
+    ``t = ticks * tick_s + offset``, with ``offset`` the smallest ``t_host - ticks * tick_s`` within
+    ``window_s`` of each sample: the least-delayed deliveries define the clock offset, and the
+    window follows slow drift between the two clocks. A counter that goes backwards (device restart)
+    starts a new segment. Samples must be in receive order.
+    """
+    t_host, ticks = np.asarray(t_host, float), np.asarray(ticks, float)
+    out = np.empty_like(t_host)
+    starts = [0, *(np.flatnonzero(np.diff(ticks) < 0) + 1).tolist(), len(t_host)]
+    for a, b in zip(starts[:-1], starts[1:]):
+        th, o = t_host[a:b], t_host[a:b] - ticks[a:b] * tick_s
+        m = np.empty_like(o)
+        dq: list[int] = []  # indices with increasing offsets: a sliding-window minimum
+        lo = head = hi = 0
+        for i in range(len(o)):
+            while hi < len(o) and th[hi] <= th[i] + window_s:
+                while len(dq) > head and o[dq[-1]] >= o[hi]:
+                    dq.pop()
+                dq.append(hi)
+                hi += 1
+            while th[lo] < th[i] - window_s:
+                lo += 1
+            while dq[head] < lo:
+                head += 1
+            m[i] = o[dq[head]]
+        out[a:b] = ticks[a:b] * tick_s + m
+    return out
+
+
 def poses_from_recording(
-    sources, device: str, *, handle: int | str | None = None, convention: str = "kuka"
+    sources,
+    device: str,
+    *,
+    handle: int | str | None = None,
+    convention: str = "kuka",
+    clock: str = "host",
+    frame_rate_hz: float = 60.0,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Host times (N,) in s and poses (N, 4, 4) in mm of one device, sorted by time.
+    """Times (N,) in s and poses (N, 4, 4) in mm of one device, sorted by time.
 
     ``device="robot"``: ``T_base_flange`` from the pose lines (``convention`` for a, b, c).
     ``device="polaris"``: ``T_cam_tool`` of port ``handle`` (int or hex string; default the only
     handle that is ever ``ok``), only frames where it was tracked.
+    ``clock="host"``: host receive times. ``clock="device"``: the device's own clock mapped onto the
+    host clock (:func:`device_clock`): the robot's millisecond stamps, or the tracker's frame number
+    at ``frame_rate_hz`` (set it to your camera's rate: 60 Hz for Polaris Spectra/Vega, 20 Hz Vicra).
     """
+    if clock not in ("host", "device"):
+        raise ValueError("clock must be 'host' or 'device'")
     rows = [r for r in _rows(sources) if r.get("device") == device]
+    rows.sort(key=lambda r: r.get("n", 0))  # receive order, for the device clock
+    if clock == "device":
+        ticks = [r["data"]["time_ms"] if device == "robot" else r["frame"] for r in rows]
+        tick_s = 1e-3 if device == "robot" else 1.0 / frame_rate_hz
+        dev_t = device_clock(np.array([r["t"] for r in rows]), np.array(ticks, float), tick_s)
+        rows = [dict(r, t=float(t)) for r, t in zip(rows, dev_t)]
     ts, Ts = [], []
     if device == "robot":
         for r in rows:
@@ -233,13 +282,16 @@ def collect_hand_eye(
     method: str = "interpolate",
     max_gap_s: float = 0.05,
     convention: str = "kuka",
+    clock: str = "host",
+    frame_rate_hz: float = 60.0,
 ) -> int:
     """Pair robot and tracker poses from recordings and write two pose files with matching rows:
     ``out_robot`` (T_base_flange, i.e. T_base_gripper) and ``out_tracker`` (T_cam_tool, i.e.
-    T_cam_target), ready for ``jaxcal calibrate hand-eye``. Returns the number of pairs."""
+    T_cam_target), ready for ``jaxcal calibrate hand-eye``. ``clock`` and ``frame_rate_hz`` as in
+    :func:`poses_from_recording`. Returns the number of pairs."""
     rows = _rows(sources)
-    t_r, T_r = poses_from_recording(rows, "robot", convention=convention)
-    t_c, T_c = poses_from_recording(rows, "polaris", handle=handle)
+    t_r, T_r = poses_from_recording(rows, "robot", convention=convention, clock=clock)
+    t_c, T_c = poses_from_recording(rows, "polaris", handle=handle, clock=clock, frame_rate_hz=frame_rate_hz)
     t, A, B = pair_poses(t_r, T_r, t_c, T_c, latency_s=latency_s, method=method, max_gap_s=max_gap_s)
     save_poses(out_robot, A, t, source="robot pose stream, T_base_flange")
     save_poses(out_tracker, B, t, source="NDI tracker, T_cam_tool")
@@ -257,13 +309,16 @@ def collect_laser(
     method: str = "interpolate",
     max_gap_s: float = 0.05,
     convention: str = "kuka",
+    clock: str = "host",
 ) -> int:
     """Pair laser distances with robot poses and write the poses (T_base_flange per reading) and the
     measured points: in the laser frame ``(0, 0, offset_mm + d)`` (beam along +z, ``offset_mm`` from
     the laser origin to the start of its measuring range), or, given ``T_flange_laser``, in the robot
-    base frame. Returns the number of pairs."""
+    base frame. ``clock`` applies to the robot stream (see :func:`poses_from_recording`; laser
+    readings keep their host times, back-dated by the session when it knows the sample rate).
+    Returns the number of pairs."""
     rows = _rows(sources)
-    t_r, T_r = poses_from_recording(rows, "robot", convention=convention)
+    t_r, T_r = poses_from_recording(rows, "robot", convention=convention, clock=clock)
     t_l, d = distances_from_recording(rows)
     t, T, d = pair_pose_distance(t_r, T_r, t_l, d, latency_s=latency_s, method=method, max_gap_s=max_gap_s)
     P = np.zeros((len(d), 4))

@@ -40,6 +40,9 @@ class ILD1700(Session):
         baudrate: the sensor's baud rate (factory default 115200).
         configure: send the commands above; False only listens.
         retries: how often a command is resent without a reply.
+        sample_rate_hz: the sensor's output rate; when given, readings that arrive together are
+            back-dated one sample period apart (the last one at the read time), which removes most
+            of the host's scheduling and USB-latency jitter from the time stamps.
     """
 
     device = "ild1700"
@@ -53,9 +56,12 @@ class ILD1700(Session):
         configure: bool = True,
         retries: int = 3,
         reply_timeout_s: float = 0.5,
+        sample_rate_hz: float | None = None,
         **session_options,
     ) -> None:
         super().__init__(port, baudrate=baudrate, **session_options)
+        self.sample_rate_hz = sample_rate_hz
+        self._t_last = 0.0
         self._decoder = ILD1700Decoder(measuring_range_mm)
         self.configure = configure
         self.retries = retries
@@ -106,8 +112,13 @@ class ILD1700(Session):
         data = getattr(self, "_pending", b"") + self.link.read()
         self._pending = b""
         t = time.time()
+        recs = self._decoder.feed(data)
+        dt = 0.0 if not self.sample_rate_hz else 1.0 / self.sample_rate_hz
         out = []
-        for r in self._decoder.feed(data):
-            out.append(Sample(t, self.device, self._count, r))
+        for i, r in enumerate(recs):
+            ti = max(t - (len(recs) - 1 - i) * dt, self._t_last)  # never before the previous reading
+            out.append(Sample(ti, self.device, self._count, r))
             self._count += 1
+        if out:
+            self._t_last = out[-1].t
         return out

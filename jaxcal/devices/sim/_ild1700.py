@@ -78,9 +78,11 @@ class ILD1700Simulator(PtySimulator):
             self._next = now
             return
         n = 0
+        wall = time.time() - now  # monotonic -> Unix time
         while self._next <= now and n < 1000:
             ok_before = self.stats.frames_corrupted
-            self.send_frame(encode_ild1700(self.value_at(time.time())))
+            # Measured on the sensor's own schedule, even when this thread runs late.
+            self.send_frame(encode_ild1700(self.value_at(wall + self._next)))
             self._last_intact = self.stats.frames_corrupted == ok_before
             self._next += 1.0 / self.rate_hz
             n += 1

@@ -39,9 +39,11 @@ class RobotSimulator(PtySimulator):
 
     def tick(self, now: float) -> None:
         n = 0
+        wall = time.time() - now  # monotonic -> Unix time
         while self._next <= now and n < 100:
-            t = time.time()
-            ms = int((now - self._t0) * 1000)
+            # Sampled on the controller's cycle, even when this thread runs late.
+            ms = int(round((self._next - self._t0) * 1000))
+            t = wall + self._t0 + ms / 1000.0
             self.send_frame(encode_robot_pose(self.seq, ms, self.scene.flange_xyzabc(t)))
             self.seq += 1
             self._next += 1.0 / self.rate_hz
