@@ -6,7 +6,6 @@ from __future__ import annotations
 import json
 
 import numpy as np
-import pytest
 
 from jaxcal.devices import (
     ILD1700,
@@ -17,7 +16,6 @@ from jaxcal.devices import (
     collect_laser,
     interpolate_poses,
     pair_poses,
-    quaternion_from_matrix,
     record,
     save_points,
     save_poses,

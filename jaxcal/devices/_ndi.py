@@ -127,6 +127,9 @@ class NDIReply:
 
 NDIRecord = Union[NDIFrame, NDIReply]
 
+# Where a reply can begin inside a damaged line: a short reply's word, or a TX reply's handle count
+# and first handle id followed by its data (or an empty TX reply).
+_REPLY_START = re.compile(rb"(?=OKAY|ERROR|RESET|WARNING|[0-9A-F]{4}(?:[+-]|MISSING|DISABLED)|00[0-9A-F]{8}\Z)")
 _SIGNED = re.compile(rb"[+-][0-9]+\Z")
 _HEX = re.compile(rb"[0-9A-Fa-f]+\Z")
 
@@ -322,7 +325,8 @@ class NDIDecoder:
                 out.append(rec)
                 return
         # Corrupt: find the longest valid suffix that is a recognisable reply (never free text).
-        for i in range(1, len(line) - 3):
+        for m in _REPLY_START.finditer(line, 1):
+            i = m.start()
             body = _check_text(line[i:])
             if body is not None:
                 rec = _classify(body, allow_text=False)

@@ -5,7 +5,6 @@ from __future__ import annotations
 import struct
 import time
 
-import numpy as np
 
 from .._ild1700 import DAT_OUT_OFF, DAT_OUT_ON, GET_INFO, encode_ild1700, ild1700_raw_from_distance
 from ._pty import Faults, PtySimulator

@@ -244,7 +244,8 @@ class PolarisSimulator(PtySimulator):
                 T = np.eye(4)
                 T[:3, 3] = (100.0 * index, -50.0, -1500.0)
             q = tuple(float(v) for v in quaternion_from_matrix(T[:3, :3]))
-            out[hid] = NDIHandle("ok", q, tuple(float(v) for v in T[:3, 3]), 0.12, _PORT_OK, frame)  # type: ignore[arg-type]
+            p = tuple(float(v) for v in T[:3, 3])
+            out[hid] = NDIHandle("ok", q, p, 0.12, _PORT_OK, frame)  # type: ignore[arg-type]
         return out
 
     def frame_time(self, frame: int, run: int | None = None) -> float:
