@@ -1,21 +1,76 @@
-"""Entry point of the ``jaxcal`` command: dispatches to subcommands."""
+"""Entry point of the ``jaxcal`` command: one parser, subcommands imported only when used (so
+``jaxcal record`` starts without JAX)."""
 
 from __future__ import annotations
 
 import argparse
 import sys
 
+_HELP = """\
+Frames and units: a pose T_a_b maps frame-b coordinates into frame a (T_base_gripper is the gripper
+seen from the robot base). Lengths stay in your files' unit (say which with --unit); angles are
+degrees in reports. Pose files: CSV with header x,y,z,qw,qx,qy,qz (optional leading t in seconds) or
+m00..m33, or JSON {"unit": "mm", "poses": [...]}.
+"""
+
+
+def _calibrate_parser(sub) -> None:
+    from ._calibrate import add_calibrate_parsers
+
+    p = sub.add_parser("calibrate", help="calibrate from pose or point files", description=_HELP,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_calibrate_parsers(p.add_subparsers(dest="problem", required=True, metavar="PROBLEM"))
+
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
-    parser = argparse.ArgumentParser(prog="jaxcal", description="Differentiable robot and sensor calibration.")
-    sub = parser.add_subparsers(dest="command", required=True)
-    sub.add_parser("demo", help="calibrate simulated data and print the result with its uncertainty")
-    args = parser.parse_args(argv)
-    if args.command == "demo":
-        from ._demo import run_demo
+    # Device commands have their own parsers and must not import JAX.
+    if argv and argv[0] in ("record", "simulate"):
+        from ..devices import _cli as devices_cli
 
-        return run_demo()
+        cmd = devices_cli.record_command if argv[0] == "record" else devices_cli.simulate_command
+        return cmd(argv[1:])
+    parser = argparse.ArgumentParser(
+        prog="jaxcal", description="Differentiable robot and sensor calibration with uncertainty.\n\n" + _HELP,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    demo = sub.add_parser("demo", help="calibrate simulated and real data; print results with 1-sigma")
+    demo.add_argument("--plot", default="jaxcal_demo_residuals.png", help="PNG of the residuals (default: %(default)s)")
+    demo.add_argument("--no-real", action="store_true", help="skip the real ETH data set")
+    _calibrate_parser(sub)
+    sweep = sub.add_parser("sweep", help="Monte-Carlo noise sweep of hand-eye methods, with a plot")
+    sweep.add_argument("--trials", type=int, default=500)
+    sweep.add_argument("--poses", type=int, default=15)
+    sweep.add_argument("--levels", type=int, default=5, help="number of noise levels")
+    sweep.add_argument("--max-rotation-noise-deg", type=float, default=0.2)
+    sweep.add_argument("--max-translation-noise", type=float, default=1.0, help="mm")
+    sweep.add_argument("--methods", default="lm,tsai,park")
+    sweep.add_argument("--plot", default="jaxcal_sweep.png")
+    sweep.add_argument("--seed", type=int, default=0)
+    sub.add_parser("record", help="record a device stream (see: jaxcal record --help)", add_help=False)
+    sub.add_parser("simulate", help="serve a simulated device on a pty (see: jaxcal simulate --help)", add_help=False)
+    bench = sub.add_parser("bench", help="run the benchmarks in bench/")
+    bench.add_argument("names", nargs="*", help="bench modules to run (default: all)")
+    args = parser.parse_args(argv)
+    try:
+        if args.command == "demo":
+            from ._demo import run_demo
+
+            return run_demo(plot=args.plot, real=not args.no_real)
+        if args.command == "calibrate":
+            return args.run(args)
+        if args.command == "sweep":
+            from ._sweep import run_sweep
+
+            return run_sweep(args)
+        if args.command == "bench":
+            from ._bench import run_bench
+
+            return run_bench(args.names)
+    except (ValueError, FileNotFoundError) as exc:
+        print(f"jaxcal {args.command}: error: {exc}", file=sys.stderr)
+        return 1
     return 2
 
 

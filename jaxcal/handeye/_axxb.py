@@ -1,1 +1,400 @@
-__all__: list[str] = []
+"""Hand-eye calibration AX = XB: five closed forms, maximum-likelihood refinement with covariance,
+outlier rejection, batched and differentiable.
+
+``solve_axxb(A, B)`` works on motion pairs ``A_k X = X B_k``; ``hand_eye(T_base_gripper,
+T_cam_target)`` on absolute poses, building the motions as DESIGN.md defines and, for
+``method="lm"``, refining in the absolute-pose form ``G_i X C_i = Y`` (one residual per pose, the
+sensor-noise model; ``Y`` is the fixed target pose). See ALGORITHMS.md section 1 for the methods.
+"""
+
+from __future__ import annotations
+
+from functools import partial
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .. import _checks
+from ..solve import _robust, _status
+from . import _axxb_closed as cf
+from . import _axxb_motion as motion_form
+from . import _axxb_pose as pose_form
+from . import _axxb_ransac as ransac_
+from . import _motions as mo
+from ._result import CalibrationResult
+
+__all__ = ["solve_axxb", "hand_eye"]
+
+METHODS = cf.METHODS + ("lm",)
+SOLVERS = ("fast", "driver")
+MIN_ANGLE = float(np.radians(2.0))
+MIN_AXIS_ANGLE = float(np.radians(2.0))
+
+
+class _Config(NamedTuple):
+    method: str
+    init: str
+    setup: str
+    pairs: str
+    robust: str | None
+    robust_threshold: float | None
+    ransac: bool
+    ransac_iterations: int
+    threshold_given: bool
+    min_angle: float
+    min_axis_angle: float
+    engine: str
+    noise_known: bool
+    unit: str
+
+
+# --------------------------------------------------------------------------------------------
+# One problem (traced; the public functions vmap these over batch dimensions)
+# --------------------------------------------------------------------------------------------
+
+
+def _status_code(diag_code, finite, rank, converged):
+    return jnp.where(
+        ~finite,
+        _status.NONFINITE,
+        jnp.where(
+            diag_code != _status.OK,
+            diag_code,
+            jnp.where(rank < 6, _status.RANK_DEFICIENT, jnp.where(converged, _status.OK, _status.MAX_STEPS)),
+        ),
+    ).astype(jnp.int32)
+
+
+def _hand_eye_one(T_bg, C, noise, threshold, key, cfg: _Config):
+    G = mo.robot_poses(T_bg, cfg.setup)
+    n = G.shape[0]
+    thr = threshold if cfg.threshold_given else None
+    lm = cfg.method == "lm"
+    linear = lm and cfg.init == "linear"
+    closed = cfg.init if lm else cfg.method
+    if not linear:
+        i, j = mo.pair_indices(n, cfg.pairs)
+        motions = mo.from_poses(G, C, i, j)
+    refine = partial(
+        pose_form.refine, noise=noise, noise_known=cfg.noise_known, robust=cfg.robust,
+        robust_threshold=cfg.robust_threshold, robust_scale=cfg.ransac, engine=cfg.engine,
+    )
+
+    def start(inliers):
+        """``(X, Y, rotating, diagnosis)`` on the poses in ``inliers``."""
+        if linear:
+            star, valid = mo.star(G, C, inliers)
+            rotating, diag = mo.diagnose(star, valid, cfg.min_angle, cfg.min_axis_angle)
+            return (*pose_form.linear_start(G, C, inliers), rotating, diag)
+        rotating, diag = mo.diagnose(motions, inliers[i] & inliers[j], cfg.min_angle, cfg.min_axis_angle)
+        X = cf.solve(closed, motions, rotating.astype(G.dtype))
+        return X, mo.target_pose(X, G, C, inliers.astype(G.dtype)), rotating, diag
+
+    inliers = jnp.ones(n, bool)
+    if cfg.ransac:
+        inliers = ransac_.from_poses(G, C, key, cfg.ransac_iterations, cfg.min_angle, cfg.min_axis_angle, thr)
+        X, Y, _, _ = start(inliers)
+        if lm:
+            X, Y = refine(G, C, X, Y, inliers.astype(G.dtype))[:2]
+        res = mo.pose_residuals(X, Y, G, C)
+        inliers = ransac_.reclassify(res, inliers.astype(G.dtype), thr, mo.length_scale(C[:, :3, 3]))
+        if lm:
+            _, _, rotating, diag = start(inliers)  # keeps the refined start; screens the rest
+        else:
+            X, Y, rotating, diag = start(inliers)
+    else:
+        X, Y, rotating, diag = start(inliers)
+    mask = inliers.astype(G.dtype)
+
+    if lm:
+        X, Y, wts, steps, converged, block_w = refine(G, C, X, Y, mask)
+        if cfg.robust is not None:
+            # Robust down-weighting counts as rejection where a measurement keeps < 10 % weight.
+            inliers = inliers & (block_w >= 0.1)
+        wts = wts * jnp.sqrt(block_w)[:, None]
+        cov, std, rank, cond, s2, rms_r, rms_t = pose_form.statistics(X, Y, G, C, wts, mask, cfg.noise_known)
+        num_used = jnp.sum(inliers)
+        num_rejected = n - num_used
+    else:
+        if cfg.noise_known:
+            wts = mo.block_weights(noise[0], noise[1], n, mask)
+        else:
+            res = mo.pose_residuals(X, Y, G, C)
+            s_r, s_t = mo.noise_scale(res, mask, cfg.ransac, pose_form.NUM_PARAMS, mo.length_scale(C[:, :3, 3]))
+            wts = mo.block_weights(s_r, s_t, n, mask)
+        _, _, rank, cond, s2, rms_r, rms_t = pose_form.statistics(X, Y, G, C, wts, mask, cfg.noise_known)
+        cov = jnp.full((6, 6), jnp.nan, G.dtype)
+        std = jnp.full(6, jnp.nan, G.dtype)
+        steps = jnp.array(0, jnp.int32)
+        converged = jnp.array(True)
+        num_used = jnp.sum(rotating)
+        num_rejected = rotating.shape[0] - num_used
+    finite = jnp.all(jnp.isfinite(X)) & jnp.all(jnp.isfinite(Y))
+    result = CalibrationResult(
+        X=X, Y=None, Z=None, covariance=cov, std=std,
+        residual_rms_rotation=rms_r, residual_rms_translation=rms_t,
+        rank=rank, condition=cond, noise_variance=s2, num_steps=steps,
+        num_used=num_used.astype(jnp.int32), num_rejected=jnp.asarray(num_rejected).astype(jnp.int32),
+        inliers=inliers, status_code=_status_code(diag.code, finite, rank, converged),
+        method=cfg.method, unit=cfg.unit,
+    )
+    return result, diag
+
+
+def _axxb_one(A, B, noise, threshold, key, cfg: _Config):
+    m = A.shape[0]
+    motions = mo.from_matrices(A, B)
+    thr = threshold if cfg.threshold_given else None
+    closed = cfg.init if cfg.method == "lm" else cfg.method
+    lm = cfg.method == "lm"
+    refine = partial(
+        motion_form.refine, noise=noise, noise_known=cfg.noise_known, robust=cfg.robust,
+        robust_threshold=cfg.robust_threshold, robust_scale=cfg.ransac,
+    )
+
+    def closed_form(inliers):
+        rotating, diag = mo.diagnose(motions, inliers, cfg.min_angle, cfg.min_axis_angle)
+        return cf.solve(closed, motions, rotating.astype(A.dtype)), rotating, diag
+
+    inliers = jnp.ones(m, bool)
+    if cfg.ransac:
+        inliers = ransac_.from_motions(motions, key, cfg.ransac_iterations, cfg.min_angle, cfg.min_axis_angle, thr)
+        X, _, _ = closed_form(inliers)
+        if lm:
+            X = refine(motions, X, inliers.astype(A.dtype))[0]
+        res = mo.motion_residuals(X, motions)
+        inliers = ransac_.reclassify(res, inliers.astype(A.dtype), thr, mo.length_scale(motions.tA, motions.tB))
+        if lm:
+            _, rotating, diag = closed_form(inliers)
+        else:
+            X, rotating, diag = closed_form(inliers)
+    else:
+        X, rotating, diag = closed_form(inliers)
+    mask = inliers.astype(A.dtype)
+
+    if lm:
+        X, wts, steps, converged, block_w = refine(motions, X, mask)
+        if cfg.robust is not None:
+            inliers = inliers & (block_w >= 0.1)
+        wts = wts * jnp.sqrt(block_w)[:, None]
+        cov, std, rank, cond, s2, rms_r, rms_t = motion_form.statistics(X, motions, wts, mask, cfg.noise_known)
+        num_used = jnp.sum(inliers)
+        num_rejected = m - num_used
+    else:
+        wts = motion_form.weights(X, motions, mask, noise, cfg.noise_known, cfg.ransac)
+        _, _, rank, cond, s2, rms_r, rms_t = motion_form.statistics(X, motions, wts, mask, cfg.noise_known)
+        cov = jnp.full((6, 6), jnp.nan, A.dtype)
+        std = jnp.full(6, jnp.nan, A.dtype)
+        steps = jnp.array(0, jnp.int32)
+        converged = jnp.array(True)
+        num_used = jnp.sum(rotating)
+        num_rejected = m - num_used
+    finite = jnp.all(jnp.isfinite(X))
+    result = CalibrationResult(
+        X=X, Y=None, Z=None, covariance=cov, std=std,
+        residual_rms_rotation=rms_r, residual_rms_translation=rms_t,
+        rank=rank, condition=cond, noise_variance=s2, num_steps=steps,
+        num_used=num_used.astype(jnp.int32), num_rejected=jnp.asarray(num_rejected).astype(jnp.int32),
+        inliers=inliers, status_code=_status_code(diag.code, finite, rank, converged),
+        method=cfg.method, unit=cfg.unit,
+    )
+    return result, diag
+
+
+def _batched(one):
+    """jit once per configuration; vmap over however many leading batch dimensions there are."""
+
+    @partial(jax.jit, static_argnames="cfg")
+    def run(P, Q, noise, threshold, key, cfg):
+        f = partial(one, cfg=cfg)
+        for _ in range(P.ndim - 3):
+            f = jax.vmap(f, in_axes=(0, 0, None, None, None))
+        return f(P, Q, noise, threshold, key)
+
+    return run
+
+
+_hand_eye_jit = _batched(_hand_eye_one)
+_axxb_jit = _batched(_axxb_one)
+
+
+# --------------------------------------------------------------------------------------------
+# Public API
+# --------------------------------------------------------------------------------------------
+
+
+def _pair_of_positive(name, value):
+    if value is None:
+        return None
+    if _checks.is_traced(value):
+        return jnp.asarray(value, jnp.float64).reshape(2)
+    arr = np.asarray(value, dtype=np.float64).reshape(-1)
+    if arr.shape != (2,) or not np.all(np.isfinite(arr)) or np.any(arr <= 0):
+        raise ValueError(f"{name} must be (rotation_rad, translation), two positive numbers, got {value!r}")
+    return jnp.asarray(arr)
+
+
+def _config(method, init, setup, pairs, robust, robust_threshold, ransac, ransac_iterations,
+            threshold_given, min_angle, min_axis_angle, solver, noise_known, unit, inits) -> _Config:
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+    if init not in inits:
+        raise ValueError(f"init must be one of {inits}, got {init!r}")
+    if setup not in mo.SETUPS:
+        raise ValueError(f"setup must be one of {mo.SETUPS}, got {setup!r}")
+    if pairs not in mo.PAIRS:
+        raise ValueError(f"pairs must be one of {mo.PAIRS}, got {pairs!r}")
+    if robust is not None and robust not in _robust.ROBUST_LOSSES:
+        raise ValueError(f"robust must be None or one of {_robust.ROBUST_LOSSES}, got {robust!r}")
+    if robust is not None and method != "lm":
+        raise ValueError(f"robust={robust!r} needs method='lm' (closed forms have no loss); use ransac=True")
+    if solver not in SOLVERS:
+        raise ValueError(f"solver must be one of {SOLVERS}, got {solver!r}")
+    if int(ransac_iterations) < 1:
+        raise ValueError(f"ransac_iterations must be positive, got {ransac_iterations}")
+    if not (min_angle >= 0 and min_axis_angle >= 0):
+        raise ValueError("min_angle and min_axis_angle must be non-negative (radians)")
+    return _Config(
+        method, init, setup, pairs, robust,
+        None if robust_threshold is None else float(robust_threshold),
+        bool(ransac), int(ransac_iterations), threshold_given, float(min_angle), float(min_axis_angle),
+        solver, noise_known, str(unit),
+    )
+
+
+def _run(fn, what, P, Q, names, min_count, noise, ransac_threshold, key, cfg):
+    P = jnp.asarray(P, jnp.float64)
+    Q = jnp.asarray(Q, jnp.float64)
+    for name, T in zip(names, (P, Q)):
+        _checks.check_poses(name, T, min_count=min_count)
+    if P.shape != Q.shape:
+        raise ValueError(f"{names[0]} and {names[1]} must have the same shape, got {P.shape} and {Q.shape}")
+    noise_arr = _pair_of_positive("noise", noise)
+    thr_arr = _pair_of_positive("ransac_threshold", ransac_threshold)
+    key = jax.random.PRNGKey(0) if key is None else key
+    zeros = jnp.ones(2, jnp.float64)
+    result, diag = fn(P, Q, zeros if noise_arr is None else noise_arr, zeros if thr_arr is None else thr_arr, key, cfg)
+    if not _checks.is_traced(P, Q) and P.ndim == 3:
+        if int(diag.code) != _status.OK:
+            raise ValueError(mo.degeneracy_message(diag, cfg.min_angle, cfg.min_axis_angle, what))
+        if int(result.status_code) == _status.NONFINITE:
+            raise ValueError(f"{what}: the solution is not finite: check the data for extreme values")
+    return result
+
+
+def solve_axxb(
+    A,
+    B,
+    method: str = "lm",
+    *,
+    init: str = "park",
+    noise=None,
+    robust: str | None = None,
+    robust_threshold: float | None = None,
+    ransac: bool = False,
+    ransac_threshold=None,
+    ransac_iterations: int = 128,
+    key=None,
+    min_angle: float = MIN_ANGLE,
+    min_axis_angle: float = MIN_AXIS_ANGLE,
+    unit: str = "",
+) -> CalibrationResult:
+    """Solve ``A_k X = X B_k`` for ``X`` from motion pairs.
+
+    Args:
+        A, B: ``(..., M, 4, 4)`` motions (leading dimensions are a batch, solved in one compiled call).
+        method: ``"tsai"``, ``"park"``, ``"horaud"``, ``"andreff"``, ``"daniilidis"`` (closed forms,
+            ALGORITHMS.md 1.1-1.5) or ``"lm"``: Gauss-Newton on SE(3) with the least-squares driver,
+            one joint rotation + translation residual per motion, started from ``init``.
+        init: closed form that starts ``"lm"``.
+        noise: ``(sigma_rot, sigma_trans)``, standard deviations of the motion residual components
+            (rad, length); ``None`` estimates them from the residuals.
+        robust, robust_threshold: ``"huber"`` or ``"cauchy"`` loss on each motion's 6-residual
+            (``"lm"`` only); the threshold is in whitened units (default from a median scale).
+        ransac: reject outlier motions by minimal samples of 2 motions with non-parallel axes, then
+            refit; ``ransac_threshold=(rotation_rad, translation)`` sets the inlier test (default:
+            3.5 sigma from medians); ``key`` seeds the samples (default ``PRNGKey(0)``).
+        min_angle: motions rotating less (rad) are left out of the closed forms (counted in
+            ``num_rejected``); ``min_axis_angle``: smallest spread of the rotation axes accepted.
+        unit: length unit for ``summary()``.
+
+    Returns:
+        :class:`CalibrationResult` with ``X`` ``(4, 4)`` and, for ``"lm"``, the 6x6 covariance of
+        ``X``'s right tangent (closed forms report NaN covariance). The covariance treats motions as
+        independent; for all pairs of one pose set prefer :func:`hand_eye`.
+
+    Raises:
+        ValueError: bad input; eagerly for a single problem also fewer than 2 motions with
+        non-parallel axes, near-zero rotations only, or all axes parallel (inside ``jit``/``vmap``
+        and for batches those become ``status``).
+    """
+    cfg = _config(method, init, "eye_in_hand", "all", robust, robust_threshold, ransac, ransac_iterations,
+                  ransac_threshold is not None, min_angle, min_axis_angle, "driver", noise is not None, unit,
+                  cf.METHODS)
+    if ransac and np.shape(A)[-3:-2] and np.shape(A)[-3] < 2:
+        raise ValueError("solve_axxb: ransac needs at least 2 motions")
+    return _run(_axxb_jit, "solve_axxb", A, B, ("A", "B"), 1, noise, ransac_threshold, key, cfg)
+
+
+def hand_eye(
+    T_base_gripper,
+    T_cam_target,
+    setup: str = "eye_in_hand",
+    method: str = "lm",
+    pairs: str = "all",
+    *,
+    init: str = "linear",
+    noise=None,
+    robust: str | None = None,
+    robust_threshold: float | None = None,
+    ransac: bool = False,
+    ransac_threshold=None,
+    ransac_iterations: int = 128,
+    key=None,
+    min_angle: float = MIN_ANGLE,
+    min_axis_angle: float = MIN_AXIS_ANGLE,
+    solver: str = "fast",
+    unit: str = "",
+) -> CalibrationResult:
+    """Hand-eye calibration from absolute poses.
+
+    Args:
+        T_base_gripper: ``(..., N, 4, 4)`` robot poses (forward kinematics), ``N >= 3``.
+        T_cam_target: ``(..., N, 4, 4)`` sensor poses of the target, same stations.
+        setup: ``"eye_in_hand"`` (camera on the gripper: ``X = T_gripper_cam``) or ``"eye_to_hand"``
+            (camera fixed, target on the gripper: ``X = T_base_cam``).
+        method: a closed form on the motion pairs (``"tsai"``, ``"park"``, ``"horaud"``,
+            ``"andreff"``, ``"daniilidis"``) or ``"lm"``: maximum likelihood in the absolute-pose form,
+            unknowns ``X`` and the fixed target pose, one residual per pose between measured and
+            predicted ``T_cam_target`` weighted by the sensor noise, started from ``init``.
+        pairs: motions for the closed forms: ``"all"`` pairs ``i < j`` or ``"consecutive"``; pairs
+            rotating less than ``min_angle`` are skipped (counted in ``num_rejected`` for closed forms).
+        init: start of ``"lm"``: ``"linear"`` (default: Andreff's rotation over all pairs in O(N) by
+            its Kronecker factorisation, then both translations by linear least squares in the
+            absolute-pose form; the data are screened on the N-1 motions from the first pose) or a
+            closed-form name (run on ``pairs``).
+        noise: sensor noise ``(sigma_rot, sigma_trans)`` of ``T_cam_target`` (rad and length, per
+            axis: ``R <- R Exp(e)``, ``t <- t + e``); ``None`` estimates it from the residuals and
+            scales the covariance by ``s^2``.
+        robust, robust_threshold: ``"huber"``/``"cauchy"`` loss per pose (``"lm"``; runs on the driver).
+        ransac, ransac_threshold, ransac_iterations, key: outlier poses by minimal samples (3 poses,
+            2 motions with non-parallel axes), inlier test in rotation and translation, consensus
+            refit; the mask is ``inliers``.
+        solver: ``"fast"`` (closed-form Jacobian, fixed Gauss-Newton steps) or ``"driver"``
+            (``jaxcal.least_squares``, the reference); both give the same optimum.
+        unit: length unit for ``summary()``.
+
+    Returns:
+        :class:`CalibrationResult`; for ``"lm"``, ``covariance`` is the 6x6 marginal of ``X``,
+        ``residual_rms_*`` are over the poses, ``num_used``/``num_rejected`` count poses.
+
+    Raises:
+        ValueError: as :func:`solve_axxb`.
+    """
+    cfg = _config(method, init, setup, pairs, robust, robust_threshold, ransac, ransac_iterations,
+                  ransac_threshold is not None, min_angle, min_axis_angle, solver, noise is not None, unit,
+                  ("linear",) + cf.METHODS)
+    return _run(_hand_eye_jit, "hand_eye", T_base_gripper, T_cam_target, ("T_base_gripper", "T_cam_target"),
+                3, noise, ransac_threshold, key, cfg)

@@ -1,0 +1,5 @@
+"""``python -m jaxcal`` is the ``jaxcal`` command."""
+
+from jaxcal.cli import main
+
+raise SystemExit(main())

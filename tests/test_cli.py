@@ -1,0 +1,77 @@
+"""The `jaxcal` command end to end (subprocess), on generated files with known ground truth."""
+
+import json
+import os
+import subprocess
+import sys
+
+import jax
+import numpy as np
+import pytest
+
+import jaxcal as jc
+from jaxcal.lie import se3
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def run(*args, timeout=300):
+    return subprocess.run([sys.executable, "-m", "jaxcal", *args], cwd=ROOT, capture_output=True,
+                          text=True, timeout=timeout)
+
+
+@pytest.fixture(scope="module")
+def cell(tmp_path_factory):
+    d = tmp_path_factory.mktemp("cell")
+    prob = jc.sim.hand_eye_problem(jax.random.PRNGKey(3), n_poses=12, rotation_noise=1e-4,
+                                   translation_noise=0.05, scale=1000.0)
+    jc.io.save_poses(d / "robot.csv", np.asarray(prob.T_base_gripper), unit="mm")
+    jc.io.save_poses(d / "sensor.csv", np.asarray(prob.T_cam_target), unit="mm")
+    return d, prob
+
+
+def test_calibrate_hand_eye_round_trip_with_json(cell):
+    d, prob = cell
+    out = d / "result.json"
+    proc = run("calibrate", "hand-eye", "--robot", str(d / "robot.csv"), "--sensor", str(d / "sensor.csv"),
+               "--unit", "mm", "--json", str(out), "--plot", str(d / "res.png"))
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "1-sigma translation (mm" in proc.stdout and "status: ok" in proc.stdout
+    doc = json.loads(out.read_text())
+    assert doc["status"] == "ok" and doc["unit"] == "mm" and doc["method"] == "lm"
+    ang, dist = se3.distance(np.asarray(doc["X"]), prob.X)
+    assert float(ang) < 1e-3 and float(dist) < 0.2  # noise 0.006 deg / 0.05 mm
+    assert len(doc["std"]) == 6 and np.array(doc["covariance"]).shape == (6, 6)
+    assert 0 < doc["std"][3] < 1.0
+    assert (d / "res.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_bad_file_reports_line_and_column_and_fails(cell, tmp_path):
+    d, _ = cell
+    lines = (d / "sensor.csv").read_text().splitlines()
+    cells = lines[3].split(",")
+    cells[2] = "oops"
+    lines[3] = ",".join(cells)
+    bad = tmp_path / "sensor_bad.csv"
+    bad.write_text("\n".join(lines) + "\n")
+    proc = run("calibrate", "hand-eye", "--robot", str(d / "robot.csv"), "--sensor", str(bad))
+    assert proc.returncode == 1
+    assert "sensor_bad.csv: line 4, column z: not a number: 'oops'" in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1  # one-line reason, no traceback
+
+
+def test_mismatched_files_and_missing_file_fail_clearly(cell, tmp_path):
+    d, prob = cell
+    short = tmp_path / "short.csv"
+    jc.io.save_poses(short, np.asarray(prob.T_cam_target)[:5])
+    proc = run("calibrate", "hand-eye", "--robot", str(d / "robot.csv"), "--sensor", str(short))
+    assert proc.returncode == 1 and "rows must pair up" in proc.stderr
+    proc = run("calibrate", "hand-eye", "--robot", str(tmp_path / "nope.csv"), "--sensor", str(short))
+    assert proc.returncode == 1 and "no such file" in proc.stderr
+
+
+def test_help_texts_explain_frames():
+    proc = run("calibrate", "hand-eye", "--help")
+    assert proc.returncode == 0 and "T_base_gripper" in proc.stdout and "eye-to-hand" in proc.stdout
+    proc = run("--help")
+    assert proc.returncode == 0 and "T_a_b maps frame-b coordinates" in proc.stdout
