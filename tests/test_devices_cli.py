@@ -79,3 +79,28 @@ def test_record_reports_unreachable_port(tmp_path, capsys) -> None:
                          "--duration", "1", "--quiet", "--reconnect-timeout", "0.5"])
     assert rc == 1 and "jaxcal record" in capsys.readouterr().err
     assert time.monotonic() - t0 < 5
+
+
+def test_record_stops_cleanly_on_sigterm(tmp_path) -> None:
+    proc, path = start_simulator("ild1700", "--rate", "500")
+    out = tmp_path / "laser.jsonl"
+    rec = subprocess.Popen([sys.executable, "-m", "jaxcal.devices", "record", "--device", "ild1700", "--port", path,
+                            "--out", str(out), "--sample-rate", "500"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 20
+        while time.monotonic() < deadline and (not out.exists() or out.stat().st_size < 2000):
+            time.sleep(0.05)
+        rec.send_signal(signal.SIGTERM)
+        assert rec.wait(timeout=10) == 0
+        err = rec.stderr.read()
+        assert "recorded" in err
+    finally:
+        rec.kill()
+        rec.wait()
+        rec.stdout.close()
+        rec.stderr.close()
+        stop_simulator(proc)
+    rows = read_recording(out)
+    n = int(err.split("recorded ")[1].split()[0])
+    assert len(rows) == n > 20  # everything counted was synced on the way out
+    assert all(r["data"]["error"] is None and 0 <= r["data"]["distance_mm"] <= 50.5 for r in rows)

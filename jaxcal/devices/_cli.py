@@ -105,6 +105,8 @@ def record_parser() -> argparse.ArgumentParser:
     p.add_argument("--mode", choices=("bx", "tx"), default="bx", help="polaris reply format")
     p.add_argument("--no-break", action="store_true", help="polaris: reset by command, not by a serial break")
     p.add_argument("--measuring-range", type=float, default=50.0, metavar="MM", help="ild1700 range in mm")
+    p.add_argument("--sample-rate", type=float, default=None, metavar="HZ",
+                   help="ild1700 output rate, to back-date readings that arrive together")
     p.add_argument("--convention", default="kuka", help="robot angle convention: kuka, staubli, rotvec")
     p.add_argument("--reconnect-timeout", type=float, default=10.0, metavar="SECONDS",
                    help="how long to wait for an unplugged device to come back")
@@ -121,7 +123,7 @@ def _open_session(args: argparse.Namespace):
     if args.baud is not None:
         baud["baudrate"] = args.baud
     if args.device == "ild1700":
-        return ILD1700(args.port, args.measuring_range, **baud)
+        return ILD1700(args.port, args.measuring_range, sample_rate_hz=args.sample_rate, **baud)
     if args.device == "robot":
         return RobotPoseStream(args.port, convention=args.convention, **baud)
     return PolarisTracker(args.port, tools=args.tool, mode=args.mode, break_wait_s=0.0 if args.no_break else 3.0,

@@ -68,6 +68,7 @@ class ILD1700(Session):
         self.reply_timeout_s = reply_timeout_s
         self.info: dict[str, object] = {}
         self._count = 0
+        self._pending = b""  # stream bytes that arrived with the last command reply
 
     @property
     def decoder(self) -> ILD1700Decoder:
@@ -109,7 +110,7 @@ class ILD1700(Session):
         pass  # leave the sensor streaming: that is its power-up state
 
     def _poll(self) -> list[Sample]:
-        data = getattr(self, "_pending", b"") + self.link.read()
+        data = self._pending + self.link.read()
         self._pending = b""
         t = time.time()
         recs = self._decoder.feed(data)

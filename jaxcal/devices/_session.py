@@ -70,7 +70,7 @@ class Session:
             if not self.reconnect:
                 self.link.close()
                 raise
-            self._recover(e)
+            self._recover(e, count=False)
         except BaseException:
             self.link.close()
             raise
@@ -116,7 +116,12 @@ class Session:
                     return
                 if not self.reconnect:
                     raise
-                self._recover(e)
+                try:
+                    self._recover(e)
+                except DeviceError:
+                    if self._stop.is_set():
+                        return
+                    raise
                 continue
             for s in batch:
                 yield s
@@ -128,19 +133,19 @@ class Session:
     def __iter__(self) -> Iterator[Sample]:
         return self.samples()
 
-    def _recover(self, error: BaseException) -> None:
+    def _recover(self, error: BaseException, count: bool = True) -> None:
         deadline = time.monotonic() + self.reconnect_timeout_s
         while not self._stop.is_set():
             try:
-                self.link.reopen(max(0.1, deadline - time.monotonic()))
+                self.link.reopen(max(0.1, deadline - time.monotonic()), stop=self._stop)
                 self.decoder.reset()
                 self._startup()
-                self.reconnects += 1
+                self.reconnects += count
                 self._last_record = time.monotonic()
                 return
             except (OSError, serial.SerialException, DeviceError) as e:
-                if time.monotonic() > deadline:
+                if time.monotonic() > deadline or self._stop.is_set():
                     self.link.close()
                     raise DeviceError(f"{self.device}: lost and not back within "
                                       f"{self.reconnect_timeout_s} s ({error})") from e
-                time.sleep(0.1)
+                self._stop.wait(0.1)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+import threading
 import time
 from typing import Callable, NamedTuple, TypeVar
 
@@ -83,8 +84,9 @@ class SerialLink:
                 pass
             self.port = None
 
-    def reopen(self, timeout_s: float) -> None:
-        """Close, then try to open again until ``timeout_s`` passes (raises the last error)."""
+    def reopen(self, timeout_s: float, stop: threading.Event | None = None) -> None:
+        """Close, then try to open again until ``timeout_s`` passes or ``stop`` is set (raises the
+        last error)."""
         self.close()
         self.reconnects += 1
         deadline = time.monotonic() + timeout_s
@@ -94,9 +96,12 @@ class SerialLink:
                 self.open()
                 return
             except (OSError, serial.SerialException):
-                if time.monotonic() + delay > deadline:
+                if time.monotonic() + delay > deadline or (stop is not None and stop.is_set()):
                     raise
-                time.sleep(delay)
+                if stop is not None:
+                    stop.wait(delay)
+                else:
+                    time.sleep(delay)
                 delay = min(delay * 2, 0.5)
 
     @_port_errors
