@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pytest
 
 from jaxcal.devices import (
     ILD1700,
@@ -133,3 +134,17 @@ def test_recorded_robot_and_laser_hit_the_table(tmp_path) -> None:
     n2 = collect_laser(out, tmp_path / "p2.csv", tmp_path / "q2.csv", clock="device")
     Q = np.loadtxt(tmp_path / "q2.csv", delimiter=",", skiprows=1)
     assert n2 == n and np.allclose(Q[:, :2], 0) and (Q[:, 2] >= 0).all() and (Q[:, 2] <= 50.5).all()
+
+
+def test_files_read_back_by_jaxcal_io(tmp_path) -> None:
+    io = pytest.importorskip("jaxcal.io")
+    if not hasattr(io, "load_poses"):
+        pytest.skip("jaxcal.io.load_poses not available")
+    t = np.array([0.0, 0.5, 1.0])
+    T = trajectory(t)
+    for name in ("p.csv", "p.json"):
+        save_poses(tmp_path / name, T, t)
+        s = io.load_poses(tmp_path / name, unit="mm")
+        np.testing.assert_allclose(s.T, T, atol=1e-12)
+        np.testing.assert_allclose(s.t, t)
+        assert s.unit == "mm"

@@ -180,13 +180,11 @@ def interpolate_poses(
                         np.minimum(j, len(t) - 1))
         ok = np.abs(t[pick] - at) <= max_gap_s
         return ok, T[pick[ok]]
-    j = np.searchsorted(t, at, side="right")
-    ok = (j > 0) & (j < len(t))
+    j = np.searchsorted(t, at, side="right")  # t[j-1] <= at < t[j]
     i0, i1 = np.clip(j - 1, 0, len(t) - 1), np.clip(j, 0, len(t) - 1)
-    ok &= (t[i1] - t[i0]) <= max_gap_s
-    exact = (j > 0) & (t[np.clip(j - 1, 0, len(t) - 1)] == at)  # on a sample: no neighbour needed
-    ok |= exact
-    i0, i1, a = i0[ok], i1[ok], np.zeros(int(ok.sum()))
+    ok = (j > 0) & (j < len(t)) & ((t[i1] - t[i0]) <= max_gap_s)
+    ok |= (j > 0) & (t[i0] == at)  # exactly on a sample: no neighbour needed
+    i0, i1 = i0[ok], i1[ok]
     span = t[i1] - t[i0]
     a = np.where(span > 0, (at[ok] - t[i0]) / np.where(span > 0, span, 1), 0.0)[:, None]
     q = _slerp(quaternion_from_matrix(T[i0, :3, :3]), quaternion_from_matrix(T[i1, :3, :3]), a)
