@@ -71,11 +71,11 @@ def test_robot_stream_faults_and_reconnect() -> None:
 
 def test_ild1700_faults_and_reconnect() -> None:
     faults = Faults(**FAULTS, disconnect_after_s=1.5, reconnect_delay_s=0.3, seed=2)
-    with ILD1700Simulator(faults, rate_hz=1000.0) as sim:
+    with ILD1700Simulator(faults, rate_hz=1000.0, measuring_range_mm=100.0) as sim:
         sim.keep_log = True
         time.sleep(0.2)  # stale readings waiting in the pty
-        with ILD1700(sim.path, 50.0, stall_timeout_s=1.0, reconnect_timeout_s=5.0) as sess:
-            assert sess.info["measuring_range_mm"] == 50 and sess.info["serial_number"] == 1700123
+        with ILD1700(sim.path, None, stall_timeout_s=1.0, reconnect_timeout_s=5.0) as sess:  # range from GET_INFO
+            assert sess.info["measuring_range_mm"] == 100 and sess.info["serial_number"] == 1700123
             got = until_reconnected(sess, after=600)
         assert sess.reconnects == 1
     for conn in (1, 2):
@@ -84,7 +84,7 @@ def test_ild1700_faults_and_reconnect() -> None:
         assert len(raws) > 100 and contiguous_runs(raws, logged)
     for s in got:
         r = s.record
-        assert r.error is None and r.distance_mm == pytest.approx((r.raw * 1.02 / 16368 - 0.01) * 50.0, abs=1e-12)
+        assert r.error is None and r.distance_mm == pytest.approx((r.raw * 1.02 / 16368 - 0.01) * 100.0, abs=1e-12)
     assert [s.frame for s in got] == list(range(len(got)))
     lone_highs = sim.stats.frames_corrupted
     report("ild1700", sim, len(got), lone_highs)

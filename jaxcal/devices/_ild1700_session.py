@@ -30,13 +30,16 @@ class ILD1700(Session):
     """A Micro-Epsilon optoNCDT 1700 on a serial port (RS-422 adapter), 8N1.
 
     Start-up flushes stale input; with ``configure`` (default) it stops the output stream
-    (DAT_OUT_OFF), reads GET_INFO into :attr:`info` and restarts the stream (DAT_OUT_ON). Samples
+    (DAT_OUT_OFF), reads GET_INFO into :attr:`info` and restarts the stream (DAT_OUT_ON). The
+    GET_INFO payload is parsed as the simulator sends it (serial number, article number, range in mm,
+    4-character version); check that layout against your sensor's manual before relying on
+    :attr:`info`. Samples
     carry :class:`~jaxcal.devices.ILD1700Reading` records, ``frame`` a running count (the sensor
     has no counter) and ``t`` the host time the chunk containing the reading arrived.
 
     Args:
         port: a serial URL (device path, pty path, ``loop://``).
-        measuring_range_mm: MR of the model (50 for an ILD1700-50).
+        measuring_range_mm: MR of the model (50 for an ILD1700-50); None: take it from GET_INFO.
         baudrate: the sensor's baud rate (factory default 115200).
         configure: send the commands above; False only listens.
         retries: how often a command is resent without a reply.
@@ -50,7 +53,7 @@ class ILD1700(Session):
     def __init__(
         self,
         port: str,
-        measuring_range_mm: float = 50.0,
+        measuring_range_mm: float | None = 50.0,
         *,
         baudrate: int = 115200,
         configure: bool = True,
@@ -62,7 +65,10 @@ class ILD1700(Session):
         super().__init__(port, baudrate=baudrate, **session_options)
         self.sample_rate_hz = sample_rate_hz
         self._t_last = 0.0
-        self._decoder = ILD1700Decoder(measuring_range_mm)
+        if measuring_range_mm is None and not configure:
+            raise ValueError("measuring_range_mm=None needs configure=True (it is read by GET_INFO)")
+        self._range_from_info = measuring_range_mm is None
+        self._decoder = ILD1700Decoder(50.0 if measuring_range_mm is None else measuring_range_mm)
         self.configure = configure
         self.retries = retries
         self.reply_timeout_s = reply_timeout_s
@@ -103,6 +109,10 @@ class ILD1700(Session):
             serial_no, article, mr, version = struct.unpack(">III4s", payload[:16])
             self.info = {"serial_number": serial_no, "article": article, "measuring_range_mm": mr,
                          "version": version.decode("ascii", "replace")}
+            if self._range_from_info and mr > 0:
+                self._decoder.measuring_range_mm = float(mr)
+        elif self._range_from_info:
+            raise DeviceError("ILD1700: GET_INFO gave no measuring range; pass measuring_range_mm")
         _, rest = self.command(DAT_OUT_ON)
         self._pending = rest  # the stream starts right after the reply
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import time
+from typing import Sequence
 
 from ._ndi import NDI_ERRORS, NDIDecoder, NDIFrame, NDIRecord, NDIReply
 from ._session import Session
@@ -15,6 +16,25 @@ __all__ = ["PolarisTracker", "NDIError"]
 _COMM_CODE = {9600: "0", 14400: "1", 19200: "2", 38400: "3", 57600: "4", 115200: "5", 921600: "6",
               1228739: "7", 230400: "A"}
 _RESET_BAUDS = (9600, 115200, 921600, 230400, 57600, 38400, 19200, 14400)
+
+
+def _read_rom(tool: str | os.PathLike | bytes) -> tuple[bytes, str]:
+    """(ROM bytes, display name) of a tool definition given as a path or as bytes."""
+    if isinstance(tool, bytes):
+        return tool, "rom"
+    with open(tool, "rb") as f:
+        return f.read(), os.path.basename(os.fspath(tool))
+
+
+def _hex_field(text: str, at: int, command: str) -> int:
+    """The 2-hex-digit field at ``at`` of a reply (a handle or a count)."""
+    field = text[at : at + 2]
+    try:
+        if len(field) == 2:
+            return int(field, 16)
+    except ValueError:
+        pass
+    raise DeviceError(f"NDI: malformed {command} reply {text!r}")
 
 
 class NDIError(DeviceError):
@@ -49,7 +69,7 @@ class PolarisTracker(Session):
     def __init__(
         self,
         port: str,
-        tools: list[str | os.PathLike | bytes] = (),  # type: ignore[assignment]
+        tools: Sequence[str | os.PathLike | bytes] = (),
         *,
         mode: str = "bx",
         baudrate: int = 115200,
@@ -68,8 +88,7 @@ class PolarisTracker(Session):
         self.break_wait_s = break_wait_s
         self.reply_timeout_s = reply_timeout_s
         self.retries = retries
-        self._roms = [(t if isinstance(t, bytes) else open(t, "rb").read(),
-                       "rom" if isinstance(t, bytes) else os.path.basename(os.fspath(t))) for t in tools]
+        self._roms = [_read_rom(t) for t in tools]
         self._decoder = NDIDecoder()
         self.tools: dict[int, str] = {}
         self._last_frame: int | None = None
@@ -153,7 +172,7 @@ class PolarisTracker(Session):
         self._okay("INIT ")
         self.tools = {}
         for rom, name in self._roms:
-            hid = int(self._text("PHRQ *********1****")[:2], 16)
+            hid = _hex_field(self._text("PHRQ *********1****"), 0, "PHRQ")
             for addr in range(0, len(rom), 64):
                 chunk = rom[addr : addr + 64].ljust(64, b"\0")
                 self._okay(f"PVWR {hid:02X}{addr:04X}{chunk.hex().upper()}")
@@ -199,8 +218,8 @@ class PolarisTracker(Session):
 
     def _phsr(self, which: str) -> list[int]:
         text = self._text(f"PHSR {which}")
-        n = int(text[:2], 16)
-        return [int(text[2 + 5 * i : 4 + 5 * i], 16) for i in range(n)]
+        n = _hex_field(text, 0, "PHSR")
+        return [_hex_field(text, 2 + 5 * i, "PHSR") for i in range(n)]
 
     def _shutdown(self) -> None:
         self.command("TSTOP ")
