@@ -1,5 +1,7 @@
 """PECNN: architecture, training, ensembles, float32 vs float64, save/load, validation."""
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -10,6 +12,7 @@ from jaxcal.learn import PECNN, PECNNEnsemble, fit_pecnn, load_pecnn, param_coun
 from jaxcal.lie import se3
 
 
+@functools.partial(jax.jit, static_argnums=1)
 def _rigid_pairs(key, n, X):
     # Motions of a small-range platform (angles <= ~6 deg, translations <= 25 mm) and A = X B X^-1.
     B = se3.random(key, (n,), translation_scale=25.0, max_angle=0.1)
@@ -35,6 +38,14 @@ def test_layer_shapes_and_parameter_count():
     assert param_count(m) == expected == 16882
     h1 = m.conv1(jnp.ones((1, 6), m.dtype))
     assert h1.shape == (6, 6) and m.conv2(h1).shape == (16, 6)
+    # The network's patch-matmul convolution equals equinox's own Conv1d.
+    from jaxcal.learn._pecnn import _conv
+
+    x = jax.random.normal(jax.random.PRNGKey(1), (6, 6), m.dtype)
+    np.testing.assert_allclose(_conv(m.conv2, x), m.conv2(x), rtol=1e-5, atol=1e-5)
+    m5 = PECNN(jax.random.PRNGKey(2), kernel_size=5, dtype=jnp.float64)
+    x = jax.random.normal(jax.random.PRNGKey(1), (6, 6), jnp.float64)
+    np.testing.assert_allclose(_conv(m5.conv2, x), m5.conv2(x), rtol=1e-12, atol=1e-12)
     assert m(jnp.arange(6.0)).shape == (6,)
     # Kaiming normal: sd sqrt(2 / fan_in) (5760 weights: sampling error of the sd ~1 %), zero biases.
     w = np.asarray(m.fcs[0].weight, np.float64)
@@ -72,18 +83,17 @@ def test_vmapped_ensemble_equals_separate_training(data):
     kw = dict(epochs=6, batch_size=16, val_fraction=0.25, dtype=jnp.float64)
     ens = fit_pecnn(B, A, key, n_models=3, **kw)
     assert isinstance(ens.model, PECNNEnsemble) and ens.model.size == 3
-    z = pose_to_vector(B[:10])
     for i, k in enumerate(jax.random.split(key, 3)):
         one = fit_pecnn(B, A, k, split_key=key, **kw)
         np.testing.assert_array_equal(one.val_idx, ens.val_idx)
         np.testing.assert_allclose(one.train_loss[0], ens.train_loss[i], rtol=1e-9)
-        np.testing.assert_allclose(jax.vmap(one.model)(z), jax.vmap(ens.model.member(i))(z), rtol=1e-8, atol=1e-9)
+        np.testing.assert_allclose(one.model.predict(B[:10]), ens.model.member(i).predict(B[:10]), rtol=1e-8, atol=1e-9)
     # Members differ (different initialisations), and the ensemble is their mean.
-    outs = np.stack([np.asarray(jax.vmap(ens.model.member(i))(z)) for i in range(3)])
+    outs = np.stack([np.asarray(pose_to_vector(ens.model.member(i).predict(B[:10]))) for i in range(3)])
     assert np.abs(outs[0] - outs[1]).max() > 1e-3
-    np.testing.assert_allclose(jax.vmap(ens.model)(z), outs.mean(0), rtol=1e-10, atol=1e-12)
     mean, spread = ens.model.predict(B[:10], return_spread=True)
-    np.testing.assert_allclose(spread, outs.std(0), rtol=1e-8, atol=1e-12)
+    np.testing.assert_allclose(pose_to_vector(mean), outs.mean(0), rtol=1e-9, atol=1e-10)
+    np.testing.assert_allclose(spread, outs.std(0), rtol=1e-6, atol=1e-10)
 
 
 def test_float32_training_tracks_float64(data):

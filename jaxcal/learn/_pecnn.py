@@ -60,16 +60,30 @@ class Normalisation(eqx.Module):
         return cls(in_mean, in_scale, out_mean, out_scale)
 
 
-def _kaiming(key, layer, dtype):
-    # He et al. 2015: W ~ N(0, 2 / fan_in), zero bias.
+def _kaiming_layers(key, layers, dtype):
+    """He et al. 2015 initialisation of every layer: ``W ~ N(0, 2 / fan_in)``, zero bias. ``layers`` are
+    shape-only skeletons (``eqx.filter_eval_shape``), so equinox's default initialisers never run and
+    all weights come from one float64 draw (cheap to compile; float32 and float64 models start equal)."""
+    sizes = [math.prod(l.weight.shape) for l in layers]
+    z = jax.random.normal(key, (sum(sizes),), jnp.float64)
+    out, start = [], 0
+    for l, size in zip(layers, sizes):
+        fan_in = math.prod(l.weight.shape[1:])
+        w = (z[start : start + size].reshape(l.weight.shape) * math.sqrt(2.0 / fan_in)).astype(dtype)
+        start += size
+        out.append(eqx.tree_at(lambda m: (m.weight, m.bias), l, (w, jnp.zeros(l.bias.shape, dtype))))
+    return out
+
+
+def _conv(layer: eqx.nn.Conv1d, x: Float[Array, "c L"]) -> Float[Array, "o L"]:
+    # Same as ``layer(x)`` (cross-correlation, zero padding, stride 1) as one patch matmul: on a length-6
+    # sequence this is as fast and compiles ~30 % faster than a convolution whose weights are vmapped.
     w = layer.weight
-    fan_in = math.prod(w.shape[1:])
-    # Drawn in float64 then cast, so float32 and float64 models start from the same weights.
-    new_w = (jax.random.normal(key, w.shape, jnp.float64) * jnp.sqrt(2.0 / fan_in)).astype(dtype)
-    layer = eqx.tree_at(lambda l: l.weight, layer, new_w)
-    if layer.bias is not None:
-        layer = eqx.tree_at(lambda l: l.bias, layer, jnp.zeros_like(layer.bias))
-    return layer
+    p = layer.padding[0][0]
+    L = x.shape[-1]
+    xp = jnp.pad(x, ((0, 0), (p, p)))
+    patches = jnp.stack([xp[:, j : j + L] for j in range(w.shape[-1])], axis=-1)  # (c, L, k)
+    return jnp.einsum("oik,ilk->ol", w, patches) + layer.bias
 
 
 class PECNN(eqx.Module):
@@ -110,20 +124,19 @@ class PECNN(eqx.Module):
         length = 6 if pool == "none" else 6 // pool_size
         if length < 1:
             raise ValueError(f"PECNN: pool_size {pool_size} leaves no sequence of length 6")
-        k1, k2, k3, k4 = jax.random.split(key, 4)
         pad = kernel_size // 2
         c1, c2 = channels
-        self.conv1 = _kaiming(k1, eqx.nn.Conv1d(1, c1, kernel_size, padding=pad, key=k1, dtype=dtype), dtype)
-        self.conv2 = _kaiming(k2, eqx.nn.Conv1d(c1, c2, kernel_size, padding=pad, key=k2, dtype=dtype), dtype)
         widths = (c2 * length, *fc_widths, 6)
-        keys = jax.random.split(k3, len(widths) - 1)
-        self.fcs = tuple(
-            _kaiming(k, eqx.nn.Linear(a, b, key=k, dtype=dtype), dtype) for k, a, b in zip(keys, widths[:-1], widths[1:])
-        )
+        shape = lambda cls, *a, **k: eqx.filter_eval_shape(cls, *a, key=key, dtype=dtype, **k)  # noqa: E731
+        skeletons = [shape(eqx.nn.Conv1d, 1, c1, kernel_size, padding=pad),
+                     shape(eqx.nn.Conv1d, c1, c2, kernel_size, padding=pad)]
+        skeletons += [shape(eqx.nn.Linear, a, b) for a, b in zip(widths[:-1], widths[1:])]
+        layers = _kaiming_layers(key, skeletons, dtype)
+        self.conv1, self.conv2, self.fcs = layers[0], layers[1], tuple(layers[2:])
         # Optional affine skip (not in the paper): the CNN then learns the residual of a linear map;
         # zero here, ``fit_pecnn`` starts it at the least-squares affine fit.
         self.skip = (
-            eqx.tree_at(lambda l: (l.weight, l.bias), eqx.nn.Linear(6, 6, key=k4, dtype=dtype),
+            eqx.tree_at(lambda l: (l.weight, l.bias), shape(eqx.nn.Linear, 6, 6),
                         (jnp.zeros((6, 6), dtype), jnp.zeros(6, dtype)))
             if linear_skip else None
         )
@@ -138,8 +151,8 @@ class PECNN(eqx.Module):
 
     def network(self, z: Float[Array, "6"]) -> Float[Array, "6"]:
         """The CNN on a normalised input (no normalisation)."""
-        h = self.activation(self.conv1(z[None, :]))  # (c1, 6)
-        h = self.activation(self.conv2(h))  # (c2, 6)
+        h = self.activation(_conv(self.conv1, z[None, :]))  # (c1, 6)
+        h = self.activation(_conv(self.conv2, h))  # (c2, 6)
         if self.pool != "none":
             n = (h.shape[-1] // self.pool_size) * self.pool_size
             h = h[:, :n].reshape(h.shape[0], -1, self.pool_size)
