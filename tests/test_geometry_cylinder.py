@@ -83,7 +83,8 @@ def test_lm_partial_arc_unbiased_at_cramer_rao_and_no_worse_than_quadric(arc_fit
 
 
 def test_cylinder_degenerate_inputs():
-    P = jc.sim.plane_points(KEY, POINT, AXIS, n=30)
+    P = np.random.default_rng(1).normal(size=(30, 3))
+    P[:, 1] = 2.0
     with pytest.raises(ValueError, match="coplanar"):
         jc.fit_cylinder(P)
     with pytest.raises(ValueError, match="at least 9"):

@@ -107,7 +107,7 @@ def test_plane_exact_coverage_under_jit():
 
 def test_plane_degenerate_inputs():
     with pytest.raises(ValueError, match="collinear"):
-        jc.fit_plane(jc.sim.line_points(KEY, C_PLANE, N_PLANE, n=50))
+        jc.fit_plane(np.asarray(C_PLANE) + np.linspace(-1, 1, 50)[:, None] * np.asarray(N_PLANE))
     with pytest.raises(ValueError, match="at least 3"):
         jc.fit_plane(jnp.ones((2, 3)))
 
@@ -131,9 +131,10 @@ def test_sphere_exact_and_cap_coverage():
 
 
 def test_sphere_degenerate_inputs():
-    P = jc.sim.sphere_points(KEY, C_SPH, R_SPH, n=40)
+    P = np.random.default_rng(0).normal(size=(40, 3))
+    P[:, 2] = 1.0
     with pytest.raises(ValueError, match="coplanar"):
-        jc.fit_sphere(P.at[:, 2].set(1.0))
+        jc.fit_sphere(P)
     with pytest.raises(ValueError, match="at least 4"):
         jc.fit_sphere(P[:3])
 
@@ -155,8 +156,13 @@ def test_pivot_exact_and_coverage():
 
 
 def test_pivot_single_axis_is_rejected():
-    ang = jnp.linspace(-0.5, 0.5, 30)
-    R = jax.vmap(lambda a: jc.lie.so3.exp_matrix(jnp.array([0.0, a, 0.0])))(ang)
-    T1 = se3.from_rt(R, PIVOT - jnp.einsum("nij,j->ni", R, TIP))
+    # rotations about the y axis only (numpy: nothing to compile before the eager check)
+    ang = np.linspace(-0.5, 0.5, 30)
+    c, s = np.cos(ang), np.sin(ang)
+    R = np.zeros((30, 3, 3))
+    R[:, 0, 0], R[:, 0, 2], R[:, 1, 1], R[:, 2, 0], R[:, 2, 2] = c, s, 1.0, -s, c
+    T1 = np.tile(np.eye(4), (30, 1, 1))
+    T1[:, :3, :3] = R
+    T1[:, :3, 3] = np.asarray(PIVOT) - R @ np.asarray(TIP)
     with pytest.raises(ValueError, match="single axis"):
         jc.pivot_calibration(T1)

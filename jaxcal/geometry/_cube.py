@@ -27,7 +27,8 @@ def _core(pa, pb, pc, sigma):
     normals, offsets, codes = [], [], []
     for k, P in enumerate(faces):
         others = jnp.concatenate([faces[j] for j in range(3) if j != k])
-        c, n, h, *_, code = _plane._core(P, None, None, 1e-9)
+        c, n, lam = _plane.closed_form(P)
+        code = jnp.where(lam[1] <= 1e-10 * jnp.maximum(lam[2], 1e-300), _status.DEGENERATE, _status.OK)
         # Orient inward: the other faces' points lie on the positive side of this face.
         n = jnp.where(jnp.dot(jnp.mean(others, 0) - c, n) < 0, -n, n)
         normals.append(n)

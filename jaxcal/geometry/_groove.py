@@ -27,10 +27,19 @@ from ._frame import FrameFit
 _PARALLEL_SIN = 0.05  # |d_x x d_y| below this (about 2.9 deg) counts as parallel grooves
 
 
-def _line_parts(points, hint, sigma):
-    out = _line._core(points, hint, sigma, 1e-9)
-    c, d, basis, cov, std, rms, s2, rank, cond, code = out
-    return c, d, basis, cov, s2, code
+def _line_parts(points, hint, sigma, with_covariance):
+    if with_covariance:
+        c, d, basis, cov, std, rms, s2, rank, cond, code = _line._core(points, hint, sigma, 1e-9)
+        return c, d, basis, cov, s2, code
+    # Estimate only: the perpendicular residuals' sum of squares is lam0 + lam1 of the scatter.
+    c = jnp.mean(points, axis=0)
+    q = points - c
+    lam, V = jnp.linalg.eigh(q.T @ q)
+    d = _line._orient(V[:, 2], points, hint)
+    n = points.shape[0]
+    s2 = (lam[0] + lam[1]) / (2 * n - 4) if sigma is None else jnp.asarray(sigma) ** 2
+    code = jnp.where((lam[2] <= 0) | (lam[1] > 0.5 * lam[2]), _status.DEGENERATE, _status.OK)
+    return c, d, None, None, s2, code
 
 
 def _common_perpendicular(c1, d1, c2, d2):
@@ -52,8 +61,8 @@ def _frame_from_lines(c1, d1, c2, d2, origin):
 
 
 def _core(px, py, origin, hx, hy, sigma, origin_sigma, method):
-    c1, d1, B1, S1, s21, code1 = _line_parts(px, hx, sigma)
-    c2, d2, B2, S2, s22, code2 = _line_parts(py, hy, sigma)
+    c1, d1, B1, S1, s21, code1 = _line_parts(px, hx, sigma, method == "svd")
+    c2, d2, B2, S2, s22, code2 = _line_parts(py, hy, sigma, method == "svd")
     nx, ny = px.shape[0], py.shape[0]
     cross = jnp.linalg.norm(jnp.cross(d1, d2))
     parallel = cross < _PARALLEL_SIN

@@ -94,7 +94,8 @@ def _core(T, d, o0, u0, target, radius, sigma, max_steps):
     P = laser_points(T, o0, u0, d)
     eu1, eu2 = C.perp_basis(u0)
     if target == "plane":
-        c, n, h = _plane._core(P, None, None, 1e-9)[:3]
+        c, n, _ = _plane.closed_form(P)
+        h = jnp.dot(n, c)
         # Linear step with the target fixed: rows [m_i^T, d_i m_i^T] [o; u~] = h - n.t_i (§5).
         m = jnp.einsum("nji,j->ni", R, n)
         A = jnp.concatenate([m, d[:, None] * m], -1)
@@ -103,7 +104,8 @@ def _core(T, d, o0, u0, target, radius, sigma, max_steps):
         ok_lin = jnp.isfinite(sol_lin).all() & (jnp.abs(jnp.linalg.norm(ut) - 1.0) < 0.2)
         o_start = jnp.where(ok_lin, sol_lin[:3], o0)
         u_start = jnp.where(ok_lin, C.normalize(ut), u0)
-        c, n, h = _plane._core(laser_points(T, o_start, u_start, d), n, None, 1e-9)[:3]
+        c, n, _ = _plane.closed_form(laser_points(T, o_start, u_start, d), n)
+        h = jnp.dot(n, c)
         tb = (n, *C.perp_basis(n), h)
         n_target = 3
     else:

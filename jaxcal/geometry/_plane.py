@@ -72,6 +72,18 @@ def plane_residuals(n, p, e1, e2, delta, points):
     return (points - (p + delta[2] * n)) @ n2
 
 
+def closed_form(points, hint=None):
+    """Centroid, unit normal (oriented as :func:`fit_plane`) and ascending scatter eigenvalues: the
+    ODR plane without its covariance (cheap to trace where only the estimate is needed)."""
+    c = jnp.mean(points, axis=0)
+    q = points - c
+    lam, V = jnp.linalg.eigh(q.T @ q)
+    n = V[:, 0]
+    ref = -c if hint is None else jnp.asarray(hint, n.dtype)
+    ref = jnp.where(jnp.abs(jnp.dot(n, ref)) > 1e-12 * (1 + jnp.linalg.norm(c)), ref, n * jnp.sign(n[jnp.argmax(jnp.abs(n))]))
+    return c, jnp.where(jnp.dot(n, ref) < 0, -n, n), lam
+
+
 def _core(points, hint, sigma, rank_tol):
     c = jnp.mean(points, axis=0)
     q = points - c
