@@ -27,8 +27,9 @@ from jaxtyping import Array, Float
 
 from .. import _checks
 from ..lie import se3, so3
+from ._arm import latin_hypercube  # McKay, Beckman & Conover 1979; shared with the serial-arm sampler
 
-__all__ = ["ParallelRobot", "ParallelDataset", "parallel_robot_dataset", "latin_hypercube", "euler_xyz"]
+__all__ = ["ParallelRobot", "ParallelDataset", "parallel_robot_dataset", "euler_xyz"]
 
 
 def euler_xyz(angles: Float[Array, "... 3"]) -> Float[Array, "... 3 3"]:
@@ -39,22 +40,6 @@ def euler_xyz(angles: Float[Array, "... 3"]) -> Float[Array, "... 3 3"]:
     Ry = so3.exp_matrix(angles[..., 1:2] * e[1])
     Rz = so3.exp_matrix(angles[..., 2:3] * e[2])
     return Rz @ Ry @ Rx
-
-
-def latin_hypercube(key: jax.Array, n: int, lo, hi) -> Float[Array, "n d"]:
-    """``n`` Latin-hypercube samples in the box ``[lo, hi]`` (McKay, Beckman & Conover 1979):
-    ``x_kj = lo_j + (hi_j - lo_j) (pi_j(k) - U_kj) / n`` with an independent permutation per column."""
-    lo = jnp.asarray(lo, jnp.float64)
-    hi = jnp.asarray(hi, jnp.float64)
-    if lo.shape != hi.shape or lo.ndim != 1:
-        raise ValueError(f"latin_hypercube: lo and hi must be equal-length vectors, got {lo.shape}, {hi.shape}")
-    if n < 1:
-        raise ValueError(f"latin_hypercube: need n >= 1, got {n}")
-    d = lo.shape[0]
-    k_perm, k_u = jax.random.split(key)
-    perms = jax.vmap(lambda k: jax.random.permutation(k, n))(jax.random.split(k_perm, d)).T + 1  # (n, d) in 1..n
-    u = jax.random.uniform(k_u, (n, d), jnp.float64)
-    return lo + (hi - lo) * (perms - u) / n
 
 
 def _hexagon(radius: float, half_sep_deg: float) -> np.ndarray:
