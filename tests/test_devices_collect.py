@@ -4,6 +4,7 @@ recording of the simulated robot, tracker and laser checked against the scene's 
 from __future__ import annotations
 
 import json
+from typing import NamedTuple
 
 import numpy as np
 import pytest
@@ -148,3 +149,69 @@ def test_files_read_back_by_jaxcal_io(tmp_path) -> None:
         np.testing.assert_allclose(s.T, T, atol=1e-12)
         np.testing.assert_allclose(s.t, t)
         assert s.unit == "mm"
+
+
+def eye_to_hand_problem(n: int, seed: int = 3) -> "FakeProblem":
+    """The fields of a ``jaxcal.sim.hand_eye_problem(..., setup="eye_to_hand")``, in metres, built
+    with numpy (compiling the JAX generator would take longer than this whole test)."""
+    from jaxcal.devices import euler_to_matrix
+
+    rng = np.random.default_rng(seed)
+
+    def pose(t, abc):
+        T = np.eye(4)
+        T[:3, :3], T[:3, 3] = euler_to_matrix(*abc), t
+        return T
+
+    X = pose([0.2, -0.1, 1.5], [170, -5, 100])  # T_base_cam
+    Y = pose([0.01, 0.02, 0.09], [10, 20, 30])  # T_gripper_target
+    G = np.array([pose(rng.uniform([0.3, -0.3, 0.2], [0.7, 0.3, 0.6]), rng.uniform(-40, 40, 3) + [0, 0, 180])
+                  for _ in range(n)])
+    C = np.linalg.inv(X) @ G @ Y
+    return FakeProblem(G, C, X, Y, G, C)
+
+
+class FakeProblem(NamedTuple):
+    T_base_gripper: np.ndarray
+    T_cam_target: np.ndarray
+    X: np.ndarray
+    Y: np.ndarray
+    T_base_gripper_true: np.ndarray
+    T_cam_target_true: np.ndarray
+
+
+def test_scene_from_hand_eye_problem_checks_setup() -> None:
+    p = eye_to_hand_problem(3)
+    scene = Scene.from_hand_eye_problem(p, dwell_s=1.0, move_s=1.0)
+    np.testing.assert_allclose(scene.stations[:, :3, 3], p.T_base_gripper_true[:, :3, 3] * 1000)
+    t0 = 3 * 2.0 * 1000  # a multiple of the tour's period: the start of station 0
+    assert scene.station_at(t0 + 0.5) == 0 and scene.station_at(t0 + 1.5) is None and scene.station_at(t0 + 2.5) == 1
+    np.testing.assert_allclose(scene.T_cam_marker(t0 + 0.5)[:3, 3], p.T_cam_target_true[0, :3, 3] * 1000, atol=1e-9)
+    swapped = p._replace(Y=np.linalg.inv(p.Y))  # not an eye-to-hand problem any more
+    with pytest.raises(ValueError, match="eye_to_hand"):
+        Scene.from_hand_eye_problem(swapped)
+
+
+def test_station_tour_collects_one_pair_per_station(tmp_path) -> None:
+    scene = Scene.from_hand_eye_problem(eye_to_hand_problem(5), dwell_s=0.35, move_s=0.15)
+    out = tmp_path / "tour.jsonl"
+    with RobotSimulator(rate_hz=250.0, scene=scene) as rsim, PolarisSimulator(scene=scene, occlusion_s=0.0) as psim:
+        with RobotPoseStream(rsim.path) as robot, PolarisTracker(psim.path, tools=[b"marker"], break_wait_s=0.0) as cam:
+            with Recorder(out) as rec:
+                record([robot, cam], rec, duration_s=2.7)
+    n = collect_hand_eye(out, tmp_path / "robot.csv", tmp_path / "tracker.csv", stations=True,
+                         min_station_s=0.15)
+    assert 4 <= n <= 6
+    A = np.loadtxt(tmp_path / "robot.csv", delimiter=",", skiprows=1, ndmin=2)
+    B = np.loadtxt(tmp_path / "tracker.csv", delimiter=",", skiprows=1, ndmin=2)
+    from jaxcal.devices import pose_from_quaternion
+
+    TA, TB = pose_from_quaternion(A[:, 4:], A[:, 1:4]), pose_from_quaternion(B[:, 4:], B[:, 1:4])
+    # Each station is one of the problem's, and the tracker pose is the truth for it (to the wire's
+    # resolution: 1e-4 mm and deg on the robot line, float32 in BX).
+    G = scene.stations
+    for Ta, Tb in zip(TA, TB):
+        k = int(np.argmin(np.linalg.norm(G[:, :3, 3] - Ta[:3, 3], axis=1)))
+        np.testing.assert_allclose(Ta, G[k], atol=1e-3)
+        np.testing.assert_allclose(Tb, scene.T_cam_base @ G[k] @ scene.T_flange_marker, atol=2e-3)
+    assert len({int(np.argmin(np.linalg.norm(G[:, :3, 3] - Ta[:3, 3], axis=1))) for Ta in TA}) >= 4

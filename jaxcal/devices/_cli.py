@@ -57,8 +57,27 @@ def simulate_parser() -> argparse.ArgumentParser:
     p.add_argument("--disconnect-after", type=float, default=None, metavar="SECONDS",
                    help="pull the cable this long after each connection starts")
     p.add_argument("--disconnects", type=int, default=1, help="how many times to disconnect")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="seed of the fault injection")
+    p.add_argument("--stations", type=int, default=0, metavar="N",
+                   help="tour N stations of a jaxcal.sim eye-to-hand problem (imports JAX) instead of a curve; "
+                        "run every simulator of one cell with the same --stations and --scene-seed")
+    p.add_argument("--scene-seed", type=int, default=0, metavar="K", help="jax.random key of the station problem")
+    p.add_argument("--dwell", type=float, default=2.0, metavar="SECONDS", help="time at each station")
+    p.add_argument("--move", type=float, default=1.0, metavar="SECONDS", help="time between stations")
     return p
+
+
+def _scene(args: argparse.Namespace):
+    from .sim import Scene
+
+    if args.stations <= 0:
+        return Scene()
+    import jax  # only here: the station tour comes from jaxcal.sim
+
+    from ..sim import hand_eye_problem
+
+    problem = hand_eye_problem(jax.random.PRNGKey(args.scene_seed), args.stations, setup="eye_to_hand")
+    return Scene.from_hand_eye_problem(problem, dwell_s=args.dwell, move_s=args.move)
 
 
 def simulate_command(argv: list[str]) -> int:
@@ -71,12 +90,14 @@ def simulate_command(argv: list[str]) -> int:
     faults = Faults(split=args.split, garbage=args.garbage, corrupt=args.corrupt, stall=args.stall,
                     stall_s=args.stall_seconds, disconnect_after_s=args.disconnect_after,
                     max_disconnects=args.disconnects, seed=args.seed)
+    scene = _scene(args)
+    rate = {"rate_hz": args.rate} if args.rate else {}
     if args.device == "ild1700":
-        sim = ILD1700Simulator(faults, path=args.link, **({"rate_hz": args.rate} if args.rate else {}))
+        sim = ILD1700Simulator(faults, path=args.link, scene=scene, **rate)
     elif args.device == "robot":
-        sim = RobotSimulator(faults, path=args.link, **({"rate_hz": args.rate} if args.rate else {}))
+        sim = RobotSimulator(faults, path=args.link, scene=scene, **rate)
     else:
-        sim = PolarisSimulator(faults, path=args.link)
+        sim = PolarisSimulator(faults, path=args.link, scene=scene)
     restore = _on_stop_signals(sim._stop.set)
     try:
         print(sim.path, flush=True)

@@ -23,6 +23,8 @@ __all__ = [
     "poses_from_recording",
     "distances_from_recording",
     "interpolate_poses",
+    "find_stations",
+    "mean_pose",
     "pair_poses",
     "pair_pose_distance",
     "save_poses",
@@ -234,6 +236,53 @@ def pair_pose_distance(
     return t_laser[ok], T_r, np.asarray(d_laser, float)[ok]
 
 
+def mean_pose(T: np.ndarray) -> np.ndarray:
+    """Mean of poses (N,4,4): translation average, rotation the chordal mean (the rotation nearest
+    to the average matrix)."""
+    T = np.asarray(T, float).reshape(-1, 4, 4)
+    U, _, Vt = np.linalg.svd(T[:, :3, :3].mean(axis=0))
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
+    out = np.eye(4)
+    out[:3, :3] = U @ D @ Vt
+    out[:3, 3] = T[:, :3, 3].mean(axis=0)
+    return out
+
+
+def find_stations(
+    t: np.ndarray,
+    T: np.ndarray,
+    *,
+    max_speed_mm_s: float = 0.5,
+    max_rate_deg_s: float = 0.05,
+    min_duration_s: float = 0.2,
+    settle_s: float = 0.05,
+) -> list[tuple[float, float]]:
+    """Intervals ``(t_start, t_end)`` where a pose stream stands still: consecutive samples moving
+    slower than ``max_speed_mm_s`` and turning slower than ``max_rate_deg_s``, for at least
+    ``min_duration_s`` after dropping ``settle_s`` at each end (vibration after a stop)."""
+    t, T = np.asarray(t, float), np.asarray(T, float)
+    if len(t) < 2:
+        return []
+    dt = np.maximum(np.diff(t), 1e-9)
+    v = np.linalg.norm(np.diff(T[:, :3, 3], axis=0), axis=1) / dt
+    dR = np.einsum("nji,njk->nik", T[:-1, :3, :3], T[1:, :3, :3])
+    ang = np.degrees(np.arccos(np.clip((np.trace(dR, axis1=1, axis2=2) - 1) / 2, -1.0, 1.0)))
+    still = (v <= max_speed_mm_s) & (ang / dt <= max_rate_deg_s)  # between sample i and i+1
+    out, i = [], 0
+    while i < len(still):
+        if not still[i]:
+            i += 1
+            continue
+        j = i
+        while j < len(still) and still[j]:
+            j += 1
+        a, b = t[i] + settle_s, t[j] - settle_s  # samples i..j stand still
+        if b - a >= min_duration_s:
+            out.append((float(a), float(b)))
+        i = j
+    return out
+
+
 def _sidecar(path: str, meta: dict) -> None:
     with open(path + ".meta.json", "w") as f:
         json.dump(meta, f, indent=1)
@@ -282,15 +331,35 @@ def collect_hand_eye(
     convention: str = "kuka",
     clock: str = "host",
     frame_rate_hz: float = 60.0,
+    stations: bool = False,
+    min_station_s: float = 0.2,
 ) -> int:
     """Pair robot and tracker poses from recordings and write two pose files with matching rows:
     ``out_robot`` (T_base_flange, i.e. T_base_gripper) and ``out_tracker`` (T_cam_tool, i.e.
     T_cam_target), ready for ``jaxcal calibrate hand-eye``. ``clock`` and ``frame_rate_hz`` as in
-    :func:`poses_from_recording`. Returns the number of pairs."""
+    :func:`poses_from_recording`.
+
+    ``stations=False``: one row per tracker frame (robot pose interpolated, see :func:`pair_poses`).
+    ``stations=True``: one row per place where the robot stood still for ``min_station_s``
+    (:func:`find_stations`), both poses averaged over it (:func:`mean_pose`), its time the middle of
+    the stay; this is what a calibration wants, as timing errors no longer matter there.
+    Returns the number of rows."""
     rows = _rows(sources)
     t_r, T_r = poses_from_recording(rows, "robot", convention=convention, clock=clock)
     t_c, T_c = poses_from_recording(rows, "polaris", handle=handle, clock=clock, frame_rate_hz=frame_rate_hz)
-    t, A, B = pair_poses(t_r, T_r, t_c, T_c, latency_s=latency_s, method=method, max_gap_s=max_gap_s)
+    if stations:
+        t_c = t_c - latency_s
+        ts, A_, B_ = [], [], []
+        for a, b in find_stations(t_r, T_r, min_duration_s=min_station_s):
+            cam = (t_c >= a) & (t_c <= b)
+            if cam.any():
+                rob = (t_r >= a) & (t_r <= b)
+                ts.append((a + b) / 2)
+                A_.append(mean_pose(T_r[rob]))
+                B_.append(mean_pose(T_c[cam]))
+        t, A, B = np.array(ts), np.array(A_).reshape(-1, 4, 4), np.array(B_).reshape(-1, 4, 4)
+    else:
+        t, A, B = pair_poses(t_r, T_r, t_c, T_c, latency_s=latency_s, method=method, max_gap_s=max_gap_s)
     save_poses(out_robot, A, t, source="robot pose stream, T_base_flange")
     save_poses(out_tracker, B, t, source="NDI tracker, T_cam_tool")
     return len(t)

@@ -71,14 +71,21 @@ def euler_to_matrix(a: float, b: float, c: float, convention: str = "kuka") -> n
 def matrix_to_euler(R: np.ndarray, convention: str = "kuka") -> tuple[float, float, float]:
     """Inverse of :func:`euler_to_matrix` (degrees); b in [-90, 90] for the Euler conventions."""
     R = np.asarray(R, dtype=float)
+    lock = 1e-12  # |cos b| below this: gimbal lock, only a +- c is defined; take c = 0
     if convention == "kuka":
         b = np.arcsin(np.clip(-R[2, 0], -1.0, 1.0))
-        a = np.arctan2(R[1, 0], R[0, 0])
-        c = np.arctan2(R[2, 1], R[2, 2])
+        if np.hypot(R[0, 0], R[1, 0]) < lock:
+            a, c = np.arctan2(-R[0, 1], R[1, 1]), 0.0
+        else:
+            a = np.arctan2(R[1, 0], R[0, 0])
+            c = np.arctan2(R[2, 1], R[2, 2])
     elif convention == "staubli":
         b = np.arcsin(np.clip(R[0, 2], -1.0, 1.0))
-        a = np.arctan2(-R[1, 2], R[2, 2])
-        c = np.arctan2(-R[0, 1], R[0, 0])
+        if np.hypot(R[0, 0], R[0, 1]) < lock:
+            a, c = np.arctan2(R[2, 1], R[1, 1]), 0.0
+        else:
+            a = np.arctan2(-R[1, 2], R[2, 2])
+            c = np.arctan2(-R[0, 1], R[0, 0])
     elif convention == "rotvec":
         th = np.arccos(np.clip((np.trace(R) - 1) / 2, -1.0, 1.0))
         if th < 1e-12:
