@@ -343,6 +343,15 @@ def test_euler_round_trip(a: float, b: float, c: float, conv: str) -> None:
     np.testing.assert_allclose(euler_to_matrix(*matrix_to_euler(R, conv), conv), R, atol=1e-12)
 
 
+@pytest.mark.parametrize("conv", ["kuka", "staubli"])
+@pytest.mark.parametrize("b", [90.0, -90.0])
+def test_euler_gimbal_lock(conv: str, b: float) -> None:
+    R = euler_to_matrix(30.0, b, 40.0, conv)
+    e = matrix_to_euler(R, conv)
+    assert e[1] == pytest.approx(b) and e[2] == 0.0  # only a +- c is defined: c = 0
+    np.testing.assert_allclose(euler_to_matrix(*e, conv), R, atol=1e-12)
+
+
 def decimal_text(i: int) -> str:
     return ("-" if i < 0 else "") + f"{abs(i) // 1000}.{abs(i) % 1000:03d}"
 

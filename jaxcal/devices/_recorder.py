@@ -69,7 +69,14 @@ class Recorder:
             except (ValueError, KeyError, TypeError):
                 self._n = sum(1 for _ in open(self.path, "rb"))
         self.n_synced = self._n
+        created = not os.path.exists(self.path)
         self._fd = os.open(self.path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+        if created:  # make the new directory entry durable too
+            dfd = os.open(os.path.dirname(os.path.abspath(self.path)), os.O_RDONLY)
+            try:
+                os.fsync(dfd)
+            finally:
+                os.close(dfd)
         self._closed = threading.Event()
         self._thread = threading.Thread(target=self._sync_loop, name="jaxcal-recorder", daemon=True)
         self._thread.start()

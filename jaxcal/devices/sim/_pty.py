@@ -79,6 +79,8 @@ class PtySimulator:
         if path is None:
             self._tmpdir = tempfile.mkdtemp(prefix=f"jaxcal-sim-{self.name}-")
             path = os.path.join(self._tmpdir, self.name)
+        if os.path.exists(path) and not os.path.islink(path):
+            raise FileExistsError(f"{path} exists and is not a link: not replacing it")
         self.path = path
         self._master = self._slave = -1
         self._stop = threading.Event()
