@@ -176,7 +176,9 @@ def fit_cylinder(points: Float[Array, "... N 3"], method: str = "lm", *, hint=No
     ``"lm"`` (default): geometric refinement of the orthogonal distances by the foundation LM in a
     minimal 5-parameter chart (axis on the sphere's tangent, axis point perpendicular to the axis,
     radius); unbiased to first order and at the Cramér-Rao bound, also on partial arcs.
-    Covariance ``s^2 (J^T J)^-1`` in that chart for both methods (see :class:`CylinderFit`).
+    Covariance ``s^2 (J^T J)^-1`` in that chart for both methods (see :class:`CylinderFit`); for
+    ``"quadric"`` it describes the noise only, not the algebraic bias (on a 60-degree arc with 0.05 mm
+    noise the quadric's axis-tilt errors were about 6x its reported 1-sigma, the LM's 0.95-1.06x).
 
     Raises:
         ValueError: eagerly, for bad shapes, NaN/inf, fewer than 9 points, or coplanar points.
