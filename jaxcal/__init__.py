@@ -26,9 +26,18 @@ def __getattr__(name):
         raise AttributeError(name)
     import importlib
 
+    jax = _sys.modules.get("jax")
+    if jax is not None:
+        # A first access may happen inside jit/vmap tracing: evaluate module-level constants of the
+        # modules imported now eagerly, instead of staging them into (and leaking from) the trace.
+        with jax.ensure_compile_time_eval():
+            api = importlib.import_module("jaxcal._api")
+    else:
+        if name in _SUBPACKAGES:
+            return importlib.import_module(f"jaxcal.{name}")
+        api = importlib.import_module("jaxcal._api")
     if name in _SUBPACKAGES:
         return importlib.import_module(f"jaxcal.{name}")
-    api = importlib.import_module("jaxcal._api")
     try:
         value = getattr(api, name)
     except AttributeError:

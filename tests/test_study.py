@@ -195,3 +195,19 @@ def test_latin_hypercube_strata_and_noise_statistics():
                                                               jnp.array([0.1, 0.2, 0.05]), 0.4)
     assert np.all(np.abs(np.asarray(P[:, :3, 3]) - [0.5, 0.0, 0.3]) <= np.array([0.1, 0.2, 0.05]) + 1e-12)
     assert np.all(np.asarray(se3.distance(se3.identity(), P)[0]) <= 0.4 + 1e-12)
+
+
+def test_hand_eye_design_information_matches_the_solver_covariance():
+    # Two independent computations of the same Fisher information: the design's jacfwd of the pose
+    # residual at the truth, and hand_eye's closed-form Jacobian at its estimate (known noise).
+    sr, st = np.radians(0.05), 0.2
+    prob = jc.sim.hand_eye_problem(jax.random.PRNGKey(21), n_poses=10, rotation_noise=sr, translation_noise=st,
+                                   scale=1000.0)
+    J = jc.study.hand_eye_pose_jacobians(prob.T_base_gripper_true, prob.X, prob.Y, sr, st)
+    assert J.shape == (10, 6, 12)
+    M = np.asarray(jnp.einsum("nip,niq->pq", J, J))
+    cov_X = np.linalg.inv(M)[:6, :6]  # marginal of X
+    r = jc.hand_eye(prob.T_base_gripper, prob.T_cam_target, noise=(sr, st))
+    np.testing.assert_allclose(np.sqrt(np.diag(np.asarray(r.covariance))), np.sqrt(np.diag(cov_X)), rtol=0.02)
+    sel = jc.study.select_poses(J, 4)
+    assert len(set(sel.indices.tolist())) == 4 and np.isfinite(sel.log_det)

@@ -14,6 +14,9 @@ import jax.numpy as jnp
 import jaxopt
 import numpy as np
 
+from ..lie import _se3 as se3
+from ..lie import _so3 as so3
+
 
 class Selection(NamedTuple):
     """Result of :func:`select_poses`: chosen candidate ``indices`` (k,), ``log_det`` of the
@@ -129,6 +132,13 @@ def refine_design(
     return res.params, start, end
 
 
+def _pose_residual(X, Y, G, C):
+    # Camera-pose residual of G X C = Y: [Log(R_P^T R_C), t_C - t_P] with P = X^-1 G^-1 Y, the
+    # prediction of C (noise model R <- R Exp(e), t <- t + e).
+    P = se3.inverse(X) @ se3.inverse(G) @ Y
+    return jnp.concatenate([so3.log_matrix(P[:3, :3].T @ C[:3, :3]), C[:3, 3] - P[:3, 3]])
+
+
 def hand_eye_pose_jacobians(
     T_base_gripper, X, Y, rotation_sigma: float, translation_sigma: float, setup: str = "eye_in_hand"
 ):
@@ -136,11 +146,17 @@ def hand_eye_pose_jacobians(
     per robot pose; unknowns X then Y, right perturbations) at nominal ``X = T_gripper_cam`` and
     ``Y = T_base_target`` (eye-to-hand: ``T_base_cam`` and ``T_gripper_target``), for
     :func:`select_poses`. Noise: ``rotation_sigma`` rad and ``translation_sigma`` length units."""
-    from ..handeye import _axxb_pose, _motions
-
-    G = _motions.robot_poses(jnp.asarray(T_base_gripper, float), setup)
+    if setup not in ("eye_in_hand", "eye_to_hand"):
+        raise ValueError(f"setup must be 'eye_in_hand' or 'eye_to_hand', got {setup!r}")
+    G = jnp.asarray(T_base_gripper, float)
+    G = G if setup == "eye_in_hand" else se3.inverse(G)
     X, Y = jnp.asarray(X, float), jnp.asarray(Y, float)
-    C = _motions.predicted_cam_target(X, Y, G)
-    _, J = _axxb_pose.jacobian(X, Y, G, C)
+
+    def one(Gi):
+        Ci = se3.inverse(X) @ se3.inverse(Gi) @ Y  # noise-free measurement at the nominal unknowns
+        f = lambda d: _pose_residual(se3.retract(X, d[:6]), se3.retract(Y, d[6:]), Gi, Ci)  # noqa: E731
+        return jax.jacfwd(f)(jnp.zeros(12))
+
+    J = jax.vmap(one)(G.reshape(-1, 4, 4)).reshape(*G.shape[:-2], 6, 12)
     w = jnp.concatenate([jnp.full(3, 1.0 / rotation_sigma), jnp.full(3, 1.0 / translation_sigma)])
-    return J * w[None, :, None]
+    return J * w[:, None]
