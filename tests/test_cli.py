@@ -75,3 +75,30 @@ def test_help_texts_explain_frames():
     assert proc.returncode == 0 and "T_base_gripper" in proc.stdout and "eye-to-hand" in proc.stdout
     proc = run("--help")
     assert proc.returncode == 0 and "T_a_b maps frame-b coordinates" in proc.stdout
+
+
+def test_calibrate_plane_and_cylinder_from_point_files(tmp_path):
+    rng = np.random.default_rng(0)
+    n = np.array([0.2, -0.3, 0.93])
+    n /= np.linalg.norm(n)
+    e1 = np.cross(n, [1.0, 0.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(n, e1)
+    uv = rng.uniform(-20, 20, (40, 2))
+    plane_pts = np.array([5.0, 1.0, 60.0]) + uv[:, :1] * e1 + uv[:, 1:] * e2 + 0.01 * rng.normal(size=(40, 1)) * n
+    np.savetxt(tmp_path / "plane.csv", plane_pts, delimiter=",", header="x,y,z", comments="")
+    out = tmp_path / "plane.json"
+    proc = run("calibrate", "plane", "--points", str(tmp_path / "plane.csv"), "--unit", "mm", "--json", str(out))
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    doc = json.loads(out.read_text())
+    assert abs(abs(np.dot(doc["normal"], n)) - 1.0) < 1e-5 and doc["unit"] == "mm" and len(doc["std"]) == 3
+    # Cylinder: radius 12 mm about the z axis through (3, -4, 0), half of the circumference.
+    ang = rng.uniform(0, np.pi, 200)
+    z = rng.uniform(-30, 30, 200)
+    cyl = np.stack([3 + 12 * np.cos(ang), -4 + 12 * np.sin(ang), z], -1) + 0.005 * rng.normal(size=(200, 3))
+    np.savetxt(tmp_path / "cyl.csv", cyl, delimiter=",")
+    out = tmp_path / "cyl.json"
+    proc = run("calibrate", "cylinder", "--points", str(tmp_path / "cyl.csv"), "--json", str(out))
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    doc = json.loads(out.read_text())
+    assert abs(doc["radius"] - 12.0) < 0.01 and abs(abs(doc["axis"][2]) - 1.0) < 1e-4

@@ -47,6 +47,32 @@ def add_calibrate_parsers(sub) -> None:
     _common(he)
     he.set_defaults(run=run_hand_eye)
 
+    pts_help = "CSV of points x,y,z (header optional), all in one frame"
+    plane = sub.add_parser("plane", help="plane through measured points (ODR) with covariance")
+    plane.add_argument("--points", required=True, help=pts_help)
+    _common(plane)
+    plane.set_defaults(run=_geometry_runner("plane"))
+    cyl = sub.add_parser("cylinder", help="cylinder through measured points (quadric start, LM refinement)")
+    cyl.add_argument("--points", required=True, help=pts_help)
+    cyl.add_argument("--method", choices=("lm", "quadric"), default="lm")
+    _common(cyl)
+    cyl.set_defaults(run=_geometry_runner("cylinder"))
+    sph = sub.add_parser("sphere", help="sphere through measured points")
+    sph.add_argument("--points", required=True, help=pts_help)
+    _common(sph)
+    sph.set_defaults(run=_geometry_runner("sphere"))
+    piv = sub.add_parser("pivot", help="probe tip (marker frame) and pivot point (camera frame) from tracker poses")
+    piv.add_argument("--poses", required=True, help="pose file of T_cam_marker while pivoting about the tip")
+    _common(piv)
+    piv.set_defaults(run=_geometry_runner("pivot"))
+    gr = sub.add_parser("groove", help="tool frame from probe-tip points along its X and Y grooves")
+    gr.add_argument("--points-x", required=True, help="points along the X groove (CSV x,y,z)")
+    gr.add_argument("--points-y", required=True, help="points along the Y groove (CSV x,y,z)")
+    gr.add_argument("--origin", help="CSV with the touched origin point (first row used)")
+    gr.add_argument("--method", choices=("odr", "svd"), default="odr")
+    _common(gr)
+    gr.set_defaults(run=_geometry_runner("groove"))
+
 
 def _load_pair(args):
     from .. import io
@@ -124,3 +150,42 @@ def run_hand_eye(args) -> int:
         print(f"jaxcal calibrate hand-eye: {result.status}", file=sys.stderr)
         return 1
     return 0
+
+
+def _geometry_runner(problem: str):
+    def run(args) -> int:
+        import jaxcal as jc
+        from .. import io
+
+        if problem == "plane":
+            fit = jc.fit_plane(io.load_points(args.points), unit=args.unit)
+            doc = {"point": fit.point, "normal": fit.normal}
+        elif problem == "cylinder":
+            fit = jc.fit_cylinder(io.load_points(args.points), method=args.method, unit=args.unit)
+            doc = {"point": fit.point, "axis": fit.axis, "radius": fit.radius}
+        elif problem == "sphere":
+            fit = jc.fit_sphere(io.load_points(args.points), unit=args.unit)
+            doc = {"center": fit.center, "radius": fit.radius}
+        elif problem == "pivot":
+            fit = jc.pivot_calibration(io.load_poses(args.poses).T, unit=args.unit)
+            doc = {"tip": fit.tip, "pivot": fit.pivot}
+        else:
+            origin = io.load_points(args.origin)[0] if args.origin else None
+            fit = jc.groove_frame(io.load_points(args.points_x), io.load_points(args.points_y), origin,
+                                  method=args.method, unit=args.unit)
+            doc = {"T": fit.T}
+        print(fit.summary())
+        if args.json:
+            out = {"status": str(fit.status)}
+            out.update({k: np.asarray(v).tolist() for k, v in doc.items()})
+            out["covariance"] = np.where(np.isfinite(fit.covariance), fit.covariance, None).tolist()
+            out["std"] = [float(v) if np.isfinite(v) else None for v in np.asarray(fit.std)]
+            out["residual_rms"] = float(fit.residual_rms)
+            out["unit"] = args.unit
+            _write_json(args.json, out)
+        if str(fit.status) != "ok":
+            print(f"jaxcal calibrate {problem}: {fit.status}", file=sys.stderr)
+            return 1
+        return 0
+
+    return run

@@ -11,4 +11,5 @@ from ._handeye import __all__ as _handeye_all
 from ._parallel import *  # noqa: F401,F403
 from ._parallel import __all__ as _parallel_all
 
-__all__ = list(_handeye_all) + list(_cells_all) + list(_geometry_all) + list(_arm_all) + list(_parallel_all)
+# Several modules re-export shared samplers (e.g. latin_hypercube): list each name once.
+__all__ = list(dict.fromkeys([*_handeye_all, *_cells_all, *_geometry_all, *_arm_all, *_parallel_all]))
