@@ -87,7 +87,8 @@ def pecnn_rows(d, key, n_pairs, epochs, n_models, label=""):
 def fmt(name, scenario, n, e, members=None):
     t, r = e
     extra = f"   members {members[0]:.4f} +- {members[1]:.4f}" if members is not None else ""
-    return f"{name:<18} {scenario:<10} {n:>5}   {t.mean():.4f} +- {t.std():.4f}   {r.mean():.5f} +- {r.std():.5f}{extra}"
+    return (f"{name:<18} {scenario:<10} {n:>5}   {t.mean():.4f} +- {t.std():.4f}   "
+            f"{r.mean():.5f} +- {r.std():.5f}{extra}")
 
 
 def main(argv=None):

@@ -146,9 +146,13 @@ def test_save_load_round_trip(tmp_path, data):
         save_pecnn(tmp_path / "x", PECNN(jax.random.PRNGKey(0), activation=lambda x: x))
 
 
-def test_normalisation_is_stored_and_grouped(data):
+def test_normalisation_is_stored_and_grouped(data, capsys):
     B, A, _, _ = data
-    fit = fit_pecnn(B, A, jax.random.PRNGKey(7), epochs=1, batch_size=16, val_fraction=0.0)
+    fit = fit_pecnn(B, A, jax.random.PRNGKey(7), epochs=2, batch_size=16, val_fraction=0.0, progress=True)
+    err = capsys.readouterr().err
+    assert err.startswith("\rPECNN [") and "epoch 2/2" in err and err.endswith("\n")
+    fit_pecnn(B, A, jax.random.PRNGKey(7), epochs=1, batch_size=16, val_fraction=0.0, progress=False)
+    assert capsys.readouterr().err == ""
     y = np.asarray(pose_to_vector(A))
     n = fit.model.norm
     np.testing.assert_allclose(n.out_mean, y.mean(0), rtol=1e-12)

@@ -150,8 +150,11 @@ def fit_pecnn(
     epochs. ``n_models > 1`` trains an ensemble under ``jax.vmap``: member ``i`` uses the key
     ``jax.random.split(key, n_models)[i]`` and gives exactly what ``fit_pecnn(..., key=that key,
     split_key=key)`` gives alone. ``linear_skip`` adds an affine skip path started at the least-squares
-    fit with a zero output layer (not in the paper). ``progress``: a carriage-return progress line on stderr (default: only when
-    stderr is a terminal). Other keyword arguments go to :class:`PECNN`.
+    fit with a zero output layer (not in the paper). ``progress``: a carriage-return progress line on
+    stderr (default: only when stderr is a terminal). Other keyword arguments go to :class:`PECNN`.
+
+    ``dtype``: the network's weights and arithmetic (float32 default; normalisation and the pose
+    conversions stay float64). Loss: MSE of the group-normalised outputs (see :class:`Normalisation`).
     """
     xb = _as_vectors("B", B)
     ya = _as_vectors("A", A)

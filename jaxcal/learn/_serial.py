@@ -19,7 +19,9 @@ _ACTIVATIONS = {"relu": jax.nn.relu, "tanh": jnp.tanh, "gelu": jax.nn.gelu, "sil
 def _hyper(m: PECNN) -> dict:
     act = {v: k for k, v in _ACTIVATIONS.items()}.get(m.activation)
     if act is None:
-        raise ValueError(f"save_pecnn: cannot save a custom activation {m.activation!r}; use one of {sorted(_ACTIVATIONS)}")
+        raise ValueError(
+            f"save_pecnn: cannot save a custom activation {m.activation!r}; use one of {sorted(_ACTIVATIONS)}"
+        )
     return {
         "kernel_size": int(m.conv1.kernel_size[0]),
         "channels": [int(m.conv1.out_channels), int(m.conv2.out_channels)],
