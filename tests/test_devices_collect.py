@@ -200,8 +200,8 @@ def test_station_tour_collects_one_pair_per_station(tmp_path) -> None:
             with Recorder(out) as rec:
                 record([robot, cam], rec, duration_s=2.7)
     n = collect_hand_eye(out, tmp_path / "robot.csv", tmp_path / "tracker.csv", stations=True,
-                         min_station_s=0.15)
-    assert 4 <= n <= 6
+                         min_station_s=0.15, clock="device")
+    assert 3 <= n <= 6  # 5 stations in 2.5 s; the first and last stays may be cut short
     A = np.loadtxt(tmp_path / "robot.csv", delimiter=",", skiprows=1, ndmin=2)
     B = np.loadtxt(tmp_path / "tracker.csv", delimiter=",", skiprows=1, ndmin=2)
     from jaxcal.devices import pose_from_quaternion
@@ -214,4 +214,4 @@ def test_station_tour_collects_one_pair_per_station(tmp_path) -> None:
         k = int(np.argmin(np.linalg.norm(G[:, :3, 3] - Ta[:3, 3], axis=1)))
         np.testing.assert_allclose(Ta, G[k], atol=1e-3)
         np.testing.assert_allclose(Tb, scene.T_cam_base @ G[k] @ scene.T_flange_marker, atol=2e-3)
-    assert len({int(np.argmin(np.linalg.norm(G[:, :3, 3] - Ta[:3, 3], axis=1))) for Ta in TA}) >= 4
+    assert len({int(np.argmin(np.linalg.norm(G[:, :3, 3] - Ta[:3, 3], axis=1))) for Ta in TA}) >= 3
