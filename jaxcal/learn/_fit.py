@@ -3,7 +3,6 @@ vmapped ensemble over initialisations."""
 
 from __future__ import annotations
 
-import math
 import sys
 import time
 from typing import NamedTuple
@@ -13,7 +12,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
-from jaxtyping import Array
 
 from .. import _checks
 from ._features import pose_to_vector
