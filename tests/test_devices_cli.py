@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
 import sys
 import time
+
+import numpy as np
 
 from jaxcal.devices import read_recording
 from jaxcal.devices._cli import record_command, simulate_command
@@ -104,3 +107,35 @@ def test_record_stops_cleanly_on_sigterm(tmp_path) -> None:
     n = int(err.split("recorded ")[1].split()[0])
     assert len(rows) == n > 20  # everything counted was synced on the way out
     assert all(r["data"]["error"] is None and 0 <= r["data"]["distance_mm"] <= 50.5 for r in rows)
+
+
+def test_collect_command(tmp_path, capsys) -> None:
+    from jaxcal.devices import Recorder, encode_robot_pose
+    from jaxcal.devices._cli import collect_command
+
+    assert collect_command(["--help"]) == 0
+    rec_path = tmp_path / "cell.jsonl"
+    # A robot standing still, then moving, and a tracker seeing a marker 100 mm in front of it.
+    with Recorder(rec_path) as rec:
+        for i in range(100):
+            x = 500.0 if i < 50 else 500.0 + (i - 50)
+            rec.write(data={"seq": i, "time_ms": 10 * i, "xyzabc": [x, 0.0, 300.0, 0.0, 0.0, 180.0]},
+                      t=100.0 + 0.01 * i, device="robot", frame=i)
+        for k in range(30):
+            h = {"status": "ok", "quaternion": [1.0, 0.0, 0.0, 0.0], "translation": [0.0, 0.0, -1000.0 - k],
+                 "rms": 0.1, "port_status": 0x31, "frame": k}
+            rec.write(data={"frame": k, "system_status": 0, "handles": {"0A": h}}, t=100.0 + 0.033 * k,
+                      device="polaris", frame=k)
+    robot, cam = tmp_path / "robot.csv", tmp_path / "cam.json"
+    assert collect_command(["hand-eye", str(rec_path), "--robot", str(robot), "--tracker", str(cam),
+                            "--stations", "--min-station", "0.2"]) == 0
+    assert "wrote 1 pose pairs" in capsys.readouterr().err
+    rows = np.loadtxt(robot, delimiter=",", skiprows=1, ndmin=2)
+    np.testing.assert_allclose(rows[0, 1:4], [500.0, 0.0, 300.0])
+    obj = json.loads(cam.read_text())
+    # The robot stands still from t=100.00 to 100.50 (samples 0..50), less 0.05 s settling at each end.
+    inside = [k for k in range(30) if 100.05 <= 100.0 + 0.033 * k <= 100.45]
+    expected_z = np.mean([-1000.0 - k for k in inside])
+    assert len(inside) == 12 and obj["unit"] == "mm"
+    np.testing.assert_allclose(obj["poses"][0][2][3], expected_z)
+    assert collect_command(["hand-eye", str(tmp_path / "missing.jsonl"), "--robot", "a.csv", "--tracker", "b.csv"]) == 1

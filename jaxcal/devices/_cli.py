@@ -13,7 +13,7 @@ from ._recorder import Recorder
 from ._record import record
 from ._transport import DeviceError
 
-__all__ = ["simulate_command", "record_command"]
+__all__ = ["simulate_command", "record_command", "collect_command"]
 
 DEVICES = ("ild1700", "polaris", "robot")
 
@@ -190,3 +190,58 @@ def record_command(argv: list[str]) -> int:
         return 1
     finally:
         restore()
+
+
+def collect_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="jaxcal collect",
+        description="Pair recorded streams by time and write pose/point files for jaxcal calibrate.",
+    )
+    sub = p.add_subparsers(dest="what", required=True, metavar="hand-eye|laser")
+    he = sub.add_parser("hand-eye", help="robot + tracker -> two pose files with matching rows")
+    he.add_argument("recordings", nargs="+", help=".jsonl recordings (one with both devices, or one each)")
+    he.add_argument("--robot", required=True, help="output pose file of T_base_flange (.csv or .json)")
+    he.add_argument("--tracker", required=True, help="output pose file of T_cam_tool (.csv or .json)")
+    he.add_argument("--handle", default=None, help="tracker port handle, hex (default: the only tracked one)")
+    he.add_argument("--stations", action="store_true", help="one averaged row per place the robot stood still")
+    he.add_argument("--min-station", type=float, default=0.5, metavar="SECONDS")
+    he.add_argument("--frame-rate", type=float, default=60.0, metavar="HZ", help="tracker frame rate (--clock device)")
+    la = sub.add_parser("laser", help="robot + ILD1700 -> a pose file and a point file with matching rows")
+    la.add_argument("recordings", nargs="+")
+    la.add_argument("--poses", required=True, help="output pose file (T_base_flange per reading)")
+    la.add_argument("--points", required=True, help="output point CSV (x,y,z in the laser frame)")
+    la.add_argument("--offset", type=float, default=0.0, metavar="MM",
+                    help="laser origin to the start of its measuring range")
+    for q in (he, la):
+        q.add_argument("--latency", type=float, default=0.0, metavar="SECONDS",
+                       help="how much later the second stream's samples arrive than the robot's")
+        q.add_argument("--method", choices=("interpolate", "nearest"), default="interpolate")
+        q.add_argument("--max-gap", type=float, default=0.05, metavar="SECONDS")
+        q.add_argument("--clock", choices=("host", "device"), default="host",
+                       help="time base: host receive times, or the devices' own counters")
+        q.add_argument("--convention", default="kuka", help="robot angle convention")
+    return p
+
+
+def collect_command(argv: list[str]) -> int:
+    """``jaxcal collect hand-eye|laser RECORDING... --robot/--tracker or --poses/--points``."""
+    args = _run_parser(collect_parser(), argv)
+    if isinstance(args, int):
+        return args
+    from ._collect import collect_hand_eye, collect_laser
+
+    common = dict(latency_s=args.latency, method=args.method, max_gap_s=args.max_gap, convention=args.convention,
+                  clock=args.clock)
+    try:
+        if args.what == "hand-eye":
+            n = collect_hand_eye(args.recordings, args.robot, args.tracker, handle=args.handle,
+                                 stations=args.stations, min_station_s=args.min_station,
+                                 frame_rate_hz=args.frame_rate, **common)
+            print(f"wrote {n} pose pairs to {args.robot} and {args.tracker}", file=sys.stderr)
+        else:
+            n = collect_laser(args.recordings, args.poses, args.points, offset_mm=args.offset, **common)
+            print(f"wrote {n} pose/point pairs to {args.poses} and {args.points}", file=sys.stderr)
+    except (OSError, ValueError, KeyError) as e:
+        print(f"jaxcal collect: {e}", file=sys.stderr)
+        return 1
+    return 0 if n else 1
