@@ -180,3 +180,12 @@ def test_select_spread_poses():
     assert min_angle(idx) > min_angle(rand)
     with pytest.raises(ValueError, match="k must be"):
         jc.io.select_spread_poses(T, 0)
+
+
+def test_csv_sidecar_unit(tmp_path, poses):
+    path = tmp_path / "robot.csv"
+    jc.io.save_poses(path, poses)
+    (tmp_path / "robot.csv.meta.json").write_text('{"unit": "mm"}')
+    assert jc.io.load_poses(path).unit == "mm"
+    with pytest.raises(ValueError, match="sidecar unit is 'mm'"):
+        jc.io.load_poses(path, unit="m")

@@ -25,10 +25,11 @@ def _calibrate_parser(sub) -> None:
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     # Device commands have their own parsers and must not import JAX.
-    if argv and argv[0] in ("record", "simulate"):
+    if argv and argv[0] in ("record", "simulate", "collect"):
         from ..devices import _cli as devices_cli
 
-        cmd = devices_cli.record_command if argv[0] == "record" else devices_cli.simulate_command
+        cmd = {"record": devices_cli.record_command, "simulate": devices_cli.simulate_command,
+               "collect": devices_cli.collect_command}[argv[0]]
         return cmd(argv[1:])
     parser = argparse.ArgumentParser(
         prog="jaxcal", description="Differentiable robot and sensor calibration with uncertainty.\n\n" + _HELP,
@@ -50,6 +51,8 @@ def main(argv: list[str] | None = None) -> int:
     sweep.add_argument("--seed", type=int, default=0)
     sub.add_parser("record", help="record a device stream (see: jaxcal record --help)", add_help=False)
     sub.add_parser("simulate", help="serve a simulated device on a pty (see: jaxcal simulate --help)", add_help=False)
+    sub.add_parser("collect", help="pair recorded streams into pose/point files (see: jaxcal collect --help)",
+                   add_help=False)
     bench = sub.add_parser("bench", help="run the benchmarks in bench/")
     bench.add_argument("names", nargs="*", help="bench modules to run (default: all)")
     args = parser.parse_args(argv)

@@ -110,7 +110,8 @@ def load_poses(path, unit: str | None = None) -> PoseSeries:
     """Read poses from a CSV or JSON file (DESIGN.md "Pose files").
 
     CSV: a header naming the columns ``x,y,z,qw,qx,qy,qz`` (optionally a leading ``t`` in seconds) or
-    ``m00..m33`` (row-major matrix); without a header the column count (7, 8, 16 or 17) decides.
+    ``m00..m33`` (row-major matrix); without a header the column count (7, 8, 16 or 17) decides. A
+    sidecar ``<file>.meta.json`` (``{"unit": "mm"}``, written by ``jaxcal collect``) gives the unit.
     JSON: ``{"unit": "mm", "poses": [[[4x4]], ...], "t": [...]?}``.
 
     Args:
@@ -128,7 +129,22 @@ def load_poses(path, unit: str | None = None) -> PoseSeries:
     return _load_csv(path, unit)
 
 
+def _sidecar_unit(path: Path) -> str:
+    """Unit from ``<file>.meta.json`` written beside CSV files by the recorders' collectors."""
+    meta = path.with_name(path.name + ".meta.json")
+    if not meta.exists():
+        return ""
+    try:
+        return str(json.loads(meta.read_text()).get("unit", ""))
+    except (json.JSONDecodeError, AttributeError):
+        raise PoseFileError(f"{meta}: invalid JSON sidecar") from None
+
+
 def _load_csv(path: Path, unit: str | None) -> PoseSeries:
+    file_unit = _sidecar_unit(path)
+    if unit is not None and file_unit and unit != file_unit:
+        raise PoseFileError(f"{path}: sidecar unit is {file_unit!r}, caller asked for {unit!r} (no silent conversion)")
+    unit = unit or file_unit or None
     with path.open(newline="") as fh:
         rows = [(i + 1, row) for i, row in enumerate(csv.reader(fh)) if row and not row[0].lstrip().startswith("#")]
     if not rows:
