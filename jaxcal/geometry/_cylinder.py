@@ -13,7 +13,7 @@ from ..solve._least_squares import least_squares
 from . import _common as C
 
 
-class CylinderFit(eqx.Module):
+class CylinderFit(_status.StatusResult):
     """Fitted cylinder ``{p : |(I - a a^T)(p - point)| = radius}``.
 
     Attributes:
@@ -45,10 +45,6 @@ class CylinderFit(eqx.Module):
     status_code: Int[Array, ""]
     method: str = eqx.field(static=True, default="lm")
     unit: str = eqx.field(static=True, default="")
-
-    @property
-    def status(self):
-        return _status.message(self.status_code)
 
     def summary(self) -> str:
         lines = C.header(self, "cylinder")

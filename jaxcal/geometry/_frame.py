@@ -10,7 +10,7 @@ from ..solve import _status
 from . import _common as C
 
 
-class FrameFit(eqx.Module):
+class FrameFit(_status.StatusResult):
     """A fitted frame ``T`` (4x4, maps frame coordinates to the data's frame) with its uncertainty.
 
     Attributes:
@@ -41,14 +41,6 @@ class FrameFit(eqx.Module):
     status_code: Int[Array, ""]
     method: str = eqx.field(static=True, default="")
     unit: str = eqx.field(static=True, default="")
-
-    @property
-    def status(self):
-        return _status.message(self.status_code)
-
-    @property
-    def ok(self):
-        return np.asarray(self.status_code) == _status.OK
 
     def summary(self) -> str:
         lines = C.header(self, f"frame ({self.method})")

@@ -17,7 +17,7 @@ from . import _common as C
 from . import _plane, _sphere
 
 
-class LaserFit(eqx.Module):
+class LaserFit(_status.StatusResult):
     """Calibrated flange laser ``p_base = T_base_flange @ (origin + d * direction)`` and its target.
 
     Attributes:
@@ -54,10 +54,6 @@ class LaserFit(eqx.Module):
     target: str = eqx.field(static=True, default="plane")
     names: tuple[str, ...] = eqx.field(static=True, default=())
     unit: str = eqx.field(static=True, default="")
-
-    @property
-    def status(self):
-        return _status.message(self.status_code)
 
     def summary(self) -> str:
         lines = C.header(self, "laser")

@@ -12,7 +12,7 @@ from ..solve import _status
 from . import _common as C
 
 
-class LineFit(eqx.Module):
+class LineFit(_status.StatusResult):
     """A fitted 3-D line with its uncertainty (arrays may carry leading batch dimensions).
 
     Attributes:
@@ -41,10 +41,6 @@ class LineFit(eqx.Module):
     status_code: Int[Array, ""]
     num_points: int = eqx.field(static=True)
     unit: str = eqx.field(static=True, default="")
-
-    @property
-    def status(self):
-        return _status.message(self.status_code)
 
     @property
     def direction_covariance(self) -> Array:

@@ -14,7 +14,7 @@ from ..solve._least_squares import least_squares
 from . import _common as C
 
 
-class PivotFit(eqx.Module):
+class PivotFit(_status.StatusResult):
     """Tool tip and pivot point from poses pivoting about a fixed point.
 
     Attributes:
@@ -38,10 +38,6 @@ class PivotFit(eqx.Module):
     num_steps: Int[Array, ""]
     status_code: Int[Array, ""]
     unit: str = eqx.field(static=True, default="")
-
-    @property
-    def status(self):
-        return _status.message(self.status_code)
 
     def summary(self) -> str:
         lines = C.header(self, "pivot")

@@ -12,7 +12,7 @@ from ..solve import _status
 from . import _common as C
 
 
-class PlaneFit(eqx.Module):
+class PlaneFit(_status.StatusResult):
     """A fitted plane ``{x : normal . x = offset}`` with its uncertainty.
 
     Attributes:
@@ -40,10 +40,6 @@ class PlaneFit(eqx.Module):
     status_code: Int[Array, ""]
     num_points: int = eqx.field(static=True)
     unit: str = eqx.field(static=True, default="")
-
-    @property
-    def status(self):
-        return _status.message(self.status_code)
 
     @property
     def normal_covariance(self) -> Array:

@@ -13,7 +13,7 @@ from ..solve._least_squares import least_squares
 from . import _common as C
 
 
-class SphereFit(eqx.Module):
+class SphereFit(_status.StatusResult):
     """Fitted sphere: ``center`` (3,), ``radius``, ``covariance`` (4, 4) of ``[center, radius]``,
     ``std`` (4,), ``residual_rms`` (RMS of ``|p - center| - radius``), noise_variance, rank,
     condition, num_steps, status_code, method, unit."""
@@ -30,10 +30,6 @@ class SphereFit(eqx.Module):
     status_code: Int[Array, ""]
     method: str = eqx.field(static=True, default="lm")
     unit: str = eqx.field(static=True, default="")
-
-    @property
-    def status(self):
-        return _status.message(self.status_code)
 
     def summary(self) -> str:
         lines = C.header(self, "sphere")

@@ -9,7 +9,7 @@ from jaxtyping import Array, Bool, Float, Int
 from ..solve import _status
 
 
-class CalibrationResult(eqx.Module):
+class CalibrationResult(_status.StatusResult):
     """Calibrated transforms with their uncertainty.
 
     Attributes:
@@ -47,15 +47,6 @@ class CalibrationResult(eqx.Module):
     status_code: Int[Array, ""]
     method: str = eqx.field(static=True, default="")
     unit: str = eqx.field(static=True, default="")
-
-    @property
-    def status(self):
-        """``"ok"`` or what went wrong (an array of messages for a batch)."""
-        return _status.message(self.status_code)
-
-    @property
-    def ok(self):
-        return np.asarray(self.status_code) == _status.OK
 
     def unknowns(self) -> list[tuple[str, Array]]:
         """``[(name, T)]`` of the solved unknowns, in covariance order."""

@@ -9,7 +9,7 @@ from jaxtyping import Array, Float, Int, PyTree
 from . import _status
 
 
-class Solution(eqx.Module):
+class Solution(_status.StatusResult):
     """Estimate, covariance and diagnostics of :func:`jaxcal.least_squares`.
 
     Every array may carry leading batch dimensions when the solve was vmapped.
@@ -51,16 +51,6 @@ class Solution(eqx.Module):
     dims: tuple[int, ...] = eqx.field(static=True)
     kinds: tuple[str, ...] = eqx.field(static=True)
     unit: str = eqx.field(static=True, default="")
-
-    @property
-    def status(self):
-        """``"ok"`` or what went wrong (an array of messages for a batch)."""
-        return _status.message(self.status_code)
-
-    @property
-    def ok(self):
-        """Boolean (array): the solve succeeded."""
-        return np.asarray(self.status_code) == _status.OK
 
     def blocks(self):
         """``(name, kind, slice)`` of each unknown's tangent coordinates in ``covariance``."""

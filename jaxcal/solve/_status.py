@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import equinox as eqx
 import numpy as np
 
 OK = 0
@@ -27,3 +28,17 @@ def message(code) -> str | np.ndarray:
     if code.ndim == 0:
         return MESSAGES.get(int(code), f"unknown status {int(code)}")
     return np.vectorize(lambda c: MESSAGES.get(int(c), f"unknown status {int(c)}"), otypes=[object])(code)
+
+
+class StatusResult(eqx.Module):
+    """Base of every result type: ``status`` (message) and ``ok`` from its integer ``status_code``."""
+
+    @property
+    def status(self):
+        """``"ok"`` or what went wrong (an array of messages for a batch)."""
+        return message(self.status_code)
+
+    @property
+    def ok(self):
+        """Boolean (array): the solve succeeded."""
+        return np.asarray(self.status_code) == OK
