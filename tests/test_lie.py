@@ -232,3 +232,13 @@ def test_batched_shapes():
     assert dualquat.from_se3(T).shape == (2, 3, 8)
     assert so3.from_matrix(T[..., :3, :3]).shape == (2, 3, 4)
     np.testing.assert_allclose(jax.vmap(jax.vmap(se3.log))(T), se3.log(T), atol=1e-15)
+
+
+@pytest.mark.parametrize("ang", [1e-4, 1.0001e-4, 1e-3, 1.2e-3, 1e-2])
+def test_se3_roundtrip_across_the_series_threshold(ang):
+    # Found by hypothesis: at 1e-4 rad the closed form (1 - cos t)/t^2 cancelled to 1e-12 errors.
+    axis = unit(np.array([1.0, -0.4, 0.3]))
+    T = se3.from_rt(so3.exp_matrix(axis * ang), np.array([10.0, -7.0, 10.0]))
+    np.testing.assert_allclose(se3_roundtrip(T), T, atol=1e-13)
+    w = axis * ang
+    np.testing.assert_allclose(so3_roundtrip(w), w, atol=1e-16)

@@ -11,8 +11,9 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Float
 
-# Below this squared angle the Taylor series (accurate to ~theta^6) replace the closed forms.
-_SMALL_SQ = 1e-8
+# Below this squared angle the Taylor series replace the closed forms; their first omitted terms are
+# O(theta^6) ~ 1e-18 here, while the closed forms still lose digits to cancellation just above it.
+_SMALL_SQ = 1e-6
 
 
 def _safe_sq_norm(v: Array) -> tuple[Array, Array, Array]:
@@ -147,7 +148,8 @@ def _exp_coefficients(theta_sq: Array, theta: Array, small: Array) -> tuple[Arra
     """``A = sin t / t``, ``B = (1 - cos t)/t^2``, ``C = (t - sin t)/t^3`` with series at 0."""
     t2 = theta_sq
     a = jnp.where(small, 1.0 - t2 / 6.0 + t2**2 / 120.0, jnp.sin(theta) / theta)
-    b = jnp.where(small, 0.5 - t2 / 24.0 + t2**2 / 720.0, (1.0 - jnp.cos(theta)) / theta**2)
+    # 1 - cos t = 2 sin^2(t/2): no cancellation for small t (it multiplies the first-order term).
+    b = jnp.where(small, 0.5 - t2 / 24.0 + t2**2 / 720.0, 2.0 * (jnp.sin(0.5 * theta) / theta) ** 2)
     c = jnp.where(
         small, 1.0 / 6.0 - t2 / 120.0 + t2**2 / 5040.0, (theta - jnp.sin(theta)) / theta**3
     )
