@@ -21,7 +21,7 @@ demo: $(VENV)/.stamp-base
 	$(BIN)/jaxcal demo
 
 test: $(VENV)/.stamp-test
-	$(BIN)/python -m pytest -q -p no:cacheprovider
+	$(BIN)/python -m pytest -q -p no:cacheprovider -n 2 --dist loadfile
 
 bench: $(VENV)/.stamp-test
 	$(BIN)/python -m bench
