@@ -1,6 +1,7 @@
 """Pose/point files, data-set readers and stream alignment."""
 
 import json
+import os
 from pathlib import Path
 
 import jax
@@ -10,7 +11,12 @@ import pytest
 import jaxcal as jc
 from jaxcal.lie import se3, so3
 
-DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "ethz-asl"
+# The published data sets ship in shared/ beside the checkout (as in CI); JAXCAL_DATA may point elsewhere.
+DATA = next(
+    (p / "shared" / "data" / "ethz-asl" for p in Path(__file__).resolve().parents
+     if (p / "shared" / "data" / "ethz-asl").is_dir()),
+    Path(os.environ.get("JAXCAL_DATA", "/nonexistent")) / "ethz-asl",
+)
 
 
 @pytest.fixture(scope="module")
@@ -95,6 +101,7 @@ def test_load_points(tmp_path):
         jc.io.load_points(_write(tmp_path, "x,y,z\n1,2,3\n1,?,3\n"))
 
 
+@pytest.mark.skipif(not DATA.is_dir(), reason="shared/data/ethz-asl not found beside the checkout")
 def test_ethz_reader_on_shipped_data():
     a = jc.io.load_ethz(DATA / "robot_arm_complete_bag_color_and_ir_base_link_sr300_hinge.csv")
     b = jc.io.load_ethz(DATA / "robot_arm_complete_bag_color_and_ir_target_ir.csv")
