@@ -1,0 +1,92 @@
+"""Closed forms for robot-world / hand-eye ``A_i X = Y B_i`` (one problem; jit/vmap safe).
+
+Both take optional per-measurement weights (``0`` drops a measurement), which the AXB=YCZ
+initialisation uses to solve the sub-problems hidden in data where one robot is held still.
+
+- Shah (2013), as in OpenCV ``CALIB_ROBOT_WORLD_HAND_EYE_SHAH``: ``vec_c(R_Y) = (R_B ⊗ R_A) vec_c(R_X)``,
+  so the top singular pair of ``K = sum_i R_B,i ⊗ R_A,i`` gives both rotations (ALGORITHMS.md §2.2);
+  translations by linear least squares on ``-R_A t_X + t_Y = t_A - R_Y t_B``.
+- Li, Wang, Wu (2010), Kronecker form as in OpenCV ``..._LI``: one 12N x 24 linear least squares over
+  ``[vec_r(R_X), vec_r(R_Y), t_X, t_Y]`` (§2.3); its rotation scale is set by the translation rows, so
+  it depends on the length unit and fails when every translation is zero.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+from ..lie import _se3 as se3
+from ..lie import _so3 as so3
+
+
+def normalize_rotation(M):
+    """Nearest rotation to ``sign(det M) M`` (OpenCV's ``normalizeRotation``: the cube-root rescale
+    there changes only the sign)."""
+    s = jnp.sign(jnp.linalg.det(M))
+    return so3.project(jnp.where(s == 0, 1.0, s) * M)
+
+
+def reshape_c(v):
+    """Column-major 3x3 from a 9-vector: ``M[j, i] = v[3 i + j]``."""
+    return v.reshape(3, 3).T
+
+
+def _weights(w, n, dtype):
+    return jnp.ones(n, dtype) if w is None else jnp.asarray(w, dtype)
+
+
+def translations(A, B, R_X, R_Y, w=None):
+    """Least-squares ``(t_X, t_Y)`` from ``-R_A t_X + t_Y = t_A - R_Y t_B`` for fixed rotations."""
+    R_A, t_A = se3.to_rt(A)
+    _, t_B = se3.to_rt(B)
+    n = A.shape[0]
+    sw = jnp.sqrt(_weights(w, n, A.dtype))[:, None, None]
+    eye = jnp.broadcast_to(jnp.eye(3, dtype=A.dtype), (n, 3, 3))
+    M = (jnp.concatenate([-R_A, eye], -1) * sw).reshape(3 * n, 6)
+    rhs = ((t_A - t_B @ R_Y.T)[..., None] * sw).reshape(3 * n)
+    t = jnp.linalg.lstsq(M, rhs)[0]
+    return t[:3], t[3:]
+
+
+def shah(A, B, w=None):
+    """Shah's Kronecker/SVD closed form: ``(X, Y)`` with ``A_i X = Y B_i``."""
+    R_A, _ = se3.to_rt(A)
+    R_B, _ = se3.to_rt(B)
+    w = _weights(w, A.shape[0], A.dtype)
+    # kron(R_B, R_A)[3a + c, 3b + d] = R_B[a, b] R_A[c, d], summed over measurements.
+    K = jnp.einsum("n,nab,ncd->acbd", w, R_B, R_A).reshape(9, 9)
+    U, _, Vh = jnp.linalg.svd(K)
+    R_X = normalize_rotation(reshape_c(Vh[0]))
+    R_Y = normalize_rotation(reshape_c(U[:, 0]))
+    t_X, t_Y = translations(A, B, R_X, R_Y, w)
+    return se3.from_rt(R_X, t_X), se3.from_rt(R_Y, t_Y)
+
+
+def li(A, B, w=None):
+    """Li et al.'s joint Kronecker linear least squares: ``(X, Y)`` with ``A_i X = Y B_i``."""
+    R_A, t_A = se3.to_rt(A)
+    R_B, t_B = se3.to_rt(B)
+    n = A.shape[0]
+    dt = A.dtype
+    sw = jnp.sqrt(_weights(w, n, dt))[:, None, None]
+    eye = jnp.eye(3, dtype=dt)
+    # Rotation rows: vec_r(R_A R_X) - vec_r(R_Y R_B) = (R_A ⊗ I) vec_r(R_X) - (I ⊗ R_B^T) vec_r(R_Y).
+    rot = jnp.concatenate(
+        [jnp.kron(R_A, eye[None]), -jnp.kron(eye[None], jnp.swapaxes(R_B, -1, -2)), jnp.zeros((n, 9, 6), dt)], -1
+    )
+    # Translation rows: R_Y t_B - R_A t_X + t_Y = t_A, with R_Y t_B = (I ⊗ t_B^T) vec_r(R_Y).
+    trans = jnp.concatenate(
+        [
+            jnp.zeros((n, 3, 9), dt),
+            jnp.kron(eye[None], t_B[:, None, :]),
+            -R_A,
+            jnp.broadcast_to(eye, (n, 3, 3)),
+        ],
+        -1,
+    )
+    M = (jnp.concatenate([rot, trans], -2) * sw).reshape(12 * n, 24)
+    rhs = (jnp.concatenate([jnp.zeros((n, 9), dt), t_A], -1)[..., None] * sw).reshape(12 * n)
+    x = jnp.linalg.lstsq(M, rhs)[0]
+    R_X = normalize_rotation(x[:9].reshape(3, 3))
+    R_Y = normalize_rotation(x[9:18].reshape(3, 3))
+    return se3.from_rt(R_X, x[18:21]), se3.from_rt(R_Y, x[21:24])

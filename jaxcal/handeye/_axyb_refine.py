@@ -1,0 +1,246 @@
+"""Joint SE(3) refinement shared by AX=YB and AXB=YCZ: sensor-side residuals, noise weights, the
+linearised covariance of closed forms, identifiability helpers and the batching wrapper.
+
+Both problems predict the sensor measurement ``B_i`` from the unknowns (``B_i = Y^-1 A_i X`` for
+AX=YB, ``B_i = X^-1 A_i^-1 Y C_i Z`` for AXB=YCZ) and compare it with the measured one: per
+measurement ``r_i = [Log(R_B^T R_pred) / sigma_R, (t_pred - t_B) / sigma_t]``. That is the maximum-
+likelihood residual when the noise is on ``B`` as ``R Exp(d_phi)``, ``t + d_t`` with isotropic
+``sigma_R`` (rad) and ``sigma_t`` (length) per component -- the model of ``jaxcal.sim`` cells.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .. import _checks
+from ..lie import _se3 as se3
+from ..lie import _so3 as so3
+from ..solve import _status
+from ..solve._least_squares import least_squares
+from ..solve._manifold import Pose
+from ._result import CalibrationResult
+
+RANK_TOL = 1e-9
+# Stopping tolerances of every stage: steps below ATOL (rad, length unit) and whitened-residual
+# changes below ATOL end it. Gauss-Newton converges quadratically, so the answer is far more accurate;
+# tighter values only make perfect (noise-free) fits chase round-off until max_steps.
+RTOL, ATOL = 1e-10, 1e-8
+# Gauss-Newton steps at the start weights before the noise scales are re-estimated.
+PRE_STEPS = 4
+# Relative spread (second over first singular value of the stacked relative-rotation vectors)
+# below which all motions count as being about one axis.
+AXIS_SPREAD_TOL = 1e-6
+
+
+def pose_residual(B_pred, B):
+    """``(N, 6)`` unweighted residual ``[Log(R_B^T R_pred), t_pred - t_B]`` per measurement."""
+    R_p, t_p = se3.to_rt(B_pred)
+    R_m, t_m = se3.to_rt(B)
+    phi = so3.log_matrix(jnp.swapaxes(R_m, -1, -2) @ R_p)
+    return jnp.concatenate([phi, t_p - t_m], -1)
+
+
+def rms_parts(r):
+    """RMS rotation angle and RMS translation distance of an ``(N, 6)`` residual."""
+    rot = jnp.sqrt(jnp.mean(jnp.sum(r[:, :3] ** 2, -1)))
+    trans = jnp.sqrt(jnp.mean(jnp.sum(r[:, 3:] ** 2, -1)))
+    return rot, trans
+
+
+def noise_weights(r, p, floor_t):
+    """Per-component weights ``1/sigma`` from residuals at an estimate (dof-corrected, floored so a
+    perfect fit gives large finite weights)."""
+    m = r.size
+    corr = m / max(m - p, 1)
+    s_rot = jnp.sqrt(jnp.mean(r[:, :3] ** 2) * corr)
+    s_t = jnp.sqrt(jnp.mean(r[:, 3:] ** 2) * corr)
+    # Floors far below any real noise keep a perfect fit's weighted residuals above round-off, where
+    # the optimiser's stopping tests still work.
+    s_rot = jnp.maximum(s_rot, 1e-7)
+    s_t = jnp.maximum(s_t, floor_t)
+    w = jnp.concatenate([jnp.full(3, 1.0 / s_rot), jnp.full(3, 1.0 / s_t)])
+    return jax.lax.stop_gradient(w)
+
+
+def known_weights(noise, dtype):
+    noise = jnp.asarray(noise, dtype)
+    return jnp.concatenate([jnp.full(3, 1.0 / noise[0]), jnp.full(3, 1.0 / noise[1])])
+
+
+def translation_floor(*poses):
+    """A length far below any meaningful residual: ``1e-7`` times the data's translation scale."""
+    scale = sum(jnp.sqrt(jnp.mean(jnp.sum(T[..., :3, 3] ** 2, -1))) for T in poses)
+    return 1e-7 * jnp.maximum(scale, 1.0e-300) + 1e-300
+
+
+def refine(residual_fn, x0, data, noise, floor_t, max_steps, mask=None, damped=False):
+    """Joint refinement of the poses in the tuple ``x0``; returns ``(Solution, total steps, the
+    final stage's weights)``.
+
+    With ``noise = (sigma_R, sigma_t)`` the residuals are whitened by it and the covariance is
+    ``(J^T J)^-1``. Without, the two sigmas are estimated from the residuals at the start, refined at
+    a first approximate solution, and the covariance is ``s^2 (J^T J)^-1``. ``mask`` (``(N,)``, 0 or
+    1) drops measurements (for estimates only: the covariance of a masked solve counts dropped rows
+    as dof).
+
+    From a closed-form start the driver's Gauss-Newton converges in a few steps (its tolerances then
+    decide the last digits), far faster under ``vmap`` than Levenberg-Marquardt, whose while-loop runs
+    every problem for as long as the slowest (about 25 steps even from a converged point). With
+    ``damped=True`` (a caller's guess, possibly far) Levenberg-Marquardt goes first.
+    """
+    p = 6 * len(x0)
+    rows = 1.0 if mask is None else mask[:, None]
+    mode = "estimate" if noise is None else "known"
+
+    def residual(x):
+        return residual_fn(tuple(Pose(T) for T in x), data) * rows
+
+    def solve(x, w, method, steps):
+        xs = tuple(Pose(jax.lax.stop_gradient(T)) for T in x)
+        return least_squares(
+            residual_fn, xs, data, weights=w * rows, noise=mode, recentre=0, method=method, max_steps=steps,
+            rtol=RTOL, atol=ATOL,
+        )
+
+    def guarded(sol, x_prev, w):
+        # Keep the previous point if a stage made things worse (or blew up).
+        better = jnp.isfinite(sol.cost) & (sol.cost <= 0.5 * jnp.sum((residual(x_prev) * w) ** 2))
+        return tuple(jnp.where(better, T1, T0) for T1, T0 in zip(sol.x, x_prev))
+
+    w = known_weights(noise, x0[0].dtype) if noise is not None else noise_weights(residual(x0), p, floor_t)
+    steps = jnp.array(0)
+    if damped:
+        s0 = solve(x0, w, "lm", max_steps)
+        x0, steps = guarded(s0, x0, w), steps + s0.num_steps
+    if noise is None:
+        s1 = solve(x0, w, "gn", PRE_STEPS)
+        x0, steps = guarded(s1, x0, w), steps + s1.num_steps
+        w = noise_weights(residual(x0), p, floor_t)
+    sol = solve(x0, w, "gn", max_steps)
+    return sol, steps + sol.num_steps, w
+
+
+def linearised(residual_fn, x, data, weights, known):
+    """Covariance, std, rank and condition at the estimate ``x`` (a tuple of poses).
+
+    ``J^T J`` is first scaled to unit diagonal (Jacobi scaling), so rank and condition do not depend
+    on the length unit or on how rotation and translation are weighted against each other: a
+    ``1e-9`` relative threshold on the raw matrix would call millimetre data with a very precise
+    rotation channel rank deficient. Directions the data leave undetermined get infinite variance.
+    ``s^2 = |r|^2 / (m - p)`` scales the covariance unless the noise is ``known``.
+    """
+    p = 6 * len(x)
+
+    def chart(delta):
+        xs = tuple(Pose(se3.retract(T, delta[6 * k : 6 * k + 6])) for k, T in enumerate(x))
+        return (residual_fn(xs, data) * weights).ravel()
+
+    zeros = jnp.zeros(p, x[0].dtype)
+    r = chart(zeros)
+    J = jax.jacfwd(chart)(zeros)
+    info = J.T @ J
+    d = jnp.sqrt(jnp.maximum(jnp.diagonal(info), 1e-300))
+    evals, evecs = jnp.linalg.eigh(info / d[:, None] / d[None, :])
+    good = evals > RANK_TOL * jnp.maximum(evals[-1], 1e-300)
+    rank = jnp.sum(good)
+    inv = jnp.where(good, 1.0 / jnp.where(good, evals, 1.0), 0.0)
+    s2 = jnp.array(1.0, r.dtype) if known else jnp.sum(r * r) / max(r.size - p, 1)
+    cov = s2 * ((evecs * inv) @ evecs.T) / d[:, None] / d[None, :]
+    undetermined = jnp.sum(jnp.where(good, 0.0, evecs**2), -1) > 1e-6
+    diag = jnp.where(undetermined, jnp.inf, jnp.diagonal(cov))
+    cov = cov.at[jnp.diag_indices(p)].set(diag)
+    condition = jnp.where(rank == p, evals[-1] / jnp.where(rank == p, evals[0], 1.0), jnp.inf)
+    return cov, jnp.sqrt(diag), rank, condition, s2
+
+
+def axis_spread(T):
+    """Relative spread of rotation axes of the motions ``T_0^-1 T_i``: ``sigma_2 / sigma_1`` of the
+    stacked rotation vectors (0 when all motions are about one axis, or there is no rotation)."""
+    R = T[..., :3, :3]
+    w = so3.log_matrix(jnp.swapaxes(R[:1], -1, -2) @ R)
+    s = jnp.linalg.svd(w, compute_uv=False)
+    return jnp.where(s[0] > 1e-12, s[1] / jnp.where(s[0] > 1e-12, s[0], 1.0), 0.0)
+
+
+def same_pose(T, tol):
+    """``(N, N)`` boolean: poses ``i`` and ``j`` agree within ``tol`` (rotation entries, and
+    translation relative to the data's translation scale)."""
+    R, t = se3.to_rt(T)
+    dR = jnp.max(jnp.abs(R[:, None] - R[None]), axis=(-2, -1))
+    scale = jnp.maximum(jnp.max(jnp.linalg.norm(t, axis=-1)), 1.0e-300)
+    dt = jnp.max(jnp.abs(t[:, None] - t[None]), axis=-1) / scale
+    return (dR <= tol) & (dt <= tol)
+
+
+def result(x, cov, std, r_raw, rank, condition, s2, steps, code, method, unit):
+    rot, trans = rms_parts(r_raw)
+    n = r_raw.shape[0]
+    names = ("X", "Y", "Z")
+    kw = {names[k]: T for k, T in enumerate(x)}
+    return CalibrationResult(
+        X=kw["X"],
+        Y=kw.get("Y"),
+        Z=kw.get("Z"),
+        covariance=cov,
+        std=std,
+        residual_rms_rotation=rot,
+        residual_rms_translation=trans,
+        rank=jnp.asarray(rank, jnp.int32),
+        condition=condition,
+        noise_variance=s2,
+        num_steps=jnp.asarray(steps, jnp.int32),
+        num_used=jnp.asarray(n, jnp.int32),
+        num_rejected=jnp.asarray(0, jnp.int32),
+        inliers=jnp.ones(n, bool),
+        status_code=jnp.asarray(code, jnp.int32),
+        method=method,
+        unit=unit,
+    )
+
+
+def finite_code(code, *arrays):
+    ok = jnp.all(jnp.asarray([jnp.all(jnp.isfinite(a)) for a in arrays]))
+    return jnp.where(ok, code, _status.NONFINITE)
+
+
+def batched(fn, arrays, n_lead):
+    """Apply ``fn(*arrays)`` over ``n_lead`` leading batch dimensions of every array."""
+    for _ in range(n_lead):
+        fn = jax.vmap(fn)
+    return fn(*arrays)
+
+
+def check_noise(noise):
+    if noise is None:
+        return None
+    if _checks.is_traced(noise):
+        return jnp.asarray(noise)
+    arr = np.asarray(noise, dtype=np.float64)
+    if arr.shape != (2,) or not np.all(np.isfinite(arr)) or np.any(arr <= 0):
+        raise ValueError(
+            f"noise must be (sigma_rotation_rad, sigma_translation) with both > 0, got {noise!r}"
+        )
+    return jnp.asarray(arr)
+
+
+def check_stack(names_values, min_count):
+    """Validate equally long stacks of poses; return them as float64 arrays and the batch rank."""
+    arrays = []
+    for name, value in names_values:
+        _checks.check_poses(name, value, min_count=min_count)
+        arrays.append(jnp.asarray(value, jnp.float64))
+    shapes = {a.shape for a in arrays}
+    if len(shapes) != 1:
+        desc = ", ".join(f"{n} {tuple(a.shape)}" for (n, _), a in zip(names_values, arrays))
+        raise ValueError(f"pose stacks must have the same shape (..., N, 4, 4): got {desc}")
+    return arrays, arrays[0].ndim - 3
+
+
+def undetermined_names(std, unknowns):
+    """``"X rotation x, Y translation z"``: tangent coordinates with infinite variance."""
+    std = np.asarray(std)
+    axes = ["rotation x", "rotation y", "rotation z", "translation x", "translation y", "translation z"]
+    out = [f"{u} {axes[k]}" for i, u in enumerate(unknowns) for k in range(6) if not np.isfinite(std[6 * i + k])]
+    return ", ".join(out)
