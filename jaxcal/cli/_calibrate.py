@@ -46,6 +46,9 @@ def add_calibrate_parsers(sub) -> None:
     he.add_argument("--plot", metavar="PNG", help="write a plot of the per-pose residuals")
     _common(he)
     he.set_defaults(run=run_hand_eye)
+    from ._calibrate_cells import add_cell_parsers  # robot-world (AX=YB), axbycz (AXB=YCZ)
+
+    add_cell_parsers(sub)
 
     pts_help = "CSV of points x,y,z (header optional), all in one frame"
     plane = sub.add_parser("plane", help="plane through measured points (ODR) with covariance")
