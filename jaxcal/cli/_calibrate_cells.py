@@ -133,29 +133,34 @@ def load_pose_files(files: dict[str, str], unit: str = ""):
     return {role: s.T for role, s in series.items()}, unit or (units.pop() if units else "")
 
 
+def pose_distance(T_pred, T_meas):
+    """Rotation angle (rad) of ``R_meas^T R_pred`` and distance ``|t_pred - t_meas|`` per pose, for
+    ``(N, 4, 4)`` stacks (numpy only: no compilation in the command's report)."""
+    T_pred, T_meas = np.asarray(T_pred, float), np.asarray(T_meas, float)
+    dR = np.swapaxes(T_meas[:, :3, :3], -1, -2) @ T_pred[:, :3, :3]
+    vee = np.stack([dR[:, 2, 1] - dR[:, 1, 2], dR[:, 0, 2] - dR[:, 2, 0], dR[:, 1, 0] - dR[:, 0, 1]], -1)
+    # atan2 of sin and cos: accurate at small angles and near a half turn alike.
+    ang = np.arctan2(0.5 * np.linalg.norm(vee, axis=-1), 0.5 * (np.trace(dR, axis1=-2, axis2=-1) - 1.0))
+    return ang, np.linalg.norm(T_pred[:, :3, 3] - T_meas[:, :3, 3], axis=-1)
+
+
 def robot_world_residuals(T_base_gripper, T_cam_world, X, Y, setup: str = "eye_in_hand"):
     """Per-station residuals of a robot-world solution: rotation angle (rad) and translation distance
     between each measured ``T_cam_world`` and the predicted ``X^-1 G_i^-1 Y`` (``G = T_base_gripper``,
     or its inverse for eye-to-hand). Returns two ``(N,)`` arrays."""
-    from ..lie import se3
-
     G = np.asarray(T_base_gripper, float)
     if setup == "eye_to_hand":
         G = np.linalg.inv(G)
-    pred = np.linalg.inv(np.asarray(X)) @ np.linalg.inv(G) @ np.asarray(Y)
-    ang, dist = se3.distance(pred, np.asarray(T_cam_world, float))
-    return np.asarray(ang), np.asarray(dist)
+    pred = np.linalg.inv(np.asarray(X, float)) @ np.linalg.inv(G) @ np.asarray(Y, float)
+    return pose_distance(pred, T_cam_world)
 
 
 def axbycz_residuals(A, B, C, X, Y, Z):
     """Per-measurement residuals of an AXB=YCZ solution: rotation angle (rad) and translation distance
     between each measured ``B_i`` and the predicted ``X^-1 A_i^-1 Y C_i Z``. Returns two ``(N,)`` arrays."""
-    from ..lie import se3
-
-    X, Y, Z = (np.asarray(T) for T in (X, Y, Z))
+    X, Y, Z = (np.asarray(T, float) for T in (X, Y, Z))
     pred = np.linalg.inv(X) @ np.linalg.inv(np.asarray(A, float)) @ Y @ np.asarray(C, float) @ Z
-    ang, dist = se3.distance(pred, np.asarray(B, float))
-    return np.asarray(ang), np.asarray(dist)
+    return pose_distance(pred, B)
 
 
 def cell_warnings(result, residuals, noise_deg=None, unit: str = "", frames_hint: str = "--help") -> list[str]:
