@@ -67,13 +67,14 @@ def ab(tmp_path_factory):
 @pytest.fixture(scope="module")
 def solved(rw, ab, env):
     """Both solving commands, started together (each is mostly single-threaded compilation)."""
-    d, cell = rw
-    noise = [str(np.degrees(cell.noise_rotation)), str(cell.noise_translation)]
+    # robot-world estimates the noise from the residuals; axbycz is told it (and compiles less so).
+    d = rw[0]
     rw_cmd = _cmd("robot-world", "--robot", str(d / "robot.csv"), "--sensor", str(d / "camera.csv"), "--unit", "mm",
-                  "--noise", *noise, "--json", str(d / "result.json"), "--plot", str(d / "result.png"))
-    e = ab[0]
+                  "--json", str(d / "result.json"), "--plot", str(d / "result.png"))
+    e, cell = ab
+    noise = [str(np.degrees(cell.noise_rotation)), str(cell.noise_translation)]
     ab_cmd = _cmd("axbycz", "--A", str(e / "A.csv"), "--B", str(e / "B.csv"), "--C", str(e / "C.csv"),
-                  "--unit", "mm", "--json", str(e / "result.json"))
+                  "--unit", "mm", "--noise", *noise, "--json", str(e / "result.json"))
     procs = {k: subprocess.Popen(c, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
              for k, c in (("robot-world", rw_cmd), ("axbycz", ab_cmd))}
     done = {}
@@ -104,7 +105,7 @@ def test_robot_world_json_matches_truth_and_plot(rw, solved):
     assert "status: ok" in proc.stdout and "1-sigma translation (mm" in proc.stdout
     assert "measurements used: 12" in proc.stdout and "warning" not in proc.stdout
     doc = json.loads(out.read_text())
-    assert doc["status"] == "ok" and doc["method"] == "lm" and doc["unit"] == "mm"
+    assert doc["status"] == "ok" and doc["method"] == "lm" and doc["unit"] == "mm" and doc["noise"] is None
     assert doc["frames"] == {"X": "T_gripper_cam", "Y": "T_base_world"} and doc["setup"] == "eye-in-hand"
     assert doc["num_measurements"] == N and len(doc["residuals_rotation_deg"]) == N
     assert np.asarray(doc["covariance"]).shape == (12, 12) and len(doc["std"]) == 12
@@ -124,8 +125,7 @@ def test_robot_world_degenerate_data_fails_with_one_line(rw, solved, env, tmp_pa
     jc.io.save_poses(tmp_path / "robot.csv", G, unit="mm")
     jc.io.save_poses(tmp_path / "camera.csv", C, unit="mm")
     proc = run(env, "robot-world", "--robot", str(tmp_path / "robot.csv"), "--sensor", str(tmp_path / "camera.csv"),
-               "--unit", "mm", "--noise", str(np.degrees(cell.noise_rotation)), str(cell.noise_translation),
-               "--json", str(tmp_path / "r.json"))
+               "--unit", "mm", "--json", str(tmp_path / "r.json"))
     assert proc.returncode == 1
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and "degenerate data" in lines[0] and "single axis" in lines[0], proc.stderr[-2000:]
@@ -138,9 +138,10 @@ def test_axbycz_json_matches_truth(ab, solved):
     proc = solved("axbycz")
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "X = T_flange1_sensor, Y = T_base1_base2, Z = T_flange2_marker" in proc.stdout
-    assert "Z =" in proc.stdout and "rank(J^T J): 18 of 18" in proc.stdout
+    assert "Z =" in proc.stdout and "rank(J^T J): 18 of 18" in proc.stdout and "warning" not in proc.stdout
     doc = json.loads(out.read_text())
-    assert doc["status"] == "ok" and doc["noise"] is None and doc["unit"] == "mm"
+    assert doc["status"] == "ok" and doc["unit"] == "mm"
+    assert doc["noise"] == {"rotation_deg": pytest.approx(0.05), "translation": pytest.approx(0.2)}
     assert np.asarray(doc["covariance"]).shape == (18, 18)
     _within_5_sigma(doc, {"X": cell.X, "Y": cell.Y, "Z": cell.Z})
 
