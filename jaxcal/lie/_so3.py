@@ -11,6 +11,8 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Float
 
+from .. import _linalg
+
 # Below this squared angle the Taylor series replace the closed forms; their first omitted terms are
 # O(theta^6) ~ 1e-18 here, while the closed forms still lose digits to cancellation just above it.
 _SMALL_SQ = 1e-6
@@ -267,12 +269,8 @@ def to_rotvec(q: Float[ArrayLike, "... 4"]) -> Float[Array, "... 3"]:
 
 def project(M: Float[ArrayLike, "... 3 3"]) -> Float[Array, "... 3 3"]:
     """Nearest rotation in the Frobenius norm: ``U diag(1, 1, det(U V^T)) V^T`` (never a reflection)."""
-    M = jnp.asarray(M)
-    U, _, Vh = jnp.linalg.svd(M)
-    d = jnp.sign(jnp.linalg.det(U @ Vh))
-    d = jnp.where(d == 0, 1.0, d)
-    fix = jnp.ones(M.shape[:-1], dtype=M.dtype).at[..., 2].set(d)
-    return (U * fix[..., None, :]) @ Vh
+    # Horn's quaternion eigenproblem in plain jnp (no batched LAPACK: see jaxcal._linalg).
+    return jnp.vectorize(_linalg.nearest_rotation, signature="(3,3)->(3,3)")(jnp.asarray(M))
 
 
 def average(
@@ -285,7 +283,7 @@ def average(
     q = jnp.asarray(q)
     w = jnp.ones(q.shape[:-1], q.dtype) if weights is None else jnp.asarray(weights, q.dtype)
     M = jnp.einsum("...n,...ni,...nj->...ij", w, q, q)
-    _, vecs = jnp.linalg.eigh(M)
+    _, vecs = jnp.vectorize(_linalg.eigh, signature="(4,4)->(4),(4,4)")(M)
     return canonical(vecs[..., :, -1])
 
 

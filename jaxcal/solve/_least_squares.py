@@ -9,23 +9,25 @@ import equinox as eqx
 
 import jax
 import jax.numpy as jnp
-import lineax as lx
 import numpy as np
 import optimistix as optx
 
 from .. import _checks
+from .. import _linalg as la
 from . import _manifold, _robust, _status
+from ._linear_solver import DenseQR
 from ._solution import Solution
 
 _METHODS = ("lm", "gn")
 
 
 def _solver(method: str, rtol: float, atol: float):
+    # Householder QR in plain jnp: p <= 18 here, and LAPACK's batched CPU kernels
+    # can deadlock under vmap (jaxcal._linalg).
     if method == "lm":
-        return optx.LevenbergMarquardt(rtol=rtol, atol=atol)
+        return optx.LevenbergMarquardt(rtol=rtol, atol=atol, linear_solver=DenseQR())
     if method == "gn":
-        # Normal equations + Cholesky: p <= 18 here, so J^T J is tiny and cheap to factor.
-        return optx.GaussNewton(rtol=rtol, atol=atol, linear_solver=lx.Normal(lx.Cholesky()))
+        return optx.GaussNewton(rtol=rtol, atol=atol, linear_solver=DenseQR())
     raise ValueError(f"method must be one of {_METHODS}, got {method!r}")
 
 
@@ -148,7 +150,7 @@ def _solve(residual_fn, x0, args, weights, opts: _Options, names, dims, kinds, u
         return weighted(_manifold.retract(base, delta), data, block_w).ravel()
 
     solver = _solver(method, rtol, atol)
-    adjoint = optx.ImplicitAdjoint(linear_solver=lx.AutoLinearSolver(well_posed=False))
+    adjoint = optx.ImplicitAdjoint(linear_solver=DenseQR())
     zeros = jnp.zeros(p, dtype=jnp.result_type(float))
     block_w = jnp.ones(n_blocks, dtype=zeros.dtype)
 
@@ -194,7 +196,7 @@ def _solve(residual_fn, x0, args, weights, opts: _Options, names, dims, kinds, u
     r = at_estimate(zeros)
     J = jax.jacfwd(at_estimate)(zeros)
     info = J.T @ J
-    evals, evecs = jnp.linalg.eigh(info)
+    evals, evecs = la.eigh(info) if p <= 40 else jnp.linalg.eigh(info)
     lam_max = jnp.maximum(evals[-1], 1e-300)
     good = evals > rank_tol * lam_max
     rank = jnp.sum(good)

@@ -1,0 +1,339 @@
+"""Small dense linear algebra in plain jnp (no LAPACK custom calls), shared by every solver.
+
+Why not ``jnp.linalg``: under ``vmap`` on CPU each batched LAPACK call (``syevd``, ``gesdd``,
+``potrf``...) fans its batch out over XLA's intra-op thread pool and blocks until it is done. When
+the thunk executor runs two such calls at once on a pool with as many threads (two cores), both
+workers wait for each other forever: the batched solve hangs in ``block_until_ready`` (seen here with
+jaxlib 0.10.2, stack in ``jax::ParallelBatchMap``). These routines are elementwise arithmetic on
+the batch, which never blocks, and for matrices of size 3 to 12 they are also faster.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+SWEEPS = {2: 2, 3: 5, 4: 5, 6: 6, 8: 7, 9: 7}
+
+
+def _rotation(app, aqq, apq):
+    """Jacobi rotation ``(c, s)`` that zeroes ``a_pq`` (Numerical Recipes' stable formula)."""
+    tiny = jnp.finfo(apq.dtype).tiny
+    theta = (aqq - app) / (2.0 * jnp.where(apq == 0.0, 1.0, apq))
+    t = jnp.sign(theta) / (jnp.abs(theta) + jnp.sqrt(theta * theta + 1.0))
+    t = jnp.where(theta == 0.0, 1.0, t)
+    t = jnp.where(jnp.abs(apq) <= tiny, 0.0, t)
+    c = 1.0 / jnp.sqrt(t * t + 1.0)
+    return c, t * c
+
+
+def eigh(S, sweeps: int | None = None):
+    """Eigen-decomposition of a symmetric ``(n, n)`` matrix by cyclic Jacobi rotations.
+
+    Returns ``(evals, evecs)`` like ``jnp.linalg.eigh``: ascending eigenvalues, eigenvectors in the
+    columns. Jacobi converges quadratically; the fixed sweep count reaches double precision for
+    ``n <= 12`` and handles repeated eigenvalues (any basis of the eigenspace is returned). For 3x3
+    the rotations are unrolled on separate scalars (fast); larger matrices loop over the rotations
+    with dynamic row and column updates, which keeps the compiled program small.
+    """
+    n = S.shape[-1]
+    sweeps = SWEEPS.get(n, 10) if sweeps is None else sweeps
+    A = 0.5 * (S + S.T)
+    if n <= 3:
+        A, V = _eigh_unrolled(A, sweeps)
+    else:
+        A, V = _eigh_looped(A, sweeps)
+    evals = jnp.diagonal(A)
+    order = jnp.argsort(evals)
+    return evals[order], V[:, order]
+
+
+def _eigh_unrolled(A, sweeps):
+    n = A.shape[-1]
+    pairs = [(p, q) for p in range(n - 1) for q in range(p + 1, n)]
+    upper = [(i, j) for i in range(n) for j in range(i, n)]
+    key = lambda i, j: (i, j) if i <= j else (j, i)  # noqa: E731
+
+    def rotate(a, v, p, q):
+        apq = a[(p, q)]
+        c, s = _rotation(a[(p, p)], a[(q, q)], apq)
+        t = s / c
+        tau = s / (1.0 + c)
+        a = dict(a)
+        a[(p, p)] = a[(p, p)] - t * apq
+        a[(q, q)] = a[(q, q)] + t * apq
+        a[(p, q)] = jnp.zeros_like(apq)
+        for r in range(n):
+            if r in (p, q):
+                continue
+            arp, arq = a[key(r, p)], a[key(r, q)]
+            a[key(r, p)] = arp - s * (arq + tau * arp)
+            a[key(r, q)] = arq + s * (arp - tau * arq)
+        v = list(v)
+        for r in range(n):
+            vrp, vrq = v[r * n + p], v[r * n + q]
+            v[r * n + p] = vrp - s * (vrq + tau * vrp)
+            v[r * n + q] = vrq + s * (vrp - tau * vrq)
+        return a, tuple(v)
+
+    def sweep(_, carry):
+        a, v = carry
+        a = dict(zip(upper, a))
+        for p, q in pairs:
+            a, v = rotate(a, v, p, q)
+        return tuple(a[k] for k in upper), v
+
+    eye = jnp.eye(n, dtype=A.dtype)
+    a0 = tuple(A[i, j] for i, j in upper)
+    v0 = tuple(eye[i, j] for i in range(n) for j in range(n))
+    a, v = jax.lax.fori_loop(0, sweeps, sweep, (a0, v0))
+    a = dict(zip(upper, a))
+    full = jnp.stack([jnp.stack([a[key(i, j)] for j in range(n)]) for i in range(n)])
+    return full, jnp.stack(v).reshape(n, n)
+
+
+def _eigh_looped(A, sweeps):
+    n = A.shape[-1]
+    pq = jnp.array([(p, q) for p in range(n - 1) for q in range(p + 1, n)], dtype=jnp.int32)
+    n_pairs = pq.shape[0]
+
+    def step(k, carry):
+        A, V = carry
+        p, q = pq[k % n_pairs, 0], pq[k % n_pairs, 1]
+        c, s = _rotation(A[p, p], A[q, q], A[p, q])
+        rp, rq = A[p], A[q]
+        A = A.at[p].set(c * rp - s * rq).at[q].set(s * rp + c * rq)
+        cp, cq = A[:, p], A[:, q]
+        A = A.at[:, p].set(c * cp - s * cq).at[:, q].set(s * cp + c * cq)
+        vp, vq = V[:, p], V[:, q]
+        V = V.at[:, p].set(c * vp - s * vq).at[:, q].set(s * vp + c * vq)
+        return A, V
+
+    return jax.lax.fori_loop(0, sweeps * n_pairs, step, (A, jnp.eye(n, dtype=A.dtype)))
+
+
+def top_eigenvector(S, squarings: int = 16):
+    """Unit eigenvector of the largest eigenvalue of a symmetric positive semi-definite ``S`` by
+    repeated squaring: ``S^(2^k)`` (rescaled) tends to ``v v^T`` as ``(l2 / l1)^(2^k)``, so 16
+    squarings resolve eigenvalue ratios up to 0.9994 to double precision (a nearly repeated top
+    eigenvalue leaves ``v`` anywhere in its eigenspace). The sign is arbitrary."""
+    P = S / jnp.maximum(jnp.max(jnp.abs(S)), 1e-300)
+    for _ in range(squarings):
+        P = P @ P
+        P = P / jnp.maximum(jnp.max(jnp.abs(P)), 1e-300)
+    # P ~ v v^T: its largest entry sits on the diagonal, in the column of v's largest component.
+    k = jnp.argmax(jnp.max(jnp.abs(P), axis=0))
+    v = S @ P[:, k]
+    return v / jnp.maximum(jnp.sqrt(jnp.sum(v * v)), 1e-300)
+
+
+def det3(M):
+    """Determinant of a 3x3 matrix (cofactor expansion)."""
+    return (
+        M[0, 0] * (M[1, 1] * M[2, 2] - M[1, 2] * M[2, 1])
+        - M[0, 1] * (M[1, 0] * M[2, 2] - M[1, 2] * M[2, 0])
+        + M[0, 2] * (M[1, 0] * M[2, 1] - M[1, 1] * M[2, 0])
+    )
+
+
+def horn_matrix(M):
+    """Horn's symmetric 4x4 ``N`` of a 3x3 ``M``: ``q^T N q = tr(R(q)^T M)`` for unit ``q = (w, x, y, z)``
+    (Horn 1987, eq. 43)."""
+    m = M
+    return jnp.array(
+        [
+            [m[0, 0] + m[1, 1] + m[2, 2], m[2, 1] - m[1, 2], m[0, 2] - m[2, 0], m[1, 0] - m[0, 1]],
+            [m[2, 1] - m[1, 2], m[0, 0] - m[1, 1] - m[2, 2], m[0, 1] + m[1, 0], m[0, 2] + m[2, 0]],
+            [m[0, 2] - m[2, 0], m[0, 1] + m[1, 0], m[1, 1] - m[0, 0] - m[2, 2], m[1, 2] + m[2, 1]],
+            [m[1, 0] - m[0, 1], m[0, 2] + m[2, 0], m[1, 2] + m[2, 1], m[2, 2] - m[0, 0] - m[1, 1]],
+        ]
+    )
+
+
+def nearest_rotation(M):
+    """The rotation closest to a 3x3 ``M`` in the Frobenius norm (maximiser of ``tr(R^T M)``), never a
+    reflection: the unit quaternion of the largest eigenvalue of Horn's ``N`` (:func:`horn_matrix`),
+    equivalent to ``U diag(1, 1, det(U V^T)) V^T`` of the SVD. A rank-1 ``M``, which fixes no rotation,
+    leaves the answer anywhere in the family that fits it."""
+    _, V = eigh(horn_matrix(M))
+    return quat_to_matrix(V[:, -1])
+
+
+def quat_to_matrix(q):
+    """Rotation matrix of a unit quaternion ``(w, x, y, z)``, entry by entry."""
+    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    rows = [
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ]
+    return jnp.stack([jnp.stack(r, -1) for r in rows], -2)
+
+
+def pinv_solve(N, b, rel_tol: float = 1e-12):
+    """``N^+ b`` for a symmetric positive semi-definite ``N`` (finite when ``N`` is singular)."""
+    evals, evecs = eigh(N)
+    good = evals > rel_tol * jnp.maximum(evals[-1], 1e-300)
+    inv = jnp.where(good, 1.0 / jnp.where(good, evals, 1.0), 0.0)
+    return evecs @ (inv * (evecs.T @ b))
+
+
+def sym_solve(H, b, rel_tol: float = 1e-12):
+    """``H^-1 b`` for a symmetric (possibly indefinite) ``H``; directions with ``|eigenvalue|`` below
+    ``rel_tol`` times the largest are left out."""
+    evals, evecs = eigh(H)
+    big = jnp.maximum(jnp.max(jnp.abs(evals)), 1e-300)
+    good = jnp.abs(evals) > rel_tol * big
+    inv = jnp.where(good, 1.0 / jnp.where(good, evals, 1.0), 0.0)
+    return evecs @ (inv * (evecs.T @ b))
+
+
+def cholesky(A):
+    """Lower Cholesky factor of a symmetric positive definite ``(n, n)`` matrix (column by column)."""
+    n = A.shape[-1]
+    L = jnp.zeros_like(A)
+    for j in range(n):
+        d = jnp.sqrt(A[j, j] - jnp.sum(L[j, :j] ** 2))
+        col = (A[j + 1 :, j] - jnp.sum(L[j + 1 :, :j] * L[j, :j], -1)) / d
+        L = L.at[j, j].set(d).at[j + 1 :, j].set(col)
+    return L
+
+
+def cho_solve(L, b):
+    """Solve ``L L^T x = b`` for a vector or the columns of a matrix ``b``."""
+    n = L.shape[-1]
+    y = jnp.zeros_like(b)
+    for i in range(n):
+        y = y.at[i].set((b[i] - jnp.tensordot(L[i, :i], y[:i], 1)) / L[i, i])
+    x = jnp.zeros_like(b)
+    for i in reversed(range(n)):
+        x = x.at[i].set((y[i] - jnp.tensordot(L[i + 1 :, i], x[i + 1 :], 1)) / L[i, i])
+    return x
+
+
+def spd_solve(A, b):
+    """``A^-1 b`` for a symmetric positive definite ``A``."""
+    return cho_solve(cholesky(A), b)
+
+
+def lstsq(M, b, rel_tol: float = 1e-12):
+    """Minimum-norm least-squares ``x`` of ``M x = b`` (``(m, n)``, ``m >= n`` small) by the normal
+    equations with unit-norm columns (Jacobi preconditioning keeps mixed units, rad beside mm,
+    from squaring the condition number's scale part)."""
+    scale = jnp.sqrt(jnp.sum(M * M, axis=0))
+    scale = jnp.where(scale > 0, scale, 1.0)
+    Ms = M / scale
+    return pinv_solve(Ms.T @ Ms, Ms.T @ b, rel_tol) / (scale if b.ndim == 1 else scale[:, None])
+
+
+def svd_top(K):
+    """Top singular triple ``(u, s, v)`` of a small ``(m, n)`` ``K`` (from the eigenvectors of ``K^T K``)."""
+    evals, V = eigh(K.T @ K)
+    v = V[:, -1]
+    u = K @ v
+    s = jnp.sqrt(jnp.sum(u * u))
+    return u / jnp.maximum(s, 1e-300), s, v
+
+
+def _smallest_right_singular_vector(M):
+    return jnp.linalg.svd(M, full_matrices=False)[2][-1]
+
+
+# LAPACK one matrix at a time under vmap (a loop, so no batched kernel can block); custom_vmap has
+# no reverse-mode rule, hence the stop_gradient below.
+_sequential_null_vector = jax.custom_batching.sequential_vmap(_smallest_right_singular_vector)
+
+
+def null_vector(M):
+    """Unit right singular vector of the smallest singular value of ``(m, n)`` ``M``, for matrices too
+    large for Jacobi (``n`` ~ 90). No gradient flows through it: it serves closed-form *starts*."""
+    return _sequential_null_vector(jax.lax.stop_gradient(M))
+
+
+def logdet_spd(A):
+    """``log det A`` of a symmetric positive definite ``A`` (Cholesky; ``nan`` if not positive definite)."""
+    return 2.0 * jnp.sum(jnp.log(jnp.diagonal(cholesky(A))))
+
+
+def inv_spd(A):
+    """``A^-1`` of a symmetric positive definite ``A``."""
+    return spd_solve(A, jnp.eye(A.shape[-1], dtype=A.dtype))
+
+
+def householder_qr(A):
+    """Householder QR of a tall ``(m, n)`` ``A`` (``m >= n``): ``(V, beta, R)`` with ``R`` the ``(n, n)``
+    upper triangle and column ``k`` of ``V`` (zero above row ``k``) the reflector
+    ``H_k = I - beta_k v_k v_k^T`` (Golub & Van Loan, Algorithm 5.2.1; as accurate as LAPACK's
+    ``geqrf``). A ``fori_loop`` over the columns with row masks keeps the compiled program small."""
+    m, n = A.shape
+    rows = jnp.arange(m)
+
+    def step(k, carry):
+        R, V, beta = carry
+        below = rows >= k
+        x = jnp.where(below, R[:, k], 0.0)
+        norm_x = jnp.sqrt(jnp.sum(x * x))
+        xk = R[k, k]
+        alpha = -jnp.where(xk >= 0, 1.0, -1.0) * norm_x  # sign choice avoids cancellation
+        v = x - alpha * (rows == k)
+        vv = jnp.sum(v * v)
+        b = jnp.where(vv > 0, 2.0 / jnp.where(vv > 0, vv, 1.0), 0.0)
+        R = R - b * jnp.outer(v, v @ R)
+        return R, V.at[:, k].set(v), beta.at[k].set(b)
+
+    zeros = jnp.zeros((m, n), A.dtype)
+    R, V, beta = jax.lax.fori_loop(0, n, step, (A, zeros, jnp.zeros(n, A.dtype)))
+    return V, beta, jnp.triu(R[:n])
+
+
+def apply_qt(V, beta, b):
+    """``Q^T b`` for ``b`` of length ``m`` (reflectors from :func:`householder_qr`)."""
+    def step(k, b):
+        v = V[:, k]
+        return b - beta[k] * v * jnp.dot(v, b)
+
+    return jax.lax.fori_loop(0, V.shape[1], step, b)
+
+
+def apply_q(V, beta, y):
+    """``Q y`` for ``y`` of length ``m``."""
+    n = V.shape[1]
+
+    def step(i, y):
+        k = n - 1 - i
+        v = V[:, k]
+        return y - beta[k] * v * jnp.dot(v, y)
+
+    return jax.lax.fori_loop(0, n, step, y)
+
+
+def _safe_diag(R, rel_tol):
+    d = jnp.diagonal(R)
+    keep = jnp.abs(d) > rel_tol * jnp.maximum(jnp.max(jnp.abs(d)), 1e-300)
+    return keep, jnp.where(keep, d, 1.0)
+
+
+def solve_upper(R, b, rel_tol: float = 1e-13):
+    """``R^-1 b`` by back substitution; components on a pivot below ``rel_tol`` times the largest are
+    set to zero (a rank-deficient ``R`` gives a finite basic solution, never NaN)."""
+    n = R.shape[0]
+    keep, d = _safe_diag(R, rel_tol)
+
+    def step(j, x):
+        i = n - 1 - j
+        xi = (b[i] - jnp.dot(R[i], x)) / d[i]  # x is still zero at and before i
+        return x.at[i].set(jnp.where(keep[i], xi, 0.0))
+
+    return jax.lax.fori_loop(0, n, step, jnp.zeros_like(b))
+
+
+def solve_upper_transpose(R, b, rel_tol: float = 1e-13):
+    """``R^-T b`` by forward substitution (same pivot guard as :func:`solve_upper`)."""
+    n = R.shape[0]
+    keep, d = _safe_diag(R, rel_tol)
+
+    def step(i, y):
+        yi = (b[i] - jnp.dot(R[:, i], y)) / d[i]  # y is still zero at and after i
+        return y.at[i].set(jnp.where(keep[i], yi, 0.0))
+
+    return jax.lax.fori_loop(0, n, step, jnp.zeros_like(b))

@@ -1,0 +1,57 @@
+"""A lineax solver for the small dense systems of calibration problems, in plain jnp.
+
+optimistix's default ``lx.QR`` (and ``lx.Cholesky``, ``lx.SVD``) call LAPACK, whose batched CPU
+kernels in jaxlib 0.10 deadlock when two of them run at once on a two-thread pool (see
+:mod:`jaxcal._linalg`). Calibration problems have at most a few dozen unknowns, so a Householder QR
+written in elementwise arithmetic is as accurate as LAPACK's, as fast at these sizes, and never blocks.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import equinox.internal as eqxi
+import jax.numpy as jnp
+import lineax as lx
+from lineax._solver.misc import pack_structures, ravel_vector, transpose_packed_structures, unravel_solution
+
+from .. import _linalg as la
+
+
+class DenseQR(lx.AbstractLinearSolver):
+    """Least-squares (``m >= n``) or minimum-norm (``m < n``) solution of ``A x = b`` for a small dense
+    operator, by Householder QR of the materialised matrix (of ``A^T`` when ``A`` is wide).
+
+    Like ``lx.QR`` it is exact for full-rank operators; on a rank-deficient one (a pivot below
+    ``1e-13`` of the largest) it returns a finite basic solution instead of NaN.
+    """
+
+    def init(self, operator, options: dict[str, Any]):
+        del options
+        A = operator.as_matrix()
+        m, n = A.shape
+        wide = n > m
+        V, beta, R = la.householder_qr(A.T if wide else A)
+        return V, beta, R, eqxi.Static(wide), pack_structures(operator)
+
+    def compute(self, state, vector, options: dict[str, Any]):
+        del options
+        V, beta, R, wide, packed = state
+        b = ravel_vector(vector, packed)
+        if wide.value:
+            # A^T = Q R: the minimum-norm solution of A x = b is Q R^-T b.
+            y = la.solve_upper_transpose(R, b)
+            x = la.apply_q(V, beta, jnp.zeros(V.shape[0], y.dtype).at[: y.shape[0]].set(y))
+        else:
+            x = la.solve_upper(R, la.apply_qt(V, beta, b)[: R.shape[0]])
+        return unravel_solution(x, packed), lx.RESULTS.successful, {}
+
+    def transpose(self, state, options: dict[str, Any]):
+        V, beta, R, wide, packed = state
+        return (V, beta, R, eqxi.Static(not wide.value), transpose_packed_structures(packed)), options
+
+    def conj(self, state, options: dict[str, Any]):
+        return state, options
+
+    def assume_full_rank(self) -> bool:
+        return True

@@ -1,0 +1,83 @@
+"""Plain-jnp small linear algebra (jaxcal._linalg, DenseQR) against numpy, and the guarantee it
+exists for: batched solver programs contain no LAPACK call (jaxlib 0.10's batched CPU LAPACK kernels
+deadlock when two run at once on a two-thread pool)."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import lineax as lx
+import numpy as np
+import pytest
+
+import jaxcal as jc
+from jaxcal import _linalg as la
+from jaxcal.solve._linear_solver import DenseQR
+
+
+@pytest.mark.parametrize("n", [3, 4, 6, 12, 18])
+def test_eigh_matches_numpy(n):
+    rng = np.random.default_rng(n)
+    Q, _ = np.linalg.qr(rng.normal(size=(n, n)))
+    lam = np.sort(rng.normal(size=n))
+    lam[1] = lam[0]  # a repeated eigenvalue: any basis of its eigenspace is right
+    S = (Q * lam) @ Q.T
+    w, V = jax.jit(la.eigh)(jnp.asarray(S))
+    np.testing.assert_allclose(np.asarray(w), lam, atol=1e-13)
+    np.testing.assert_allclose(np.asarray(V.T @ V), np.eye(n), atol=1e-13)
+    np.testing.assert_allclose(np.asarray((V * w) @ V.T), S, atol=1e-13)
+
+
+def _solve(A, b):
+    return lx.linear_solve(lx.MatrixLinearOperator(A), b, DenseQR()).value
+
+
+def test_dense_qr_matches_lstsq_tall_wide_transposed_and_ill_conditioned():
+    rng = np.random.default_rng(0)
+    solve = jax.jit(_solve)
+    for shape in ((30, 6), (6, 6), (4, 9)):
+        A, b = rng.normal(size=shape), rng.normal(size=shape[0])
+        np.testing.assert_allclose(np.asarray(solve(A, b)), np.linalg.lstsq(A, b, rcond=None)[0], atol=1e-13)
+    U, _ = np.linalg.qr(rng.normal(size=(30, 6)))
+    W, _ = np.linalg.qr(rng.normal(size=(6, 6)))
+    A = U @ np.diag(np.logspace(0, -7, 6)) @ W.T  # condition 1e7: normal equations would lose it all
+    b = rng.normal(size=30)
+    ref = np.linalg.lstsq(A, b, rcond=None)[0]
+    assert np.abs(np.asarray(solve(A, b)) - ref).max() < 1e-8 * np.abs(ref).max()
+    # transpose solve (the implicit-function adjoint): minimum-norm solution of A^T y = c
+    A, c = rng.normal(size=(9, 4)), rng.normal(size=4)
+    state, _ = DenseQR().transpose(DenseQR().init(lx.MatrixLinearOperator(jnp.asarray(A)), {}), {})
+    y = DenseQR().compute(state, jnp.asarray(c), {})[0]
+    np.testing.assert_allclose(np.asarray(y), np.linalg.lstsq(A.T, c, rcond=None)[0], atol=1e-13)
+    # rank deficient: finite, and as good a fit as the pseudo-inverse
+    A = rng.normal(size=(9, 4))
+    A[:, 3] = A[:, 2]
+    b = rng.normal(size=9)
+    x = np.asarray(solve(A, b))
+    assert np.all(np.isfinite(x))
+    best = np.linalg.norm(A @ np.linalg.lstsq(A, b, rcond=None)[0] - b)
+    assert np.linalg.norm(A @ x - b) <= best * (1 + 1e-10)
+
+
+def test_nearest_rotation_matches_svd_projection():
+    rng = np.random.default_rng(1)
+    M = rng.normal(size=(20, 3, 3))
+    R = np.asarray(jc.lie.so3.project(M))
+    U, _, Vt = np.linalg.svd(M)
+    d = np.sign(np.linalg.det(U @ Vt))
+    ref = (U * np.stack([np.ones(20), np.ones(20), d], -1)[:, None, :]) @ Vt
+    np.testing.assert_allclose(R, ref, atol=1e-12)
+
+
+def test_batched_solver_programs_contain_no_lapack_call():
+    """The deadlock needs batched LAPACK custom calls; the LM solver core and the AX=XB / AX=YB
+    solvers must not emit any (their HLO is inspected, nothing is run)."""
+    prob = jc.sim.hand_eye_problem(jax.random.PRNGKey(0), n_poses=8, rotation_noise=1e-3,
+                                   translation_noise=1e-3, shape=(4,))
+    programs = {
+        "hand_eye lm": lambda G, C: jc.hand_eye(G, C, method="lm"),
+        "solve_axyb lm": lambda G, C: jc.solve_axyb(C, jc.lie.se3.inverse(G), method="lm"),
+    }
+    for name, fn in programs.items():
+        text = jax.jit(fn).lower(prob.T_base_gripper, prob.T_cam_target).as_text()
+        assert "lapack" not in text.lower(), name
