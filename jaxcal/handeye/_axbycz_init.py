@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
+from .. import _linalg as la
 from ..lie import _se3 as se3
 from . import _axyb_closed as closed
 from . import _axyb_refine as rf
@@ -35,7 +36,7 @@ def translations(A, B, C, R_X, R_Y, R_Z):
     eye = jnp.broadcast_to(jnp.eye(3, dtype=A.dtype), (n, 3, 3))
     M = jnp.concatenate([R_A, -eye, -(R_Y @ R_C)], -1).reshape(3 * n, 9)
     rhs = (t_C @ R_Y.T - t_A - jnp.einsum("nij,nj->ni", R_A, t_B @ R_X.T)).reshape(3 * n)
-    t = jnp.linalg.lstsq(M, rhs)[0]
+    t = la.lstsq(M, rhs)
     return t[:3], t[3:6], t[6:9]
 
 
@@ -49,16 +50,15 @@ def kronecker(A, B, C):
     vec_c = jnp.swapaxes(R_C, -1, -2).reshape(n, 9)
     right = jnp.einsum("nk,ij->nikj", vec_c, jnp.eye(9, dtype=dt)).reshape(n, 9, 81)
     M = jnp.concatenate([left, -right], -1)
-    _, _, Vh = jnp.linalg.svd(M.reshape(9 * n, 90), full_matrices=False)
-    v = Vh[-1]
+    v = la.null_vector(M.reshape(9 * n, 90))
     R_X = closed.normalize_rotation(closed.reshape_c(v[:9]))
     K = v[9:].reshape(9, 9).T  # vec_c -> matrix
     # Van Loan-Pitsianis: row i + 3 j of Rr is vec_c of the 3x3 block (i, j) of K = R_Z^T ⊗ R_Y.
     blocks = K.reshape(3, 3, 3, 3)  # [i, r, j, c] = K[3 i + r, 3 j + c]
     Rr = jnp.transpose(blocks, (2, 0, 3, 1)).reshape(9, 9)  # [3 j + i, 3 c + r]
-    U, _, Wh = jnp.linalg.svd(Rr)
-    R_Zt = closed.normalize_rotation(closed.reshape_c(U[:, 0]))
-    R_Y = closed.normalize_rotation(closed.reshape_c(Wh[0]))
+    u, _, w = la.svd_top(Rr)
+    R_Zt = closed.normalize_rotation(closed.reshape_c(u))
+    R_Y = closed.normalize_rotation(closed.reshape_c(w))
     R_Z = R_Zt.T
     t_X, t_Y, t_Z = translations(A, B, C, R_X, R_Y, R_Z)
     return se3.from_rt(R_X, t_X), se3.from_rt(R_Y, t_Y), se3.from_rt(R_Z, t_Z)

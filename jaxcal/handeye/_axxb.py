@@ -9,6 +9,7 @@ sensor-noise model; ``Y`` is the fixed target pose). See ALGORITHMS.md section 1
 
 from __future__ import annotations
 
+import dataclasses
 from functools import partial
 from typing import NamedTuple
 
@@ -34,9 +35,10 @@ MIN_AXIS_ANGLE = float(np.radians(2.0))
 
 
 class _Config(NamedTuple):
-    method: str
-    init: str
-    setup: str
+    """Static options (one compilation each); the closed form and the setup are run-time arguments."""
+
+    lm: bool
+    linear_init: bool
     pairs: str
     robust: str | None
     robust_threshold: float | None
@@ -67,13 +69,12 @@ def _status_code(diag_code, finite, rank, converged):
     ).astype(jnp.int32)
 
 
-def _hand_eye_one(T_bg, C, noise, threshold, key, cfg: _Config):
-    G = mo.robot_poses(T_bg, cfg.setup)
+def _hand_eye_one(T_bg, C, noise, threshold, key, closed, eye_to_hand, cfg: _Config):
+    G = mo.robot_poses(T_bg, eye_to_hand)
     n = G.shape[0]
     thr = threshold if cfg.threshold_given else None
-    lm = cfg.method == "lm"
-    linear = lm and cfg.init == "linear"
-    closed = cfg.init if lm else cfg.method
+    lm = cfg.lm
+    linear = lm and cfg.linear_init
     if not linear:
         i, j = mo.pair_indices(n, cfg.pairs)
         motions = mo.from_poses(G, C, i, j)
@@ -97,7 +98,8 @@ def _hand_eye_one(T_bg, C, noise, threshold, key, cfg: _Config):
         inliers = ransac_.from_poses(G, C, key, cfg.ransac_iterations, cfg.min_angle, cfg.min_axis_angle, thr)
         X, Y, _, _ = start(inliers)
         if lm:
-            X, Y = refine(G, C, X, Y, inliers.astype(G.dtype))[:2]
+            refit = refine(G, C, X, Y, inliers.astype(G.dtype))
+            X, Y = refit.X, refit.Y
         res = mo.pose_residuals(X, Y, G, C)
         inliers = ransac_.reclassify(res, inliers.astype(G.dtype), thr, mo.length_scale(C[:, :3, 3]))
         if lm:
@@ -109,22 +111,21 @@ def _hand_eye_one(T_bg, C, noise, threshold, key, cfg: _Config):
     mask = inliers.astype(G.dtype)
 
     if lm:
-        X, Y, wts, steps, converged, block_w = refine(G, C, X, Y, mask)
+        fit = refine(G, C, X, Y, mask)
+        X, Y, steps, converged = fit.X, fit.Y, fit.num_steps, fit.converged
+        cov, std, rank, cond, s2, rms_r, rms_t = fit.stats
         if cfg.robust is not None:
             # Robust down-weighting counts as rejection where a measurement keeps < 10 % weight.
-            inliers = inliers & (block_w >= 0.1)
-        wts = wts * jnp.sqrt(block_w)[:, None]
-        cov, std, rank, cond, s2, rms_r, rms_t = pose_form.statistics(X, Y, G, C, wts, mask, cfg.noise_known)
+            inliers = inliers & (fit.robust_weights >= 0.1)
         num_used = jnp.sum(inliers)
         num_rejected = n - num_used
     else:
         if cfg.noise_known:
-            wts = mo.block_weights(noise[0], noise[1], n, mask)
+            wr2, wt2 = pose_form.noise_weights(noise, mask)
         else:
             res = mo.pose_residuals(X, Y, G, C)
-            s_r, s_t = mo.noise_scale(res, mask, cfg.ransac, pose_form.NUM_PARAMS, mo.length_scale(C[:, :3, 3]))
-            wts = mo.block_weights(s_r, s_t, n, mask)
-        _, _, rank, cond, s2, rms_r, rms_t = pose_form.statistics(X, Y, G, C, wts, mask, cfg.noise_known)
+            wr2, wt2 = pose_form.residual_weights(res[:, :3], res[:, 3:], mask, cfg.ransac, mo.length_scale(C[:, :3, 3]))
+        _, _, rank, cond, s2, rms_r, rms_t = pose_form.statistics(X, Y, G, C, wr2, wt2, mask, cfg.noise_known)
         cov = jnp.full((6, 6), jnp.nan, G.dtype)
         std = jnp.full(6, jnp.nan, G.dtype)
         steps = jnp.array(0, jnp.int32)
@@ -138,17 +139,17 @@ def _hand_eye_one(T_bg, C, noise, threshold, key, cfg: _Config):
         rank=rank, condition=cond, noise_variance=s2, num_steps=steps,
         num_used=num_used.astype(jnp.int32), num_rejected=jnp.asarray(num_rejected).astype(jnp.int32),
         inliers=inliers, status_code=_status_code(diag.code, finite, rank, converged),
-        method=cfg.method, unit=cfg.unit,
+        unit=cfg.unit,
     )
     return result, diag
 
 
-def _axxb_one(A, B, noise, threshold, key, cfg: _Config):
+def _axxb_one(A, B, noise, threshold, key, closed, eye_to_hand, cfg: _Config):
+    del eye_to_hand  # motions are given
     m = A.shape[0]
     motions = mo.from_matrices(A, B)
     thr = threshold if cfg.threshold_given else None
-    closed = cfg.init if cfg.method == "lm" else cfg.method
-    lm = cfg.method == "lm"
+    lm = cfg.lm
     refine = partial(
         motion_form.refine, noise=noise, noise_known=cfg.noise_known, robust=cfg.robust,
         robust_threshold=cfg.robust_threshold, robust_scale=cfg.ransac,
@@ -198,7 +199,7 @@ def _axxb_one(A, B, noise, threshold, key, cfg: _Config):
         rank=rank, condition=cond, noise_variance=s2, num_steps=steps,
         num_used=num_used.astype(jnp.int32), num_rejected=jnp.asarray(num_rejected).astype(jnp.int32),
         inliers=inliers, status_code=_status_code(diag.code, finite, rank, converged),
-        method=cfg.method, unit=cfg.unit,
+        unit=cfg.unit,
     )
     return result, diag
 
@@ -207,11 +208,11 @@ def _batched(one):
     """jit once per configuration; vmap over however many leading batch dimensions there are."""
 
     @partial(jax.jit, static_argnames="cfg")
-    def run(P, Q, noise, threshold, key, cfg):
+    def run(P, Q, noise, threshold, key, closed, eye_to_hand, cfg):
         f = partial(one, cfg=cfg)
         for _ in range(P.ndim - 3):
-            f = jax.vmap(f, in_axes=(0, 0, None, None, None))
-        return f(P, Q, noise, threshold, key)
+            f = jax.vmap(f, in_axes=(0, 0, None, None, None, None, None))
+        return f(P, Q, noise, threshold, key, closed, eye_to_hand)
 
     return run
 
@@ -237,7 +238,8 @@ def _pair_of_positive(name, value):
 
 
 def _config(method, init, setup, pairs, robust, robust_threshold, ransac, ransac_iterations,
-            threshold_given, min_angle, min_axis_angle, solver, noise_known, unit, inits) -> _Config:
+            threshold_given, min_angle, min_axis_angle, solver, noise_known, unit, inits):
+    """Validate the options; returns ``(static config, closed-form index, eye_to_hand)``."""
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
     if init not in inits:
@@ -256,15 +258,19 @@ def _config(method, init, setup, pairs, robust, robust_threshold, ransac, ransac
         raise ValueError(f"ransac_iterations must be positive, got {ransac_iterations}")
     if not (min_angle >= 0 and min_axis_angle >= 0):
         raise ValueError("min_angle and min_axis_angle must be non-negative (radians)")
-    return _Config(
-        method, init, setup, pairs, robust,
+    lm = method == "lm"
+    closed = init if lm else method
+    cfg = _Config(
+        lm, closed == "linear", pairs, robust,
         None if robust_threshold is None else float(robust_threshold),
         bool(ransac), int(ransac_iterations), threshold_given, float(min_angle), float(min_axis_angle),
         solver, noise_known, str(unit),
     )
+    index = cf.METHODS.index(closed) if closed in cf.METHODS else 0
+    return cfg, index, setup == "eye_to_hand"
 
 
-def _run(fn, what, P, Q, names, min_count, noise, ransac_threshold, key, cfg):
+def _run(fn, what, P, Q, names, min_count, noise, ransac_threshold, key, options, method):
     P = jnp.asarray(P, jnp.float64)
     Q = jnp.asarray(Q, jnp.float64)
     for name, T in zip(names, (P, Q)):
@@ -274,8 +280,13 @@ def _run(fn, what, P, Q, names, min_count, noise, ransac_threshold, key, cfg):
     noise_arr = _pair_of_positive("noise", noise)
     thr_arr = _pair_of_positive("ransac_threshold", ransac_threshold)
     key = jax.random.PRNGKey(0) if key is None else key
-    zeros = jnp.ones(2, jnp.float64)
-    result, diag = fn(P, Q, zeros if noise_arr is None else noise_arr, zeros if thr_arr is None else thr_arr, key, cfg)
+    cfg, index, eye_to_hand = options
+    ones = jnp.ones(2, jnp.float64)
+    result, diag = fn(
+        P, Q, ones if noise_arr is None else noise_arr, ones if thr_arr is None else thr_arr, key,
+        jnp.int32(index), jnp.bool_(eye_to_hand), cfg,
+    )
+    result = dataclasses.replace(result, method=method)
     if not _checks.is_traced(P, Q) and P.ndim == 3:
         if int(diag.code) != _status.OK:
             raise ValueError(mo.degeneracy_message(diag, cfg.min_angle, cfg.min_axis_angle, what))
@@ -330,12 +341,12 @@ def solve_axxb(
         non-parallel axes, near-zero rotations only, or all axes parallel (inside ``jit``/``vmap``
         and for batches those become ``status``).
     """
-    cfg = _config(method, init, "eye_in_hand", "all", robust, robust_threshold, ransac, ransac_iterations,
-                  ransac_threshold is not None, min_angle, min_axis_angle, "driver", noise is not None, unit,
-                  cf.METHODS)
+    options = _config(method, init, "eye_in_hand", "all", robust, robust_threshold, ransac, ransac_iterations,
+                      ransac_threshold is not None, min_angle, min_axis_angle, "driver", noise is not None,
+                      unit, cf.METHODS)
     if ransac and np.shape(A)[-3:-2] and np.shape(A)[-3] < 2:
         raise ValueError("solve_axxb: ransac needs at least 2 motions")
-    return _run(_axxb_jit, "solve_axxb", A, B, ("A", "B"), 1, noise, ransac_threshold, key, cfg)
+    return _run(_axxb_jit, "solve_axxb", A, B, ("A", "B"), 1, noise, ransac_threshold, key, options, method)
 
 
 def hand_eye(
@@ -393,8 +404,8 @@ def hand_eye(
     Raises:
         ValueError: as :func:`solve_axxb`.
     """
-    cfg = _config(method, init, setup, pairs, robust, robust_threshold, ransac, ransac_iterations,
-                  ransac_threshold is not None, min_angle, min_axis_angle, solver, noise is not None, unit,
-                  ("linear",) + cf.METHODS)
+    options = _config(method, init, setup, pairs, robust, robust_threshold, ransac, ransac_iterations,
+                      ransac_threshold is not None, min_angle, min_axis_angle, solver, noise is not None,
+                      unit, ("linear",) + cf.METHODS)
     return _run(_hand_eye_jit, "hand_eye", T_base_gripper, T_cam_target, ("T_base_gripper", "T_cam_target"),
-                3, noise, ransac_threshold, key, cfg)
+                3, noise, ransac_threshold, key, options, method)

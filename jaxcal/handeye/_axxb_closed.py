@@ -8,15 +8,18 @@ Sign handling (the pitfalls of ALGORITHMS.md 1.1-1.5 and OpenCV issue 24871): qu
 with ``w >= 0``; near 180 degrees that canonical sign is arbitrary, so the quaternion methods (Tsai,
 Horaud, Daniilidis) and Park's rotation logs are aligned with a sign-free reference rotation, the
 Andreff null vector, which has no sign or branch to choose. Tsai's ``tan(theta_X / 2)``
-parametrisation is solved in the best of four pre-rotated frames (identity and the half-turns
-about x, y, z), so an X near 180 degrees is as well conditioned as any other.
+parametrisation is solved in the one of four pre-rotated frames (identity and the half-turns about
+x, y, z) where that reference turns least, so an X near 180 degrees is as well conditioned as any
+other.
 """
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 
 from ..lie import _so3 as so3
+from .. import _linalg as la
 from . import _motions as mo
 from ._motions import Motions
 
@@ -30,24 +33,15 @@ def _pose(R, t):
     return jnp.concatenate([top, jnp.array([[0.0, 0.0, 0.0, 1.0]], dtype=top.dtype)], 0)
 
 
-def _sym_solve(N, b, rel_tol=1e-12):
-    """``N^+ b`` for a symmetric positive semi-definite ``N`` (pseudo-inverse: finite even when the
-    data leave a direction undetermined; the status reports that case)."""
-    evals, evecs = jnp.linalg.eigh(N)
-    good = evals > rel_tol * jnp.maximum(evals[-1], 1e-300)
-    inv = jnp.where(good, 1.0 / jnp.where(good, evals, 1.0), 0.0)
-    return evecs @ (inv * (evecs.T @ b))
-
-
 def translation(m: Motions, w, RX):
     """Least squares ``(R_A - I) t_X = R_X t_B - t_A`` (ALGORITHMS.md 1.2 step 4); the normal matrix
     is ``sum w (R_A - I)^T (R_A - I) = sum w (2 I - R_A - R_A^T)``."""
-    RA = mo.quat_to_matrix(m.qA)
+    RA = la.quat_to_matrix(m.qA)
     rhs = mo.mv(RX, m.tB) - m.tA
     Rsum = jnp.sum(w[:, None, None] * RA, 0)
     N = 2.0 * jnp.sum(w) * _EYE3 - Rsum - Rsum.T
     b = jnp.sum(w[:, None] * (mo.mv(jnp.swapaxes(RA, -1, -2), rhs) - rhs), 0)
-    return _sym_solve(N, b)
+    return la.pinv_solve(N, b)
 
 
 # --------------------------------------------------------------------------------------------
@@ -61,23 +55,25 @@ def andreff_rotation(m: Motions, w):
 
     For rotations ``(R_A (x) R_B)^T (R_A (x) R_B) = I``, so the Gram matrix of the stack is
     ``2 sum(w) I - (S + S^T)`` with ``S = sum w R_A (x) R_B``: its null vector is the top eigenvector
-    of ``S + S^T`` (:func:`andreff_rotation_from_sum`).
+    of ``S + S^T``.
     """
-    RA = mo.quat_to_matrix(m.qA).reshape(-1, 9)
-    RB = mo.quat_to_matrix(m.qB).reshape(-1, 9)
+    RA = la.quat_to_matrix(m.qA).reshape(-1, 9)
+    RB = la.quat_to_matrix(m.qB).reshape(-1, 9)
     # sum_m w RA[ij] RB[kl] as one (9 x M)(M x 9) product, then (ij, kl) -> (ik, jl).
     S = ((w[:, None] * RA).T @ RB).reshape(3, 3, 3, 3).transpose(0, 2, 1, 3).reshape(9, 9)
-    return andreff_rotation_from_sum(S)
+    # S + S^T has its eigenvalues in [-2 sum(w), 2 sum(w)], the null vector at the top: shifted by
+    # 2 sum(w) it is positive semi-definite with that vector still on top.
+    shifted = S + S.T + 2.0 * jnp.sum(w) * jnp.eye(9, dtype=S.dtype)
+    return andreff_rotation_from_vector(la.top_eigenvector(shifted))
 
 
-def andreff_rotation_from_sum(S):
-    """Andreff's rotation from ``S = sum w R_A (x) R_B`` (9x9, row-major Kronecker)."""
-    _, evecs = jnp.linalg.eigh(S + S.T)
-    M = evecs[:, -1].reshape(3, 3)
-    det = jnp.linalg.det(M)
+def andreff_rotation_from_vector(v):
+    """Rotation from Andreff's null vector ``v ~ vec_r(R_X)`` (any scale and sign)."""
+    M = v.reshape(3, 3)
+    det = la.det3(M)
     # The sign and cube root in closed form: no fractional power of a negative number (issue 17986).
     scale = jnp.sign(det) / jnp.cbrt(jnp.maximum(jnp.abs(det), 1e-300))
-    return so3.project(scale * M)
+    return la.nearest_rotation(scale * M)
 
 
 def andreff(m: Motions, w):
@@ -102,38 +98,35 @@ def align_to(qA, qB, R_ref):
 # Tsai-Lenz
 # --------------------------------------------------------------------------------------------
 
-# Pre-rotations R0 = diag(d): identity and the half-turns about x, y and z (the Klein four-group).
-# For any R_X one of R0^T R_X has |w| >= 1/2, i.e. an angle of at most 120 degrees.
+# Pre-rotations R0 = diag(d): identity and the half-turns about x, y and z (the Klein four-group),
+# with quaternions 1, i, j, k. The scalar part of R0^T R_X's quaternion is the matching component of
+# R_X's, and one of the four has |.| >= 1/2: in that frame R_X' turns by at most 120 degrees.
 _KLEIN = jnp.array([[1.0, 1.0, 1.0], [1.0, -1.0, -1.0], [-1.0, 1.0, -1.0], [-1.0, -1.0, 1.0]])
 
 
-def tsai_rotation(qA, qB, w):
+def tsai_rotation(qA, qB, w, R_ref):
     """Tsai-Lenz rotation from sign-consistent quaternions ``(M, 4)`` (ALGORITHMS.md 1.1).
 
-    ``P = 2 sin(theta/2) n`` (twice the vector part); per pre-rotated frame solve
-    ``[P_A' + P_B]x x = P_B - P_A'`` for ``x = tan(theta_X'/2) n_X'`` by least squares, keep the frame
-    with the smallest ``|x|`` and map back, ``R_X = R0 R_X'``.
+    ``P = 2 sin(theta/2) n`` (twice the vector part); solve ``[P_A' + P_B]x x = P_B - P_A'`` for
+    ``x = tan(theta_X'/2) n_X'`` by least squares in the pre-rotated frame ``R0`` where the reference
+    ``R_ref`` turns least (``P_A' = R0^T P_A``), then ``R_X = R0 R_X'``: ``tan`` never sees 180 degrees.
     """
     PA, PB = 2.0 * qA[:, 1:], 2.0 * qB[:, 1:]
-
-    def solve(d):
-        PAd = PA * d  # R0^T P_A for R0 = diag(d)
-        c = PAd + PB
-        # [c]x^T [c]x = |c|^2 I - c c^T and [c]x^T r = r x c.
-        N = jnp.sum(w * jnp.sum(c * c, -1)) * _EYE3 - jnp.einsum("m,mi,mj->ij", w, c, c)
-        b = jnp.sum(w[:, None] * jnp.cross(PB - PAd, c), 0)
-        return _sym_solve(N, b)
-
-    xs = jnp.stack([solve(d) for d in _KLEIN])
-    k = jnp.argmin(jnp.sum(xs * xs, -1))
-    x, d = xs[k], _KLEIN[k]
+    d = _KLEIN[jnp.argmax(jnp.abs(so3.from_matrix(R_ref)))]
+    PAd = PA * d  # R0^T P_A for R0 = diag(d)
+    c = PAd + PB
+    # [c]x^T [c]x = |c|^2 I - c c^T and [c]x^T r = r x c.
+    N = jnp.sum(w * jnp.sum(c * c, -1)) * _EYE3 - jnp.einsum("m,mi,mj->ij", w, c, c)
+    b = jnp.sum(w[:, None] * jnp.cross(PB - PAd, c), 0)
+    x = la.pinv_solve(N, b)
     P = 2.0 * x / jnp.sqrt(1.0 + x @ x)
     R = (1.0 - 0.5 * (P @ P)) * _EYE3 + 0.5 * (jnp.outer(P, P) + jnp.sqrt(jnp.maximum(4.0 - P @ P, 0.0)) * so3.hat(P))
     return d[:, None] * R
 
 
 def tsai(m: Motions, w):
-    RX = tsai_rotation(m.qA, align_to(m.qA, m.qB, andreff_rotation(m, w)), w)
+    R_ref = andreff_rotation(m, w)
+    RX = tsai_rotation(m.qA, align_to(m.qA, m.qB, R_ref), w, R_ref)
     return _pose(RX, translation(m, w, RX))
 
 
@@ -155,7 +148,7 @@ def park_rotation(m: Motions, w, R_ref=None):
         other = beta * (1.0 - 2.0 * jnp.pi / jnp.where(nb > 0, nb, 1.0))[:, None]
         beta = jnp.where(flip[:, None], other, beta)
     M = jnp.einsum("m,mi,mj->ij", w, beta, alpha)
-    return so3.project(M.T)
+    return la.nearest_rotation(M.T)
 
 
 def park(m: Motions, w):
@@ -193,8 +186,8 @@ def horaud_rotation(qA, qB, w):
     eigenvalue of ``sum w (L(q_A) - R(q_B))^T (L(q_A) - R(q_B))`` (ALGORITHMS.md 1.3)."""
     D = _lmat(qA) - _rmat(qB)
     N = jnp.einsum("m,mki,mkj->ij", w, D, D)
-    _, evecs = jnp.linalg.eigh(N)
-    return so3.to_matrix(so3.canonical(evecs[:, 0]))
+    _, evecs = la.eigh(N)
+    return la.quat_to_matrix(so3.canonical(evecs[:, 0]))
 
 
 def horaud(m: Motions, w):
@@ -230,18 +223,18 @@ def daniilidis_from_dual(dA, dB, w):
     bottom = jnp.concatenate([(ad - bd)[:, :, None], so3.hat(ad + bd), (a - b)[:, :, None], so3.hat(a + b)], -1)
     S = jnp.concatenate([top, bottom], -2)  # (M, 6, 8)
     N = jnp.einsum("m,mki,mkj->ij", w, S, S)
-    _, evecs = jnp.linalg.eigh(N)
+    _, evecs = la.eigh(N)
     v1, v2 = evecs[:, 0], evecs[:, 1]
     u1, w1, u2, w2 = v1[:4], v1[4:], v2[:4], v2[4:]
     Q = jnp.array([[u1 @ w1, 0.5 * (u1 @ w2 + u2 @ w1)], [0.5 * (u1 @ w2 + u2 @ w1), u2 @ w2]])
     P = jnp.array([[u1 @ u1, u1 @ u2], [u1 @ u2, u2 @ u2]])
-    mu, V = jnp.linalg.eigh(Q)
+    mu, V = la.eigh(Q)
     m1, m2 = jnp.minimum(mu[0], 0.0), jnp.maximum(mu[1], 0.0)
     y_plus = jnp.array([jnp.sqrt(m2), jnp.sqrt(-m1)])
     y_minus = y_plus * jnp.array([1.0, -1.0])
     # Q == 0 (or clamped to 0): every combination satisfies the constraint; take the largest |q|.
     flat = (m2 - m1) <= 1e-300
-    _, Pv = jnp.linalg.eigh(P)
+    _, Pv = la.eigh(P)
     cands = [jnp.where(flat, Pv[:, 1], V @ y) for y in (y_plus, y_minus)]
     vals = jnp.array([c @ P @ c for c in cands])
     lam = jnp.where(vals[0] >= vals[1], cands[0], cands[1])
@@ -253,7 +246,7 @@ def daniilidis_from_dual(dA, dB, w):
     sign = jnp.where(q[0] < 0.0, -1.0, 1.0)
     q, qd = sign * q, sign * qd
     t = 2.0 * so3.mul(qd, so3.conjugate(q))[1:]
-    return _pose(so3.to_matrix(q), t)
+    return _pose(la.quat_to_matrix(q), t)
 
 
 def daniilidis(m: Motions, w):
@@ -264,10 +257,12 @@ def daniilidis(m: Motions, w):
 SOLVERS = {"tsai": tsai, "park": park, "horaud": horaud, "andreff": andreff, "daniilidis": daniilidis}
 
 
-def solve(method: str, m: Motions, w):
-    """``X`` by the named closed form."""
-    try:
-        fn = SOLVERS[method]
-    except KeyError:
-        raise ValueError(f"closed-form method must be one of {METHODS}, got {method!r}") from None
-    return fn(m, w)
+def solve(method, m: Motions, w):
+    """``X`` by the named closed form, or by ``METHODS[method]`` for an integer (possibly traced)
+    index: then one compiled program serves all five (``lax.switch`` runs only the chosen one)."""
+    if isinstance(method, str):
+        try:
+            return SOLVERS[method](m, w)
+        except KeyError:
+            raise ValueError(f"closed-form method must be one of {METHODS}, got {method!r}") from None
+    return jax.lax.switch(method, [SOLVERS[k] for k in METHODS], m, w)

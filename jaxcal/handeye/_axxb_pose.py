@@ -8,13 +8,17 @@ the predicted ``inv(X) inv(G_i) Y`` (:func:`_motions.pose_residuals`), whitened 
 Two engines give the same optimum:
 
 - ``"driver"``: the reference, ``jaxcal.least_squares`` (optimistix Gauss-Newton, implicit adjoint).
-- ``"fast"``: the same Gauss-Newton with the per-pose 6x12 Jacobian in closed form, 12x12 normal
-  equations and Cholesky, a fixed number of steps (no while loop: under ``vmap`` nothing waits for
-  the slowest problem), and the implicit-function-theorem derivative attached by a ``custom_jvp``
-  (full Hessian, as optimistix's ``ImplicitAdjoint``), so gradients agree with the driver's.
+- ``"fast"``: the same Gauss-Newton with ``J^T J`` and ``J^T r`` in closed form per pose, a 12x12
+  Cholesky solve and a fixed number of steps in one loop (under ``vmap`` nothing waits for the
+  slowest problem), the noise re-estimated inside that loop and its last pass (no step) giving the
+  information for the covariance; the implicit-function-theorem derivative is attached by a
+  ``custom_jvp`` (full Hessian, as optimistix's ``ImplicitAdjoint``), so gradients agree with the
+  driver's.
 """
 
 from __future__ import annotations
+
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -24,16 +28,18 @@ from ..lie import _so3 as so3
 from ..solve import Pose, least_squares
 from ..solve import _status
 from . import _axxb_closed as cf
+from .. import _linalg as la
 from . import _axxb_stats as stats
 from . import _motions as mo
 
 NUM_PARAMS = 12
-# Fast engine: Gauss-Newton steps from the closed-form start (stage 1), and after re-estimating the
-# noise scale (stage 2). Four steps reach the optimum to ~1e-11 (DESIGN.md); the test checks the
-# driver's answer is matched.
-STAGE_STEPS = (4, 2)
-KNOWN_NOISE_STEPS = 5
-_CONVERGED = 1e-12  # last step's Newton decrement, relative to (1 + cost)
+# Fast engine: Gauss-Newton steps from the start with the noise estimated there (stage 1), then
+# after re-estimating it at the stage-1 point (stage 2). Three steps from a closed-form start reach
+# the optimum to ~1e-11 (the tests check the driver's answer is matched); with known noise there is
+# one stage.
+STAGE_STEPS = (3, 2)
+KNOWN_NOISE_STEPS = 4
+_CONVERGED = 1e-9  # last step's Newton decrement (whitened cost units), relative to (1 + cost)
 
 
 def _jl_inv_coefficient(theta_sq):
@@ -45,16 +51,25 @@ def _jl_inv_coefficient(theta_sq):
     return jnp.where(small, 1.0 / 12.0 + theta_sq / 720.0 + theta_sq**2 / 30240.0, exact)
 
 
-def normal_equations(X, Y, Ginv, C, wr2, wt2):
-    """``(H, g, cost)`` of the weighted pose residuals: ``H = J^T J`` (12x12), ``g = J^T r``, in closed
-    form per pose, never forming ``J``.
+class Linearization(NamedTuple):
+    """Per-pose residuals and the features whose weighted sums make ``J^T J`` and ``J^T r``."""
+
+    rR: jax.Array  # (N, 3) rotation residuals Log(R_P^T R_C)
+    rt: jax.Array  # (N, 3) translation residuals t_C - t_P
+    rot: jax.Array  # (N, 44) features weighted by the squared rotation weight
+    trans: jax.Array  # (N, 41) features weighted by the squared translation weight
+
+
+def linearize(X, Y, Ginv, C) -> Linearization:
+    """Residuals and normal-equation features at ``(X, Y)``.
 
     With ``P = inv(X) inv(G) Y`` the prediction and ``r = [r_R, r_t] = [Log(R_P^T R_C), t_C - t_P]``,
     the Jacobian for the right perturbations ``X Exp(dx)``, ``Y Exp(dy)`` is
     ``[[Jl^-1 R_P^T, 0, -Jl^-1, 0], [-[t_P]x, I, 0, -R_P]]``. Since ``Jl^-1(r)^T r = r`` and
-    ``K = Jl^-T Jl^-1 = I + (2d - 1/4 - d^2 |r|^2) [r]x^2``, every block of ``J^T J`` and ``J^T r`` is a
-    short product of ``R_P``, ``t_P``, ``r`` and ``K``. ``wr2``, ``wt2``: squared rotation and
-    translation weights per pose ``(N,)``.
+    ``Jl^-T Jl^-1 = a I + c r r^T`` (``a = 1 - c |r|^2``, ``c = 2d - 1/4 - d^2 |r|^2`` with ``d`` the
+    ``[r]x^2`` coefficient of ``Jl^-1``), every block of ``J^T J`` and ``J^T r`` is a weighted sum over
+    the poses of a few outer products of ``u = R_P r_R``, ``r_R``, ``t_P`` and of ``R_P``: ``J`` is
+    never formed, and one reduction per weight gives all blocks (:func:`assemble`).
     """
     RX, tX = X[:3, :3], X[:3, 3]
     RY, tY = Y[:3, :3], Y[:3, 3]
@@ -67,43 +82,74 @@ def normal_equations(X, Y, Ginv, C, wr2, wt2):
     th2 = jnp.sum(rR * rR, -1)
     d = _jl_inv_coefficient(th2)
     c = 2.0 * d - 0.25 - d * d * th2
-    eye = jnp.eye(3, dtype=X.dtype)
-    K = eye + c[:, None, None] * (rR[:, :, None] * rR[:, None, :] - th2[:, None, None] * eye)
-    RPK = mo.mm(RP, K)
-    RKR = mo.mm(RPK, jnp.swapaxes(RP, -1, -2))
-    tx = so3.hat(tP)
-    txtx = jnp.sum(tP * tP, -1)[:, None, None] * eye - tP[:, :, None] * tP[:, None, :]
-    txRP = mo.mm(tx, RP)
+    a = 1.0 - c * th2
+    u = mo.mv(RP, rR)
+    n = RP.shape[0]
+    outer = lambda x, y: (x[:, :, None] * y[:, None, :]).reshape(n, 9)  # noqa: E731
+    RP9 = RP.reshape(n, 9)
+    rot = jnp.concatenate([
+        a[:, None], c[:, None] * outer(u, u), c[:, None] * outer(u, rR), c[:, None] * outer(rR, rR),
+        a[:, None] * RP9, u, rR, th2[:, None],
+    ], -1)
+    txRP = jnp.cross(tP[:, :, None], RP, axis=1)  # [t_P]x R_P, column by column
+    trans = jnp.concatenate([
+        jnp.sum(tP * tP, -1)[:, None], outer(tP, tP), tP, txRP.reshape(n, 9), RP9,
+        jnp.cross(tP, rt), rt, mo.mv(jnp.swapaxes(RP, -1, -2), rt), jnp.sum(rt * rt, -1)[:, None],
+    ], -1)
+    return Linearization(rR, rt, rot, trans)
 
-    def wsum(w, a):
-        return jnp.sum(w.reshape(w.shape + (1,) * (a.ndim - 1)) * a, 0)
 
-    st = jnp.sum(wt2)
-    Z = jnp.zeros((3, 3), X.dtype)
-    H_fxfx = wsum(wr2, RKR) + wsum(wt2, txtx)
-    H_fxrx = wsum(wt2, tx)
-    H_fxfy = -wsum(wr2, RPK)
-    H_fxry = -wsum(wt2, txRP)
-    H_rxry = -wsum(wt2, RP)
-    H_fyfy = wsum(wr2, K)
+def assemble(lin: Linearization, wr2, wt2):
+    """``(H, g, cost)``: ``J^T J`` (12x12), ``J^T r`` and ``|r|^2 / 2`` of the residuals weighted by
+    ``sqrt(wr2)`` (rotation) and ``sqrt(wt2)`` (translation) per pose."""
+    fr = jnp.einsum("n,nf->f", wr2, lin.rot)
+    ft = jnp.einsum("n,nf->f", wt2, lin.trans)
+    m3 = lambda v: v.reshape(3, 3)  # noqa: E731
+    sa, Cuu, Cur, Crr, aRP = fr[0], m3(fr[1:10]), m3(fr[10:19]), m3(fr[19:28]), m3(fr[28:37])
+    su, sr, sth2 = fr[37:40], fr[40:43], fr[43]
+    stt, Ttt, st, TxR, sRP = ft[0], m3(ft[1:10]), ft[10:13], m3(ft[13:22]), m3(ft[22:31])
+    stxr, srt, sRr, srt2 = ft[31:34], ft[34:37], ft[37:40], ft[40]
+    eye = jnp.eye(3, dtype=fr.dtype)
+    swt = jnp.sum(wt2)
+    Z = jnp.zeros((3, 3), fr.dtype)
+    H_fxfx = sa * eye + Cuu + stt * eye - Ttt
+    H_fxrx = so3.hat(st)
+    H_fxfy = -(aRP + Cur)
+    H_fxry = -TxR
+    H_rxry = -sRP
+    H_fyfy = sa * eye + Crr
     H = jnp.block([
         [H_fxfx, H_fxrx, H_fxfy, H_fxry],
-        [H_fxrx.T, st * eye, Z, H_rxry],
+        [H_fxrx.T, swt * eye, Z, H_rxry],
         [H_fxfy.T, Z, H_fyfy, Z],
-        [H_fxry.T, H_rxry.T, Z, st * eye],
+        [H_fxry.T, H_rxry.T, Z, swt * eye],
     ])
-    g = jnp.concatenate([
-        wsum(wr2, mo.mv(RP, rR)) + wsum(wt2, jnp.cross(tP, rt)),
-        wsum(wt2, rt),
-        -wsum(wr2, rR),
-        -wsum(wt2, mo.mv(jnp.swapaxes(RP, -1, -2), rt)),
-    ])
-    cost = 0.5 * (jnp.sum(wr2 * th2) + jnp.sum(wt2 * jnp.sum(rt * rt, -1)))
-    return H, g, cost
+    g = jnp.concatenate([su + stxr, srt, -sr, -sRr])
+    return H, g, 0.5 * (sth2 + srt2)
 
 
-def _squared_weights(wts):
-    return wts[:, 0] ** 2, wts[:, 3] ** 2
+def normal_equations(X, Y, Ginv, C, wr2, wt2):
+    """``(H, g, cost)`` at ``(X, Y)`` (see :func:`linearize`)."""
+    return assemble(linearize(X, Y, Ginv, C), wr2, wt2)
+
+
+def noise_weights(noise, mask):
+    """Squared weights ``(wr2, wt2)`` per pose from the sensor noise ``(sigma_rot, sigma_trans)``."""
+    m = mask.astype(noise.dtype)
+    return m / noise[0] ** 2, m / noise[1] ** 2
+
+
+def residual_weights(rR, rt, mask, robust: bool, length_scale):
+    """Squared weights from the residuals' noise scale (:func:`_motions.noise_scale`)."""
+    s_r, s_t = mo.noise_scale(jnp.concatenate([rR, rt], -1), mask, robust, NUM_PARAMS, length_scale)
+    m = mask.astype(rR.dtype)
+    return jax.lax.stop_gradient(m / s_r**2), jax.lax.stop_gradient(m / s_t**2)
+
+
+def block_weights(wr2, wt2):
+    """``(N, 6)`` residual multipliers from the squared weights."""
+    return jnp.concatenate([jnp.broadcast_to(jnp.sqrt(wr2)[:, None], (wr2.shape[0], 3)),
+                            jnp.broadcast_to(jnp.sqrt(wt2)[:, None], (wt2.shape[0], 3))], -1)
 
 
 def linear_start(G, C, mask):
@@ -112,31 +158,30 @@ def linear_start(G, C, mask):
     ``R_Gi t_X - t_Y = -R_Gi R_X t_Ci - t_Gi`` and ``R_Y`` the projection of ``sum R_Gi R_X R_Ci``.
 
     The all-pairs Kronecker sum factorises: with ``A_ij = inv(G_i) G_j``, ``B_ij = C_i inv(C_j)``,
-    ``R_A (x) R_B = (R_Gi^T (x) R_Ci)(R_Gj (x) R_Cj^T)``, so ``sum_{i<j} = sum_j P_j (R_Gj (x) R_Cj^T)``
-    with ``P_j`` the running sum of the first factors: no per-pair work. Sign-free (no quaternion
-    or logarithm branch), exact without noise.
+    ``R_A (x) R_B = K_i K_j^T`` with ``K_i = R_Gi^T (x) R_Ci``; the pairs ``j < i`` contribute the
+    transpose and ``i = j`` the identity, so ``S + S^T = K K^T - sum(m^2) I`` with ``K = sum m_i K_i``
+    and Andreff's null vector (the top eigenvector of ``S + S^T``) is the top eigenvector of
+    ``K K^T`` (by repeated squaring): no per-pair work at all. Sign-free (no quaternion or logarithm branch), exact without
+    noise.
     """
     m = mask.astype(G.dtype)
     RG, tG = G[:, :3, :3], G[:, :3, 3]
     RC, tC = C[:, :3, :3], C[:, :3, 3]
-    n = G.shape[0]
-    # kron(R_G^T, R_C)[(a, b), (c, d)] = R_G[c, a] R_C[b, d]; kron(R_G, R_C^T)[(a, b), (c, d)] = R_G[a, c] R_C[d, b].
-    K1 = (jnp.swapaxes(RG, -1, -2)[:, :, None, :, None] * RC[:, None, :, None, :]).reshape(n, 9, 9)
-    K2 = (RG[:, :, None, :, None] * jnp.swapaxes(RC, -1, -2)[:, None, :, None, :]).reshape(n, 9, 9)
-    mK1 = m[:, None, None] * K1
-    P = jnp.cumsum(mK1, 0) - mK1  # sum over i < j
-    S = jnp.einsum("nij,njk->ik", m[:, None, None] * P, K2)
-    RX = cf.andreff_rotation_from_sum(S)
-    # Translations: rows [R_Gi, -I] [t_X; t_Y] = e_i.
+    # kron(R_G^T, R_C)[(a, b), (c, d)] = R_G[c, a] R_C[b, d], summed over the poses.
+    K = jnp.einsum("n,nca,nbd->abcd", m, RG, RC).reshape(9, 9)
+    RX = cf.andreff_rotation_from_vector(la.top_eigenvector(K @ K.T))
+    # Translations: rows [R_Gi, -I] [t_X; t_Y] = e_i; normal equations
+    # [[s I, -Rs^T], [-Rs, s I]] [t_X; t_Y] = [b1; b2], eliminate t_Y = (b2 + Rs t_X) / s.
     e = -mo.mv(RG, mo.mv(RX[None], tC)) - tG
-    sm = jnp.sum(m)
+    sm = jnp.maximum(jnp.sum(m), 1.0)
     eye = jnp.eye(3, dtype=G.dtype)
     Rs = jnp.sum(m[:, None, None] * RG, 0)
-    N = jnp.block([[sm * eye, -Rs.T], [-Rs, sm * eye]])
-    b = jnp.concatenate([jnp.sum(m[:, None] * mo.mv(jnp.swapaxes(RG, -1, -2), e), 0), -jnp.sum(m[:, None] * e, 0)])
-    t = cf._sym_solve(N, b)
-    RY = so3.project(jnp.sum(m[:, None, None] * mo.mm(RG, mo.mm(RX[None], RC)), 0))
-    return cf._pose(RX, t[:3]), cf._pose(RY, t[3:])
+    b1 = jnp.sum(m[:, None] * mo.mv(jnp.swapaxes(RG, -1, -2), e), 0)
+    b2 = -jnp.sum(m[:, None] * e, 0)
+    tX = la.pinv_solve(sm * eye - Rs.T @ Rs / sm, b1 + Rs.T @ b2 / sm)
+    tY = (b2 + Rs @ tX) / sm
+    RY = la.nearest_rotation(jnp.sum(m[:, None, None] * mo.mm(RG, mo.mm(RX[None], RC)), 0))
+    return cf._pose(RX, tX), cf._pose(RY, tY)
 
 
 def residual_fn(x, args):
@@ -146,25 +191,8 @@ def residual_fn(x, args):
 
 
 # --------------------------------------------------------------------------------------------
-# Fast engine
+# Implicit gradient of the fast engine
 # --------------------------------------------------------------------------------------------
-
-
-def gauss_newton(X, Y, Ginv, C, wts, steps: int):
-    """``steps`` Gauss-Newton updates (a tiny relative damping keeps Cholesky defined when the data
-    leave a direction undetermined; it does not move the optimum). Returns ``(X, Y, converged)``
-    with ``converged`` judged by the last step's Newton decrement."""
-    wr2, wt2 = _squared_weights(wts)
-    dec = jnp.array(jnp.inf, X.dtype)
-    cost = jnp.array(0.0, X.dtype)
-    for _ in range(steps):
-        H, g, cost = normal_equations(X, Y, Ginv, C, wr2, wt2)
-        L = jnp.linalg.cholesky(H + jnp.diag(1e-12 * jnp.diagonal(H) + 1e-300))
-        delta = -jax.scipy.linalg.cho_solve((L, True), g)
-        dec = -(g @ delta)
-        X = X @ se3.exp(delta[:6])
-        Y = Y @ se3.exp(delta[6:])
-    return X, Y, dec <= _CONVERGED * (1.0 + cost)
 
 
 def _loss(delta, X, Y, G, C, wts):
@@ -188,7 +216,7 @@ def _implicit_correction_jvp(primals, tangents):
     H = jax.hessian(_loss)(z, X, Y, G, C, wts)
     grad_at = lambda G, C: jax.grad(_loss)(z, X, Y, G, C, wts)  # noqa: E731
     _, dg = jax.jvp(grad_at, (G, C), (dG, dC))
-    return z, -jnp.linalg.solve(H, dg)
+    return z, -la.sym_solve(H, dg)
 
 
 def _attach_gradient(X, Y, G, C, wts):
@@ -197,12 +225,23 @@ def _attach_gradient(X, Y, G, C, wts):
 
 
 # --------------------------------------------------------------------------------------------
-# Both engines: staged solve with noise estimation
+# Both engines
 # --------------------------------------------------------------------------------------------
 
 
+class Refined(NamedTuple):
+    X: jax.Array
+    Y: jax.Array
+    wr2: jax.Array  # final squared weights per pose (robust weights included)
+    wt2: jax.Array
+    num_steps: jax.Array
+    converged: jax.Array
+    robust_weights: jax.Array
+    stats: tuple  # (cov, std, rank, condition, s2, rms_rot, rms_trans), see statistics()
+
+
 def refine(G, C, X0, Y0, mask, noise, *, noise_known: bool, robust=None, robust_threshold=None,
-           robust_scale: bool = False, engine: str = "fast"):
+           robust_scale: bool = False, engine: str = "fast") -> Refined:
     """Refine ``(X0, Y0)`` on the poses in ``mask``.
 
     Args:
@@ -211,61 +250,89 @@ def refine(G, C, X0, Y0, mask, noise, *, noise_known: bool, robust=None, robust_
         robust, robust_threshold: robust loss (IRLS in the driver; forces the driver engine).
         robust_scale: estimate the noise scale by medians (outliers present).
         engine: ``"fast"`` or ``"driver"``.
-
-    Returns:
-        ``(X, Y, wts, num_steps, converged, robust_weights)`` with ``wts`` the final ``(N, 6)``
-        residual weights (robust weights not included).
     """
     if robust is not None:
         engine = "driver"
-    n = G.shape[0]
+    if engine == "fast":
+        return _refine_fast(G, C, X0, Y0, mask, noise, noise_known, robust_scale)
+    if engine == "driver":
+        return _refine_driver(G, C, X0, Y0, mask, noise, noise_known, robust, robust_threshold, robust_scale)
+    raise ValueError(f"solver must be 'fast' or 'driver', got {engine!r}")
+
+
+def _refine_fast(G, C, X0, Y0, mask, noise, noise_known, robust_scale) -> Refined:
     G_c, C_c = jax.lax.stop_gradient(G), jax.lax.stop_gradient(C)
     Ginv = se3.inverse(G_c)
-    X, Y = jax.lax.stop_gradient(X0), jax.lax.stop_gradient(Y0)
     scale = mo.length_scale(C_c[:, :3, 3])
+    n = G.shape[0]
+    total = KNOWN_NOISE_STEPS if noise_known else sum(STAGE_STEPS)
+    ones = jnp.ones(n, G.dtype)
+    wr2, wt2 = noise_weights(noise, mask) if noise_known else (ones, ones)
 
-    def weights_at(X, Y):
-        if noise_known:
-            return mo.block_weights(noise[0], noise[1], n, mask)
-        res = mo.pose_residuals(X, Y, G_c, C_c)
-        s_r, s_t = mo.noise_scale(res, mask, robust_scale or robust is not None, NUM_PARAMS, scale)
-        return jax.lax.stop_gradient(mo.block_weights(s_r, s_t, n, mask))
+    def body(k, carry):
+        X, Y, wr2, wt2, dec, _, _, _ = carry
+        lin = linearize(X, Y, Ginv, C_c)
+        if not noise_known:
+            new_r, new_t = residual_weights(lin.rR, lin.rt, mask, robust_scale, scale)
+            redo = (k == 0) | (k == STAGE_STEPS[0])
+            wr2, wt2 = jnp.where(redo, new_r, wr2), jnp.where(redo, new_t, wt2)
+        H, g, cost = assemble(lin, wr2, wt2)
+        step = k < total  # the last pass only evaluates the solution
+        delta = -la.spd_solve(H + jnp.diag(1e-12 * jnp.diagonal(H) + 1e-300), g)
+        delta = jnp.where(step, delta, 0.0)
+        dec = jnp.where(step, -(g @ delta), dec)
+        return X @ se3.exp(delta[:6]), Y @ se3.exp(delta[6:]), wr2, wt2, dec, H, cost, lin
 
-    stages = (KNOWN_NOISE_STEPS,) if noise_known else STAGE_STEPS
+    X, Y = jax.lax.stop_gradient(X0), jax.lax.stop_gradient(Y0)
+    lin0 = jax.eval_shape(linearize, X, Y, Ginv, C_c)
+    zeros = lambda s: jnp.zeros(s.shape, s.dtype)  # noqa: E731
+    init = (X, Y, wr2, wt2, jnp.array(jnp.inf, X.dtype), jnp.zeros((12, 12), X.dtype),
+            jnp.array(0.0, X.dtype), jax.tree_util.tree_map(zeros, lin0))
+    X, Y, wr2, wt2, dec, H, cost, lin = jax.lax.fori_loop(0, total + 1, body, init)
+    X, Y = _attach_gradient(X, Y, G, C, block_weights(wr2, wt2))
+    converged = dec <= _CONVERGED * (1.0 + cost)
+    return Refined(X, Y, wr2, wt2, jnp.array(total, jnp.int32), converged, jnp.ones(n, G.dtype),
+                   statistics_from(H, cost, lin.rR, lin.rt, mask, noise_known))
+
+
+def _refine_driver(G, C, X0, Y0, mask, noise, noise_known, robust, robust_threshold, robust_scale) -> Refined:
+    G_c, C_c = jax.lax.stop_gradient(G), jax.lax.stop_gradient(C)
+    scale = mo.length_scale(C_c[:, :3, 3])
+    X, Y = jax.lax.stop_gradient(X0), jax.lax.stop_gradient(Y0)
+    n_stages = 1 if noise_known else 2
     steps = jnp.array(0, jnp.int32)
-    converged = jnp.array(True)
-    block_w = jnp.ones(n, X.dtype)
-    for k, n_steps in enumerate(stages):
-        wts = weights_at(X, Y)
-        last = k == len(stages) - 1
-        if engine == "fast":
-            X, Y, conv = gauss_newton(X, Y, Ginv, C_c, wts, n_steps)
-            steps = steps + n_steps
-            if last:
-                X, Y = _attach_gradient(X, Y, G, C, wts)
-        elif engine == "driver":
-            data = (G, C) if last else (G_c, C_c)
-            sol = least_squares(
-                residual_fn, {"X": Pose(X), "Y": Pose(Y)}, data, method="gn", weights=wts,
-                robust=robust, robust_threshold=robust_threshold,
-            )
-            X, Y = sol.x["X"], sol.x["Y"]
-            steps = steps + sol.num_steps.astype(jnp.int32)
-            conv = sol.status_code != _status.MAX_STEPS
-            block_w = sol.robust_weights
+    for k in range(n_stages):
+        if noise_known:
+            wr2, wt2 = noise_weights(noise, mask)
         else:
-            raise ValueError(f"solver must be 'fast' or 'driver', got {engine!r}")
-        converged = converged & conv if last else converged
-    return X, Y, wts, steps, converged, jax.lax.stop_gradient(block_w)
+            res = mo.pose_residuals(X, Y, G_c, C_c)
+            wr2, wt2 = residual_weights(res[:, :3], res[:, 3:], mask, robust_scale or robust is not None, scale)
+        last = k == n_stages - 1
+        sol = least_squares(
+            residual_fn, {"X": Pose(X), "Y": Pose(Y)}, (G, C) if last else (G_c, C_c), method="gn",
+            weights=block_weights(wr2, wt2), robust=robust, robust_threshold=robust_threshold,
+        )
+        X, Y = sol.x["X"], sol.x["Y"]
+        steps = steps + sol.num_steps.astype(jnp.int32)
+    rw = jax.lax.stop_gradient(sol.robust_weights)
+    wr2, wt2 = wr2 * rw, wt2 * rw
+    return Refined(X, Y, wr2, wt2, steps, sol.status_code != _status.MAX_STEPS, rw,
+                   statistics(X, Y, G, C, wr2, wt2, mask, noise_known))
 
 
-def statistics(X, Y, G, C, wts, mask, noise_known: bool):
-    """Covariance of ``X`` (6x6 marginal of the 12x12 ``s^2 (J^T J)^-1``), its rank and condition,
-    the noise variance ``s^2`` (1 for known noise, else ``|r_w|^2 / (6 n - 12)``) and residual RMS."""
-    wr2, wt2 = _squared_weights(wts)
-    info, _, cost = normal_equations(X, Y, se3.inverse(G), C, wr2, wt2)
+def statistics_from(H, cost, rR, rt, mask, noise_known: bool):
+    """``(cov, std, rank, condition, s2, rms_rot, rms_trans)`` from the information ``H`` and cost at
+    the solution: the 6x6 marginal of ``s^2 H^-1`` for ``X``, with ``s^2 = 1`` (known noise) or
+    ``|r_w|^2 / (6 n - 12)``, and the residual RMS over the poses in ``mask``."""
     dof = jnp.maximum(6.0 * jnp.sum(mask) - NUM_PARAMS, 1.0)
-    s2 = jnp.array(1.0, X.dtype) if noise_known else 2.0 * cost / dof
-    cov, std, rank, cond = stats.covariance(stats.marginal_information(info, 6), s2)
-    rms_r, rms_t = stats.rms_rotation_translation(mo.pose_residuals(X, Y, G, C), mask)
+    s2 = jnp.array(1.0, H.dtype) if noise_known else 2.0 * cost / dof
+    cov, std, rank, cond = stats.covariance(stats.marginal_information(H, 6), s2)
+    rms_r, rms_t = stats.rms_rotation_translation(jnp.concatenate([rR, rt], -1), mask)
     return cov, std, rank, cond, s2, rms_r, rms_t
+
+
+def statistics(X, Y, G, C, wr2, wt2, mask, noise_known: bool):
+    """:func:`statistics_from` at ``(X, Y)`` with the squared weights ``wr2``, ``wt2``."""
+    lin = linearize(X, Y, se3.inverse(G), C)
+    H, _, cost = assemble(lin, wr2, wt2)
+    return statistics_from(H, cost, lin.rR, lin.rt, mask, noise_known)

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
+from .. import _linalg as la
+
 RANK_TOL = 1e-9
 
 
@@ -13,7 +15,7 @@ def marginal_information(info, k: int = 6):
     if info.shape[0] == k:
         return info
     Haa, Hab, Hbb = info[:k, :k], info[:k, k:], info[k:, k:]
-    S = Haa - Hab @ jnp.linalg.solve(Hbb, Hab.T)
+    S = Haa - Hab @ la.spd_solve(Hbb, Hab.T)
     return 0.5 * (S + S.T)
 
 
@@ -23,7 +25,7 @@ def covariance(info, s2, rank_tol: float = RANK_TOL):
     undetermined direction gets infinite variance (an honest answer instead of a pseudo-inverse's
     silent zero)."""
     p = info.shape[0]
-    evals, evecs = jnp.linalg.eigh(info)
+    evals, evecs = la.eigh(info)
     lam_max = jnp.maximum(evals[-1], 1e-300)
     good = evals > rank_tol * lam_max
     rank = jnp.sum(good).astype(jnp.int32)

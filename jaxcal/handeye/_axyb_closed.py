@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
+from .. import _linalg as la
 from ..lie import _se3 as se3
 from ..lie import _so3 as so3
 
@@ -22,7 +23,7 @@ from ..lie import _so3 as so3
 def normalize_rotation(M):
     """Nearest rotation to ``sign(det M) M`` (OpenCV's ``normalizeRotation``: the cube-root rescale
     there changes only the sign)."""
-    s = jnp.sign(jnp.linalg.det(M))
+    s = jnp.sign(la.det3(M))
     return so3.project(jnp.where(s == 0, 1.0, s) * M)
 
 
@@ -44,7 +45,7 @@ def translations(A, B, R_X, R_Y, w=None):
     eye = jnp.broadcast_to(jnp.eye(3, dtype=A.dtype), (n, 3, 3))
     M = (jnp.concatenate([-R_A, eye], -1) * sw).reshape(3 * n, 6)
     rhs = ((t_A - t_B @ R_Y.T)[..., None] * sw).reshape(3 * n)
-    t = jnp.linalg.lstsq(M, rhs)[0]
+    t = la.lstsq(M, rhs)
     return t[:3], t[3:]
 
 
@@ -55,9 +56,9 @@ def shah(A, B, w=None):
     w = _weights(w, A.shape[0], A.dtype)
     # kron(R_B, R_A)[3a + c, 3b + d] = R_B[a, b] R_A[c, d], summed over measurements.
     K = jnp.einsum("n,nab,ncd->acbd", w, R_B, R_A).reshape(9, 9)
-    U, _, Vh = jnp.linalg.svd(K)
-    R_X = normalize_rotation(reshape_c(Vh[0]))
-    R_Y = normalize_rotation(reshape_c(U[:, 0]))
+    u, _, v = la.svd_top(K)
+    R_X = normalize_rotation(reshape_c(v))
+    R_Y = normalize_rotation(reshape_c(u))
     t_X, t_Y = translations(A, B, R_X, R_Y, w)
     return se3.from_rt(R_X, t_X), se3.from_rt(R_Y, t_Y)
 
@@ -86,7 +87,7 @@ def li(A, B, w=None):
     )
     M = (jnp.concatenate([rot, trans], -2) * sw).reshape(12 * n, 24)
     rhs = (jnp.concatenate([jnp.zeros((n, 9), dt), t_A], -1)[..., None] * sw).reshape(12 * n)
-    x = jnp.linalg.lstsq(M, rhs)[0]
+    x = la.lstsq(M, rhs)
     R_X = normalize_rotation(x[:9].reshape(3, 3))
     R_Y = normalize_rotation(x[9:18].reshape(3, 3))
     return se3.from_rt(R_X, x[18:21]), se3.from_rt(R_Y, x[21:24])

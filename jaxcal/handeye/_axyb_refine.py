@@ -15,6 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import _checks
+from .. import _linalg as la
 from ..lie import _se3 as se3
 from ..lie import _so3 as so3
 from ..solve import _status
@@ -142,7 +143,7 @@ def linearised(residual_fn, x, data, weights, known):
     J = jax.jacfwd(chart)(zeros)
     info = J.T @ J
     d = jnp.sqrt(jnp.maximum(jnp.diagonal(info), 1e-300))
-    evals, evecs = jnp.linalg.eigh(info / d[:, None] / d[None, :])
+    evals, evecs = la.eigh(info / d[:, None] / d[None, :])
     good = evals > RANK_TOL * jnp.maximum(evals[-1], 1e-300)
     rank = jnp.sum(good)
     inv = jnp.where(good, 1.0 / jnp.where(good, evals, 1.0), 0.0)
@@ -160,7 +161,7 @@ def axis_spread(T):
     stacked rotation vectors (0 when all motions are about one axis, or there is no rotation)."""
     R = T[..., :3, :3]
     w = so3.log_matrix(jnp.swapaxes(R[:1], -1, -2) @ R)
-    s = jnp.linalg.svd(w, compute_uv=False)
+    s = jnp.sqrt(jnp.maximum(la.eigh(w.T @ w)[0][::-1], 0.0))  # singular values, descending
     return jnp.where(s[0] > 1e-12, s[1] / jnp.where(s[0] > 1e-12, s[0], 1.0), 0.0)
 
 

@@ -17,6 +17,7 @@ import numpy as np
 from ..lie import _se3 as se3
 from ..lie import _so3 as so3
 from ..solve import _status
+from .. import _linalg as la
 
 SETUPS = ("eye_in_hand", "eye_to_hand")
 PAIRS = ("all", "consecutive")
@@ -37,14 +38,11 @@ def pair_indices(n: int, pairs: str) -> tuple[np.ndarray, np.ndarray]:
     return i.astype(np.int32), j.astype(np.int32)
 
 
-def robot_poses(T_base_gripper, setup: str):
+def robot_poses(T_base_gripper, eye_to_hand):
     """The poses ``G`` that enter ``G_i X C_i = Y``: ``T_base_gripper`` (eye-in-hand) or its inverse
-    (eye-to-hand)."""
-    if setup == "eye_in_hand":
-        return jnp.asarray(T_base_gripper)
-    if setup == "eye_to_hand":
-        return se3.inverse(T_base_gripper)
-    raise ValueError(f"setup must be one of {SETUPS}, got {setup!r}")
+    (eye-to-hand); ``eye_to_hand`` may be a traced boolean."""
+    T = jnp.asarray(T_base_gripper)
+    return jnp.where(eye_to_hand, se3.inverse(T), T)
 
 
 def motions(G, C, i, j):
@@ -95,20 +93,9 @@ def star(G, C, mask):
     return from_poses(G, C, jnp.full(n, k), idx), mask.astype(bool) & (idx != k)
 
 
-def quat_to_matrix(q):
-    """Rotation matrices of unit quaternions, written out entry by entry (elementwise under ``vmap``,
-    where batched 3x3 matrix products are slow on CPU)."""
-    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    rows = [
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ]
-    return jnp.stack([jnp.stack(r, -1) for r in rows], -2)
-
-
 def mm(a, b):
-    """``a @ b`` for stacks of 3x3 (or 3xk) matrices as an unrolled elementwise sum."""
+    """``a @ b`` for stacks of 3x3 (or 3xk) matrices as an unrolled elementwise sum (batched 3x3
+    matrix products are slow on CPU under ``vmap``)."""
     return sum(a[..., :, k, None] * b[..., None, k, :] for k in range(a.shape[-1]))
 
 
@@ -138,7 +125,7 @@ def axis_spread(axes, weights):
     ``l1 >= l2`` of ``sum w n n^T``. Two equally weighted axes at angle ``g`` give exactly ``g``;
     parallel axes (planar or single-joint motion) give 0. Also returns the dominant axis."""
     S = jnp.einsum("m,mi,mj->ij", weights, axes, axes)
-    evals, evecs = jnp.linalg.eigh(S)
+    evals, evecs = la.eigh(S)
     l1 = jnp.maximum(evals[2], 1e-300)
     l2 = jnp.maximum(evals[1], 0.0)
     return 2.0 * jnp.arctan(jnp.sqrt(l2 / l1)), evecs[:, 2]
@@ -224,10 +211,11 @@ def pose_residuals(X, Y, G, C):
 
 
 def mean_pose(T, weights):
-    """Weighted mean of poses: Markley quaternion average and mean translation."""
-    q = so3.from_matrix(T[:, :3, :3])
+    """Weighted mean of poses: chordal mean rotation (nearest rotation to the weighted sum) and mean
+    translation."""
     w = weights / jnp.maximum(jnp.sum(weights), 1e-300)
-    return se3.from_qt(so3.average(q, w), jnp.einsum("n,ni->i", w, T[:, :3, 3]))
+    R = la.nearest_rotation(jnp.sum(w[:, None, None] * T[:, :3, :3], 0))
+    return se3.from_rt(R, jnp.sum(w[:, None] * T[:, :3, 3], 0))
 
 
 def target_pose(X, G, C, weights):
@@ -247,8 +235,9 @@ CHI3_MEDIAN = 1.5382
 def noise_scale(res, mask, robust: bool, dof_params: int = 0, length_scale=1.0):
     """Per-component standard deviations ``(sigma_rot, sigma_trans)`` of ``(n, 6)`` residuals over the
     measurements in ``mask``: RMS with ``dof_params / 2`` parameters charged to each half, or the
-    median of the block norms / 1.5382 when ``robust``. Floored at ``1e-13`` rad and
-    ``1e-13 * length_scale`` so noise-free data still give finite weights."""
+    median of the block norms / 1.5382 when ``robust``. Floored at ``1e-9`` rad and
+    ``1e-9 * length_scale``: noise-free data then give finite weights and whitened residuals far
+    below 1 (round-off, not noise), so convergence tests stay meaningful."""
     mask = mask.astype(res.dtype)
     n = jnp.sum(mask)
     nr = jnp.linalg.norm(res[:, :3], axis=-1)
@@ -264,13 +253,15 @@ def noise_scale(res, mask, robust: bool, dof_params: int = 0, length_scale=1.0):
         dof = jnp.maximum(3.0 * n - 0.5 * dof_params, 1.0)
         s_r = jnp.sqrt(jnp.sum(mask * nr**2) / dof)
         s_t = jnp.sqrt(jnp.sum(mask * nt**2) / dof)
-    return jnp.maximum(s_r, 1e-13), jnp.maximum(s_t, 1e-13 * length_scale)
+    return jnp.maximum(s_r, 1e-9), jnp.maximum(s_t, 1e-9 * length_scale)
 
 
 def length_scale(*t):
     """A typical length of the data: the largest translation component of the given ``(..., 3)``
-    translation arrays (at least 1e-300)."""
-    return jnp.maximum(jnp.max(jnp.stack([jnp.max(jnp.abs(v)) for v in t])), 1e-300)
+    translation arrays; 1 when every translation is zero (rotation-only data carry no length unit,
+    and a vanishing scale would make the translation weights infinite)."""
+    big = jnp.max(jnp.stack([jnp.max(jnp.abs(v)) for v in t]))
+    return jnp.where(big > 0, big, 1.0)
 
 
 def block_weights(sigma_rot, sigma_trans, n, mask=None):
