@@ -52,6 +52,13 @@ class CalibrationResult(_status.StatusResult):
         """``[(name, T)]`` of the solved unknowns, in covariance order."""
         return [(n, T) for n, T in (("X", self.X), ("Y", self.Y), ("Z", self.Z)) if T is not None]
 
+    def plot(self, path, **kwargs) -> str:
+        """PNG of the 1-sigma of every unknown and, where given or carried, the per-measurement
+        residuals (see :func:`jaxcal.cli._plots.plot_calibration`); returns the path."""
+        from ..cli._plots import plot_calibration
+
+        return plot_calibration(self, path, **kwargs)
+
     def summary(self) -> str:
         """Readable table: each transform (matrix, quaternion, xyz) with 1-sigma in degrees and the
         length unit, residual RMS, and the number of measurements used and rejected."""

@@ -62,9 +62,11 @@ def load_visp_yaml(path, unit: str = "m") -> PoseSeries:
         raise PoseFileError(f"{path}: no such file")
     values = []
     for line, text in enumerate(path.read_text().splitlines(), start=1):
-        s = text.strip()
+        s = text.split("#", 1)[0].strip()
+        if s.startswith("data:"):  # flow form on one line: data: [[tx], [ty], ...]
+            s = s[len("data:"):].strip()
         if s.startswith("- [") or s.startswith("["):
-            inner = s.lstrip("- ").strip("[]")
+            inner = s.lstrip("- ").replace("[", " ").replace("]", " ")
             values.extend(_parse_float(path, line, None, c) for c in inner.split(",") if c.strip())
     if not values or len(values) % 6:
         raise PoseFileError(f"{path}: expected blocks of 6 values (tx ty tz tux tuy tuz), got {len(values)}")
