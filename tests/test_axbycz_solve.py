@@ -89,6 +89,7 @@ def test_rank_deficiency_is_named():
         jc.solve_axbycz(A, B, c.C, unit="mm")
 
 
+@pytest.mark.slow
 def test_no_closed_form_start():
     c = cell(5, n=8, n_fixed_a=0, n_fixed_c=0)
     with pytest.raises(ValueError, match="no closed-form start.*init="):
@@ -115,6 +116,7 @@ def test_input_validation():
         jc.solve_axbycz(c.A, c.B, c.C, noise=(1e-3, -1.0))
 
 
+@pytest.mark.slow
 def test_gradient_through_the_solution():
     """``jax.grad`` of an entry of ``Y`` with respect to the sensor readings agrees with central
     finite differences (noise given: estimated noise scales are held constant by the gradient)."""

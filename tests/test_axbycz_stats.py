@@ -65,6 +65,7 @@ def test_error_decreases_as_one_over_sqrt_n():
     assert np.all(np.abs(slopes + 0.5) < 0.1), slopes
 
 
+@pytest.mark.slow
 def test_joint_estimate_beats_two_step():
     """Same data (a held-still group per robot plus general moves), 64 cells: the joint LM over all
     measurements is more accurate on average than solving the two sub-problems separately."""

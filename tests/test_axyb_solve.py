@@ -168,6 +168,7 @@ def test_batch_matches_single_calls():
         np.testing.assert_allclose(np.asarray(rb.std[k]), np.asarray(r1.std), rtol=1e-6)
 
 
+@pytest.mark.slow
 def test_rough_guess_reaches_the_same_optimum():
     """From a guess several degrees and centimetres off, the same optimum as from Shah's start (with
     the noise given, so both solve the same weighted problem)."""
@@ -204,6 +205,7 @@ def _directional_check(f, B, key):
     np.testing.assert_allclose(float(jnp.sum(g * dB)), float(fd), rtol=1e-5, atol=1e-8)
 
 
+@pytest.mark.slow
 def test_gradient_through_the_solution():
     """Implicit gradients agree with finite differences, on noise-free and on noisy data, with the
     noise given (with the noise scales estimated, the gradient holds those estimates constant)."""
