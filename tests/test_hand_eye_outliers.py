@@ -1,0 +1,60 @@
+"""AX=XB with 20 % gross outliers (issue 3): RANSAC and the robust losses recover X within 2x the
+error of the same solve on the outlier-free data, and RANSAC's inlier mask finds the outliers."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import jaxcal as jc
+from jaxcal.lie import se3
+
+N_PROBLEMS, N_POSES, N_BAD = 8, 20, 4  # 4 of 20 stations = 20 %
+
+
+def _data():
+    prob = jc.sim.hand_eye_problem(jax.random.PRNGKey(7), n_poses=N_POSES, rotation_noise=0.002,
+                                   translation_noise=0.005, shape=(N_PROBLEMS,))
+    # Gross errors on the camera poses of the first N_BAD stations: 10-30 degrees and 5-15 cm.
+    k1, k2, k3 = jax.random.split(jax.random.PRNGKey(8), 3)
+    axis = jax.random.normal(k1, (N_PROBLEMS, N_BAD, 3))
+    axis = axis / jnp.linalg.norm(axis, axis=-1, keepdims=True)
+    angle = jax.random.uniform(k2, (N_PROBLEMS, N_BAD, 1), minval=np.radians(10), maxval=np.radians(30))
+    shift = jax.random.uniform(k3, (N_PROBLEMS, N_BAD, 3), minval=0.05, maxval=0.15)
+    bad = se3.exp(jnp.concatenate([angle * axis, shift], -1)) @ prob.T_cam_target[:, :N_BAD]
+    C_bad = prob.T_cam_target.at[:, :N_BAD].set(bad)
+    return prob, C_bad
+
+
+def _errors(X, X_true):
+    angle, dist = se3.distance(X, X_true)
+    return float(np.mean(np.asarray(angle))), float(np.mean(np.asarray(dist)))
+
+
+@jax.jit
+def _solves(G, C, C_bad):
+    return (
+        jc.hand_eye(G, C, method="lm"),
+        jc.hand_eye(G, C_bad, method="lm"),
+        jc.hand_eye(G, C_bad, method="lm", ransac=True),
+        jc.hand_eye(G, C_bad, method="lm", robust="cauchy"),
+    )
+
+
+def test_ransac_and_robust_recover_from_20_percent_outliers():
+    prob, C_bad = _data()
+    clean, plain, ransac, cauchy = _solves(prob.T_base_gripper, prob.T_cam_target, C_bad)
+    e_clean = _errors(clean.X, prob.X)
+    e_plain = _errors(plain.X, prob.X)
+    # The outliers matter: the plain least-squares answer is far worse than the clean one ...
+    assert e_plain[0] > 5 * e_clean[0] and e_plain[1] > 5 * e_clean[1], (e_plain, e_clean)
+    # ... and both outlier treatments bring it back within 2x of the outlier-free error.
+    for name, r in (("ransac", ransac), ("cauchy", cauchy)):
+        e = _errors(r.X, prob.X)
+        assert e[0] < 2 * e_clean[0] and e[1] < 2 * e_clean[1], (name, e, e_clean)
+    inliers = np.asarray(ransac.inliers)
+    assert inliers.shape == (N_PROBLEMS, N_POSES)
+    assert not inliers[:, :N_BAD].any(), "an injected outlier was kept"
+    assert inliers[:, N_BAD:].mean() > 0.9, "too many good stations rejected"
+    assert np.all(np.asarray(ransac.num_rejected) >= N_BAD)
