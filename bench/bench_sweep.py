@@ -34,7 +34,7 @@ def _scipy_residual(params, G, C):
     RX, tX = Rotation.from_rotvec(params[:3]).as_matrix(), params[3:6]
     RY, tY = Rotation.from_rotvec(params[6:9]).as_matrix(), params[9:12]
     RG, tG = G[:, :3, :3], G[:, :3, 3]
-    R_pred = np.einsum("ji,njk,kl->nil", RX, RG, RY)  # RX^T RG^T RY
+    R_pred = np.einsum("ji,nkj,kl->nil", RX, RG, RY)  # RX^T RG^T RY
     t_pred = np.einsum("ji,nkj,nk->ni", RX, RG, tY[None] - tG) - RX.T @ tX
     rot = Rotation.from_matrix(np.einsum("nji,njk->nik", R_pred, C[:, :3, :3])).as_rotvec()
     return np.concatenate([rot / SIGMA_ROT, (C[:, :3, 3] - t_pred) / SIGMA_T], 1).ravel()
