@@ -12,6 +12,7 @@ from jaxtyping import Array, Float
 
 from .. import _checks
 from ..solve import _status
+from ..solve._covariance import covariance_from_information
 
 
 def normalize(v: Float[Array, "... 3"]) -> Float[Array, "... 3"]:
@@ -53,19 +54,9 @@ def gauss_covariance(J: Float[Array, "m p"], s2, rank_tol: float = 1e-9):
 
     Returns ``(cov, std, rank, condition, info)``.
     """
-    p = J.shape[-1]
     info = J.T @ J
-    evals, evecs = jnp.linalg.eigh(info)
-    lam_max = jnp.maximum(evals[-1], 1e-300)
-    good = evals > rank_tol * lam_max
-    rank = jnp.sum(good)
-    inv = jnp.where(good, 1.0 / jnp.where(good, evals, 1.0), 0.0)
-    cov = s2 * (evecs * inv) @ evecs.T
-    undetermined = jnp.sum(jnp.where(good, 0.0, evecs**2), axis=-1) > 1e-6
-    diag = jnp.where(undetermined, jnp.inf, jnp.diagonal(cov))
-    cov = cov.at[jnp.diag_indices(p)].set(diag)
-    condition = jnp.where(rank == p, evals[-1] / jnp.where(rank == p, evals[0], 1.0), jnp.inf)
-    return cov, jnp.sqrt(diag), rank, condition, info
+    cov, std, rank, condition = covariance_from_information(info, s2, rank_tol)
+    return cov, std, rank, condition, info
 
 
 def noise_variance(r: Array, n_params: int, sigma) -> Array:

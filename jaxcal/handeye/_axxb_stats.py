@@ -5,8 +5,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from .. import _linalg as la
-
-RANK_TOL = 1e-9
+from ..solve._covariance import RANK_TOL, covariance_from_information
 
 
 def marginal_information(info, k: int = 6):
@@ -20,22 +19,10 @@ def marginal_information(info, k: int = 6):
 
 
 def covariance(info, s2, rank_tol: float = RANK_TOL):
-    """``(cov, std, rank, condition)`` of ``s2 * info^-1``, as the least-squares driver reports them:
-    eigenvalues below ``rank_tol * max`` count as undetermined, and every parameter with weight on an
-    undetermined direction gets infinite variance (an honest answer instead of a pseudo-inverse's
-    silent zero)."""
-    p = info.shape[0]
-    evals, evecs = la.eigh(info)
-    lam_max = jnp.maximum(evals[-1], 1e-300)
-    good = evals > rank_tol * lam_max
-    rank = jnp.sum(good).astype(jnp.int32)
-    inv = jnp.where(good, 1.0 / jnp.where(good, evals, 1.0), 0.0)
-    cov = s2 * (evecs * inv) @ evecs.T
-    undetermined = jnp.sum(jnp.where(good, 0.0, evecs**2), axis=-1) > 1e-6
-    diag = jnp.where(undetermined, jnp.inf, jnp.diagonal(cov))
-    cov = cov.at[jnp.diag_indices(p)].set(diag)
-    condition = jnp.where(rank == p, evals[-1] / jnp.where(rank == p, evals[0], 1.0), jnp.inf)
-    return cov, jnp.sqrt(diag), rank, condition
+    """``(cov, std, rank, condition)`` of ``s2 * info^-1`` by the driver's rule
+    (:func:`jaxcal.solve._covariance.covariance_from_information`), rank as ``int32``."""
+    cov, std, rank, condition = covariance_from_information(info, s2, rank_tol)
+    return cov, std, rank.astype(jnp.int32), condition
 
 
 def rms_rotation_translation(res, mask):

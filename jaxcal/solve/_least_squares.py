@@ -13,8 +13,8 @@ import numpy as np
 import optimistix as optx
 
 from .. import _checks
-from .. import _linalg as la
 from . import _manifold, _robust, _status
+from ._covariance import covariance_from_information
 from ._linear_solver import DenseQR
 from ._solution import Solution
 
@@ -196,26 +196,13 @@ def _solve(residual_fn, x0, args, weights, opts: _Options, names, dims, kinds, u
     r = at_estimate(zeros)
     J = jax.jacfwd(at_estimate)(zeros)
     info = J.T @ J
-    evals, evecs = la.eigh(info) if p <= 40 else jnp.linalg.eigh(info)
-    lam_max = jnp.maximum(evals[-1], 1e-300)
-    good = evals > rank_tol * lam_max
-    rank = jnp.sum(good)
-    inv_evals = jnp.where(good, 1.0 / jnp.where(good, evals, 1.0), 0.0)
     dof = m - p
     if noise == "known":
         s2 = jnp.array(1.0, dtype=r.dtype)
     else:
         # Robust weights count as data weights; a perfect fit gives s^2 = 0 and zero covariance.
         s2 = jnp.sum(r * r) / max(dof, 1)
-    cov = s2 * (evecs * inv_evals) @ evecs.T
-    # Parameters that move along an undetermined direction get infinite variance: an honest answer
-    # instead of the pseudo-inverse's silent zero.
-    null_weight = jnp.sum(jnp.where(good, 0.0, evecs**2), axis=-1)
-    undetermined = null_weight > 1e-6
-    cov_diag = jnp.where(undetermined, jnp.inf, jnp.diagonal(cov))
-    cov = cov.at[jnp.diag_indices(p)].set(cov_diag)
-    std = jnp.sqrt(cov_diag)
-    condition = jnp.where(rank == p, evals[-1] / jnp.where(rank == p, evals[0], 1.0), jnp.inf)
+    cov, std, rank, condition = covariance_from_information(info, s2, rank_tol)
 
     finite = jnp.all(jnp.isfinite(r)) & jnp.all(
         jnp.asarray([jnp.all(jnp.isfinite(jnp.asarray(leaf))) for leaf in jax.tree_util.tree_leaves(x_hat)])
