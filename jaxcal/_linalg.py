@@ -250,16 +250,6 @@ def null_vector(M):
     return _sequential_null_vector(jax.lax.stop_gradient(M))
 
 
-def logdet_spd(A):
-    """``log det A`` of a symmetric positive definite ``A`` (Cholesky; ``nan`` if not positive definite)."""
-    return 2.0 * jnp.sum(jnp.log(jnp.diagonal(cholesky(A))))
-
-
-def inv_spd(A):
-    """``A^-1`` of a symmetric positive definite ``A``."""
-    return spd_solve(A, jnp.eye(A.shape[-1], dtype=A.dtype))
-
-
 def householder_qr(A):
     """Householder QR of a tall ``(m, n)`` ``A`` (``m >= n``): ``(V, beta, R)`` with ``R`` the ``(n, n)``
     upper triangle and column ``k`` of ``V`` (zero above row ``k``) the reflector

@@ -33,7 +33,6 @@ import jax.numpy as jnp
 from .. import _checks
 from ..lie import _se3 as se3
 from ..solve import _status
-from ..solve._manifold import Pose
 from . import _axbycz_init as ini
 from . import _axyb as axyb
 from . import _axyb_closed as closed
@@ -104,23 +103,12 @@ def _core(A, B, C, init_xyz, noise, method, init, tol, max_steps, unit):
         x, usable = init_xyz, jnp.array(True)
     else:
         x, usable = _start(A, B, C, init, tol)
-    if method == "lm":
-        sol, steps, w = rf.refine(axbycz_residual, x, data, noise, floor_t, max_steps, damped=init_xyz is not None)
-        x = tuple(sol.x)
-        # The driver's status says whether it converged; rank and covariance come from the
-        # unit-invariant linearisation below.
-        code = jnp.where(sol.status_code == _status.RANK_DEFICIENT, _status.OK, sol.status_code)
-    else:
-        r0 = axbycz_residual(tuple(Pose(T) for T in x), data)
-        w = rf.known_weights(noise, A.dtype) if noise is not None else rf.noise_weights(r0, 18, floor_t)
-        code = jnp.array(_status.OK)
-        steps = 0
-    cov, std, rank, cond, s2 = rf.linearised(axbycz_residual, x, data, w, noise is not None)
-    code = jnp.where(rank < 18, _status.RANK_DEFICIENT, code)
+    x, cov, std, rank, cond, s2, steps, code, r_raw = rf.fit(
+        axbycz_residual, x, data, noise, floor_t, max_steps, method == "lm", damped=init_xyz is not None
+    )
     code = jnp.where(usable, code, _status.TOO_FEW)
     code = jnp.where(static, _status.DEGENERATE, code)
     code = rf.finite_code(code, A, B, C, *x)
-    r_raw = axbycz_residual(tuple(Pose(T) for T in x), data)
     return rf.result(x, cov, std, r_raw, rank, cond, s2, steps, code, method, unit)
 
 

@@ -14,7 +14,6 @@ import numpy as np
 from .. import _checks
 from ..lie import _se3 as se3
 from ..solve import _status
-from ..solve._manifold import Pose
 from . import _axyb_closed as closed
 from . import _axyb_refine as rf
 
@@ -41,24 +40,12 @@ def _core(A, B, init_X, init_Y, noise, method, init, max_steps, unit):
         x0 = _CLOSED[init](A, B)
     else:
         x0 = (init_X, init_Y)
-    if method == "lm":
-        sol, steps, w = rf.refine(axyb_residual, x0, data, noise, floor_t, max_steps, damped=init_X is not None)
-        x = tuple(sol.x)
-        # The driver's status says whether it converged; rank and covariance come from the
-        # unit-invariant linearisation below.
-        code = jnp.where(sol.status_code == _status.RANK_DEFICIENT, _status.OK, sol.status_code)
-    else:
-        x = x0
-        r0 = axyb_residual(tuple(Pose(T) for T in x), data)
-        w = rf.known_weights(noise, A.dtype) if noise is not None else rf.noise_weights(r0, 12, floor_t)
-        code = jnp.array(_status.OK)
-        steps = 0
-    cov, std, rank, cond, s2 = rf.linearised(axyb_residual, x, data, w, noise is not None)
-    code = jnp.where(rank < 12, _status.RANK_DEFICIENT, code)
+    x, cov, std, rank, cond, s2, steps, code, r_raw = rf.fit(
+        axyb_residual, x0, data, noise, floor_t, max_steps, method == "lm", damped=init_X is not None
+    )
     spread = jnp.minimum(rf.axis_spread(A), rf.axis_spread(B))
     code = jnp.where(spread < rf.AXIS_SPREAD_TOL, _status.DEGENERATE, code)
     code = rf.finite_code(code, A, B, *x)
-    r_raw = axyb_residual(tuple(Pose(T) for T in x), data)
     return rf.result(x, cov, std, r_raw, rank, cond, s2, steps, code, method, unit)
 
 

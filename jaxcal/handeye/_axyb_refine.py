@@ -19,6 +19,7 @@ from .. import _linalg as la
 from ..lie import _se3 as se3
 from ..lie import _so3 as so3
 from ..solve import _status
+from ..solve._covariance import covariance_from_information
 from ..solve._least_squares import least_squares
 from ..solve._manifold import Pose
 from ._result import CalibrationResult
@@ -123,6 +124,29 @@ def refine(residual_fn, x0, data, noise, floor_t, max_steps, mask=None, damped=F
     return sol, steps + sol.num_steps, w
 
 
+def fit(residual_fn, x, data, noise, floor_t, max_steps, lm: bool, damped: bool):
+    """Refine the start ``x`` (a tuple of poses) when ``lm``, else keep it, and linearise there.
+
+    Returns ``(x, cov, std, rank, condition, s2, steps, code, residuals)``: the driver's status says
+    whether it converged, while rank (``RANK_DEFICIENT`` below ``6 len(x)``) and covariance come from
+    the unit-invariant :func:`linearised`; ``residuals`` are the unweighted ones at ``x``.
+    """
+    p = 6 * len(x)
+    if lm:
+        sol, steps, w = refine(residual_fn, x, data, noise, floor_t, max_steps, damped=damped)
+        x = tuple(sol.x)
+        code = jnp.where(sol.status_code == _status.RANK_DEFICIENT, _status.OK, sol.status_code)
+    else:
+        r0 = residual_fn(tuple(Pose(T) for T in x), data)
+        w = known_weights(noise, x[0].dtype) if noise is not None else noise_weights(r0, p, floor_t)
+        code = jnp.array(_status.OK)
+        steps = 0
+    cov, std, rank, cond, s2 = linearised(residual_fn, x, data, w, noise is not None)
+    code = jnp.where(rank < p, _status.RANK_DEFICIENT, code)
+    residuals = residual_fn(tuple(Pose(T) for T in x), data)
+    return x, cov, std, rank, cond, s2, steps, code, residuals
+
+
 def linearised(residual_fn, x, data, weights, known):
     """Covariance, std, rank and condition at the estimate ``x`` (a tuple of poses).
 
@@ -143,17 +167,10 @@ def linearised(residual_fn, x, data, weights, known):
     J = jax.jacfwd(chart)(zeros)
     info = J.T @ J
     d = jnp.sqrt(jnp.maximum(jnp.diagonal(info), 1e-300))
-    evals, evecs = la.eigh(info / d[:, None] / d[None, :])
-    good = evals > RANK_TOL * jnp.maximum(evals[-1], 1e-300)
-    rank = jnp.sum(good)
-    inv = jnp.where(good, 1.0 / jnp.where(good, evals, 1.0), 0.0)
     s2 = jnp.array(1.0, r.dtype) if known else jnp.sum(r * r) / max(r.size - p, 1)
-    cov = s2 * ((evecs * inv) @ evecs.T) / d[:, None] / d[None, :]
-    undetermined = jnp.sum(jnp.where(good, 0.0, evecs**2), -1) > 1e-6
-    diag = jnp.where(undetermined, jnp.inf, jnp.diagonal(cov))
-    cov = cov.at[jnp.diag_indices(p)].set(diag)
-    condition = jnp.where(rank == p, evals[-1] / jnp.where(rank == p, evals[0], 1.0), jnp.inf)
-    return cov, jnp.sqrt(diag), rank, condition, s2
+    # The driver's rule on the unit-diagonal matrix, then back to the parameters' own units.
+    cov, std, rank, condition = covariance_from_information(info / d[:, None] / d[None, :], s2, RANK_TOL)
+    return cov / d[:, None] / d[None, :], std / d, rank, condition, s2
 
 
 def axis_spread(T):
