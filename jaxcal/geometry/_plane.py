@@ -76,19 +76,13 @@ def closed_form(points, hint=None):
     lam, V = jnp.linalg.eigh(q.T @ q)
     n = V[:, 0]
     ref = -c if hint is None else jnp.asarray(hint, n.dtype)
+    # Fallback orientation when the plane passes through the origin: largest component positive.
     ref = jnp.where(jnp.abs(jnp.dot(n, ref)) > 1e-12 * (1 + jnp.linalg.norm(c)), ref, n * jnp.sign(n[jnp.argmax(jnp.abs(n))]))
     return c, jnp.where(jnp.dot(n, ref) < 0, -n, n), lam
 
 
 def _core(points, hint, sigma, rank_tol):
-    c = jnp.mean(points, axis=0)
-    q = points - c
-    lam, V = jnp.linalg.eigh(q.T @ q)
-    n = V[:, 0]
-    ref = -c if hint is None else jnp.asarray(hint, n.dtype)
-    # Fallback orientation when the plane passes through the origin: largest component positive.
-    ref = jnp.where(jnp.abs(jnp.dot(n, ref)) > 1e-12 * (1 + jnp.linalg.norm(c)), ref, n * jnp.sign(n[jnp.argmax(jnp.abs(n))]))
-    n = jnp.where(jnp.dot(n, ref) < 0, -n, n)
+    c, n, lam = closed_form(points, hint)
     e1, e2 = C.perp_basis(jax.lax.stop_gradient(n))
     fn = lambda delta: plane_residuals(n, c, e1, e2, delta, points)
     r = fn(jnp.zeros(3))
