@@ -226,7 +226,8 @@ def test_plot_calibration_with_and_without_residuals(tmp_path):
     r = _result(std, unknowns=3)
     p1 = plot_calibration(r, tmp_path / "sigma.png")  # no residuals: the 1-sigma bars only
     p2 = plot_calibration(r, tmp_path / "both.png", residuals=np.full((N, 6), 1e-3), title="t")
-    for p in (p1, p2):
+    p3 = r.plot(tmp_path / "method.png")  # CalibrationResult.plot is the same drawing
+    for p in (p1, p2, p3):
         assert open(p, "rb").read(4) == b"\x89PNG"
     with pytest.raises(ValueError, match=r"\(N, 6\)"):
         plot_calibration(r, tmp_path / "x.png", residuals=np.zeros((N, 3)))
