@@ -18,6 +18,8 @@ def is_traced(*values) -> bool:
 
 def as_numpy(name: str, value) -> np.ndarray:
     """Concrete float array, or a clear ``ValueError`` for non-numeric input."""
+    if isinstance(value, (str, bytes)):
+        raise TypeError(f"{name}: expected a numeric array, got {type(value).__name__}")
     try:
         arr = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError) as exc:
@@ -49,30 +51,96 @@ def check_trailing_shape(name: str, value, trailing: tuple[int, ...], min_leadin
         raise ValueError(f"{name}: expected shape ({lead}{pretty}), got {tuple(shape)}")
 
 
-def check_poses(name: str, T, min_count: int | None = None, tol: float = 1e-6) -> None:
-    """Raise unless ``T`` is an array of rigid transforms ``(..., 4, 4)``: finite, rotation block
-    orthonormal with det +1, bottom row ``[0, 0, 0, 1]``; at least ``min_count`` of them along the
-    second-to-last batch axis when given."""
-    check_trailing_shape(name, T, (4, 4), min_leading=0 if min_count is None else 1)
-    if is_traced(T):
-        return
-    check_finite(name, T)
+POSE_TOL = 1e-3  # |R^T R - I|, |det R - 1| and bottom-row error tolerated as rounding (6-digit or float32 files)
+
+
+def _pose_defects(name: str, T, min_count: int | None, tol: float) -> np.ndarray:
+    """Shape, finiteness, count and rigidity checks shared by :func:`check_poses` and
+    :func:`rigid_poses`; returns the poses as a float64 numpy array."""
+    if isinstance(T, (str, bytes)):
+        raise TypeError(f"{name}: expected an array of 4x4 poses, got {type(T).__name__}")
     arr = as_numpy(name, T)
+    check_trailing_shape(name, arr, (4, 4), min_leading=0 if min_count is None else 1)
+    bad = ~np.isfinite(arr)
+    if bad.any():
+        idx = tuple(int(i) for i in np.argwhere(bad)[0])
+        raise ValueError(f"{name}: contains NaN or infinity (first at index {idx})")
     if min_count is not None and arr.shape[-3] < min_count:
         raise ValueError(f"{name}: need at least {min_count} poses, got {arr.shape[-3]}")
+    if arr.size == 0:
+        return arr
     R = arr[..., :3, :3]
     orth = np.abs(np.swapaxes(R, -1, -2) @ R - np.eye(3)).max(axis=(-2, -1))
     det = np.linalg.det(R)
     bottom = np.abs(arr[..., 3, :] - np.array([0.0, 0.0, 0.0, 1.0])).max(axis=-1)
-    bad = (orth > tol) | (np.abs(det - 1.0) > tol) | (bottom > tol)
+    bad = (orth > tol) | (det <= 0) | (np.abs(det - 1.0) > tol) | (bottom > tol)
     if bad.any():
         idx = tuple(int(i) for i in np.argwhere(bad)[0])
-        why = (
-            "bottom row is not [0, 0, 0, 1]"
-            if bottom[idx] > tol
-            else f"rotation block is not orthonormal with det +1 (|R^T R - I| = {orth[idx]:.2e}, det = {det[idx]:.6f})"
-        )
-        raise ValueError(f"{name}[{', '.join(map(str, idx))}]: not a rigid transform: {why}")
+        if bottom[idx] > tol:
+            row = ", ".join(f"{v:.6g}" for v in arr[idx][3])
+            why = f"bottom row is [{row}], not [0, 0, 0, 1]"
+        elif det[idx] <= 0:
+            why = f"rotation block is a reflection or singular (det = {det[idx]:.6f})"
+        else:
+            why = (f"rotation block is not orthonormal with det +1 (|R^T R - I| = {orth[idx]:.2e}, "
+                   f"det = {det[idx]:.6f}; tolerance {tol:g})")
+        at = f"[{', '.join(map(str, idx))}]" if idx else ""
+        raise ValueError(f"{name}{at}: not a rigid transform: {why}")
+    return arr
+
+
+def check_poses(name: str, T, min_count: int | None = None, tol: float = POSE_TOL) -> None:
+    """Raise unless ``T`` is an array of rigid transforms ``(..., 4, 4)``: finite, rotation block
+    orthonormal with det +1 and bottom row ``[0, 0, 0, 1]`` within ``tol`` (rounding of 6-digit or
+    float32 poses passes); at least ``min_count`` of them along the second-to-last batch axis when
+    given. Callers that go on to use the poses should prefer :func:`rigid_poses`, which also
+    projects them onto SE(3)."""
+    if is_traced(T):
+        check_trailing_shape(name, T, (4, 4), min_leading=0 if min_count is None else 1)
+        return
+    _pose_defects(name, T, min_count, tol)
+
+
+def nearest_rigid(T: np.ndarray) -> np.ndarray:
+    """Numpy: each ``(..., 4, 4)`` pose with its rotation block replaced by the nearest rotation
+    (Frobenius; SVD polar factor with the sign fixed so det = +1) and its bottom row set to
+    ``[0, 0, 0, 1]``. Eager only (batched LAPACK through numpy, never traced)."""
+    T = np.array(T, dtype=np.float64, copy=True)
+    if T.size == 0:
+        return T
+    U, _, Vt = np.linalg.svd(T[..., :3, :3])
+    d = np.sign(np.linalg.det(U @ Vt))
+    U[..., :, 2] *= d[..., None]
+    T[..., :3, :3] = U @ Vt
+    T[..., 3, :] = (0.0, 0.0, 0.0, 1.0)
+    return T
+
+
+def rigid_poses(name: str, T, *, tol: float = POSE_TOL, min_count: int | None = None):
+    """Validate poses at the Python boundary and snap them onto SE(3).
+
+    Accepts nested lists, ints, float32 or float64 arrays of shape ``(..., 4, 4)``; returns
+    ``(T_fixed, max_correction)``: float64 numpy poses whose rotation blocks are the nearest rotations
+    (polar projection) and bottom rows exactly ``[0, 0, 0, 1]``, and the largest Frobenius norm of
+    ``T_fixed - T`` over the poses (0.0 for exact input; about 1e-6 for poses printed to 6 digits or
+    stored in float32). Inside a JAX transformation (tracers) only the shape is checked and
+    ``(T, 0.0)`` comes back unchanged.
+
+    Raises:
+        TypeError: for a string or other non-array input.
+        ValueError: naming ``name``, the first bad index and the defect: wrong shape, NaN/inf, fewer
+            than ``min_count`` poses, a bottom row, ``|det R - 1|`` or ``|R^T R - I|`` beyond ``tol``,
+            or a reflection.
+    """
+    if is_traced(T):
+        check_trailing_shape(name, T, (4, 4), min_leading=0 if min_count is None else 1)
+        return T, 0.0
+    arr = _pose_defects(name, T, min_count, tol)
+    fixed = nearest_rigid(arr)
+    if arr.size == 0:
+        return fixed, 0.0
+    corr = float(np.sqrt(np.sum((fixed - arr) ** 2, axis=(-2, -1))).max())
+    return fixed, corr
 
 
 def check_points(name: str, P, min_count: int = 1) -> None:
