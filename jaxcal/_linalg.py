@@ -327,3 +327,49 @@ def solve_upper_transpose(R, b, rel_tol: float = 1e-13):
         return y.at[i].set(jnp.where(keep[i], yi, 0.0))
 
     return jax.lax.fori_loop(0, n, step, jnp.zeros_like(b))
+
+
+# -- derivative rules for the closed-form fits (geometry) ------------------------------------------
+# Differentiating through the Jacobi sweeps meets 0 * inf once the off-diagonal entries have
+# underflowed, so the fits that return a closed form (line, plane, quadric) use these instead.
+
+
+@jax.custom_jvp
+def eigh_ad(S):
+    """:func:`eigh` with the analytic first-order perturbation rule as its derivative
+    (``dw = diag(V^T dS V)``, ``dV = V (F o V^T dS V)``, ``F_ij = 1 / (w_j - w_i)``; pairs closer than
+    rounding get ``F = 0``, so a repeated eigenvalue gives finite, not infinite, derivatives)."""
+    return eigh(S)
+
+
+@eigh_ad.defjvp
+def _eigh_ad_jvp(primals, tangents):
+    (S,), (dS,) = primals, tangents
+    w, V = eigh(S)
+    dS = 0.5 * (dS + dS.T)
+    P = V.T @ dS @ V
+    gap = w[None, :] - w[:, None]
+    tiny = 1e-13 * jnp.maximum(jnp.max(jnp.abs(w)), 1e-300)
+    F = jnp.where(jnp.abs(gap) > tiny, 1.0 / jnp.where(jnp.abs(gap) > tiny, gap, 1.0), 0.0)
+    return (w, V), (jnp.diagonal(P), V @ (F * P))
+
+
+@jax.custom_jvp
+def lstsq_ad(M, b):
+    """:func:`lstsq` for a vector ``b`` with the least-squares derivative as its rule (exact for full
+    column rank, finite otherwise): ``dx = M^+ (db - dM x) + (M^T M)^+ dM^T (b - M x)``."""
+    return lstsq(M, b)
+
+
+@lstsq_ad.defjvp
+def _lstsq_ad_jvp(primals, tangents):
+    (M, b), (dM, db) = primals, tangents
+    x = lstsq(M, b)
+    r = b - M @ x
+    scale = jnp.sqrt(jnp.sum(M * M, axis=0))
+    scale = jnp.where(scale > 0, scale, 1.0)
+    Ms = M / scale
+    # (M^T M)^+ v = S^-1 (Ms^T Ms)^+ S^-1 v with the column scaling S of lstsq.
+    normal_inv = lambda v: pinv_solve(Ms.T @ Ms, v / scale, 1e-12) / scale  # noqa: E731
+    dx = lstsq(M, db - dM @ x) + normal_inv(dM.T @ r)
+    return x, dx

@@ -8,18 +8,13 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from ..lie import _se3 as se3
+from .. import _linalg as la
 from ..solve import _status
 from ..solve._least_squares import least_squares
 from ..solve._manifold import Pose
 from . import _common as C
 from . import _plane
 from ._frame import FrameFit
-
-
-def _nearest_rotation(M):
-    U, _, Vt = jnp.linalg.svd(M)
-    d = jnp.sign(jnp.linalg.det(U @ Vt))
-    return U @ jnp.diag(jnp.array([1.0, 1.0, 1.0]).at[2].set(d)) @ Vt
 
 
 def _core(pa, pb, pc, sigma):
@@ -36,9 +31,9 @@ def _core(pa, pb, pc, sigma):
         codes.append(code)
     N = jnp.stack(normals)  # rows n_k^T
     h = jnp.stack(offsets)
-    detN = jnp.linalg.det(N)
-    corner0 = jnp.linalg.solve(jnp.where(jnp.abs(detN) > 1e-3, N, jnp.eye(3)), h)
-    R0 = _nearest_rotation(N.T)
+    detN = la.det3(N)
+    corner0 = la.lstsq_ad(jnp.where(jnp.abs(detN) > 1e-3, N, jnp.eye(3)), h)
+    R0 = la.nearest_rotation(N.T)
     T0 = jax.lax.stop_gradient(se3.from_rt(R0, corner0))
     cosines = jnp.abs(jnp.array([N[0] @ N[1], N[0] @ N[2], N[1] @ N[2]]))
     ortho = jnp.max(jnp.arcsin(jnp.clip(cosines, 0.0, 1.0)))

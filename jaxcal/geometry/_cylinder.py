@@ -8,6 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float, Int
 
+from .. import _linalg as la
 from ..solve import _status
 from ..solve._least_squares import least_squares
 from . import _common as C
@@ -81,13 +82,30 @@ def _circle_given_axis(points, u):
     q = points - m
     xy = jnp.stack([q @ e1, q @ e2], -1)
     A = jnp.concatenate([2 * xy, jnp.ones((xy.shape[0], 1))], -1)
-    sol = jnp.linalg.lstsq(A, jnp.sum(xy * xy, -1))[0]
+    sol = la.lstsq_ad(A, jnp.sum(xy * xy, -1))
     c = sol[:2]
     # R^2 = k + |c|^2 equals the mean squared distance to c, so it is never negative.
     R = jnp.sqrt(jnp.maximum(sol[2] + c @ c, 0.0))
     p0 = m + c[0] * e1 + c[1] * e2
     d = jnp.linalg.norm(xy - c, axis=-1) - R
     return p0, R, jnp.sqrt(jnp.mean(d * d))
+
+
+def _smallest_right_singular_vector(D):
+    """Right singular vector of the smallest singular value of a tall ``D`` in plain jnp: Householder
+    QR (``D = QR``, no squaring), the eigenvector of ``R^T R`` as a start, then inverse iteration on
+    ``R^T R`` through two triangular solves (each step divides the error by ``(s_min / s_next)^2``).
+    A zero pivot of ``R`` (noise-free data) already makes the start exact."""
+    _, _, R = la.householder_qr(D)
+    v = la.eigh_ad(R.T @ R)[1][:, 0]
+    # Shift by a rounding-level amount so an exactly singular R stays invertible.
+    shift = 1e-14 * jnp.max(jnp.abs(R))
+    Rs = R + shift * jnp.eye(R.shape[0], dtype=R.dtype)
+    for _ in range(3):
+        w = la.solve_upper(Rs, la.solve_upper_transpose(Rs, v, 0.0), 0.0)
+        w = w / jnp.maximum(jnp.sqrt(jnp.sum(w * w)), 1e-300)
+        v = jnp.where(jnp.all(jnp.isfinite(w)), w, v)
+    return v
 
 
 def quadric_cylinder(points):
@@ -98,11 +116,11 @@ def quadric_cylinder(points):
     sc = jnp.sqrt(jnp.mean(jnp.sum((points - m) ** 2, -1)))
     x, y, z = ((points - m) / sc).T
     D = jnp.stack([x * x, y * y, z * z, x * y, x * z, y * z, x, y, z, jnp.ones_like(x)], -1)
-    v = jnp.linalg.svd(D, full_matrices=False)[2][-1]
+    v = _smallest_right_singular_vector(D)
     Q = jnp.array([[v[0], v[3] / 2, v[4] / 2], [v[3] / 2, v[1], v[5] / 2], [v[4] / 2, v[5] / 2, v[2]]])
     tr = jnp.trace(Q)
     Q = Q * 2.0 / jnp.where(jnp.abs(tr) > 1e-300, tr, 1.0)
-    lam, V = jnp.linalg.eigh(Q)
+    lam, V = la.eigh_ad(Q)
     fits = [_circle_given_axis(points, V[:, k]) for k in range(3)]
     rms = jnp.stack([f[2] for f in fits])
     k = jnp.argmin(jnp.where(jnp.isfinite(rms), rms, jnp.inf))
@@ -151,7 +169,7 @@ def _core(points, hint, sigma, method, max_steps):
     s2 = C.noise_variance(r, 5, sigma)
     cov, std, rank, cond, _ = C.gauss_covariance(jax.jacfwd(fn)(jnp.zeros(5)), s2)
     q = points - jnp.mean(points, axis=0)
-    ev = jnp.linalg.eigvalsh(q.T @ q)
+    ev = la.eigh_ad(q.T @ q)[0]
     degenerate = ev[0] <= 1e-10 * jnp.maximum(ev[2], 1e-300)
     code = C.combine_status(C.nonfinite_status(points, r), jnp.where(degenerate, _status.DEGENERATE, _status.OK),
                             code_fit, jnp.where(rank < 5, _status.RANK_DEFICIENT, _status.OK))

@@ -26,6 +26,8 @@ class FrameFit(_status.StatusResult):
             coplanar grooves); cube corners: RMS of the raw planes' offsets at the fitted corner.
         rank, condition: of ``J^T J``; num_steps: optimiser iterations (0 for closed forms).
         status_code: ``jaxcal.solve.status``; method; unit.
+        input_correction: for frames fitted from tracker poses (:func:`tool_frame_from_probe`), the
+            largest Frobenius change made to an input pose when snapping it onto SE(3).
     """
 
     T: Float[Array, "4 4"]
@@ -41,6 +43,7 @@ class FrameFit(_status.StatusResult):
     status_code: Int[Array, ""]
     method: str = eqx.field(static=True, default="")
     unit: str = eqx.field(static=True, default="")
+    input_correction: float = eqx.field(static=True, default=0.0)
 
     def summary(self) -> str:
         lines = C.header(self, f"frame ({self.method})")
@@ -63,4 +66,7 @@ class FrameFit(_status.StatusResult):
             f"{np.degrees(float(self.orthogonality_error)):.3g} deg   gap: {float(self.gap):.3g} {u}"
         )
         out.append(f"rank(J^T J): {int(self.rank)} of 6   condition: {float(self.condition):.3g}")
+        if self.input_correction:
+            out.append(f"input poses snapped to SE(3): largest correction {self.input_correction:.2g} "
+                       "(Frobenius)")
         return "\n".join(out)

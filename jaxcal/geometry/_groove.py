@@ -15,7 +15,10 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
+import dataclasses
+
 from .. import _checks
+from .. import _linalg as la
 from ..lie import _se3 as se3
 from ..solve import _status
 from ..solve._least_squares import least_squares
@@ -34,7 +37,7 @@ def _line_parts(points, hint, sigma, with_covariance):
     # Estimate only: the perpendicular residuals' sum of squares is lam0 + lam1 of the scatter.
     c = jnp.mean(points, axis=0)
     q = points - c
-    lam, V = jnp.linalg.eigh(q.T @ q)
+    lam, V = la.eigh_ad(q.T @ q)
     d = _line._orient(V[:, 2], points, hint)
     n = points.shape[0]
     s2 = (lam[0] + lam[1]) / (2 * n - 4) if sigma is None else jnp.asarray(sigma) ** 2
@@ -50,7 +53,7 @@ def _common_perpendicular(c1, d1, c2, d2):
     s = (b * e2 - e1) / den
     t = (e2 - b * e1) / den
     P1, P2 = c1 + s * d1, c2 + t * d2
-    return 0.5 * (P1 + P2), jnp.linalg.norm(P1 - P2)
+    return 0.5 * (P1 + P2), jnp.sqrt(jnp.sum((P1 - P2) ** 2))
 
 
 def _frame_from_lines(c1, d1, c2, d2, origin):
@@ -60,11 +63,30 @@ def _frame_from_lines(c1, d1, c2, d2, origin):
     return se3.from_rt(jnp.stack([d1, y, z], axis=-1), o)
 
 
+def _axis_reference(points, origin, hint):
+    """Direction a groove axis is oriented along: ``hint``; else, with the touched ``origin``, from
+    the origin towards the points' centroid (independent of the points' order); else first -> last
+    point (``None``: :func:`_line._orient`'s default). Where the centroid sits on the origin's
+    perpendicular plane (points on both sides), first -> last decides."""
+    if hint is not None or origin is None:
+        return hint
+    away = jnp.mean(points, axis=0) - origin
+    along = points[-1] - points[0]
+    # |away . d| small next to the groove's extent: the origin lies among the points.
+    c = points - jnp.mean(points, axis=0)
+    spread = jnp.sqrt(jnp.max(jnp.sum(c * c, -1)))
+    _, V = la.eigh_ad(c.T @ c)
+    clear = jnp.abs(jnp.dot(away, V[:, 2])) > 1e-3 * spread
+    return jnp.where(clear, away, along)
+
+
 def _core(px, py, origin, hx, hy, sigma, origin_sigma, method):
+    hx = _axis_reference(px, origin, hx)
+    hy = _axis_reference(py, origin, hy)
     c1, d1, B1, S1, s21, code1 = _line_parts(px, hx, sigma, method == "svd")
     c2, d2, B2, S2, s22, code2 = _line_parts(py, hy, sigma, method == "svd")
     nx, ny = px.shape[0], py.shape[0]
-    cross = jnp.linalg.norm(jnp.cross(d1, d2))
+    cross = jnp.sqrt(jnp.sum(jnp.cross(d1, d2) ** 2))
     parallel = cross < _PARALLEL_SIN
     ortho_err = jnp.abs(jnp.pi / 2 - jnp.arccos(jnp.clip(d1 @ d2, -1.0, 1.0)))
     gap = _common_perpendicular(c1, d1, c2, d2)[1]
@@ -89,7 +111,7 @@ def _core(px, py, origin, hx, hy, sigma, origin_sigma, method):
         blocks = [S1, S2] + ([] if origin is None else [so2 * jnp.eye(3)])
         Sin = jax.scipy.linalg.block_diag(*blocks)
         cov = J @ Sin @ J.T
-        ev = jnp.linalg.eigvalsh(cov)
+        ev = la.eigh_ad(cov)[0]
         rank = jnp.sum(ev > 1e-12 * jnp.maximum(ev[-1], 1e-300))
         cond = jnp.where(ev[0] > 0, ev[-1] / jnp.where(ev[0] > 0, ev[0], 1.0), jnp.inf)
         q1 = px - c1
@@ -156,8 +178,10 @@ def groove_frame(points_x: Float[Array, "... N 3"], points_y: Float[Array, "... 
         method: ``"svd"`` (seed: two line fits, X kept exact, Y re-orthogonalised; covariance
             propagated to first order from the line fits and the origin noise) or ``"odr"`` (one rigid
             frame fitted to all points by the foundation LM; axes orthogonal by construction).
-        x_hint, y_hint: ``(3,)`` nominal directions of the axes; default first -> last point of each
-            groove.
+        x_hint, y_hint: ``(3,)`` nominal directions of the axes. By default, when ``origin`` is given,
+            each axis points from the origin towards its groove's points, so the frame does not depend
+            on the order of the points (shuffled, merged or sorted files); without ``origin`` it
+            points from the first to the last point of each groove (keep the points in trace order).
         sigma: known per-coordinate noise of the groove points (estimated from residuals by default);
             origin_sigma: per-coordinate noise of the origin point (default: as the groove points).
 
@@ -204,11 +228,13 @@ def probe_tips(T_cam_probe: Float[Array, "... N 4 4"], tip: Float[Array, "3"],
     """Probe-tip points ``T_cam_probe @ tip`` (camera frame), or in the marker frame
     ``inv(T_cam_marker) @ T_cam_probe @ tip`` when the marker pose is given (one pose, or one per
     probe pose). ``tip`` is in the probe's frame (e.g. from :func:`pivot_calibration`)."""
-    _checks.check_poses("probe_tips T_cam_probe", T_cam_probe)
+    T_cam_probe = _checks.rigid_poses("probe_tips T_cam_probe", T_cam_probe)[0]
+    _checks.check_trailing_shape("probe_tips tip", tip, (3,))
+    _checks.check_finite("probe_tips tip", tip)
     p = se3.apply(jnp.asarray(T_cam_probe, jnp.float64), jnp.asarray(tip, jnp.float64))
     if T_cam_marker is None:
         return p
-    _checks.check_poses("probe_tips T_cam_marker", T_cam_marker)
+    T_cam_marker = _checks.rigid_poses("probe_tips T_cam_marker", T_cam_marker)[0]
     M = jnp.asarray(T_cam_marker, jnp.float64)
     if M.ndim == 2:
         return se3.apply(se3.inverse(M)[None] if p.ndim == 2 else se3.inverse(M), p)
@@ -242,7 +268,12 @@ def tool_frame_from_probe(T_cam_probe_x: Float[Array, "N 4 4"], T_cam_probe_y: F
     spread of that average is added to the covariance. ``tip``: the probe tip in the probe's frame
     (:func:`pivot_calibration`). Extra keyword arguments go to :func:`groove_frame`.
     """
-    _checks.check_poses("tool_frame_from_probe T_cam_marker", T_cam_marker)
+    T_cam_marker, corr_m = _checks.rigid_poses("tool_frame_from_probe T_cam_marker", T_cam_marker)
+    corrections = [corr_m]
+    for name, P in (("T_cam_probe_x", T_cam_probe_x), ("T_cam_probe_y", T_cam_probe_y),
+                    ("T_cam_probe_origin", T_cam_probe_origin)):
+        if P is not None:
+            corrections.append(_checks.rigid_poses(f"tool_frame_from_probe {name}", P)[1])
     M = jnp.asarray(T_cam_marker, jnp.float64)
     cov_m = jnp.zeros((6, 6))
     if M.ndim == 3:
@@ -259,6 +290,6 @@ def tool_frame_from_probe(T_cam_probe_x: Float[Array, "N 4 4"], T_cam_probe_y: F
     # T_marker_tool = exp(-eps) T_hat for marker noise eps (right): adds Ad(T^-1) S Ad(T^-1)^T.
     A = se3.adjoint(se3.inverse(fit.T))
     cov = fit.covariance + A @ cov_m @ A.T
-    import equinox as eqx
-
-    return eqx.tree_at(lambda f: (f.covariance, f.std), fit, (cov, jnp.sqrt(jnp.diagonal(cov))))
+    correction = max(corrections) if all(isinstance(c, float) for c in corrections) else 0.0
+    return dataclasses.replace(fit, covariance=cov, std=jnp.sqrt(jnp.diagonal(cov)),
+                               input_correction=correction)

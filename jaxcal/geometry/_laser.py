@@ -10,6 +10,7 @@ import numpy as np
 from jaxtyping import Array, Float, Int
 
 from .. import _checks
+from .. import _linalg as la
 from ..lie import _se3 as se3
 from ..solve import _status
 from ..solve._least_squares import least_squares
@@ -32,6 +33,8 @@ class LaserFit(_status.StatusResult):
         std: ``(p,)``. singular_values: of the whitened Jacobian at the solution (identifiability:
             a near-zero value is a combination the poses cannot separate). rank, condition.
         residual_rms: RMS residual (length). noise_variance, num_steps, status_code, unit.
+        input_correction: largest Frobenius change made to an input pose when snapping it onto
+            SE(3) (rounded or float32 poses; 0 for exact rotations).
     """
 
     origin: Float[Array, "3"]
@@ -54,6 +57,7 @@ class LaserFit(_status.StatusResult):
     target: str = eqx.field(static=True, default="plane")
     names: tuple[str, ...] = eqx.field(static=True, default=())
     unit: str = eqx.field(static=True, default="")
+    input_correction: float = eqx.field(static=True, default=0.0)
 
     def summary(self) -> str:
         lines = C.header(self, "laser")
@@ -74,6 +78,8 @@ class LaserFit(_status.StatusResult):
         out.append(f"residual RMS: {float(self.residual_rms):.4g}   rank: {int(self.rank)} of {sv.size}   "
                    f"condition: {float(self.condition):.3g}")
         out.append("singular values of J: " + " ".join(f"{v:.3g}" for v in sv))
+        out.append(f"input poses snapped to SE(3): largest correction {self.input_correction:.2g} "
+                   "(Frobenius)")
         if int(self.rank) < sv.size:
             out.append("warning: not identifiable: tilt the flange about two axes relative to the target "
                        "and vary the stand-off distance")
@@ -95,9 +101,9 @@ def _core(T, d, o0, u0, target, radius, sigma, max_steps):
         # Linear step with the target fixed: rows [m_i^T, d_i m_i^T] [o; u~] = h - n.t_i (§5).
         m = jnp.einsum("nji,j->ni", R, n)
         A = jnp.concatenate([m, d[:, None] * m], -1)
-        sol_lin = jnp.linalg.lstsq(A, h - t @ n)[0]
+        sol_lin = la.lstsq_ad(A, h - t @ n)
         ut = sol_lin[3:]
-        ok_lin = jnp.isfinite(sol_lin).all() & (jnp.abs(jnp.linalg.norm(ut) - 1.0) < 0.2)
+        ok_lin = jnp.isfinite(sol_lin).all() & (jnp.abs(jnp.sqrt(jnp.sum(ut * ut)) - 1.0) < 0.2)
         o_start = jnp.where(ok_lin, sol_lin[:3], o0)
         u_start = jnp.where(ok_lin, C.normalize(ut), u0)
         c, n, _ = _plane.closed_form(laser_points(T, o_start, u_start, d), n)
@@ -143,7 +149,9 @@ def _core(T, d, o0, u0, target, radius, sigma, max_steps):
     s2 = jnp.asarray(1.0) if sigma is not None else C.noise_variance(r, p_dim, None)
     J = jax.jacfwd(fn)(jnp.zeros(p_dim))
     cov, std, rank, cond, _ = C.gauss_covariance(J, s2)
-    sv = jnp.linalg.svd(J, compute_uv=False)
+    # Singular values from the plain-jnp eigen-decomposition of J^T J (descending, like svd); values
+    # below about 1e-8 of the largest are at rounding level.
+    sv = jnp.sqrt(jnp.maximum(la.eigh_ad(J.T @ J)[0], 0.0))[::-1]
     code = C.combine_status(C.nonfinite_status(T, d, r), sol.status_code,
                             jnp.where(rank < p_dim, _status.RANK_DEFICIENT, _status.OK))
     rms = jnp.sqrt(jnp.mean(r * r)) / w
@@ -171,7 +179,8 @@ def calibrate_laser(T_base_flange: Float[Array, "... N 4 4"], distances: Float[A
     chart) and the 3 or 4 target parameters, with covariance and the Jacobian's singular values.
 
     Args:
-        T_base_flange: ``(..., N, 4, 4)`` flange poses from the robot, ``N >= 9``.
+        T_base_flange: ``(..., N, 4, 4)`` flange poses from the robot, ``N >= 9``; poses within 1e-3
+            of rigid (rounded, float32) are snapped onto SE(3) first (``input_correction``).
         distances: ``(..., N)`` laser readings (same length unit as the poses).
         target: ``"plane"`` or ``"sphere"``. sigma: known reading noise (estimated by default).
 
@@ -183,7 +192,8 @@ def calibrate_laser(T_base_flange: Float[Array, "... N 4 4"], distances: Float[A
     """
     if target not in ("plane", "sphere"):
         raise ValueError(f"calibrate_laser: target must be 'plane' or 'sphere', got {target!r}")
-    _checks.check_poses("calibrate_laser T_base_flange", T_base_flange, min_count=1)
+    T_base_flange, correction = _checks.rigid_poses("calibrate_laser T_base_flange", T_base_flange,
+                                                    min_count=1)
     n = np.shape(T_base_flange)[-3]
     if np.shape(distances) != np.shape(T_base_flange)[:-2]:
         raise ValueError(f"calibrate_laser distances: expected shape {np.shape(T_base_flange)[:-2]}, "
@@ -203,5 +213,5 @@ def calibrate_laser(T_base_flange: Float[Array, "... N 4 4"], distances: Float[A
         ("normal.a", "normal.b", "offset") if target == "plane"
         else ("center.x", "center.y", "center.z") + (() if radius is not None else ("radius",)))
     assert len(names) == p
-    res = LaserFit(*out, target=target, names=names, unit=unit)
+    res = LaserFit(*out, target=target, names=names, unit=unit, input_correction=correction)
     return C.raise_if_bad(res, "calibrate_laser", None, eager)

@@ -8,6 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float, Int
 
+from .. import _linalg as la
 from ..solve import _status
 from . import _common as C
 
@@ -87,7 +88,7 @@ def _core(points, hint, sigma, rank_tol):
     c = jnp.mean(points, axis=0)
     q = points - c
     S = q.T @ q
-    lam, V = jnp.linalg.eigh(S)  # ascending: lam[2] is the line's spread
+    lam, V = la.eigh_ad(S)  # ascending: lam[2] is the line's spread
     d = _orient(V[:, 2], points, hint)
     e1, e2 = C.perp_basis(jax.lax.stop_gradient(d))
     fn = lambda delta: line_residuals(d, c, e1, e2, delta, points).ravel()

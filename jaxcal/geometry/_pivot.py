@@ -9,6 +9,7 @@ import numpy as np
 from jaxtyping import Array, Float, Int
 
 from .. import _checks
+from .. import _linalg as la
 from ..solve import _status
 from ..solve._least_squares import least_squares
 from . import _common as C
@@ -24,6 +25,8 @@ class PivotFit(_status.StatusResult):
         std: ``(6,)``. residual_rms: RMS of ``|R_i tip + t_i - pivot|``.
         sigma_min: smallest singular value of the stacked ``[R_i, -I]`` (near 0: rotations about one
             axis only). noise_variance, rank, condition, num_steps, status_code, unit.
+        input_correction: largest Frobenius change made to an input pose when snapping it onto
+            SE(3) (rounded or float32 poses; 0 for exact rotations).
     """
 
     tip: Float[Array, "3"]
@@ -38,6 +41,7 @@ class PivotFit(_status.StatusResult):
     num_steps: Int[Array, ""]
     status_code: Int[Array, ""]
     unit: str = eqx.field(static=True, default="")
+    input_correction: float = eqx.field(static=True, default=0.0)
 
     def summary(self) -> str:
         lines = C.header(self, "pivot")
@@ -50,17 +54,20 @@ class PivotFit(_status.StatusResult):
             C.std_line("pivot (tracker frame)", self.pivot, s[3:], unit=self.unit),
             f"residual RMS: {float(self.residual_rms):.4g}   sigma_min: {float(self.sigma_min):.4g}"
             f"   rank: {int(self.rank)} of 6",
+            f"input poses snapped to SE(3): largest correction {self.input_correction:.2g} (Frobenius)",
         ])
 
 
 def _core(T, sigma):
     R, t = T[:, :3, :3], T[:, :3, 3]
     n = T.shape[0]
-    # Stack [R_i, -I][tip; pivot] = -t_i (3n x 6), solved by SVD least squares.
+    # Stack [R_i, -I][tip; pivot] = -t_i (3n x 6): normal equations (A^T A = [[nI, -sum R^T],
+    # [-sum R, nI]] is well scaled) by the plain-jnp eigen-decomposition (no LAPACK under vmap).
     A = jnp.concatenate([R, -jnp.broadcast_to(jnp.eye(3), (n, 3, 3))], axis=-1).reshape(3 * n, 6)
-    U, S, Vt = jnp.linalg.svd(A, full_matrices=False)
-    good = S > 1e-9 * S[0]
-    x = Vt.T @ (jnp.where(good, 1.0 / jnp.where(good, S, 1.0), 0.0) * (U.T @ (-t.reshape(-1))))
+    N = A.T @ A
+    ev = la.eigh_ad(N)[0]
+    S = jnp.sqrt(jnp.maximum(ev, 0.0))[::-1]  # singular values of A, descending
+    x = la.pinv_solve(N, A.T @ (-t.reshape(-1)))
     x0 = jax.lax.stop_gradient(x)
 
     def residual(x, data):
@@ -84,7 +91,8 @@ def pivot_calibration(T_cam_marker: Float[Array, "... N 4 4"], *, sigma: float |
                       unit: str = "") -> PivotFit:
     """Tip offset and pivot point from ``N >= 3`` poses of a tool pivoting about its tip.
 
-    Model: ``R_i tip + t_i = pivot`` for each pose ``T_cam_marker_i = (R_i, t_i)``. Linear least
+    Model: ``R_i tip + t_i = pivot`` for each pose ``T_cam_marker_i = (R_i, t_i)``. Poses within
+    1e-3 of rigid (rounded, float32) are snapped onto SE(3) first (``input_correction``). Linear least
     squares on the stacked ``[R_i, -I]`` gives the estimate, a Gauss-Newton pass of the foundation
     driver the covariance ``s^2 (J^T J)^-1`` (``sigma``: known per-coordinate residual noise).
 
@@ -92,10 +100,11 @@ def pivot_calibration(T_cam_marker: Float[Array, "... N 4 4"], *, sigma: float |
         ValueError: eagerly, for bad poses, fewer than 3 poses, or rotations about a single axis
         (the tip's and pivot's components along it trade off).
     """
-    _checks.check_poses("pivot_calibration T_cam_marker", T_cam_marker, min_count=3)
+    T_cam_marker, correction = _checks.rigid_poses("pivot_calibration T_cam_marker", T_cam_marker,
+                                                   min_count=3)
     eager = not _checks.is_traced(T_cam_marker)
     if eager:
-        R = np.asarray(T_cam_marker, np.float64)[..., :3, :3]
+        R = T_cam_marker[..., :3, :3]
         # sigma_min of [R_i, -I] vanishes iff all R_i share a fixed axis: that of (R_i - mean R).
         D = (R - R.mean(axis=-3, keepdims=True)).reshape(*R.shape[:-3], -1, 3)
         S = np.linalg.svd(D, compute_uv=False)
@@ -105,7 +114,7 @@ def pivot_calibration(T_cam_marker: Float[Array, "... N 4 4"], *, sigma: float |
                              "tilt the tool about at least two different axes" + C.first_bad(bad))
     T = jnp.asarray(T_cam_marker, jnp.float64)
     out = C.batched(lambda a: _core_jit(a, sigma), (T,), (3,))
-    res = PivotFit(*out, unit=unit)
+    res = PivotFit(*out, unit=unit, input_correction=correction)
     return C.raise_if_bad(res, "pivot_calibration", {
         _status.DEGENERATE: "the poses rotate about a single axis (or not at all): tilt the tool about "
         "at least two different axes",

@@ -8,6 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float, Int
 
+from .. import _linalg as la
 from ..solve import _status
 from . import _common as C
 
@@ -73,7 +74,7 @@ def closed_form(points, hint=None):
     ODR plane without its covariance (cheap to trace where only the estimate is needed)."""
     c = jnp.mean(points, axis=0)
     q = points - c
-    lam, V = jnp.linalg.eigh(q.T @ q)
+    lam, V = la.eigh_ad(q.T @ q)
     n = V[:, 0]
     ref = -c if hint is None else jnp.asarray(hint, n.dtype)
     # Fallback orientation when the plane passes through the origin: largest component positive.

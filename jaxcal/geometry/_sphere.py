@@ -8,6 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float, Int
 
+from .. import _linalg as la
 from ..solve import _status
 from ..solve._least_squares import least_squares
 from . import _common as C
@@ -50,7 +51,7 @@ def kasa(points):
     m = jnp.mean(points, axis=0)
     q = points - m
     A = jnp.concatenate([2 * q, jnp.ones((q.shape[0], 1))], axis=-1)
-    sol = jnp.linalg.lstsq(A, jnp.sum(q * q, -1))[0]
+    sol = la.lstsq_ad(A, jnp.sum(q * q, -1))
     c = sol[:3]
     return c + m, jnp.sqrt(jnp.maximum(sol[3] + c @ c, 0.0))
 
@@ -62,7 +63,7 @@ def _residual(x, points):
 def _core(points, sigma, method):
     c0, R0 = kasa(points)
     q = points - jnp.mean(points, axis=0)
-    lam = jnp.linalg.eigvalsh(q.T @ q)
+    lam = la.eigh_ad(q.T @ q)[0]
     degenerate = lam[0] <= 1e-10 * jnp.maximum(lam[2], 1e-300)
     w = 1.0 if sigma is None else 1.0 / sigma
     fn = lambda x, P: w * _residual(x, P)

@@ -27,6 +27,7 @@ from jaxtyping import Array, Float
 
 from .. import _checks
 from ..lie import se3, so3
+from ..solve import Pose, least_squares
 from ._arm import latin_hypercube  # McKay, Beckman & Conover 1979; shared with the serial-arm sampler
 
 __all__ = ["ParallelRobot", "ParallelDataset", "parallel_robot_dataset", "euler_xyz"]
@@ -110,7 +111,8 @@ class ParallelRobot(eqx.Module):
 
     def _legs(self, H, b, p):
         R, t = se3.to_rt(H)
-        return jnp.linalg.norm(t[..., None, :] + jnp.einsum("...ij,kj->...ki", R, p) - b, axis=-1)
+        v = t[..., None, :] + jnp.einsum("...ij,kj->...ki", R, p) - b
+        return jnp.sqrt(jnp.sum(v * v, axis=-1))
 
     def leg_lengths(self, H: Float[Array, "... 4 4"], actual: bool = False) -> Float[Array, "... 6"]:
         """Inverse kinematics: leg lengths (mm) for platform poses ``H = T_base_platform``, with the
@@ -121,19 +123,17 @@ class ParallelRobot(eqx.Module):
         return self._legs(H, self.base_joints, self.platform_joints)
 
     def forward(self, lengths: Float[Array, "6"], init: Float[Array, "4 4"], steps: int = 8) -> Float[Array, "4 4"]:
-        """Forward kinematics of the *actual* geometry: the pose with these leg lengths, by Newton's
-        method from ``init`` on the right tangent (``steps`` fixed iterations, quadratic convergence
-        from a start within a few mm)."""
+        """Forward kinematics of the *actual* geometry: the pose with these leg lengths, solved by the
+        foundation driver (Gauss-Newton on the right tangent, six legs for six unknowns, at most
+        ``steps`` iterations: quadratic convergence from a start within a few mm)."""
 
-        def resid(H, d):
-            return self.leg_lengths(se3.retract(H, d), actual=True) - lengths
+        def resid(x, data):
+            robot, l = data
+            return robot.leg_lengths(x["H"].T, actual=True) - l
 
-        def step(H, _):
-            J = jax.jacfwd(lambda d: resid(H, d))(jnp.zeros(6, H.dtype))
-            return se3.retract(H, -jnp.linalg.solve(J, resid(H, jnp.zeros(6, H.dtype)))), None
-
-        H, _ = jax.lax.scan(step, init, None, length=steps)
-        return H
+        sol = least_squares(resid, {"H": Pose(init)}, (self, lengths), method="gn", recentre=0,
+                            max_steps=steps, noise="known", rtol=1e-12, atol=1e-12)
+        return sol.x["H"].T
 
     def reach(self, H_cmd: Float[Array, "... 4 4"]) -> Float[Array, "... 4 4"]:
         """The pose the platform actually reaches when commanded ``H_cmd`` (the controller sets the
