@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import jaxcal as jc
-from jaxcal.lie import se3, so3
+from jaxcal.lie import so3
 
 rosbags = pytest.importorskip("rosbags")
 from rosbags.rosbag1 import Writer as Writer1  # noqa: E402
@@ -27,6 +27,15 @@ T0 = 1_700_000_000  # an epoch-sized start, as real bags have (s)
 _quat = jax.jit(so3.from_matrix)
 K_TRUE = np.array([[610.5, 0.0, 321.25], [0.0, 611.0, 239.5], [0.0, 0.0, 1.0]])
 D_TRUE = np.array([0.11, -0.23, 0.001, -0.002, 0.05])
+
+
+def _pose_z(angle, p):
+    """A pose rotated by ``angle`` (rad) about z, at ``p``."""
+    T = np.eye(4)
+    c, s = np.cos(angle), np.sin(angle)
+    T[:2, :2] = [[c, -s], [s, c]]
+    T[:3, 3] = p
+    return T
 
 
 class _Bag:
@@ -124,10 +133,10 @@ DT_NS = 50_000_000  # 20 Hz
 def cell():
     p = jc.sim.hand_eye_problem(jax.random.PRNGKey(7), n_poses=N_STATIONS)
     G, C = np.asarray(p.T_base_gripper), np.asarray(p.T_cam_target)
-    A = np.asarray(se3.random(jax.random.PRNGKey(8), (N_STATIONS,), translation_scale=0.5))
-    S = np.asarray(se3.exp(np.array([0.0, 0.0, 0.3, 1.0, 2.0, 0.0])))
+    A = G @ C  # T_base_link1: any moving pose (link1 -> tool0 is then inv(C))
+    S = _pose_z(0.3, [1.0, 2.0, 0.0])  # T_world_base
     t_ns = T0 * 10**9 + DT_NS * np.arange(N_STATIONS)
-    return dict(G=G, C=C, A=A, S=S, t_ns=t_ns, X=np.asarray(p.X))
+    return dict(G=G, C=C, A=A, S=S, t_ns=t_ns, X=np.asarray(p.X), Y=np.asarray(p.Y))
 
 
 def _write_cell(path, cell, ros, storage="mcap"):
@@ -137,8 +146,8 @@ def _write_cell(path, cell, ros, storage="mcap"):
     for i, t in enumerate(cell["t_ns"]):
         t = int(t)
         A = cell["A"][i]
-        b.tf(t, [("base_link", "link1", A), ("link1", "tool0", np.asarray(se3.inverse(A)) @ cell["G"][i])])
-        b.tf(t + 1000, [("camera", "target", cell["C"][i])])  # detections 1 us later, another message
+        b.tf(t, [("base_link", "link1", A), ("link1", "tool0", np.linalg.inv(A) @ cell["G"][i])])
+        b.tf(t, [("camera", "target", cell["C"][i])])  # the detection: another message
         b.pose("/aruco/pose", t, "camera", cell["C"][i])
         b.odometry("/odom", t, "odom", "tool0", cell["G"][i])
     b.close()
@@ -165,12 +174,12 @@ def test_tf_chain_and_topics_read_back_exactly(bags, cell, kind):
     np.testing.assert_allclose(robot.T, G, atol=1e-12)
     # Through the static world -> base_link, given as "parent:child".
     np.testing.assert_allclose(jc.io.read_bag(bags[kind], "world:tool0").T, S @ G, atol=1e-12)
-    # Up the tree and down again: tool0 -> world -> ... no: tool0 seen from link1's sibling path.
+    # Up the tree from the parent side: T_tool0_world.
     inv = jc.io.read_bag(bags[kind], ("tool0", "world"))
-    np.testing.assert_allclose(inv.T, np.asarray(se3.inverse(S @ G)), atol=1e-12)
+    np.testing.assert_allclose(inv.T, np.linalg.inv(S @ G), atol=1e-12)
     sensor = jc.io.read_bag(bags[kind], ("camera", "target"))
     np.testing.assert_allclose(sensor.T, C, atol=1e-12)
-    np.testing.assert_allclose(sensor.t - t_true, 1e-6, atol=1e-6)
+    np.testing.assert_array_equal(sensor.t, robot.t)
     topic = jc.io.read_bag(bags[kind], topic="/aruco/pose")
     np.testing.assert_allclose(topic.T, C, atol=1e-12)
     np.testing.assert_allclose(jc.io.read_bag(bags[kind], topic="/odom").T, G, atol=1e-12)
@@ -178,3 +187,142 @@ def test_tf_chain_and_topics_read_back_exactly(bags, cell, kind):
     np.testing.assert_array_equal(cam.K, K_TRUE)
     np.testing.assert_array_equal(cam.distortion, D_TRUE)
     assert (cam.width, cam.height, cam.distortion_model, cam.frame_id) == (640, 480, "plumb_bob", "camera")
+
+
+@pytest.fixture(scope="module")
+def from_arrays(cell):
+    # The CLI's own call (same options, so one compilation serves both).
+    return jc.hand_eye(cell["G"], cell["C"], setup="eye_in_hand", method="lm", robust=None,
+                       ransac=False, noise=None, unit="m")
+
+
+def test_noise_free_calibration_from_bag_equals_arrays(bags, cell, from_arrays):
+    robot = jc.io.read_bag(bags["ros1"], ("world", "tool0"))
+    sensor = jc.io.read_bag(bags["ros1"], topic="/aruco/pose")
+    base = jc.io.read_bag(bags["ros1"], ("world", "base_link"))  # static: one pose
+    assert len(base) == 1
+    G = np.linalg.inv(base.T[0]) @ robot.T
+    r = jc.hand_eye(G, sensor.T, setup="eye_in_hand", method="lm", robust=None, ransac=False,
+                    noise=None, unit="m")
+    assert str(r.status) == "ok"
+    np.testing.assert_allclose(r.X, from_arrays.X, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(r.X, cell["X"], rtol=0, atol=1e-8)
+
+
+@pytest.mark.parametrize("kind,sensor", [("mcap", ["--sensor-frames", "camera:target"]),
+                                         ("ros1", ["--sensor-topic", "/aruco/pose"])])
+def test_cli_hand_eye_from_bag(bags, cell, from_arrays, tmp_path, kind, sensor, capsys):
+    out = tmp_path / "r.json"
+    rc = jc.cli.main(["calibrate", "hand-eye", "--bag", str(bags[kind]), "--robot-frames",
+                      "base_link:tool0", *sensor, "--json", str(out)])
+    assert rc == 0, capsys.readouterr().err
+    doc = json.loads(out.read_text())
+    assert doc["unit"] == "m" and doc["num_stations"] == N_STATIONS
+    np.testing.assert_allclose(np.array(doc["X"]), from_arrays.X, rtol=0, atol=1e-9)
+    assert f"{N_STATIONS} stations" in capsys.readouterr().out
+
+
+def test_cli_bag_info(bags, capsys):
+    assert jc.cli.main(["bag", "info", str(bags["ros1"])]) == 0
+    out = capsys.readouterr().out
+    assert "ROS 1 bag" in out
+    rows = {line.split()[0]: line.split() for line in out.splitlines()[1:] if line.strip()}
+    assert rows["/aruco/pose"][1:3] == ["geometry_msgs/PoseStamped", str(N_STATIONS)]
+    assert abs(float(rows["/aruco/pose"][3]) - 20.0) < 1e-6  # 20 Hz
+    assert abs(float(rows["/aruco/pose"][4]) - (N_STATIONS - 1) * 0.05) < 1e-6
+    assert rows["world->base_link"][1] == "static" and rows["base_link->link1"][1] == "dynamic"
+    assert rows["link1->tool0"][2] == str(N_STATIONS)
+    info = jc.io.bag_info(bags["mcap"])
+    assert info.truncated is None and info.format == "ROS 2 mcap"
+    assert {(p, c, s) for p, c, s, *_ in info.tf} == {
+        ("world", "base_link", True), ("base_link", "link1", False), ("link1", "tool0", False),
+        ("camera", "target", False)}
+
+
+def test_missing_frame_or_topic_names_what_exists(bags):
+    with pytest.raises(ValueError, match=r"no TF frame 'tool9'.*base_link, camera, link1, target, "
+                                         r"tool0, world"):
+        jc.io.read_bag(bags["mcap"], ("base_link", "tool9"))
+    with pytest.raises(ValueError, match=r"no topic '/nope'.*/aruco/pose \(geometry_msgs/msg/PoseStamped\)"):
+        jc.io.read_bag(bags["ros1"], topic="/nope")
+    with pytest.raises(ValueError, match=r"/camera/camera_info is sensor_msgs/msg/CameraInfo, not a pose"):
+        jc.io.read_bag(bags["ros1"], topic="/camera/camera_info")
+    with pytest.raises(ValueError, match=r"'camera' \(tree root 'camera'\) and 'tool0' \(tree root 'world'\)"):
+        jc.io.read_bag(bags["ros1"], ("camera", "tool0"))
+    with pytest.raises(ValueError, match="exactly one of"):
+        jc.io.read_bag(bags["ros1"], ("a", "b"), topic="/aruco/pose")
+    with pytest.raises(ValueError, match="frames: expected 'parent:child'"):
+        jc.io.read_bag(bags["ros1"], "base_link")
+    with pytest.raises(FileNotFoundError, match="no such bag"):
+        jc.io.read_bag(bags["ros1"].parent / "none.bag", ("a", "b"))
+    rc = jc.cli.main(["calibrate", "hand-eye", "--bag", str(bags["ros1"]), "--robot-frames",
+                      "base_link:tool0", "--sensor-frames", "camera:marker"])
+    assert rc == 1
+
+
+def test_missing_rosbags_names_the_extra(bags, monkeypatch):
+    monkeypatch.setitem(sys.modules, "rosbags.highlevel", None)  # import fails as if not installed
+    with pytest.raises(ImportError, match=r"pip install jaxcal\[ros\]"):
+        jc.io.read_bag(bags["ros1"], ("base_link", "tool0"))
+
+
+def _rodrigues(w):
+    """``(n, 3, 3)`` rotations exp([w]x), written out (an independent truth for slerp)."""
+    w = np.atleast_2d(w)
+    th = np.linalg.norm(w, axis=1)[:, None, None]
+    k = w / np.maximum(th[:, :, 0], 1e-300)
+    Kx = np.zeros((len(w), 3, 3))
+    Kx[:, 0, 1], Kx[:, 0, 2], Kx[:, 1, 2] = -k[:, 2], k[:, 1], -k[:, 0]
+    Kx = Kx - np.swapaxes(Kx, 1, 2)
+    return np.eye(3) + np.sin(th) * Kx + (1 - np.cos(th)) * Kx @ Kx
+
+
+def _poses_at(R, p):
+    T = np.tile(np.eye(4), (len(R), 1, 1))
+    T[:, :3, :3], T[:, :3, 3] = R, p
+    return T
+
+
+def test_tf_tree_intermediate_static_frames_and_interpolation(tmp_path):
+    """world -(static)-> base -(A(t), 50 Hz)-> link1 -(B, 33 Hz, other stamps)-> tool0 -(static)->
+    flange, and world -(static)-> table. A turns at a constant rate about a fixed axis and moves
+    linearly, so slerp/linear interpolation of it is exact: T_world_flange = S A(t) B F in closed form."""
+    rng = np.random.default_rng(0)
+    S, F, W = _pose_z(0.4, [0.1, 0.2, 0.3]), _pose_z(-1.1, [0.0, 0.0, 0.05]), _pose_z(2.0, [3, 0, 0])
+    w, v, p0 = np.array([0.3, -0.5, 0.8]), np.array([0.2, 0.1, -0.3]), np.array([0.5, 0.0, 0.4])
+
+    def A(t):
+        return _poses_at(_rodrigues(np.outer(t, w)), p0 + np.outer(t, v))
+
+    ta = np.arange(0, 2_000_000_001, 20_000_000)  # ns after T0: 0..2 s, 50 Hz
+    tb = np.arange(13_000_000, 2_100_000_000, 30_000_000)  # 0.013..2.083 s: the last ones outside A
+    B = _poses_at(_rodrigues(rng.normal(size=(len(tb), 3))), rng.normal(size=(len(tb), 3)))
+    start = T0 * 10**9
+    bag = _Bag(tmp_path / "tree", 2)
+    bag.tf(start, [("world", "base", S), ("tool0", "flange", F), ("world", "table", W)], static=True)
+    events = sorted([(t, "a", i) for i, t in enumerate(ta)] + [(t, "b", i) for i, t in enumerate(tb)])
+    for t, which, i in events:
+        if which == "a":
+            bag.tf(start + int(t), [("base", "link1", A(np.array([t / 1e9]))[0])])
+        else:
+            bag.tf(start + int(t), [("link1", "tool0", B[i])])
+    bag.close()
+
+    inside = tb <= ta[-1]
+    with pytest.warns(UserWarning, match=rf"{(~inside).sum()} of {len(tb)} stamps of world->flange "
+                                         r"dropped: TF base->link1 is known only from"):
+        s = jc.io.read_bag(tmp_path / "tree", ("world", "flange"))
+    np.testing.assert_array_equal(s.t, (start + tb[inside]) / 1e9)  # the child's own link's stamps
+    truth = S @ A(tb[inside] / 1e9) @ B[inside] @ F
+    np.testing.assert_allclose(s.T, truth, rtol=0, atol=1e-12)
+    # Across branches: the table's view of link1, stamped by link1's own (the nearest moving) link.
+    s2 = jc.io.read_bag(tmp_path / "tree", ("table", "link1"))
+    np.testing.assert_array_equal(s2.t, (start + ta) / 1e9)
+    np.testing.assert_allclose(s2.T, np.linalg.inv(W) @ S @ A(ta / 1e9), rtol=0, atol=1e-12)
+    # Statics only: one pose. max_gap: A's 20 ms gaps exceed 15 ms, so every stamp of B is dropped.
+    s3 = jc.io.read_bag(tmp_path / "tree", ("table", "base"))
+    assert len(s3) == 1
+    np.testing.assert_allclose(s3.T[0], np.linalg.inv(W) @ S, atol=1e-12)
+    with pytest.raises(ValueError, match="no stamp of base->tool0 falls inside"), \
+            pytest.warns(UserWarning, match="gaps over 0.015 s"):
+        jc.io.read_bag(tmp_path / "tree", ("base", "tool0"), max_gap=0.015)

@@ -378,10 +378,6 @@ def _warn_problem(raw: _Raw) -> None:
 # Messages to arrays.
 
 
-def _seconds(stamp) -> float:
-    return stamp.sec + stamp.nanosec * 1e-9
-
-
 def _frame(name: str) -> str:
     return name.lstrip("/")  # ROS 1 tf allowed "/base_link"; tf2 names have no leading slash
 
@@ -422,8 +418,10 @@ def _inverse(T: np.ndarray) -> np.ndarray:
     return out
 
 
-def _stamp_of(header, t_record: int, stamp: str) -> float:
-    return _seconds(header.stamp) if stamp == "header" else t_record * 1e-9
+def _stamp_of(header, t_record: int, stamp: str) -> int:
+    """Nanoseconds (integers keep the bag's resolution; seconds since 1970 as float64 would round
+    to 0.24 us before any interpolation)."""
+    return header.stamp.sec * 1_000_000_000 + header.stamp.nanosec if stamp == "header" else t_record
 
 
 def _increasing(t: np.ndarray, T: np.ndarray, what: str) -> tuple[np.ndarray, np.ndarray]:
@@ -443,7 +441,7 @@ class _Link:
     child: str
     static: bool
     topic: str
-    t: np.ndarray  # (n,) s
+    t: np.ndarray  # (n,) int64 ns
     T: np.ndarray  # (n, 4, 4) T_parent_child
 
 
@@ -467,7 +465,7 @@ def _tf_links(raw: _Raw, tf_topics, stamp: str) -> dict[tuple[str, str], _Link]:
     for (parent, child), a in acc.items():
         what = f"TF {parent}->{child} on {a['topic']}"
         T = _poses(a["q"], a["p"], what)
-        t = np.asarray(a["t"], dtype=float)
+        t = np.asarray(a["t"], dtype=np.int64)
         if a["static"]:  # latched and republished: the last one holds, whatever its stamp
             t, T = t[-1:], T[-1:]
         else:
@@ -517,7 +515,9 @@ def _link_at(link: _Link, t: np.ndarray, max_gap: float) -> tuple[np.ndarray, np
     T = link.T[idx].copy()
     valid = exact.copy()
     if not exact.all():
-        Ti, vi = interpolate_poses(PoseSeries(link.T, link.t, "m"), t[~exact], max_gap=max_gap)
+        ref = link.t[0]  # interpolate in seconds relative to the link's first update
+        series = PoseSeries(link.T, (link.t - ref) / 1e9, "m")
+        Ti, vi = interpolate_poses(series, (t[~exact] - ref) / 1e9, max_gap=max_gap)
         T[~exact], valid[~exact] = Ti, vi
     return T, valid
 
@@ -527,7 +527,7 @@ def _compose_chain(links: dict, parent: str, child: str, where: str, max_gap: fl
     chain = down_p + down_c
     dynamic = [k for k in down_c[::-1] + down_p[::-1] if not k.static]
     if not dynamic:  # all static: one pose
-        t = np.array([max(k.t[0] for k in chain)]) if chain else np.zeros(1)
+        t = np.array([max(k.t[0] for k in chain)] if chain else [0], dtype=np.int64)
         drive = None
     else:
         drive = dynamic[0]  # the moving link nearest the child: its updates are the stamps
@@ -546,7 +546,7 @@ def _compose_chain(links: dict, parent: str, child: str, where: str, max_gap: fl
         if not valid.all():
             warnings.warn(
                 f"{where}: {int((~valid).sum())} of {len(t)} stamps of {parent}->{child} dropped: "
-                f"TF {link.parent}->{link.child} is known only from {link.t[0]:.3f} to {link.t[-1]:.3f} s"
+                f"TF {link.parent}->{link.child} is known only from {link.t[0] / 1e9:.3f} to {link.t[-1] / 1e9:.3f} s"
                 + (f" (or with gaps over {max_gap} s)" if np.isfinite(max_gap) else "")
                 + " and is not extrapolated", stacklevel=4)
         keep &= valid
@@ -581,7 +581,7 @@ def _topic_series(raw: _Raw, topic: str, stamp: str) -> tuple[np.ndarray, np.nda
     if not t:
         raise ValueError(f"{raw.path}: topic {topic} has no messages that could be read")
     what = f"{raw.path}: {topic}"
-    t, T = _increasing(np.asarray(t, dtype=float), _poses(q, p, what), what)
+    t, T = _increasing(np.asarray(t, dtype=np.int64), _poses(q, p, what), what)
     (frame, child), *more = sorted(frames)
     label = f"{_frame(frame)}->{_frame(child)}" if child else _frame(frame)
     if more:
@@ -627,7 +627,7 @@ def _camera_info(raw: _Raw, topic: str, stamp: str) -> CameraInfo:
     if changed:
         warnings.warn(f"{raw.path}: {topic}: K changes during the bag; returning the last message's",
                       stacklevel=3)
-    t = np.asarray([_stamp_of(m.header, tr, stamp) for tr, m in items])
+    t = np.asarray([_stamp_of(m.header, tr, stamp) for tr, m in items]) / 1e9
     return CameraInfo(K, field(last, "D"), str(last.distortion_model), int(last.width),
                       int(last.height), _frame(last.header.frame_id), field(last, "P").reshape(3, 4), t)
 
@@ -694,11 +694,11 @@ class _Request:
             links = _tf_links(raw, present, stamp)
             parent, child = self.frames
             t, T = _compose_chain(links, parent, child, raw.path, max_gap)
-            return PoseSeries(T, t, "m", f"{raw.path}: TF {parent}->{child}")
+            return PoseSeries(T, t / 1e9, "m", f"{raw.path}: TF {parent}->{child}")
         if self.topic is not None:
             _check_topic(raw, self.topic, tuple(_POSE_TYPES), "pose topic")
             t, T, label = _topic_series(raw, self.topic, stamp)
-            return PoseSeries(T, t, "m", f"{raw.path}: {self.topic} ({label})")
+            return PoseSeries(T, t / 1e9, "m", f"{raw.path}: {self.topic} ({label})")
         _check_topic(raw, self.camera_info, (_CAMERA_INFO_TYPE,), "camera info topic")
         return _camera_info(raw, self.camera_info, stamp)
 
@@ -839,8 +839,9 @@ def bag_info(path: str | Path, tf_topics: tuple[str, ...] = ("/tf", "/tf_static"
     tf = []
     for key in sorted(links):
         link = links[key]
-        tf.append((link.parent, link.child, link.static, counts[key], np.nan if link.static else
-                   _rate(link.t), float(link.t[0]), float(link.t[-1])))
+        t = link.t / 1e9
+        tf.append((link.parent, link.child, link.static, counts[key],
+                   np.nan if link.static else _rate(t), float(t[0]), float(t[-1])))
     all_t = [t for v in raw.stamps.values() for t in v]
     start, end = (min(all_t) * 1e-9, max(all_t) * 1e-9) if all_t else (np.nan, np.nan)
     return BagInfo(str(path), raw.format, start, end, tuple(topics), tuple(tf), raw.problem)
