@@ -29,8 +29,8 @@ def add_calibrate_parsers(sub) -> None:
             "target on the gripper, X = T_base_cam."
         ),
     )
-    he.add_argument("--robot", required=True, help="pose file of T_base_gripper")
-    he.add_argument("--sensor", required=True, help="pose file of T_cam_target")
+    he.add_argument("--robot", help="pose file of T_base_gripper (or --bag)")
+    he.add_argument("--sensor", help="pose file of T_cam_target (or --bag)")
     he.add_argument("--sensor-inverse", action="store_true",
                     help="the sensor file holds T_target_cam (camera in the target frame); invert it")
     he.add_argument("--setup", choices=("eye-in-hand", "eye-to-hand"), default="eye-in-hand")
@@ -45,6 +45,9 @@ def add_calibrate_parsers(sub) -> None:
     he.add_argument("--max-poses", type=int, default=None, help="use this many well-spread poses")
     he.add_argument("--plot", metavar="PNG", help="write a plot of the per-pose residuals")
     _common(he)
+    from ._bag import add_hand_eye_bag_options  # --bag, --robot-frames, --sensor-frames, ...
+
+    add_hand_eye_bag_options(he)
     he.set_defaults(run=run_hand_eye)
     from ._calibrate_cells import add_cell_parsers  # robot-world (AX=YB), axbycz (AXB=YCZ)
 
@@ -80,18 +83,26 @@ def add_calibrate_parsers(sub) -> None:
 def _load_pair(args):
     from .. import io
 
-    robot = io.load_poses(args.robot, unit=args.unit or None)
-    sensor = io.load_poses(args.sensor, unit=args.unit or None)
+    if getattr(args, "bag", None):
+        from ._bag import load_bag_streams
+
+        robot, sensor = load_bag_streams(args)
+    elif args.robot is None or args.sensor is None:
+        raise ValueError("give --robot and --sensor pose files, or --bag with its frames or topics")
+    else:
+        robot = io.load_poses(args.robot, unit=args.unit or None)
+        sensor = io.load_poses(args.sensor, unit=args.unit or None)
     unit = args.unit or robot.unit or sensor.unit
     T_cam = sensor.T
     if args.sensor_inverse:
         T_cam = np.linalg.inv(T_cam)
         sensor = io.PoseSeries(T_cam, sensor.t, sensor.unit, sensor.source)
     offset = None
-    if args.align:
+    if args.align or getattr(args, "bag", None):
         if robot.t is None or sensor.t is None:
             raise ValueError("--align needs time stamps (a leading t column) in both files")
-        aligned = io.align_streams(robot, sensor)
+        # A bag's streams share the ROS clock: pair at zero offset unless --align estimates one.
+        aligned = io.align_streams(robot, sensor, offset=None if args.align else 0.0)
         G, C, offset = aligned.T_a, aligned.T_b, aligned.offset
     else:
         G, C = robot.T, T_cam

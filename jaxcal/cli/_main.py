@@ -40,6 +40,9 @@ def main(argv: list[str] | None = None) -> int:
     demo.add_argument("--plot", default="jaxcal_demo_residuals.png", help="PNG of the residuals (default: %(default)s)")
     demo.add_argument("--no-real", action="store_true", help="skip the real ETH data set")
     _calibrate_parser(sub)
+    from ._bag import add_bag_parser  # `jaxcal bag info`
+
+    add_bag_parser(sub)
     sweep = sub.add_parser("sweep", help="Monte-Carlo noise sweep of hand-eye methods, with a plot")
     sweep.add_argument("--trials", type=int, default=500)
     sweep.add_argument("--poses", type=int, default=15)
@@ -61,7 +64,7 @@ def main(argv: list[str] | None = None) -> int:
             from ._demo import run_demo
 
             return run_demo(plot=args.plot, real=not args.no_real)
-        if args.command == "calibrate":
+        if args.command in ("calibrate", "bag"):
             return args.run(args)
         if args.command == "sweep":
             from ._sweep import run_sweep
