@@ -354,22 +354,15 @@ def _eigh_ad_jvp(primals, tangents):
     return (w, V), (jnp.diagonal(P), V @ (F * P))
 
 
-@jax.custom_jvp
-def lstsq_ad(M, b):
-    """:func:`lstsq` for a vector ``b`` with the least-squares derivative as its rule (exact for full
-    column rank, finite otherwise): ``dx = M^+ (db - dM x) + (M^T M)^+ dM^T (b - M x)``."""
-    return lstsq(M, b)
-
-
-@lstsq_ad.defjvp
-def _lstsq_ad_jvp(primals, tangents):
-    (M, b), (dM, db) = primals, tangents
-    x = lstsq(M, b)
-    r = b - M @ x
+def lstsq_ad(M, b, ridge: float = 1e-13):
+    """Least-squares ``x`` of ``M x = b`` (``(m, n)``, ``m >= n`` small, ``b`` a vector) by Cholesky on
+    the column-scaled normal equations with a rounding-level ridge: plain arithmetic, so its
+    derivative is the exact least-squares derivative for full column rank, and a rank-deficient
+    ``M`` gives a finite (ridge-regularised) answer instead of NaN. For the well-posed closed forms
+    of the geometry fits (Kasa sphere and circle, the laser's linear step); :func:`lstsq` is the
+    minimum-norm variant."""
     scale = jnp.sqrt(jnp.sum(M * M, axis=0))
     scale = jnp.where(scale > 0, scale, 1.0)
     Ms = M / scale
-    # (M^T M)^+ v = S^-1 (Ms^T Ms)^+ S^-1 v with the column scaling S of lstsq.
-    normal_inv = lambda v: pinv_solve(Ms.T @ Ms, v / scale, 1e-12) / scale  # noqa: E731
-    dx = lstsq(M, db - dM @ x) + normal_inv(dM.T @ r)
-    return x, dx
+    N = Ms.T @ Ms + ridge * jnp.eye(M.shape[1], dtype=M.dtype)
+    return spd_solve(N, Ms.T @ b) / scale

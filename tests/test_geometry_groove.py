@@ -82,3 +82,23 @@ def test_probe_helper_recovers_marker_tool_exactly():
     f = jc.tool_frame_from_probe(s.T_cam_probe_x, s.T_cam_probe_y, s.T_cam_probe_origin, s.T_cam_marker, tip_true)
     np.testing.assert_allclose(f.T, T_marker_tool, atol=1e-9)
     assert "groove-odr" in f.summary()
+
+
+def test_frame_does_not_depend_on_point_order_when_origin_is_given(batch):
+    """Two passes, sorted or merged files: with the touched origin each axis points from the origin
+    towards its groove's points, so shuffled and reversed points give the same noise-free frame.
+    Without an origin the documented first -> last rule applies (reversing both grooves turns the
+    frame 180 degrees about z)."""
+    px, py, o = (a[0] for a in batch)
+    rng = np.random.default_rng(3)
+    orders = [np.arange(20), rng.permutation(20), np.arange(20)[::-1]]
+    for k, ix in enumerate(orders):
+        iy = orders[(k + 1) % 3]
+        f = jc.groove_frame(px[ix], py[iy], o, method="odr")
+        np.testing.assert_allclose(f.T, T_CAM_TOOL, atol=1e-9)
+    fs = jc.groove_frame(jnp.stack([px[ix] for ix in orders]), jnp.stack([py[ix] for ix in orders[::-1]]),
+                         jnp.stack([o] * 3), method="svd")
+    np.testing.assert_allclose(fs.T, jnp.broadcast_to(T_CAM_TOOL, (3, 4, 4)), atol=1e-9)
+    flipped = jc.groove_frame(px[::-1], py[::-1], None, method="odr")
+    Rz180 = np.diag([-1.0, -1.0, 1.0])
+    np.testing.assert_allclose(flipped.T[:3, :3], T_CAM_TOOL[:3, :3] @ Rz180, atol=1e-9)
