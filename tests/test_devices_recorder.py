@@ -104,3 +104,30 @@ def test_sigkill_loses_nothing_synced(tmp_path) -> None:
     assert len(rows) >= synced > 0
     assert [r["n"] for r in rows] == list(range(len(rows)))
     assert all(r["data"] == {"i": r["n"], "pad": "x" * (r["n"] % 50)} and r["frame"] == r["n"] for r in rows)
+
+
+def test_write_accepts_a_plain_mapping_and_rejects_other_types(tmp_path) -> None:
+    from collections import OrderedDict
+
+    from jaxcal.devices import Sample
+
+    path = tmp_path / "m.jsonl"
+    with Recorder(path) as rec:
+        rec.write({"x": 1})
+        rec.write(OrderedDict(y=[1.5, 2.5]), t=4.0, device="robot", frame=3)
+        rec.write(Sample(5.0, "ild1700", 9, {"raw": 7}))
+        rec.write(Sample(5.0, "ild1700", 9, {"raw": 8}), t=6.0)  # keyword overrides the sample's
+        for bad in (3.5, "x=1", [1, 2], object()):
+            with pytest.raises(TypeError, match="Recorder.write: expected a Sample, a mapping"):
+                rec.write(bad)
+        with pytest.raises(TypeError, match="not both"):
+            rec.write({"x": 1}, data={"x": 2})
+        with pytest.raises(TypeError, match="cannot be written as JSON"):
+            rec.write({"x": object()})
+        assert rec.n_written == 4
+    got = read_recording(path)
+    assert [g["data"] for g in got] == [{"x": 1}, {"y": [1.5, 2.5]}, {"raw": 7}, {"raw": 8}]
+    assert [g["n"] for g in got] == [0, 1, 2, 3]
+    assert got[1]["t"] == 4.0 and got[1]["device"] == "robot" and got[1]["frame"] == 3
+    assert got[2]["t"] == 5.0 and got[2]["device"] == "ild1700" and got[2]["frame"] == 9
+    assert got[3]["t"] == 6.0 and abs(got[0]["t"] - time.time()) < 60

@@ -6,7 +6,10 @@ import json
 import os
 import threading
 import time
+from collections.abc import Mapping
 from typing import Any, Callable, Iterator
+
+from ._transport import Sample
 
 __all__ = ["Recorder", "read_recording"]
 
@@ -95,20 +98,48 @@ class Recorder:
         device: str | None = None,
         frame: int | None = None,
     ) -> None:
-        """Queue one sample: a session :class:`~jaxcal.devices.Sample`, or ``data`` (a dict or a
-        record with ``to_json``) with optional host time ``t``, ``device`` and ``frame``."""
+        """Queue one sample.
+
+        ``sample`` is a session :class:`~jaxcal.devices.Sample` (its time, device, frame and record
+        are used), a plain mapping such as ``{"x": 1}`` (recorded as the line's ``data``), or a
+        record with ``to_json``; alternatively pass ``data`` by keyword. ``t`` (host time, s; now by
+        default), ``device`` and ``frame`` fill the line's other fields.
+
+        Raises:
+            TypeError: ``sample`` is none of these, both ``sample`` and ``data`` are given, or the
+                data cannot be written as JSON.
+        """
         if self._error is not None:
             raise OSError(f"recorder for {self.path} failed") from self._error
         if self._closed.is_set():
             raise ValueError("recorder is closed")
         if sample is not None:
-            t, device, frame, data = sample.t, sample.device, sample.frame, sample.record
+            if data is not None:
+                raise TypeError("Recorder.write: give the sample positionally or data=..., not both")
+            if isinstance(sample, Sample) or all(
+                    hasattr(sample, a) for a in ("t", "device", "frame", "record")):
+                t = sample.t if t is None else t
+                device = sample.device if device is None else device
+                frame = sample.frame if frame is None else frame
+                data = sample.record
+            elif isinstance(sample, Mapping) or hasattr(sample, "to_json"):
+                data = sample
+            else:
+                raise TypeError(
+                    f"Recorder.write: expected a Sample, a mapping (dict) or a record with to_json(), "
+                    f"got {type(sample).__name__}")
         if hasattr(data, "to_json"):
             data = data.to_json()
+        if isinstance(data, Mapping) and not isinstance(data, dict):
+            data = dict(data)
+        try:
+            payload = json.dumps(data, separators=(",", ":"))
+        except (TypeError, ValueError) as exc:
+            raise TypeError(f"Recorder.write: data cannot be written as JSON ({exc})") from None
         with self._lock:
-            obj = {"n": self._n, "t": time.time() if t is None else t, "device": device, "frame": frame,
-                   "data": data}
-            self._pending.append(json.dumps(obj, separators=(",", ":")).encode() + b"\n")
+            obj = {"n": self._n, "t": time.time() if t is None else t, "device": device, "frame": frame}
+            line = json.dumps(obj, separators=(",", ":"))[:-1] + ',"data":' + payload + "}\n"
+            self._pending.append(line.encode())
             self._n += 1
 
     def sync(self) -> None:
