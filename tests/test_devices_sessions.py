@@ -178,3 +178,29 @@ def test_loop_url() -> None:
         got = list(sess.samples(max_samples=3, duration_s=5.0))
     assert [s.frame for s in got] == [0, 1, 2]
     np.testing.assert_allclose(got[0].record.T[:3, :3] @ [0, 0, 1], [1, 0, 0], atol=1e-12)  # Ry(90): z -> x
+
+
+def test_ild1700_receive_only_cable_falls_back_to_listening() -> None:
+    """A sensor whose RX is not wired streams but never answers: the session warns, listens
+    (info None) and delivers the simulator's readings; without a measuring range it says why."""
+    with ILD1700Simulator(rate_hz=1000.0, measuring_range_mm=50.0, ignore_commands=True) as sim:
+        sim.keep_log = True
+        sess = ILD1700(sim.path, 50.0, reply_timeout_s=0.2, retries=1, reconnect_timeout_s=2.0)
+        t0 = time.monotonic()
+        with pytest.warns(RuntimeWarning, match="listening only"):
+            sess.open()
+        try:
+            assert time.monotonic() - t0 < 2.0  # one command's retries, not the reconnect timeout
+            assert sess.info is None and sess.listen_only and sess.reconnects == 0
+            got = list(sess.samples(max_samples=200, duration_s=5.0))
+        finally:
+            sess.close()
+        assert len(got) == 200
+        raws = [s.record.raw for s in got]
+        logged = [((f[0] & 0x7F) << 7) | f[1] for _, f in sim.log]
+        assert contiguous_runs(raws, logged)
+        with pytest.raises(ValueError, match="pass measuring_range_mm"):
+            ILD1700(sim.path, None, reply_timeout_s=0.2, retries=1).open()
+    with ILD1700Simulator(rate_hz=1000.0) as sim:  # a wired sensor still answers: no fallback
+        with ILD1700(sim.path, 50.0) as sess:
+            assert sess.info["serial_number"] == 1700123 and not sess.listen_only

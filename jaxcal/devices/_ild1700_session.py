@@ -4,12 +4,23 @@ from __future__ import annotations
 
 import struct
 import time
+import warnings
 
 from ._ild1700 import DAT_OUT_OFF, DAT_OUT_ON, GET_INFO, ILD1700Decoder, ild1700_command
 from ._session import Session
 from ._transport import DeviceError, Sample
 
 __all__ = ["ILD1700"]
+
+_MIN_STREAMED = 3  # valid readings seen while a command went unanswered that prove the sensor streams
+
+
+class _NoReply(DeviceError):
+    """A command went unanswered; ``received`` holds the bytes read meanwhile."""
+
+    def __init__(self, message: str, received: bytes) -> None:
+        super().__init__(message)
+        self.received = received
 
 
 def find_ild1700_reply(buf: bytes, word: int) -> tuple[bool, bytes, int] | None:
@@ -30,7 +41,10 @@ class ILD1700(Session):
     """A Micro-Epsilon optoNCDT 1700 on a serial port (RS-422 adapter), 8N1.
 
     Start-up flushes stale input; with ``configure`` (default) it stops the output stream
-    (DAT_OUT_OFF), reads GET_INFO into :attr:`info` and restarts the stream (DAT_OUT_ON). The
+    (DAT_OUT_OFF), reads GET_INFO into :attr:`info` and restarts the stream (DAT_OUT_ON). When the
+    commands go unanswered but valid readings stream (a receive-only RS-422 cable: the sensor's RX
+    is not wired), the session warns once and falls back to listening, with :attr:`info` ``None``
+    (:attr:`listen_only` True; later reconnects listen straight away). The
     GET_INFO payload is parsed as the simulator sends it (serial number, article number, range in mm,
     4-character version); check that layout against your sensor's manual before relying on
     :attr:`info`. Samples
@@ -72,7 +86,8 @@ class ILD1700(Session):
         self.configure = configure
         self.retries = retries
         self.reply_timeout_s = reply_timeout_s
-        self.info: dict[str, object] = {}
+        self.info: dict[str, object] | None = {}
+        self.listen_only = False
         self._count = 0
         self._pending = b""  # stream bytes that arrived with the last command reply
 
@@ -82,6 +97,7 @@ class ILD1700(Session):
 
     def command(self, word: int) -> tuple[bytes, bytes]:
         """Send a command; return (payload, bytes that followed the reply). Raises DeviceError."""
+        seen = b""
         for _ in range(self.retries + 1):
             self.link.write(ild1700_command(word))
             buf = b""
@@ -95,14 +111,41 @@ class ILD1700(Session):
                         (code,) = struct.unpack(">I", payload[:4].rjust(4, b"\0"))
                         raise DeviceError(f"ILD1700 rejected command 0x{word:08X}: error 0x{code:X}")
                     return payload, buf[stop:]
-        raise DeviceError(f"ILD1700: no reply to command 0x{word:08X}")
+            seen = (seen + buf)[-65536:]
+        raise _NoReply(f"ILD1700: no reply to command 0x{word:08X}", seen)
+
+    def _fall_back_to_listening(self, error: _NoReply) -> bool:
+        """True (after a warning) when readings streamed while ``error``'s command went unanswered."""
+        probe = ILD1700Decoder(self._decoder.measuring_range_mm)
+        readings = probe.feed(error.received)
+        if len(readings) < _MIN_STREAMED:
+            return False
+        if self._range_from_info:
+            raise ValueError(
+                "ILD1700: readings stream but commands go unanswered (receive-only cable?), so GET_INFO "
+                "cannot give the measuring range: pass measuring_range_mm")
+        warnings.warn(
+            f"ILD1700 on {self.link.url}: "
+            f"no reply to commands but {len(readings)} readings streamed; listening only (is the "
+            "sensor's RX line wired?). info is None; pass configure=False to skip the commands.",
+            RuntimeWarning, stacklevel=4)
+        self.listen_only = True
+        self.info = None
+        return True
 
     def _startup(self) -> None:
         self.link.flush_input()
         self._decoder.reset()
-        if not self.configure:
+        if not self.configure or self.listen_only:
             return
-        self.command(DAT_OUT_OFF)
+        try:
+            self.command(DAT_OUT_OFF)
+        except _NoReply as e:
+            if self._fall_back_to_listening(e):
+                self.link.flush_input()  # restart decoding from fresh bytes
+                self._decoder.reset()
+                return
+            raise
         self.link.flush_input(quiet_s=0.02, max_s=0.5)  # readings already in flight
         payload, _ = self.command(GET_INFO)
         if len(payload) >= 16:

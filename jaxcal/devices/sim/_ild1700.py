@@ -30,6 +30,8 @@ class ILD1700Simulator(PtySimulator):
 
     Faults: ``corrupt`` loses the low byte of a word; noise is only low bytes (bit 7 clear) and only
     after an intact word, since noise that forms a valid word is indistinguishable from a reading.
+    ``ignore_commands=True`` simulates a receive-only cable (the sensor's RX not wired): commands are
+    never seen and never answered, the stream just goes on.
     """
 
     name = "ild1700"
@@ -43,7 +45,9 @@ class ILD1700Simulator(PtySimulator):
         scene: Scene | None = None,
         serial_number: int = 1700123,
         path: str | None = None,
+        ignore_commands: bool = False,
     ) -> None:
+        self.ignore_commands = bool(ignore_commands)
         self.rate_hz = float(rate_hz)
         self.measuring_range_mm = float(measuring_range_mm)
         self.scene = scene if scene is not None else Scene()
@@ -87,6 +91,8 @@ class ILD1700Simulator(PtySimulator):
             n += 1
 
     def on_input(self, data: bytes) -> None:
+        if self.ignore_commands:
+            return
         self._inbuf += data
         while True:
             i = self._inbuf.find(b"ILD1")
