@@ -196,3 +196,27 @@ def test_csv_sidecar_unit(tmp_path, poses):
     assert jc.io.load_poses(path).unit == "mm"
     with pytest.raises(ValueError, match="sidecar unit is 'mm'"):
         jc.io.load_poses(path, unit="m")
+
+
+def test_rounded_and_float32_matrices_are_snapped_onto_se3(tmp_path, poses):
+    """Robot controllers print 6 decimals and ROS/CSV exports store float32: |R^T R - I| ~ 1e-6.
+    Those files load (snapped to the nearest rotation, the change reported); a rotation block off
+    by 2e-3 is still refused with the file and line."""
+    header = ",".join(f"m{i}{j}" for i in range(4) for j in range(4))
+    rows = [",".join(f"{v:.6f}" for v in T.ravel()) for T in poses]
+    p6 = _write(tmp_path, header + "\n" + "\n".join(rows) + "\n", "six.csv")
+    p32 = tmp_path / "f32.json"
+    p32.write_text(json.dumps({"unit": "mm", "poses": poses.astype(np.float32).astype(float).tolist()}))
+    for path, err in ((p6, 5e-7), (p32, 1e-7)):
+        s = jc.io.load_poses(path)
+        R = s.T[:, :3, :3]
+        np.testing.assert_allclose(np.swapaxes(R, -1, -2) @ R, np.broadcast_to(np.eye(3), R.shape), atol=1e-14)
+        assert np.all(np.linalg.det(R) > 0) and np.all(s.T[:, 3] == [0, 0, 0, 1])
+        assert 1e-9 < s.input_correction < 1e-5
+        np.testing.assert_allclose(s.T[:, :3, :3], poses[:, :3, :3], atol=10 * err)
+        np.testing.assert_allclose(s.T[:, :3, 3], poses[:, :3, 3], atol=1e-3)
+    bent = poses.copy()
+    bent[4, 0, 0] += 2e-3
+    rows[4] = ",".join(f"{v:.6f}" for v in bent[4].ravel())
+    with pytest.raises(jc.io.PoseFileError, match=r"bent.csv: line 6, column m00..m22: rotation block"):
+        jc.io.load_poses(_write(tmp_path, header + "\n" + "\n".join(rows) + "\n", "bent.csv"))

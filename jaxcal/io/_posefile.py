@@ -11,12 +11,13 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import _checks
 from ..lie import _so3 as so3
 
 _QUAT_COLUMNS = ("x", "y", "z", "qw", "qx", "qy", "qz")
 _MATRIX_COLUMNS = tuple(f"m{i}{j}" for i in range(4) for j in range(4))
 _UNIT_TOL = 1e-3  # |q| - 1 beyond this is a corrupt quaternion, not rounding
-_ORTHO_TOL = 1e-4  # |R^T R - I| beyond this is not a rotation matrix
+_ORTHO_TOL = _checks.POSE_TOL  # |R^T R - I| beyond this is not a rotation matrix, below it rounding
 
 
 @dataclasses.dataclass(frozen=True)
@@ -28,12 +29,16 @@ class PoseSeries:
         t: ``(N,)`` time stamps in seconds, or ``None`` when the file has none.
         unit: the length unit of the translations (``"mm"``, ``"m"``, or ``""`` when unknown).
         source: the file it came from.
+        input_correction: largest Frobenius change made to a stored matrix when snapping it onto
+            SE(3) (rotation blocks printed to 6 digits or stored in float32 are off by about 1e-6);
+            quaternion rows are normalised instead and count 0.
     """
 
     T: np.ndarray
     t: np.ndarray | None = None
     unit: str = ""
     source: str = ""
+    input_correction: float = 0.0
 
     def __len__(self) -> int:
         return len(self.T)
@@ -77,16 +82,23 @@ def poses_from_quaternions(q: np.ndarray, xyz: np.ndarray) -> np.ndarray:
 
 
 def _check_matrix(path, line, T: np.ndarray) -> np.ndarray:
+    """The pose snapped onto SE(3) (nearest rotation, exact bottom row) when it is rigid within
+    ``_ORTHO_TOL``; else a :class:`PoseFileError` naming the file, line and columns."""
     R = T[:3, :3]
     err = float(np.abs(R.T @ R - np.eye(3)).max())
-    if err > _ORTHO_TOL or np.linalg.det(R) < 0:
+    det = float(np.linalg.det(R))
+    if err > _ORTHO_TOL or det <= 0 or abs(det - 1.0) > _ORTHO_TOL:
         raise PoseFileError(
             f"{_where(path, line, 'm00..m22')}: rotation block is not orthonormal with det +1 "
-            f"(|R^T R - I| = {err:.2e}, det = {np.linalg.det(R):.6f})"
+            f"(|R^T R - I| = {err:.2e}, det = {det:.6f}; tolerance {_ORTHO_TOL:g})"
         )
     if np.abs(T[3] - [0, 0, 0, 1]).max() > _ORTHO_TOL:
         raise PoseFileError(f"{_where(path, line, 'm30..m33')}: bottom row is not [0, 0, 0, 1]")
-    return T
+    return _checks.nearest_rigid(T)
+
+
+def _correction(raw: list, fixed: np.ndarray) -> float:
+    return float(np.sqrt(np.sum((fixed - np.stack(raw)) ** 2, axis=(-2, -1))).max()) if raw else 0.0
 
 
 def _columns_for_width(width: int) -> tuple[str, ...] | None:
@@ -117,6 +129,9 @@ def load_poses(path, unit: str | None = None) -> PoseSeries:
     Args:
         unit: the length unit of the file. CSV files carry none, so this names it; for JSON it must
             agree with the file's own ``"unit"`` (nothing is ever converted silently).
+
+    Matrices whose rotation block is within 1e-3 of orthonormal (rounded prints, float32 exports)
+    are snapped onto SE(3); the largest change is ``input_correction``.
 
     Raises:
         PoseFileError (a ``ValueError``): naming the file, line and column of the first bad value.
@@ -171,7 +186,7 @@ def _load_csv(path: Path, unit: str | None) -> PoseSeries:
             )
         kind = "quat" if "qw" in columns else "matrix"
     has_t = "t" in columns
-    poses, quats, stamps = [], [], []
+    poses, quats, stamps, raw = [], [], [], []
     for line, row in rows:
         if len(row) != len(columns):
             raise PoseFileError(f"{_where(path, line)}: {len(row)} values, header has {len(columns)}")
@@ -182,6 +197,7 @@ def _load_csv(path: Path, unit: str | None) -> PoseSeries:
             poses.append([values["x"], values["y"], values["z"]])
         else:
             T = np.array([values[c] for c in _MATRIX_COLUMNS]).reshape(4, 4)
+            raw.append(T)
             poses.append(_check_matrix(path, line, T))
         if has_t:
             stamps.append(values["t"])
@@ -189,7 +205,7 @@ def _load_csv(path: Path, unit: str | None) -> PoseSeries:
         raise PoseFileError(f"{path}: no poses in file")
     T = poses_from_quaternions(np.stack(quats), np.asarray(poses)) if kind == "quat" else np.stack(poses)
     t = np.asarray(stamps) if has_t else None
-    return PoseSeries(T, t, unit or "", str(path))
+    return PoseSeries(T, t, unit or "", str(path), _correction(raw, T) if kind == "matrix" else 0.0)
 
 
 def _load_json(path: Path, unit: str | None) -> PoseSeries:
@@ -202,7 +218,9 @@ def _load_json(path: Path, unit: str | None) -> PoseSeries:
     file_unit = str(doc.get("unit", ""))
     if unit is not None and file_unit and unit != file_unit:
         raise PoseFileError(f"{path}: file unit is {file_unit!r}, caller asked for {unit!r} (no silent conversion)")
-    poses = []
+    if not isinstance(doc["poses"], list):
+        raise PoseFileError(f"{path}: 'poses' must be a list of 4x4 matrices")
+    poses, raw = [], []
     for i, M in enumerate(doc["poses"]):
         try:
             T = np.asarray(M, dtype=float)
@@ -212,13 +230,18 @@ def _load_json(path: Path, unit: str | None) -> PoseSeries:
             raise PoseFileError(f"{path}: poses[{i}]: expected 4x4, got shape {T.shape}")
         if not np.all(np.isfinite(T)):
             raise PoseFileError(f"{path}: poses[{i}]: contains NaN or infinity")
+        raw.append(T)
         poses.append(_check_matrix(path, f"poses[{i}]", T))
     if not poses:
         raise PoseFileError(f"{path}: no poses in file")
-    t = np.asarray(doc["t"], dtype=float) if "t" in doc else None
+    try:
+        t = np.asarray(doc["t"], dtype=float) if "t" in doc else None
+    except (TypeError, ValueError):
+        raise PoseFileError(f"{path}: 't' must be a list of numbers (seconds)") from None
     if t is not None and t.shape != (len(poses),):
         raise PoseFileError(f"{path}: 't' has {t.size} stamps for {len(poses)} poses")
-    return PoseSeries(np.stack(poses), t, file_unit or unit or "", str(path))
+    T = np.stack(poses)
+    return PoseSeries(T, t, file_unit or unit or "", str(path), _correction(raw, T))
 
 
 def save_poses(path, T, t=None, unit: str = "", fmt: str | None = None) -> None:

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import _checks
 from ._posefile import PoseFileError, PoseSeries, _parse_float, _unit_quaternion, poses_from_quaternions
 
 
@@ -43,15 +44,20 @@ def from_rt(R, t, unit: str = "") -> PoseSeries:
     translations ``(N, 3)`` to a :class:`PoseSeries`."""
     from ..lie import _so3 as so3
 
-    R = np.asarray(R, dtype=float)
-    t = np.asarray(t, dtype=float).reshape(len(R), 3)
+    R = _checks.as_numpy("from_rt R", R)
+    t = _checks.as_numpy("from_rt t", t)
     if R.ndim == 2 and R.shape[1] == 3:
+        _checks.check_finite("from_rt R", R)
         R = np.asarray(so3.exp_matrix(R))
     if R.ndim != 3 or R.shape[1:] != (3, 3):
-        raise ValueError(f"from_rt: expected rotations (N, 3, 3) or rotation vectors (N, 3), got {R.shape}")
+        raise ValueError(f"from_rt R: expected rotations (N, 3, 3) or rotation vectors (N, 3), got {R.shape}")
+    if t.size != 3 * len(R):
+        raise ValueError(f"from_rt t: expected {len(R)} translations (N, 3), got shape {t.shape}")
     T = np.tile(np.eye(4), (len(R), 1, 1))
-    T[:, :3, :3], T[:, :3, 3] = R, t
-    return PoseSeries(T, None, unit, "")
+    T[:, :3, :3], T[:, :3, 3] = R, t.reshape(len(R), 3)
+    # OpenCV's float32 rotations and rounded prints are snapped onto SO(3) (within 1e-3).
+    T, correction = _checks.rigid_poses("from_rt R", T)
+    return PoseSeries(T, None, unit, "", correction)
 
 
 def load_visp_yaml(path, unit: str = "m") -> PoseSeries:
