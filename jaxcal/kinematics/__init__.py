@@ -1,0 +1,15 @@
+"""Robot kinematic calibration: serial-chain models (standard/modified DH, Hayati, POE, URDF),
+identification through :func:`jaxcal.least_squares`, identifiability and observability reports."""
+
+from ._calibrate import KinematicCalibration, calibrate_kinematics
+from ._identifiability import observability_indices, rank_revealing
+from ._model import KinematicModel, from_dh, parallel_joints, with_hayati
+from ._presets import ROBOTS, robot
+from ._urdf import from_urdf
+
+__all__ = [
+    "calibrate_kinematics",
+    "KinematicCalibration",
+    "observability_indices",
+    "rank_revealing",
+   "KinematicModel", "from_dh", "parallel_joints", "with_hayati", "robot", "ROBOTS", "from_urdf"]
