@@ -16,7 +16,8 @@ if "jax" in _sys.modules:  # JAX came first: flip the flag in place.
 __version__ = "0.1.0"
 
 
-_SUBPACKAGES = ("cli", "devices", "geometry", "handeye", "io", "learn", "lie", "sim", "solve", "study")
+_SUBPACKAGES = ("cli", "devices", "geometry", "handeye", "io", "kinematics", "learn", "lie", "sim", "solve",
+                "study")
 
 
 def __getattr__(name):

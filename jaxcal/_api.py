@@ -5,6 +5,8 @@ import jax as _jax
 _jax.config.update("jax_enable_x64", True)
 
 from . import geometry, handeye, io, learn, lie, sim, solve, study  # noqa: E402
+from . import kinematics  # noqa: E402
+from .kinematics import calibrate_kinematics, kinematic_hand_eye  # noqa: E402
 from .geometry import *  # noqa: E402,F401,F403
 from .handeye import *  # noqa: E402,F401,F403
 from .solve import Pose, Solution, least_squares  # noqa: E402
@@ -12,6 +14,7 @@ from .solve import Pose, Solution, least_squares  # noqa: E402
 __all__ = (
     ["geometry", "handeye", "io", "learn", "lie", "sim", "solve", "study"]
     + ["Pose", "Solution", "least_squares"]
+    + ["kinematics", "calibrate_kinematics", "kinematic_hand_eye"]
     + list(handeye.__all__)
     + list(geometry.__all__)
 )

@@ -2,6 +2,7 @@
 identification through :func:`jaxcal.least_squares`, identifiability and observability reports."""
 
 from ._calibrate import KinematicCalibration, calibrate_kinematics
+from ._handeye import KinematicHandEye, kinematic_hand_eye
 from ._identifiability import observability_indices, rank_revealing
 from ._model import KinematicModel, from_dh, parallel_joints, with_hayati
 from ._presets import ROBOTS, robot
@@ -10,6 +11,8 @@ from ._urdf import from_urdf
 __all__ = [
     "calibrate_kinematics",
     "KinematicCalibration",
+    "kinematic_hand_eye",
+    "KinematicHandEye",
     "observability_indices",
     "rank_revealing",
    "KinematicModel", "from_dh", "parallel_joints", "with_hayati", "robot", "ROBOTS", "from_urdf"]
