@@ -102,7 +102,11 @@ def _read_with_rosbags(rb, bag_path: Path, raw: _Raw, want, all_stamps: bool, ro
                 if want(conn.topic, conn.msgtype):
                     raw.msgs[conn.topic].append((t, reader.deserialize(data, conn.msgtype)))
         except Exception as err:  # a damaged chunk half way: keep what came before it
-            raw.problem = f"reading stopped at a damaged record ({err})"
+            _note(raw, f"reading stopped at a damaged record ({err})")
+
+
+def _note(raw: _Raw, problem: str) -> None:
+    raw.problem = problem if raw.problem is None else f"{raw.problem}; {problem}"
 
 
 class _Cut(Exception):
@@ -156,7 +160,7 @@ def _decompress_partial(method: str, data: bytes) -> bytes:
     raise ValueError(f"unknown ROS 1 chunk compression {method!r}")
 
 
-def _scan_ros1(buf: bytes, raw: _Raw, want) -> tuple[dict, dict]:
+def _scan_ros1(buf: bytes, raw: _Raw, want, normalize) -> tuple[dict, dict]:
     """Walk the records of a ROS 1 bag (chunks in order); return the connections and raw messages."""
     conns: dict[int, tuple[str, str, str]] = {}
     payloads: dict[str, list[tuple[int, bytes]]] = defaultdict(list)
@@ -166,8 +170,8 @@ def _scan_ros1(buf: bytes, raw: _Raw, want) -> tuple[dict, dict]:
             op = fields.get("op", b"\x00")[0]
             if op == 0x07:  # connection
                 c = _ros1_fields(data)
-                conns[_u32(fields["conn"], 0)] = (
-                    fields["topic"].decode(), c["type"].decode(), c.get("message_definition", b"").decode())
+                conns[_u32(fields["conn"], 0)] = (fields["topic"].decode(), normalize(c["type"].decode()),
+                                                  c.get("message_definition", b"").decode())
             elif op == 0x02:  # message data
                 cid = _u32(fields["conn"], 0)
                 if cid not in conns:
@@ -182,6 +186,11 @@ def _scan_ros1(buf: bytes, raw: _Raw, want) -> tuple[dict, dict]:
     try:
         for fields, data in _ros1_records(buf, len(_ROS1_MAGIC)):
             op = fields.get("op", b"\x00")[0]
+            index_pos = struct.unpack("<Q", fields["index_pos"])[0] if op == 0x03 else 1
+            if index_pos == 0:
+                _note(raw, "the bag is not indexed (its recorder did not close it)")
+            elif index_pos >= len(buf):
+                _note(raw, "the bag's index is missing (the file was cut short)")
             if op == 0x05:  # chunk
                 method = fields["compression"].decode()
                 inner(_ros1_records(_decompress_partial(method, data), 0))
@@ -194,7 +203,7 @@ def _scan_ros1(buf: bytes, raw: _Raw, want) -> tuple[dict, dict]:
                 inner(_ros1_records(_decompress_partial(fields["compression"].decode(), data), 0))
             except (_Cut, OSError, EOFError, RuntimeError):
                 pass
-        raw.problem = raw.problem or "the file ends inside a record (truncated)"
+        _note(raw, "the file ends inside a record (truncated)")
     return {c[0]: c for c in conns.values()}, payloads
 
 
@@ -218,7 +227,7 @@ def _mcap_records(buf: bytes, pos: int):
         yield op, body
 
 
-def _scan_mcap(buf: bytes, raw: _Raw, want) -> tuple[dict, dict]:
+def _scan_mcap(buf: bytes, raw: _Raw, want, normalize=None) -> tuple[dict, dict]:
     """Walk the records of an MCAP file; return ``{topic: (topic, type, schema)}`` and raw messages."""
     schemas: dict[int, tuple[str, str, str]] = {}
     channels: dict[int, tuple[str, int]] = {}
@@ -265,7 +274,7 @@ def _scan_mcap(buf: bytes, raw: _Raw, want) -> tuple[dict, dict]:
             except Exception:  # a compressed chunk cut in half: nothing more to recover
                 pass
     if not ended:
-        raw.problem = raw.problem or "the file ends before the MCAP footer (truncated)"
+        _note(raw, "the file ends before the MCAP footer (truncated)")
     kept = {}
     for topic, sid in channels.values():
         name, enc, text = schemas.get(sid, (raw.types.get(topic, ""), "", ""))
@@ -315,11 +324,11 @@ def _deserialize_scanned(rb, raw: _Raw, conns: dict, payloads: dict, ros1: bool)
             try:
                 raw.msgs[topic].append((t, fn(data, name)))
             except Exception as err:
-                raw.problem = raw.problem or f"a message on {topic} could not be decoded ({err})"
+                _note(raw, f"a message on {topic} could not be decoded ({err})")
                 break
 
 
-def _load(path, want: Callable[[str, str], bool], all_stamps: bool = False) -> _Raw:
+def _load(path, want: Callable[[str, str], bool], all_stamps: bool = False, stacklevel: int = 5) -> _Raw:
     """One pass over the bag at ``path``: the types of all topics, the record stamps (all topics
     when ``all_stamps``), and the deserialized messages of the topics ``want(topic, type)`` picks."""
     rb = _rosbags()
@@ -350,28 +359,36 @@ def _load(path, want: Callable[[str, str], bool], all_stamps: bool = False) -> _
             reason = str(err)
             raw = _Raw(str(path), fmt)
         else:
-            _warn_problem(raw)
+            _warn_problem(raw, stacklevel)
             return raw
     elif fmt == "ROS 2 sqlite3":
         raise ValueError(f"{path}: a ROS 2 .db3 file is read with its metadata.yaml: pass the bag "
                          "directory that holds both")
-    buf = storage.read_bytes()
-    conns, payloads = (_scan_ros1 if ros1 else _scan_mcap)(buf, raw, want)
+    if ros1 or not p.is_dir():
+        files = [storage]
+    else:  # a ROS 2 recording without metadata.yaml: every .mcap file, in name order
+        files = [f for f in files if f.suffix == ".mcap"]
+    conns, payloads = {}, defaultdict(list)
+    for f in files:
+        c, pl = (_scan_ros1 if ros1 else _scan_mcap)(f.read_bytes(), raw, want, rb["normalize_msgtype"])
+        conns.update(c)
+        for topic, items in pl.items():
+            payloads[topic].extend(items)
     _deserialize_scanned(rb, raw, conns, payloads, ros1)
-    if reason is not None:
-        raw.problem = f"{reason.rstrip('.')}; {raw.problem or 'read it record by record'}"
-    _warn_problem(raw)
+    if reason is not None and raw.problem is None:
+        _note(raw, f"{reason.rstrip('.')}; read it record by record")
+    _warn_problem(raw, stacklevel)
     return raw
 
 
-def _warn_problem(raw: _Raw) -> None:
+def _warn_problem(raw: _Raw, stacklevel: int) -> None:
     if raw.problem is None:
         return
     n = sum(len(v) for v in raw.stamps.values())
     ts = [t for v in raw.stamps.values() for t in v]
     span = f" from t = {min(ts) * 1e-9:.3f} s to {max(ts) * 1e-9:.3f} s" if ts else ""
     warnings.warn(f"{raw.path}: {raw.problem}; read {n} messages{span}, the rest is lost",
-                  BagTruncatedWarning, stacklevel=4)
+                  BagTruncatedWarning, stacklevel=stacklevel)
 
 
 # --------------------------------------------------------------------------------------------
@@ -548,7 +565,7 @@ def _compose_chain(links: dict, parent: str, child: str, where: str, max_gap: fl
                 f"{where}: {int((~valid).sum())} of {len(t)} stamps of {parent}->{child} dropped: "
                 f"TF {link.parent}->{link.child} is known only from {link.t[0] / 1e9:.3f} to {link.t[-1] / 1e9:.3f} s"
                 + (f" (or with gaps over {max_gap} s)" if np.isfinite(max_gap) else "")
-                + " and is not extrapolated", stacklevel=4)
+                + " and is not extrapolated", stacklevel=5)
         keep &= valid
     if not keep.any():
         raise ValueError(f"{where}: no stamp of {parent}->{child} falls inside the time range of every "
@@ -626,7 +643,7 @@ def _camera_info(raw: _Raw, topic: str, stamp: str) -> CameraInfo:
     changed = any(not np.array_equal(field(m, "K").reshape(3, 3), K) for _, m in items[:-1])
     if changed:
         warnings.warn(f"{raw.path}: {topic}: K changes during the bag; returning the last message's",
-                      stacklevel=3)
+                      stacklevel=5)
     t = np.asarray([_stamp_of(m.header, tr, stamp) for tr, m in items]) / 1e9
     return CameraInfo(K, field(last, "D"), str(last.distortion_model), int(last.width),
                       int(last.height), _frame(last.header.frame_id), field(last, "P").reshape(3, 4), t)
@@ -824,7 +841,8 @@ def _rate(t: np.ndarray) -> float:
 def bag_info(path: str | Path, tf_topics: tuple[str, ...] = ("/tf", "/tf_static")) -> BagInfo:
     """Topics (type, count, rate, duration) and TF links (parent->child, static or not, count, rate)
     of a bag; see :func:`read_bag` for the formats. ``print(bag_info(path))`` shows a table."""
-    raw = _load(path, lambda topic, typ: topic in tf_topics and typ == _TF_TYPE, all_stamps=True)
+    raw = _load(path, lambda topic, typ: topic in tf_topics and typ == _TF_TYPE, all_stamps=True,
+                stacklevel=4)
     topics = []
     for name, typ in sorted(raw.types.items()):
         t = np.sort(np.asarray(raw.stamps.get(name, []), dtype=np.int64)) * 1e-9
@@ -835,7 +853,11 @@ def bag_info(path: str | Path, tf_topics: tuple[str, ...] = ("/tf", "/tf_static"
         for _, msg in raw.msgs.get(topic, []):
             for tr in msg.transforms:
                 counts[(_frame(tr.header.frame_id), _frame(tr.child_frame_id))] += 1
-    links = _tf_links(raw, [k for k in tf_topics if k in raw.types], "header") if counts else {}
+    present = [k for k in tf_topics if k in raw.types]
+    try:
+        links = _tf_links(raw, present, "header") if counts else {}
+    except ValueError:  # header stamps all zero: the record times then
+        links = _tf_links(raw, present, "record")
     tf = []
     for key in sorted(links):
         link = links[key]
