@@ -312,6 +312,7 @@ def calibrate_kinematics(
     rtol: float = 1e-12,
     atol: float = 1e-14,
     unit: str | None = None,
+    _report_only: bool = False,
 ) -> KinematicCalibration:
     """Identify a serial robot's kinematic errors from measurements at joint configurations ``q``.
 
@@ -421,6 +422,9 @@ def calibrate_kinematics(
             raise ValueError("calibrate_kinematics: the data determine none of the kinematic parameters "
                              "(only the base/tool frames): add configurations that move every joint")
     free = tuple(i for i in cand if pnames[i] not in reasons)
+    if _report_only:
+        return IdentifiabilityReport(tuple(pnames[i] for i in free),
+                                     {nm: reasons[nm] for nm in pnames if nm in reasons}, observ)
     resid = _with_base(_Residual(kind, free, model.n_parameters), args)
     x0 = dict(x0, params=jnp.zeros(len(free), q.dtype))
     u = unit if unit is not None else model.unit
@@ -436,6 +440,23 @@ def calibrate_kinematics(
         solution=sol, status_code=sol.status_code, kind=kind, names=tuple(names),
         fixed_items=fixed_items, observability_items=tuple(observ.items()), unit=u,
     )
+
+
+class IdentifiabilityReport(NamedTuple):
+    """What the data determine. ``identified``: link-parameter names that will be identified;
+    ``fixed``: ``{name: reason}``; ``observability``: indices O1..O5 and the condition number of the
+    unit-scaled identification Jacobian (frames and identified parameters)."""
+
+    identified: tuple[str, ...]
+    fixed: dict[str, str]
+    observability: dict[str, float]
+
+
+def identifiability(model: KinematicModel, q, measurements, kind: str = "pose",
+                    **kwargs) -> IdentifiabilityReport:
+    """The identifiability analysis of :func:`calibrate_kinematics` alone (same arguments), without
+    solving: which link parameters the data determine, which they cannot and why (eager only)."""
+    return calibrate_kinematics(model, q, measurements, kind, _report_only=True, **kwargs)
 
 
 class _Config(NamedTuple):
