@@ -1,5 +1,6 @@
-"""ROS 1 / ROS 2 bags: written here with rosbags' own writers from jaxcal.sim cells with ground truth,
-read back with jaxcal.io.read_bag (TF chains, pose topics, CameraInfo), damaged, and fed to the CLI."""
+"""ROS 1 / ROS 2 bags: written here with rosbags' own writers from jaxcal.sim cells with ground
+truth, read back with jaxcal.io.read_bag (TF chains, pose topics, CameraInfo), damaged, and fed to
+the CLI."""
 
 import json
 import sys
@@ -39,7 +40,7 @@ def _pose_z(angle, p):
 
 
 class _Bag:
-    """A bag being written: ``add(topic, t_ns, msg)``; ``tf(t_ns, [(parent, child, T)], static)``."""
+    """A bag being written: ``add(topic, t_ns, msg)``, ``tf(t_ns, [(parent, child, T)])``."""
 
     def __init__(self, path, ros: int, storage: str = "mcap", chunk: int | None = None):
         self.ros, self.ts = ros, STORES[ros]
@@ -62,7 +63,8 @@ class _Bag:
     def header(self, t_ns, frame):
         stamp = self.types["builtin_interfaces/msg/Time"](sec=t_ns // 10**9, nanosec=t_ns % 10**9)
         H = self.types["std_msgs/msg/Header"]
-        return H(seq=0, stamp=stamp, frame_id=frame) if self.ros == 1 else H(stamp=stamp, frame_id=frame)
+        extra = {"seq": 0} if self.ros == 1 else {}
+        return H(stamp=stamp, frame_id=frame, **extra)
 
     def add(self, topic, t_ns, msg):
         conn = self._conn(topic, msg.__msgtype__)
@@ -77,7 +79,8 @@ class _Bag:
     def transform_stamped(self, t_ns, parent, child, T):
         g = self.types
         Q, p = self._qp(T)
-        tr = g["geometry_msgs/msg/Transform"](translation=g["geometry_msgs/msg/Vector3"](*p), rotation=Q)
+        tr = g["geometry_msgs/msg/Transform"](translation=g["geometry_msgs/msg/Vector3"](*p),
+                                              rotation=Q)
         return g["geometry_msgs/msg/TransformStamped"](header=self.header(t_ns, parent),
                                                         child_frame_id=child, transform=tr)
 
@@ -90,7 +93,8 @@ class _Bag:
         g = self.types
         Q, p = self._qp(T)
         pose = g["geometry_msgs/msg/Pose"](position=g["geometry_msgs/msg/Point"](*p), orientation=Q)
-        self.add(topic, t_ns, g["geometry_msgs/msg/PoseStamped"](header=self.header(t_ns, frame), pose=pose))
+        msg = g["geometry_msgs/msg/PoseStamped"](header=self.header(t_ns, frame), pose=pose)
+        self.add(topic, t_ns, msg)
 
     def odometry(self, topic, t_ns, frame, child, T):
         g = self.types
@@ -101,8 +105,9 @@ class _Bag:
             twist=g["geometry_msgs/msg/Twist"](linear=g["geometry_msgs/msg/Vector3"](0, 0, 0),
                                                angular=g["geometry_msgs/msg/Vector3"](0, 0, 0)),
             covariance=np.zeros(36))
-        self.add(topic, t_ns, g["nav_msgs/msg/Odometry"](header=self.header(t_ns, frame),
-                                                         child_frame_id=child, pose=pwc, twist=twist))
+        msg = g["nav_msgs/msg/Odometry"](header=self.header(t_ns, frame), child_frame_id=child,
+                                         pose=pwc, twist=twist)
+        self.add(topic, t_ns, msg)
 
     def camera_info(self, topic, t_ns, frame):
         g = self.types
@@ -111,9 +116,9 @@ class _Bag:
         roi = g["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0, width=0,
                                                     do_rectify=False)
         kw = dict(zip(names, (D_TRUE, K_TRUE.ravel(), np.eye(3).ravel(), P)))
-        msg = g["sensor_msgs/msg/CameraInfo"](header=self.header(t_ns, frame), height=480, width=640,
-                                              distortion_model="plumb_bob", binning_x=0, binning_y=0,
-                                              roi=roi, **kw)
+        msg = g["sensor_msgs/msg/CameraInfo"](
+            header=self.header(t_ns, frame), height=480, width=640, distortion_model="plumb_bob",
+            binning_x=0, binning_y=0, roi=roi, **kw)
         self.add(topic, t_ns, msg)
 
     def close(self):
@@ -186,7 +191,8 @@ def test_tf_chain_and_topics_read_back_exactly(bags, cell, kind):
     cam = jc.io.read_bag(bags[kind], camera_info="/camera/camera_info")
     np.testing.assert_array_equal(cam.K, K_TRUE)
     np.testing.assert_array_equal(cam.distortion, D_TRUE)
-    assert (cam.width, cam.height, cam.distortion_model, cam.frame_id) == (640, 480, "plumb_bob", "camera")
+    got = (cam.width, cam.height, cam.distortion_model, cam.frame_id)
+    assert got == (640, 480, "plumb_bob", "camera")
 
 
 @pytest.fixture(scope="module")
@@ -243,11 +249,14 @@ def test_missing_frame_or_topic_names_what_exists(bags):
     with pytest.raises(ValueError, match=r"no TF frame 'tool9'.*base_link, camera, link1, target, "
                                          r"tool0, world"):
         jc.io.read_bag(bags["mcap"], ("base_link", "tool9"))
-    with pytest.raises(ValueError, match=r"no topic '/nope'.*/aruco/pose \(geometry_msgs/msg/PoseStamped\)"):
+    with pytest.raises(ValueError,
+                       match=r"no topic '/nope'.*/aruco/pose \(geometry_msgs/msg/PoseStamped\)"):
         jc.io.read_bag(bags["ros1"], topic="/nope")
-    with pytest.raises(ValueError, match=r"/camera/camera_info is sensor_msgs/msg/CameraInfo, not a pose"):
+    with pytest.raises(ValueError,
+                       match=r"/camera/camera_info is sensor_msgs/msg/CameraInfo, not a pose"):
         jc.io.read_bag(bags["ros1"], topic="/camera/camera_info")
-    with pytest.raises(ValueError, match=r"'camera' \(tree root 'camera'\) and 'tool0' \(tree root 'world'\)"):
+    with pytest.raises(ValueError,
+                       match=r"'camera' \(tree root 'camera'\) and 'tool0' \(tree root 'world'\)"):
         jc.io.read_bag(bags["ros1"], ("camera", "tool0"))
     with pytest.raises(ValueError, match="exactly one of"):
         jc.io.read_bag(bags["ros1"], ("a", "b"), topic="/aruco/pose")
@@ -286,9 +295,11 @@ def _poses_at(R, p):
 def test_tf_tree_intermediate_static_frames_and_interpolation(tmp_path):
     """world -(static)-> base -(A(t), 50 Hz)-> link1 -(B, 33 Hz, other stamps)-> tool0 -(static)->
     flange, and world -(static)-> table. A turns at a constant rate about a fixed axis and moves
-    linearly, so slerp/linear interpolation of it is exact: T_world_flange = S A(t) B F in closed form."""
+    linearly, so slerp/linear interpolation of it is exact: T_world_flange = S A(t) B F in closed
+    form."""
     rng = np.random.default_rng(0)
-    S, F, W = _pose_z(0.4, [0.1, 0.2, 0.3]), _pose_z(-1.1, [0.0, 0.0, 0.05]), _pose_z(2.0, [3, 0, 0])
+    S, F = _pose_z(0.4, [0.1, 0.2, 0.3]), _pose_z(-1.1, [0.0, 0.0, 0.05])
+    W = _pose_z(2.0, [3, 0, 0])
     w, v, p0 = np.array([0.3, -0.5, 0.8]), np.array([0.2, 0.1, -0.3]), np.array([0.5, 0.0, 0.4])
 
     def A(t):
@@ -299,8 +310,10 @@ def test_tf_tree_intermediate_static_frames_and_interpolation(tmp_path):
     B = _poses_at(_rodrigues(rng.normal(size=(len(tb), 3))), rng.normal(size=(len(tb), 3)))
     start = T0 * 10**9
     bag = _Bag(tmp_path / "tree", 2)
-    bag.tf(start, [("world", "base", S), ("tool0", "flange", F), ("world", "table", W)], static=True)
-    events = sorted([(t, "a", i) for i, t in enumerate(ta)] + [(t, "b", i) for i, t in enumerate(tb)])
+    bag.tf(start, [("world", "base", S), ("tool0", "flange", F), ("world", "table", W)],
+           static=True)
+    events = sorted([(t, "a", i) for i, t in enumerate(ta)]
+                    + [(t, "b", i) for i, t in enumerate(tb)])
     for t, which, i in events:
         if which == "a":
             bag.tf(start + int(t), [("base", "link1", A(np.array([t / 1e9]))[0])])
@@ -326,3 +339,94 @@ def test_tf_tree_intermediate_static_frames_and_interpolation(tmp_path):
     with pytest.raises(ValueError, match="no stamp of base->tool0 falls inside"), \
             pytest.warns(UserWarning, match="gaps over 0.015 s"):
         jc.io.read_bag(tmp_path / "tree", ("base", "tool0"), max_gap=0.015)
+
+
+# ---------------------------------------------------------------------------------------------
+# Cell 2: the same hand-eye cell in smooth motion for 20 s: robot TF at 50 Hz, camera detections
+# of the target at 30 Hz, stamped by a clock OFFSET late (the --align case), and damaged copies.
+
+OFFSET = 0.04  # s: the camera stamps each instant OFFSET s later than the robot does
+
+
+def _write_stream(path, cell, ros, chunk=None, abort_after=None):
+    X, Y, C0 = cell["X"], cell["Y"], cell["C"][0]
+
+    def C_of(t):  # the camera orbits the target origin (angular-speed bursts, as in test_io)
+        wv = np.stack([np.sin(1.3 * t) * np.exp(np.sin(0.7 * t)), np.cos(0.9 * t),
+                       np.sin(2.1 * t) ** 3], -1)
+        return C0 @ _poses_at(_rodrigues(0.3 * wv), np.zeros((len(t), 3)))
+
+    tr = np.arange(1000) * 20_000_000  # ns after T0
+    tc = 300_000_000 + np.arange(580) * 33_333_333
+    G = Y @ np.linalg.inv(C_of(tr / 1e9)) @ np.linalg.inv(X)
+    C = C_of(tc / 1e9)
+    start = T0 * 10**9
+    b = _Bag(path, ros, chunk=chunk)
+    events = sorted([(t, 0, i) for i, t in enumerate(tr)]
+                    + [(t + OFFSET * 1e9, 1, i) for i, t in enumerate(tc)])
+    for n, (t, which, i) in enumerate(events):
+        if abort_after is not None and n == abort_after:
+            b.w.abort()  # the recorder was killed: no index
+            return path
+        if which == 0:
+            b.tf(start + int(t), [("base_link", "tool0", G[i])])
+        else:
+            b.pose("/aruco/pose", start + int(t), "camera", C[i])
+    b.close()
+    return path
+
+
+@pytest.fixture(scope="module")
+def streams(cell, tmp_path_factory):
+    d = tmp_path_factory.mktemp("streams")
+    return {"ros1": _write_stream(d / "s.bag", cell, 1, chunk=16384),
+            "mcap": _write_stream(d / "s_mcap", cell, 2),
+            "active": _write_stream(d / "s.bag.active", cell, 1, chunk=16384, abort_after=900)}
+
+
+def test_cli_align_estimates_the_offset(streams, cell, tmp_path, capsys):
+    out = tmp_path / "r.json"
+    args = ["calibrate", "hand-eye", "--bag", str(streams["ros1"]), "--robot-frames",
+            "base_link:tool0", "--sensor-topic", "/aruco/pose", "--max-poses", str(N_STATIONS),
+            "--json", str(out)]
+    assert jc.cli.main([*args, "--align"]) == 0, capsys.readouterr().err
+    doc = json.loads(out.read_text())
+    assert abs(doc["time_offset_s"] - OFFSET) < 0.003
+    err_aligned = np.abs(np.array(doc["X"]) - cell["X"]).max()
+    assert jc.cli.main(args) == 0  # at zero offset the pairs are 40 ms apart
+    err_plain = np.abs(np.array(json.loads(out.read_text())["X"]) - cell["X"]).max()
+    assert err_aligned < 2e-3 and err_plain > 5 * err_aligned, (err_aligned, err_plain)
+
+
+@pytest.mark.parametrize("kind", ["ros1", "mcap"])
+def test_truncated_bag_reads_what_it_can_and_says_so(streams, kind, tmp_path):
+    import shutil
+
+    full = jc.io.read_bag(streams[kind], ("base_link", "tool0"))
+    assert len(full) == 1000
+    if kind == "ros1":
+        cut = tmp_path / "cut.bag"
+        data = streams[kind].read_bytes()
+    else:
+        cut = tmp_path / "cut"
+        shutil.copytree(streams[kind], cut)
+        data = next(cut.glob("*.mcap")).read_bytes()
+    target = cut if kind == "ros1" else next(cut.glob("*.mcap"))
+    target.write_bytes(data[:int(0.55 * len(data))])
+    with pytest.warns(jc.io.BagTruncatedWarning,
+                      match=r"read \d+ messages from t = 1700000000.000 s"):
+        part = jc.io.read_bag(cut, ("base_link", "tool0"))
+    assert 0.35 * len(full) < len(part) < 0.75 * len(full)
+    np.testing.assert_array_equal(part.t, full.t[:len(part)])
+    np.testing.assert_array_equal(part.T, full.T[:len(part)])
+    with pytest.warns(jc.io.BagTruncatedWarning):
+        info = jc.io.bag_info(cut)
+    assert info.truncated and "TRUNCATED" in info.summary()
+
+
+def test_unindexed_bag_of_a_killed_recorder(streams):
+    with pytest.warns(jc.io.BagTruncatedWarning, match="not indexed"):
+        s = jc.io.read_bag(streams["active"], ("base_link", "tool0"))
+    full = jc.io.read_bag(streams["ros1"], ("base_link", "tool0"))
+    assert 0 < len(s) < 900  # what the written chunks hold; the open one died with the recorder
+    np.testing.assert_array_equal(s.T, full.T[:len(s)])

@@ -11,9 +11,10 @@ def add_bag_parser(sub) -> None:
     bag = sub.add_parser("bag", help="inspect ROS 1 / ROS 2 bags (needs: pip install jaxcal[ros])")
     bag_sub = bag.add_subparsers(dest="bag_command", required=True, metavar="COMMAND")
     info = bag_sub.add_parser(
-        "info", help="topics (type, count, rate, duration) and TF frames (parent->child, static or not)",
-        description="List a bag's topics and its TF links: what --robot-frames, --sensor-frames and "
-                    "--sensor-topic of `jaxcal calibrate hand-eye --bag` can name.")
+        "info",
+        help="topics (type, count, rate, duration) and TF frames (parent->child, static or not)",
+        description="List a bag's topics and its TF links: what --robot-frames, --sensor-frames "
+                    "and --sensor-topic of `jaxcal calibrate hand-eye --bag` can name.")
     info.add_argument("bag", help="a ROS 1 .bag, a ROS 2 bag directory, or an .mcap file")
     info.set_defaults(run=run_bag_info)
 

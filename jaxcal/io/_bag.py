@@ -77,7 +77,8 @@ class _Raw:
     format: str
     types: dict[str, str] = dataclasses.field(default_factory=dict)
     stamps: dict[str, list[int]] = dataclasses.field(default_factory=lambda: defaultdict(list))
-    msgs: dict[str, list[tuple[int, Any]]] = dataclasses.field(default_factory=lambda: defaultdict(list))
+    msgs: dict[str, list[tuple[int, Any]]] = dataclasses.field(
+        default_factory=lambda: defaultdict(list))
     problem: str | None = None  # why reading stopped early
 
 
@@ -85,7 +86,8 @@ def _default_store(rb, ros1: bool):
     """The type store for bags without embedded definitions (ROS 1 Noetic lacks tf2_msgs)."""
     store = rb["get_typestore"](rb["Stores"].ROS1_NOETIC if ros1 else rb["Stores"].ROS2_HUMBLE)
     if _TF_TYPE not in store.fielddefs:
-        store.register(rb["get_types_from_msg"]("geometry_msgs/TransformStamped[] transforms", _TF_TYPE))
+        tf_msg = "geometry_msgs/TransformStamped[] transforms"  # tf2_msgs/msg/TFMessage.msg
+        store.register(rb["get_types_from_msg"](tf_msg, _TF_TYPE))
     return store
 
 
@@ -110,7 +112,11 @@ def _note(raw: _Raw, problem: str) -> None:
 
 
 class _Cut(Exception):
-    """A record runs past the end of the data."""
+    """A record runs past the end of the data; ``partial``: what of it is there, if anything."""
+
+    def __init__(self, partial=None):
+        super().__init__()
+        self.partial = partial
 
 
 def _u32(buf: bytes, pos: int) -> int:
@@ -142,9 +148,7 @@ def _ros1_records(buf: bytes, pos: int):
         data = buf[pos + 4:pos + 4 + dlen]
         pos += 4 + dlen
         if len(data) < dlen:
-            cut = _Cut()
-            cut.partial = (fields, data)
-            raise cut
+            raise _Cut((fields, data))
         yield fields, data
 
 
@@ -161,7 +165,7 @@ def _decompress_partial(method: str, data: bytes) -> bytes:
 
 
 def _scan_ros1(buf: bytes, raw: _Raw, want, normalize) -> tuple[dict, dict]:
-    """Walk the records of a ROS 1 bag (chunks in order); return the connections and raw messages."""
+    """Walk the records of a ROS 1 bag (chunks in order); return its connections and messages."""
     conns: dict[int, tuple[str, str, str]] = {}
     payloads: dict[str, list[tuple[int, bytes]]] = defaultdict(list)
 
@@ -170,8 +174,9 @@ def _scan_ros1(buf: bytes, raw: _Raw, want, normalize) -> tuple[dict, dict]:
             op = fields.get("op", b"\x00")[0]
             if op == 0x07:  # connection
                 c = _ros1_fields(data)
-                conns[_u32(fields["conn"], 0)] = (fields["topic"].decode(), normalize(c["type"].decode()),
-                                                  c.get("message_definition", b"").decode())
+                conns[_u32(fields["conn"], 0)] = (
+                    fields["topic"].decode(), normalize(c["type"].decode()),
+                    c.get("message_definition", b"").decode())
             elif op == 0x02:  # message data
                 cid = _u32(fields["conn"], 0)
                 if cid not in conns:
@@ -197,7 +202,7 @@ def _scan_ros1(buf: bytes, raw: _Raw, want, normalize) -> tuple[dict, dict]:
             elif op == 0x07:  # connection records of the index section
                 inner([(fields, data)])
     except _Cut as cut:
-        fields, data = getattr(cut, "partial", ({}, b""))
+        fields, data = cut.partial or ({}, b"")
         if fields.get("op", b"\x00")[0] == 0x05:
             try:
                 inner(_ros1_records(_decompress_partial(fields["compression"].decode(), data), 0))
@@ -221,14 +226,13 @@ def _mcap_records(buf: bytes, pos: int):
         body = buf[pos + 9:pos + 9 + n]
         pos += 9 + n
         if len(body) < n:
-            cut = _Cut()
-            cut.partial = (op, body)
-            raise cut
+            raise _Cut((op, body))
         yield op, body
 
 
 def _scan_mcap(buf: bytes, raw: _Raw, want, normalize=None) -> tuple[dict, dict]:
-    """Walk the records of an MCAP file; return ``{topic: (topic, type, schema)}`` and raw messages."""
+    """Walk the records of an MCAP file; return ``{topic: (topic, type, schema, encoding)}`` and
+    the raw messages."""
     schemas: dict[int, tuple[str, str, str]] = {}
     channels: dict[int, tuple[str, int]] = {}
     payloads: dict[str, list[tuple[int, bytes]]] = defaultdict(list)
@@ -266,7 +270,7 @@ def _scan_mcap(buf: bytes, raw: _Raw, want, normalize=None) -> tuple[dict, dict]
     try:
         inner(_mcap_records(buf, len(_MCAP_MAGIC)))
     except _Cut as cut:
-        op, body = getattr(cut, "partial", (0, b""))
+        op, body = cut.partial or (0, b"")
         if op == 0x06:
             try:
                 comp, p = _mcap_str(body, 28)
@@ -328,9 +332,11 @@ def _deserialize_scanned(rb, raw: _Raw, conns: dict, payloads: dict, ros1: bool)
                 break
 
 
-def _load(path, want: Callable[[str, str], bool], all_stamps: bool = False, stacklevel: int = 5) -> _Raw:
+def _load(path, want: Callable[[str, str], bool], all_stamps: bool = False,
+          stacklevel: int = 5) -> _Raw:
     """One pass over the bag at ``path``: the types of all topics, the record stamps (all topics
-    when ``all_stamps``), and the deserialized messages of the topics ``want(topic, type)`` picks."""
+    when ``all_stamps``), and the deserialized messages of the topics ``want(topic, type)``
+    picks."""
     rb = _rosbags()
     p = Path(path)
     if not p.exists():
@@ -346,7 +352,8 @@ def _load(path, want: Callable[[str, str], bool], all_stamps: bool = False, stac
     ros1 = head.startswith(_ROS1_MAGIC)
     if not (ros1 or head.startswith(_MCAP_MAGIC) or head.startswith(_SQLITE_MAGIC)):
         raise ValueError(f"{path}: not a ROS bag (neither ROS 1 .bag nor ROS 2 .mcap/.db3)")
-    fmt = "ROS 1 bag" if ros1 else ("ROS 2 mcap" if head.startswith(_MCAP_MAGIC) else "ROS 2 sqlite3")
+    fmt = "ROS 1 bag" if ros1 else (
+        "ROS 2 mcap" if head.startswith(_MCAP_MAGIC) else "ROS 2 sqlite3")
     raw = _Raw(str(path), fmt)
     bag_dir = storage.parent if (storage.parent / "metadata.yaml").exists() and not ros1 else None
     reason = None
@@ -370,7 +377,8 @@ def _load(path, want: Callable[[str, str], bool], all_stamps: bool = False, stac
         files = [f for f in files if f.suffix == ".mcap"]
     conns, payloads = {}, defaultdict(list)
     for f in files:
-        c, pl = (_scan_ros1 if ros1 else _scan_mcap)(f.read_bytes(), raw, want, rb["normalize_msgtype"])
+        scan = _scan_ros1 if ros1 else _scan_mcap
+        c, pl = scan(f.read_bytes(), raw, want, rb["normalize_msgtype"])
         conns.update(c)
         for topic, items in pl.items():
             payloads[topic].extend(items)
@@ -438,14 +446,16 @@ def _inverse(T: np.ndarray) -> np.ndarray:
 def _stamp_of(header, t_record: int, stamp: str) -> int:
     """Nanoseconds (integers keep the bag's resolution; seconds since 1970 as float64 would round
     to 0.24 us before any interpolation)."""
-    return header.stamp.sec * 1_000_000_000 + header.stamp.nanosec if stamp == "header" else t_record
+    if stamp == "record":
+        return t_record
+    return header.stamp.sec * 1_000_000_000 + header.stamp.nanosec
 
 
 def _increasing(t: np.ndarray, T: np.ndarray, what: str) -> tuple[np.ndarray, np.ndarray]:
     """Sort by stamp; of repeated stamps keep the last message."""
     if np.all(t == 0.0):
-        raise ValueError(f"{what}: every header stamp is zero; pass stamp='record' to use the times "
-                         "the bag recorded the messages at")
+        raise ValueError(f"{what}: every header stamp is zero; pass stamp='record' to use the "
+                         "times the bag recorded the messages at")
     order = np.argsort(t, kind="stable")
     t, T = t[order], T[order]
     keep = np.append(np.diff(t) > 0, True)
@@ -469,7 +479,7 @@ def _tf_links(raw: _Raw, tf_topics, stamp: str) -> dict[tuple[str, str], _Link]:
         for t_rec, msg in raw.msgs.get(topic, []):
             for tr in msg.transforms:
                 key = (_frame(tr.header.frame_id), _frame(tr.child_frame_id))
-                a = acc.setdefault(key, {"static": static, "topic": topic, "t": [], "q": [], "p": []})
+                a = acc.setdefault(key, dict(static=static, topic=topic, t=[], q=[], p=[]))
                 if a["static"] and not static:  # published on /tf too: it moves
                     a.update(static=False, topic=topic, t=[], q=[], p=[])
                 elif static and not a["static"]:
@@ -556,20 +566,22 @@ def _compose_chain(links: dict, parent: str, child: str, where: str, max_gap: fl
             at[id(link)] = np.broadcast_to(link.T, (len(t), 4, 4))
             continue
         if len(link.t) < 3:
-            raise ValueError(f"{where}: TF {link.parent}->{link.child} has only {len(link.t)} updates "
-                             "in the bag, too few to interpolate (publish a fixed link on /tf_static)")
+            raise ValueError(f"{where}: TF {link.parent}->{link.child} has only {len(link.t)} "
+                             "updates in the bag, too few to interpolate (publish a fixed link on "
+                             "/tf_static)")
         T, valid = _link_at(link, t, max_gap)
         at[id(link)] = T
         if not valid.all():
             warnings.warn(
                 f"{where}: {int((~valid).sum())} of {len(t)} stamps of {parent}->{child} dropped: "
-                f"TF {link.parent}->{link.child} is known only from {link.t[0] / 1e9:.3f} to {link.t[-1] / 1e9:.3f} s"
+                f"TF {link.parent}->{link.child} is known only from {link.t[0] / 1e9:.3f} to "
+                f"{link.t[-1] / 1e9:.3f} s"
                 + (f" (or with gaps over {max_gap} s)" if np.isfinite(max_gap) else "")
                 + " and is not extrapolated", stacklevel=5)
         keep &= valid
     if not keep.any():
-        raise ValueError(f"{where}: no stamp of {parent}->{child} falls inside the time range of every "
-                         "link of its TF chain")
+        raise ValueError(f"{where}: no stamp of {parent}->{child} falls inside the time range of "
+                         "every link of its TF chain")
 
     def product(links_down):
         T = np.tile(np.eye(4), (int(keep.sum()), 1, 1))
@@ -611,7 +623,8 @@ class CameraInfo:
     """Camera intrinsics from a ``sensor_msgs/CameraInfo`` topic.
 
     Attributes:
-        K: ``(3, 3)`` camera matrix (pixels). P: ``(3, 4)`` projection matrix of the rectified image.
+        K: ``(3, 3)`` camera matrix (pixels).
+        P: ``(3, 4)`` projection matrix of the rectified image.
         distortion: ``(n,)`` distortion coefficients in ``distortion_model``'s order (``plumb_bob``:
             ``k1, k2, p1, p2, k3``, OpenCV's order).
         distortion_model: e.g. ``"plumb_bob"``, ``"rational_polynomial"``, ``"equidistant"``.
@@ -642,11 +655,12 @@ def _camera_info(raw: _Raw, topic: str, stamp: str) -> CameraInfo:
     K = field(last, "K").reshape(3, 3)
     changed = any(not np.array_equal(field(m, "K").reshape(3, 3), K) for _, m in items[:-1])
     if changed:
-        warnings.warn(f"{raw.path}: {topic}: K changes during the bag; returning the last message's",
-                      stacklevel=5)
+        warnings.warn(f"{raw.path}: {topic}: K changes during the bag; returning the last "
+                      "message's", stacklevel=5)
     t = np.asarray([_stamp_of(m.header, tr, stamp) for tr, m in items]) / 1e9
     return CameraInfo(K, field(last, "D"), str(last.distortion_model), int(last.width),
-                      int(last.height), _frame(last.header.frame_id), field(last, "P").reshape(3, 4), t)
+                      int(last.height), _frame(last.header.frame_id),
+                      field(last, "P").reshape(3, 4), t)
 
 
 # --------------------------------------------------------------------------------------------
@@ -664,8 +678,9 @@ def _check_topic(raw: _Raw, topic: str, allowed: tuple[str, ...], kind: str) -> 
         raise ValueError(f"{raw.path}: no topic {topic!r}; its topics: {_topics_listing(raw)}")
     if raw.types[topic] not in allowed:
         names = ", ".join(a.replace("/msg/", "/") for a in allowed)
-        raise ValueError(f"{raw.path}: topic {topic} is {raw.types[topic]}, not a {kind} ({names})"
-                         + ("; for TF use frames=(parent, child)" if raw.types[topic] == _TF_TYPE else ""))
+        hint = "; for TF use frames=(parent, child)" if raw.types[topic] == _TF_TYPE else ""
+        raise ValueError(f"{raw.path}: topic {topic} is {raw.types[topic]}, not a {kind} "
+                         f"({names}){hint}")
 
 
 def _parse_frames(frames) -> tuple[str, str]:
@@ -677,7 +692,8 @@ def _parse_frames(frames) -> tuple[str, str]:
     try:
         parent, child = frames
     except (TypeError, ValueError):
-        raise TypeError(f"frames: expected (parent, child) or 'parent:child', got {frames!r}") from None
+        raise TypeError(
+            f"frames: expected (parent, child) or 'parent:child', got {frames!r}") from None
     if not (isinstance(parent, str) and isinstance(child, str) and parent and child):
         raise TypeError(f"frames: expected two frame names, got {frames!r}")
     return _frame(parent), _frame(child)
@@ -706,8 +722,8 @@ class _Request:
         if self.frames is not None:
             present = [k for k in self.tf_topics if k in raw.types]
             if not present:
-                raise ValueError(f"{raw.path}: no TF topic ({', '.join(self.tf_topics)}) in the bag; "
-                                 f"its topics: {_topics_listing(raw)}")
+                raise ValueError(f"{raw.path}: no TF topic ({', '.join(self.tf_topics)}) in the "
+                                 f"bag; its topics: {_topics_listing(raw)}")
             links = _tf_links(raw, present, stamp)
             parent, child = self.frames
             t, T = _compose_chain(links, parent, child, raw.path, max_gap)
@@ -818,7 +834,8 @@ class BagInfo:
             lines.append(f"  TRUNCATED: {self.truncated}")
         w = max([len(x[0]) for x in self.topics] + [5])
         wt = max([len(x[1]) for x in self.topics] + [4])
-        lines.append(f"  {'topic':<{w}}  {'type':<{wt}}  {'count':>7}  {'rate Hz':>8}  {'duration s':>10}")
+        lines.append(f"  {'topic':<{w}}  {'type':<{wt}}  {'count':>7}  {'rate Hz':>8}  "
+                     f"{'duration s':>10}")
         for name, typ, count, rate, t0, t1 in self.topics:
             lines.append(f"  {name:<{w}}  {typ:<{wt}}  {count:>7}  {rate:>8.2f}  {t1 - t0:>10.3f}")
         if self.tf:
