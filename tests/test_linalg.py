@@ -81,3 +81,59 @@ def test_batched_solver_programs_contain_no_lapack_call():
     for name, fn in programs.items():
         text = jax.jit(fn).lower(prob.T_base_gripper, prob.T_cam_target).as_text()
         assert "lapack" not in text.lower(), name
+
+
+# -- every public vmapped program of the geometry fits and the simulators ---------------------------
+
+def _geometry_programs():
+    """name -> (function of arrays, example arguments with a batch of 2): the whole public geometry
+    API under ``vmap`` (the fits batch over leading dimensions themselves)."""
+    rng = np.random.default_rng(0)
+    pts = lambda n: jnp.asarray(rng.normal(size=(2, n, 3)))  # noqa: E731
+    T = jc.lie.se3.exp(jnp.asarray(rng.normal(size=(2, 12, 6))))
+    d = jnp.asarray(rng.uniform(20.0, 40.0, size=(2, 12)))
+    o = jnp.asarray(rng.normal(size=(2, 3)))
+    tip = jnp.array([1.0, 2.0, 100.0])
+    return {
+        "fit_line": (jc.fit_line, (pts(10),)),
+        "fit_plane": (jc.fit_plane, (pts(10),)),
+        "fit_sphere lm": (lambda P: jc.fit_sphere(P, "lm"), (pts(10),)),
+        "fit_sphere kasa": (lambda P: jc.fit_sphere(P, "kasa"), (pts(10),)),
+        "fit_cylinder lm": (lambda P: jc.fit_cylinder(P, "lm"), (pts(12),)),
+        "fit_cylinder quadric": (lambda P: jc.fit_cylinder(P, "quadric"), (pts(12),)),
+        "fit_cube_corner": (jc.fit_cube_corner, (pts(6), pts(6), pts(6))),
+        "groove_frame odr": (lambda a, b, c: jc.groove_frame(a, b, c, "odr"), (pts(8), pts(8), o)),
+        "groove_frame svd": (lambda a, b, c: jc.groove_frame(a, b, c, "svd"), (pts(8), pts(8), o)),
+        "groove_frame odr, no origin": (lambda a, b: jc.groove_frame(a, b, None, "odr"), (pts(8), pts(8))),
+        "pivot_calibration": (jc.pivot_calibration, (T,)),
+        "calibrate_laser plane": (lambda A, B: jc.calibrate_laser(A, B, "plane"), (T, d)),
+        "calibrate_laser sphere": (lambda A, B: jc.calibrate_laser(A, B, "sphere"), (T, d)),
+        "probe_tips": (jax.vmap(lambda A, M: jc.geometry.probe_tips(A, tip, M)), (T, T[:, 0])),
+        "mean_pose": (jax.vmap(jc.geometry.mean_pose), (T,)),
+        "tool_frame_from_probe": (
+            jax.vmap(lambda A, B, M: jc.tool_frame_from_probe(A, B, None, M, tip)), (T, T, T[:, :3])),
+        "laser_points": (jax.vmap(lambda A, B: jc.geometry.laser_points(A, tip, tip / 100.0, B)), (T, d)),
+    }
+
+
+def _lapack_calls(fn, args) -> list[str]:
+    text = jax.jit(fn).lower(*args).as_text()
+    return sorted({line.split("@")[1].split("(")[0] for line in text.splitlines()
+                   if "custom_call" in line and "lapack" in line.lower() and "@" in line})
+
+
+def test_every_public_geometry_program_is_free_of_lapack():
+    programs = _geometry_programs()
+    public = {n for n in jc.geometry.__all__ if callable(getattr(jc.geometry, n)) and n[0].islower()}
+    covered = {name.split(" ")[0] for name in programs}
+    assert public <= covered, f"geometry entry points missing from this walk: {sorted(public - covered)}"
+    found = {name: _lapack_calls(fn, args) for name, (fn, args) in programs.items()}
+    assert not any(found.values()), {k: v for k, v in found.items() if v}
+
+
+def test_parallel_platform_simulation_is_free_of_lapack():
+    robot = jc.sim.ParallelRobot.create(jax.random.PRNGKey(0))
+    H = jnp.broadcast_to(robot.home, (3, 4, 4))
+    assert not _lapack_calls(lambda h: robot.reach(h), (H,))
+    sim = lambda k: jc.sim.parallel_robot_dataset(k, robot=robot, n_positions=4, n_attitudes=5)  # noqa: E731
+    assert not _lapack_calls(sim, (jax.random.PRNGKey(1),))
