@@ -15,7 +15,8 @@ from jaxcal.lie import so3
 
 rosbags = pytest.importorskip("rosbags")
 from rosbags.rosbag1 import Writer as Writer1  # noqa: E402
-from rosbags.rosbag2 import StoragePlugin, Writer as Writer2  # noqa: E402
+from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin  # noqa: E402
+from rosbags.rosbag2 import Writer as Writer2  # noqa: E402
 from rosbags.typesys import Stores, get_typestore  # noqa: E402
 
 from rosbags.typesys import get_types_from_msg  # noqa: E402
@@ -42,7 +43,7 @@ def _pose_z(angle, p):
 class _Bag:
     """A bag being written: ``add(topic, t_ns, msg)``, ``tf(t_ns, [(parent, child, T)])``."""
 
-    def __init__(self, path, ros: int, storage: str = "mcap", chunk: int | None = None):
+    def __init__(self, path, ros: int, storage="mcap", chunk=None, zstd=False):
         self.ros, self.ts = ros, STORES[ros]
         self.types = self.ts.types
         if ros == 1:
@@ -52,6 +53,8 @@ class _Bag:
         else:
             plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
             self.w = Writer2(path, version=9, storage_plugin=plugin)
+            if zstd:  # compressed MCAP chunks (ros2 bag record --compression-mode storage)
+                self.w.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
         self.w.open()
         self.conns = {}
 
@@ -245,7 +248,7 @@ def test_cli_bag_info(bags, capsys):
         ("camera", "target", False)}
 
 
-def test_missing_frame_or_topic_names_what_exists(bags):
+def test_missing_frame_or_topic_names_what_exists(bags, capsys):
     with pytest.raises(ValueError, match=r"no TF frame 'tool9'.*base_link, camera, link1, target, "
                                          r"tool0, world"):
         jc.io.read_bag(bags["mcap"], ("base_link", "tool9"))
@@ -266,7 +269,8 @@ def test_missing_frame_or_topic_names_what_exists(bags):
         jc.io.read_bag(bags["ros1"].parent / "none.bag", ("a", "b"))
     rc = jc.cli.main(["calibrate", "hand-eye", "--bag", str(bags["ros1"]), "--robot-frames",
                       "base_link:tool0", "--sensor-frames", "camera:marker"])
-    assert rc == 1
+    err = capsys.readouterr().err
+    assert rc == 1 and "no TF frame 'marker' in the bag; its frames: base_link" in err
 
 
 def test_missing_rosbags_names_the_extra(bags, monkeypatch):
@@ -348,7 +352,7 @@ def test_tf_tree_intermediate_static_frames_and_interpolation(tmp_path):
 OFFSET = 0.04  # s: the camera stamps each instant OFFSET s later than the robot does
 
 
-def _write_stream(path, cell, ros, chunk=None, abort_after=None):
+def _write_stream(path, cell, ros, chunk=None, abort_after=None, zstd=False):
     X, Y, C0 = cell["X"], cell["Y"], cell["C"][0]
 
     def C_of(t):  # the camera orbits the target origin (angular-speed bursts, as in test_io)
@@ -361,7 +365,7 @@ def _write_stream(path, cell, ros, chunk=None, abort_after=None):
     G = Y @ np.linalg.inv(C_of(tr / 1e9)) @ np.linalg.inv(X)
     C = C_of(tc / 1e9)
     start = T0 * 10**9
-    b = _Bag(path, ros, chunk=chunk)
+    b = _Bag(path, ros, chunk=chunk, zstd=zstd)
     events = sorted([(t, 0, i) for i, t in enumerate(tr)]
                     + [(t + OFFSET * 1e9, 1, i) for i, t in enumerate(tc)])
     for n, (t, which, i) in enumerate(events):
@@ -381,6 +385,7 @@ def streams(cell, tmp_path_factory):
     d = tmp_path_factory.mktemp("streams")
     return {"ros1": _write_stream(d / "s.bag", cell, 1, chunk=16384),
             "mcap": _write_stream(d / "s_mcap", cell, 2),
+            "zstd": _write_stream(d / "s_zstd", cell, 2, zstd=True),
             "active": _write_stream(d / "s.bag.active", cell, 1, chunk=16384, abort_after=900)}
 
 
@@ -398,7 +403,7 @@ def test_cli_align_estimates_the_offset(streams, cell, tmp_path, capsys):
     assert err_aligned < 2e-3 and err_plain > 5 * err_aligned, (err_aligned, err_plain)
 
 
-@pytest.mark.parametrize("kind", ["ros1", "mcap"])
+@pytest.mark.parametrize("kind", ["ros1", "mcap", "zstd"])
 def test_truncated_bag_reads_what_it_can_and_says_so(streams, kind, tmp_path):
     import shutil
 
@@ -416,7 +421,8 @@ def test_truncated_bag_reads_what_it_can_and_says_so(streams, kind, tmp_path):
     with pytest.warns(jc.io.BagTruncatedWarning,
                       match=r"read \d+ messages from t = 1700000000.000 s"):
         part = jc.io.read_bag(cut, ("base_link", "tool0"))
-    assert 0.35 * len(full) < len(part) < 0.75 * len(full)
+    # zstd decodes whole blocks (128 KiB) only: less of a cut compressed chunk comes back.
+    assert (0.05 if kind == "zstd" else 0.35) * len(full) < len(part) < 0.75 * len(full)
     np.testing.assert_array_equal(part.t, full.t[:len(part)])
     np.testing.assert_array_equal(part.T, full.T[:len(part)])
     with pytest.warns(jc.io.BagTruncatedWarning):

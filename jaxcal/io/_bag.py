@@ -41,6 +41,7 @@ _POSE_TYPES = {
     "nav_msgs/msg/Odometry": "Odometry",
 }
 _TF_TYPE = "tf2_msgs/msg/TFMessage"
+_TF_TYPES = (_TF_TYPE, "tf/msg/tfMessage")  # the second: old ROS 1 bags, same layout
 _CAMERA_INFO_TYPE = "sensor_msgs/msg/CameraInfo"
 _QUAT_TOL = 1e-3  # |q| - 1 beyond this is a corrupt quaternion, not float rounding
 
@@ -678,7 +679,7 @@ def _check_topic(raw: _Raw, topic: str, allowed: tuple[str, ...], kind: str) -> 
         raise ValueError(f"{raw.path}: no topic {topic!r}; its topics: {_topics_listing(raw)}")
     if raw.types[topic] not in allowed:
         names = ", ".join(a.replace("/msg/", "/") for a in allowed)
-        hint = "; for TF use frames=(parent, child)" if raw.types[topic] == _TF_TYPE else ""
+        hint = "; for TF use frames=(parent, child)" if raw.types[topic] in _TF_TYPES else ""
         raise ValueError(f"{raw.path}: topic {topic} is {raw.types[topic]}, not a {kind} "
                          f"({names}){hint}")
 
@@ -715,7 +716,7 @@ class _Request:
 
     def wants(self, topic: str, msgtype: str) -> bool:
         if self.frames is not None:
-            return topic in self.tf_topics and msgtype == _TF_TYPE
+            return topic in self.tf_topics and msgtype in _TF_TYPES
         return topic == (self.topic if self.topic is not None else self.camera_info)
 
     def extract(self, raw: _Raw, stamp: str, max_gap: float):
@@ -858,7 +859,7 @@ def _rate(t: np.ndarray) -> float:
 def bag_info(path: str | Path, tf_topics: tuple[str, ...] = ("/tf", "/tf_static")) -> BagInfo:
     """Topics (type, count, rate, duration) and TF links (parent->child, static or not, count, rate)
     of a bag; see :func:`read_bag` for the formats. ``print(bag_info(path))`` shows a table."""
-    raw = _load(path, lambda topic, typ: topic in tf_topics and typ == _TF_TYPE, all_stamps=True,
+    raw = _load(path, lambda topic, typ: topic in tf_topics and typ in _TF_TYPES, all_stamps=True,
                 stacklevel=4)
     topics = []
     for name, typ in sorted(raw.types.items()):
