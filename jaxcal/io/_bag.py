@@ -838,18 +838,22 @@ class BagInfo:
         lines.append(f"  {'topic':<{w}}  {'type':<{wt}}  {'count':>7}  {'rate Hz':>8}  "
                      f"{'duration s':>10}")
         for name, typ, count, rate, t0, t1 in self.topics:
-            lines.append(f"  {name:<{w}}  {typ:<{wt}}  {count:>7}  {rate:>8.2f}  {t1 - t0:>10.3f}")
+            lines.append(f"  {name:<{w}}  {typ:<{wt}}  {count:>7}  {_hz(rate)}  {t1 - t0:>10.3f}")
         if self.tf:
             wf = max(len(f"{p}->{c}") for p, c, *_ in self.tf)
             lines.append(f"  TF frames:\n  {'parent->child':<{wf}}  {'kind':<7}  {'count':>7}  "
                          f"{'rate Hz':>8}  {'duration s':>10}")
             for p, c, static, count, rate, t0, t1 in self.tf:
                 lines.append(f"  {p + '->' + c:<{wf}}  {'static' if static else 'dynamic':<7}  "
-                             f"{count:>7}  {rate:>8.2f}  {t1 - t0:>10.3f}")
+                             f"{count:>7}  {_hz(rate)}  {t1 - t0:>10.3f}")
         return "\n".join(lines)
 
     def __str__(self) -> str:
         return self.summary()
+
+
+def _hz(rate: float) -> str:
+    return f"{rate:>8.2f}" if np.isfinite(rate) else f"{'-':>8}"
 
 
 def _rate(t: np.ndarray) -> float:
