@@ -132,8 +132,8 @@ class ParallelRobot(eqx.Module):
             return robot.leg_lengths(x["H"].T, actual=True) - l
 
         sol = least_squares(resid, {"H": Pose(init)}, (self, lengths), method="gn", recentre=0,
-                            max_steps=steps, noise="known", rtol=1e-12, atol=1e-12)
-        return sol.x["H"].T
+                            max_steps=steps, noise="known", rtol=1e-10, atol=1e-30)
+        return sol.x["H"]  # the solution carries the pose matrix itself
 
     def reach(self, H_cmd: Float[Array, "... 4 4"]) -> Float[Array, "... 4 4"]:
         """The pose the platform actually reaches when commanded ``H_cmd`` (the controller sets the
