@@ -436,3 +436,19 @@ def test_unindexed_bag_of_a_killed_recorder(streams):
     full = jc.io.read_bag(streams["ros1"], ("base_link", "tool0"))
     assert 0 < len(s) < 900  # what the written chunks hold; the open one died with the recorder
     np.testing.assert_array_equal(s.T, full.T[:len(s)])
+
+
+def test_ros2_without_metadata_and_a_cut_sqlite_bag(bags, cell, tmp_path):
+    import shutil
+
+    # A killed ros2 recorder leaves its storage file without metadata.yaml: read it directly.
+    for kind, suffix in (("mcap", ".mcap"), ("db3", ".db3")):
+        (tmp_path / kind).mkdir()
+        shutil.copy(next(bags[kind].glob("*" + suffix)), tmp_path / kind)
+        s = jc.io.read_bag(tmp_path / kind, ("base_link", "tool0"))
+        np.testing.assert_allclose(s.T, cell["G"], atol=1e-12)
+    # sqlite cannot open a cut database at all: one clear error naming the file.
+    db = next((tmp_path / "db3").glob("*.db3"))
+    db.write_bytes(db.read_bytes()[:len(db.read_bytes()) // 2])
+    with pytest.raises(ValueError, match=rf"cannot read the ROS 2 sqlite3 bag {db.name}: .*malformed"):
+        jc.io.read_bag(tmp_path / "db3", ("base_link", "tool0"))

@@ -8,7 +8,9 @@ disk and ``(w, x, y, z)`` inside jaxcal.
 
 A bag cut short (a recorder killed: a ROS 1 ``.bag.active`` without index, an ``.mcap`` without
 its footer, a copy that stopped half way) is read record by record up to the first incomplete one;
-a :class:`BagTruncatedWarning` says why and what was read.
+a :class:`BagTruncatedWarning` says why and what was read. A ROS 2 directory without its
+``metadata.yaml`` is read from its storage files; a cut ``.db3`` cannot be opened by sqlite at all
+and gives a ``ValueError``.
 """
 
 from __future__ import annotations
@@ -287,6 +289,42 @@ def _scan_mcap(buf: bytes, raw: _Raw, want, normalize=None) -> tuple[dict, dict]
     return kept, payloads
 
 
+def _scan_sqlite(path: Path, raw: _Raw, want) -> tuple[dict, dict]:
+    """Rows of a ROS 2 ``.db3`` read with sqlite3 directly (a recording whose metadata.yaml was
+    never written: the recorder was killed); stops at the first unreadable page."""
+    import sqlite3
+
+    try:
+        con = sqlite3.connect(f"file:{path}?mode=ro", uri=True)
+        rows = con.execute("SELECT id, name, type FROM topics")
+        topics = {i: (name, typ) for i, name, typ in rows}
+    except sqlite3.DatabaseError as err:
+        raise ValueError(f"{raw.path}: cannot read the ROS 2 sqlite3 bag {path.name}: "
+                         f"{err}") from None
+    try:
+        defs = {typ: (enc, text) for typ, enc, text in con.execute(
+            "SELECT topic_type, encoding, encoded_message_definition FROM message_definitions")}
+    except sqlite3.DatabaseError:  # before Iron: no definitions stored, the default store serves
+        defs = {}
+    conns, payloads = {}, defaultdict(list)
+    for name, typ in topics.values():
+        raw.types[name] = typ
+        enc, text = defs.get(typ, ("", ""))
+        conns[name] = (name, typ, text, enc)
+    try:
+        rows = con.execute("SELECT topic_id, timestamp, data FROM messages ORDER BY id")
+        for tid, t, data in rows:
+            name, typ = topics.get(tid, ("", ""))
+            raw.stamps[name].append(t)
+            if want(name, typ):
+                payloads[name].append((t, bytes(data)))
+    except sqlite3.DatabaseError as err:
+        _note(raw, f"reading stopped at a damaged page ({err})")
+    finally:
+        con.close()
+    return conns, payloads
+
+
 def _mcap_decompress(comp: str, data: bytes) -> bytes:
     if comp == "":
         return data
@@ -362,24 +400,22 @@ def _load(path, want: Callable[[str, str], bool], all_stamps: bool = False,
         try:
             _read_with_rosbags(rb, storage if ros1 else bag_dir, raw, want, all_stamps, ros1)
         except Exception as err:  # no index, damaged index, no footer: scan the records instead
-            if fmt == "ROS 2 sqlite3":
-                raise ValueError(f"{path}: cannot read the ROS 2 sqlite3 bag: {err}") from None
             reason = str(err)
             raw = _Raw(str(path), fmt)
         else:
             _warn_problem(raw, stacklevel)
             return raw
-    elif fmt == "ROS 2 sqlite3":
-        raise ValueError(f"{path}: a ROS 2 .db3 file is read with its metadata.yaml: pass the bag "
-                         "directory that holds both")
     if ros1 or not p.is_dir():
         files = [storage]
-    else:  # a ROS 2 recording without metadata.yaml: every .mcap file, in name order
-        files = [f for f in files if f.suffix == ".mcap"]
+    else:  # a ROS 2 recording without metadata.yaml: every storage file of its kind, in name order
+        files = [f for f in files if f.suffix == storage.suffix]
     conns, payloads = {}, defaultdict(list)
     for f in files:
-        scan = _scan_ros1 if ros1 else _scan_mcap
-        c, pl = scan(f.read_bytes(), raw, want, rb["normalize_msgtype"])
+        if fmt == "ROS 2 sqlite3":
+            c, pl = _scan_sqlite(f, raw, want)
+        else:
+            scan = _scan_ros1 if ros1 else _scan_mcap
+            c, pl = scan(f.read_bytes(), raw, want, rb["normalize_msgtype"])
         conns.update(c)
         for topic, items in pl.items():
             payloads[topic].extend(items)
@@ -765,8 +801,8 @@ def read_bag(
     max_gap: float | None = None,
     tf_topics: tuple[str, ...] = ("/tf", "/tf_static"),
 ) -> PoseSeries | CameraInfo:
-    """Pose series or camera intrinsics from a ROS 1 ``.bag`` or ROS 2 bag (directory, ``.mcap``,
-    or ``.db3`` beside its ``metadata.yaml``). Needs ``pip install jaxcal[ros]``.
+    """Pose series or camera intrinsics from a ROS 1 ``.bag`` or a ROS 2 bag (its directory, or an
+    ``.mcap`` / ``.db3`` file). Needs ``pip install jaxcal[ros]``.
 
     Give exactly one of:
 
