@@ -78,32 +78,18 @@ class Camera(eqx.Module):
                 points: Float[ArrayLike, "P 3"]) -> Float[Array, "... P 2"]:
         """Pixels ``(..., P, 2)`` of target ``points`` (target frame, any length unit) seen from the
         pose ``T_cam_target`` (maps target to camera coordinates, same length unit)."""
-        T = jnp.asarray(T_cam_target)
-        p = jnp.asarray(points)
-        p_cam = jnp.einsum("...ij,pj->...pi", T[..., :3, :3], p) + T[..., None, :3, 3]
-        params = self.params
-        return project_params(params[..., None, :] if params.ndim > 1 else params, p_cam)
+        return _project_jit(self.params, jnp.asarray(T_cam_target), jnp.asarray(points))
 
     def jacobian(self, T_cam_target: Float[ArrayLike, "4 4"], points: Float[ArrayLike, "P 3"]):
         """Derivatives of :meth:`project` for one pose: ``(J_pose (P, 2, 6), J_params (P, 2, 9))``,
         the pose by right perturbation ``T @ se3.exp(delta)`` (``delta = [rot, trans]``), the
         intrinsics in :data:`PARAM_NAMES` order. Vmap it for batches."""
-        T = jnp.asarray(T_cam_target)
-        p = jnp.asarray(points)
-        params = self.params
-
-        def f(delta, prm):
-            Tp = T @ se3.exp(delta)
-            p_cam = p @ Tp[:3, :3].T + Tp[:3, 3]
-            return project_params(prm, p_cam)
-
-        zero = jnp.zeros(6, T.dtype)
-        return jax.jacfwd(f, 0)(zero, params), jax.jacfwd(f, 1)(zero, params)
+        return _jacobian_jit(self.params, jnp.asarray(T_cam_target), jnp.asarray(points))
 
     def normalize(self, pixels: Float[ArrayLike, "... 2"], iterations: int = 20) -> Float[Array, "... 2"]:
         """Undistorted normalised coordinates ``(x/z, y/z)`` of pixels (fixed-point inversion of the
         distortion, as ``cv2.undistortPoints``; exact for ``dist = 0``)."""
-        return normalize_params(self.params, jnp.asarray(pixels), iterations)
+        return _normalize_jit(self.params, jnp.asarray(pixels), iterations)
 
     def __repr__(self) -> str:
         try:
@@ -155,3 +141,22 @@ def normalize_params(params, pixels, iterations: int = 20):
         return jnp.stack([(xd[..., 0] - dx) / radial, (xd[..., 1] - dy) / radial], -1)
 
     return jax.lax.fori_loop(0, iterations, body, xd)
+
+
+@jax.jit
+def _project_jit(params, T, p):
+    p_cam = jnp.einsum("...ij,pj->...pi", T[..., :3, :3], p) + T[..., None, :3, 3]
+    return project_params(params[..., None, :] if params.ndim > 1 else params, p_cam)
+
+
+@jax.jit
+def _jacobian_jit(params, T, p):
+    def f(delta, prm):
+        Tp = T @ se3.exp(delta)
+        return project_params(prm, p @ Tp[:3, :3].T + Tp[:3, 3])
+
+    zero = jnp.zeros(6, T.dtype)
+    return jax.jacfwd(f, 0)(zero, params), jax.jacfwd(f, 1)(zero, params)
+
+
+_normalize_jit = jax.jit(normalize_params, static_argnums=2)

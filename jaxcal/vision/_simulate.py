@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from functools import partial
 from typing import NamedTuple
 
 import jax
@@ -10,7 +11,7 @@ import numpy as np
 
 from ..lie import _se3 as se3
 from ..sim._handeye import hand_eye_problem
-from ._camera import Camera
+from ._camera import Camera, project_params
 from ._targets import Target, charuco
 
 __all__ = ["simulate_corners", "VisionHandEyeProblem", "hand_eye_cell", "default_camera"]
@@ -29,12 +30,17 @@ def simulate_corners(key, camera: Camera, points, T_cam_target, noise_px: float 
     Returns ``(pixels (..., P, 2), mask (..., P))``: ``mask`` is False for points behind the camera
     and, with ``image_size = (width, height)``, outside the image; their pixels are zero.
     """
-    T = jnp.asarray(T_cam_target)
-    points = jnp.asarray(points, T.dtype)
-    px = camera.project(T, points)
+    return _simulate_jit(key, camera.params, jnp.asarray(T_cam_target), jnp.asarray(points), noise_px,
+                         None if image_size is None else tuple(int(v) for v in image_size))
+
+
+@partial(jax.jit, static_argnums=5)
+def _simulate_jit(key, params, T, points, noise_px, image_size):
+    points = points.astype(T.dtype)
+    p_cam = jnp.einsum("...ij,pj->...pi", T[..., :3, :3], points) + T[..., None, :3, 3]
+    px = project_params(params, p_cam)
     px = px + noise_px * jax.random.normal(key, px.shape, px.dtype)
-    z = jnp.einsum("...ij,pj->...pi", T[..., :3, :3], points)[..., 2] + T[..., None, 2, 3]
-    mask = z > 0
+    mask = p_cam[..., 2] > 0
     if image_size is not None:
         w, h = image_size
         inside = (px[..., 0] >= 0) & (px[..., 0] <= w - 1) & (px[..., 1] >= 0) & (px[..., 1] <= h - 1)
@@ -84,7 +90,11 @@ def hand_eye_cell(key, n_stations: int = 20, *, camera: Camera | None = None, ta
 def views(key, n: int, target: Target, distance: float = 0.5, max_angle: float = 0.6):
     """``(n, 4, 4)`` ``T_cam_target`` looking at the board centre from ``distance`` with tilts up to
     ``max_angle`` (rad): the camera-calibration counterpart of :func:`hand_eye_cell`."""
-    prob = hand_eye_problem(key, int(n), max_angle=max_angle, target_distance=distance)
     pts = np.asarray(target.points)
-    centre = 0.5 * (pts.min(0) + pts.max(0))
+    return _views_jit(key, int(n), float(distance), float(max_angle), tuple(0.5 * (pts.min(0) + pts.max(0))))
+
+
+@partial(jax.jit, static_argnums=(1, 2, 3, 4))
+def _views_jit(key, n, distance, max_angle, centre):
+    prob = hand_eye_problem(key, n, max_angle=max_angle, target_distance=distance)
     return prob.T_cam_target_true @ se3.from_rt(jnp.eye(3), -jnp.asarray(centre))
