@@ -540,22 +540,23 @@ def _tf_links(raw: _Raw, tf_topics, stamp: str) -> dict[tuple[str, str], _Link]:
 
 def _tf_chain(links: dict, parent: str, child: str, where: str) -> tuple[list, list]:
     """Links from the common ancestor down to ``parent`` and down to ``child`` (top first)."""
-    up: dict[str, _Link] = {}
+    parents: dict[str, list[_Link]] = defaultdict(list)
     for link in links.values():
-        if link.child in up:
-            other = up[link.child].parent
-            raise ValueError(f"{where}: TF frame {link.child!r} has two parents, {other!r} and "
-                             f"{link.parent!r}; a TF tree gives each frame one parent")
-        up[link.child] = link
+        parents[link.child].append(link)
     frames = sorted({f for k in links for f in k})
     for name in (parent, child):
         if name not in frames:
             shown = ", ".join(frames) if frames else "none (no /tf or /tf_static messages)"
             raise ValueError(f"{where}: no TF frame {name!r} in the bag; its frames: {shown}")
+    up: dict[str, _Link] = {f: ks[0] for f, ks in parents.items()}
 
     def ancestry(f):
         out = [f]
         while out[-1] in up:
+            if len(parents[out[-1]]) > 1:
+                names = " and ".join(repr(k.parent) for k in parents[out[-1]])
+                raise ValueError(f"{where}: TF frame {out[-1]!r} has two parents, {names}; a TF "
+                                 "tree gives each frame one parent")
             out.append(up[out[-1]].parent)
             if len(out) > len(frames) + 1:
                 raise ValueError(f"{where}: the TF frames around {f!r} form a loop")
