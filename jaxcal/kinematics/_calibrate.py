@@ -388,12 +388,12 @@ def calibrate_kinematics(
     base0 = None if base is None else jnp.asarray(base, q.dtype)
     if base0 is not None and eager:
         _checks.check_poses("base", base0)
-    sig = None if sigma is None else tuple(float(v) for v in np.atleast_1d(sigma))
-    if sig is not None and len(sig) != (2 if kind == "pose" else 1):
+    sig = None if sigma is None else jnp.atleast_1d(jnp.asarray(sigma, q.dtype))
+    if sig is not None and sig.shape != ((2,) if kind == "pose" else (1,)):
         raise ValueError("calibrate_kinematics: sigma is (rotation_rad, length) for poses, a length for "
                          f"points and planes; got {sigma!r}")
-    cfg = _Config(kind, identify_base or kind == "plane", sig)
-    x0, args, w = _start(cfg, nominal, q, meas, base0, tool0)
+    cfg = _Config(kind, identify_base or kind == "plane", sig is not None)
+    x0, args, w = _start(cfg, nominal, q, meas, base0, tool0, sig)
     if not cfg.identify_base and kind != "plane":
         x0 = {k: v for k, v in x0.items() if k != "base"}
 
@@ -418,7 +418,7 @@ def calibrate_kinematics(
                              "move every joint")
         for i, why in ident.dropped.items():
             reasons[order_names[i]] = why
-        if len(ident.kept) == len(frame_names):
+        if cand and len(ident.kept) == len(frame_names):
             raise ValueError("calibrate_kinematics: the data determine none of the kinematic parameters "
                              "(only the base/tool frames): add configurations that move every joint")
     free = tuple(i for i in cand if pnames[i] not in reasons)
@@ -462,11 +462,11 @@ def identifiability(model: KinematicModel, q, measurements, kind: str = "pose",
 class _Config(NamedTuple):
     kind: str
     identify_base: bool
-    sigma: tuple[float, ...] | None
+    has_sigma: bool
 
 
 @eqx.filter_jit
-def _start(cfg: _Config, nominal: KinematicModel, q, meas, base0, tool0):
+def _start(cfg: _Config, nominal: KinematicModel, q, meas, base0, tool0, sig):
     """Initial unknowns, solver args and residual weights (one compiled call)."""
     kind = cfg.kind
     F0 = nominal.forward(q)
@@ -489,12 +489,12 @@ def _start(cfg: _Config, nominal: KinematicModel, q, meas, base0, tool0):
         pos = meas[:, :3, 3] if kind == "pose" else meas
     length = jnp.sqrt(jnp.mean(jnp.sum((pos - pos.mean(0)) ** 2, -1)))
     if kind == "pose":
-        if cfg.sigma is None:
+        if not cfg.has_sigma:
             w = jnp.concatenate([jnp.full(3, length), jnp.ones(3)])
         else:
-            w = jnp.array([1 / cfg.sigma[0]] * 3 + [1 / cfg.sigma[1]] * 3)
+            w = jnp.concatenate([jnp.full(3, 1 / sig[0]), jnp.full(3, 1 / sig[1])])
     else:
-        w = jnp.ones(1) if cfg.sigma is None else jnp.full(1, 1 / cfg.sigma[0])
+        w = jnp.ones(1, q.dtype) if not cfg.has_sigma else 1 / sig
     return x0, args, w
 
 
