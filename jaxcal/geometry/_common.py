@@ -83,21 +83,23 @@ def nonfinite_status(*arrays) -> Array:
     return jnp.where(ok, _status.OK, _status.NONFINITE).astype(jnp.int32)
 
 
-def batched(core: Callable, arrays: tuple, event_ndims: tuple[int, ...]):
+def batched(core: Callable, arrays: tuple, event_ndims: tuple[int, ...], names: tuple[str, ...] | None = None):
     """Apply ``core`` (one problem) over the leading batch dimensions of ``arrays``.
 
     ``event_ndims[k]`` is the number of trailing dimensions of one problem's ``arrays[k]`` (``None``
-    entries in ``arrays`` are passed through unbatched). Batch shapes must agree.
+    entries in ``arrays`` are passed through unbatched). Batch shapes must agree; ``names`` label
+    the arrays in the error.
     """
-    batch = None
-    for a, nd in zip(arrays, event_ndims):
+    batch, first = None, None
+    for k, (a, nd) in enumerate(zip(arrays, event_ndims)):
         if a is None:
             continue
         b = tuple(jnp.shape(a)[: jnp.ndim(a) - nd])
         if batch is None:
-            batch = b
+            batch, first = b, k
         elif b != batch:
-            raise ValueError(f"inputs have different batch shapes: {batch} and {b}")
+            which = "inputs" if names is None else f"{names[first]} and {names[k]}"
+            raise ValueError(f"{which} have different batch shapes: {batch} and {b}")
     if not batch:
         return core(*arrays)
     flat = [None if a is None else jnp.reshape(a, (-1, *jnp.shape(a)[len(batch):])) for a in arrays]
@@ -130,7 +132,16 @@ def check_points(name: str, P, min_count: int) -> bool:
     if _checks.is_traced(P):
         return False
     _checks.check_finite(name, P)
+    coincident = point_spread(P) <= 1e-9 * (1.0 + np.max(np.abs(np.asarray(P, np.float64)), axis=(-2, -1)))
+    if n >= 2 and np.any(coincident):
+        raise ValueError(f"{name}: all points coincide (no spread to fit)" + first_bad(coincident))
     return True
+
+
+def point_spread(P) -> np.ndarray:
+    """Numpy: largest distance of concrete ``(..., N, 3)`` points from their centroid."""
+    P = np.asarray(P, np.float64)
+    return np.sqrt(np.max(np.sum((P - P.mean(axis=-2, keepdims=True)) ** 2, -1), axis=-1))
 
 
 def std_line(name: str, value, std, fmt: str = "{:.6g}", unit: str = "") -> str:

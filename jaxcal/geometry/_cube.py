@@ -85,11 +85,16 @@ def fit_cube_corner(points_a: Float[Array, "... N 3"], points_b: Float[Array, ".
         eager = C.check_points(f"fit_cube_corner {name}", P, 3) and eager
     if eager:
         faces = [np.asarray(p, np.float64) for p in (points_a, points_b, points_c)]
+        batches = [f.shape[:-2] for f in faces]
+        for k in (1, 2):
+            if batches[k] != batches[0]:
+                raise ValueError(f"fit_cube_corner: points_a and points_{'abc'[k]} have different batch "
+                                 f"shapes: {batches[0]} and {batches[k]}")
         normals = []
         for k, P in enumerate(faces):
             c, lam, V = C.principal_axes(P)
             if np.any(lam[..., 1] <= 1e-10 * np.maximum(lam[..., 2], 1e-300)):
-                raise ValueError(f"fit_cube_corner: face {'abc'[k]} points are collinear")
+                raise ValueError(f"fit_cube_corner points_{'abc'[k]}: the face's points are collinear")
             n = V[..., :, 0]
             others = np.concatenate([faces[j] for j in range(3) if j != k], axis=-2).mean(axis=-2)
             s = np.sign(np.sum((others - c) * n, axis=-1, keepdims=True))
@@ -101,7 +106,8 @@ def fit_cube_corner(points_a: Float[Array, "... N 3"], points_b: Float[Array, ".
             raise ValueError("fit_cube_corner: faces given in left-handed order (a, b, c must be the "
                              "x, y, z faces): swap two faces" + C.first_bad(det < 0))
     f64 = lambda a: jnp.asarray(a, jnp.float64)
-    out = C.batched(lambda a, b, c: _core_jit(a, b, c, sigma), (f64(points_a), f64(points_b), f64(points_c)), (2, 2, 2))
+    out = C.batched(lambda a, b, c: _core_jit(a, b, c, sigma), (f64(points_a), f64(points_b), f64(points_c)),
+                    (2, 2, 2), ("fit_cube_corner points_a", "points_b", "points_c"))
     res = FrameFit(*out, method="cube-corner", unit=unit)
     return C.raise_if_bad(res, "fit_cube_corner", {
         _status.DEGENERATE: "faces are collinear, (nearly) parallel, or given in left-handed order "

@@ -216,7 +216,7 @@ def groove_frame(points_x: Float[Array, "... N 3"], points_y: Float[Array, "... 
     px, py, o = f64(points_x), f64(points_y), f64(origin)
     hx, hy = f64(x_hint), f64(y_hint)
     out = C.batched(lambda a, b, c: _core_jit(a, b, c, hx, hy, sigma, origin_sigma, method),
-                    (px, py, o), (2, 2, 1))
+                    (px, py, o), (2, 2, 1), ("groove_frame points_x", "points_y", "origin"))
     res = FrameFit(*out, method=f"groove-{method}", unit=unit)
     return C.raise_if_bad(res, "groove_frame", {
         _status.DEGENERATE: "the grooves are (nearly) parallel or a groove's points do not form a line",
