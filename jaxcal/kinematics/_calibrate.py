@@ -32,6 +32,7 @@ class _Residual(eqx.Module):
     kind: str = eqx.field(static=True)
     free: tuple[int, ...] = eqx.field(static=True)
     n_params: int = eqx.field(static=True)
+    inverse: bool = eqx.field(static=True, default=False)  # the data are inv(T_tracker_tool)
 
     def model(self, nominal: KinematicModel, params: Array) -> KinematicModel:
         e = jnp.zeros(self.n_params, jnp.result_type(params, float))
@@ -52,7 +53,8 @@ class _Residual(eqx.Module):
         nominal, q, meas = args["model"], args["q"], args["meas"]
         pred = self.predict(x, nominal, q)
         if self.kind == "pose":
-            return se3.log(se3.inverse(meas) @ pred)
+            # Compared in the measured pose's own frame, where a tracker's (or camera's) noise is.
+            return se3.log(se3.inverse(meas) @ (se3.inverse(pred) if self.inverse else pred))
         if self.kind == "point":
             return pred - meas
         n, d = _planes(x["planes"], args["plane_basis"])
@@ -313,6 +315,7 @@ def calibrate_kinematics(
     atol: float = 1e-14,
     unit: str | None = None,
     _report_only: bool = False,
+    _inverse: bool = False,
 ) -> KinematicCalibration:
     """Identify a serial robot's kinematic errors from measurements at joint configurations ``q``.
 
@@ -392,7 +395,7 @@ def calibrate_kinematics(
     if sig is not None and sig.shape != ((2,) if kind == "pose" else (1,)):
         raise ValueError("calibrate_kinematics: sigma is (rotation_rad, length) for poses, a length for "
                          f"points and planes; got {sigma!r}")
-    cfg = _Config(kind, identify_base or kind == "plane", sig is not None)
+    cfg = _Config(kind, identify_base or kind == "plane", sig is not None, bool(_inverse))
     x0, args, w = _start(cfg, nominal, q, meas, base0, tool0, sig)
     if not cfg.identify_base and kind != "plane":
         x0 = {k: v for k, v in x0.items() if k != "base"}
@@ -402,8 +405,21 @@ def calibrate_kinematics(
     observ: dict[str, float] = {}
     reasons: dict[str, str] = dict(user_fixed)
     cand = [i for i in _candidates(model) if pnames[i] not in user_fixed]
+    if kind == "plane":
+        # Points on unknown planes fix the robot only up to size (p -> s p, d -> s d): hold the
+        # longest nominal length at nominal as the scale.
+        lengths = [i for i in cand if pnames[i].rstrip("0123456789") in ("a", "d")
+                   or pnames[i].split(".")[-1] in ("tx", "ty", "tz")]
+        if lengths:
+            nom = np.abs(np.asarray(model.links).ravel())
+            if model.convention == "poe":
+                nom = np.linalg.norm(np.asarray(model.links)[:, 3:], axis=1).repeat(6)
+            i_scale = max(lengths, key=lambda i: nom[i])
+            reasons[pnames[i_scale]] = ("sets the scale: plane contacts determine the robot only up "
+                                        "to its size (held at nominal)")
+            cand = [i for i in cand if i != i_scale]
     if eager:
-        full = _Residual(kind, tuple(cand), model.n_parameters)
+        full = _Residual(kind, tuple(cand), model.n_parameters, bool(_inverse))
         x_full = dict(x0, params=jnp.zeros(len(cand), q.dtype))
         order_names = _leaf_names(x_full, kind, [pnames[i] for i in cand])
         J = np.asarray(_identification_jacobian(_with_base(full, args), x_full, args, w))
@@ -425,7 +441,7 @@ def calibrate_kinematics(
     if _report_only:
         return IdentifiabilityReport(tuple(pnames[i] for i in free),
                                      {nm: reasons[nm] for nm in pnames if nm in reasons}, observ)
-    resid = _with_base(_Residual(kind, free, model.n_parameters), args)
+    resid = _with_base(_Residual(kind, free, model.n_parameters, bool(_inverse)), args)
     x0 = dict(x0, params=jnp.zeros(len(free), q.dtype))
     u = unit if unit is not None else model.unit
     sol = least_squares(resid, x0, args, method=method, weights=w,
@@ -463,6 +479,7 @@ class _Config(NamedTuple):
     kind: str
     identify_base: bool
     has_sigma: bool
+    inverse: bool = False
 
 
 @eqx.filter_jit
@@ -479,14 +496,14 @@ def _start(cfg: _Config, nominal: KinematicModel, q, meas, base0, tool0, sig):
         pos = pts
     else:
         start_tool = (jnp.eye(4, dtype=q.dtype) if tool0 is None else tool0) if kind == "pose" else tool0
-        B_est, X_est = _initial_frames(kind, F0, meas, start_tool)
+        B_est, X_est = _initial_frames(kind, F0, se3.inverse(meas) if cfg.inverse else meas, start_tool)
         if tool0 is not None:
             X_est = tool0
         B0 = B_est if base0 is None else base0
         x0 = {"base": Pose(B0), "tool": Pose(X_est) if kind == "pose" else X_est}
         if not cfg.identify_base:
             args["base"] = B0
-        pos = meas[:, :3, 3] if kind == "pose" else meas
+        pos = (se3.inverse(meas) if cfg.inverse else meas)[:, :3, 3] if kind == "pose" else meas
     length = jnp.sqrt(jnp.mean(jnp.sum((pos - pos.mean(0)) ** 2, -1)))
     if kind == "pose":
         if not cfg.has_sigma:

@@ -93,7 +93,7 @@ def kinematic_hand_eye(
         T_cam_target = _checks.nearest_rigid(np.asarray(T_cam_target, dtype=np.float64))
     C = jnp.asarray(T_cam_target)
     if setup == "eye_in_hand":
-        meas = se3.inverse(C)  # T_target_cam = Y^-1 F X
+        meas = C  # T_cam_target = inv(T_target_cam), T_target_cam = Y^-1 F X
         base = None if Y is None else se3.inverse(jnp.asarray(Y))
         tool = None if X is None else jnp.asarray(X)
     else:
@@ -101,7 +101,7 @@ def kinematic_hand_eye(
         base = None if X is None else se3.inverse(jnp.asarray(X))
         tool = None if Y is None else jnp.asarray(Y)
     r = calibrate_kinematics(model, q, meas, "pose", base=base, tool=tool, sigma=sigma, fixed=fixed,
-                             **kwargs)
+                             _inverse=setup == "eye_in_hand", **kwargs)
     B = r.base
     inverted = se3.inverse(B)
     if setup == "eye_in_hand":
