@@ -3,6 +3,7 @@ camera in JAX, camera calibration, reprojection hand-eye and simulators (DESIGN.
 
 from ._calibrate import CameraCalibration, calibrate_camera
 from ._camera import PARAM_NAMES, Camera
+from ._data import RCTDataset, load_rct_charuco
 from ._detect import Observations, detect, load_images
 from ._handeye import ReprojectionHandEyeResult, reprojection_hand_eye, reprojection_robot_world
 from ._pnp import PnPResult, homography, solve_pnp
@@ -12,7 +13,7 @@ from ._targets import Target, charuco, chessboard, circle_grid, parse_target
 __all__ = [
     "Camera", "PARAM_NAMES", "Target", "chessboard", "charuco", "circle_grid", "parse_target",
     "homography", "solve_pnp", "PnPResult", "CameraCalibration", "calibrate_camera",
-    "Observations", "detect", "load_images",
+    "Observations", "detect", "load_images", "load_rct_charuco", "RCTDataset",
     "reprojection_hand_eye", "reprojection_robot_world", "ReprojectionHandEyeResult",
     "simulate_corners", "hand_eye_cell", "VisionHandEyeProblem", "default_camera", "views",
 ]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
+from functools import partial
 
 import equinox as eqx
 import jax
@@ -107,11 +108,17 @@ def _start(T_bg, pixels, mask, points, camera, setup, eager):
                              "give X0 and Y0")
         T_bg, C = np.asarray(T_bg)[keep], np.asarray(C)[keep]
     X = hand_eye(T_bg, C, setup=setup, method="lm").X
-    # Y from G_i X C_i = Y: chordal mean of the rotations, mean of the translations.
-    G = T_bg if setup == "eye_in_hand" else se3.inverse(T_bg)
-    Ys = G @ X[None] @ C
-    Y = se3.from_rt(la.nearest_rotation(jnp.sum(Ys[:, :3, :3], 0)), jnp.mean(Ys[:, :3, 3], 0))
-    return X, Y
+    return X, target_pose(X, T_bg, C, setup)
+
+
+@partial(jax.jit, static_argnums=3)
+def target_pose(X, T_base_gripper, T_cam_target, setup: str = "eye_in_hand"):
+    """``Y`` implied by ``X`` and the poses, ``G_i X C_i = Y``: chordal mean of the rotations, mean of
+    the translations (``(..., N, 4, 4)`` poses, any batch)."""
+    G = T_base_gripper if setup == "eye_in_hand" else se3.inverse(T_base_gripper)
+    Ys = G @ jnp.asarray(X)[..., None, :, :] @ T_cam_target
+    R = jnp.vectorize(la.nearest_rotation, signature="(3,3)->(3,3)")(jnp.sum(Ys[..., :3, :3], -3))
+    return se3.from_rt(R, jnp.mean(Ys[..., :3, 3], -2))
 
 
 def reprojection_hand_eye(
