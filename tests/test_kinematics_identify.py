@@ -176,3 +176,31 @@ def test_clear_errors(ur5e, ur_noise_free):
         jc.calibrate_kinematics(ur5e, q, T, kind="ballbar")
     with pytest.raises(ValueError, match="not parameters"):
         jc.calibrate_kinematics(ur5e, q, T, fixed=["a9"])
+
+
+def test_cli_calibrate_kinematics(tmp_path, capsys, ur_noise_free):
+    import json
+
+    from jaxcal.cli._main import main
+
+    q, true, err, T, r, report = ur_noise_free
+    np.savetxt(tmp_path / "q.csv", np.rad2deg(np.asarray(q)), delimiter=",",
+               header=",".join(f"q{i + 1}" for i in range(6)), comments="")
+    jc.io.save_poses(tmp_path / "tracker.csv", np.asarray(T), unit="mm")
+    out = tmp_path / "r.json"
+    argv = ["calibrate", "kinematics", "--model", "ur5e", "--joints", str(tmp_path / "q.csv"), "--degrees",
+            "--measurements", str(tmp_path / "tracker.csv"), "--unit", "mm",
+            "--noise", str(TRACKER[0] / DEG), str(TRACKER[1]), "--json", str(out)]
+    assert main(argv) == 0
+    text = capsys.readouterr().out
+    assert "theta_offset1" in text and "redundant with base.rz" in text and "1-sigma" in text
+    doc = json.loads(out.read_text())
+    assert doc["status"] == "ok" and set(doc["fixed"]) == UR_REDUNDANT
+    np.testing.assert_allclose(np.asarray(doc["base"]), np.asarray(B_TRUE), atol=1e-6)
+    np.testing.assert_allclose(np.asarray(doc["links"]), np.asarray(r.model.links), atol=1e-8)
+    assert doc["residual_rms_translation"] < 1e-6 < 0.1 < doc["residual_rms_translation_before"]
+    # A joint file one column short fails with one line naming the file.
+    np.savetxt(tmp_path / "q5.csv", np.asarray(q)[:, :5], delimiter=",")
+    argv[5] = str(tmp_path / "q5.csv")
+    assert main(argv) == 1
+    assert "q5.csv: 5 joint columns, but the model ur5e has 6 joints" in capsys.readouterr().err

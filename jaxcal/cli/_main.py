@@ -19,7 +19,11 @@ def _calibrate_parser(sub) -> None:
 
     p = sub.add_parser("calibrate", help="calibrate from pose or point files", description=_HELP,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
-    add_calibrate_parsers(p.add_subparsers(dest="problem", required=True, metavar="PROBLEM"))
+    problems = p.add_subparsers(dest="problem", required=True, metavar="PROBLEM")
+    add_calibrate_parsers(problems)
+    from ._calibrate_kinematics import add_kinematics_parser  # robot kinematic calibration
+
+    add_kinematics_parser(problems)
 
 
 def main(argv: list[str] | None = None) -> int:
