@@ -17,7 +17,7 @@ __version__ = "0.1.0"
 
 
 _SUBPACKAGES = ("cli", "devices", "geometry", "handeye", "io", "kinematics", "learn", "lie", "sim", "solve",
-                "study")
+                "study", "vision")
 
 
 def __getattr__(name):
