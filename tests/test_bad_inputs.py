@@ -239,7 +239,7 @@ POSE_CASES = {
     "mismatched N": (_edit_first(lambda T: T[:-1]), "error"),
     "N=0": (_truncate(0), "error"),
     "N=1": (_truncate(1), "error"),
-    "N=2": (_truncate(2), "error"),
+    "N=2": (_truncate(2), None),  # two AX=XB motions with distinct axes do determine X
     "identical poses": (_identical, "error"),
     "reflection (det -1)": (_edit_first(_reflect), "error"),
     "scaled rotation": (_edit_first(_scale), "error"),
