@@ -9,11 +9,14 @@ The recording: 20 measurements with both robots moving, 10 with robot 1 held sti
 robot 2 held still. The 2-step baseline solves the two held-still groups as separate AX=YB problems
 and chains them into ``Y``; the joint solve uses every measurement at once.
 
-Run: ``.venv/bin/python examples/multi_robot_cell.py``
+Writes multi_robot_cell.png: the errors of X, Y and Z over the simulated cells, joint vs 2-step.
+
+Run: ``.venv/bin/python examples/multi_robot_cell.py [--cells 200] [--plot multi_robot_cell.png]``
 """
 
 from __future__ import annotations
 
+import argparse
 import os
 
 # XLA's CPU runtime sometimes never finishes one of these vmapped solver programs (the main thread
@@ -49,7 +52,36 @@ def one_sigma(r):
             for k, n in enumerate("XYZ")}
 
 
+def plot(ej, et, path, n_cells):
+    """Box plots of the per-cell rotation and translation errors of X, Y, Z: joint vs 2-step (PNG)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(10, 4))
+    FigureCanvasAgg(fig)
+    for ax, (i, label) in zip(fig.subplots(1, 2), ((0, "rotation error (deg)"), (1, "translation error (mm)"))):
+        data, pos, colors = [], [], []
+        for k, n in enumerate("XYZ"):
+            for j, (e, c) in enumerate(((ej, "tab:blue"), (et, "tab:orange"))):
+                data.append(np.ravel(e[n][i]))
+                pos.append(3 * k + j)
+                colors.append(c)
+        bp = ax.boxplot(data, positions=pos, widths=0.7, patch_artist=True, showfliers=False)
+        for patch, c in zip(bp["boxes"], colors):
+            patch.set_facecolor(c)
+        ax.set_xticks([3 * k + 0.5 for k in range(3)], list("XYZ"))
+        ax.set_ylabel(label)
+        ax.legend(bp["boxes"][:2], ["joint AXB=YCZ", "2-step (two AX=YB)"], fontsize=8)
+    fig.suptitle(f"two-robot cell, {n_cells} simulated cells: errors per unknown")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+
+
 def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--cells", type=int, default=200, help="simulated cells for the error statistics")
+    ap.add_argument("--plot", default="multi_robot_cell.png", help="PNG of the errors per unknown")
+    args = ap.parse_args()
     noise = dict(noise_rotation=np.radians(0.1), noise_translation=0.5)
     cell = jc.sim.multi_robot_cell(jax.random.PRNGKey(0), 20, n_fixed_a=10, n_fixed_c=10, **noise)
     print(f"two-robot cell: {cell.A.shape[0]} measurements, sensor noise 0.1 deg / 0.5 mm per axis\n")
@@ -70,16 +102,20 @@ def main():
               f"{float(ta):8.4f} {s_two[n][0]:8.4f} {float(td):8.3f} {s_two[n][1]:8.3f}")
     print("(the 2-step 1-sigma is the joint model's linearisation at the 2-step estimate)\n")
 
-    # The same comparison over 200 simulated cells, solved in one compiled call per method.
-    cells = jc.sim.multi_robot_cell(jax.random.PRNGKey(1), 20, n_fixed_a=10, n_fixed_c=10, batch=(200,), **noise)
+    # The same comparison over many simulated cells, solved in one compiled call per method.
+    cells = jc.sim.multi_robot_cell(jax.random.PRNGKey(1), 20, n_fixed_a=10, n_fixed_c=10, batch=(args.cells,),
+                                    **noise)
     rj = jc.solve_axbycz(cells.A, cells.B, cells.C, unit="mm")
     rt = jc.solve_axbycz(cells.A, cells.B, cells.C, method="two_step", unit="mm")
     ej, et = errors(rj, cells), errors(rt, cells)
-    print(f"over 200 cells (all ok: joint {bool(np.all(rj.ok))}, 2-step {bool(np.all(rt.ok))}), RMS error:")
+    print(f"over {args.cells} cells (all ok: joint {bool(np.all(rj.ok))}, 2-step {bool(np.all(rt.ok))}), RMS error:")
     print(f"{'':3} {'joint rot deg':>14} {'2-step rot deg':>15} {'joint mm':>10} {'2-step mm':>10}")
     for n in "XYZ":
         rms = lambda v: float(np.sqrt(np.mean(v**2)))  # noqa: E731
         print(f"{n:3} {rms(ej[n][0]):14.4f} {rms(et[n][0]):15.4f} {rms(ej[n][1]):10.3f} {rms(et[n][1]):10.3f}")
+    if args.plot:
+        plot(ej, et, args.plot, args.cells)
+        print(f"errors per unknown: {args.plot}")
 
 
 if __name__ == "__main__":

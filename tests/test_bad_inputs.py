@@ -29,6 +29,7 @@ from jaxcal.cli import main as cli_main
 N = 8
 N_BIG = 12  # calibrate_laser needs >= 10 readings, solve_axbycz's Kronecker start >= 10 measurements
 OUTCOMES: collections.Counter = collections.Counter()
+FLAGGED: list[str] = []  # results returned with a non-ok status, for the report
 
 # (entry point, case) pairs the hand-eye solvers (lead's code) do not meet yet: xfail(strict), so a
 # fix shows up as XPASS and the mark is then removed. Filled from the first run of this corpus.
@@ -369,6 +370,7 @@ def _judge(entry: str, call, names: tuple[str, ...], must: str | None) -> str:
             outcome = "ok"
         else:
             outcome = "flagged"
+            FLAGGED.append(f"{entry}: {status}")
     OUTCOMES[outcome] += 1
     if must == "ok":
         assert outcome == "ok", f"{entry}: a real input must calibrate, got {outcome}"
@@ -555,4 +557,5 @@ def test_zz_report_outcome_counts():
     """Prints the corpus size and outcome counts (run with ``-s``); runs last in this file."""
     total = sum(OUTCOMES.values())
     print(f"\nbad-input corpus: {total} cases judged: " + ", ".join(f"{k} {v}" for k, v in sorted(OUTCOMES.items())))
+    print("flagged: " + "; ".join(FLAGGED))
     assert total > 0
