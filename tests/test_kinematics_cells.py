@@ -71,3 +71,52 @@ def test_plane_contacts_identify_what_they_can(ur5e):
     np.testing.assert_allclose(np.asarray(r.planes), np.asarray(scene.planes), atol=1e-8)
     assert float(r.rms_after[0]) < 1e-8 < 1.0 < float(r.rms_before[0])
     assert "scale" in r.summary()
+
+
+def _coverage(m, n_robots, key):
+    """1-sigma coverage of the identified DH errors over simulated robots (one vmapped call)."""
+    B = se3.exp(jnp.array([0.1, -0.2, 2.3, 1500.0, -200.0, 300.0]))
+    X = se3.exp(jnp.array([0.05, 0.1, -0.1, 10.0, 20.0, 100.0]))
+    tracker = (0.002 * DEG, 0.02)
+    kq, ke, kn = jax.random.split(key, 3)
+    q = jc.sim.joint_configurations(kq, m, 50)
+    report = K.identifiability(m, q, B @ m.forward(q) @ X)
+    robots, errs = jax.vmap(lambda k: jc.sim.robot_with_errors(k, m, 1.0, 0.1 * DEG, only=report.identified))(
+        jax.random.split(ke, n_robots))
+    T = jax.vmap(lambda r, k: jc.sim.tracker_poses(k, r, q, B, X, *tracker))(robots, jax.random.split(kn, n_robots))
+    r = jax.jit(jax.vmap(lambda Ti: jc.calibrate_kinematics(m, q, Ti, fixed=report.fixed, sigma=tracker)))(T)
+    idx = np.array([m.parameter_names.index(nm) for nm in report.identified])
+    z = (np.asarray(r.errors) - np.asarray(errs)[:, idx]) / np.asarray(r.std)[:, 6:6 + len(idx)]
+    assert np.all(np.asarray(r.status_code) == 0)
+    return float(np.mean(np.abs(z) < 1.0)), z
+
+
+def test_one_sigma_coverage_small(ur5e):
+    cov, z = _coverage(ur5e, 16, jax.random.PRNGKey(8))
+    print(f"1-sigma coverage over 16 robots x {z.shape[1]} parameters: {cov:.3f}")
+    assert 0.60 <= cov <= 0.76
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["ur5e", "puma560"])
+def test_one_sigma_coverage_200_robots(name):
+    cov, z = _coverage(K.robot(name, unit="mm"), 200, jax.random.PRNGKey(9))
+    print(f"{name}: 1-sigma coverage over 200 robots x {z.shape[1]} parameters: {cov:.3f}")
+    assert 0.60 <= cov <= 0.76
+
+
+def test_d_optimal_configurations_beat_random(ur5e):
+    cand = jc.sim.joint_configurations(jax.random.PRNGKey(12), ur5e, 120)
+    J, names = K.candidate_jacobians(ur5e, cand, sigma=(0.002 * DEG, 0.02))
+    assert J.shape == (120, 6, len(names)) and "a2" in names and "d1" not in names
+    sel = jc.study.select_poses(J, 12)
+    chosen = np.asarray(sel.indices)
+
+    def logdet(idx):
+        Ji = np.asarray(J)[idx].reshape(-1, J.shape[-1])
+        return np.linalg.slogdet(Ji.T @ Ji)[1]
+
+    rng = np.random.default_rng(0)
+    random_sets = [logdet(rng.choice(120, 12, replace=False)) for _ in range(20)]
+    print(f"log det: D-optimal {logdet(chosen):.2f}, random median {np.median(random_sets):.2f}")
+    assert logdet(chosen) > max(random_sets)

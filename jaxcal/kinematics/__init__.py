@@ -5,6 +5,7 @@ from ._calibrate import (
     IdentifiabilityReport,
     KinematicCalibration,
     calibrate_kinematics,
+    candidate_jacobians,
     identifiability,
 )
 from ._handeye import KinematicHandEye, kinematic_hand_eye
@@ -17,6 +18,7 @@ __all__ = [
     "calibrate_kinematics",
     "KinematicCalibration",
     "identifiability",
+    "candidate_jacobians",
     "IdentifiabilityReport",
     "kinematic_hand_eye",
     "KinematicHandEye",

@@ -594,3 +594,37 @@ def _leaf_names(x0, kind, param_names) -> list[str]:
         else:
             out += [nm for nm in frames if nm.startswith(key if key != "planes" else "plane")]
     return out
+
+
+def candidate_jacobians(model: KinematicModel, q, kind: str = "pose", *, base=None, tool=None, sigma=None,
+                        fixed=None, rank_tol: float = 1e-8):
+    """Whitened identification Jacobian blocks of candidate configurations, for pose-set design.
+
+    The measurements are predicted with the nominal model (``base``/``tool``: expected
+    ``T_tracker_base`` and ``T_flange_tool``, identity by default), so no data are needed yet.
+    Returns ``(J, names)``: ``J`` is ``(N, d, p)`` (``d`` = 6 for poses, 3 for points) over the
+    unknowns ``names`` that the candidates determine, ready for :func:`jaxcal.study.select_poses`
+    (D-optimal choice of configurations).
+    """
+    if kind not in ("pose", "point"):
+        raise ValueError(f"candidate_jacobians: kind must be 'pose' or 'point', got {kind!r}")
+    q = jnp.asarray(q, dtype=jnp.result_type(float))
+    B = jnp.eye(4) if base is None else jnp.asarray(base, q.dtype)
+    X = (jnp.eye(4) if kind == "pose" else jnp.zeros(3)) if tool is None else jnp.asarray(tool, q.dtype)
+    if kind == "point" and X.shape == (4, 4):
+        X = X[:3, 3]
+    F = model.forward(q)
+    meas = B @ F @ X if kind == "pose" else se3.apply(B @ F, X)
+    report = identifiability(model, q, meas, kind, base=B, tool=X, sigma=sigma, fixed=fixed,
+                             rank_tol=rank_tol)
+    pnames = model.parameter_names
+    free = tuple(pnames.index(nm) for nm in report.identified)
+    sig = None if sigma is None else jnp.atleast_1d(jnp.asarray(sigma, q.dtype))
+    nominal = eqx.tree_at(lambda m: (m.lower, m.upper), model,
+                          (jnp.zeros(model.n_joints), jnp.zeros(model.n_joints)))
+    x0, args, w = _start(_Config(kind, True, sig is not None), nominal, q, meas, B, X, sig)
+    x_full = dict(x0, params=jnp.zeros(len(free), q.dtype))
+    J = _identification_jacobian(_Residual(kind, free, model.n_parameters), x_full, args, w)
+    names = _leaf_names(x_full, kind, list(report.identified))
+    d = 6 if kind == "pose" else 3
+    return J.reshape(q.shape[0], d, -1), tuple(names)
