@@ -3,9 +3,10 @@
 From 400 candidate joint configurations where the flange camera sees the target, choose 8 that
 maximise log det of the predicted information (greedy + exchange), refine them in joint space
 (jaxopt L-BFGS-B inside the joint limits), then compare REAL calibration errors over Monte-Carlo
-trials against random 8-pose sets from the same candidates.
+trials against random 8-pose sets from the same candidates, and draw the three error
+distributions (writes pose_design.png).
 
-    python examples/pose_design.py [--trials 500]
+    python examples/pose_design.py [--trials 500] [--plot pose_design.png]
 """
 
 import argparse
@@ -46,11 +47,32 @@ def design(arm, X, Y, q, k):
 
 
 def real_errors(arm, X, Y, q_sets, key):
-    """Median rotation (deg) and translation (mm) error of hand_eye LM over the given pose sets."""
+    """Rotation (deg) and translation (mm) errors of hand_eye LM, one per pose set (trial)."""
     G = arm.forward(q_sets)  # (T, k, 4, 4)
     C = se3.inverse(G @ X) @ Y
     ang, dist = jax.jit(jax.vmap(lambda g, c, k: _one_error(g, c, k, X)))(G, C, jax.random.split(key, len(q_sets)))
-    return np.degrees(np.median(np.asarray(ang))), 1e3 * np.median(np.asarray(dist))
+    return np.degrees(np.asarray(ang)), 1e3 * np.asarray(dist)
+
+
+def plot(rows, path, k):
+    """Histograms of the rotation and translation errors of each pose-set design (PNG)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(10, 4))
+    FigureCanvasAgg(fig)
+    for ax, (i, label) in zip(fig.subplots(1, 2), ((0, "rotation error (deg)"), (1, "translation error (mm)"))):
+        hi = max(np.quantile(v[i], 0.99) for v in rows.values())
+        bins = np.linspace(0.0, hi, 40)
+        for name, v in rows.items():
+            ax.hist(v[i], bins=bins, histtype="step", linewidth=1.5,
+                    label=f"{name} (median {np.median(v[i]):.3g})")
+        ax.set_xlabel(label)
+        ax.set_ylabel("trials")
+        ax.legend(fontsize=8)
+    fig.suptitle(f"eye-in-hand calibration errors with {k} poses: random vs D-optimal sets")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
 
 
 def _one_error(G, C_true, key, X):
@@ -63,6 +85,7 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--trials", type=int, default=500)
     ap.add_argument("-k", type=int, default=8)
+    ap.add_argument("--plot", default="pose_design.png", help="PNG of the error distributions")
     args = ap.parse_args()
     arm, X, Y, q = scene(jax.random.PRNGKey(0))
     sel, q_ref, start, end = design(arm, X, Y, q, args.k)
@@ -81,13 +104,17 @@ def main():
         "D-optimal": real_errors(arm, X, Y, jnp.broadcast_to(q[sel.indices], (args.trials, args.k, 6)), key),
         "D-opt + refined": real_errors(arm, X, Y, jnp.broadcast_to(q_ref, (args.trials, args.k, 6)), key),
     }
+    medians = {name: (np.median(r), np.median(t)) for name, (r, t) in rows.items()}
     print(f"{'pose set':<16} {'median rot err (deg)':>21} {'median trans err (mm)':>22}")
-    for name, (r, t) in rows.items():
+    for name, (r, t) in medians.items():
         print(f"{name:<16} {r:21.4f} {t:22.4f}")
-    r0, t0 = rows["random"]
+    r0, t0 = medians["random"]
     for name in ("D-optimal", "D-opt + refined"):
-        r, t = rows[name]
+        r, t = medians[name]
         print(f"error ratio {name} / random: rotation {r / r0:.3f}, translation {t / t0:.3f}")
+    if args.plot:
+        plot(rows, args.plot, args.k)
+        print(f"error distributions: {args.plot}")
 
 
 if __name__ == "__main__":
