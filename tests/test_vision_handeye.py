@@ -1,5 +1,9 @@
 """jaxcal.vision.reprojection_hand_eye: exact recovery, accuracy vs the pose-based form, coverage."""
 
+import importlib.util
+import os
+from pathlib import Path
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -23,9 +27,25 @@ def _errors(Xh, X):
     return np.degrees(np.asarray(dR)), 1000 * np.asarray(dt)
 
 
+N_CELLS = 24  # the fast comparison's cells; the noise-free tests take cells of the same batch
+
+
+@pytest.fixture(scope="module")
+def exact_cells():
+    # one compiled simulator call (noise is an argument, not a recompilation)
+    return V.hand_eye_cell(jax.random.PRNGKey(3), N, noise_px=0.0, shape=(N_CELLS,))
+
+
+def _cell(cells, b, setup):
+    cell = jax.tree_util.tree_map(lambda a: a[b], cells)
+    if setup == "eye_to_hand":  # G = inv(T_base_gripper) there: the same G X C = Y, X = T_base_cam
+        cell = cell._replace(T_base_gripper=se3.inverse(cell.T_base_gripper))
+    return cell
+
+
 @pytest.mark.parametrize("setup", ["eye_in_hand", "eye_to_hand"])
-def test_noise_free_recovers_X_Y(setup):
-    cell = V.hand_eye_cell(jax.random.PRNGKey(3), N, setup=setup)
+def test_noise_free_recovers_X_Y(exact_cells, setup):
+    cell = _cell(exact_cells, 0, setup)
     r = V.reprojection_hand_eye(cell.T_base_gripper, cell.pixels, cell.mask, PTS, CAM, setup=setup)
     assert r.ok, r.status
     np.testing.assert_allclose(np.asarray(r.X), np.asarray(cell.X), atol=1e-8)
@@ -34,8 +54,8 @@ def test_noise_free_recovers_X_Y(setup):
     assert ("T_base_cam" if setup == "eye_to_hand" else "T_gripper_cam") in r.summary()
 
 
-def test_noise_free_recovers_intrinsics_with_refine():
-    cell = V.hand_eye_cell(jax.random.PRNGKey(4), N, setup="eye_to_hand")
+def test_noise_free_recovers_intrinsics_with_refine(exact_cells):
+    cell = _cell(exact_cells, 1, "eye_to_hand")
     p = np.asarray(CAM.params) * np.array([1.01, 0.99, 1.01, 0.99, 0.8, 0.8, 0.5, 0.5, 0.8])
     cam0 = V.Camera.from_params(p)
     r = V.reprojection_hand_eye(cell.T_base_gripper, cell.pixels, cell.mask, PTS, cam0,
@@ -66,6 +86,7 @@ def _compare(n_cells, seed, batched):
     """Median X errors of reprojection ML over pose-based ML on OpenCV's PnP poses of the same
     corners, and the 1-sigma coverage of the reprojection covariance (0.3 px, 20 stations)."""
     cells = V.hand_eye_cell(jax.random.PRNGKey(seed), N, noise_px=0.3, shape=(n_cells,))
+    # (n_cells == N_CELLS reuses the compiled simulator of the exact cells)
     px, m = np.asarray(cells.pixels), np.asarray(cells.mask)
     T = np.asarray(cells.T_base_gripper)
     C = _pnp_opencv(px, m)
@@ -89,8 +110,8 @@ def _compare(n_cells, seed, batched):
 
 
 def test_reprojection_beats_pose_based_and_covers():
-    # 30 cells (the 200-cell version is marked slow)
-    ratio_rot, ratio_trans, coverage = _compare(30, 10, batched=False)
+    # 24 cells (the 200-cell version is marked slow)
+    ratio_rot, ratio_trans, coverage = _compare(N_CELLS, 10, batched=False)
     assert ratio_rot <= 0.7 and ratio_trans <= 0.7, (ratio_rot, ratio_trans)
     assert 0.5 <= coverage <= 0.85, coverage
 
@@ -102,9 +123,9 @@ def test_reprojection_beats_pose_based_and_covers_200():
     assert 0.60 <= coverage <= 0.76, coverage
 
 
-def test_masked_corners_and_bad_input():
+def test_masked_corners_and_bad_input(exact_cells):
     # starts near the truth, partial views, NaN where not observed
-    cell = V.hand_eye_cell(jax.random.PRNGKey(5), N)
+    cell = _cell(exact_cells, 2, "eye_in_hand")
     mask = np.asarray(cell.mask).copy()
     mask[::3, ::2] = False  # partial views are fine
     px = np.where(mask[..., None], np.asarray(cell.pixels), np.nan)  # NaN where not observed is fine
@@ -123,3 +144,62 @@ def test_masked_corners_and_bad_input():
         V.reprojection_hand_eye(T, cell.pixels, cell.mask, PTS, CAM, X0=cell.X)
     with pytest.raises(ValueError, match="NaN or infinity where mask is True"):
         V.reprojection_hand_eye(T, px, np.asarray(cell.mask), PTS, CAM)
+
+
+# --- the real eye-to-hand ChArUco set ----------------------------------------------------------
+DATA = next(
+    (p / "shared" / "data" / "rct_charuco" for p in Path(__file__).resolve().parents
+     if (p / "shared" / "data" / "rct_charuco").is_dir()),
+    Path(os.environ.get("JAXCAL_DATA", "/nonexistent")) / "rct_charuco",
+)
+needs_data = pytest.mark.skipif(not DATA.is_dir(), reason=f"real ChArUco set not found ({DATA})")
+
+
+def _bench():
+    spec = importlib.util.spec_from_file_location(
+        "bench_vision", Path(__file__).resolve().parents[1] / "bench" / "bench_vision.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@needs_data
+@pytest.mark.slow
+def test_real_set_reprojection_beats_pose_based():
+    ds = V.load_rct_charuco(DATA)
+    assert ds.T_base_wrist.shape == (16, 4, 4) and ds.K_nominal[0, 0] == 1400.0
+    obs = V.detect(ds.images, TGT)
+    keep = obs.counts >= 6
+    T, px, m = ds.T_base_wrist[keep], np.asarray(obs.pixels)[keep], np.asarray(obs.mask)[keep]
+    c = jc.calibrate_camera(px, m, PTS, obs.image_size)
+    Xb = jc.hand_eye(T, c.T_cam_target, setup="eye_to_hand", method="lm").X
+    Yb = target_pose(Xb, T, c.T_cam_target, "eye_to_hand")
+    r = V.reprojection_hand_eye(T, px, m, PTS, c.camera, setup="eye_to_hand")  # its own start
+    assert r.ok, r.status
+    b = _bench()
+    rms_pose = b.rms(c.camera, Xb, Yb, T, px, m)[0]
+    assert float(r.rms_px) < 0.7 * rms_pose, (float(r.rms_px), rms_pose)
+    np.testing.assert_allclose(b.rms(r.camera, r.X, r.Y, T, px, m)[0], float(r.rms_px), rtol=1e-9)
+    # README: OpenCV PARK puts the camera at (-0.031, 1.269, 0.279) m, the set's guess (-0.020, 1.278, 0.284)
+    assert np.linalg.norm(np.asarray(r.X)[:3, 3] - [-0.020, 1.278, 0.284]) < 0.02
+    assert np.all(np.asarray(r.std)[:12] < np.array([1e-3] * 3 + [1e-3] * 3 + [2e-3] * 3 + [1e-3] * 3))
+
+
+@needs_data
+@pytest.mark.slow
+def test_real_set_leave_one_out_table(capsys):
+    # the issue's acceptance table: (c) and (d) beat (a) and (b) on the held-out corners
+    b = _bench()
+    ds = V.load_rct_charuco(DATA)
+    obs = V.detect(ds.images, TGT)
+    keep = obs.counts >= 6
+    T, px, m = ds.T_base_wrist[keep], np.asarray(obs.pixels)[keep], np.asarray(obs.mask)[keep]
+    held = {k: [] for k in "abcd"}
+    for k in range(len(T)):
+        tr = np.arange(len(T)) != k
+        f, _, _ = b.fit_jaxcal(T[tr], px[tr], m[tr], obs.image_size)
+        f["a"] = b.fit_opencv(T[tr], px[tr], m[tr], obs.image_size)[:3]
+        for key in "abcd":
+            held[key].append(b.rms(*f[key], T[k:k + 1], px[k:k + 1], m[k:k + 1])[1])
+    e = {k: np.sqrt(np.mean(np.concatenate(v))) for k, v in held.items()}
+    assert max(e["c"], e["d"]) < min(e["a"], e["b"]), e

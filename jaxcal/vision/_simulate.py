@@ -75,15 +75,27 @@ def hand_eye_cell(key, n_stations: int = 20, *, camera: Camera | None = None, ta
     projected with ``noise_px`` Gaussian noise and masked outside the image."""
     camera = default_camera() if camera is None else camera
     target = charuco(7, 5, 0.036195, 0.018256) if target is None else target
-    pts = jnp.asarray(target.points)
+    if setup not in ("eye_in_hand", "eye_to_hand"):
+        raise ValueError(f"hand_eye_cell: setup must be 'eye_in_hand' or 'eye_to_hand', got {setup!r}")
+    return _cell_jit(key, camera.params, jnp.asarray(target.points), noise_px, int(n_stations), setup,
+                     tuple(int(s) for s in shape), tuple(int(v) for v in image_size), float(max_angle),
+                     float(target_distance))
+
+
+@partial(jax.jit, static_argnums=(4, 5, 6, 7, 8, 9))
+def _cell_jit(key, params, pts, noise_px, n_stations, setup, shape, image_size, max_angle, target_distance):
     centre = 0.5 * (jnp.min(pts, 0) + jnp.max(pts, 0))
     shift = se3.from_rt(jnp.eye(3), -centre)  # T_old_new: the board centre sits on the old origin
     k_pose, k_noise = jax.random.split(key)
-    prob = hand_eye_problem(k_pose, int(n_stations), setup=setup, shape=tuple(shape), max_angle=max_angle,
-                            target_distance=target_distance)
+    n = int(np.prod(shape)) if shape else 1
+    one = partial(hand_eye_problem, n_poses=n_stations, setup=setup, max_angle=max_angle,
+                  target_distance=target_distance)
+    prob = jax.vmap(one)(jax.random.split(k_pose, n)) if shape else one(k_pose)
+    if shape:
+        prob = jax.tree_util.tree_map(lambda a: a.reshape(shape + a.shape[1:]), prob)
     C = prob.T_cam_target_true @ shift
     Y = prob.Y @ shift
-    pixels, mask = simulate_corners(k_noise, camera, pts, C, noise_px, image_size)
+    pixels, mask = _simulate_jit(k_noise, params, C, pts, noise_px, image_size)
     return VisionHandEyeProblem(prob.T_base_gripper_true, pixels, mask, prob.X, Y, C)
 
 
