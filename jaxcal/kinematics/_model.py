@@ -14,6 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
+from .. import _checks
 from ..lie import _se3 as se3
 from ..lie import _so3 as so3
 from . import _links
@@ -91,18 +92,18 @@ class KinematicModel(eqx.Module):
     def forward(self, q: Float[Array, "... n"]) -> Float[Array, "... 4 4"]:
         """``T_base_flange`` for joints ``q`` (rad for revolute, length for prismatic), batched over
         leading dimensions; works under ``jit``/``vmap``/``grad``."""
-        factors = self.link_transforms(q)
-        T = self.mount @ factors[..., 0, :, :]
-        for i in range(1, self.n_joints):
-            T = T @ factors[..., i, :, :]
-        return T @ self.flange
+        q = jnp.asarray(q)
+        # Eager calls run one compiled program; inside a transformation the chain is inlined.
+        return _forward_impl(self, q) if _checks.is_traced(self, q) else _forward(self, q)
 
     def jacobian(self, q: Float[Array, "... n"]) -> Float[Array, "... 6 n"]:
         """Geometric Jacobian in the base frame: rows ``[omega (3), v (3)]`` (DESIGN.md order), ``v``
         the velocity of the flange origin, so ``d p_flange = J[3:] dq`` and
         ``dR R^T = hat(J[:3] dq)``."""
         q = jnp.asarray(q)
+        return self._jacobian_impl(q) if _checks.is_traced(self, q) else _jacobian(self, q)
 
+    def _jacobian_impl(self, q):
         def one(qi):
             T = self.forward(qi)
             dT = jax.jacfwd(self.forward)(qi)  # (4, 4, n)
@@ -194,6 +195,22 @@ class KinematicModel(eqx.Module):
         upper = jnp.where(pris, self.upper * s, self.upper)
         return KinematicModel(links, mount, flange, lower, upper, self.convention, self.joint_types,
                               self.hayati, self.name, unit)
+
+
+def _forward_impl(model: KinematicModel, q: Array) -> Array:
+    factors = model.link_transforms(q)
+    T = model.mount @ factors[..., 0, :, :]
+    for i in range(1, model.n_joints):
+        T = T @ factors[..., i, :, :]
+    return T @ model.flange
+
+
+_forward = eqx.filter_jit(_forward_impl)  # one compiled program per model structure and shape
+
+
+@eqx.filter_jit
+def _jacobian(model: KinematicModel, q: Array) -> Array:
+    return model._jacobian_impl(q)
 
 
 def from_dh(
