@@ -85,7 +85,7 @@ def hand_eye_cell(key, n_stations: int = 20, *, camera: Camera | None = None, ta
 @partial(jax.jit, static_argnums=(4, 5, 6, 7, 8, 9))
 def _cell_jit(key, params, pts, noise_px, n_stations, setup, shape, image_size, max_angle, target_distance):
     centre = 0.5 * (jnp.min(pts, 0) + jnp.max(pts, 0))
-    shift = se3.from_rt(jnp.eye(3), -centre)  # T_old_new: the board centre sits on the old origin
+    shift = _board_frame(centre)
     k_pose, k_noise = jax.random.split(key)
     n = int(np.prod(shape)) if shape else 1
     one = partial(hand_eye_problem, n_poses=n_stations, setup=setup, max_angle=max_angle,
@@ -109,4 +109,11 @@ def views(key, n: int, target: Target, distance: float = 0.5, max_angle: float =
 @partial(jax.jit, static_argnums=(1, 2, 3, 4))
 def _views_jit(key, n, distance, max_angle, centre):
     prob = hand_eye_problem(key, n, max_angle=max_angle, target_distance=distance)
-    return prob.T_cam_target_true @ se3.from_rt(jnp.eye(3), -jnp.asarray(centre))
+    return prob.T_cam_target_true @ _board_frame(jnp.asarray(centre))
+
+
+def _board_frame(centre):
+    """``T_old_new`` from the simulator's target frame (``z`` towards the camera) to a printed board's
+    (OpenCV: ``z`` into the board, so the camera sees its front) with the board centre on the origin."""
+    F = jnp.diag(jnp.array([1.0, -1.0, -1.0]))
+    return se3.from_rt(F, -F @ centre)
