@@ -190,10 +190,12 @@ def test_cli_calibrate_kinematics(tmp_path, capsys, ur_noise_free):
     out = tmp_path / "r.json"
     argv = ["calibrate", "kinematics", "--model", "ur5e", "--joints", str(tmp_path / "q.csv"), "--degrees",
             "--measurements", str(tmp_path / "tracker.csv"), "--unit", "mm",
-            "--noise", str(TRACKER[0] / DEG), str(TRACKER[1]), "--json", str(out)]
+            "--noise", str(TRACKER[0] / DEG), str(TRACKER[1]), "--json", str(out),
+            "--plot", str(tmp_path / "res.png")]
     assert main(argv) == 0
     text = capsys.readouterr().out
     assert "theta_offset1" in text and "redundant with base.rz" in text and "1-sigma" in text
+    assert (tmp_path / "res.png").stat().st_size > 1000
     doc = json.loads(out.read_text())
     assert doc["status"] == "ok" and set(doc["fixed"]) == UR_REDUNDANT
     np.testing.assert_allclose(np.asarray(doc["base"]), np.asarray(B_TRUE), atol=1e-6)
