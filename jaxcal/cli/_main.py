@@ -24,6 +24,9 @@ def _calibrate_parser(sub) -> None:
     from ._calibrate_kinematics import add_kinematics_parser  # robot kinematic calibration
 
     add_kinematics_parser(problems)
+    from ._calibrate_camera import add_camera_parser  # camera intrinsics from images
+
+    add_camera_parser(problems)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,0 +1,92 @@
+"""``jaxcal calibrate camera``: intrinsics from images of a target (detection with a progress bar)."""
+
+from __future__ import annotations
+
+import json
+import sys
+
+import numpy as np
+
+
+def add_camera_parser(sub) -> None:
+    p = sub.add_parser(
+        "camera", help="camera intrinsics and distortion from images of a target",
+        description="Detect the target in every image (OpenCV, needs jaxcal[vision]), then fit the pinhole "
+                    "+ Brown-Conrady camera (fx fy cx cy k1 k2 p1 p2 k3) by maximum likelihood over the "
+                    "reprojection error, with 1-sigma. Target spec: charuco:ROWSxCOLS:SQUARE:MARKER:DICT, "
+                    "chessboard:ROWSxCOLS:SQUARE or circles:ROWSxCOLS:SPACING[:asymmetric] (squares counted, "
+                    "lengths in your unit).")
+    p.add_argument("--images", required=True, help="directory of images")
+    p.add_argument("--target", required=True, help="e.g. charuco:7x5:36.195:18.256:DICT_6X6_250")
+    p.add_argument("--fix", default="", help="comma-separated parameters to hold, e.g. k3 or p1,p2,k3")
+    p.add_argument("--min-corners", type=int, default=6, help="skip images with fewer corners (default 6)")
+    p.add_argument("--camera-out", metavar="PATH", help="write a ROS camera_info YAML (or .json) file")
+    p.add_argument("--json", metavar="PATH", help="write the result as JSON")
+    p.add_argument("--plot", metavar="PNG", help="per-image reprojection RMS and one image with detected "
+                                                 "(green) and reprojected (red) corners")
+    p.set_defaults(run=run_camera)
+
+
+def run_camera(args) -> int:
+    from .. import vision as V
+
+    target = V.parse_target(args.target)
+    fixed = tuple(f.strip() for f in args.fix.split(",") if f.strip())
+    obs = V.detect(args.images, target, progress=sys.stderr.isatty())
+    use = obs.counts >= args.min_corners
+    for name, c in zip(obs.names, obs.counts):
+        if c < args.min_corners:
+            print(f"skipping {name}: {c} corners (< {args.min_corners})", file=sys.stderr)
+    if use.sum() < 2:
+        raise ValueError(f"{args.images}: the target was found in {int(use.sum())} images, need at least 2")
+    sel = obs.select(use)
+    cal = V.calibrate_camera(sel.pixels, sel.mask, target.points, sel.image_size, fixed=fixed)
+    print(f"images: {len(obs.names)} ({int(use.sum())} used)   image size: {sel.image_size[0]}x{sel.image_size[1]}")
+    print(cal.summary())
+    if args.camera_out:
+        V.save_camera(args.camera_out, cal.camera, sel.image_size)
+        print(f"camera file: {args.camera_out}")
+    if args.json:
+        out = {"status": str(cal.status), "image_size": list(sel.image_size),
+               "camera_matrix": np.asarray(cal.camera.K).tolist(),
+               "dist_coeffs": np.asarray(cal.camera.dist).tolist(),
+               "parameters": list(V.PARAM_NAMES), "std": np.asarray(cal.std).tolist(),
+               "covariance": np.asarray(cal.covariance).tolist(), "rms_px": float(cal.rms_px),
+               "images": list(sel.names), "corners": np.asarray(cal.num_corners).tolist(),
+               "per_image_rms_px": np.asarray(cal.per_image_rms_px).tolist()}
+        with open(args.json, "w") as f:
+            json.dump(out, f, indent=2)
+    if args.plot:
+        _plot(args.plot, args.images, obs, sel, cal, target)
+        print(f"plot: {args.plot}")
+    return 0 if cal.ok else 1
+
+
+def _plot(path, images, obs, sel, cal, target):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from .. import vision as V
+
+    fig, (a, b) = plt.subplots(1, 2, figsize=(13, 4.8))
+    a.bar(range(len(sel.names)), np.asarray(cal.per_image_rms_px))
+    a.set_xticks(range(len(sel.names)), sel.names, rotation=60, fontsize=7)
+    a.set_ylabel("reprojection RMS (px)")
+    a.set_title(f"per image (all: {float(cal.rms_px):.3f} px)")
+    worst = int(np.argmax(np.asarray(cal.per_image_rms_px)))
+    imgs, names = V.load_images(images)
+    img = imgs[list(names).index(sel.names[worst])]
+    b.imshow(img if img.ndim == 2 else img[..., ::-1], cmap="gray")
+    m = np.asarray(sel.mask[worst])
+    det = np.asarray(sel.pixels[worst])[m]
+    rep = np.asarray(cal.camera.project(cal.T_cam_target[worst], target.points))[m]
+    b.plot(det[:, 0], det[:, 1], "g+", ms=8, label="detected")
+    b.plot(rep[:, 0], rep[:, 1], "rx", ms=6, label="reprojected")
+    b.set_title(f"{sel.names[worst]} (worst image)")
+    b.legend(loc="lower right", fontsize=8)
+    b.axis("off")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
