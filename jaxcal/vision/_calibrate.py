@@ -180,24 +180,28 @@ def calibrate_camera(
     return _finish(sol, base, free, scale, T0, mask, n_img, tuple(fixed))
 
 
+def masked_stats(sol, mask):
+    """``(fix, per_image_rms, rms)`` of a solve whose residuals are ``(N * P, 2)`` with masked corners
+    zeroed: ``fix`` rescales the driver's ``s^2 = |r|^2 / (m - p)`` (which counts the zeros) to the
+    observed residuals, ``|r|^2 / (2 n_observed - p)``; the RMS are per observed corner (OpenCV's)."""
+    p = sol.covariance.shape[0]
+    n_obs = jnp.sum(mask)
+    fix = (2 * mask.size - p) / jnp.maximum(2 * n_obs - p, 1)
+    r2 = jnp.sum(sol.residuals.reshape(mask.shape[0], -1, 2) ** 2, -1)
+    per = jnp.sqrt(jnp.sum(r2, -1) / jnp.maximum(jnp.sum(mask, -1), 1))
+    return fix, per, jnp.sqrt(jnp.sum(r2) / jnp.maximum(n_obs, 1))
+
+
 def _finish(sol, base, free, scale, T0, mask, n_img, fixed):
     params = base.at[free].set(sol.x["intrinsics"] * scale)
     T = T0 @ se3.exp(sol.x["poses"])
     nf = len(free)
-    n_obs = jnp.sum(mask)
-    p = sol.covariance.shape[0]
-    m = 2 * mask.size
-    # The driver counts masked (zero) residuals in its dof; rescale s^2 to the observed ones.
-    fix = (m - p) / jnp.maximum(2 * n_obs - p, 1)
+    fix, per, rms = masked_stats(sol, mask)
     cov_free = sol.covariance[:nf, :nf] * fix * jnp.outer(scale, scale)
     cov = jnp.zeros((9, 9), params.dtype).at[np.ix_(free, free)].set(cov_free)
-    r2 = jnp.sum(sol.residuals.reshape(n_img, -1, 2) ** 2, -1)
-    per = jnp.sqrt(jnp.sum(r2, -1) / jnp.maximum(jnp.sum(mask, -1), 1))
-    rms = jnp.sqrt(jnp.sum(r2) / jnp.maximum(n_obs, 1))
-    code = sol.status_code
     return CameraCalibration(
         camera=Camera.from_params(params), T_cam_target=T, covariance=cov,
         std=jnp.sqrt(jnp.diag(cov)), rms_px=rms, per_image_rms_px=per,
         num_corners=jnp.sum(mask, -1), noise_variance=sol.noise_variance * fix,
-        num_steps=sol.num_steps, status_code=code, fixed=fixed,
+        num_steps=sol.num_steps, status_code=sol.status_code, fixed=fixed,
     )

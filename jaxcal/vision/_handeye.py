@@ -15,7 +15,7 @@ from .. import _checks
 from .. import _linalg as la
 from ..lie import _se3 as se3
 from ..solve import Pose, _status, least_squares
-from ._calibrate import check_observations
+from ._calibrate import check_observations, masked_stats
 from ._camera import PARAM_NAMES, Camera, project_params
 from ._pnp import solve_pnp
 
@@ -208,11 +208,7 @@ def reprojection_hand_eye(
 
 
 def _finish(sol, base, free, scale, mask, setup, refine, unit, camera):
-    n_img = mask.shape[0]
-    p = sol.covariance.shape[0]
-    m = 2 * mask.size
-    n_obs = jnp.sum(mask)
-    fix = (m - p) / jnp.maximum(2 * n_obs - p, 1)  # s^2 over observed residuals, not padded ones
+    fix, per, rms = masked_stats(sol, mask)
     cov = sol.covariance * fix
     if refine:
         params = base.at[free].set(sol.x["intrinsics"] * scale)
@@ -221,11 +217,9 @@ def _finish(sol, base, free, scale, mask, setup, refine, unit, camera):
         cov = cov * jnp.outer(S, S)
         idx = np.concatenate([np.arange(12), 12 + np.asarray(free)])
         cov = jnp.zeros((21, 21), cov.dtype).at[np.ix_(idx, idx)].set(cov)
-    r2 = jnp.sum(sol.residuals.reshape(n_img, -1, 2) ** 2, -1)
-    per = jnp.sqrt(jnp.sum(r2, -1) / jnp.maximum(jnp.sum(mask, -1), 1))
     return ReprojectionHandEyeResult(
         X=sol.x["X"], Y=sol.x["Y"], camera=camera, covariance=cov, std=jnp.sqrt(jnp.diagonal(cov)),
-        rms_px=jnp.sqrt(jnp.sum(r2) / jnp.maximum(n_obs, 1)), per_image_rms_px=per,
+        rms_px=rms, per_image_rms_px=per,
         num_corners=jnp.sum(mask, -1), noise_variance=sol.noise_variance * fix, rank=sol.rank,
         num_steps=sol.num_steps, status_code=sol.status_code, setup=setup, refine_intrinsics=refine,
         unit=unit,
