@@ -206,3 +206,30 @@ def test_cli_calibrate_kinematics(tmp_path, capsys, ur_noise_free):
     argv[5] = str(tmp_path / "q5.csv")
     assert main(argv) == 1
     assert "q5.csv: 5 joint columns, but the model ur5e has 6 joints" in capsys.readouterr().err
+
+
+def _recovery(model, key):
+    q, _, _, T = _data(model, key)
+    report = K.identifiability(model, q, T)
+    q, true, err, T = _data(model, jax.random.fold_in(key, 1), only=report.identified)
+    r = jc.calibrate_kinematics(model, q, T, sigma=TRACKER)
+    assert r.status == "ok" and set(r.fixed) == set(report.fixed)
+    idx = [model.parameter_names.index(nm) for nm in report.identified]
+    np.testing.assert_allclose(np.asarray(r.errors), np.asarray(err)[idx], atol=1e-9)
+    np.testing.assert_allclose(np.asarray(r.base), np.asarray(B_TRUE), atol=1e-9)
+    np.testing.assert_allclose(np.asarray(r.tool), np.asarray(X_TRUE), atol=1e-9)
+    return report
+
+
+def test_noise_free_recovery_poe():
+    m = K.robot("ur5e", unit="mm").to_poe()
+    report = _recovery(m, jax.random.PRNGKey(21))
+    # 4 per revolute joint + 6 (Everett et al. 1987): 24 + 6 = 30 with base and tool's 12, so 18 screw
+    # parameters; each joint's motion along its own screw (2 per joint) and the base's 6 are absorbed.
+    assert len(report.identified) == 18
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name,hayati", [("ur5e", True), ("panda", False), ("iiwa7", False)])
+def test_noise_free_recovery_other_models(name, hayati):
+    _recovery(K.robot(name, unit="mm", hayati=hayati), jax.random.PRNGKey(22))
