@@ -82,7 +82,7 @@ def test_line_rejects_bad_input():
         jc.fit_line(P.at[4, 1].set(jnp.nan))
     with pytest.raises(ValueError, match="shape"):
         jc.fit_line(P[:, :2])
-    with pytest.raises(ValueError, match="dominant direction"):
+    with pytest.raises(ValueError, match="fit_line points: all points coincide"):
         jc.fit_line(jnp.broadcast_to(P_LINE, (30, 3)))
 
 
