@@ -21,11 +21,14 @@ demo: $(VENV)/.stamp-base
 	$(BIN)/jaxcal demo
 
 # The suite CI runs (~10 min on 2 cores); the long statistical and gradient checks are `slow`.
+# Tests check answers, not speed: XLA's backend optimisation off compiles the solvers ~30 % faster.
+TEST_XLA_FLAGS := --xla_backend_optimization_level=0
+
 test: $(VENV)/.stamp-test
-	$(BIN)/python -m pytest -q -p no:cacheprovider -n 2 --dist loadfile -m "not slow"
+	XLA_FLAGS="$(TEST_XLA_FLAGS) $$XLA_FLAGS" $(BIN)/python -m pytest -q -p no:cacheprovider -n 2 --dist loadfile -m "not slow"
 
 test-slow: $(VENV)/.stamp-test
-	$(BIN)/python -m pytest -q -p no:cacheprovider -n 2 --dist loadfile -m slow
+	XLA_FLAGS="$(TEST_XLA_FLAGS) $$XLA_FLAGS" $(BIN)/python -m pytest -q -p no:cacheprovider -n 2 --dist loadfile -m slow
 
 bench: $(VENV)/.stamp-test
 	$(BIN)/python -m bench

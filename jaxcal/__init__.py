@@ -1,7 +1,10 @@
 """jaxcal: differentiable calibration of robots and their sensors, in JAX.
 
 ``import jaxcal`` turns on float64 in JAX (``jax_enable_x64``; through the ``JAX_ENABLE_X64``
-environment variable when JAX is not imported yet, so child processes inherit it). The public API is
+environment variable when JAX is not imported yet, so child processes inherit it) and, unless the
+user configured one or set ``JAXCAL_NO_CACHE=1``, JAX's persistent compilation cache in
+``$XDG_CACHE_HOME/jaxcal`` (default ``~/.cache/jaxcal``), so a second process (a second CLI run, a
+new notebook kernel) loads the compiled solvers instead of compiling them again. The public API is
 loaded on first attribute access, so ``import jaxcal.devices`` (recorders, serial adapters) starts
 without importing JAX at all.
 """
@@ -12,6 +15,33 @@ import sys as _sys
 _os.environ["JAX_ENABLE_X64"] = "1"
 if "jax" in _sys.modules:  # JAX came first: flip the flag in place.
     _sys.modules["jax"].config.update("jax_enable_x64", True)
+
+
+def _enable_compilation_cache() -> None:
+    if _os.environ.get("JAXCAL_NO_CACHE", "") not in ("", "0"):
+        return
+    base = _os.environ.get("XDG_CACHE_HOME") or _os.path.join(_os.path.expanduser("~"), ".cache")
+    settings = {
+        "jax_compilation_cache_dir": _os.path.join(base, "jaxcal"),
+        # Our solvers compile in a few seconds each; cache anything that took more than 0.1 s.
+        "jax_persistent_cache_min_compile_time_secs": "0.1",
+        "jax_persistent_cache_min_entry_size_bytes": "0",
+    }
+    jax = _sys.modules.get("jax")
+    for name, value in settings.items():
+        env = name.upper()
+        if env in _os.environ:
+            continue  # the user's own setting wins
+        if jax is None:
+            _os.environ[env] = value
+        elif name == "jax_compilation_cache_dir":
+            if getattr(jax.config, name) is None:
+                jax.config.update(name, value)
+        else:
+            jax.config.update(name, type(getattr(jax.config, name))(value))
+
+
+_enable_compilation_cache()
 
 __version__ = "0.1.0"
 

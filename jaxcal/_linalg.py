@@ -27,19 +27,19 @@ def _rotation(app, aqq, apq):
     return c, t * c
 
 
-def eigh(S, sweeps: int | None = None):
+def eigh(S, sweeps: int | None = None, looped: bool = False):
     """Eigen-decomposition of a symmetric ``(n, n)`` matrix by cyclic Jacobi rotations.
 
     Returns ``(evals, evecs)`` like ``jnp.linalg.eigh``: ascending eigenvalues, eigenvectors in the
     columns. Jacobi converges quadratically; the fixed sweep count reaches double precision for
     ``n <= 12`` and handles repeated eigenvalues (any basis of the eigenspace is returned). For 3x3
-    the rotations are unrolled on separate scalars (fast); larger matrices loop over the rotations
-    with dynamic row and column updates, which keeps the compiled program small.
+    the rotations are unrolled on separate scalars (fast) unless ``looped``; larger matrices loop over
+    the rotations with dynamic row and column updates, which keeps the compiled program small.
     """
     n = S.shape[-1]
     sweeps = SWEEPS.get(n, 10) if sweeps is None else sweeps
     A = 0.5 * (S + S.T)
-    if n <= 3:
+    if n <= 3 and not looped:
         A, V = _eigh_unrolled(A, sweeps)
     else:
         A, V = _eigh_looped(A, sweeps)
@@ -366,3 +366,50 @@ def lstsq_ad(M, b, ridge: float = 1e-13):
     Ms = M / scale
     N = Ms.T @ Ms + ridge * jnp.eye(M.shape[1], dtype=M.dtype)
     return spd_solve(N, Ms.T @ b) / scale
+
+
+def cholesky_looped(A):
+    """Lower Cholesky factor of a symmetric positive definite ``(n, n)`` matrix, one column per
+    ``fori_loop`` step (right-looking, masked rank-1 updates): a compiled program of constant size,
+    unlike :func:`cholesky`'s unrolled columns, for the solvers' inner loops."""
+    n = A.shape[-1]
+    idx = jnp.arange(n)
+
+    def step(j, carry):
+        S, L = carry
+        d = jnp.sqrt(S[j, j])
+        col = jnp.where(idx > j, S[:, j] / d, 0.0)
+        col = col.at[j].set(d)
+        below = jnp.where(idx > j, col, 0.0)
+        S = S - below[:, None] * below[None, :]
+        return S, L.at[:, j].set(col)
+
+    return jax.lax.fori_loop(0, n, step, (A, jnp.zeros_like(A)))[1]
+
+
+def cho_solve_looped(L, b):
+    """Solve ``L L^T x = b`` (vector ``b``) by forward and back substitution in ``fori_loop``s."""
+    n = L.shape[-1]
+
+    def forward(i, y):
+        return y.at[i].set((b[i] - jnp.dot(L[i], y)) / L[i, i])  # y is zero at and after i
+
+    y = jax.lax.fori_loop(0, n, forward, jnp.zeros_like(b))
+
+    def backward(k, x):
+        i = n - 1 - k
+        return x.at[i].set((y[i] - jnp.dot(L[:, i], x)) / L[i, i])  # x is zero at and before i
+
+    return jax.lax.fori_loop(0, n, backward, jnp.zeros_like(b))
+
+
+def lstsq_cholesky(M, b, ridge: float = 1e-13):
+    """Least-squares ``x`` of ``M x = b`` (``(m, n)``, ``m >= n``, ``b`` a vector) on the
+    column-scaled normal equations with :func:`cholesky_looped` (a compiled program of constant size
+    and ``O(n^3)`` work, where :func:`lstsq`'s Jacobi eigen-solver loops over every pair of columns).
+    A rounding-level ridge keeps a rank-deficient ``M`` finite."""
+    scale = jnp.sqrt(jnp.sum(M * M, axis=0))
+    scale = jnp.where(scale > 0, scale, 1.0)
+    Ms = M / scale
+    N = Ms.T @ Ms + ridge * jnp.eye(M.shape[1], dtype=M.dtype)
+    return cho_solve_looped(cholesky_looped(N), Ms.T @ b) / scale

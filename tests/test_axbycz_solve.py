@@ -119,7 +119,7 @@ def test_input_validation():
 @pytest.mark.slow
 def test_gradient_through_the_solution():
     """``jax.grad`` of an entry of ``Y`` with respect to the sensor readings agrees with central
-    finite differences (noise given: estimated noise scales are held constant by the gradient)."""
+    finite differences (noise given; estimated noise is checked in tests/test_gradients.py)."""
     c = cell(7, noise=1.0)
     noise = (c.noise_rotation, c.noise_translation)
 

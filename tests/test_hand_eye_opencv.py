@@ -123,8 +123,7 @@ def test_gradient_through_the_solution_matches_finite_differences():
     C = np.asarray(jc.sim.add_pose_noise(jax.random.PRNGKey(1), C, 1e-3, 1e-3))
     A = np.linalg.inv(G[:-1]) @ G[1:]
     B = C[:-1] @ np.linalg.inv(C[1:])
-    # Known noise: with estimated noise the weights depend on the data too, and the implicit gradient
-    # treats them as constants (documented); here the weights are fixed, so the derivative is exact.
+    # Known noise here (estimated noise, the default, is checked in tests/test_gradients.py).
     f = jax.jit(lambda B: jc.solve_axxb(A, B, noise=(1e-3, 1e-3)).X[0, 3])
     g = jax.grad(f)(B)
     E = np.zeros_like(B)

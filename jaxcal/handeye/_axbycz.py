@@ -84,8 +84,8 @@ def _two_step(A, B, C, noise, tol, max_steps):
 
 
 def _refined(residual_fn, x0, data, noise, floor_t, max_steps, mask):
-    sol, steps, _ = rf.refine(residual_fn, x0, data, noise, floor_t, max_steps, mask.astype(x0[0].dtype))
-    return tuple(sol.x), steps
+    sol = rf.refine(residual_fn, x0, data, noise, floor_t, max_steps, mask.astype(x0[0].dtype))
+    return tuple(sol.x), sol.num_steps
 
 
 def _core(A, B, C, init_xyz, noise, method, init, tol, max_steps, unit):
@@ -104,7 +104,7 @@ def _core(A, B, C, init_xyz, noise, method, init, tol, max_steps, unit):
     else:
         x, usable = _start(A, B, C, init, tol)
     x, cov, std, rank, cond, s2, steps, code, r_raw = rf.fit(
-        axbycz_residual, x, data, noise, floor_t, max_steps, method == "lm", damped=init_xyz is not None
+        axbycz_residual, x, data, noise, floor_t, max_steps, method == "lm"
     )
     code = jnp.where(usable, code, _status.TOO_FEW)
     code = jnp.where(static, _status.DEGENERATE, code)

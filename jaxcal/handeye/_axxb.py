@@ -29,7 +29,6 @@ from ._result import CalibrationResult
 __all__ = ["solve_axxb", "hand_eye"]
 
 METHODS = cf.METHODS + ("lm",)
-SOLVERS = ("fast", "driver")
 MIN_ANGLE = float(np.radians(2.0))
 MIN_AXIS_ANGLE = float(np.radians(2.0))
 
@@ -45,11 +44,7 @@ class _Config(NamedTuple):
     ransac: bool
     ransac_iterations: int
     threshold_given: bool
-    min_angle: float
-    min_axis_angle: float
-    engine: str
     noise_known: bool
-    unit: str
 
 
 # --------------------------------------------------------------------------------------------
@@ -69,9 +64,10 @@ def _status_code(diag_code, finite, rank, converged):
     ).astype(jnp.int32)
 
 
-def _hand_eye_one(T_bg, C, noise, threshold, key, closed, eye_to_hand, cfg: _Config):
+def _hand_eye_one(T_bg, C, valid, noise, threshold, key, closed, eye_to_hand, angles, cfg: _Config):
     G = mo.robot_poses(T_bg, eye_to_hand)
     n = G.shape[0]
+    min_angle, min_axis_angle = angles[0], angles[1]
     thr = threshold if cfg.threshold_given else None
     lm = cfg.lm
     linear = lm and cfg.linear_init
@@ -80,22 +76,22 @@ def _hand_eye_one(T_bg, C, noise, threshold, key, closed, eye_to_hand, cfg: _Con
         motions = mo.from_poses(G, C, i, j)
     refine = partial(
         pose_form.refine, noise=noise, noise_known=cfg.noise_known, robust=cfg.robust,
-        robust_threshold=cfg.robust_threshold, robust_scale=cfg.ransac, engine=cfg.engine,
+        robust_threshold=cfg.robust_threshold, robust_scale=cfg.ransac,
     )
 
     def start(inliers):
         """``(X, Y, rotating, diagnosis)`` on the poses in ``inliers``."""
         if linear:
             star, valid = mo.star(G, C, inliers)
-            rotating, diag = mo.diagnose(star, valid, cfg.min_angle, cfg.min_axis_angle)
+            rotating, diag = mo.diagnose(star, valid, min_angle, min_axis_angle)
             return (*pose_form.linear_start(G, C, inliers), rotating, diag)
-        rotating, diag = mo.diagnose(motions, inliers[i] & inliers[j], cfg.min_angle, cfg.min_axis_angle)
+        rotating, diag = mo.diagnose(motions, inliers[i] & inliers[j], min_angle, min_axis_angle)
         X = cf.solve(closed, motions, rotating.astype(G.dtype))
         return X, mo.target_pose(X, G, C, inliers.astype(G.dtype)), rotating, diag
 
-    inliers = jnp.ones(n, bool)
+    inliers = valid
     if cfg.ransac:
-        inliers = ransac_.from_poses(G, C, key, cfg.ransac_iterations, cfg.min_angle, cfg.min_axis_angle, thr)
+        inliers = ransac_.from_poses(G, C, key, cfg.ransac_iterations, min_angle, min_axis_angle, thr)
         X, Y, _, _ = start(inliers)
         if lm:
             refit = refine(G, C, X, Y, inliers.astype(G.dtype))
@@ -118,7 +114,7 @@ def _hand_eye_one(T_bg, C, noise, threshold, key, closed, eye_to_hand, cfg: _Con
             # Robust down-weighting counts as rejection where a measurement keeps < 10 % weight.
             inliers = inliers & (fit.robust_weights >= 0.1)
         num_used = jnp.sum(inliers)
-        num_rejected = n - num_used
+        num_rejected = jnp.sum(valid) - num_used
     else:
         if cfg.noise_known:
             wr2, wt2 = pose_form.noise_weights(noise, mask)
@@ -139,14 +135,14 @@ def _hand_eye_one(T_bg, C, noise, threshold, key, closed, eye_to_hand, cfg: _Con
         rank=rank, condition=cond, noise_variance=s2, num_steps=steps,
         num_used=num_used.astype(jnp.int32), num_rejected=jnp.asarray(num_rejected).astype(jnp.int32),
         inliers=inliers, status_code=_status_code(diag.code, finite, rank, converged),
-        unit=cfg.unit,
     )
     return result, diag
 
 
-def _axxb_one(A, B, noise, threshold, key, closed, eye_to_hand, cfg: _Config):
+def _axxb_one(A, B, valid, noise, threshold, key, closed, eye_to_hand, angles, cfg: _Config):
     del eye_to_hand  # motions are given
     m = A.shape[0]
+    min_angle, min_axis_angle = angles[0], angles[1]
     motions = mo.from_matrices(A, B)
     thr = threshold if cfg.threshold_given else None
     lm = cfg.lm
@@ -156,12 +152,12 @@ def _axxb_one(A, B, noise, threshold, key, closed, eye_to_hand, cfg: _Config):
     )
 
     def closed_form(inliers):
-        rotating, diag = mo.diagnose(motions, inliers, cfg.min_angle, cfg.min_axis_angle)
+        rotating, diag = mo.diagnose(motions, inliers, min_angle, min_axis_angle)
         return cf.solve(closed, motions, rotating.astype(A.dtype)), rotating, diag
 
-    inliers = jnp.ones(m, bool)
+    inliers = valid
     if cfg.ransac:
-        inliers = ransac_.from_motions(motions, key, cfg.ransac_iterations, cfg.min_angle, cfg.min_axis_angle, thr)
+        inliers = ransac_.from_motions(motions, key, cfg.ransac_iterations, min_angle, min_axis_angle, thr)
         X, _, _ = closed_form(inliers)
         if lm:
             X = refine(motions, X, inliers.astype(A.dtype))[0]
@@ -179,7 +175,6 @@ def _axxb_one(A, B, noise, threshold, key, closed, eye_to_hand, cfg: _Config):
         X, wts, steps, converged, block_w = refine(motions, X, mask)
         if cfg.robust is not None:
             inliers = inliers & (block_w >= 0.1)
-        wts = wts * jnp.sqrt(block_w)[:, None]
         cov, std, rank, cond, s2, rms_r, rms_t = motion_form.statistics(X, motions, wts, mask, cfg.noise_known)
         num_used = jnp.sum(inliers)
         num_rejected = m - num_used
@@ -199,7 +194,6 @@ def _axxb_one(A, B, noise, threshold, key, closed, eye_to_hand, cfg: _Config):
         rank=rank, condition=cond, noise_variance=s2, num_steps=steps,
         num_used=num_used.astype(jnp.int32), num_rejected=jnp.asarray(num_rejected).astype(jnp.int32),
         inliers=inliers, status_code=_status_code(diag.code, finite, rank, converged),
-        unit=cfg.unit,
     )
     return result, diag
 
@@ -208,11 +202,11 @@ def _batched(one):
     """jit once per configuration; vmap over however many leading batch dimensions there are."""
 
     @partial(jax.jit, static_argnames="cfg")
-    def run(P, Q, noise, threshold, key, closed, eye_to_hand, cfg):
+    def run(P, Q, valid, noise, threshold, key, closed, eye_to_hand, angles, cfg):
         f = partial(one, cfg=cfg)
         for _ in range(P.ndim - 3):
-            f = jax.vmap(f, in_axes=(0, 0, None, None, None, None, None))
-        return f(P, Q, noise, threshold, key, closed, eye_to_hand)
+            f = jax.vmap(f, in_axes=(0, 0, None, None, None, None, None, None, None))
+        return f(P, Q, valid, noise, threshold, key, closed, eye_to_hand, angles)
 
     return run
 
@@ -234,11 +228,11 @@ def _pair_of_positive(name, value):
     arr = np.asarray(value, dtype=np.float64).reshape(-1)
     if arr.shape != (2,) or not np.all(np.isfinite(arr)) or np.any(arr <= 0):
         raise ValueError(f"{name} must be (rotation_rad, translation), two positive numbers, got {value!r}")
-    return jnp.asarray(arr)
+    return arr
 
 
 def _config(method, init, setup, pairs, robust, robust_threshold, ransac, ransac_iterations,
-            threshold_given, min_angle, min_axis_angle, solver, noise_known, unit, inits):
+            threshold_given, min_angle, min_axis_angle, noise_known, unit, inits):
     """Validate the options; returns ``(static config, closed-form index, eye_to_hand)``."""
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
@@ -252,8 +246,6 @@ def _config(method, init, setup, pairs, robust, robust_threshold, ransac, ransac
         raise ValueError(f"robust must be None or one of {_robust.ROBUST_LOSSES}, got {robust!r}")
     if robust is not None and method != "lm":
         raise ValueError(f"robust={robust!r} needs method='lm' (closed forms have no loss); use ransac=True")
-    if solver not in SOLVERS:
-        raise ValueError(f"solver must be one of {SOLVERS}, got {solver!r}")
     if int(ransac_iterations) < 1:
         raise ValueError(f"ransac_iterations must be positive, got {ransac_iterations}")
     if not (min_angle >= 0 and min_axis_angle >= 0):
@@ -263,33 +255,62 @@ def _config(method, init, setup, pairs, robust, robust_threshold, ransac, ransac
     cfg = _Config(
         lm, closed == "linear", pairs, robust,
         None if robust_threshold is None else float(robust_threshold),
-        bool(ransac), int(ransac_iterations), threshold_given, float(min_angle), float(min_axis_angle),
-        solver, noise_known, str(unit),
+        bool(ransac), int(ransac_iterations), threshold_given, noise_known,
     )
     index = cf.METHODS.index(closed) if closed in cf.METHODS else 0
     return cfg, index, setup == "eye_to_hand"
 
 
-def _run(fn, what, P, Q, names, min_count, noise, ransac_threshold, key, options, method):
-    P = jnp.asarray(P, jnp.float64)
-    Q = jnp.asarray(Q, jnp.float64)
-    for name, T in zip(names, (P, Q)):
-        _checks.check_poses(name, T, min_count=min_count)
-    if P.shape != Q.shape:
-        raise ValueError(f"{names[0]} and {names[1]} must have the same shape, got {P.shape} and {Q.shape}")
+_DEFAULT_KEY = np.zeros(2, np.uint32)  # jax.random.PRNGKey(0), without an eager dispatch per call
+
+# Problem sizes are padded up to these (masked) so that a new number of poses seldom compiles anew.
+_BUCKETS = (4, 6, 8, 12, 16, 24, 32, 48, 64, 96, 128, 192, 256, 384, 512, 768, 1024)
+
+
+def bucket_size(n: int) -> int:
+    """The padded size for ``n`` measurements: the next bucket (``n`` itself beyond the last)."""
+    return next((b for b in _BUCKETS if b >= n), n)
+
+
+def _pad(T, n_to):
+    """Append identity poses along the measurement axis (``-3``) up to ``n_to``."""
+    n = T.shape[-3]
+    if n_to == n:
+        return T
+    eye = np.broadcast_to(np.eye(4), T.shape[:-3] + (n_to - n, 4, 4))
+    return np.concatenate([T, eye], axis=-3)
+
+
+def _run(fn, what, P, Q, names, min_count, noise, ransac_threshold, key, options, method, min_angles,
+         unit):
+    traced = _checks.is_traced(P, Q)
+    P, corr_p = _checks.rigid_poses(names[0], P, min_count=min_count)
+    Q, corr_q = _checks.rigid_poses(names[1], Q, min_count=min_count)
+    if np.shape(P) != np.shape(Q):
+        raise ValueError(
+            f"{names[0]} and {names[1]} must have the same shape, got {np.shape(P)} and {np.shape(Q)}"
+        )
     noise_arr = _pair_of_positive("noise", noise)
     thr_arr = _pair_of_positive("ransac_threshold", ransac_threshold)
-    key = jax.random.PRNGKey(0) if key is None else key
+    key = _DEFAULT_KEY if key is None else key
     cfg, index, eye_to_hand = options
-    ones = jnp.ones(2, jnp.float64)
+    # Plain numpy for every small argument: each eager jnp call would be a dispatch of its own.
+    ones = np.ones(2)
+    n = P.shape[-3]
+    n_pad = n if (traced or cfg.ransac) else bucket_size(n)
+    if not traced:
+        P, Q = _pad(P, n_pad), _pad(Q, n_pad)
+    valid = np.arange(n_pad) < n
     result, diag = fn(
-        P, Q, ones if noise_arr is None else noise_arr, ones if thr_arr is None else thr_arr, key,
-        jnp.int32(index), jnp.bool_(eye_to_hand), cfg,
+        P, Q, valid, ones if noise_arr is None else noise_arr, ones if thr_arr is None else thr_arr, key,
+        np.int32(index), np.bool_(eye_to_hand), np.asarray(min_angles, np.float64), cfg,
     )
-    result = dataclasses.replace(result, method=method)
-    if not _checks.is_traced(P, Q) and P.ndim == 3:
+    inliers = result.inliers if traced else np.asarray(result.inliers)[..., :n]
+    result = dataclasses.replace(result, method=method, unit=str(unit), inliers=inliers,
+                                 input_correction=max(corr_p, corr_q))
+    if not traced and P.ndim == 3:
         if int(diag.code) != _status.OK:
-            raise ValueError(mo.degeneracy_message(diag, cfg.min_angle, cfg.min_axis_angle, what))
+            raise ValueError(mo.degeneracy_message(diag, min_angles[0], min_angles[1], what))
         if int(result.status_code) == _status.NONFINITE:
             raise ValueError(f"{what}: the solution is not finite: check the data for extreme values")
     return result
@@ -342,16 +363,17 @@ def solve_axxb(
         and for batches those become ``status``).
     """
     options = _config(method, init, "eye_in_hand", "all", robust, robust_threshold, ransac, ransac_iterations,
-                      ransac_threshold is not None, min_angle, min_axis_angle, "driver", noise is not None,
+                      ransac_threshold is not None, min_angle, min_axis_angle, noise is not None,
                       unit, cf.METHODS)
     if ransac and np.shape(A)[-3:-2] and np.shape(A)[-3] < 2:
         raise ValueError("solve_axxb: ransac needs at least 2 motions")
-    return _run(_axxb_jit, "solve_axxb", A, B, ("A", "B"), 1, noise, ransac_threshold, key, options, method)
+    return _run(_axxb_jit, "solve_axxb", A, B, ("A", "B"), 1, noise, ransac_threshold, key, options, method,
+                (float(min_angle), float(min_axis_angle)), unit)
 
 
 def hand_eye(
     T_base_gripper,
-    T_cam_target,
+    T_cam_target=None,
     setup: str = "eye_in_hand",
     method: str = "lm",
     pairs: str = "all",
@@ -366,10 +388,14 @@ def hand_eye(
     key=None,
     min_angle: float = MIN_ANGLE,
     min_axis_angle: float = MIN_AXIS_ANGLE,
-    solver: str = "fast",
     unit: str = "",
+    pixels=None,
+    mask=None,
+    points=None,
+    camera=None,
+    refine_intrinsics: bool = False,
 ) -> CalibrationResult:
-    """Hand-eye calibration from absolute poses.
+    """Hand-eye calibration from absolute poses (or, with ``pixels``, from the target's corners).
 
     Args:
         T_base_gripper: ``(..., N, 4, 4)`` robot poses (forward kinematics), ``N >= 3``.
@@ -393,9 +419,16 @@ def hand_eye(
         ransac, ransac_threshold, ransac_iterations, key: outlier poses by minimal samples (3 poses,
             2 motions with non-parallel axes), inlier test in rotation and translation, consensus
             refit; the mask is ``inliers``.
-        solver: ``"fast"`` (closed-form Jacobian, fixed Gauss-Newton steps) or ``"driver"``
-            (``jaxcal.least_squares``, the reference); both give the same optimum.
         unit: length unit for ``summary()``.
+        pixels, mask, points, camera, refine_intrinsics: instead of ``T_cam_target``, the target
+            corners seen at each station (``(N, P, 2)`` pixels, ``(N, P)`` mask, ``(P, 3)`` target
+            points, a :class:`jaxcal.vision.Camera`): maximum likelihood over the reprojection error
+            (:func:`jaxcal.vision.reprojection_hand_eye`, whose result is returned; ``r.Y`` the
+            target pose, ``r.rms_px``), optionally refining the intrinsics.
+
+    Gradients: ``jax.grad`` through the result is the exact derivative of this call (implicit
+    function theorem through both driver solves, the estimated noise included), except for discrete
+    choices, held fixed: RANSAC's inlier set, poses screened out, robust IRLS weights.
 
     Returns:
         :class:`CalibrationResult`; for ``"lm"``, ``covariance`` is the 6x6 marginal of ``X``,
@@ -404,8 +437,26 @@ def hand_eye(
     Raises:
         ValueError: as :func:`solve_axxb`.
     """
+    if pixels is not None:
+        if T_cam_target is not None:
+            raise ValueError("hand_eye: give either T_cam_target (poses) or pixels (corners), not both")
+        if method != "lm" or ransac:
+            raise ValueError("hand_eye(pixels=...): the reprojection form is maximum likelihood "
+                             "(method='lm'); use robust= for outliers")
+        if points is None or camera is None:
+            raise ValueError("hand_eye(pixels=...) needs points= (target points) and camera=")
+        from ..vision import reprojection_hand_eye
+
+        if mask is None:
+            mask = np.isfinite(np.asarray(pixels)).all(-1)
+        return reprojection_hand_eye(
+            T_base_gripper, pixels, mask, points, camera, setup=setup, refine_intrinsics=refine_intrinsics,
+            robust=robust, robust_threshold=robust_threshold, unit=unit,
+        )
+    if T_cam_target is None:
+        raise ValueError("hand_eye: T_cam_target is required (or pixels=, points=, camera= for corners)")
     options = _config(method, init, setup, pairs, robust, robust_threshold, ransac, ransac_iterations,
-                      ransac_threshold is not None, min_angle, min_axis_angle, solver, noise is not None,
+                      ransac_threshold is not None, min_angle, min_axis_angle, noise is not None,
                       unit, ("linear",) + cf.METHODS)
     return _run(_hand_eye_jit, "hand_eye", T_base_gripper, T_cam_target, ("T_base_gripper", "T_cam_target"),
-                3, noise, ransac_threshold, key, options, method)
+                3, noise, ransac_threshold, key, options, method, (float(min_angle), float(min_axis_angle)), unit)

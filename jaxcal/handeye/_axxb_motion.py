@@ -26,34 +26,36 @@ def residual_fn(x, m):
 
 
 def weights(X, m, mask, noise, noise_known: bool, robust_scale: bool):
-    """``(M, 6)`` residual weights from the given noise or the residuals at ``X``."""
+    """``(M, 6)`` residual weights from the given noise or the residuals at ``X`` (closed forms)."""
     n = m.qA.shape[0]
     if noise_known:
         return mo.block_weights(noise[0], noise[1], n, mask)
     res = mo.motion_residuals(X, m)
     s_r, s_t = mo.noise_scale(res, mask, robust_scale, NUM_PARAMS, mo.length_scale(m.tA, m.tB))
-    return jax.lax.stop_gradient(mo.block_weights(s_r, s_t, n, mask))
+    return mo.block_weights(s_r, s_t, n, mask)
 
 
 def refine(m, X0, mask, noise, *, noise_known: bool, robust=None, robust_threshold=None,
-           robust_scale: bool = False):
-    """Two driver solves (one with known noise); returns ``(X, wts, steps, converged, robust_w)``."""
-    m_c = jax.lax.stop_gradient(m)
-    X = jax.lax.stop_gradient(X0)
-    n_stages = 1 if noise_known else 2
-    steps = jnp.array(0, jnp.int32)
-    robust_scale = robust_scale or robust is not None
-    for k in range(n_stages):
-        wts = weights(X, m_c, mask, noise, noise_known, robust_scale)
-        last = k == n_stages - 1
-        sol = least_squares(
-            residual_fn, {"X": Pose(X)}, m if last else m_c, method="gn", weights=wts,
-            robust=robust, robust_threshold=robust_threshold,
-        )
-        X = sol.x["X"]
-        steps = steps + sol.num_steps.astype(jnp.int32)
+           robust_scale: bool = False, method: str = "lm"):
+    """One driver solve; returns ``(X, wts, steps, converged, robust_w)`` (``wts`` the final
+    residual multipliers, robust weights included). Without known noise the
+    driver estimates the rotation and translation noise at a first optimum (weighted by the data's
+    length scale) and solves again whitened by them."""
+    n = m.qA.shape[0]
+    scale = mo.length_scale(m.tA, m.tB)
+    if noise_known:
+        w = mo.block_weights(noise[0], noise[1], n, mask)
+        kw = dict(noise="known")
+    else:
+        w = mo.block_weights(jnp.asarray(1.0, scale.dtype), scale, n, mask)
+        kw = dict(noise="estimate", noise_groups=(0, 0, 0, 1, 1, 1),
+                  noise_floor=jnp.stack([jnp.asarray(1e-9, scale.dtype), 1e-9 * scale]),
+                  noise_scale="median" if (robust_scale or robust is not None) else "rms")
+    sol = least_squares(residual_fn, {"X": Pose(X0)}, m, method=method, weights=w, robust=robust,
+                        robust_threshold=robust_threshold, **kw)
     converged = sol.status_code != _status.MAX_STEPS
-    return X, wts, steps, converged, jax.lax.stop_gradient(sol.robust_weights)
+    rw = jax.lax.stop_gradient(sol.robust_weights)
+    return sol.x["X"], sol.weights, sol.num_steps.astype(jnp.int32), converged, rw
 
 
 def statistics(X, m, wts, mask, noise_known: bool):

@@ -41,7 +41,7 @@ def _core(A, B, init_X, init_Y, noise, method, init, max_steps, unit):
     else:
         x0 = (init_X, init_Y)
     x, cov, std, rank, cond, s2, steps, code, r_raw = rf.fit(
-        axyb_residual, x0, data, noise, floor_t, max_steps, method == "lm", damped=init_X is not None
+        axyb_residual, x0, data, noise, floor_t, max_steps, method == "lm"
     )
     spread = jnp.minimum(rf.axis_spread(A), rf.axis_spread(B))
     code = jnp.where(spread < rf.AXIS_SPREAD_TOL, _status.DEGENERATE, code)
@@ -139,9 +139,8 @@ def solve_axyb(A, B, method: str = "lm", *, noise=None, init="shah", max_steps: 
     under ``jit``/``vmap`` and for batches the ``status`` says so instead.
 
     Differentiable with respect to ``A`` and ``B`` through the solution (implicit function theorem,
-    ``jaxcal.least_squares``). With ``noise`` given that is the exact derivative of the estimate;
-    without, the estimated noise scales are held constant (their own dependence on the data is left
-    out, a change of a fraction of a percent).
+    ``jaxcal.least_squares``): the exact derivative of the estimate, with ``noise`` given or
+    estimated (the driver differentiates through the noise estimate too).
     """
     return _solve(A, B, method, noise, init, max_steps, unit, "solve_axyb", ("A", "B"))
 

@@ -87,7 +87,7 @@ def li(A, B, w=None):
     )
     M = (jnp.concatenate([rot, trans], -2) * sw).reshape(12 * n, 24)
     rhs = (jnp.concatenate([jnp.zeros((n, 9), dt), t_A], -1)[..., None] * sw).reshape(12 * n)
-    x = la.lstsq(M, rhs)
+    x = la.lstsq_cholesky(M, rhs)  # 24 unknowns: Cholesky, not a 24x24 Jacobi eigen-solve
     R_X = normalize_rotation(x[:9].reshape(3, 3))
     R_Y = normalize_rotation(x[9:18].reshape(3, 3))
     return se3.from_rt(R_X, x[18:21]), se3.from_rt(R_Y, x[21:24])

@@ -25,15 +25,11 @@ from ..solve._manifold import Pose
 from ._result import CalibrationResult
 
 RANK_TOL = 1e-9
-# Stopping tolerances of every stage: steps below ATOL (rad, length unit) and whitened-residual
-# changes below ATOL end it. Gauss-Newton converges quadratically, so the answer is far more accurate;
-# tighter values only make perfect (noise-free) fits chase round-off until max_steps.
-RTOL, ATOL = 1e-10, 1e-8
-# Gauss-Newton steps at the start weights before the noise scales are re-estimated.
-PRE_STEPS = 4
 # Relative spread (second over first singular value of the stacked relative-rotation vectors)
 # below which all motions count as being about one axis.
 AXIS_SPREAD_TOL = 1e-6
+# Rotation and translation components of a pose residual: one noise group each.
+NOISE_GROUPS = (0, 0, 0, 1, 1, 1)
 
 
 def pose_residual(B_pred, B):
@@ -52,18 +48,13 @@ def rms_parts(r):
 
 
 def noise_weights(r, p, floor_t):
-    """Per-component weights ``1/sigma`` from residuals at an estimate (dof-corrected, floored so a
-    perfect fit gives large finite weights)."""
+    """Per-component weights ``1/sigma`` from residuals at an estimate (closed forms; dof-corrected,
+    floored so a perfect fit gives large finite weights)."""
     m = r.size
     corr = m / max(m - p, 1)
-    s_rot = jnp.sqrt(jnp.mean(r[:, :3] ** 2) * corr)
-    s_t = jnp.sqrt(jnp.mean(r[:, 3:] ** 2) * corr)
-    # Floors far below any real noise keep a perfect fit's weighted residuals above round-off, where
-    # the optimiser's stopping tests still work.
-    s_rot = jnp.maximum(s_rot, 1e-7)
-    s_t = jnp.maximum(s_t, floor_t)
-    w = jnp.concatenate([jnp.full(3, 1.0 / s_rot), jnp.full(3, 1.0 / s_t)])
-    return jax.lax.stop_gradient(w)
+    s_rot = jnp.maximum(jnp.sqrt(jnp.mean(r[:, :3] ** 2) * corr), 1e-7)
+    s_t = jnp.maximum(jnp.sqrt(jnp.mean(r[:, 3:] ** 2) * corr), floor_t)
+    return jnp.concatenate([jnp.full(3, 1.0 / s_rot), jnp.full(3, 1.0 / s_t)])
 
 
 def known_weights(noise, dtype):
@@ -77,84 +68,57 @@ def translation_floor(*poses):
     return 1e-7 * jnp.maximum(scale, 1.0e-300) + 1e-300
 
 
-def refine(residual_fn, x0, data, noise, floor_t, max_steps, mask=None, damped=False):
-    """Joint refinement of the poses in the tuple ``x0``; returns ``(Solution, total steps, the
-    final stage's weights)``.
+def refine(residual_fn, x0, data, noise, floor_t, max_steps, mask=None):
+    """Joint refinement of the poses in the tuple ``x0`` on the driver (Levenberg-Marquardt);
+    returns the driver's :class:`~jaxcal.solve.Solution`.
 
     With ``noise = (sigma_R, sigma_t)`` the residuals are whitened by it and the covariance is
-    ``(J^T J)^-1``. Without, the two sigmas are estimated from the residuals at the start, refined at
-    a first approximate solution, and the covariance is ``s^2 (J^T J)^-1``. ``mask`` (``(N,)``, 0 or
-    1) drops measurements (for estimates only: the covariance of a masked solve counts dropped rows
-    as dof).
-
-    From a closed-form start the driver's Gauss-Newton converges in a few steps (its tolerances then
-    decide the last digits), far faster under ``vmap`` than Levenberg-Marquardt, whose while-loop runs
-    every problem for as long as the slowest (about 25 steps even from a converged point). With
-    ``damped=True`` (a caller's guess, possibly far) Levenberg-Marquardt goes first.
+    ``(J^T J)^-1``. Without, the driver estimates the two sigmas at a first optimum (translations
+    weighted by the data's length scale there) and solves again whitened by them; the covariance is
+    ``s^2 (J^T J)^-1``. ``mask`` (``(N,)``, 0 or 1) drops measurements.
     """
-    p = 6 * len(x0)
-    rows = 1.0 if mask is None else mask[:, None]
-    mode = "estimate" if noise is None else "known"
-
-    def residual(x):
-        return residual_fn(tuple(Pose(T) for T in x), data) * rows
-
-    def solve(x, w, method, steps):
-        xs = tuple(Pose(jax.lax.stop_gradient(T)) for T in x)
-        return least_squares(
-            residual_fn, xs, data, weights=w * rows, noise=mode, recentre=0, method=method, max_steps=steps,
-            rtol=RTOL, atol=ATOL,
-        )
-
-    def guarded(sol, x_prev, w):
-        # Keep the previous point if a stage made things worse (or blew up).
-        better = jnp.isfinite(sol.cost) & (sol.cost <= 0.5 * jnp.sum((residual(x_prev) * w) ** 2))
-        return tuple(jnp.where(better, T1, T0) for T1, T0 in zip(sol.x, x_prev))
-
-    w = known_weights(noise, x0[0].dtype) if noise is not None else noise_weights(residual(x0), p, floor_t)
-    steps = jnp.array(0)
-    if damped:
-        s0 = solve(x0, w, "lm", max_steps)
-        x0, steps = guarded(s0, x0, w), steps + s0.num_steps
-    if noise is None:
-        s1 = solve(x0, w, "gn", PRE_STEPS)
-        x0, steps = guarded(s1, x0, w), steps + s1.num_steps
-        w = noise_weights(residual(x0), p, floor_t)
-    sol = solve(x0, w, "gn", max_steps)
-    return sol, steps + sol.num_steps, w
+    n = jax.eval_shape(lambda: residual_fn(tuple(Pose(T) for T in x0), data)).shape[0]
+    rows = jnp.ones((n, 1), x0[0].dtype) if mask is None else mask[:, None].astype(x0[0].dtype)
+    xs = tuple(Pose(T) for T in x0)
+    if noise is not None:
+        w = known_weights(noise, x0[0].dtype)[None, :] * rows
+        kw = dict(noise="known")
+    else:
+        length = floor_t * 1e7
+        w = jnp.concatenate([jnp.ones(3, x0[0].dtype), jnp.full(3, 1.0 / length)])[None, :] * rows
+        kw = dict(noise="estimate", noise_groups=NOISE_GROUPS,
+                  noise_floor=jnp.stack([jnp.asarray(1e-7, x0[0].dtype), floor_t]))
+    return least_squares(residual_fn, xs, data, weights=w, method="lm", max_steps=max_steps, **kw)
 
 
-def fit(residual_fn, x, data, noise, floor_t, max_steps, lm: bool, damped: bool):
+def fit(residual_fn, x, data, noise, floor_t, max_steps, lm: bool):
     """Refine the start ``x`` (a tuple of poses) when ``lm``, else keep it, and linearise there.
 
-    Returns ``(x, cov, std, rank, condition, s2, steps, code, residuals)``: the driver's status says
-    whether it converged, while rank (``RANK_DEFICIENT`` below ``6 len(x)``) and covariance come from
-    the unit-invariant :func:`linearised`; ``residuals`` are the unweighted ones at ``x``.
+    Returns ``(x, cov, std, rank, condition, s2, steps, code, residuals)``; rank and covariance by
+    the driver's unit-scaled rule (``RANK_DEFICIENT`` below ``6 len(x)``); ``residuals`` are the
+    unweighted ones at ``x``.
     """
     p = 6 * len(x)
     if lm:
-        sol, steps, w = refine(residual_fn, x, data, noise, floor_t, max_steps, damped=damped)
+        sol = refine(residual_fn, x, data, noise, floor_t, max_steps)
         x = tuple(sol.x)
-        code = jnp.where(sol.status_code == _status.RANK_DEFICIENT, _status.OK, sol.status_code)
+        cov, std, rank, cond, s2 = sol.covariance, sol.std, sol.rank, sol.condition, sol.noise_variance
+        code, steps = sol.status_code, sol.num_steps
     else:
         r0 = residual_fn(tuple(Pose(T) for T in x), data)
         w = known_weights(noise, x[0].dtype) if noise is not None else noise_weights(r0, p, floor_t)
-        code = jnp.array(_status.OK)
+        cov, std, rank, cond, s2 = linearised(residual_fn, x, data, w, noise is not None)
+        code = jnp.where(rank < p, _status.RANK_DEFICIENT, _status.OK)
         steps = 0
-    cov, std, rank, cond, s2 = linearised(residual_fn, x, data, w, noise is not None)
-    code = jnp.where(rank < p, _status.RANK_DEFICIENT, code)
     residuals = residual_fn(tuple(Pose(T) for T in x), data)
     return x, cov, std, rank, cond, s2, steps, code, residuals
 
 
 def linearised(residual_fn, x, data, weights, known):
-    """Covariance, std, rank and condition at the estimate ``x`` (a tuple of poses).
-
-    ``J^T J`` is first scaled to unit diagonal (Jacobi scaling), so rank and condition do not depend
-    on the length unit or on how rotation and translation are weighted against each other: a
-    ``1e-9`` relative threshold on the raw matrix would call millimetre data with a very precise
-    rotation channel rank deficient. Directions the data leave undetermined get infinite variance.
-    ``s^2 = |r|^2 / (m - p)`` scales the covariance unless the noise is ``known``.
+    """Covariance, std, rank and condition at the estimate ``x`` (a tuple of poses), by the driver's
+    unit-scaled rule (:func:`jaxcal.solve._covariance.covariance_from_information`); directions the
+    data leave undetermined get infinite variance. ``s^2 = |r|^2 / (m - p)`` scales the covariance
+    unless the noise is ``known``.
     """
     p = 6 * len(x)
 
@@ -165,12 +129,9 @@ def linearised(residual_fn, x, data, weights, known):
     zeros = jnp.zeros(p, x[0].dtype)
     r = chart(zeros)
     J = jax.jacfwd(chart)(zeros)
-    info = J.T @ J
-    d = jnp.sqrt(jnp.maximum(jnp.diagonal(info), 1e-300))
     s2 = jnp.array(1.0, r.dtype) if known else jnp.sum(r * r) / max(r.size - p, 1)
-    # The driver's rule on the unit-diagonal matrix, then back to the parameters' own units.
-    cov, std, rank, condition = covariance_from_information(info / d[:, None] / d[None, :], s2, RANK_TOL)
-    return cov / d[:, None] / d[None, :], std / d, rank, condition, s2
+    cov, std, rank, condition = covariance_from_information(J.T @ J, s2, RANK_TOL)
+    return cov, std, rank, condition, s2
 
 
 def axis_spread(T):

@@ -45,13 +45,6 @@ def robot_poses(T_base_gripper, eye_to_hand):
     return jnp.where(eye_to_hand, se3.inverse(T), T)
 
 
-def motions(G, C, i, j):
-    """``A = inv(G_i) G_j``, ``B = C_i inv(C_j)`` as ``(M, 4, 4)`` matrices for index arrays ``i, j``."""
-    A = se3.inverse(G[i]) @ G[j]
-    B = C[i] @ se3.inverse(C[j])
-    return A, B
-
-
 class Motions(NamedTuple):
     """Motions ``A_k, B_k`` as unit quaternions (``w >= 0``) and translations: ``(M, 4)``, ``(M, 3)``.
 
@@ -125,7 +118,7 @@ def axis_spread(axes, weights):
     ``l1 >= l2`` of ``sum w n n^T``. Two equally weighted axes at angle ``g`` give exactly ``g``;
     parallel axes (planar or single-joint motion) give 0. Also returns the dominant axis."""
     S = jnp.einsum("m,mi,mj->ij", weights, axes, axes)
-    evals, evecs = la.eigh(S)
+    evals, evecs = la.eigh(S, looped=True)  # looped: a small program (this runs once per problem)
     l1 = jnp.maximum(evals[2], 1e-300)
     l2 = jnp.maximum(evals[1], 0.0)
     return 2.0 * jnp.arctan(jnp.sqrt(l2 / l1)), evecs[:, 2]

@@ -28,6 +28,9 @@ class CalibrationResult(_status.StatusResult):
         inliers: boolean mask over the input measurements (all True without outlier rejection).
         status_code: integer (``jaxcal.solve.status``); ``status`` gives the message.
         method: the method that produced the estimate; unit: length unit for reports.
+        input_correction: the largest Frobenius-norm change made to an input pose when snapping it
+            onto SE(3) (rotations printed to 6 digits or stored in float32 are slightly off); 0 for
+            exact input or inside ``jit``.
     """
 
     X: Float[Array, "4 4"]
@@ -47,6 +50,7 @@ class CalibrationResult(_status.StatusResult):
     status_code: Int[Array, ""]
     method: str = eqx.field(static=True, default="")
     unit: str = eqx.field(static=True, default="")
+    input_correction: float = eqx.field(static=True, default=0.0)
 
     def unknowns(self) -> list[tuple[str, Array]]:
         """``[(name, T)]`` of the solved unknowns, in covariance order."""
@@ -93,6 +97,11 @@ class CalibrationResult(_status.StatusResult):
             lines.append(f"  xyz ({u}): " + " ".join(f"{v: .6f}" for v in t))
             lines.append("  1-sigma rotation (deg, own axes): " + " ".join(f"{v:.3g}" for v in np.degrees(s[:3])))
             lines.append(f"  1-sigma translation ({u}, own axes): " + " ".join(f"{v:.3g}" for v in s[3:]))
+        if self.input_correction > 0:
+            lines.append(
+                f"input poses snapped onto SE(3): largest correction {self.input_correction:.2g} "
+                "(Frobenius norm; rounding of printed or float32 poses)"
+            )
         if np.isfinite(cond) and cond > 1e8 or int(self.rank) < std.size:
             lines.append(
                 "warning: poorly conditioned: add motions with large rotations about different axes"

@@ -1,4 +1,20 @@
-"""The one manifold least-squares driver every calibration problem uses (optimistix underneath)."""
+"""The one manifold least-squares driver every calibration problem uses (optimistix underneath).
+
+Every fit in jaxcal calls :func:`least_squares`. It runs ``optx.least_squares`` with
+:class:`~jaxcal.solve._gauss_newton.NormalGaussNewton` (Gauss-Newton or Levenberg-Marquardt on the
+normal equations) in a chart ``x = retract(x_base, delta)`` around the start, so optimistix's
+``ImplicitAdjoint`` differentiates the optimum with respect to the data. Three options every family
+shares live here and nowhere else:
+
+- ``jacobian``: a closed-form Jacobian of the residual in the unknowns' right tangents; the solver
+  steps with it (fast under ``vmap``), while gradients and the optimum are those of
+  ``residual_fn`` itself.
+- ``noise_groups``: residual columns whose noise variances are unknown (e.g. rotation and
+  translation of a pose measurement): solved once with the given weights, the variances are
+  estimated from the residuals there, and the problem is solved again whitened by them. Both solves
+  keep their gradient, so ``jax.grad`` is the derivative of the whole estimate.
+- ``robust``: Huber/Cauchy by iteratively reweighted solves on residual blocks.
+"""
 
 from __future__ import annotations
 
@@ -6,29 +22,23 @@ from collections.abc import Callable
 from typing import Any, NamedTuple
 
 import equinox as eqx
-
 import jax
 import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
 
 from .. import _checks
+from ..lie import _so3 as so3
 from . import _manifold, _robust, _status
 from ._covariance import covariance_from_information
+from ._gauss_newton import NormalGaussNewton
 from ._linear_solver import DenseQR
 from ._solution import Solution
 
 _METHODS = ("lm", "gn")
-
-
-def _solver(method: str, rtol: float, atol: float):
-    # Householder QR in plain jnp: p <= 18 here, and LAPACK's batched CPU kernels
-    # can deadlock under vmap (jaxcal._linalg).
-    if method == "lm":
-        return optx.LevenbergMarquardt(rtol=rtol, atol=atol, linear_solver=DenseQR())
-    if method == "gn":
-        return optx.GaussNewton(rtol=rtol, atol=atol, linear_solver=DenseQR())
-    raise ValueError(f"method must be one of {_METHODS}, got {method!r}")
+_NOISE_SCALES = ("rms", "median")
+# Median of the chi distribution with 3 degrees of freedom (|r| of a 3-vector of N(0, s^2)).
+_CHI3_MEDIAN = 1.5382
 
 
 def least_squares(
@@ -37,15 +47,19 @@ def least_squares(
     args=None,
     *,
     method: str = "lm",
+    jacobian: Callable[[Any, Any], tuple[jax.Array, jax.Array]] | None = None,
     weights=None,
     noise: str = "estimate",
+    noise_groups: tuple[int, ...] | None = None,
+    noise_floor=0.0,
+    noise_scale: str = "rms",
     robust: str | None = None,
     robust_threshold: float | None = None,
     irls_steps: int = 4,
-    recentre: int = 1,
+    recentre: int = 0,
     max_steps: int = 64,
     rtol: float = 1e-10,
-    atol: float = 1e-12,
+    atol: float = 1e-30,
     rank_tol: float = 1e-9,
     unit: str = "",
 ) -> Solution:
@@ -60,17 +74,31 @@ def least_squares(
         args: data (any pytree). The solution is differentiable with respect to it by the implicit
             function theorem (optimistix ``ImplicitAdjoint``); ``x0`` is not differentiated.
         method: ``"lm"`` (Levenberg-Marquardt) or ``"gn"`` (Gauss-Newton).
-        weights: multiplies the residuals (broadcast to their shape), e.g. ``1/sigma`` per component.
+        jacobian: optional ``(x, args) -> (r, J)``: the unweighted residual and its Jacobian,
+            shape ``r.shape + (p,)``, in the tangent coordinates of the unknowns at ``x`` (a pose's
+            right perturbation ``[rotation, translation]``, in the order of ``x0``'s leaves). It only
+            steers the iterations and gives the covariance; check it against ``jax.jacfwd``.
+        weights: multiplies the residuals (broadcast to their shape), e.g. ``1/sigma`` per component
+            or ``0`` for measurements left out (padding). Differentiable.
         noise: ``"estimate"`` scales the covariance by ``s^2 = |r|^2/(m - p)``; ``"known"`` takes the
             weighted residuals as whitened (unit variance), so ``s^2 = 1`` and ``cov = (J^T J)^-1``.
+        noise_groups: with ``noise="estimate"`` and 2-D residuals, a group index per residual column
+            (e.g. ``(0, 0, 0, 1, 1, 1)``); each group's noise standard deviation is estimated at a
+            first optimum (RMS with the unknowns charged to the groups in proportion, or
+            ``noise_scale="median"``: the median block norm of the group / its chi median, robust to
+            outliers; 3-column groups), and the final solve weighs each group by its inverse.
+        noise_floor: per-group lower bound of those standard deviations (noise-free data then get
+            finite weights).
         robust: ``None``, ``"huber"`` or ``"cauchy"``, by IRLS on residual blocks (``irls_steps``
             reweightings). ``robust_threshold`` is in weighted-residual units per component; by default
             the standard constant times a robust (median) scale of the residuals. The implicit
             gradient treats the final IRLS weights as constants.
-        recentre: extra solves re-centred at the previous solution before the final one, so large
-            initial corrections converge in a well-conditioned chart.
-        max_steps: optimiser steps per stage. ``rtol``/``atol``: optimistix tolerances.
-        rank_tol: eigenvalues of ``J^T J`` below ``rank_tol * max`` count as undetermined.
+        recentre: extra solves re-centred at the previous solution before the final one, for starts
+            so far off that the chart at the start is poorly conditioned.
+        max_steps: optimiser steps per solve. ``rtol``/``atol``: stop once a step's predicted cost
+            decrease is below ``rtol * cost + atol``.
+        rank_tol: eigenvalues of the unit-scaled ``J^T J`` below ``rank_tol * max`` count as
+            undetermined.
         unit: length unit, used only by :meth:`Solution.summary`.
 
     Returns:
@@ -83,6 +111,8 @@ def least_squares(
         raise ValueError(f"noise must be 'estimate' or 'known', got {noise!r}")
     if robust is not None and robust not in _robust.ROBUST_LOSSES:
         raise ValueError(f"robust must be None or one of {_robust.ROBUST_LOSSES}, got {robust!r}")
+    if noise_scale not in _NOISE_SCALES:
+        raise ValueError(f"noise_scale must be one of {_NOISE_SCALES}, got {noise_scale!r}")
 
     names = tuple(_manifold.leaf_names(x0))
     dims = tuple(_manifold.leaf_dims(x0))
@@ -98,14 +128,25 @@ def least_squares(
         if weights is not None:
             _checks.check_finite("weights", weights)
 
-    opts = _Options(method, noise, robust, robust_threshold, irls_steps, recentre, max_steps, rtol, atol, rank_tol)
     out_shape = jax.eval_shape(lambda x, a: jnp.asarray(residual_fn(x, a)), x0, args)
     if len(out_shape.shape) not in (1, 2):
         raise ValueError(f"residual_fn must return shape (m,) or (n_blocks, d), got {out_shape.shape}")
+    if noise_groups is not None:
+        noise_groups = tuple(int(g) for g in noise_groups)
+        if len(out_shape.shape) != 2 or len(noise_groups) != out_shape.shape[1]:
+            raise ValueError(
+                f"noise_groups needs one group per residual column, got {len(noise_groups)} groups for "
+                f"residuals of shape {out_shape.shape}"
+            )
+        if noise == "known":
+            raise ValueError("noise_groups re-estimates the noise: it needs noise='estimate'")
     m = int(np.prod(out_shape.shape))
     if eager and m < p:
         raise ValueError(f"{m} residuals cannot determine {p} unknowns: add measurements")
-    sol = _solve(residual_fn, x0, args, weights, opts, names, dims, kinds, unit)
+    opts = _Options(method, noise, noise_groups, noise_scale, robust, robust_threshold, irls_steps,
+                    recentre, max_steps, rtol, atol, rank_tol)
+    w = jnp.ones(out_shape.shape, out_shape.dtype) if weights is None else weights
+    sol = _solve(residual_fn, jacobian, x0, args, w, noise_floor, opts, names, dims, kinds, unit)
     if eager and int(sol.status_code) == _status.NONFINITE:
         raise ValueError(
             "least squares: residuals or solution not finite: check the data for NaN/inf and the "
@@ -117,6 +158,8 @@ def least_squares(
 class _Options(NamedTuple):
     method: str
     noise: str
+    noise_groups: tuple[int, ...] | None
+    noise_scale: str
     robust: str | None
     robust_threshold: float | None
     irls_steps: int
@@ -127,81 +170,159 @@ class _Options(NamedTuple):
     rank_tol: float
 
 
+def _tangent_jacobian(x_base, delta):
+    """Block-diagonal ``d(tangent at retract(x_base, delta)) / d delta``, for the solver's steps.
+
+    For a pose it is the SE(3) right Jacobian ``Jr(d) = I - ad(d)/2 + ad(d)^2/6 + O(|d|^3)``
+    (``ad(d) = [[phi^, 0], [rho^, phi^]]``), identity for vectors. The truncation only changes the
+    path: the stationary points (``J^T r = 0``) are those of the exact chart, and gradients come from
+    the residual itself.
+    """
+    blocks, offset = [], 0
+    for leaf in _manifold.leaves(x_base):
+        if isinstance(leaf, _manifold.Pose):
+            d = delta[offset : offset + 6]
+            phi, rho = so3.hat(d[:3]), so3.hat(d[3:])
+            zero = jnp.zeros((3, 3), delta.dtype)
+            ad = jnp.block([[phi, zero], [rho, phi]])
+            blocks.append(jnp.eye(6, dtype=delta.dtype) - 0.5 * ad + (ad @ ad) / 6.0)
+            offset += 6
+        else:
+            n = int(jnp.size(leaf))
+            blocks.append(jnp.eye(n, dtype=delta.dtype))
+            offset += n
+    return jax.scipy.linalg.block_diag(*blocks)
+
+
+def _group_sigmas(r, groups, n_groups, mask, p, median, floor):
+    """Per-group noise standard deviation of residuals ``r`` ``(n, d)`` over the rows in ``mask``."""
+    g = jnp.asarray(groups)
+    sig = []
+    n_rows = jnp.maximum(jnp.sum(mask), 1.0)
+    d = r.shape[1]
+    for k in range(n_groups):
+        cols = g == k
+        width = jnp.sum(cols)
+        sq = jnp.sum(jnp.where(cols[None, :], r * r, 0.0), -1)
+        if median:
+            nrm = jnp.sqrt(sq)
+            med = jnp.nanmedian(jnp.where(mask > 0, nrm, jnp.nan))
+            s = med / _CHI3_MEDIAN * jnp.sqrt(width / 3.0)
+            s = jnp.where(jnp.isfinite(s), s, jnp.finfo(r.dtype).max)
+        else:
+            dof = jnp.maximum(width * n_rows - p * width / d, 1.0)
+            s = jnp.sqrt(jnp.sum(mask * sq) / dof)
+        sig.append(s)
+    sig = jnp.stack(sig)
+    return jnp.maximum(sig, jnp.broadcast_to(jnp.asarray(floor, r.dtype), sig.shape))
+
+
 @eqx.filter_jit
-def _solve(residual_fn, x0, args, weights, opts: _Options, names, dims, kinds, unit) -> Solution:
-    (method, noise, robust, robust_threshold, irls_steps, recentre, max_steps, rtol, atol, rank_tol) = opts
+def _solve(residual_fn, jacobian, x0, args, weights, noise_floor, opts: _Options, names, dims, kinds,
+           unit) -> Solution:
+    (method, noise, noise_groups, noise_scale, robust, robust_threshold, irls_steps, recentre,
+     max_steps, rtol, atol, rank_tol) = opts
     p = sum(dims)
-    x_base = jax.lax.stop_gradient(x0)
-    w = 1.0 if weights is None else jnp.asarray(weights)
+    out = jax.eval_shape(lambda x: jnp.asarray(residual_fn(x, args)), x0)
+    r_shape = out.shape
+    m = int(np.prod(r_shape))
+    n_blocks = r_shape[0]
+    block_dim = 1 if len(r_shape) == 1 else r_shape[1]
+    w0 = jnp.broadcast_to(jnp.asarray(weights, out.dtype), r_shape)
+    # Rows that carry weight: padding and masked-out measurements do not count as data.
+    live = (w0 != 0).astype(out.dtype)
+    m_eff = jnp.sum(live)
+    row_live = (jnp.max(live.reshape(n_blocks, block_dim), -1) > 0).astype(out.dtype)
 
-    def weighted(x, data, block_w):
-        r = jnp.asarray(residual_fn(x, data))
-        r = r * w
-        sw = jnp.sqrt(jnp.asarray(block_w))
-        return r * (sw[:, None] if (r.ndim == 2 and sw.ndim == 1) else sw)
-
-    r0 = jax.eval_shape(lambda x: weighted(x, args, 1.0), x_base)
-    m = int(np.prod(r0.shape))
-    n_blocks = r0.shape[0]
-    block_dim = 1 if r0.ndim == 1 else r0.shape[1]
+    def weighted(x, data, w_all):
+        return jnp.asarray(residual_fn(x, data)) * w_all
 
     def chart_fn(delta, chart_args):
-        base, data, block_w = chart_args
-        return weighted(_manifold.retract(base, delta), data, block_w).ravel()
+        base, data, w_all = chart_args
+        return weighted(_manifold.retract(base, delta), data, w_all).ravel()
 
-    solver = _solver(method, rtol, atol)
+    if jacobian is not None:
+        def chart_jac(delta, chart_args):
+            base, data, w_all = chart_args
+            r, J = jacobian(_manifold.retract(base, delta), data)
+            Jw = (J * w_all[..., None]).reshape(m, p) @ _tangent_jacobian(base, delta)
+            return (r * w_all).ravel(), Jw
+    else:
+        chart_jac = None
+
+    solver = NormalGaussNewton(rtol=rtol, atol=atol, damping=(method == "lm"), jac_fn=chart_jac)
     adjoint = optx.ImplicitAdjoint(linear_solver=DenseQR())
-    zeros = jnp.zeros(p, dtype=jnp.result_type(float))
-    block_w = jnp.ones(n_blocks, dtype=zeros.dtype)
+    zeros = jnp.zeros(p, dtype=out.dtype)
 
-    def robust_weights_at(x):
-        r = jax.lax.stop_gradient(weighted(x, args, 1.0)).reshape(n_blocks, block_dim)
+    def run(x_base, data, w_all):
+        """One optimistix solve in the chart at ``x_base`` (not differentiated: the optimum does not
+        depend on the chart); returns the estimate and optimistix's solution."""
+        x_base = jax.lax.stop_gradient(x_base)
+        sol = optx.least_squares(chart_fn, solver, zeros, (x_base, data, w_all), max_steps=max_steps,
+                                 throw=False, adjoint=adjoint)
+        return _manifold.retract(x_base, sol.value), sol
+
+    def robust_weights_at(x, w_all):
+        r = jax.lax.stop_gradient(weighted(x, args, w_all)).reshape(n_blocks, block_dim)
         u = jnp.linalg.norm(r, axis=-1)
         if robust_threshold is None:
-            scale = _robust.robust_scale(u, block_dim)
+            scale = _robust.robust_scale(jnp.where(row_live > 0, u, jnp.nan), block_dim)
             thr = _robust.DEFAULT_SCALE[robust] * scale * jnp.sqrt(block_dim)
         else:
             thr = robust_threshold * jnp.sqrt(block_dim)
         return _robust.irls_weights(u, robust, jnp.maximum(thr, 1e-300))
 
-    # Stages before the last only move the chart centre (no gradient flows through them).
-    n_pre = recentre + (irls_steps if robust is not None else 0)
-    total_steps = jnp.array(0)
-    converged = jnp.array(True)
-    for stage in range(n_pre):
-        if robust is not None and stage >= recentre:
-            block_w = robust_weights_at(x_base)
-        sol = optx.least_squares(
-            chart_fn, solver, zeros, (x_base, jax.lax.stop_gradient(args), block_w),
-            max_steps=max_steps, throw=False, adjoint=adjoint,
-        )
-        x_base = jax.lax.stop_gradient(_manifold.retract(x_base, sol.value))
-        total_steps = total_steps + sol.stats["num_steps"]
-    if robust is not None:
-        block_w = robust_weights_at(x_base)
+    # Every stage runs the same optimistix solve (one copy in the compiled program): re-centring
+    # stages and the first optimum at the caller's weights, then (noise groups) the problem whitened
+    # by the noise estimated there, then (robust) IRLS reweightings, then the final solve.
+    n_pre = recentre + (1 if noise_groups is not None else 0)
+    n_stages = n_pre + (irls_steps if robust is not None else 0) + 1
+    row_shape = (n_blocks,) + (1,) * (len(r_shape) - 1)
+
+    def stage(k, carry):
+        x, w_g, _, steps, _ = carry
+        if noise_groups is not None:
+            r_w = weighted(x, args, w0).reshape(n_blocks, block_dim)
+            sig = _group_sigmas(r_w, noise_groups, max(noise_groups) + 1, row_live, p,
+                                noise_scale == "median" or robust is not None, noise_floor)
+            w_g = jnp.where(k == n_pre, w0 / sig[jnp.asarray(noise_groups)][None, :], w_g)
+        if robust is not None:
+            bw = jnp.where(k >= n_pre, robust_weights_at(x, w_g), 1.0)
+        else:
+            bw = jnp.ones(n_blocks, out.dtype)
+        x_new, sol = run(x, args, w_g * jnp.sqrt(bw).reshape(row_shape))
+        ok = sol.result == optx.RESULTS.successful
+        return x_new, w_g, bw, steps + sol.stats["num_steps"], ok
+
+    init = (x0, w0, jnp.ones(n_blocks, out.dtype), jnp.array(0), jnp.array(True))
+    if n_stages == 1:
+        final = stage(0, init)
+    else:
+        final = jax.lax.fori_loop(0, n_stages, stage, init)
+    x_hat, w_g, block_w, total_steps, converged = final
     block_w = jax.lax.stop_gradient(block_w)
+    w_all = w_g * jnp.sqrt(block_w).reshape(row_shape)
 
-    sol = optx.least_squares(
-        chart_fn, solver, zeros, (x_base, args, block_w),
-        max_steps=max_steps, throw=False, adjoint=adjoint,
-    )
-    total_steps = total_steps + sol.stats["num_steps"]
-    converged = converged & (sol.result == optx.RESULTS.successful)
-    x_hat = _manifold.retract(x_base, sol.value)
+    # Covariance from the Jacobian at the estimate, in its own right tangents (DESIGN.md order),
+    # evaluated afresh (not taken from the solver's state) so that it is differentiable too: the
+    # reported 1-sigma has a gradient (study.predicted_std_sensitivity).
+    if jacobian is not None:
+        r_u, J = jacobian(x_hat, args)
+        r = (r_u * w_all).ravel()
+        J = (J * w_all[..., None]).reshape(m, p)
+    else:
+        def at_estimate(delta):
+            return weighted(_manifold.retract(x_hat, delta), args, w_all).ravel()
 
-    # Covariance from the Jacobian in the chart centred at the estimate (DESIGN.md tangent order).
-    def at_estimate(delta):
-        return weighted(_manifold.retract(x_hat, delta), args, block_w).ravel()
-
-    r = at_estimate(zeros)
-    J = jax.jacfwd(at_estimate)(zeros)
+        r = at_estimate(zeros)
+        J = jax.jacfwd(at_estimate)(zeros)
     info = J.T @ J
-    dof = m - p
+    dof = m_eff - p
     if noise == "known":
         s2 = jnp.array(1.0, dtype=r.dtype)
     else:
         # Robust weights count as data weights; a perfect fit gives s^2 = 0 and zero covariance.
-        s2 = jnp.sum(r * r) / max(dof, 1)
+        s2 = jnp.sum(r * r) / jnp.maximum(dof, 1.0)
     cov, std, rank, condition = covariance_from_information(info, s2, rank_tol)
 
     finite = jnp.all(jnp.isfinite(r)) & jnp.all(
@@ -213,21 +334,21 @@ def _solve(residual_fn, x0, args, weights, opts: _Options, names, dims, kinds, u
         jnp.where(rank < p, _status.RANK_DEFICIENT, jnp.where(converged, _status.OK, _status.MAX_STEPS)),
     ).astype(jnp.int32)
 
-    cost = 0.5 * jnp.sum(r * r)
     return Solution(
         x=_manifold.unwrap(x_hat),
         covariance=cov,
         std=std,
         information=info,
-        residuals=r.reshape(r0.shape),
-        cost=cost,
-        rms=jnp.sqrt(jnp.sum(r * r) / m),
+        residuals=r.reshape(r_shape),
+        cost=0.5 * jnp.sum(r * r),
+        rms=jnp.sqrt(jnp.sum(r * r) / jnp.maximum(m_eff, 1.0)),
         noise_variance=s2,
-        dof=dof,
+        dof=dof.astype(jnp.int32),
         num_steps=total_steps,
         rank=rank,
         condition=condition,
         robust_weights=block_w,
+        weights=w_all,
         status_code=code,
         names=names,
         dims=dims,

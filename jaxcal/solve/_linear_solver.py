@@ -11,9 +11,10 @@ from __future__ import annotations
 from typing import Any
 
 import equinox.internal as eqxi
+import jax
 import jax.numpy as jnp
 import lineax as lx
-from lineax._solver.misc import pack_structures, ravel_vector, transpose_packed_structures, unravel_solution
+from jax.flatten_util import ravel_pytree
 
 from .. import _linalg as la
 
@@ -32,23 +33,27 @@ class DenseQR(lx.AbstractLinearSolver):
         m, n = A.shape
         wide = n > m
         V, beta, R = la.householder_qr(A.T if wide else A)
-        return V, beta, R, eqxi.Static(wide), pack_structures(operator)
+        structures = eqxi.Static((operator.in_structure(), operator.out_structure()))
+        return V, beta, R, eqxi.Static(wide), structures
 
     def compute(self, state, vector, options: dict[str, Any]):
         del options
-        V, beta, R, wide, packed = state
-        b = ravel_vector(vector, packed)
+        V, beta, R, wide, structures = state
+        in_structure, _ = structures.value
+        b = ravel_pytree(vector)[0]
         if wide.value:
             # A^T = Q R: the minimum-norm solution of A x = b is Q R^-T b.
             y = la.solve_upper_transpose(R, b)
             x = la.apply_q(V, beta, jnp.zeros(V.shape[0], y.dtype).at[: y.shape[0]].set(y))
         else:
             x = la.solve_upper(R, la.apply_qt(V, beta, b)[: R.shape[0]])
-        return unravel_solution(x, packed), lx.RESULTS.successful, {}
+        unravel = ravel_pytree(jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), in_structure))[1]
+        return unravel(x), lx.RESULTS.successful, {}
 
     def transpose(self, state, options: dict[str, Any]):
-        V, beta, R, wide, packed = state
-        return (V, beta, R, eqxi.Static(not wide.value), transpose_packed_structures(packed)), options
+        V, beta, R, wide, structures = state
+        in_structure, out_structure = structures.value
+        return (V, beta, R, eqxi.Static(not wide.value), eqxi.Static((out_structure, in_structure))), options
 
     def conj(self, state, options: dict[str, Any]):
         return state, options

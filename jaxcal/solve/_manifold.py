@@ -74,11 +74,3 @@ def unwrap(x):
     """Replace every :class:`Pose` by its 4x4 matrix."""
     return jax.tree_util.tree_map(lambda leaf: leaf.T if _is_pose(leaf) else leaf, x, is_leaf=_is_pose)
 
-
-def wrap_like(template, values):
-    """Inverse of :func:`unwrap`: wrap the leaves of ``values`` that are poses in ``template``."""
-    flat_t, treedef = jax.tree_util.tree_flatten(template, is_leaf=_is_pose)
-    flat_v = treedef.flatten_up_to(values)
-    return jax.tree_util.tree_unflatten(
-        treedef, [Pose(v) if _is_pose(t) else v for t, v in zip(flat_t, flat_v)]
-    )

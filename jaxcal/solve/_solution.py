@@ -26,10 +26,12 @@ class Solution(_status.StatusResult):
         rms: root mean square of the weighted residuals.
         noise_variance: ``s^2`` that scales the covariance (estimated ``|r|^2 / dof`` or 1 when the
             residuals were whitened by a known noise model).
-        dof: residual degrees of freedom ``m - p``.
+        dof: residual degrees of freedom ``m - p`` (``m`` counts residuals with non-zero weight).
         num_steps: optimiser iterations over all stages (re-centring and IRLS included).
         rank: numerical rank of ``J^T J``; ``condition``: its condition number (``inf`` if singular).
         robust_weights: per-block IRLS weights (all ones without a robust loss).
+        weights: the residual multipliers of the final solve (caller's weights, whitening by the
+            estimated group noise, robust weights), shape of the residuals.
         status_code: integer code (see ``jaxcal.solve.status``); ``status`` is its message.
     """
 
@@ -41,11 +43,12 @@ class Solution(_status.StatusResult):
     cost: Float[Array, ""]
     rms: Float[Array, ""]
     noise_variance: Float[Array, ""]
-    dof: int = eqx.field(static=True)
+    dof: Int[Array, ""]
     num_steps: Int[Array, ""]
     rank: Int[Array, ""]
     condition: Float[Array, ""]
     robust_weights: Array
+    weights: Array
     status_code: Int[Array, ""]
     names: tuple[str, ...] = eqx.field(static=True)
     dims: tuple[int, ...] = eqx.field(static=True)
@@ -76,7 +79,7 @@ def format_summary(sol: Solution) -> str:
         lines += [f"  {n:6d} x {_status.message(c)}" for c, n in zip(codes, counts)]
         return "\n".join(lines)
     lines = [f"status: {sol.status}", f"steps: {int(sol.num_steps)}   residual rms: {float(sol.rms):.4g}"
-             f"   dof: {sol.dof}   s^2: {float(sol.noise_variance):.4g}"]
+             f"   dof: {int(sol.dof)}   s^2: {float(sol.noise_variance):.4g}"]
     lines.append(f"rank(J^T J): {int(sol.rank)} of {sum(sol.dims)}   condition: {float(sol.condition):.3g}")
     leaves = _leaves(sol.x)
     std = np.asarray(sol.std)

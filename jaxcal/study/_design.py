@@ -11,7 +11,6 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-import jaxopt
 import numpy as np
 
 from ..lie import _se3 as se3
@@ -122,6 +121,8 @@ def refine_design(
         M = jnp.einsum("kip,kiq->pq", J, J)
         p = M.shape[0]
         return -_logdet(M + ridge * jnp.trace(M) / p * jnp.eye(p))
+
+    import jaxopt  # imported here: it pulls in scipy.optimize, seconds of start-up for every user
 
     solver = jaxopt.LBFGSB(fun=neg_logdet, maxiter=maxiter)
     start = float(-neg_logdet(params0))

@@ -35,13 +35,37 @@ def sensitivity(solve: Callable, params, *, attr="X", mode: str = "rev"):
 
     Returns:
         A pytree like ``params`` whose leaves have shape ``(6, *leaf.shape)``.
+
+    The derivative is exact (implicit function theorem through every solve, estimated noise
+    included) except where the solver made a discrete choice: RANSAC's inlier set, measurements
+    screened out, robust (IRLS) weights are held fixed. A warning says so when the result reports
+    rejected measurements.
     """
+    _warn_if_discrete(solve, params)
     f = _tangent_fn(solve, params, attr)
     if mode == "rev":
         return jax.jacrev(f)(params)
     if mode == "fwd":
         return jax.jacfwd(f)(params)
     raise ValueError(f"mode must be 'rev' or 'fwd', got {mode!r}")
+
+
+def _warn_if_discrete(solve: Callable, params) -> None:
+    import warnings
+
+    from .. import _checks
+
+    if _checks.is_traced(params):
+        return
+    result = solve(params)
+    rejected = getattr(result, "num_rejected", None)
+    if rejected is not None and np.any(np.asarray(rejected) > 0):
+        warnings.warn(
+            f"sensitivity: the solve rejected {int(np.max(np.asarray(rejected)))} measurement(s) "
+            "(RANSAC, robust loss or motion screening); the gradient holds that discrete choice fixed "
+            "and is not the derivative across a change of the inlier set",
+            stacklevel=3,
+        )
 
 
 def check_sensitivity(solve: Callable, params, direction, *, eps: float = 1e-6, attr="X"):

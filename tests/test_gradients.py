@@ -1,0 +1,128 @@
+"""Implicit gradients through every family's solve equal central differences of the same call.
+
+Default options (estimated noise): ``jax.grad`` of a scalar of the result with respect to a
+manifold perturbation of the data, ``T_k -> T_k exp(t e)`` (poses) or ``p -> p + t e`` (points),
+against ``(f(h) - f(-h)) / 2h`` of the very same function. The noise weights are estimated from the
+data inside the call, so an exact gradient must carry their derivative too (the driver's
+``noise_groups`` keeps it).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxcal as jc
+from jaxcal.lie import se3
+
+KEY = jax.random.PRNGKey(7)
+REL = 1e-4
+
+
+def _perturb(T, k, e, t):
+    """``T`` with pose ``k`` moved on the manifold by ``t e`` (right perturbation)."""
+    return T.at[k].set(T[k] @ se3.exp(t * e))
+
+
+_COMPILED = {}
+
+
+def _compiled(f):
+    """One jitted value and gradient function per scalar function (shared by the tests using it)."""
+    if f not in _COMPILED:
+        _COMPILED[f] = (jax.jit(f), jax.jit(jax.grad(f)))
+    return _COMPILED[f]
+
+
+def _check(f, h, *args):
+    """``f(t, *args)`` a scalar of a solve on data perturbed by ``t``: compare its AD and FD slopes
+    (``args`` such as the perturbation direction are arguments, so one compilation serves several)."""
+    f_jit, g_jit = _compiled(f)
+    ad = float(g_jit(0.0, *args))
+    fd = float((f_jit(h, *args) - f_jit(-h, *args)) / (2 * h))
+    scale = max(abs(fd), abs(ad), 1e-12)
+    assert abs(ad - fd) <= REL * scale + 1e-9, (ad, fd)
+    assert abs(fd) > 1e-8, "the perturbation must move the answer (else the check proves nothing)"
+    return ad, fd
+
+
+E_ROT = jnp.array([0.3, -0.5, 0.8, 0.0, 0.0, 0.0])
+E_TRANS = jnp.array([0.0, 0.0, 0.0, 0.6, 0.2, -0.7])
+
+
+@pytest.fixture(scope="module")
+def hand_eye_data():
+    p = jc.sim.hand_eye_problem(KEY, n_poses=10, rotation_noise=np.radians(0.2), translation_noise=0.5,
+                                scale=1000.0)
+    return p.T_base_gripper, p.T_cam_target
+
+
+def _hand_eye_scalar(t, e, G, C):
+    r = jc.hand_eye(G, _perturb(C, 3, e, t))
+    return r.X[0, 3] + 100.0 * r.X[1, 2]
+
+
+@pytest.mark.parametrize("e,h,what", [(E_ROT, 1e-5, "rotation"), (E_TRANS, 1e-3, "translation")])
+def test_hand_eye_gradient_estimated_noise(hand_eye_data, e, h, what):
+    _check(_hand_eye_scalar, h, e, *hand_eye_data)
+
+
+@pytest.mark.slow
+def test_solve_axxb_gradient_estimated_noise(hand_eye_data):
+    G, C = hand_eye_data
+    i, j = np.arange(9), np.arange(1, 10)
+
+    def f(t):
+        Cp = _perturb(C, 4, E_TRANS + E_ROT * 0.01, t)
+        A = se3.inverse(G[i]) @ G[j]
+        B = Cp[i] @ se3.inverse(Cp[j])
+        return jc.solve_axxb(A, B).X[2, 3]
+
+    _check(f, 1e-3)
+
+
+@pytest.mark.slow
+def test_robot_world_gradient_estimated_noise():
+    cell = jc.sim.robot_world_cell(KEY, 10)
+
+    def f(t):
+        r = jc.robot_world_hand_eye(cell.T_base_gripper, _perturb(cell.T_cam_world, 2, E_TRANS, t))
+        return r.X[1, 3] + r.Y[0, 3]
+
+    _check(f, 1e-3)
+
+
+@pytest.mark.slow
+def test_axbycz_gradient_estimated_noise():
+    cell = jc.sim.multi_robot_cell(KEY, 16)
+
+    def f(t):
+        r = jc.solve_axbycz(cell.A, _perturb(cell.B, 5, E_TRANS, t), cell.C)
+        return r.Z[2, 3]
+
+    _check(f, 1e-3)
+
+
+def test_groove_odr_gradient():
+    T = se3.from_rt(jc.lie.so3.exp_matrix(jnp.array([0.4, -1.1, 2.0])), jnp.array([40.0, -25.0, 950.0]))
+    scene = jc.sim.groove_plate(KEY, T, n_per_groove=10, noise_rms=0.05)
+    e = jnp.array([0.3, -0.2, 0.9])
+
+    def f(t):
+        fr = jc.groove_frame(scene.points_x.at[4].add(t * e), scene.points_y, scene.origin, method="odr")
+        return fr.T[0, 0] + fr.T[1, 3]
+
+    _check(f, 1e-4)
+
+
+def test_cylinder_lm_gradient():
+    P = jc.sim.cylinder_points(KEY, jnp.array([1.0, 2.0, 3.0]), jnp.array([0.2, 0.1, 1.0]), 25.0, n=40,
+                               arc=2.0, noise=0.02)
+    e = jnp.array([0.5, -0.4, 0.3])
+
+    def f(t):
+        return jc.fit_cylinder(P.at[7].add(t * e), method="lm").radius
+
+    _check(f, 1e-4)
