@@ -153,10 +153,6 @@ def batch(cells: int, scipy_cells: int):
 
     f = jax.jit(jax.vmap(lambda T, px, m: V.reprojection_hand_eye(T, px, m, PTS, cam)))
     t0 = time.perf_counter()
-    r = f(T[:2], px[:2], m[:2])
-    jax.block_until_ready(r.X)
-    f = jax.jit(jax.vmap(lambda T, px, m: V.reprojection_hand_eye(T, px, m, PTS, cam)))
-    t0 = time.perf_counter()
     r = f(T, px, m)
     jax.block_until_ready(r.X)
     t_first = time.perf_counter() - t0
@@ -168,19 +164,26 @@ def batch(cells: int, scipy_cells: int):
     # scipy on the same residual (X, Y as rotation vector + translation), from the same start.
     from jaxcal.vision._handeye import _residual as res
 
-    def to_T(v):
-        return np.asarray(se3.from_rt(cv2.Rodrigues(v[:3])[0], v[3:]))
+    @jax.jit
+    def fun(v, X0, Y0, Ginv, px_b, m_b):
+        x = {"X": jc.Pose(X0 @ se3.exp(v[:6])), "Y": jc.Pose(Y0 @ se3.exp(v[6:]))}
+        return res(x, (Ginv, px_b, m_b, PTS, cam.params, None, None)).ravel()
 
+    jac = jax.jit(jax.jacfwd(fun))
+    # scipy from the same start jaxcal used (PnP + pose-based lm), with the JAX residual and Jacobian
+    starts = []
+    for b in range(scipy_cells):
+        C = np.asarray(V.solve_pnp(px[b], m[b], PTS, cam, refine=False).T_cam_target)
+        X0 = jc.hand_eye(T[b], C, method="lm").X
+        starts.append((X0, target_pose(X0, T[b], C), np.asarray(se3.inverse(T[b])), px[b], m[b].astype(float)))
+    jax.block_until_ready(jac(np.zeros(12), *starts[0]))  # compile outside the timing
     t0 = time.perf_counter()
     X_sp = []
-    for b in range(scipy_cells):
-        Ginv = np.asarray(se3.inverse(T[b]))
-        args = (Ginv, px[b], m[b].astype(float), PTS, cam.params, None, None)
-        fun = jax.jit(lambda v: res({"X": jc.Pose(se3.exp(v[:6]) @ X0), "Y": jc.Pose(se3.exp(v[6:]) @ Y0)},
-                                    args).ravel())
-        X0, Y0 = np.asarray(r.X[b]) @ np.asarray(se3.exp(jnp.full(6, 0.01))), np.asarray(r.Y[b])
-        sol = scipy_lsq(lambda v: np.asarray(fun(v)), np.zeros(12), method="lm")
-        X_sp.append(np.asarray(se3.exp(sol.x[:6])) @ X0)
+    for a in starts:
+        X0 = a[0]
+        sol = scipy_lsq(lambda v: np.asarray(fun(v, *a)), np.zeros(12), jac=lambda v: np.asarray(jac(v, *a)),
+                        method="lm")
+        X_sp.append(np.asarray(X0 @ se3.exp(sol.x[:6])))
     t_sp = (time.perf_counter() - t0) / max(scipy_cells, 1)
 
     def err(Xh):

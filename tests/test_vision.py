@@ -57,7 +57,9 @@ def test_parse_target_and_bad_targets():
 # --- camera ----------------------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def poses():
-    return np.asarray(V.views(jax.random.PRNGKey(0), N_IMG, TGT))
+    # 15 stations of a simulated cell: the same compiled simulator as tests/test_vision_handeye.py's
+    cells = V.hand_eye_cell(jax.random.PRNGKey(3), 20, noise_px=0.0, shape=(24,))
+    return np.asarray(cells.T_cam_target[5, :N_IMG])
 
 
 def test_projection_matches_opencv(poses):

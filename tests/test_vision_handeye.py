@@ -27,7 +27,7 @@ def _errors(Xh, X):
     return np.degrees(np.asarray(dR)), 1000 * np.asarray(dt)
 
 
-N_CELLS = 24  # the fast comparison's cells; the noise-free tests take cells of the same batch
+N_CELLS = 24  # the fast comparison's cells (and tests/test_vision.py's views); the noise-free tests take cells of the same batch
 
 
 @pytest.fixture(scope="module")
@@ -203,3 +203,21 @@ def test_real_set_leave_one_out_table(capsys):
             held[key].append(b.rms(*f[key], T[k:k + 1], px[k:k + 1], m[k:k + 1])[1])
     e = {k: np.sqrt(np.mean(np.concatenate(v))) for k, v in held.items()}
     assert max(e["c"], e["d"]) < min(e["a"], e["b"]), e
+
+
+@pytest.mark.slow
+def test_gradient_of_X_wrt_pixels_matches_central_differences():
+    cell = V.hand_eye_cell(jax.random.PRNGKey(9), N, noise_px=0.3)
+    T, m = cell.T_base_gripper, cell.mask
+    X0, Y0 = cell.X, cell.Y  # the same start for every call: the derivative of one solve
+
+    def f(px):
+        r = V.reprojection_hand_eye(T, px, m, PTS, CAM, X0=X0, Y0=Y0)
+        return se3.log(r.X)[jnp.array([0, 4])]  # one rotation and one translation coordinate
+
+    g = jax.jit(jax.jacrev(f))(cell.pixels)
+    h = 1e-3
+    for idx in [(0, 0, 0), (7, 13, 1), (19, 23, 0)]:
+        e = jnp.zeros_like(cell.pixels).at[idx].set(h)
+        fd = (f(cell.pixels + e) - f(cell.pixels - e)) / (2 * h)
+        np.testing.assert_allclose(np.asarray(g[(slice(None),) + idx]), np.asarray(fd), rtol=1e-4, atol=1e-10)

@@ -31,7 +31,7 @@ def test_detector_on_rendered_images_finds_true_corners(target):
 
 
 def test_missing_detection_keeps_the_row():
-    T = np.asarray(V.views(jax.random.PRNGKey(1), 1, TGT))
+    T = np.asarray(V.views(jax.random.PRNGKey(1), 1, TGT, max_angle=0.4))
     blank = np.full((600, 800), 128, np.uint8)
     imgs = [V.render_images(CAM, TGT, T, SIZE)[0], blank]
     obs = V.detect(imgs, TGT)

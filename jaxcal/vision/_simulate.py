@@ -82,7 +82,7 @@ def hand_eye_cell(key, n_stations: int = 20, *, camera: Camera | None = None, ta
                      float(target_distance))
 
 
-@partial(jax.jit, static_argnums=(4, 5, 6, 7, 8, 9))
+@partial(jax.jit, static_argnums=(4, 5, 6, 7))
 def _cell_jit(key, params, pts, noise_px, n_stations, setup, shape, image_size, max_angle, target_distance):
     centre = 0.5 * (jnp.min(pts, 0) + jnp.max(pts, 0))
     shift = _board_frame(centre)
@@ -103,10 +103,10 @@ def views(key, n: int, target: Target, distance: float = 0.5, max_angle: float =
     """``(n, 4, 4)`` ``T_cam_target`` looking at the board centre from ``distance`` with tilts up to
     ``max_angle`` (rad): the camera-calibration counterpart of :func:`hand_eye_cell`."""
     pts = np.asarray(target.points)
-    return _views_jit(key, int(n), float(distance), float(max_angle), tuple(0.5 * (pts.min(0) + pts.max(0))))
+    return _views_jit(key, int(n), float(distance), float(max_angle), jnp.asarray(0.5 * (pts.min(0) + pts.max(0))))
 
 
-@partial(jax.jit, static_argnums=(1, 2, 3, 4))
+@partial(jax.jit, static_argnums=1)
 def _views_jit(key, n, distance, max_angle, centre):
     prob = hand_eye_problem(key, n, max_angle=max_angle, target_distance=distance)
     return prob.T_cam_target_true @ _board_frame(jnp.asarray(centre))
