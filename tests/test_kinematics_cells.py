@@ -91,6 +91,7 @@ def _coverage(m, n_robots, key):
     return float(np.mean(np.abs(z) < 1.0)), z
 
 
+@pytest.mark.slow  # one vmapped compilation (~75 s under load); the 200-robot version is slow too
 def test_one_sigma_coverage_small(ur5e):
     cov, z = _coverage(ur5e, 16, jax.random.PRNGKey(8))
     print(f"1-sigma coverage over 16 robots x {z.shape[1]} parameters: {cov:.3f}")
