@@ -32,8 +32,18 @@ OUTCOMES: collections.Counter = collections.Counter()
 FLAGGED: list[str] = []  # results returned with a non-ok status, for the report
 
 # (entry point, case) pairs the hand-eye solvers (lead's code) do not meet yet: xfail(strict), so a
-# fix shows up as XPASS and the mark is then removed. Filled from the first run of this corpus.
+# fix shows up as XPASS and the mark is then removed. Empty: the whole corpus passes.
 KNOWN_FAILING: dict[tuple[str, str], str] = {}
+
+# Compile budget: each solver program costs 10-50 s to compile on 2 cores (cold cache). In the
+# normal suite hand_eye, pivot_calibration and the line/plane/sphere fits run every case (the CLI
+# reuses their programs); for the other entry points only the cases refused at the Python boundary
+# run there, and the cases that reach the solver are `slow` (make test-slow).
+SOLVER_CASES = ("N=2", "identical poses", "nested lists", "float32", "rounded to 6 decimals",
+                "1e9-scale translations", "integers", "pure translations", "single-axis rotations",
+                "1e9 offset")
+SLOW_ENTRIES = ("solve_axxb", "solve_axyb", "robot_world_hand_eye", "solve_axbycz", "calibrate_laser",
+                "fit_cylinder", "fit_cube_corner", "groove_frame")
 
 
 # ----------------------------------------------------------------------------------- numpy scenes
@@ -389,6 +399,8 @@ def _params(entries, cases):
             marks = ()
             if (e, c) in KNOWN_FAILING:
                 marks = (pytest.mark.xfail(reason=KNOWN_FAILING[(e, c)], strict=True),)
+            if e in SLOW_ENTRIES and c in SOLVER_CASES:
+                marks = (*marks, pytest.mark.slow)
             out.append(pytest.param(e, c, id=f"{e}-{c}", marks=marks))
     return out
 
@@ -423,6 +435,10 @@ def test_rounded_and_float32_poses_calibrate_to_the_truth():
         np.testing.assert_allclose(f.tip, [4.0, -3.0, 140.0], atol=tol)
         np.testing.assert_allclose(f.pivot, [20.0, 30.0, -900.0], atol=tol)
         assert "largest correction" in f.summary()
+
+
+@pytest.mark.slow
+def test_rounded_laser_poses_calibrate_to_the_truth():
     a = _scene("calibrate_laser", "generic")
     f = jc.calibrate_laser(np.round(a["T_base_flange"], 6), np.round(a["distances"], 6))
     assert f.status == "ok" and f.input_correction > 1e-9
