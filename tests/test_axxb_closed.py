@@ -201,8 +201,11 @@ def test_pitfalls_units_mm_vs_m(noisy, solved):
     for m in ("tsai", "park", "horaud", "andreff", "lm"):
         r_m = np.asarray(solved["noisy", m].X)
         r_mm = np.asarray(jc.hand_eye(Gmm, Cmm, method=m).X)
-        assert np.abs(r_mm[..., :3, :3] - r_m[..., :3, :3]).max() < 1e-9, m
-        assert np.abs(r_mm[..., :3, 3] / 1000.0 - r_m[..., :3, 3]).max() < 1e-9, m
+        # lm: two independent iterative solves, each converged to ~1e-9 of X (a unit-dependent
+        # weighting would show at the 1e-3 level); closed forms: round-off.
+        tol = 1e-8 if m == "lm" else 1e-9
+        assert np.abs(r_mm[..., :3, :3] - r_m[..., :3, :3]).max() < tol, m
+        assert np.abs(r_mm[..., :3, 3] / 1000.0 - r_m[..., :3, 3]).max() < tol, m
 
 
 def test_tiny_pairs_are_skipped_and_counted():

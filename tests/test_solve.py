@@ -107,7 +107,7 @@ def test_implicit_gradient_matches_central_differences():
         return T[0, 3] + 0.5 * T[1, 2]  # mixes translation and rotation
 
     g = jax.jit(jax.grad(f))(Q)
-    eps = 1e-4  # the map is smooth; this step keeps FD truncation and solver tolerance far below 1e-5
+    eps = 1e-3  # the map is smooth: truncation ~1e-9 here, and the solves round-off jitter (~1e-13) stays far below
     for (i, j) in [(0, 0), (3, 1), (17, 2), (24, 0)]:
         E = jnp.zeros_like(Q).at[i, j].set(eps)
         fd = (f(Q + E) - f(Q - E)) / (2 * eps)

@@ -27,6 +27,8 @@ Identifiability (what the data must contain; checked by :func:`solve_axbycz`):
 
 from __future__ import annotations
 
+import dataclasses
+
 import equinox as eqx
 import jax.numpy as jnp
 
@@ -174,8 +176,9 @@ def solve_axbycz(
         except (TypeError, ValueError):
             raise ValueError(f"{what}: init must be one of {INITS} or a triple of 4x4 poses (X, Y, Z)") from None
     eager = not _checks.is_traced(A, B, C, noise, init_xyz)
+    correction = 0.0
     if eager:
-        (A, B, C), n_lead = rf.check_stack((("A", A), ("B", B), ("C", C)), min_count=3)
+        (A, B, C), n_lead, correction = rf.check_stack((("A", A), ("B", B), ("C", C)), min_count=3)
         n = A.shape[-3]
         if init_xyz is not None:
             for name, T in zip(UNKNOWNS, init_xyz):
@@ -194,6 +197,7 @@ def solve_axbycz(
         lead = A.shape[:-3]
         arrays += tuple(jnp.broadcast_to(jnp.asarray(T, A.dtype), (*lead, 4, 4)) for T in init_xyz)
     res = _run(arrays, noise, method, init, float(still_tol), max_steps, unit, n_lead)
+    res = dataclasses.replace(res, input_correction=correction)
     if eager and n_lead == 0:
         _raise_for(res, A, B, C, float(still_tol), method)
     return res

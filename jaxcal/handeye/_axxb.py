@@ -127,7 +127,7 @@ def _hand_eye_one(T_bg, C, valid, noise, threshold, key, closed, eye_to_hand, an
         steps = jnp.array(0, jnp.int32)
         converged = jnp.array(True)
         num_used = jnp.sum(rotating)
-        num_rejected = rotating.shape[0] - num_used
+        num_rejected = diag.num_motions - num_used  # valid (unpadded) pairs that were skipped
     finite = jnp.all(jnp.isfinite(X)) & jnp.all(jnp.isfinite(Y))
     result = CalibrationResult(
         X=X, Y=None, Z=None, covariance=cov, std=std,
@@ -177,7 +177,7 @@ def _axxb_one(A, B, valid, noise, threshold, key, closed, eye_to_hand, angles, c
             inliers = inliers & (block_w >= 0.1)
         cov, std, rank, cond, s2, rms_r, rms_t = motion_form.statistics(X, motions, wts, mask, cfg.noise_known)
         num_used = jnp.sum(inliers)
-        num_rejected = m - num_used
+        num_rejected = jnp.sum(valid) - num_used
     else:
         wts = motion_form.weights(X, motions, mask, noise, cfg.noise_known, cfg.ransac)
         _, _, rank, cond, s2, rms_r, rms_t = motion_form.statistics(X, motions, wts, mask, cfg.noise_known)
@@ -186,7 +186,7 @@ def _axxb_one(A, B, valid, noise, threshold, key, closed, eye_to_hand, angles, c
         steps = jnp.array(0, jnp.int32)
         converged = jnp.array(True)
         num_used = jnp.sum(rotating)
-        num_rejected = m - num_used
+        num_rejected = jnp.sum(valid) - num_used
     finite = jnp.all(jnp.isfinite(X))
     result = CalibrationResult(
         X=X, Y=None, Z=None, covariance=cov, std=std,

@@ -51,7 +51,7 @@ def refine(m, X0, mask, noise, *, noise_known: bool, robust=None, robust_thresho
         kw = dict(noise="estimate", noise_groups=(0, 0, 0, 1, 1, 1),
                   noise_floor=jnp.stack([jnp.asarray(1e-9, scale.dtype), 1e-9 * scale]),
                   noise_scale="median" if (robust_scale or robust is not None) else "rms")
-    sol = least_squares(residual_fn, {"X": Pose(X0)}, m, method=method, weights=w, robust=robust,
+    sol = least_squares(residual_fn, {"X": Pose(X0)}, m, method=method, weights=w, robust=robust, recentre=0,
                         robust_threshold=robust_threshold, **kw)
     converged = sol.status_code != _status.MAX_STEPS
     rw = jax.lax.stop_gradient(sol.robust_weights)

@@ -161,7 +161,7 @@ def refine(G, C, X0, Y0, mask, noise, *, noise_known: bool, robust=None, robust_
                   noise_floor=jnp.stack([jnp.asarray(1e-9, G.dtype), 1e-9 * scale]),
                   noise_scale="median" if robust_scale else "rms")
     sol = least_squares(
-        residual_fn, {"X": Pose(X0), "Y": Pose(Y0)}, (G, C), method=method, jacobian=jacobian_fn,
+        residual_fn, {"X": Pose(X0), "Y": Pose(Y0)}, (G, C), method=method, jacobian=jacobian_fn, recentre=0,
         weights=w, robust=robust, robust_threshold=robust_threshold, **kw,
     )
     X, Y = sol.x["X"], sol.x["Y"]

@@ -7,6 +7,8 @@ calibration-target cell onto it.
 
 from __future__ import annotations
 
+import dataclasses
+
 import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
@@ -71,8 +73,9 @@ def _solve(A, B, method, noise, init, max_steps, unit, what, names, unknowns=("X
         except (TypeError, ValueError):
             raise ValueError(f"{what}: init must be one of {INITS} or a pair of 4x4 poses (X, Y)") from None
     eager = not _checks.is_traced(A, B, noise, init_X, init_Y)
+    correction = 0.0
     if eager:
-        (A, B), n_lead = rf.check_stack(((names[0], A), (names[1], B)), min_count=3)
+        (A, B), n_lead, correction = rf.check_stack(((names[0], A), (names[1], B)), min_count=3)
         if init_X is not None:
             _checks.check_poses("initial X", init_X)
             _checks.check_poses("initial Y", init_Y)
@@ -86,6 +89,7 @@ def _solve(A, B, method, noise, init, max_steps, unit, what, names, unknowns=("X
         init_Y = jnp.broadcast_to(jnp.asarray(init_Y, A.dtype), (*lead, 4, 4))
     arrays = (A, B) if init_X is None else (A, B, init_X, init_Y)
     res = _run(arrays, noise, method, init if init_X is None else "", max_steps, unit, n_lead)
+    res = dataclasses.replace(res, input_correction=correction)
     if eager and n_lead == 0:
         _raise_for(res, what, names, unknowns)
     return res
@@ -173,8 +177,11 @@ def robot_world_hand_eye(
     if setup not in ("eye_in_hand", "eye_to_hand"):
         raise ValueError(f"robot_world_hand_eye: setup must be 'eye_in_hand' or 'eye_to_hand', got {setup!r}")
     names = ("T_base_gripper", "T_cam_world")
+    correction = 0.0
     if not _checks.is_traced(T_base_gripper, T_cam_world):
-        (T_base_gripper, T_cam_world), _ = rf.check_stack(((names[0], T_base_gripper), (names[1], T_cam_world)), 3)
+        (T_base_gripper, T_cam_world), _, correction = rf.check_stack(
+            ((names[0], T_base_gripper), (names[1], T_cam_world)), 3
+        )
     G = jnp.asarray(T_base_gripper)
     if setup == "eye_to_hand":
         G = se3.inverse(G)
@@ -184,6 +191,7 @@ def robot_world_hand_eye(
         se3.inverse(G), T_cam_world, method, noise, init, max_steps, unit, "robot_world_hand_eye", names, ("Y", "X")
     )
     perm = np.r_[6:12, 0:6]
+    r = dataclasses.replace(r, input_correction=correction)
     return eqx.tree_at(
         lambda t: (t.X, t.Y, t.covariance, t.std),
         r,

@@ -205,16 +205,19 @@ def check_noise(noise):
 
 
 def check_stack(names_values, min_count):
-    """Validate equally long stacks of poses; return them as float64 arrays and the batch rank."""
-    arrays = []
+    """Validate equally long stacks of poses and snap them onto SE(3) (``_checks.rigid_poses``: 6-digit
+    or float32 rotations pass); return them as float64 arrays, the batch rank and the largest
+    correction applied."""
+    arrays, correction = [], 0.0
     for name, value in names_values:
-        _checks.check_poses(name, value, min_count=min_count)
-        arrays.append(jnp.asarray(value, jnp.float64))
+        fixed, corr = _checks.rigid_poses(name, value, min_count=min_count)
+        arrays.append(jnp.asarray(fixed, jnp.float64))
+        correction = max(correction, corr)
     shapes = {a.shape for a in arrays}
     if len(shapes) != 1:
         desc = ", ".join(f"{n} {tuple(a.shape)}" for (n, _), a in zip(names_values, arrays))
         raise ValueError(f"pose stacks must have the same shape (..., N, 4, 4): got {desc}")
-    return arrays, arrays[0].ndim - 3
+    return arrays, arrays[0].ndim - 3, correction
 
 
 def undetermined_names(std, unknowns):

@@ -11,8 +11,10 @@ so a residual that carries a closed-form ``custom_jvp`` makes it cheap), solved 
 Cholesky factorisation in plain jnp (no batched LAPACK: see :mod:`jaxcal._linalg`).
 
 Convergence is declared when the model decrease predicted for the step just taken,
-``-g^T d - d^T H d / 2``, falls below ``rtol * cost + atol``: Gauss-Newton converges quadratically
-near a solution, so the point after that step is converged to round-off for well-posed problems.
+``-g^T d - d^T H d / 2``, falls below ``rtol * cost + atol`` (``rtol = 1e-14``: Gauss-Newton
+converges quadratically near a solution, so this costs a step at most and leaves the point converged
+to round-off, which finite-difference checks of the implicit gradients need), or when a step the
+model expected to gain almost nothing fails to lower the cost (the round-off floor of exact data).
 """
 
 from __future__ import annotations
@@ -96,14 +98,17 @@ class NormalGaussNewton(optx.AbstractLeastSquaresSolver):
             within a few rejected steps (Nielsen's update multiplies it by 2, 4, 8, ...).
         jac_fn: optional ``(y, args) -> (r, J)`` with ``r`` the flat residual of ``fn`` and ``J``
             ``(m, p)`` its Jacobian (closed form); ``None`` differentiates ``fn`` in forward mode.
+        xscale: optional ``(p,)`` typical size of each unknown; a step below ``1e-12`` of it ends
+            the iteration.
     """
 
-    rtol: float = 1e-10
+    rtol: float = 1e-14
     atol: float = 1e-30
     damping: bool = eqx.field(static=True, default=False)
     lam0: float = 1e-7
     norm: Callable = optx.max_norm
     jac_fn: Callable | None = None
+    xscale: Array | None = None
 
     def init(self, fn, y, args, options, f_struct, aux_struct, tags) -> _State:
         del fn, args, options, aux_struct, tags
@@ -127,8 +132,11 @@ class NormalGaussNewton(optx.AbstractLeastSquaresSolver):
         r, H, g, cost = _normal_equations(fn, self.jac_fn, state.y_eval, args)
         first = state.num_steps == 0
         small = state.predicted <= self.rtol * cost + self.atol
+        actual = state.cost - cost
+        # At the round-off floor (exact data) a step the model expected to gain almost nothing
+        # fails to decrease the cost: the point held is as good as the arithmetic allows.
+        stalled = ~first & jnp.isfinite(cost) & (actual <= 0) & (state.predicted <= 1e-10 * state.cost)
         if self.damping:
-            actual = state.cost - cost
             rho = actual / jnp.maximum(state.predicted, 1e-300)
             accept = first | (jnp.isfinite(cost) & ((rho > 1e-4) | ((actual >= 0) & small)))
             # Nielsen's damping update (Madsen, Nielsen & Tingleff 2004, eq. 2.21).
@@ -139,16 +147,24 @@ class NormalGaussNewton(optx.AbstractLeastSquaresSolver):
             )
             nu = jnp.where(accept, 2.0, 2.0 * state.nu)
         else:
-            accept = first | jnp.isfinite(cost)
+            accept = first | (jnp.isfinite(cost) & ~stalled)
             lam, nu = state.lam, state.nu
         pick = lambda new, old: jnp.where(accept, new, old)  # noqa: E731
         y_acc = pick(state.y_eval, y)
         r, H, g, cost = pick(r, state.r), pick(H, state.H), pick(g, state.g), pick(cost, state.cost)
         d, predicted = damped_step(H, g, lam)
+        # The next step is negligible against the unknowns' own size: converged (this is what ends
+        # exact, noise-free fits, whose cost sits at round-off where relative decreases are noise).
+        if self.xscale is not None:
+            tiny_step = accept & ~first & (jnp.max(jnp.abs(d) / self.xscale) <= 1e-12)
+        else:
+            tiny_step = jnp.array(False)
         # Stop after an accepted step whose predicted decrease was negligible (the point reached is
         # converged), when the data are fitted exactly, or when no decrease can be found any more.
         terminate = (
             (accept & ~first & small)
+            | tiny_step
+            | stalled
             | (cost <= self.atol)
             | ~jnp.isfinite(cost)
             | (lam > 1e16)
@@ -159,7 +175,9 @@ class NormalGaussNewton(optx.AbstractLeastSquaresSolver):
             num_steps=state.num_steps + 1,
             num_accepted=state.num_accepted + accept.astype(state.num_accepted.dtype),
         )
-        return y_acc, new_state, None
+        # A negligible next step is still taken (no evaluation needed): the point returned is then
+        # converged to round-off rather than short of it by that step.
+        return jnp.where(tiny_step, y_acc + d, y_acc), new_state, None
 
     def terminate(self, fn, y, args, options, state: _State, tags):
         del fn, y, args, options, tags

@@ -56,9 +56,9 @@ def least_squares(
     robust: str | None = None,
     robust_threshold: float | None = None,
     irls_steps: int = 4,
-    recentre: int = 0,
+    recentre: int = 1,
     max_steps: int = 64,
-    rtol: float = 1e-10,
+    rtol: float = 1e-14,
     atol: float = 1e-30,
     rank_tol: float = 1e-9,
     unit: str = "",
@@ -194,6 +194,21 @@ def _tangent_jacobian(x_base, delta):
     return jax.scipy.linalg.block_diag(*blocks)
 
 
+def _unknown_scale(x, p, dtype):
+    """``(p,)`` typical size of each tangent coordinate: 1 rad for rotations, the pose's distance
+    from the origin for its translation, ``max(|v|, 1)`` for vector entries."""
+    parts = []
+    for leaf in _manifold.leaves(x):
+        if isinstance(leaf, _manifold.Pose):
+            t = jnp.sqrt(jnp.sum(leaf.T[:3, 3] ** 2))
+            parts += [jnp.ones(3, dtype), jnp.full(3, jnp.maximum(t, 1e-300), dtype)]
+        else:
+            parts.append(jnp.maximum(jnp.abs(jnp.ravel(jnp.asarray(leaf, dtype))), 1.0))
+    out = jnp.concatenate(parts)
+    assert out.shape == (p,)
+    return out
+
+
 def _group_sigmas(r, groups, n_groups, mask, p, median, floor):
     """Per-group noise standard deviation of residuals ``r`` ``(n, d)`` over the rows in ``mask``."""
     g = jnp.asarray(groups)
@@ -250,7 +265,8 @@ def _solve(residual_fn, jacobian, x0, args, weights, noise_floor, opts: _Options
     else:
         chart_jac = None
 
-    solver = NormalGaussNewton(rtol=rtol, atol=atol, damping=(method == "lm"), jac_fn=chart_jac)
+    solver = NormalGaussNewton(rtol=rtol, atol=atol, damping=(method == "lm"), jac_fn=chart_jac,
+                               xscale=_unknown_scale(jax.lax.stop_gradient(x0), p, out.dtype))
     adjoint = optx.ImplicitAdjoint(linear_solver=DenseQR())
     zeros = jnp.zeros(p, dtype=out.dtype)
 
