@@ -1,6 +1,6 @@
 """Closed-form AX=XB solvers against OpenCV and ground truth, on OpenCV's own test protocol, its
 regression poses for issue 24871, eye-to-hand, and the sign / 180-degree / zero-translation / unit
-pitfalls of ALGORITHMS.md section 1."""
+pitfalls listed in docs/handeye.md."""
 
 from __future__ import annotations
 
@@ -108,7 +108,7 @@ def test_eye_to_hand(method):
 
 
 # --------------------------------------------------------------------------------------------
-# Pitfalls (ALGORITHMS.md section 9 recipes), on motions with the closed forms directly
+# Pitfalls (docs/handeye.md, 'Pitfalls the implementation guards against'), on motions with the closed forms directly
 # --------------------------------------------------------------------------------------------
 
 
@@ -137,7 +137,7 @@ def _random_motions(rng, m=N_MOTIONS, angle_range=(0.3, 2.5), t_scale=0.5):
 
 @pytest.fixture(scope="module")
 def pitfall_cases():
-    """Six exact motion sets (ALGORITHMS.md section 9): hand-eye rotations at, near and away from 180
+    """Six exact motion sets (docs/handeye.md, 'Pitfalls the implementation guards against'): hand-eye rotations at, near and away from 180
     degrees (Tsai's tan(theta/2) diverges there) over motions that include exact and near 180-degree
     turns (w ~ 0: the canonical quaternion sign is arbitrary), and orientation-only data (zero
     translations: Andreff's right-hand side and Daniilidis' u1.w1 vanish)."""

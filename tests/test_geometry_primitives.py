@@ -59,7 +59,7 @@ def test_line_exact_coverage_and_closed_form():
     t = jnp.einsum("nj,nj->n", near - pt, e2)
     cov = _coverage(jnp.stack([a, b, s, t], -1), f.std[1:])
     assert np.all((cov > 0.8) & (cov < 1.25)), cov
-    # ALGORITHMS.md §4.1: var(direction) = sigma^2 / sum_i s_i^2
+    # docs/geometry.md, 'Line': var(direction) = sigma^2 / sum_i s_i^2
     ss = jnp.sum(jnp.linspace(-20, 20, 30) ** 2)
     np.testing.assert_allclose(np.sqrt(np.mean(f.std[1:, 0] ** 2)), SIG_LINE / np.sqrt(ss), rtol=0.05)
 

@@ -124,7 +124,7 @@ def _coupled_streams(offset, seed=0):
     X = np.asarray(se3.exp(np.array([0.3, -0.2, 0.9, 0.05, 0.1, -0.02])))
 
     def motion(t):
-        # Angular velocity bursts make |omega| informative (ALGORITHMS.md §8 pitfalls).
+        # Angular velocity bursts make |omega| informative (docs/io.md, 'Unsynchronised streams').
         w = np.stack([np.sin(1.3 * t) * np.exp(np.sin(0.7 * t)), np.cos(0.9 * t), np.sin(2.1 * t) ** 3], -1)
         R = np.asarray(so3.exp_matrix(0.8 * w))
         T = np.tile(np.eye(4), (len(t), 1, 1))

@@ -16,7 +16,7 @@ N = 50
 B_TRUE = se3.exp(jnp.array([0.1, -0.2, 2.3, 1500.0, -200.0, 300.0]))  # T_tracker_base (mm)
 X_TRUE = se3.exp(jnp.array([0.05, 0.1, -0.1, 10.0, 20.0, 100.0]))  # T_flange_tool (mm)
 TRACKER = (0.002 * DEG, 0.02)  # rotation (rad), translation (mm)
-# The redundancies of a 6R arm with 3 parallel middle axes in standard DH (ALGORITHMS.md 11):
+# The redundancies of a 6R arm with 3 parallel middle axes in standard DH (docs/kinematics.md, 'Identifiability'):
 # base absorbs d1, theta1; the tool absorbs the last link; d2, d3, d4 only count as a sum.
 UR_REDUNDANT = {"theta_offset1", "d1", "d3", "d4", "theta_offset6", "d6", "a6", "alpha6"}
 

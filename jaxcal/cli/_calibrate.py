@@ -118,7 +118,7 @@ def _load_pair(args):
 
 
 def result_json(result, unit: str, extra: dict | None = None) -> dict:
-    """The DESIGN.md ``--json`` document of a calibration result."""
+    """The ``--json`` document of a calibration result (docs/io.md, 'The --json result document')."""
     doc = {"status": str(result.status)}
     for name, T in result.unknowns():
         doc[name] = np.asarray(T).tolist()

@@ -16,7 +16,7 @@ from ._calibrate import _common, _write_json, result_json
 METHODS_ROBOT_WORLD = ("lm", "shah", "li")
 METHODS_AXBYCZ = ("lm", "two_step", "kronecker")
 
-#: What X and Y are in each robot-world setup (DESIGN.md conventions, ``T_a_b`` = frame b seen from a).
+#: What X and Y are in each robot-world setup (docs/conventions.md: ``T_a_b`` = frame b seen from a).
 ROBOT_WORLD_FRAMES = {
     "eye_in_hand": {"X": "T_gripper_cam", "Y": "T_base_world"},
     "eye_to_hand": {"X": "T_base_cam", "Y": "T_gripper_world"},

@@ -187,7 +187,7 @@ def _check_rows(path, n_meas, n_q, joints):
 
 
 def result_doc(res, r, unit) -> dict:
-    """The JSON document of a kinematic calibration (DESIGN.md --json keys plus the parameters)."""
+    """The JSON document of a kinematic calibration (the hand-eye --json keys plus the parameters; docs/io.md)."""
     from ..kinematics._calibrate import _named_values
 
     doc = {

@@ -1,6 +1,6 @@
 """Collectors: pair recorded streams by host time and save them as jaxcal pose and point files.
 
-Pose files (DESIGN.md): CSV with header ``t,x,y,z,qw,qx,qy,qz`` (t in seconds, lengths in the data's
+Pose files (docs/io.md): CSV with header ``t,x,y,z,qw,qx,qy,qz`` (t in seconds, lengths in the data's
 unit, quaternion w >= 0), or JSON ``{"unit": "mm", "poses": [4x4, ...], "t": [...]}``; point files:
 CSV ``x,y,z``. A CSV file gets a sidecar ``<file>.meta.json`` stating its unit and origin, since CSV
 has no place for it.

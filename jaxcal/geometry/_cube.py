@@ -1,4 +1,4 @@
-"""Cube-corner work object from points on three faces (ALGORITHMS.md §4.7), refined as one rigid frame."""
+"""Cube-corner work object from points on three faces (docs/geometry.md, 'Cube corner'), refined as one rigid frame."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Cylinder: constrained linear quadric fit, then geometric LM in a minimal chart (ALGORITHMS.md §4.6)."""
+"""Cylinder: constrained linear quadric fit, then geometric LM in a minimal chart (docs/geometry.md, 'Cylinder')."""
 
 from __future__ import annotations
 
@@ -109,7 +109,7 @@ def _smallest_right_singular_vector(D):
 
 
 def quadric_cylinder(points):
-    """Algebraic start (§4.6): general quadric by SVD on centred, scaled points; candidate axes are
+    """Algebraic start (docs/geometry.md, 'Cylinder'): general quadric by SVD on centred, scaled points; candidate axes are
     the eigenvectors of its quadratic part; each gets the constrained (true-cylinder) fit and the one
     with the smallest geometric RMS wins. Returns ``(p0, u, R, eigenvalues)``."""
     m = jnp.mean(points, axis=0)

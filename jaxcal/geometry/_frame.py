@@ -16,7 +16,7 @@ class FrameFit(_status.StatusResult):
     Attributes:
         T: ``(4, 4)`` the frame in the points' frame (e.g. ``T_cam_tool`` or ``T_marker_tool``).
         covariance: ``(6, 6)`` right-perturbation covariance ``T @ exp(delta)``, ``delta = [rotation
-            (rad, about T's own axes), translation (length, along T's own axes)]`` (DESIGN.md).
+            (rad, about T's own axes), translation (length, along T's own axes)]`` (docs/conventions.md).
         std: ``(6,)``.
         residual_rms: RMS of the point residuals (orthogonal distances) of the fit.
         noise_variance: ``s^2`` (per coordinate) that scaled the covariance.

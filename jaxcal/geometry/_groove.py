@@ -1,4 +1,4 @@
-"""Tool frame from two orthogonal V-grooves traced with a tracked probe (ALGORITHMS.md §4.2).
+"""Tool frame from two orthogonal V-grooves traced with a tracked probe (docs/geometry.md, 'Groove-line tool frame').
 
 ``"svd"`` is the seed's method: two independent line fits, ``X = d_x``, ``Z = normalize(d_x x d_y)``,
 ``Y = Z x X``, origin the touched point. ``"odr"`` fits one rigid frame to both point sets at once
@@ -46,7 +46,7 @@ def _line_parts(points, hint, sigma, with_covariance):
 
 
 def _common_perpendicular(c1, d1, c2, d2):
-    # ALGORITHMS.md §4.2 step 4: closest points of two skew lines and their midpoint.
+    # Closest points of two skew lines and their midpoint (docs/geometry.md, 'Groove-line tool frame').
     w0 = c1 - c2
     b, e1, e2 = d1 @ d2, d1 @ w0, d2 @ w0
     den = jnp.maximum(1.0 - b * b, 1e-300)

@@ -1,4 +1,4 @@
-"""Single-point laser on the robot flange (ALGORITHMS.md §5): beam origin ``o`` and unit direction
+"""Single-point laser on the robot flange (docs/geometry.md, 'Flange laser'): beam origin ``o`` and unit direction
 ``u`` in the flange frame, calibrated jointly with the scanned plane or sphere of unknown pose."""
 
 from __future__ import annotations
@@ -98,7 +98,7 @@ def _core(T, d, o0, u0, target, radius, sigma, max_steps):
     if target == "plane":
         c, n, _ = _plane.closed_form(P)
         h = jnp.dot(n, c)
-        # Linear step with the target fixed: rows [m_i^T, d_i m_i^T] [o; u~] = h - n.t_i (§5).
+        # Linear step with the target fixed: rows [m_i^T, d_i m_i^T] [o; u~] = h - n.t_i (docs/geometry.md, 'Flange laser').
         m = jnp.einsum("nji,j->ni", R, n)
         A = jnp.concatenate([m, d[:, None] * m], -1)
         sol_lin = la.lstsq_ad(A, h - t @ n)
@@ -172,7 +172,7 @@ def calibrate_laser(T_base_flange: Float[Array, "... N 4 4"], distances: Float[A
                     unit: str = "") -> LaserFit:
     """Calibrate a single-point laser on the flange from poses and distance readings of one target.
 
-    Model (§5): ``p_i = T_base_flange_i @ (o + d_i u)`` lies on the target: a plane ``n.p = h`` or a
+    Model (docs/geometry.md, 'Flange laser'): ``p_i = T_base_flange_i @ (o + d_i u)`` lies on the target: a plane ``n.p = h`` or a
     sphere ``|p - c| = rho`` (``radius`` fixes ``rho`` for a calibrated ball), both of unknown pose.
     Start: nominal ``origin0``/``direction0`` (CAD) -> target fit to the nominal points -> (plane)
     linear solve for ``(o, u)``; then a joint LM over the 5 sensor parameters (``u`` on its sphere

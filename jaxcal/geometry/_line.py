@@ -1,4 +1,4 @@
-"""3-D line by orthogonal distance regression (total least squares; ALGORITHMS.md §4.1)."""
+"""3-D line by orthogonal distance regression (total least squares; docs/geometry.md, 'Line')."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Pivot calibration of a tool tip (ALGORITHMS.md §4.5): linear least squares, then LM with covariance."""
+"""Pivot calibration of a tool tip (docs/geometry.md, 'Pivot calibration'): linear least squares, then LM with covariance."""
 
 from __future__ import annotations
 

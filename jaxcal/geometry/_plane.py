@@ -1,4 +1,4 @@
-"""Plane by orthogonal distance regression (ALGORITHMS.md §4.3)."""
+"""Plane by orthogonal distance regression (docs/geometry.md, 'Plane')."""
 
 from __future__ import annotations
 

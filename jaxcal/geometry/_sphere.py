@@ -1,4 +1,4 @@
-"""Sphere: algebraic (Kasa) fit, then geometric LM (ALGORITHMS.md §4.4)."""
+"""Sphere: algebraic (Kasa) fit, then geometric LM (docs/geometry.md, 'Sphere')."""
 
 from __future__ import annotations
 

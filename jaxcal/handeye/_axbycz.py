@@ -1,4 +1,4 @@
-"""Multi-robot cell calibration ``A_i X B_i = Y C_i Z`` (ALGORITHMS.md §3).
+"""Multi-robot cell calibration ``A_i X B_i = Y C_i Z`` (docs/handeye.md, 'AXB = YCZ').
 
 Two robots: a sensor on robot 1 sees a tool or marker on robot 2.
 ``A_i = T_base1_flange1`` and ``C_i = T_base2_flange2`` (forward kinematics), ``B_i = T_sensor_marker``

@@ -1,4 +1,4 @@
-"""Initial estimates for ``A_i X B_i = Y C_i Z`` that need no user guess (ALGORITHMS.md §3.4).
+"""Initial estimates for ``A_i X B_i = Y C_i Z`` that need no user guess (docs/handeye.md, 'AXB = YCZ').
 
 - ``groups``: data where robot 1 is held still (``A`` fixed) or robot 2 is (``C`` fixed) reduce to
   two AX=YB problems: with ``C_j = C_0``, ``A_j X = V B_j^-1`` (``V = Y C_0 Z``) gives ``X``; with

@@ -2,9 +2,9 @@
 outlier rejection, batched and differentiable.
 
 ``solve_axxb(A, B)`` works on motion pairs ``A_k X = X B_k``; ``hand_eye(T_base_gripper,
-T_cam_target)`` on absolute poses, building the motions as DESIGN.md defines and, for
+T_cam_target)`` on absolute poses, building the motions as docs/handeye.md ('Frames and motions') defines and, for
 ``method="lm"``, refining in the absolute-pose form ``G_i X C_i = Y`` (one residual per pose, the
-sensor-noise model; ``Y`` is the fixed target pose). See ALGORITHMS.md section 1 for the methods.
+sensor-noise model; ``Y`` is the fixed target pose). See docs/handeye.md for the methods.
 """
 
 from __future__ import annotations
@@ -338,7 +338,7 @@ def solve_axxb(
     Args:
         A, B: ``(..., M, 4, 4)`` motions (leading dimensions are a batch, solved in one compiled call).
         method: ``"tsai"``, ``"park"``, ``"horaud"``, ``"andreff"``, ``"daniilidis"`` (closed forms,
-            ALGORITHMS.md 1.1-1.5) or ``"lm"``: Gauss-Newton on SE(3) with the least-squares driver,
+            docs/handeye.md) or ``"lm"``: Gauss-Newton on SE(3) with the least-squares driver,
             one joint rotation + translation residual per motion, started from ``init``.
         init: closed form that starts ``"lm"``.
         noise: ``(sigma_rot, sigma_trans)``, standard deviations of the motion residual components

@@ -1,10 +1,10 @@
-"""Closed-form AX = XB solvers (ALGORITHMS.md section 1), one problem at a time, jit/vmap/grad safe.
+"""Closed-form AX = XB solvers (docs/handeye.md, 'Closed forms for AX = XB'), one problem at a time, jit/vmap/grad safe.
 
 Every solver takes motions ``m`` (:class:`_motions.Motions`: quaternions and translations of
 ``A_k, B_k``) and weights ``w`` ``(M,)`` (0 drops a motion: the fixed-shape way of skipping tiny
 rotations or outliers under jit) and returns ``X`` ``(4, 4)``.
 
-Sign handling (the pitfalls of ALGORITHMS.md 1.1-1.5 and OpenCV issue 24871): quaternions are taken
+Sign handling (docs/handeye.md, 'Pitfalls the implementation guards against'; OpenCV issue 24871): quaternions are taken
 with ``w >= 0``; near 180 degrees that canonical sign is arbitrary, so the quaternion methods (Tsai,
 Horaud, Daniilidis) and Park's rotation logs are aligned with a sign-free reference rotation, the
 Andreff null vector, which has no sign or branch to choose. Tsai's ``tan(theta_X / 2)``
@@ -34,7 +34,7 @@ def _pose(R, t):
 
 
 def translation(m: Motions, w, RX):
-    """Least squares ``(R_A - I) t_X = R_X t_B - t_A`` (ALGORITHMS.md 1.2 step 4); the normal matrix
+    """Least squares ``(R_A - I) t_X = R_X t_B - t_A`` (docs/handeye.md, 'Translation'); the normal matrix
     is ``sum w (R_A - I)^T (R_A - I) = sum w (2 I - R_A - R_A^T)``."""
     RA = la.quat_to_matrix(m.qA)
     rhs = mo.mv(RX, m.tB) - m.tA
@@ -51,7 +51,7 @@ def translation(m: Motions, w, RX):
 
 def andreff_rotation(m: Motions, w):
     """Rotation from the null vector of the stacked ``I9 - R_A (x) R_B`` (row-major vec), rescaled by
-    ``sign(det) |det|^(-1/3)`` and projected onto SO(3) (ALGORITHMS.md 1.4, recommended form).
+    ``sign(det) |det|^(-1/3)`` and projected onto SO(3) (docs/handeye.md, 'Andreff').
 
     For rotations ``(R_A (x) R_B)^T (R_A (x) R_B) = I``, so the Gram matrix of the stack is
     ``2 sum(w) I - (S + S^T)`` with ``S = sum w R_A (x) R_B``: its null vector is the top eigenvector
@@ -105,7 +105,7 @@ _KLEIN = jnp.array([[1.0, 1.0, 1.0], [1.0, -1.0, -1.0], [-1.0, 1.0, -1.0], [-1.0
 
 
 def tsai_rotation(qA, qB, w, R_ref):
-    """Tsai-Lenz rotation from sign-consistent quaternions ``(M, 4)`` (ALGORITHMS.md 1.1).
+    """Tsai-Lenz rotation from sign-consistent quaternions ``(M, 4)`` (docs/handeye.md, 'Tsai-Lenz').
 
     ``P = 2 sin(theta/2) n`` (twice the vector part); solve ``[P_A' + P_B]x x = P_B - P_A'`` for
     ``x = tan(theta_X'/2) n_X'`` by least squares in the pre-rotated frame ``R0`` where the reference
@@ -137,7 +137,7 @@ def tsai(m: Motions, w):
 
 def park_rotation(m: Motions, w, R_ref=None):
     """``R_X = polar(M^T)`` with ``M = sum w beta alpha^T``, ``alpha = Log R_A``, ``beta = Log R_B``
-    (ALGORITHMS.md 1.2), by SVD so a noisy ``det M < 0`` never gives a reflection. With ``R_ref``,
+    (docs/handeye.md, 'Park-Martin'), by SVD so a noisy ``det M < 0`` never gives a reflection. With ``R_ref``,
     a ``beta`` pointing against ``R_ref^T alpha`` (possible only near 180 degrees) is moved to the
     other branch of the logarithm, ``beta (1 - 2 pi / |beta|)``."""
     alpha = so3.log(m.qA)
@@ -183,7 +183,7 @@ def _rmat(q):
 
 def horaud_rotation(qA, qB, w):
     """Unit ``q_X`` minimising ``sum w |q_A q_X - q_X q_B|^2``: the eigenvector of the smallest
-    eigenvalue of ``sum w (L(q_A) - R(q_B))^T (L(q_A) - R(q_B))`` (ALGORITHMS.md 1.3)."""
+    eigenvalue of ``sum w (L(q_A) - R(q_B))^T (L(q_A) - R(q_B))`` (docs/handeye.md, 'Horaud-Dornaika')."""
     D = _lmat(qA) - _rmat(qB)
     N = jnp.einsum("m,mki,mkj->ij", w, D, D)
     _, evecs = la.eigh(N)
@@ -207,7 +207,7 @@ def _dual(q, t):
 
 
 def daniilidis_from_dual(dA, dB, w):
-    """Daniilidis' SVD solution from sign-consistent dual quaternions ``(M, 8)`` (ALGORITHMS.md 1.5).
+    """Daniilidis' SVD solution from sign-consistent dual quaternions ``(M, 8)`` (docs/handeye.md, 'Daniilidis').
 
     Per motion the 6x8 block ``[[a-b, [a+b]x, 0, 0], [a'-b', [a'+b']x, a-b, [a+b]x]]`` acts on
     ``[q_X, q'_X]``; the two smallest right singular vectors ``v = [u; w]`` (from the 8x8 Gram

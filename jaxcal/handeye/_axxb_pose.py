@@ -96,7 +96,7 @@ def block_weights(wr2, wt2):
 
 
 def linear_start(G, C, mask):
-    """``(X0, Y0)`` by linear algebra alone, in O(N): Andreff's rotation (ALGORITHMS.md 1.4) over all
+    """``(X0, Y0)`` by linear algebra alone, in O(N): Andreff's rotation (docs/handeye.md, 'Andreff') over all
     pairs ``i < j`` of the poses in ``mask``, then both translations by the linear least squares of
     ``R_Gi t_X - t_Y = -R_Gi R_X t_Ci - t_Gi`` and ``R_Y`` the projection of ``sum R_Gi R_X R_Ci``.
 

@@ -1,4 +1,4 @@
-"""Robot-world / hand-eye calibration ``A_i X = Y B_i`` (ALGORITHMS.md §2).
+"""Robot-world / hand-eye calibration ``A_i X = Y B_i`` (docs/handeye.md, 'AX = YB').
 
 ``solve_axyb`` solves the bare equation from absolute poses (no motion pairs, so every measurement
 is used once and the covariance is honest); ``robot_world_hand_eye`` maps the usual robot + camera +
@@ -164,7 +164,7 @@ def robot_world_hand_eye(
 
     ``setup="eye_in_hand"`` (camera on the gripper, target fixed): returns ``X = T_gripper_cam`` and
     ``Y = T_base_world`` with ``T_base_gripper_i X = Y T_world_cam_i``. ``"eye_to_hand"`` (camera fixed,
-    target on the gripper): ``inv(T_base_gripper)`` takes the place of ``T_base_gripper`` (DESIGN.md),
+    target on the gripper): ``inv(T_base_gripper)`` takes the place of ``T_base_gripper`` (docs/handeye.md),
     so ``X = T_base_cam`` and ``Y = T_gripper_world``.
 
     ``T_cam_world`` is the target pose the camera measures (OpenCV's ``R_world2cam, t_world2cam``).

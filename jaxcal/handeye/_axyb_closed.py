@@ -4,10 +4,10 @@ Both take optional per-measurement weights (``0`` drops a measurement), which th
 initialisation uses to solve the sub-problems hidden in data where one robot is held still.
 
 - Shah (2013), as in OpenCV ``CALIB_ROBOT_WORLD_HAND_EYE_SHAH``: ``vec_c(R_Y) = (R_B ⊗ R_A) vec_c(R_X)``,
-  so the top singular pair of ``K = sum_i R_B,i ⊗ R_A,i`` gives both rotations (ALGORITHMS.md §2.2);
+  so the top singular pair of ``K = sum_i R_B,i ⊗ R_A,i`` gives both rotations (docs/handeye.md, 'AX = YB');
   translations by linear least squares on ``-R_A t_X + t_Y = t_A - R_Y t_B``.
 - Li, Wang, Wu (2010), Kronecker form as in OpenCV ``..._LI``: one 12N x 24 linear least squares over
-  ``[vec_r(R_X), vec_r(R_Y), t_X, t_Y]`` (§2.3); its rotation scale is set by the translation rows, so
+  ``[vec_r(R_X), vec_r(R_Y), t_X, t_Y]``; its rotation scale is set by the translation rows, so
   it depends on the length unit and fails when every translation is zero.
 """
 

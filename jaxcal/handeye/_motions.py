@@ -1,6 +1,6 @@
 """Motion pairs for AX = XB: building them from absolute poses, screening them, residuals.
 
-Conventions (DESIGN.md): eye-in-hand ``A_ij = inv(G_i) G_j``, ``B_ij = C_i inv(C_j)`` with
+Conventions (docs/handeye.md, 'Frames and motions'): eye-in-hand ``A_ij = inv(G_i) G_j``, ``B_ij = C_i inv(C_j)`` with
 ``G = T_base_gripper``, ``C = T_cam_target`` and ``X = T_gripper_cam``; eye-to-hand uses ``inv(G)``
 in place of ``G`` and gives ``X = T_base_cam``. Everything here works on one problem (no batch
 dimension) and is jit/vmap/grad safe; the public functions vmap it.

@@ -15,7 +15,7 @@ class CalibrationResult(_status.StatusResult):
     Attributes:
         X, Y, Z: ``(4, 4)`` estimates (``Y``/``Z`` are ``None`` where the problem has no such unknown).
         covariance: ``(6k, 6k)`` covariance of the right-perturbation tangents, ``[rotation (rad),
-            translation (length)]`` per unknown in the order X, Y, Z (DESIGN.md). ``inf`` variance marks
+            translation (length)]`` per unknown in the order X, Y, Z (docs/conventions.md). ``inf`` variance marks
             directions the data do not determine.
         std: square roots of the covariance diagonal.
         residual_rms_rotation: RMS rotation residual (rad) over the measurements used.

@@ -22,7 +22,7 @@ _matrix_of = jax.jit(so3.to_matrix)
 
 @jax.jit
 def _slerp(q0, q1, frac):
-    # q0 (q0^-1 q1)^frac along the short arc (ALGORITHMS.md §8 step 1)
+    # q0 (q0^-1 q1)^frac along the short arc (docs/io.md, 'Unsynchronised streams')
     return so3.mul(q0, so3.exp(frac[:, None] * so3.log(so3.mul(so3.conjugate(q0), q1))))
 
 
@@ -97,7 +97,7 @@ def estimate_time_offset(
     """Time offset (s) between two rigidly coupled streams from their angular-speed norms.
 
     ``|omega_a(t)| = |omega_b(t + offset)|`` holds whatever the rigid transform between the bodies
-    (ALGORITHMS.md §8; Furrer et al. FSR 2017). Both are resampled on a common grid, clipped at the
+    (docs/io.md, 'Unsynchronised streams'; Furrer et al. FSR 2017). Both are resampled on a common grid, clipped at the
     99th percentile, smoothed, and compared by the mean-removed normalised cross-correlation (which,
     unlike the plain one, does not favour large overlaps); the peak is refined by a parabola.
     """

@@ -3,7 +3,7 @@
 Built on the pure-Python ``rosbags`` package (no ROS install), an optional dependency
 (``pip install jaxcal[ros]``) imported only when a bag is read. Lengths are metres, as ROS defines
 them (REP 103); stamps are seconds (float64, the bag's own clock); poses are ``T_parent_child``
-(DESIGN.md: frame ``child`` seen from ``parent``), quaternions in ROS order ``(x, y, z, w)`` on
+(docs/conventions.md: frame ``child`` seen from ``parent``), quaternions in ROS order ``(x, y, z, w)`` on
 disk and ``(w, x, y, z)`` inside jaxcal.
 
 A bag cut short (a recorder killed: a ROS 1 ``.bag.active`` without index, an ``.mcap`` without

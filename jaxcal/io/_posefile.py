@@ -1,4 +1,4 @@
-"""Pose and point files in the DESIGN.md formats (CSV with header, JSON), with errors that name the
+"""Pose and point files in jaxcal's formats (docs/io.md) (CSV with header, JSON), with errors that name the
 file, line and column of a bad value."""
 
 from __future__ import annotations
@@ -119,7 +119,7 @@ def _is_header(row: list[str]) -> bool:
 
 
 def load_poses(path, unit: str | None = None) -> PoseSeries:
-    """Read poses from a CSV or JSON file (DESIGN.md "Pose files").
+    """Read poses from a CSV or JSON file (docs/io.md, 'Pose files').
 
     CSV: a header naming the columns ``x,y,z,qw,qx,qy,qz`` (optionally a leading ``t`` in seconds) or
     ``m00..m33`` (row-major matrix); without a header the column count (7, 8, 16 or 17) decides. A

@@ -69,7 +69,7 @@ def modified_dh(theta: Array, d: Array, a: Array, alpha: Array, beta: Array) -> 
 
 
 def screw_exp(xi: Float[Array, "... 6"], q: Array) -> Float[Array, "... 4 4"]:
-    """``exp(xi q)`` of a joint screw ``xi = [omega, v]`` (DESIGN.md order: rotation first)."""
+    """``exp(xi q)`` of a joint screw ``xi = [omega, v]`` (rotation first: docs/conventions.md)."""
     return se3.exp(jnp.asarray(xi) * jnp.asarray(q)[..., None])
 
 

@@ -97,7 +97,7 @@ class KinematicModel(eqx.Module):
         return _forward_impl(self, q) if _checks.is_traced(self, q) else _forward(self, q)
 
     def jacobian(self, q: Float[Array, "... n"]) -> Float[Array, "... 6 n"]:
-        """Geometric Jacobian in the base frame: rows ``[omega (3), v (3)]`` (DESIGN.md order), ``v``
+        """Geometric Jacobian in the base frame: rows ``[omega (3), v (3)]`` (docs/conventions.md order), ``v``
         the velocity of the flange origin, so ``d p_flange = J[3:] dq`` and
         ``dR R^T = hat(J[:3] dq)``."""
         q = jnp.asarray(q)

@@ -151,7 +151,7 @@ class ParallelDataset(NamedTuple):
     Poses ``(N, 4, 4)``: ``H_cmd`` the commanded (= controller-reported) ``T_base_platform``,
     ``H_true`` the reached one, ``C_true``/``C`` the true/measured ``T_cam_target``; ``X`` the true
     ``T_platform_cam``; ``T_base_target``; ``train_idx``/``test_idx`` the 9:1 pose split.
-    Pairs ``(M, 4, 4)`` in the DESIGN eye-in-hand convention (``A X = X B`` for a rigid world):
+    Pairs ``(M, 4, 4)`` in the eye-in-hand convention of docs/handeye.md (``A X = X B`` for a rigid world):
     ``A = inv(H_cmd_i) @ H_cmd_j`` (robot motion the controller reports/commands),
     ``B = C_i @ inv(C_j)`` (measured camera motion), ``A_true = inv(H_true_i) @ H_true_j``;
     ``pair_i``/``pair_j`` the pose indices. The network learns ``A = f(B)``.

@@ -319,7 +319,7 @@ def _solve(residual_fn, jacobian, x0, args, weights, noise_floor, opts: _Options
     block_w = jax.lax.stop_gradient(block_w)
     w_all = w_g * jnp.sqrt(block_w).reshape(row_shape)
 
-    # Covariance from the Jacobian at the estimate, in its own right tangents (DESIGN.md order),
+    # Covariance from the Jacobian at the estimate, in its own right tangents ([rotation, translation]: docs/conventions.md),
     # evaluated afresh (not taken from the solver's state) so that it is differentiable too: the
     # reported 1-sigma has a gradient (study.predicted_std_sensitivity).
     if jacobian is not None:

@@ -1,7 +1,7 @@
 """Pose-set design: choose measurements that minimise the predicted calibration uncertainty.
 
 D-optimality (maximise ``log det M``, ``M = sum_k J_k^T J_k`` of whitened per-measurement Jacobians;
-ALGORITHMS.md §7) is invariant to re-scaling the parameters, so rad and mm mix safely.
+docs/study.md, 'Pose-set design') is invariant to re-scaling the parameters, so rad and mm mix safely.
 """
 
 from __future__ import annotations

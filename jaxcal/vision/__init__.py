@@ -1,5 +1,5 @@
 """Camera and target observations: targets, detection (OpenCV, optional), a pinhole + Brown-Conrady
-camera in JAX, camera calibration, reprojection hand-eye and simulators (DESIGN.md)."""
+camera in JAX, camera calibration, reprojection hand-eye and simulators (docs/vision.md)."""
 
 from ._camera_file import load_camera, save_camera
 from ._calibrate import CameraCalibration, calibrate_camera

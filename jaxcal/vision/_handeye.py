@@ -34,7 +34,7 @@ class ReprojectionHandEyeResult(_status.StatusResult):
             (eye-in-hand) or its inverse (eye-to-hand).
         camera: the camera (refined when ``refine_intrinsics``).
         covariance: ``(12, 12)``, or ``(21, 21)`` with intrinsics: right-perturbation tangents of
-            ``X`` then ``Y`` (``[rotation rad, translation]``, DESIGN.md) then the 9 camera parameters
+            ``X`` then ``Y`` (``[rotation rad, translation]``, docs/conventions.md) then the 9 camera parameters
             (:data:`PARAM_NAMES`; zero rows for fixed ones). Scaled by the estimated pixel noise.
         std: square roots of its diagonal.
         rms_px: reprojection RMS per observed corner (px); ``per_image_rms_px`` ``(N,)``.
