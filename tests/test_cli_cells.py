@@ -17,7 +17,7 @@ import pytest
 
 import jaxcal as jc
 from jaxcal.cli import _calibrate_cells as cells
-from jaxcal.cli._plots import plot_calibration
+from jaxcal.plot import plot_calibration
 from jaxcal.handeye._result import CalibrationResult
 from jaxcal.lie import se3
 

@@ -151,7 +151,7 @@ def run_hand_eye(args) -> int:
     print(f"hand-eye ({args.setup}), {len(G)} stations" + (f", time offset {offset * 1e3:.2f} ms" if offset is not None else ""))
     print(result.summary())
     if args.plot:
-        from ._plots import plot_hand_eye_residuals
+        from ..plot import plot_hand_eye_residuals
 
         plot_hand_eye_residuals(G, C, result, args.plot, setup=setup, unit=unit)
         print(f"residual plot: {args.plot}")

@@ -231,7 +231,7 @@ def report(args, result, command: str, header: str, frames: dict, residuals, uni
     for w in warnings:
         print(f"warning: {w}")
     if args.plot:
-        from ._plots import plot_calibration
+        from ..plot import plot_calibration
 
         plot_calibration(result, args.plot, residuals=residuals, unit=unit,
                          title=f"{command} ({result.method}): " + ", ".join(f"{k} = {v}" for k, v in frames.items()))

@@ -140,39 +140,12 @@ def run_kinematics(args) -> int:
         if args.camera:
             print("--plot: residual plots are drawn for tracker data (--measurements) only", file=sys.stderr)
         else:
-            plot_residuals(args.plot, r, model, q, meas, unit)
+            from ..plot import plot_kinematic_residuals
+
+            plot_kinematic_residuals(args.plot, r, model, q, meas, unit)
     if args.json:
         _write_json(args.json, result_doc(res, r, unit))
     return 0 if r.status == "ok" else 1
-
-
-def plot_residuals(path, r, nominal, q, meas, unit) -> None:
-    """PNG: per-configuration position residual of the nominal model (with the identified frames)
-    and of the calibrated one."""
-    from ._plots import _pyplot
-    from ..lie import se3
-
-    F0 = nominal.forward(q)
-    if r.kind == "pose":
-        p_meas = np.asarray(meas)[:, :3, 3]
-        before = np.linalg.norm(np.asarray(r.base @ F0 @ r.tool)[:, :3, 3] - p_meas, axis=-1)
-        after = np.linalg.norm(np.asarray(r.predict(q))[:, :3, 3] - p_meas, axis=-1)
-    else:
-        p_meas = np.asarray(meas)
-        before = np.linalg.norm(np.asarray(se3.apply(r.base @ F0, r.tool[:3, 3])) - p_meas, axis=-1)
-        after = np.linalg.norm(np.asarray(r.predict(q)) - p_meas, axis=-1)
-    plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(8, 3.5))
-    idx = np.arange(1, len(before) + 1)
-    ax.bar(idx - 0.2, before, 0.4, label=f"nominal (rms {np.sqrt(np.mean(before**2)):.3g} {unit})")
-    ax.bar(idx + 0.2, after, 0.4, label=f"calibrated (rms {np.sqrt(np.mean(after**2)):.3g} {unit})")
-    ax.set_yscale("log")
-    ax.set_xlabel("configuration")
-    ax.set_ylabel(f"position residual ({unit})")
-    ax.legend()
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
 
 
 def _pose_sigma(noise):

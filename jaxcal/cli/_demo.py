@@ -52,7 +52,7 @@ def simulated(plot: str | None = None) -> None:
     print("maximum-likelihood (lm) result:")
     print(results["lm"].summary())
     if plot:
-        from ._plots import plot_hand_eye_residuals
+        from ..plot import plot_hand_eye_residuals
 
         plot_hand_eye_residuals(prob.T_base_gripper, prob.T_cam_target, results["lm"], plot, unit="mm",
                                 title="simulated eye-in-hand: residuals per station (lm)")
@@ -80,7 +80,7 @@ def real_ethz(plot: str | None = None) -> None:
     r = jc.hand_eye(G, C, method="lm", robust="huber", unit="m")
     print(r.summary())
     if plot:
-        from ._plots import plot_hand_eye_residuals
+        from ..plot import plot_hand_eye_residuals
 
         plot_hand_eye_residuals(G, C, r, plot, unit="m", title="ETH robot arm: residuals per station (lm, huber)")
         print(f"residual plot: {plot}")

@@ -58,8 +58,8 @@ class CalibrationResult(_status.StatusResult):
 
     def plot(self, path, **kwargs) -> str:
         """PNG of the 1-sigma of every unknown and, where given or carried, the per-measurement
-        residuals (see :func:`jaxcal.cli._plots.plot_calibration`); returns the path."""
-        from ..cli._plots import plot_calibration
+        residuals (see :func:`jaxcal.plot.plot_calibration`); returns the path."""
+        from ..plot import plot_calibration
 
         return plot_calibration(self, path, **kwargs)
 

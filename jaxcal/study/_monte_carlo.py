@@ -187,39 +187,3 @@ def monte_carlo(
         for name, v in out.items()
     }
     return sweeps if isinstance(solver, Mapping) else sweeps[""]
-
-
-def plot_sweep(sweeps: Sweep | Mapping[str, Sweep], path, unit: str = "", title: str = "") -> str:
-    """PNG of median rotation and translation error vs noise for each solver, with the band of the
-    median predicted 1-sigma (norm of the rotation / translation parts) where a solver reports one."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    sweeps = {s.name or "solver": s for s in ([sweeps] if isinstance(sweeps, Sweep) else sweeps.values())}
-    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
-    for name, s in sweeps.items():
-        x = np.asarray(s.noise_levels)
-        ok = s.ok()
-        for ax, err, sl in ((axes[0], np.degrees(np.asarray(s.rotation_error)), slice(0, 3)),
-                            (axes[1], np.asarray(s.translation_error), slice(3, 6))):
-            med = np.array([np.median(err[i][ok[i]]) if ok[i].any() else np.nan for i in range(len(x))])
-            (line,) = ax.plot(x, med, marker="o", label=name)
-            std = np.linalg.norm(np.asarray(s.std)[..., sl], axis=-1)
-            if sl.start == 0:
-                std = np.degrees(std)
-            if np.isfinite(std).any():
-                pred = np.array([np.nanmedian(std[i][ok[i]]) if ok[i].any() else np.nan for i in range(len(x))])
-                ax.fill_between(x, 0, pred, color=line.get_color(), alpha=0.15)
-    axes[0].set(xlabel="noise level", ylabel="median rotation error (deg)")
-    axes[1].set(xlabel="noise level", ylabel=f"median translation error{' (' + unit + ')' if unit else ''}")
-    for ax in axes:
-        ax.grid(True, alpha=0.3)
-        ax.legend()
-    if title:
-        fig.suptitle(title + "  (shaded: median predicted 1-sigma)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return str(path)
