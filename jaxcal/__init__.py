@@ -4,13 +4,16 @@
 environment variable when JAX is not imported yet, so child processes inherit it) and, unless the
 user configured one or set ``JAXCAL_NO_CACHE=1``, JAX's persistent compilation cache in
 ``$XDG_CACHE_HOME/jaxcal`` (default ``~/.cache/jaxcal``), so a second process (a second CLI run, a
-new notebook kernel) loads the compiled solvers instead of compiling them again. The public API is
-loaded on first attribute access, so ``import jaxcal.devices`` (recorders, serial adapters) starts
-without importing JAX at all.
+new notebook kernel) loads the compiled solvers instead of compiling them again.
+
+The public API (``jaxcal._api``, listed again in the ``TYPE_CHECKING`` block below for editors and
+type checkers) is loaded on first attribute access, so ``import jaxcal.devices`` (recorders, serial
+adapters) starts without importing JAX at all.
 """
 
 import os as _os
 import sys as _sys
+import typing as _typing
 
 _os.environ["JAX_ENABLE_X64"] = "1"
 if "jax" in _sys.modules:  # JAX came first: flip the flag in place.
@@ -46,38 +49,87 @@ _enable_compilation_cache()
 __version__ = "0.1.0"
 
 
-_SUBPACKAGES = ("cli", "devices", "geometry", "handeye", "io", "kinematics", "learn", "lie", "sim", "solve",
-                "study", "vision")
+if _typing.TYPE_CHECKING:  # what __getattr__ serves, spelled out for editors and type checkers
+    from . import cli as cli
+    from . import devices as devices
+    from ._api import (
+        CalibrationResult as CalibrationResult,
+        CylinderFit as CylinderFit,
+        FrameFit as FrameFit,
+        LaserFit as LaserFit,
+        LineFit as LineFit,
+        PivotFit as PivotFit,
+        PlaneFit as PlaneFit,
+        Pose as Pose,
+        Solution as Solution,
+        SphereFit as SphereFit,
+        calibrate_camera as calibrate_camera,
+        calibrate_kinematics as calibrate_kinematics,
+        calibrate_laser as calibrate_laser,
+        fit_cube_corner as fit_cube_corner,
+        fit_cylinder as fit_cylinder,
+        fit_line as fit_line,
+        fit_plane as fit_plane,
+        fit_sphere as fit_sphere,
+        geometry as geometry,
+        groove_frame as groove_frame,
+        hand_eye as hand_eye,
+        handeye as handeye,
+        io as io,
+        kinematic_hand_eye as kinematic_hand_eye,
+        kinematics as kinematics,
+        laser_points as laser_points,
+        learn as learn,
+        least_squares as least_squares,
+        lie as lie,
+        mean_pose as mean_pose,
+        pivot_calibration as pivot_calibration,
+        plot as plot,
+        probe_tips as probe_tips,
+        robot_world_hand_eye as robot_world_hand_eye,
+        sim as sim,
+        solve as solve,
+        solve_axbycz as solve_axbycz,
+        solve_axxb as solve_axxb,
+        solve_axyb as solve_axyb,
+        study as study,
+        tool_frame_from_probe as tool_frame_from_probe,
+        vision as vision,
+    )
+
+# Subpackages are imported alone (``jaxcal.devices`` and ``jaxcal.cli`` without JAX); every other
+# public name comes from ``jaxcal._api``.
+_SUBPACKAGES = frozenset({"cli", "devices", "geometry", "handeye", "io", "kinematics", "learn", "lie", "plot",
+                          "sim", "solve", "study", "vision"})
 
 
-def __getattr__(name):
-    # PEP 562 lazy re-export of the public API defined in jaxcal._api. Private names fall through to
-    # the import system (so `from jaxcal import _checks` imports the submodule, no cycle).
-    if name.startswith("_"):
-        raise AttributeError(name)
+def _import(module: str):
     import importlib
 
     jax = _sys.modules.get("jax")
-    if jax is not None:
-        # A first access may happen inside jit/vmap tracing: evaluate module-level constants of the
-        # modules imported now eagerly, instead of staging them into (and leaking from) the trace.
-        with jax.ensure_compile_time_eval():
-            api = importlib.import_module("jaxcal._api")
-    else:
-        if name in _SUBPACKAGES:
-            return importlib.import_module(f"jaxcal.{name}")
-        api = importlib.import_module("jaxcal._api")
+    if jax is None:
+        return importlib.import_module(module)
+    # A first access may happen inside jit/vmap tracing: evaluate the module-level constants of the
+    # modules imported now eagerly, instead of staging them into (and leaking from) the trace.
+    with jax.ensure_compile_time_eval():
+        return importlib.import_module(module)
+
+
+def __getattr__(name: str):
+    # PEP 562: load on first access, then cache in the module's namespace. Private names fall through
+    # to the import system (so `from jaxcal import _checks` imports the submodule, no cycle).
+    if name.startswith("_"):
+        raise AttributeError(name)
     if name in _SUBPACKAGES:
-        return importlib.import_module(f"jaxcal.{name}")
-    try:
+        value = _import(f"jaxcal.{name}")
+    else:
+        api = _import("jaxcal._api")
+        if name not in api.__all__:
+            raise AttributeError(f"module 'jaxcal' has no attribute {name!r}")
         value = getattr(api, name)
-    except AttributeError:
-        raise AttributeError(f"module 'jaxcal' has no attribute {name!r}") from None
     globals()[name] = value
     return value
 
 
-def __dir__():
-    import importlib
-
-    return sorted(set(globals()) | set(importlib.import_module("jaxcal._api").__all__))
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | _SUBPACKAGES | set(_import("jaxcal._api").__all__))

@@ -20,13 +20,13 @@ the Unix epoch. This package imports numpy, pyserial and the standard library on
 """
 
 from ._collect import (
+    average_pose,
     collect_hand_eye,
     collect_laser,
     device_clock,
     distances_from_recording,
     find_stations,
     interpolate_poses,
-    mean_pose,
     pair_pose_distance,
     pair_poses,
     poses_from_recording,
@@ -120,7 +120,7 @@ __all__ = [
     "device_clock",
     "interpolate_poses",
     "find_stations",
-    "mean_pose",
+    "average_pose",
     "pair_poses",
     "pair_pose_distance",
     "collect_hand_eye",

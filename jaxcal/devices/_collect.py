@@ -24,7 +24,7 @@ __all__ = [
     "distances_from_recording",
     "interpolate_poses",
     "find_stations",
-    "mean_pose",
+    "average_pose",
     "pair_poses",
     "pair_pose_distance",
     "save_poses",
@@ -236,9 +236,10 @@ def pair_pose_distance(
     return t_laser[ok], T_r, np.asarray(d_laser, float)[ok]
 
 
-def mean_pose(T: np.ndarray) -> np.ndarray:
-    """Mean of poses (N,4,4): translation average, rotation the chordal mean (the rotation nearest
-    to the average matrix)."""
+def average_pose(T: np.ndarray) -> np.ndarray:
+    """Average of poses ``(N, 4, 4)`` as one ``(4, 4)`` pose (numpy, no JAX): translation the mean,
+    rotation the chordal mean (the rotation nearest to the average matrix). For the iterated
+    tangent-space mean with the covariance of that mean, use :func:`jaxcal.mean_pose`."""
     T = np.asarray(T, float).reshape(-1, 4, 4)
     U, _, Vt = np.linalg.svd(T[:, :3, :3].mean(axis=0))
     D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
@@ -341,7 +342,7 @@ def collect_hand_eye(
 
     ``stations=False``: one row per tracker frame (robot pose interpolated, see :func:`pair_poses`).
     ``stations=True``: one row per place where the robot stood still for ``min_station_s``
-    (:func:`find_stations`), both poses averaged over it (:func:`mean_pose`), its time the middle of
+    (:func:`find_stations`), both poses averaged over it (:func:`average_pose`), its time the middle of
     the stay; this is what a calibration wants, as timing errors no longer matter there.
     Returns the number of rows."""
     rows = _rows(sources)
@@ -355,8 +356,8 @@ def collect_hand_eye(
             if cam.any():
                 rob = (t_r >= a) & (t_r <= b)
                 ts.append((a + b) / 2)
-                A_.append(mean_pose(T_r[rob]))
-                B_.append(mean_pose(T_c[cam]))
+                A_.append(average_pose(T_r[rob]))
+                B_.append(average_pose(T_c[cam]))
         t, A, B = np.array(ts), np.array(A_).reshape(-1, 4, 4), np.array(B_).reshape(-1, 4, 4)
     else:
         t, A, B = pair_poses(t_r, T_r, t_c, T_c, latency_s=latency_s, method=method, max_gap_s=max_gap_s)

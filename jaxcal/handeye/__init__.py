@@ -1,12 +1,8 @@
 """Hand-eye calibration: AX=XB, robot-world AX=YB and multi-robot AXB=YCZ."""
 
-from ._axbycz import *  # noqa: F401,F403
-from ._axbycz import __all__ as _axbycz_all
-from ._axxb import *  # noqa: F401,F403
-from ._axxb import __all__ as _axxb_all
-from ._axyb import *  # noqa: F401,F403
-from ._axyb import __all__ as _axyb_all
+from ._axbycz import solve_axbycz
+from ._axxb import hand_eye, solve_axxb
+from ._axyb import robot_world_hand_eye, solve_axyb
+from ._result import CalibrationResult
 
-from ._result import CalibrationResult  # noqa: E402
-
-__all__ = ["CalibrationResult"] + list(_axxb_all) + list(_axyb_all) + list(_axbycz_all)
+__all__ = ["CalibrationResult", "solve_axxb", "hand_eye", "solve_axyb", "robot_world_hand_eye", "solve_axbycz"]

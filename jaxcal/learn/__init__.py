@@ -4,13 +4,19 @@
 no explicit hand-eye ``X``, so it can absorb non-rigid errors (kinematic errors, camera bias).
 """
 
-from ._features import *  # noqa: F401,F403
-from ._features import __all__ as _features_all
-from ._fit import *  # noqa: F401,F403
-from ._fit import __all__ as _fit_all
-from ._pecnn import *  # noqa: F401,F403
-from ._pecnn import __all__ as _pecnn_all
-from ._serial import *  # noqa: F401,F403
-from ._serial import __all__ as _serial_all
+from ._features import pose_to_vector, vector_to_pose
+from ._fit import PECNNFit, fit_pecnn
+from ._pecnn import (
+    PECNN,
+    Normalisation,
+    PECNNEnsemble,
+    param_count,
+)
+from ._serial import load_pecnn, save_pecnn
 
-__all__ = list(_pecnn_all) + list(_fit_all) + list(_features_all) + list(_serial_all)
+__all__ = [
+    "PECNN", "PECNNEnsemble", "Normalisation", "param_count",
+    "PECNNFit", "fit_pecnn",
+    "pose_to_vector", "vector_to_pose",
+    "save_pecnn", "load_pecnn",
+]
