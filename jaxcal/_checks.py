@@ -54,9 +54,18 @@ def check_trailing_shape(name: str, value, trailing: tuple[int, ...], min_leadin
 POSE_TOL = 1e-3  # |R^T R - I|, |det R - 1| and bottom-row error tolerated as rounding (6-digit or float32 files)
 
 
-def _pose_defects(name: str, T, min_count: int | None, tol: float) -> np.ndarray:
+def _det3(R: np.ndarray) -> np.ndarray:
+    """Determinants of ``(..., 3, 3)`` matrices by the cofactor formula (numpy's LAPACK ``det`` costs
+    a call per matrix)."""
+    return (R[..., 0, 0] * (R[..., 1, 1] * R[..., 2, 2] - R[..., 1, 2] * R[..., 2, 1])
+            - R[..., 0, 1] * (R[..., 1, 0] * R[..., 2, 2] - R[..., 1, 2] * R[..., 2, 0])
+            + R[..., 0, 2] * (R[..., 1, 0] * R[..., 2, 1] - R[..., 1, 1] * R[..., 2, 0]))
+
+
+def _pose_defects(name: str, T, min_count: int | None, tol: float):
     """Shape, finiteness, count and rigidity checks shared by :func:`check_poses` and
-    :func:`rigid_poses`; returns the poses as a float64 numpy array."""
+    :func:`rigid_poses`; returns the poses as a float64 numpy array and each pose's defect
+    ``max(|R^T R - I|, |bottom row - [0, 0, 0, 1]|)``."""
     if isinstance(T, (str, bytes)):
         raise TypeError(f"{name}: expected an array of 4x4 poses, got {type(T).__name__}")
     arr = as_numpy(name, T)
@@ -68,10 +77,10 @@ def _pose_defects(name: str, T, min_count: int | None, tol: float) -> np.ndarray
     if min_count is not None and arr.shape[-3] < min_count:
         raise ValueError(f"{name}: need at least {min_count} poses, got {arr.shape[-3]}")
     if arr.size == 0:
-        return arr
+        return arr, np.zeros(arr.shape[:-2])
     R = arr[..., :3, :3]
-    orth = np.abs(np.swapaxes(R, -1, -2) @ R - np.eye(3)).max(axis=(-2, -1))
-    det = np.linalg.det(R)
+    orth = np.abs(np.einsum("...ki,...kj->...ij", R, R) - np.eye(3)).max(axis=(-2, -1))
+    det = _det3(R)
     bottom = np.abs(arr[..., 3, :] - np.array([0.0, 0.0, 0.0, 1.0])).max(axis=-1)
     bad = (orth > tol) | (det <= 0) | (np.abs(det - 1.0) > tol) | (bottom > tol)
     if bad.any():
@@ -86,7 +95,7 @@ def _pose_defects(name: str, T, min_count: int | None, tol: float) -> np.ndarray
                    f"det = {det[idx]:.6f}; tolerance {tol:g})")
         at = f"[{', '.join(map(str, idx))}]" if idx else ""
         raise ValueError(f"{name}{at}: not a rigid transform: {why}")
-    return arr
+    return arr, np.maximum(orth, bottom)
 
 
 def check_poses(name: str, T, min_count: int | None = None, tol: float = POSE_TOL) -> None:
@@ -135,11 +144,15 @@ def rigid_poses(name: str, T, *, tol: float = POSE_TOL, min_count: int | None = 
     if is_traced(T):
         check_trailing_shape(name, T, (4, 4), min_leading=0 if min_count is None else 1)
         return T, 0.0
-    arr = _pose_defects(name, T, min_count, tol)
-    fixed = nearest_rigid(arr)
-    if arr.size == 0:
-        return fixed, 0.0
-    corr = float(np.sqrt(np.sum((fixed - arr) ** 2, axis=(-2, -1))).max())
+    arr, defect = _pose_defects(name, T, min_count, tol)
+    # Poses already rigid to round-off are kept as they are (the SVD would change them by ~1e-16
+    # only, at a LAPACK call per pose); the others are projected.
+    off = defect > 1e-13
+    if not off.any():
+        return arr, 0.0
+    fixed = arr.copy()
+    fixed[off] = nearest_rigid(arr[off])
+    corr = float(np.sqrt(np.sum((fixed[off] - arr[off]) ** 2, axis=(-2, -1))).max())
     return fixed, corr
 
 

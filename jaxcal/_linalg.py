@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 SWEEPS = {2: 2, 3: 5, 4: 5, 6: 6, 8: 7, 9: 7}
 
@@ -41,8 +42,10 @@ def eigh(S, sweeps: int | None = None, looped: bool = False):
     A = 0.5 * (S + S.T)
     if n <= 3 and not looped:
         A, V = _eigh_unrolled(A, sweeps)
-    else:
+    elif n <= 3:
         A, V = _eigh_looped(A, sweeps)
+    else:
+        A, V = _eigh_parallel(A, sweeps)
     evals = jnp.diagonal(A)
     order = jnp.argsort(evals)
     return evals[order], V[:, order]
@@ -90,6 +93,54 @@ def _eigh_unrolled(A, sweeps):
     a = dict(zip(upper, a))
     full = jnp.stack([jnp.stack([a[key(i, j)] for j in range(n)]) for i in range(n)])
     return full, jnp.stack(v).reshape(n, n)
+
+
+def _eigh_parallel(A, sweeps):
+    """Cyclic Jacobi in the parallel odd-even order: each loop step rotates ``n/2`` disjoint
+    neighbouring pairs at once ``(0,1), (2,3), ...`` then ``(1,2), (3,4), ...`` and swaps each
+    pair after rotating it, so every pair of indices meets once in ``n`` steps (the odd-even
+    transposition network; Brent & Luk 1985 for parallel Jacobi orderings). Neighbouring pairs are
+    strided slices: no gathers or scatters, which dominate a one-rotation-at-a-time loop under
+    ``vmap``. Odd ``n`` gets a decoupled zero row/column (its off-diagonal entries stay exactly
+    zero, so it is never rotated), removed afterwards."""
+    n = A.shape[-1]
+    odd = n % 2 == 1
+    if odd:
+        A = jnp.pad(A, ((0, 1), (0, 1)))
+    m = A.shape[-1]
+
+    def rotate_rows(M, c, s):
+        # Rows (2k, 2k+1) of M become (s r0 + c r1, c r0 - s r1): rotated, then swapped.
+        r0, r1 = M[0::2], M[1::2]
+        c, s = c[:, None], s[:, None]
+        return jnp.stack([s * r0 + c * r1, c * r0 - s * r1], axis=1).reshape(M.shape)
+
+    def rotate_cols(M, c, s):
+        r0, r1 = M[:, 0::2], M[:, 1::2]
+        return jnp.stack([s * r0 + c * r1, c * r0 - s * r1], axis=2).reshape(M.shape)
+
+    def half(A, Vt, lo, hi):
+        B = A[lo:hi, lo:hi]
+        d = jnp.diagonal(B)
+        c, s = _rotation(d[0::2], d[1::2], jnp.diagonal(B[0::2, 1::2]))
+        if lo == 0 and hi == m:
+            return rotate_cols(rotate_rows(A, c, s), c, s), rotate_rows(Vt, c, s)
+        A = jnp.concatenate([A[:lo], rotate_rows(A[lo:hi], c, s), A[hi:]], axis=0)
+        A = jnp.concatenate([A[:, :lo], rotate_cols(A[:, lo:hi], c, s), A[:, hi:]], axis=1)
+        return A, jnp.concatenate([Vt[:lo], rotate_rows(Vt[lo:hi], c, s), Vt[hi:]], axis=0)
+
+    def step(_, carry):
+        A, Vt = half(*carry, 0, m)
+        return half(A, Vt, 1, m - 1) if m > 2 else (A, Vt)
+
+    A, Vt = jax.lax.fori_loop(0, sweeps * (m // 2), step, (A, jnp.eye(m, dtype=A.dtype)))
+    V = Vt.T
+    if odd:
+        # The padded index moved with the swaps: drop the row of the padding and its column.
+        k = jnp.argmax(jnp.abs(V[n]))
+        keep = jnp.arange(m - 1) + (jnp.arange(m - 1) >= k)
+        A, V = A[keep][:, keep], V[:n][:, keep]
+    return A, V
 
 
 def _eigh_looped(A, sweeps):
