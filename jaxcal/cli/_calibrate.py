@@ -19,7 +19,7 @@ def _common(p, unit_help="length unit of the files (mm, m)") -> None:
 def add_calibrate_parsers(sub) -> None:
     he = sub.add_parser(
         "hand-eye",
-        help="AX=XB hand-eye from robot and sensor pose files",
+        help="AX=XB hand-eye from robot and sensor pose files, or robot poses and images",
         formatter_class=argparse.RawDescriptionHelpFormatter,
         description=(
             "Hand-eye calibration. --robot holds T_base_gripper (the gripper in the robot base, from\n"
@@ -45,6 +45,9 @@ def add_calibrate_parsers(sub) -> None:
     he.add_argument("--max-poses", type=int, default=None, help="use this many well-spread poses")
     he.add_argument("--plot", metavar="PNG", help="write a plot of the per-pose residuals")
     _common(he)
+    from ._calibrate_images import add_image_options  # --images DIR --target SPEC --camera FILE
+
+    add_image_options(he)
     from ._bag import add_hand_eye_bag_options  # --bag, --robot-frames, --sensor-frames, ...
 
     add_hand_eye_bag_options(he)
@@ -143,6 +146,10 @@ def _write_json(path, doc) -> None:
 def run_hand_eye(args) -> int:
     import jaxcal as jc
 
+    if args.images:
+        from ._calibrate_images import run_hand_eye_images
+
+        return run_hand_eye_images(args)
     G, C, unit, offset = _load_pair(args)
     setup = args.setup.replace("-", "_")
     noise = None if args.noise is None else (np.radians(args.noise[0]), args.noise[1])

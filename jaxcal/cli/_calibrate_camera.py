@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import sys
+from pathlib import Path
 
 import numpy as np
 
@@ -63,30 +64,14 @@ def run_camera(args) -> int:
 
 
 def _plot(path, images, obs, sel, cal, target):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     from .. import vision as V
+    from ._plot_vision import plot_reprojection
 
-    fig, (a, b) = plt.subplots(1, 2, figsize=(13, 4.8))
-    a.bar(range(len(sel.names)), np.asarray(cal.per_image_rms_px))
-    a.set_xticks(range(len(sel.names)), sel.names, rotation=60, fontsize=7)
-    a.set_ylabel("reprojection RMS (px)")
-    a.set_title(f"per image (all: {float(cal.rms_px):.3f} px)")
-    worst = int(np.argmax(np.asarray(cal.per_image_rms_px)))
-    imgs, names = V.load_images(images)
-    img = imgs[list(names).index(sel.names[worst])]
-    b.imshow(img if img.ndim == 2 else img[..., ::-1], cmap="gray")
+    per = np.asarray(cal.per_image_rms_px)
+    worst = int(np.argmax(per))
+    img = V.load_images([Path(images) / sel.names[worst]])[0][0]
     m = np.asarray(sel.mask[worst])
-    det = np.asarray(sel.pixels[worst])[m]
     rep = np.asarray(cal.camera.project(cal.T_cam_target[worst], target.points))[m]
-    b.plot(det[:, 0], det[:, 1], "g+", ms=8, label="detected")
-    b.plot(rep[:, 0], rep[:, 1], "rx", ms=6, label="reprojected")
-    b.set_title(f"{sel.names[worst]} (worst image)")
-    b.legend(loc="lower right", fontsize=8)
-    b.axis("off")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    plot_reprojection(path, sel.names, per, img,
+                      np.asarray(sel.pixels[worst])[m], rep, image_name=f"{sel.names[worst]} (worst image)",
+                      rms_px=float(cal.rms_px))
