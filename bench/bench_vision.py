@@ -7,9 +7,8 @@ from its robot pose, for (a) OpenCV ``calibrateCamera`` + its per-image poses + 
 poses of ``jaxcal.calibrate_camera``, (c) reprojection LM (:func:`jaxcal.vision.reprojection_hand_eye`)
 with those intrinsics, (d) reprojection LM refining the intrinsics too.
 
-``batch``: reprojection LM over many simulated cells: one vmapped jaxcal call vs the OpenCV pipeline
-(solvePnP + calibrateHandEye PARK) in a Python loop, and vs ``scipy.optimize.least_squares`` on the
-same residual, one problem at a time.
+``batch``: runs ``bench/bench_vision_batch.py`` (reprojection LM over many simulated cells: one vmapped
+jaxcal call vs the OpenCV pipeline in a Python loop and vs ``scipy.optimize.least_squares``).
 
 Run: ``.venv/bin/python -m bench.bench_vision real [--data DIR]`` or ``... batch [--cells 1000]``
 """
@@ -22,7 +21,6 @@ import time
 from pathlib import Path
 
 import cv2
-import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -130,75 +128,10 @@ def real(data: Path):
 
 
 def batch(cells: int, scipy_cells: int):
-    from scipy.optimize import least_squares as scipy_lsq
+    """Moved to ``bench/bench_vision_batch.py`` (numpy residual for scipy, ratios, both medians)."""
+    from bench.bench_vision_batch import report, run
 
-    cam = V.default_camera()
-    prob = V.hand_eye_cell(jax.random.PRNGKey(0), 20, noise_px=0.3, shape=(cells,))
-    T, px, m = (np.asarray(a) for a in (prob.T_base_gripper, prob.pixels, prob.mask))
-    K, d = np.asarray(cam.K), np.asarray(cam.params)[4:]
-
-    # OpenCV pipeline in a loop: solvePnP per image, then calibrateHandEye (PARK).
-    t0 = time.perf_counter()
-    X_cv = np.zeros((cells, 4, 4))
-    for b in range(cells):
-        C = []
-        for i in range(20):
-            _, rv, tv = cv2.solvePnP(PTS[m[b, i]], px[b, i][m[b, i]], K, d)
-            C.append(_mat(cv2.Rodrigues(rv)[0], tv))
-        C = np.stack(C)
-        R, t = cv2.calibrateHandEye(list(T[b, :, :3, :3]), list(T[b, :, :3, 3:]), list(C[:, :3, :3]),
-                                    list(C[:, :3, 3:]), method=cv2.CALIB_HAND_EYE_PARK)
-        X_cv[b] = _mat(R, t)
-    t_cv = time.perf_counter() - t0
-
-    f = jax.jit(jax.vmap(lambda T, px, m: V.reprojection_hand_eye(T, px, m, PTS, cam)))
-    t0 = time.perf_counter()
-    r = f(T, px, m)
-    jax.block_until_ready(r.X)
-    t_first = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    r = f(T, px, m)
-    jax.block_until_ready(r.X)
-    t_jc = time.perf_counter() - t0
-
-    # scipy on the same residual (X, Y as rotation vector + translation), from the same start.
-    from jaxcal.vision._handeye import _residual as res
-
-    @jax.jit
-    def fun(v, X0, Y0, Ginv, px_b, m_b):
-        x = {"X": jc.Pose(X0 @ se3.exp(v[:6])), "Y": jc.Pose(Y0 @ se3.exp(v[6:]))}
-        return res(x, (Ginv, px_b, m_b, PTS, cam.params, None, None)).ravel()
-
-    jac = jax.jit(jax.jacfwd(fun))
-    # scipy from the same start jaxcal used (PnP + pose-based lm), with the JAX residual and Jacobian
-    starts = []
-    for b in range(scipy_cells):
-        C = np.asarray(V.solve_pnp(px[b], m[b], PTS, cam, refine=False).T_cam_target)
-        X0 = jc.hand_eye(T[b], C, method="lm").X
-        starts.append((X0, target_pose(X0, T[b], C), np.asarray(se3.inverse(T[b])), px[b], m[b].astype(float)))
-    jax.block_until_ready(jac(np.zeros(12), *starts[0]))  # compile outside the timing
-    t0 = time.perf_counter()
-    X_sp = []
-    for a in starts:
-        X0 = a[0]
-        sol = scipy_lsq(lambda v: np.asarray(fun(v, *a)), np.zeros(12), jac=lambda v: np.asarray(jac(v, *a)),
-                        method="lm")
-        X_sp.append(np.asarray(X0 @ se3.exp(sol.x[:6])))
-    t_sp = (time.perf_counter() - t0) / max(scipy_cells, 1)
-
-    def err(Xh):
-        dR, dt = se3.distance(jnp.asarray(Xh), prob.X[: len(Xh)])
-        return np.median(np.degrees(np.asarray(dR))), np.median(1000 * np.asarray(dt))
-
-    print(f"{cells} simulated cells, 20 stations, 0.3 px, 24 corners per image")
-    print("| method | per cell (ms) | median X rotation error (deg) | median X translation error (mm) |")
-    print("|---|---|---|---|")
-    print(f"| OpenCV solvePnP + calibrateHandEye PARK (loop) | {1000 * t_cv / cells:.2f} | "
-          "{:.4f} | {:.3f} |".format(*err(X_cv)))
-    print(f"| jaxcal reprojection lm (one vmapped call; first call {t_first:.1f} s) | "
-          f"{1000 * t_jc / cells:.2f} | " + "{:.4f} | {:.3f} |".format(*err(r.X)))
-    print(f"| scipy least_squares lm, same residual ({scipy_cells} cells) | {1000 * t_sp:.2f} | "
-          "{:.4f} | {:.3f} |".format(*err(X_sp)))
+    print(report(run(cells, scipy_cells=scipy_cells)))
 
 
 def main():
