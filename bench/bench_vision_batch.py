@@ -26,6 +26,7 @@ Run: ``.venv/bin/python -m bench.bench_vision_batch [--cells 1000] [--stations 2
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 
 import cv2
@@ -181,10 +182,10 @@ def main(argv=None) -> int:
     ap.add_argument("--stations", type=int, default=20)
     ap.add_argument("--scipy-cells", type=int, default=100)
     ap.add_argument("--seed", type=int, default=0)
-    a = ap.parse_args(argv)
+    a = ap.parse_args([] if argv is None else argv)  # `jaxcal bench` calls main() under its own argv
     print(report(run(a.cells, a.stations, a.scipy_cells, a.seed)), flush=True)
     return 0
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(main(sys.argv[1:]))
