@@ -40,14 +40,14 @@ from .handeye import (  # noqa: E402
     solve_axyb,
 )
 from .kinematics import calibrate_kinematics, kinematic_hand_eye  # noqa: E402
-from .solve import Pose, Solution, least_squares  # noqa: E402
+from .solve import Pose, Result, Solution, Statistics, least_squares  # noqa: E402
 from .vision import calibrate_camera  # noqa: E402
 
 __all__ = [
     # subpackages
     "geometry", "handeye", "io", "kinematics", "learn", "lie", "plot", "sim", "solve", "study", "vision",
     # results and the least-squares driver
-    "Solution", "Pose", "least_squares",
+    "Result", "Statistics", "Solution", "Pose", "least_squares",
     # hand-eye family
     "CalibrationResult", "solve_axxb", "hand_eye", "solve_axyb", "robot_world_hand_eye", "solve_axbycz",
     # geometry

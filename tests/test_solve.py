@@ -167,7 +167,7 @@ def test_summary_reports_degrees_and_unit(monte_carlo):
     Qs, _ = monte_carlo
     sol = jc.least_squares(point_residual, {"T": jc.Pose(jnp.eye(4))}, (POINTS, Qs[0]), unit="m")
     text = sol.summary()
-    assert "status: ok" in text and "translation m" in text
+    assert "status: ok" in text and "1-sigma translation (m," in text
     deg = np.degrees(np.asarray(sol.std[:3]))
     assert f"{deg[0]:.4g}" in text
 

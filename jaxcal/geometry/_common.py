@@ -48,6 +48,19 @@ def perp_pair(u: Array, e1: Array) -> tuple[Array, Array]:
     return f1, jnp.cross(u, f1)
 
 
+def chart_covariance(basis: Float[Array, "... 2 3"], cov2: Float[Array, "... 2 2"]) -> Array:
+    """``(..., 3, 3)`` covariance ``E^T S E`` of a unit vector (or point) perturbed in the chart
+    ``basis = E`` (rows ``e1, e2``) with chart covariance ``cov2 = S``: rank 2."""
+    return jnp.einsum("...ki,...kl,...lj->...ij", basis, cov2, basis)
+
+
+def tilt_std_deg(cov) -> tuple[float, float]:
+    """Principal 1-sigma (degrees, larger first) of a unit vector's chart, the leading ``2 x 2``
+    block of ``cov`` (one concrete problem)."""
+    ang = np.degrees(np.sqrt(np.linalg.eigvalsh(np.asarray(cov)[:2, :2]).clip(0)))
+    return float(ang[1]), float(ang[0])
+
+
 def gauss_covariance(J: Float[Array, "m p"], s2, rank_tol: float = 1e-9):
     """``s^2 (J^T J)^-1`` with the driver's conventions: pseudo-inverse over the determined
     eigen-directions, ``inf`` variance on parameters that touch an undetermined one.
@@ -142,26 +155,6 @@ def point_spread(P) -> np.ndarray:
     """Numpy: largest distance of concrete ``(..., N, 3)`` points from their centroid."""
     P = np.asarray(P, np.float64)
     return np.sqrt(np.max(np.sum((P - P.mean(axis=-2, keepdims=True)) ** 2, -1), axis=-1))
-
-
-def std_line(name: str, value, std, fmt: str = "{:.6g}", unit: str = "") -> str:
-    v = np.ravel(np.asarray(value))
-    s = np.ravel(np.asarray(std))
-    u = f" {unit}" if unit else ""
-    if s.size == v.size:
-        return f"{name}{u}: " + "  ".join(f"{fmt.format(a)} ± {b:.3g}" for a, b in zip(v, s))
-    return f"{name}{u}: " + "  ".join(fmt.format(a) for a in v)
-
-
-def header(result, kind: str) -> list[str] | None:
-    """First summary lines; returns the batch summary (a list) when ``result`` is batched."""
-    code = np.asarray(result.status_code)
-    if code.ndim > 0:
-        codes, counts = np.unique(code, return_counts=True)
-        lines = [f"{kind}: batch of {code.size} fits"]
-        lines += [f"  {n:6d} x {_status.message(c)}" for c, n in zip(codes, counts)]
-        return lines
-    return None
 
 
 def scatter_eigenvalues(P) -> np.ndarray:

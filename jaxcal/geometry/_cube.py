@@ -10,6 +10,7 @@ from jaxtyping import Array, Float
 from ..lie import _se3 as se3
 from .. import _linalg as la
 from ..solve import _status
+from ..solve._result import Statistics
 from ..solve._least_squares import least_squares
 from ..solve._manifold import Pose
 from . import _common as C
@@ -54,8 +55,8 @@ def _core(pa, pb, pc, sigma):
     code = C.combine_status(C.nonfinite_status(pa, pb, pc), *codes,
                             jnp.where(bad, _status.DEGENERATE, _status.OK), sol.status_code)
     s2 = sol.noise_variance * (1.0 if sigma is None else sigma**2)
-    return (T, sol.covariance, sol.std, jnp.sqrt(jnp.mean(r * r)), s2, ortho, gap, sol.rank,
-            sol.condition, sol.num_steps, code)
+    values = dict(T=T, residual_rms=jnp.sqrt(jnp.mean(r * r)), orthogonality_error=ortho, gap=gap)
+    return values, Statistics.of(sol, status_code=code, noise_variance=s2)
 
 
 _core_jit = jax.jit(_core)
@@ -106,9 +107,10 @@ def fit_cube_corner(points_a: Float[Array, "... N 3"], points_b: Float[Array, ".
             raise ValueError("fit_cube_corner: faces given in left-handed order (a, b, c must be the "
                              "x, y, z faces): swap two faces" + C.first_bad(det < 0))
     f64 = lambda a: jnp.asarray(a, jnp.float64)
-    out = C.batched(lambda a, b, c: _core_jit(a, b, c, sigma), (f64(points_a), f64(points_b), f64(points_c)),
-                    (2, 2, 2), ("fit_cube_corner points_a", "points_b", "points_c"))
-    res = FrameFit(*out, method="cube-corner", unit=unit)
+    values, stats = C.batched(lambda a, b, c: _core_jit(a, b, c, sigma),
+                              (f64(points_a), f64(points_b), f64(points_c)),
+                              (2, 2, 2), ("fit_cube_corner points_a", "points_b", "points_c"))
+    res = FrameFit(**values, **stats._asdict(), method="cube-corner", unit=unit)
     return C.raise_if_bad(res, "fit_cube_corner", {
         _status.DEGENERATE: "faces are collinear, (nearly) parallel, or given in left-handed order "
         "(swap two faces)",

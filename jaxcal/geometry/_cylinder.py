@@ -6,15 +6,16 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, Float, Int
+from jaxtyping import Array, Float
 
 from .. import _linalg as la
 from ..solve import _status
+from ..solve._result import Result, Statistics, value_line
 from ..solve._least_squares import least_squares
 from . import _common as C
 
 
-class CylinderFit(_status.StatusResult):
+class CylinderFit(Result):
     """Fitted cylinder ``{p : |(I - a a^T)(p - point)| = radius}``.
 
     Attributes:
@@ -35,34 +36,26 @@ class CylinderFit(_status.StatusResult):
     axis: Float[Array, "3"]
     radius: Float[Array, ""]
     basis: Float[Array, "2 3"]
-    covariance: Float[Array, "5 5"]
-    std: Float[Array, "5"]
     residual_rms: Float[Array, ""]
     quadric_eigenvalues: Float[Array, "3"]
-    noise_variance: Float[Array, ""]
-    rank: Int[Array, ""]
-    condition: Float[Array, ""]
-    num_steps: Int[Array, ""]
-    status_code: Int[Array, ""]
     method: str = eqx.field(static=True, default="lm")
-    unit: str = eqx.field(static=True, default="")
 
-    def summary(self) -> str:
-        lines = C.header(self, "cylinder")
-        if lines is not None:
-            return "\n".join(lines)
+    def title(self) -> str:
+        return f"cylinder fit ({self.method})"
+
+    def _summary_lines(self) -> list[str]:
         s = np.asarray(self.std)
-        ang = np.degrees(np.sqrt(np.linalg.eigvalsh(np.asarray(self.covariance)[:2, :2]).clip(0)))
-        return "\n".join([
+        tilt = C.tilt_std_deg(self.covariance)
+        return [
             f"cylinder fit ({self.method}): {self.status}   steps: {int(self.num_steps)}",
-            C.std_line("point", self.point, [], unit=self.unit),
-            C.std_line("axis", self.axis, []),
-            C.std_line("radius", self.radius, s[4:], unit=self.unit),
-            f"1-sigma axis (deg, principal): {ang[1]:.3g} {ang[0]:.3g}   axis position: {s[2]:.3g} {s[3]:.3g}",
+            value_line("point", self.point, unit=self.unit),
+            value_line("axis", self.axis),
+            value_line("radius", self.radius, s[4:], unit=self.unit),
+            "1-sigma axis (deg, principal): {:.3g} {:.3g}".format(*tilt) + f"   axis position: {s[2]:.3g} {s[3]:.3g}",
             f"residual RMS: {float(self.residual_rms):.4g}   rank: {int(self.rank)} of 5   "
             f"condition: {float(self.condition):.3g}   raw quadric eigenvalues: "
             + " ".join(f"{v:.3f}" for v in np.asarray(self.quadric_eigenvalues)),
-        ])
+        ]
 
 
 def cylinder_residuals(u, p0, e1, e2, R, delta, points):
@@ -173,7 +166,9 @@ def _core(points, hint, sigma, method, max_steps):
     degenerate = ev[0] <= 1e-10 * jnp.maximum(ev[2], 1e-300)
     code = C.combine_status(C.nonfinite_status(points, r), jnp.where(degenerate, _status.DEGENERATE, _status.OK),
                             code_fit, jnp.where(rank < 5, _status.RANK_DEFICIENT, _status.OK))
-    return (p0, u, R, jnp.stack([e1, e2]), cov, std, jnp.sqrt(jnp.mean(r * r)), lam, s2, rank, cond, steps, code)
+    values = dict(point=p0, axis=u, radius=R, basis=jnp.stack([e1, e2]), residual_rms=jnp.sqrt(jnp.mean(r * r)),
+                  quadric_eigenvalues=lam)
+    return values, Statistics(cov, std, rank, cond, s2, steps, code)
 
 
 _core_jit = jax.jit(_core, static_argnums=(3, 4))
@@ -207,8 +202,8 @@ def fit_cylinder(points: Float[Array, "... N 3"], method: str = "lm", *, hint=No
             raise ValueError("fit_cylinder: points are coplanar: no cylinder is determined" + C.first_bad(bad))
     P = jnp.asarray(points, jnp.float64)
     hint = None if hint is None else jnp.asarray(hint, jnp.float64)
-    out = C.batched(lambda a: _core_jit(a, hint, sigma, method, max_steps), (P,), (2,))
-    res = CylinderFit(*out, method=method, unit=unit)
+    values, stats = C.batched(lambda a: _core_jit(a, hint, sigma, method, max_steps), (P,), (2,))
+    res = CylinderFit(**values, **stats._asdict(), method=method, unit=unit)
     return C.raise_if_bad(res, "fit_cylinder", {
         _status.DEGENERATE: "points are coplanar: no cylinder is determined",
     }, eager)

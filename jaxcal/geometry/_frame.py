@@ -4,13 +4,12 @@ from __future__ import annotations
 
 import equinox as eqx
 import numpy as np
-from jaxtyping import Array, Float, Int
+from jaxtyping import Array, Float
 
-from ..solve import _status
-from . import _common as C
+from ..solve._result import Result, pose_lines
 
 
-class FrameFit(_status.StatusResult):
+class FrameFit(Result):
     """A fitted frame ``T`` (4x4, maps frame coordinates to the data's frame) with its uncertainty.
 
     Attributes:
@@ -31,42 +30,25 @@ class FrameFit(_status.StatusResult):
     """
 
     T: Float[Array, "4 4"]
-    covariance: Float[Array, "6 6"]
-    std: Float[Array, "6"]
     residual_rms: Float[Array, ""]
-    noise_variance: Float[Array, ""]
     orthogonality_error: Float[Array, ""]
     gap: Float[Array, ""]
-    rank: Int[Array, ""]
-    condition: Float[Array, ""]
-    num_steps: Int[Array, ""]
-    status_code: Int[Array, ""]
     method: str = eqx.field(static=True, default="")
-    unit: str = eqx.field(static=True, default="")
     input_correction: float = eqx.field(static=True, default=0.0)
 
-    def summary(self) -> str:
-        lines = C.header(self, f"frame ({self.method})")
-        if lines is not None:
-            return "\n".join(lines)
-        from ..lie import _se3 as se3
+    def title(self) -> str:
+        return f"frame fit ({self.method})"
 
+    def _summary_lines(self) -> list[str]:
         u = self.unit or "length units"
-        T = np.asarray(self.T)
-        q, t = (np.asarray(a) for a in se3.to_qt(T))
-        s = np.asarray(self.std)
-        out = [f"frame fit ({self.method}): {self.status}   steps: {int(self.num_steps)}"]
-        out += ["  [" + " ".join(f"{v: .6f}" for v in row) + "]" for row in T]
-        out.append("  quaternion (w x y z): " + " ".join(f"{v: .6f}" for v in q))
-        out.append(f"  xyz ({u}): " + " ".join(f"{v: .6f}" for v in t))
-        out.append("  1-sigma rotation (deg, own axes): " + " ".join(f"{v:.3g}" for v in np.degrees(s[:3])))
-        out.append(f"  1-sigma translation ({u}, own axes): " + " ".join(f"{v:.3g}" for v in s[3:]))
+        out = [f"{self.title()}: {self.status}   steps: {int(self.num_steps)}"]
+        out += pose_lines("", self.T, self.std, self.unit)
         out.append(
             f"residual RMS: {float(self.residual_rms):.4g} {u}   non-orthogonality of raw fits: "
             f"{np.degrees(float(self.orthogonality_error)):.3g} deg   gap: {float(self.gap):.3g} {u}"
         )
-        out.append(f"rank(J^T J): {int(self.rank)} of 6   condition: {float(self.condition):.3g}")
+        out.append(self.rank_line())
         if self.input_correction:
             out.append(f"input poses snapped to SE(3): largest correction {self.input_correction:.2g} "
                        "(Frobenius)")
-        return "\n".join(out)
+        return out

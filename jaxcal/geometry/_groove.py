@@ -21,6 +21,7 @@ from .. import _checks
 from .. import _linalg as la
 from ..lie import _se3 as se3
 from ..solve import _status
+from ..solve._result import Statistics
 from ..solve._least_squares import least_squares
 from ..solve._manifold import Pose
 from . import _common as C
@@ -32,8 +33,8 @@ _PARALLEL_SIN = 0.05  # |d_x x d_y| below this (about 2.9 deg) counts as paralle
 
 def _line_parts(points, hint, sigma, with_covariance):
     if with_covariance:
-        c, d, basis, cov, std, rms, s2, rank, cond, code = _line._core(points, hint, sigma, 1e-9)
-        return c, d, basis, cov, s2, code
+        line, stats = _line._core(points, hint, sigma, 1e-9)
+        return line["point"], line["direction"], line["basis"], stats.covariance, stats.noise_variance, stats.status_code
     # Estimate only: the perpendicular residuals' sum of squares is lam0 + lam1 of the scatter.
     c = jnp.mean(points, axis=0)
     q = points - c
@@ -157,8 +158,8 @@ def _core(px, py, origin, hx, hy, sigma, origin_sigma, method):
         C.nonfinite_status(px, py, *( [] if origin is None else [origin])),
         code1, code2, jnp.where(parallel, _status.DEGENERATE, _status.OK), code_fit,
     )
-    std = jnp.sqrt(jnp.diagonal(cov))
-    return T, cov, std, rms, noise, ortho_err, gap, rank, cond, steps, code
+    values = dict(T=T, residual_rms=rms, orthogonality_error=ortho_err, gap=gap)
+    return values, Statistics(cov, jnp.sqrt(jnp.diagonal(cov)), rank, cond, noise, steps, code)
 
 
 _core_jit = jax.jit(_core, static_argnums=(7,))
@@ -215,9 +216,9 @@ def groove_frame(points_x: Float[Array, "... N 3"], points_y: Float[Array, "... 
     f64 = lambda a: None if a is None else jnp.asarray(a, dtype=jnp.float64)
     px, py, o = f64(points_x), f64(points_y), f64(origin)
     hx, hy = f64(x_hint), f64(y_hint)
-    out = C.batched(lambda a, b, c: _core_jit(a, b, c, hx, hy, sigma, origin_sigma, method),
-                    (px, py, o), (2, 2, 1), ("groove_frame points_x", "points_y", "origin"))
-    res = FrameFit(*out, method=f"groove-{method}", unit=unit)
+    values, stats = C.batched(lambda a, b, c: _core_jit(a, b, c, hx, hy, sigma, origin_sigma, method),
+                              (px, py, o), (2, 2, 1), ("groove_frame points_x", "points_y", "origin"))
+    res = FrameFit(**values, **stats._asdict(), method=f"groove-{method}", unit=unit)
     return C.raise_if_bad(res, "groove_frame", {
         _status.DEGENERATE: "the grooves are (nearly) parallel or a groove's points do not form a line",
     }, eager)

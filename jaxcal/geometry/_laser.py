@@ -7,18 +7,19 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, Float, Int
+from jaxtyping import Array, Float
 
 from .. import _checks
 from .. import _linalg as la
 from ..lie import _se3 as se3
 from ..solve import _status
+from ..solve._result import Result, Statistics, value_line
 from ..solve._least_squares import least_squares
 from . import _common as C
 from . import _plane, _sphere
 
 
-class LaserFit(_status.StatusResult):
+class LaserFit(Result):
     """Calibrated flange laser ``p_base = T_base_flange @ (origin + d * direction)`` and its target.
 
     Attributes:
@@ -45,35 +46,27 @@ class LaserFit(_status.StatusResult):
     plane_basis: Array | None
     sphere_center: Array | None
     sphere_radius: Array | None
-    covariance: Float[Array, "p p"]
-    std: Float[Array, " p"]
     singular_values: Float[Array, " p"]
     residual_rms: Float[Array, ""]
-    noise_variance: Float[Array, ""]
-    rank: Int[Array, ""]
-    condition: Float[Array, ""]
-    num_steps: Int[Array, ""]
-    status_code: Int[Array, ""]
     target: str = eqx.field(static=True, default="plane")
     names: tuple[str, ...] = eqx.field(static=True, default=())
-    unit: str = eqx.field(static=True, default="")
     input_correction: float = eqx.field(static=True, default=0.0)
 
-    def summary(self) -> str:
-        lines = C.header(self, "laser")
-        if lines is not None:
-            return "\n".join(lines)
+    def title(self) -> str:
+        return f"flange laser calibration ({self.target} target)"
+
+    def _summary_lines(self) -> list[str]:
         s = np.asarray(self.std)
-        out = [f"flange laser calibration ({self.target} target): {self.status}   steps: {int(self.num_steps)}",
-               C.std_line("beam origin (flange)", self.origin, s[:3], unit=self.unit),
-               C.std_line("beam direction (flange)", self.direction, []),
+        out = [f"{self.title()}: {self.status}   steps: {int(self.num_steps)}",
+               value_line("beam origin (flange)", self.origin, s[:3], unit=self.unit),
+               value_line("beam direction (flange)", self.direction),
                f"1-sigma direction (deg, chart a b): {np.degrees(s[3]):.3g} {np.degrees(s[4]):.3g}"]
         if self.target == "plane":
-            out.append(C.std_line("plane normal (base)", self.plane_normal, []))
-            out.append(C.std_line("plane offset", self.plane_offset, s[7:8], unit=self.unit))
+            out.append(value_line("plane normal (base)", self.plane_normal))
+            out.append(value_line("plane offset", self.plane_offset, s[7:8], unit=self.unit))
         else:
-            out.append(C.std_line("sphere center (base)", self.sphere_center, s[5:8], unit=self.unit))
-            out.append(C.std_line("sphere radius", self.sphere_radius, s[8:9], unit=self.unit))
+            out.append(value_line("sphere center (base)", self.sphere_center, s[5:8], unit=self.unit))
+            out.append(value_line("sphere radius", self.sphere_radius, s[8:9], unit=self.unit))
         sv = np.asarray(self.singular_values)
         out.append(f"residual RMS: {float(self.residual_rms):.4g}   rank: {int(self.rank)} of {sv.size}   "
                    f"condition: {float(self.condition):.3g}")
@@ -83,7 +76,7 @@ class LaserFit(_status.StatusResult):
         if int(self.rank) < sv.size:
             out.append("warning: not identifiable: tilt the flange about two axes relative to the target "
                        "and vary the stand-off distance")
-        return "\n".join(out)
+        return out
 
 
 def laser_points(T_base_flange, origin, direction, distances):
@@ -156,11 +149,13 @@ def _core(T, d, o0, u0, target, radius, sigma, max_steps):
                             jnp.where(rank < p_dim, _status.RANK_DEFICIENT, _status.OK))
     rms = jnp.sqrt(jnp.mean(r * r)) / w
     noise = s2 * (1.0 if sigma is None else sigma**2)
+    values = dict(origin=o, direction=u, basis=jnp.stack(b2[1][1:]), plane_normal=None, plane_offset=None,
+                  plane_basis=None, sphere_center=None, sphere_radius=None, singular_values=sv, residual_rms=rms)
     if target == "plane":
-        tgt_out = (ta, tbv, jnp.stack(C.perp_basis(jax.lax.stop_gradient(ta))), None, None)
+        values.update(plane_normal=ta, plane_offset=tbv, plane_basis=jnp.stack(C.perp_basis(jax.lax.stop_gradient(ta))))
     else:
-        tgt_out = (None, None, None, ta, tbv)
-    return (o, u, jnp.stack(b2[1][1:]), *tgt_out, cov, std, sv, rms, noise, rank, cond, sol.num_steps, code)
+        values.update(sphere_center=ta, sphere_radius=tbv)
+    return values, Statistics(cov, std, rank, cond, noise, sol.num_steps, code)
 
 
 _core_jit = jax.jit(_core, static_argnums=(4, 7))
@@ -207,11 +202,11 @@ def calibrate_laser(T_base_flange: Float[Array, "... N 4 4"], distances: Float[A
     dd = jnp.asarray(distances, jnp.float64)
     o0 = jnp.asarray(origin0, jnp.float64)
     u0 = C.normalize(jnp.asarray(direction0, jnp.float64))
-    out = C.batched(lambda a, b: _core_jit(a, b, o0, u0, target, radius, sigma, max_steps), (T, dd), (3, 1))
+    values, stats = C.batched(lambda a, b: _core_jit(a, b, o0, u0, target, radius, sigma, max_steps), (T, dd), (3, 1))
     p = 5 + (3 if target == "plane" or radius is not None else 4)
     names = ("origin.x", "origin.y", "origin.z", "direction.a", "direction.b") + (
         ("normal.a", "normal.b", "offset") if target == "plane"
         else ("center.x", "center.y", "center.z") + (() if radius is not None else ("radius",)))
     assert len(names) == p
-    res = LaserFit(*out, target=target, names=names, unit=unit, input_correction=correction)
+    res = LaserFit(**values, **stats._asdict(), target=target, names=names, unit=unit, input_correction=correction)
     return C.raise_if_bad(res, "calibrate_laser", None, eager)

@@ -6,14 +6,15 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, Float, Int
+from jaxtyping import Array, Float
 
 from .. import _linalg as la
 from ..solve import _status
+from ..solve._result import Result, Statistics, value_line
 from . import _common as C
 
 
-class LineFit(_status.StatusResult):
+class LineFit(Result):
     """A fitted 3-D line with its uncertainty (arrays may carry leading batch dimensions).
 
     Attributes:
@@ -27,47 +28,39 @@ class LineFit(_status.StatusResult):
         std: ``(4,)`` square roots of its diagonal.
         residual_rms: RMS orthogonal distance of the points to the line.
         noise_variance: ``s^2`` scaling the covariance (per perpendicular coordinate).
-        rank, condition: of ``J^T J``; num_points; status_code (``jaxcal.solve.status``).
+        rank, condition: of ``J^T J``; num_points; num_steps (0: closed form); status_code
+            (``jaxcal.solve.status``); unit.
     """
 
     point: Float[Array, "3"]
     direction: Float[Array, "3"]
     basis: Float[Array, "2 3"]
-    covariance: Float[Array, "4 4"]
-    std: Float[Array, "4"]
     residual_rms: Float[Array, ""]
-    noise_variance: Float[Array, ""]
-    rank: Int[Array, ""]
-    condition: Float[Array, ""]
-    status_code: Int[Array, ""]
     num_points: int = eqx.field(static=True)
-    unit: str = eqx.field(static=True, default="")
 
     @property
     def direction_covariance(self) -> Array:
         """``(3, 3)`` covariance of the unit direction (rank 2, tangent to the sphere)."""
-        E = self.basis
-        return jnp.einsum("...ki,...kl,...lj->...ij", E, self.covariance[..., :2, :2], E)
+        return C.chart_covariance(self.basis, self.covariance[..., :2, :2])
 
     @property
     def point_covariance(self) -> Array:
         """``(3, 3)`` covariance of ``point`` perpendicular to the line (rank 2)."""
-        E = self.basis
-        return jnp.einsum("...ki,...kl,...lj->...ij", E, self.covariance[..., 2:, 2:], E)
+        return C.chart_covariance(self.basis, self.covariance[..., 2:, 2:])
 
-    def summary(self) -> str:
-        lines = C.header(self, "line")
-        if lines is not None:
-            return "\n".join(lines)
-        ang = np.degrees(np.sqrt(np.linalg.eigvalsh(np.asarray(self.covariance)[:2, :2]).clip(0)))
-        return "\n".join([
+    def title(self) -> str:
+        return "line fit"
+
+    def _summary_lines(self) -> list[str]:
+        tilt = C.tilt_std_deg(self.covariance)
+        return [
             f"line fit: {self.status}   points: {self.num_points}",
-            C.std_line("point", self.point, [], unit=self.unit),
-            C.std_line("direction", self.direction, []),
-            f"1-sigma direction (deg, principal): {ang[1]:.3g} {ang[0]:.3g}",
+            value_line("point", self.point, unit=self.unit),
+            value_line("direction", self.direction),
+            "1-sigma direction (deg, principal): {:.3g} {:.3g}".format(*tilt),
             f"1-sigma point perpendicular ({self.unit or 'length'}): {float(self.std[2]):.3g} {float(self.std[3]):.3g}",
             f"residual RMS: {float(self.residual_rms):.4g}   rank: {int(self.rank)} of 4",
-        ])
+        ]
 
 
 def line_residuals(u, p, e1, e2, delta, points):
@@ -98,7 +91,8 @@ def _core(points, hint, sigma, rank_tol):
     # Degenerate when the spread along the line does not dominate (lam1 ~ lam2) or is zero.
     degenerate = (lam[2] <= 0) | (lam[1] > 0.5 * lam[2])
     code = C.combine_status(C.nonfinite_status(points, r), jnp.where(degenerate, _status.DEGENERATE, _status.OK))
-    return (c, d, jnp.stack([e1, e2]), cov, std, jnp.sqrt(jnp.mean(r * r) * 2), s2, rank, cond, code)
+    values = dict(point=c, direction=d, basis=jnp.stack([e1, e2]), residual_rms=jnp.sqrt(jnp.mean(r * r) * 2))
+    return values, Statistics(cov, std, rank, cond, s2, jnp.zeros((), jnp.int32), code)
 
 
 _core_jit = jax.jit(_core, static_argnums=(3,))
@@ -131,8 +125,8 @@ def fit_line(points: Float[Array, "... N 3"], *, hint=None, sigma: float | None 
                              "across as along)" + C.first_bad(bad))
     P = jnp.asarray(points, dtype=jnp.float64)
     hint = None if hint is None else jnp.asarray(hint, dtype=jnp.float64)
-    out = C.batched(lambda x: _core_jit(x, hint, sigma, rank_tol), (P,), (2,))
-    res = LineFit(*out[:-1], status_code=out[-1], num_points=int(P.shape[-2]), unit=unit)
+    values, stats = C.batched(lambda x: _core_jit(x, hint, sigma, rank_tol), (P,), (2,))
+    res = LineFit(**values, **stats._asdict(), num_points=int(P.shape[-2]), unit=unit)
     return C.raise_if_bad(res, "fit_line", {
         _status.DEGENERATE: "points have no dominant direction (coincident, or as spread across as along)"
     }, eager)

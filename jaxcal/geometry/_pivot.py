@@ -6,16 +6,17 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, Float, Int
+from jaxtyping import Array, Float
 
 from .. import _checks
 from .. import _linalg as la
 from ..solve import _status
+from ..solve._result import Result, Statistics, value_line
 from ..solve._least_squares import least_squares
 from . import _common as C
 
 
-class PivotFit(_status.StatusResult):
+class PivotFit(Result):
     """Tool tip and pivot point from poses pivoting about a fixed point.
 
     Attributes:
@@ -31,31 +32,23 @@ class PivotFit(_status.StatusResult):
 
     tip: Float[Array, "3"]
     pivot: Float[Array, "3"]
-    covariance: Float[Array, "6 6"]
-    std: Float[Array, "6"]
     residual_rms: Float[Array, ""]
     sigma_min: Float[Array, ""]
-    noise_variance: Float[Array, ""]
-    rank: Int[Array, ""]
-    condition: Float[Array, ""]
-    num_steps: Int[Array, ""]
-    status_code: Int[Array, ""]
-    unit: str = eqx.field(static=True, default="")
     input_correction: float = eqx.field(static=True, default=0.0)
 
-    def summary(self) -> str:
-        lines = C.header(self, "pivot")
-        if lines is not None:
-            return "\n".join(lines)
+    def title(self) -> str:
+        return "pivot calibration"
+
+    def _summary_lines(self) -> list[str]:
         s = np.asarray(self.std)
-        return "\n".join([
+        return [
             f"pivot calibration: {self.status}   steps: {int(self.num_steps)}",
-            C.std_line("tip (tool frame)", self.tip, s[:3], unit=self.unit),
-            C.std_line("pivot (tracker frame)", self.pivot, s[3:], unit=self.unit),
+            value_line("tip (tool frame)", self.tip, s[:3], unit=self.unit),
+            value_line("pivot (tracker frame)", self.pivot, s[3:], unit=self.unit),
             f"residual RMS: {float(self.residual_rms):.4g}   sigma_min: {float(self.sigma_min):.4g}"
             f"   rank: {int(self.rank)} of 6",
             f"input poses snapped to SE(3): largest correction {self.input_correction:.2g} (Frobenius)",
-        ])
+        ]
 
 
 def _core(T, sigma):
@@ -80,8 +73,9 @@ def _core(T, sigma):
     degenerate = S[-1] < 1e-6 * S[0]
     code = C.combine_status(C.nonfinite_status(T), jnp.where(degenerate, _status.DEGENERATE, _status.OK), sol.status_code)
     s2 = sol.noise_variance * (1.0 if sigma is None else sigma**2)
-    return (sol.x["tip"], sol.x["pivot"], sol.covariance, sol.std, jnp.sqrt(jnp.mean(jnp.sum(r * r, -1))),
-            S[-1], s2, sol.rank, sol.condition, sol.num_steps, code)
+    values = dict(tip=sol.x["tip"], pivot=sol.x["pivot"], residual_rms=jnp.sqrt(jnp.mean(jnp.sum(r * r, -1))),
+                  sigma_min=S[-1])
+    return values, Statistics.of(sol, status_code=code, noise_variance=s2)
 
 
 _core_jit = jax.jit(_core)
@@ -113,8 +107,8 @@ def pivot_calibration(T_cam_marker: Float[Array, "... N 4 4"], *, sigma: float |
             raise ValueError("pivot_calibration: the poses rotate about a single axis (or not at all): "
                              "tilt the tool about at least two different axes" + C.first_bad(bad))
     T = jnp.asarray(T_cam_marker, jnp.float64)
-    out = C.batched(lambda a: _core_jit(a, sigma), (T,), (3,))
-    res = PivotFit(*out, unit=unit, input_correction=correction)
+    values, stats = C.batched(lambda a: _core_jit(a, sigma), (T,), (3,))
+    res = PivotFit(**values, **stats._asdict(), unit=unit, input_correction=correction)
     return C.raise_if_bad(res, "pivot_calibration", {
         _status.DEGENERATE: "the poses rotate about a single axis (or not at all): tilt the tool about "
         "at least two different axes",

@@ -6,14 +6,15 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, Float, Int
+from jaxtyping import Array, Float
 
 from .. import _linalg as la
 from ..solve import _status
+from ..solve._result import Result, Statistics, value_line
 from . import _common as C
 
 
-class PlaneFit(_status.StatusResult):
+class PlaneFit(Result):
     """A fitted plane ``{x : normal . x = offset}`` with its uncertainty.
 
     Attributes:
@@ -25,42 +26,36 @@ class PlaneFit(_status.StatusResult):
         covariance: ``(3, 3)`` covariance of ``[a, b, h]``: perturbed normal
             ``normalize(normal + a e1 + b e2)`` (rad, first order), point shifted by ``h`` along the
             normal (length unit).
-        std, residual_rms (RMS point-to-plane distance), noise_variance, rank, condition, status_code.
+        residual_rms: RMS point-to-plane distance.
+        std, noise_variance, rank, condition, num_steps (0: closed form), status_code, unit: as in
+            :class:`jaxcal.solve.Result`.
     """
 
     point: Float[Array, "3"]
     normal: Float[Array, "3"]
     offset: Float[Array, ""]
     basis: Float[Array, "2 3"]
-    covariance: Float[Array, "3 3"]
-    std: Float[Array, "3"]
     residual_rms: Float[Array, ""]
-    noise_variance: Float[Array, ""]
-    rank: Int[Array, ""]
-    condition: Float[Array, ""]
-    status_code: Int[Array, ""]
     num_points: int = eqx.field(static=True)
-    unit: str = eqx.field(static=True, default="")
 
     @property
     def normal_covariance(self) -> Array:
         """``(3, 3)`` covariance of the unit normal (rank 2)."""
-        E = self.basis
-        return jnp.einsum("...ki,...kl,...lj->...ij", E, self.covariance[..., :2, :2], E)
+        return C.chart_covariance(self.basis, self.covariance[..., :2, :2])
 
-    def summary(self) -> str:
-        lines = C.header(self, "plane")
-        if lines is not None:
-            return "\n".join(lines)
-        ang = np.degrees(np.sqrt(np.linalg.eigvalsh(np.asarray(self.covariance)[:2, :2]).clip(0)))
-        return "\n".join([
+    def title(self) -> str:
+        return "plane fit"
+
+    def _summary_lines(self) -> list[str]:
+        tilt = C.tilt_std_deg(self.covariance)
+        return [
             f"plane fit: {self.status}   points: {self.num_points}",
-            C.std_line("point", self.point, [], unit=self.unit),
-            C.std_line("normal", self.normal, []),
-            f"1-sigma normal tilt (deg, principal): {ang[1]:.3g} {ang[0]:.3g}",
+            value_line("point", self.point, unit=self.unit),
+            value_line("normal", self.normal),
+            "1-sigma normal tilt (deg, principal): {:.3g} {:.3g}".format(*tilt),
             f"1-sigma offset along normal ({self.unit or 'length'}): {float(self.std[2]):.3g}",
             f"residual RMS: {float(self.residual_rms):.4g}   rank: {int(self.rank)} of 3",
-        ])
+        ]
 
 
 def plane_residuals(n, p, e1, e2, delta, points):
@@ -92,7 +87,9 @@ def _core(points, hint, sigma, rank_tol):
     # Collinear (or coincident) points: the second in-plane spread vanishes next to the first.
     degenerate = lam[1] <= 1e-10 * jnp.maximum(lam[2], 1e-300)
     code = C.combine_status(C.nonfinite_status(points, r), jnp.where(degenerate, _status.DEGENERATE, _status.OK))
-    return (c, n, jnp.dot(n, c), jnp.stack([e1, e2]), cov, std, jnp.sqrt(jnp.mean(r * r)), s2, rank, cond, code)
+    values = dict(point=c, normal=n, offset=jnp.dot(n, c), basis=jnp.stack([e1, e2]),
+                  residual_rms=jnp.sqrt(jnp.mean(r * r)))
+    return values, Statistics(cov, std, rank, cond, s2, jnp.zeros((), jnp.int32), code)
 
 
 _core_jit = jax.jit(_core, static_argnums=(3,))
@@ -122,8 +119,8 @@ def fit_plane(points: Float[Array, "... N 3"], *, hint=None, sigma: float | None
                              + C.first_bad(bad))
     P = jnp.asarray(points, dtype=jnp.float64)
     hint = None if hint is None else jnp.asarray(hint, dtype=jnp.float64)
-    out = C.batched(lambda x: _core_jit(x, hint, sigma, rank_tol), (P,), (2,))
-    res = PlaneFit(*out[:-1], status_code=out[-1], num_points=int(P.shape[-2]), unit=unit)
+    values, stats = C.batched(lambda x: _core_jit(x, hint, sigma, rank_tol), (P,), (2,))
+    res = PlaneFit(**values, **stats._asdict(), num_points=int(P.shape[-2]), unit=unit)
     return C.raise_if_bad(res, "fit_plane", {
         _status.DEGENERATE: "points are collinear (or coincident): a plane is not determined"
     }, eager)

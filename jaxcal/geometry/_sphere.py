@@ -6,44 +6,36 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, Float, Int
+from jaxtyping import Array, Float
 
 from .. import _linalg as la
 from ..solve import _status
+from ..solve._result import Result, Statistics, value_line
 from ..solve._least_squares import least_squares
 from . import _common as C
 
 
-class SphereFit(_status.StatusResult):
+class SphereFit(Result):
     """Fitted sphere: ``center`` (3,), ``radius``, ``covariance`` (4, 4) of ``[center, radius]``,
-    ``std`` (4,), ``residual_rms`` (RMS of ``|p - center| - radius``), noise_variance, rank,
-    condition, num_steps, status_code, method, unit."""
+    ``std`` (4,), ``residual_rms`` (RMS of ``|p - center| - radius``), method, and the statistics of
+    :class:`jaxcal.solve.Result`."""
 
     center: Float[Array, "3"]
     radius: Float[Array, ""]
-    covariance: Float[Array, "4 4"]
-    std: Float[Array, "4"]
     residual_rms: Float[Array, ""]
-    noise_variance: Float[Array, ""]
-    rank: Int[Array, ""]
-    condition: Float[Array, ""]
-    num_steps: Int[Array, ""]
-    status_code: Int[Array, ""]
     method: str = eqx.field(static=True, default="lm")
-    unit: str = eqx.field(static=True, default="")
 
-    def summary(self) -> str:
-        lines = C.header(self, "sphere")
-        if lines is not None:
-            return "\n".join(lines)
+    def title(self) -> str:
+        return f"sphere fit ({self.method})"
+
+    def _summary_lines(self) -> list[str]:
         s = np.asarray(self.std)
-        return "\n".join([
+        return [
             f"sphere fit ({self.method}): {self.status}   steps: {int(self.num_steps)}",
-            C.std_line("center", self.center, s[:3], unit=self.unit),
-            C.std_line("radius", self.radius, s[3:], unit=self.unit),
-            f"residual RMS: {float(self.residual_rms):.4g}   rank: {int(self.rank)} of 4   "
-            f"condition: {float(self.condition):.3g}",
-        ])
+            value_line("center", self.center, s[:3], unit=self.unit),
+            value_line("radius", self.radius, s[3:], unit=self.unit),
+            f"residual RMS: {float(self.residual_rms):.4g}   " + self.rank_line(),
+        ]
 
 
 def kasa(points):
@@ -82,7 +74,8 @@ def _core(points, sigma, method):
     r = _residual({"center": c, "radius": R}, points)
     s2 = C.noise_variance(r, 4, sigma)
     code = C.combine_status(C.nonfinite_status(points), jnp.where(degenerate, _status.DEGENERATE, _status.OK), code_fit)
-    return c, R, cov, std, jnp.sqrt(jnp.mean(r * r)), s2, rank, cond, steps, code
+    return (dict(center=c, radius=R, residual_rms=jnp.sqrt(jnp.mean(r * r))),
+            Statistics(cov, std, rank, cond, s2, steps, code))
 
 
 _core_jit = jax.jit(_core, static_argnums=(2,))
@@ -108,8 +101,8 @@ def fit_sphere(points: Float[Array, "... N 3"], method: str = "lm", *, sigma: fl
         if np.any(bad):
             raise ValueError("fit_sphere: points are coplanar: the sphere's centre is not determined" + C.first_bad(bad))
     P = jnp.asarray(points, jnp.float64)
-    out = C.batched(lambda a: _core_jit(a, sigma, method), (P,), (2,))
-    res = SphereFit(*out, method=method, unit=unit)
+    values, stats = C.batched(lambda a: _core_jit(a, sigma, method), (P,), (2,))
+    res = SphereFit(**values, **stats._asdict(), method=method, unit=unit)
     return C.raise_if_bad(res, "fit_sphere", {
         _status.DEGENERATE: "points are coplanar: the sphere's centre is not determined",
     }, eager)

@@ -6,16 +6,16 @@ import equinox as eqx
 import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
-from ..solve import _status
+from ..solve._result import Result, pose_lines
 
 
-class CalibrationResult(_status.StatusResult):
+class CalibrationResult(Result):
     """Calibrated transforms with their uncertainty.
 
     Attributes:
         X, Y, Z: ``(4, 4)`` estimates (``Y``/``Z`` are ``None`` where the problem has no such unknown).
         covariance: ``(6k, 6k)`` covariance of the right-perturbation tangents, ``[rotation (rad),
-            translation (length)]`` per unknown in the order X, Y, Z (docs/conventions.md). ``inf`` variance marks
+            translation (length)]`` per unknown in the order X, Y, Z (DESIGN.md). ``inf`` variance marks
             directions the data do not determine.
         std: square roots of the covariance diagonal.
         residual_rms_rotation: RMS rotation residual (rad) over the measurements used.
@@ -36,20 +36,12 @@ class CalibrationResult(_status.StatusResult):
     X: Float[Array, "4 4"]
     Y: Float[Array, "4 4"] | None
     Z: Float[Array, "4 4"] | None
-    covariance: Float[Array, "p p"]
-    std: Float[Array, " p"]
     residual_rms_rotation: Float[Array, ""]
     residual_rms_translation: Float[Array, ""]
-    rank: Int[Array, ""]
-    condition: Float[Array, ""]
-    noise_variance: Float[Array, ""]
-    num_steps: Int[Array, ""]
     num_used: Int[Array, ""]
     num_rejected: Int[Array, ""]
     inliers: Bool[Array, " n"]
-    status_code: Int[Array, ""]
     method: str = eqx.field(static=True, default="")
-    unit: str = eqx.field(static=True, default="")
     input_correction: float = eqx.field(static=True, default=0.0)
 
     def unknowns(self) -> list[tuple[str, Array]]:
@@ -63,47 +55,30 @@ class CalibrationResult(_status.StatusResult):
 
         return plot_calibration(self, path, **kwargs)
 
-    def summary(self) -> str:
-        """Readable table: each transform (matrix, quaternion, xyz) with 1-sigma in degrees and the
-        length unit, residual RMS, and the number of measurements used and rejected."""
-        from ..lie import _se3 as se3
+    def title(self) -> str:
+        return self.method or "calibration"
 
-        code = np.asarray(self.status_code)
-        if code.ndim > 0:
-            codes, counts = np.unique(code, return_counts=True)
-            lines = [f"{self.method}: batch of {code.size} problems"]
-            lines += [f"  {n:6d} x {_status.message(c)}" for c, n in zip(codes, counts)]
-            return "\n".join(lines)
+    def _summary_lines(self) -> list[str]:
+        """Each transform (matrix, quaternion, xyz) with 1-sigma in degrees and the length unit,
+        residual RMS, and the number of measurements used and rejected."""
         u = self.unit or "length units"
         std = np.asarray(self.std)
-        lines = [f"method: {self.method}   status: {self.status}"]
-        lines.append(
-            f"measurements used: {int(self.num_used)}   rejected: {int(self.num_rejected)}   "
-            f"steps: {int(self.num_steps)}"
-        )
-        lines.append(
-            f"residual RMS: rotation {np.degrees(float(self.residual_rms_rotation)):.4g} deg, "
-            f"translation {float(self.residual_rms_translation):.4g} {u}"
-        )
-        cond = float(self.condition)
-        lines.append(f"rank(J^T J): {int(self.rank)} of {std.size}   condition: {cond:.3g}")
+        lines = [f"method: {self.method}   status: {self.status}",
+                 f"measurements used: {int(self.num_used)}   rejected: {int(self.num_rejected)}   "
+                 f"steps: {int(self.num_steps)}",
+                 f"residual RMS: rotation {np.degrees(float(self.residual_rms_rotation)):.4g} deg, "
+                 f"translation {float(self.residual_rms_translation):.4g} {u}",
+                 self.rank_line()]
         for k, (name, T) in enumerate(self.unknowns()):
-            T = np.asarray(T)
-            q, t = (np.asarray(a) for a in se3.to_qt(T))
-            s = std[6 * k : 6 * k + 6] if std.size >= 6 * (k + 1) else np.full(6, np.nan)
-            lines.append(f"{name} =")
-            lines += ["  [" + " ".join(f"{v: .6f}" for v in row) + "]" for row in T]
-            lines.append("  quaternion (w x y z): " + " ".join(f"{v: .6f}" for v in q))
-            lines.append(f"  xyz ({u}): " + " ".join(f"{v: .6f}" for v in t))
-            lines.append("  1-sigma rotation (deg, own axes): " + " ".join(f"{v:.3g}" for v in np.degrees(s[:3])))
-            lines.append(f"  1-sigma translation ({u}, own axes): " + " ".join(f"{v:.3g}" for v in s[3:]))
+            lines += pose_lines(f"{name} =", T, std[6 * k : 6 * k + 6], self.unit)
         if self.input_correction > 0:
             lines.append(
                 f"input poses snapped onto SE(3): largest correction {self.input_correction:.2g} "
                 "(Frobenius norm; rounding of printed or float32 poses)"
             )
+        cond = float(self.condition)
         if np.isfinite(cond) and cond > 1e8 or int(self.rank) < std.size:
             lines.append(
                 "warning: poorly conditioned: add motions with large rotations about different axes"
             )
-        return "\n".join(lines)
+        return lines

@@ -16,7 +16,7 @@ from .. import _checks
 from .. import _linalg as la
 from ..lie import _se3 as se3
 from ..solve import Pose, least_squares
-from ..solve import _status
+from ..solve._result import Result, Statistics
 from ..solve._manifold import retract
 from ._identifiability import rank_revealing
 from ._model import KinematicModel
@@ -118,7 +118,7 @@ def _initial_planes(points: Array, onehot: Array):
 
 
 # ----------------------------------------------------------------------------------- result
-class KinematicCalibration(_status.StatusResult):
+class KinematicCalibration(Result):
     """Identified kinematics with covariance and identifiability report.
 
     Attributes:
@@ -137,6 +137,8 @@ class KinematicCalibration(_status.StatusResult):
         rms_before, rms_after: residual RMS of the nominal and calibrated models (position residuals
             in the data's unit for every kind; rotation residuals in rad for ``"pose"``).
         solution: the :class:`jaxcal.solve.Solution` of the identification.
+        rank, condition, noise_variance, num_steps, status_code, unit: of that solve
+            (:class:`jaxcal.solve.Result`).
     """
 
     model: KinematicModel
@@ -144,17 +146,13 @@ class KinematicCalibration(_status.StatusResult):
     tool: Float[Array, "4 4"]
     planes: Array
     errors: Array
-    covariance: Array
-    std: Array
     rms_before: Array
     rms_after: Array
     solution: object
-    status_code: Array
     kind: str = eqx.field(static=True)
     names: tuple[str, ...] = eqx.field(static=True)
     fixed_items: tuple[tuple[str, str], ...] = eqx.field(static=True)
     observability_items: tuple[tuple[str, float], ...] = eqx.field(static=True)
-    unit: str = eqx.field(static=True, default="")
 
     @property
     def fixed(self) -> dict[str, str]:
@@ -181,10 +179,13 @@ class KinematicCalibration(_status.StatusResult):
             return self.base @ F @ self.tool
         return se3.apply(self.base @ F, self.tool[..., :3, 3])
 
-    def summary(self) -> str:
+    def title(self) -> str:
+        return "kinematic calibration"
+
+    def _summary_lines(self) -> list[str]:
         """Table of the identified parameters with 1-sigma (angles in degrees, lengths in the data's
         unit), the fixed ones and why, observability and before/after residuals."""
-        return _summary(self)
+        return _summary_lines(self)
 
 
 def _is_angle_name(name: str) -> bool:
@@ -192,10 +193,7 @@ def _is_angle_name(name: str) -> bool:
     return last in ("rx", "ry", "rz") or name.rstrip("0123456789") in ("theta_offset", "alpha", "beta")
 
 
-def _summary(r: KinematicCalibration) -> str:
-    code = np.asarray(r.status_code)
-    if code.ndim > 0:
-        return f"batch of {code.size} kinematic calibrations: {np.sum(code == 0)} ok"
+def _summary_lines(r: KinematicCalibration) -> list[str]:
     u = r.unit or "(data unit)"
     lines = [f"kinematic calibration ({r.kind} data, {r.model.convention} model"
              f"{' ' + r.model.name if r.model.name else ''}): {r.status}"]
@@ -217,7 +215,7 @@ def _summary(r: KinematicCalibration) -> str:
     if r.fixed:
         lines.append("fixed (not identified):")
         lines += [f"  {nm:<16}{why}" for nm, why in r.fixed.items()]
-    return "\n".join(lines)
+    return lines
 
 
 def _named_values(r: KinematicCalibration) -> np.ndarray:
@@ -452,8 +450,8 @@ def calibrate_kinematics(
     fixed_items = tuple((nm, reasons[nm]) for nm in pnames if nm in reasons)
     return KinematicCalibration(
         model=model.perturb(e_full), base=base_hat, tool=tool_hat, planes=planes, errors=sol.x["params"],
-        covariance=sol.covariance, std=sol.std, rms_before=rms_before, rms_after=rms_after,
-        solution=sol, status_code=sol.status_code, kind=kind, names=tuple(names),
+        rms_before=rms_before, rms_after=rms_after, solution=sol, **Statistics.of(sol)._asdict(),
+        kind=kind, names=tuple(names),
         fixed_items=fixed_items, observability_items=tuple(observ.items()), unit=u,
     )
 

@@ -10,14 +10,14 @@ from jaxtyping import Array, Float
 
 from .. import _checks
 from ..lie import _se3 as se3
-from ..solve import _status
+from ..solve._result import Result, Statistics
 from ._calibrate import KinematicCalibration, calibrate_kinematics
 from ._model import KinematicModel
 
 SETUPS = ("eye_in_hand", "eye_to_hand")
 
 
-class KinematicHandEye(_status.StatusResult):
+class KinematicHandEye(Result):
     """Result of :func:`kinematic_hand_eye`.
 
     Attributes:
@@ -30,15 +30,13 @@ class KinematicHandEye(_status.StatusResult):
             by ``X`` or ``Y``, the first joint's by the other).
         calibration: the underlying :class:`KinematicCalibration` (pose data
             ``T_target_cam = Y^-1 F(q) X`` eye-in-hand, ``T_cam_target = X^-1 F(q) Y`` eye-to-hand).
+        rank, condition, noise_variance, num_steps, status_code, unit: of that calibration's solve.
     """
 
     X: Float[Array, "4 4"]
     Y: Float[Array, "4 4"]
     model: KinematicModel
-    covariance: Array
-    std: Array
     calibration: KinematicCalibration
-    status_code: Array
     setup: str = eqx.field(static=True)
     names: tuple[str, ...] = eqx.field(static=True)
 
@@ -54,14 +52,16 @@ class KinematicHandEye(_status.StatusResult):
             return se3.inverse(self.X) @ se3.inverse(F) @ self.Y
         return se3.inverse(self.X) @ F @ self.Y
 
-    def summary(self) -> str:
+    def title(self) -> str:
+        return f"joint kinematic + hand-eye ({self.setup})"
+
+    def _summary_lines(self) -> list[str]:
         """The calibration's table with ``X``/``Y`` names (angles in degrees)."""
-        text = self.calibration.summary()
         inv = "Y" if self.setup == "eye_in_hand" else "X"
         other = "X" if inv == "Y" else "Y"
-        head = (f"joint kinematic + hand-eye ({self.setup}): {other} = tool frame; {inv} = inverse of "
-                "the table's base frame\n")
-        return head + text.replace("base.", f"inv({inv}).").replace("tool.", f"{other}.")
+        head = f"{self.title()}: {other} = tool frame; {inv} = inverse of the table's base frame"
+        return [head] + [line.replace("base.", f"inv({inv}).").replace("tool.", f"{other}.")
+                         for line in self.calibration._summary_lines()]
 
 
 def kinematic_hand_eye(
@@ -123,6 +123,6 @@ def kinematic_hand_eye(
     order += [i for i, nm in enumerate(renamed) if not nm.startswith(("X.", "Y."))]
     idx = jnp.array(order)
     cov = cov[idx][:, idx]
-    return KinematicHandEye(X=Xh, Y=Yh, model=r.model, covariance=cov, std=jnp.sqrt(jnp.diag(cov)),
-                            calibration=r, status_code=r.status_code, setup=setup,
-                            names=tuple(renamed[i] for i in order))
+    stats = Statistics.of(r, covariance=cov, std=jnp.sqrt(jnp.diag(cov)))
+    return KinematicHandEye(X=Xh, Y=Yh, model=r.model, calibration=r, **stats._asdict(), unit=r.unit,
+                            setup=setup, names=tuple(renamed[i] for i in order))

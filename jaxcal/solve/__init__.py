@@ -4,6 +4,7 @@
 from . import _status as status
 from ._least_squares import least_squares, raise_for_status
 from ._manifold import Pose, retract, unwrap
+from ._result import Result, Statistics
 from ._robust import irls_weights, robust_scale
 from ._solution import Solution
 
@@ -12,6 +13,8 @@ __all__ = [
     "raise_for_status",
     "Pose",
     "Solution",
+    "Result",
+    "Statistics",
     "retract",
     "unwrap",
     "irls_weights",

@@ -6,10 +6,10 @@ import equinox as eqx
 import numpy as np
 from jaxtyping import Array, Float, Int, PyTree
 
-from . import _status
+from ._result import Result, pose_lines, value_line
 
 
-class Solution(_status.StatusResult):
+class Solution(Result):
     """Estimate, covariance and diagnostics of :func:`jaxcal.least_squares`.
 
     Every array may carry leading batch dimensions when the solve was vmapped.
@@ -33,27 +33,20 @@ class Solution(_status.StatusResult):
         weights: the residual multipliers of the final solve (caller's weights, whitening by the
             estimated group noise, robust weights), shape of the residuals.
         status_code: integer code (see ``jaxcal.solve.status``); ``status`` is its message.
+        names, dims, kinds: per unknown, its name, tangent dimension and ``"pose"`` or ``"vector"``.
     """
 
     x: PyTree
-    covariance: Float[Array, "p p"]
-    std: Float[Array, " p"]
     information: Float[Array, "p p"]
     residuals: Array
     cost: Float[Array, ""]
     rms: Float[Array, ""]
-    noise_variance: Float[Array, ""]
     dof: Int[Array, ""]
-    num_steps: Int[Array, ""]
-    rank: Int[Array, ""]
-    condition: Float[Array, ""]
     robust_weights: Array
     weights: Array
-    status_code: Int[Array, ""]
     names: tuple[str, ...] = eqx.field(static=True)
     dims: tuple[int, ...] = eqx.field(static=True)
     kinds: tuple[str, ...] = eqx.field(static=True)
-    unit: str = eqx.field(static=True, default="")
 
     def blocks(self):
         """``(name, kind, slice)`` of each unknown's tangent coordinates in ``covariance``."""
@@ -63,42 +56,18 @@ class Solution(_status.StatusResult):
             offset += dim
         return out
 
-    def summary(self) -> str:
-        """Readable table: each unknown with its 1-sigma (rotations in degrees, lengths in ``unit``)."""
-        return format_summary(self)
+    def title(self) -> str:
+        return "least squares"
 
+    def _summary_lines(self) -> list[str]:
+        import jax
 
-def format_summary(sol: Solution) -> str:
-    from ..lie import _se3 as se3
-
-    code = np.asarray(sol.status_code)
-    unit = f" {sol.unit}" if sol.unit else ""
-    if code.ndim > 0:
-        codes, counts = np.unique(code, return_counts=True)
-        lines = [f"batch of {code.size} problems:"]
-        lines += [f"  {n:6d} x {_status.message(c)}" for c, n in zip(codes, counts)]
-        return "\n".join(lines)
-    lines = [f"status: {sol.status}", f"steps: {int(sol.num_steps)}   residual rms: {float(sol.rms):.4g}"
-             f"   dof: {int(sol.dof)}   s^2: {float(sol.noise_variance):.4g}"]
-    lines.append(f"rank(J^T J): {int(sol.rank)} of {sum(sol.dims)}   condition: {float(sol.condition):.3g}")
-    leaves = _leaves(sol.x)
-    std = np.asarray(sol.std)
-    for (name, kind, sl), value in zip(sol.blocks(), leaves):
-        s = std[sl]
-        if kind == "pose":
-            q, t = (np.asarray(a) for a in se3.to_qt(value))
-            lines.append(f"{name}: pose")
-            lines.append("  quaternion (w, x, y, z): " + "  ".join(f"{v: .6f}" for v in q))
-            lines.append(f"  translation{unit}: " + "  ".join(f"{v: .6f}" for v in t))
-            lines.append("  1-sigma rotation (deg, about own x y z): " + "  ".join(f"{v:.4g}" for v in np.degrees(s[:3])))
-            lines.append(f"  1-sigma translation{unit} (own x y z): " + "  ".join(f"{v:.4g}" for v in s[3:]))
-        else:
-            v = np.ravel(np.asarray(value))
-            lines.append(f"{name}: " + "  ".join(f"{a:.6g} ± {b:.3g}" for a, b in zip(v, s)))
-    return "\n".join(lines)
-
-
-def _leaves(x):
-    import jax
-
-    return jax.tree_util.tree_leaves(x)
+        lines = [f"status: {self.status}", f"steps: {int(self.num_steps)}   residual rms: {float(self.rms):.4g}"
+                 f"   dof: {int(self.dof)}   s^2: {float(self.noise_variance):.4g}", self.rank_line()]
+        std = np.asarray(self.std)
+        for (name, kind, sl), value in zip(self.blocks(), jax.tree_util.tree_leaves(self.x)):
+            if kind == "pose":
+                lines += pose_lines(f"{name}: pose", value, std[sl], self.unit, matrix=False)
+            else:
+                lines.append(value_line(name, value, std[sl]))
+        return lines
