@@ -28,14 +28,15 @@ def _rotation(app, aqq, apq):
     return c, t * c
 
 
-def eigh(S, sweeps: int | None = None, looped: bool = False):
+def eigh(S, sweeps: int | None = None, looped: bool = False, adaptive: bool = False):
     """Eigen-decomposition of a symmetric ``(n, n)`` matrix by cyclic Jacobi rotations.
 
     Returns ``(evals, evecs)`` like ``jnp.linalg.eigh``: ascending eigenvalues, eigenvectors in the
     columns. Jacobi converges quadratically; the fixed sweep count reaches double precision for
     ``n <= 12`` and handles repeated eigenvalues (any basis of the eigenspace is returned). For 3x3
-    the rotations are unrolled on separate scalars (fast) unless ``looped``; larger matrices loop over
-    the rotations with dynamic row and column updates, which keeps the compiled program small.
+    the rotations are unrolled on separate scalars (fast) unless ``looped``; larger matrices run
+    :func:`_eigh_parallel`. ``adaptive`` (``n >= 4``) stops once the off-diagonal part is at
+    round-off instead of after a fixed number of sweeps: faster, but not reverse-differentiable.
     """
     n = S.shape[-1]
     sweeps = SWEEPS.get(n, 10) if sweeps is None else sweeps
@@ -45,7 +46,7 @@ def eigh(S, sweeps: int | None = None, looped: bool = False):
     elif n <= 3:
         A, V = _eigh_looped(A, sweeps)
     else:
-        A, V = _eigh_parallel(A, sweeps)
+        A, V = _eigh_parallel(A, sweeps, adaptive)
     evals = jnp.diagonal(A)
     order = jnp.argsort(evals)
     return evals[order], V[:, order]
@@ -95,7 +96,7 @@ def _eigh_unrolled(A, sweeps):
     return full, jnp.stack(v).reshape(n, n)
 
 
-def _eigh_parallel(A, sweeps):
+def _eigh_parallel(A, sweeps, adaptive=False):
     """Cyclic Jacobi in the parallel odd-even order: each loop step rotates ``n/2`` disjoint
     neighbouring pairs at once ``(0,1), (2,3), ...`` then ``(1,2), (3,4), ...`` and swaps each
     pair after rotating it, so every pair of indices meets once in ``n`` steps (the odd-even
@@ -133,7 +134,23 @@ def _eigh_parallel(A, sweeps):
         A, Vt = half(*carry, 0, m)
         return half(A, Vt, 1, m - 1) if m > 2 else (A, Vt)
 
-    A, Vt = jax.lax.fori_loop(0, sweeps * (m // 2), step, (A, jnp.eye(m, dtype=A.dtype)))
+    init = (A, jnp.eye(m, dtype=A.dtype))
+    if not adaptive:
+        A, Vt = jax.lax.fori_loop(0, sweeps * (m // 2), step, init)
+    else:
+        # Stop after the sweep that leaves the off-diagonal part at round-off of the matrix (under
+        # vmap: once every matrix of the batch has). A while_loop: not reverse-differentiable.
+        def off_diagonal_left(carry):
+            k, (A, _) = carry
+            sq = A * A
+            off = jnp.sum(jnp.where(jnp.eye(m, dtype=bool), 0.0, sq))
+            return (k < sweeps) & (off > 1e-30 * jnp.sum(sq))
+
+        def sweep(carry):
+            k, state = carry
+            return k + 1, jax.lax.fori_loop(0, m // 2, step, state)
+
+        A, Vt = jax.lax.while_loop(off_diagonal_left, sweep, (0, init))[1]
     V = Vt.T
     if odd:
         # The padded index moved with the swaps: drop the row of the padding and its column.

@@ -39,41 +39,134 @@ def _jl_inv_coefficient(theta_sq):
 
 
 
-def jacobian(X, Y, G, C):
-    """``(r, J)``: pose residuals ``(N, 6)`` and their Jacobian ``(N, 6, 12)`` for the right
-    perturbations ``X Exp(dx)``, ``Y Exp(dy)``.
+# Structure of arrays: a 3x3 matrix is a tuple of 3 rows of 3 arrays (one entry over all poses),
+# a 3-vector a tuple of 3 arrays. Under vmap every operation is then elementwise over contiguous
+# (batch, N) arrays; 3x3 stacks with a minor dimension of 3 vectorise poorly on CPU, and building
+# the (N, 6, 12) Jacobian by concatenation costs more than the arithmetic.
+def _t(A):
+    return tuple(tuple(A[j][i] for j in range(3)) for i in range(3))
 
-    With ``P = inv(X) inv(G) Y`` the prediction and ``r = [Log(R_P^T R_C), t_C - t_P]``:
-    ``dr/d(dx, dy) = [[Jl^-1 R_P^T, 0, -Jl^-1, 0], [-[t_P]x, I, 0, -R_P]]``, ``Jl^-1`` the inverse
-    left Jacobian of SO(3) at the rotation residual (``I - [r]x/2 + d [r]x^2``).
-    """
-    RP = jnp.einsum("ji,njk,kl->nil", X[:3, :3], jnp.swapaxes(G[:, :3, :3], -1, -2), Y[:3, :3])
-    tGi = -jnp.einsum("nji,nj->ni", G[:, :3, :3], G[:, :3, 3])  # translation of inv(G)
-    tP = jnp.einsum("ji,nj->ni", X[:3, :3],
-                    jnp.einsum("nji,j->ni", G[:, :3, :3], Y[:3, 3]) + tGi - X[:3, 3])
-    rR = so3.log_matrix(jnp.swapaxes(RP, -1, -2) @ C[:, :3, :3])
-    rt = C[:, :3, 3] - tP
-    th2 = jnp.sum(rR * rR, -1)
-    K = so3.hat(rR)
-    eye = jnp.eye(3, dtype=X.dtype)
-    Jli = eye - 0.5 * K + _jl_inv_coefficient(th2)[:, None, None] * (K @ K)
+
+def _mm(A, B):
+    return tuple(tuple(sum(A[i][k] * B[k][j] for k in range(3)) for j in range(3)) for i in range(3))
+
+
+def _mv(A, v):
+    return tuple(sum(A[i][k] * v[k] for k in range(3)) for i in range(3))
+
+
+def _hat(v):
+    z = jnp.zeros_like(v[0])
+    return ((z, -v[2], v[1]), (v[2], z, -v[0]), (-v[1], v[0], z))
+
+
+def _matrix(M):
+    return tuple(tuple(M[..., i, j] for j in range(3)) for i in range(3))
+
+
+def _log(R):
+    """Rotation vector of a rotation in structure-of-arrays form: Shepperd's quaternion (largest
+    pivot, picked by selects rather than a gather), then ``2 atan2(|v|, w) v / |v|``."""
+    p = (1.0 + R[0][0] + R[1][1] + R[2][2], 1.0 + R[0][0] - R[1][1] - R[2][2],
+         1.0 - R[0][0] + R[1][1] - R[2][2], 1.0 - R[0][0] - R[1][1] + R[2][2])
+    a, b, c = R[2][1] - R[1][2], R[0][2] - R[2][0], R[1][0] - R[0][1]
+    d, e, f = R[0][1] + R[1][0], R[0][2] + R[2][0], R[1][2] + R[2][1]
+    cand = ((p[0], a, b, c), (a, p[1], d, e), (b, d, p[2], f), (c, e, f, p[3]))
+    pick1, pick3 = p[1] > p[0], p[3] > p[2]
+    upper = jnp.where(pick3, p[3], p[2]) > jnp.where(pick1, p[1], p[0])
+    q = [jnp.where(upper, jnp.where(pick3, cand[3][k], cand[2][k]), jnp.where(pick1, cand[1][k], cand[0][k]))
+         for k in range(4)]
+    sign = jnp.where(q[0] < 0, -1.0, 1.0) / jnp.sqrt(q[0] ** 2 + q[1] ** 2 + q[2] ** 2 + q[3] ** 2)
+    w, x, y, z = (sign * qk for qk in q)
+    n2 = x * x + y * y + z * z
+    small = n2 < 1e-12
+    n = jnp.sqrt(jnp.where(small, 1.0, n2))
+    ws = jnp.where(small, w, 1.0)
+    xs = n2 / (ws * ws)
+    k = jnp.where(small, (2.0 / ws) * (1.0 - xs / 3.0 + xs**2 / 5.0), 2.0 * jnp.arctan2(n, w) / n)
+    return (k * x, k * y, k * z)
+
+
+def pack(G, C):
+    """``(24, N)`` rows of the data the normal equations read: ``R_G`` (9, row-major), ``t_G``,
+    ``R_C``, ``t_C``."""
     n = G.shape[0]
-    Z = jnp.zeros((n, 3, 3), X.dtype)
-    top = jnp.concatenate([Jli @ jnp.swapaxes(RP, -1, -2), Z, -Jli, Z], -1)
-    bottom = jnp.concatenate([-so3.hat(tP), jnp.broadcast_to(eye, (n, 3, 3)), Z, -RP], -1)
-    return jnp.concatenate([rR, rt], -1), jnp.concatenate([top, bottom], -2)
+    return jnp.concatenate([G[:, :3, :3].reshape(n, 9).T, G[:, :3, 3].T, C[:, :3, :3].reshape(n, 9).T,
+                            C[:, :3, 3].T], 0)
+
+
+def normal_equations(X, Y, D, w):
+    """``(r, H, g)``: pose residuals ``(N, 6)`` and the weighted normal equations ``H = J^T W^2 J``
+    ``(12, 12)``, ``g = J^T W^2 r`` for the right perturbations ``X Exp(dx)``, ``Y Exp(dy)``.
+
+    ``D`` is :func:`pack` ``(G, C)``, ``w`` ``(N, 6)`` the residual weights. With
+    ``P = inv(X) inv(G) Y`` the prediction and ``r = [Log(R_P^T R_C), t_C - t_P]``, each pose's
+    Jacobian is ``[[Jl^-1 R_P^T, 0, -Jl^-1, 0], [-[t_P]x, I, 0, -R_P]]`` (``Jl^-1`` the inverse
+    left Jacobian of SO(3) at the rotation residual); the 16 3x3 blocks of ``H`` are summed over
+    the poses from those blocks directly.
+    """
+    RG = tuple(tuple(D[3 * i + j] for j in range(3)) for i in range(3))
+    tG = (D[9], D[10], D[11])
+    RC = tuple(tuple(D[12 + 3 * i + j] for j in range(3)) for i in range(3))
+    tC = (D[21], D[22], D[23])
+    RX, tX, RY, tY = _matrix(X[:3, :3]), X[:3, 3], _matrix(Y[:3, :3]), Y[:3, 3]
+    RGt = _t(RG)
+    RP = _mm(_t(RX), _mm(RGt, RY))
+    u = _mv(RGt, tuple(tY[i] - tG[i] for i in range(3)))
+    tP = _mv(_t(RX), tuple(u[i] - tX[i] for i in range(3)))
+    RPt = _t(RP)
+    rR = _log(_mm(RPt, RC))
+    rt = tuple(tC[i] - tP[i] for i in range(3))
+    K = _hat(rR)
+    KK = _mm(K, K)
+    dk = _jl_inv_coefficient(rR[0] ** 2 + rR[1] ** 2 + rR[2] ** 2)
+    Jli = tuple(tuple((1.0 if i == j else 0.0) - 0.5 * K[i][j] + dk * KK[i][j] for j in range(3))
+                for i in range(3))
+    wr = tuple(w[:, i] for i in range(3))
+    wt = tuple(w[:, 3 + i] for i in range(3))
+    A = _mm(Jli, RPt)
+    Bt = _hat(tP)
+    # Weighted blocks of each pose's Jacobian rows: a = Wr Jl^-1 R_P^T, l = Wr Jl^-1 (dy rotation,
+    # sign folded below), b = -Wt [t_P]x, q = Wt R_P (dy translation, sign folded below).
+    a = tuple(tuple(wr[i] * A[i][j] for j in range(3)) for i in range(3))
+    l = tuple(tuple(wr[i] * Jli[i][j] for j in range(3)) for i in range(3))
+    b = tuple(tuple(-wt[i] * Bt[i][j] for j in range(3)) for i in range(3))
+    q = tuple(tuple(wt[i] * RP[i][j] for j in range(3)) for i in range(3))
+    er = tuple(wr[i] * rR[i] for i in range(3))
+    et = tuple(wt[i] * rt[i] for i in range(3))
+
+    def gram(P, Q):  # sum over poses of P^T Q
+        return jnp.stack([jnp.stack([jnp.sum(sum(P[k][i] * Q[k][j] for k in range(3))) for j in range(3)])
+                          for i in range(3)])
+
+    def tv(P, v):  # sum over poses of P^T v
+        return jnp.stack([jnp.sum(sum(P[k][i] * v[k] for k in range(3))) for i in range(3)])
+
+    H00 = gram(a, a) + gram(b, b)
+    H01 = jnp.stack([jnp.stack([jnp.sum(b[j][i] * wt[j]) for j in range(3)]) for i in range(3)])
+    H02 = -gram(a, l)
+    H03 = -gram(b, q)
+    H11 = jnp.diag(jnp.stack([jnp.sum(wt[i] * wt[i]) for i in range(3)]))
+    H13 = -jnp.stack([jnp.stack([jnp.sum(wt[i] * q[i][j]) for j in range(3)]) for i in range(3)])
+    H22 = gram(l, l)
+    H33 = gram(q, q)
+    Z = jnp.zeros((3, 3), X.dtype)
+    H = jnp.block([[H00, H01, H02, H03], [H01.T, H11, Z, H13], [H02.T, Z, H22, Z], [H03.T, H13.T, Z, H33]])
+    g = jnp.concatenate([tv(a, er) + tv(b, et), jnp.stack([jnp.sum(wt[i] * et[i]) for i in range(3)]),
+                         -tv(l, er), -tv(q, et)])
+    return jnp.stack(list(rR) + list(rt), -1), H, g
 
 
 def residual_fn(x, args):
-    """Residual function of the driver: ``x = {"X": Pose, "Y": Pose}``, ``args = (G, C)``."""
-    G, C = args
+    """Residual function of the driver: ``x = {"X": Pose, "Y": Pose}``, ``args = (G, C, D)``
+    (``D = pack(G, C)``, read only by the normal equations)."""
+    G, C, _ = args
     return mo.pose_residuals(x["X"].T, x["Y"].T, G, C)
 
 
-def jacobian_fn(x, args):
-    """Closed-form ``(r, J)`` for the driver (see :func:`jacobian`)."""
-    G, C = args
-    return jacobian(x["X"].T, x["Y"].T, G, C)
+def normal_fn(x, args, w):
+    """Closed-form ``(r, H, g)`` for the driver (see :func:`normal_equations`)."""
+    return normal_equations(x["X"].T, x["Y"].T, args[2], w)
 
 
 def noise_weights(noise, mask):
@@ -161,7 +254,8 @@ def refine(G, C, X0, Y0, mask, noise, *, noise_known: bool, robust=None, robust_
                   noise_floor=jnp.stack([jnp.asarray(1e-9, G.dtype), 1e-9 * scale]),
                   noise_scale="median" if robust_scale else "rms")
     sol = least_squares(
-        residual_fn, {"X": Pose(X0), "Y": Pose(Y0)}, (G, C), method=method, jacobian=jacobian_fn, recentre=0,
+        residual_fn, {"X": Pose(X0), "Y": Pose(Y0)}, (G, C, pack(G, C)), method=method,
+        normal_equations=normal_fn, recentre=0,
         weights=w, robust=robust, robust_threshold=robust_threshold, **kw,
     )
     X, Y = sol.x["X"], sol.x["Y"]
@@ -181,11 +275,9 @@ def statistics(X, Y, G, C, wr2, wt2, mask, noise_known: bool):
     """``(cov, std, rank, condition, s2, rms_rot, rms_trans)`` of ``X`` at a given ``(X, Y)`` (for
     closed forms): the 6x6 marginal of ``s^2 (J^T J)^-1`` with the squared weights ``wr2``, ``wt2``,
     ``s^2 = 1`` (known noise) or ``|r_w|^2 / (6 n - 12)``, and the residual RMS over ``mask``."""
-    r, J = jacobian(X, Y, G, C)
     w = block_weights(wr2, wt2)
+    r, H, _ = normal_equations(X, Y, pack(G, C), w)
     rw = (r * w).ravel()
-    Jw = (J * w[..., None]).reshape(-1, NUM_PARAMS)
-    H = Jw.T @ Jw
     dof = jnp.maximum(6.0 * jnp.sum(mask) - NUM_PARAMS, 1.0)
     s2 = jnp.array(1.0, H.dtype) if noise_known else jnp.sum(rw * rw) / dof
     cov, std, rank, cond = stats.covariance(stats.marginal_information(H, 6), s2)

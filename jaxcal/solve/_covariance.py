@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 
 from .. import _linalg as la
@@ -26,13 +27,37 @@ def covariance_from_information(info, s2, rank_tol: float = RANK_TOL):
     scale = jnp.where(seen, jnp.sqrt(jnp.where(seen, d, 1.0)), 1.0)
     scaled = info / scale[:, None] / scale[None, :]
     scaled = jnp.where(seen[:, None] & seen[None, :], scaled, 0.0)
-    evals, evecs = la.eigh(scaled) if p <= 40 else jnp.linalg.eigh(scaled)
-    good = evals > rank_tol * jnp.maximum(evals[-1], 1e-300)
+    # Rank, condition and the projector onto the determined subspace carry no gradient. The common,
+    # full-rank case is decided without an eigen-decomposition: the extreme eigenvalues of S and of
+    # S^-1 by repeated squaring (Rayleigh quotients of their top eigenvectors); only matrices that
+    # are (nearly) singular go through the Jacobi eigen-solver, which stops at once on the others
+    # (they enter it diagonal), so a batch of well-posed problems pays no sweep at all.
+    fixed = jax.lax.stop_gradient(scaled)
+    eye = jnp.eye(p, dtype=info.dtype)
+    fixed_inv = la.cho_solve_looped(la.cholesky_looped(fixed + 1e-14 * eye), eye)
+    lam_max = _top_eigenvalue(fixed)
+    lam_min = 1.0 / jnp.maximum(_top_eigenvalue(fixed_inv), 1e-300)
+    full = jnp.all(seen) & jnp.isfinite(lam_min) & (lam_min > rank_tol * lam_max)
+    suspect = jnp.where(full, jnp.diag(jnp.diagonal(fixed)), fixed)
+    evals, evecs = la.eigh(suspect, adaptive=True) if p <= 40 else jnp.linalg.eigh(suspect)
+    good = full | (evals > rank_tol * jnp.maximum(evals[-1], 1e-300))
     rank = jnp.sum(good)
-    inv = jnp.where(good, 1.0 / jnp.where(good, evals, 1.0), 0.0)
-    cov = s2 * ((evecs * inv) @ evecs.T) / scale[:, None] / scale[None, :]
-    undetermined = (jnp.sum(jnp.where(good, 0.0, evecs**2), axis=-1) > 1e-6) | ~seen
+    # The covariance is the inverse on the determined subspace, P (P S P + I - P)^-1 P with the
+    # projector P held fixed, by Cholesky: smooth, so the reported 1-sigma is differentiable.
+    basis = jnp.where(good[None, :], evecs, 0.0)
+    proj = jnp.where(full, eye, basis @ basis.T)
+    inner = proj @ scaled @ proj + (eye - proj)
+    inv = la.cho_solve_looped(la.cholesky_looped(0.5 * (inner + inner.T)), eye)
+    cov = s2 * (proj @ inv @ proj) / scale[:, None] / scale[None, :]
+    undetermined = ~full & ((jnp.sum(jnp.where(good, 0.0, evecs**2), axis=-1) > 1e-6) | ~seen)
     diag = jnp.where(undetermined, jnp.inf, jnp.diagonal(cov))
     cov = cov.at[jnp.diag_indices(p)].set(diag)
-    condition = jnp.where(rank == p, evals[-1] / jnp.where(rank == p, evals[0], 1.0), jnp.inf)
+    condition = jnp.where(full, lam_max / jnp.maximum(lam_min, 1e-300), jnp.inf)
     return cov, jnp.sqrt(diag), rank, condition
+
+
+def _top_eigenvalue(S):
+    """Largest eigenvalue of a symmetric positive semi-definite ``S`` (Rayleigh quotient of its top
+    eigenvector by repeated squaring, :func:`jaxcal._linalg.top_eigenvector`)."""
+    v = la.top_eigenvector(S)
+    return v @ (S @ v)

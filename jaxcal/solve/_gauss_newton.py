@@ -32,11 +32,13 @@ from jaxtyping import Array, Bool, Float, Int, PyTree
 from .. import _linalg as la
 
 
-def _normal_equations(fn, jac_fn, y, args):
-    """``(r, H, g, cost)`` at ``y``: the Jacobian from ``jac_fn(y, args) -> (r, J)`` when given,
-    else by forward mode through ``fn``."""
-    if jac_fn is not None:
-        r, J = jac_fn(y, args)
+def _normal_equations(fn, normal_fn, y, args):
+    """``(r, H, g, cost)`` at ``y``: from ``normal_fn(y, args) -> (r, H, g)`` when given, else by
+    forward mode through ``fn``."""
+    if normal_fn is not None:
+        r, H, g = normal_fn(y, args)
+        r = r.ravel()
+        return r, H, g, 0.5 * jnp.sum(r * r)
     else:
         def residual(y):
             r, _ = fn(y, args)
@@ -96,8 +98,9 @@ class NormalGaussNewton(optx.AbstractLeastSquaresSolver):
             a damping left in the last steps would slow their final convergence (linearly, at rate
             ``lam``) to a point short of the optimum by more than round-off; a bad start raises it
             within a few rejected steps (Nielsen's update multiplies it by 2, 4, 8, ...).
-        jac_fn: optional ``(y, args) -> (r, J)`` with ``r`` the flat residual of ``fn`` and ``J``
-            ``(m, p)`` its Jacobian (closed form); ``None`` differentiates ``fn`` in forward mode.
+        normal_fn: optional ``(y, args) -> (r, H, g)`` with ``r`` the flat residual of ``fn`` and
+            ``H = J^T J``, ``g = J^T r`` its normal equations (closed form); ``None`` differentiates
+            ``fn`` in forward mode.
         xscale: optional ``(p,)`` typical size of each unknown; a step below ``1e-12`` of it ends
             the iteration.
     """
@@ -107,7 +110,7 @@ class NormalGaussNewton(optx.AbstractLeastSquaresSolver):
     damping: bool = eqx.field(static=True, default=False)
     lam0: float = 1e-7
     norm: Callable = optx.max_norm
-    jac_fn: Callable | None = None
+    normal_fn: Callable | None = None
     xscale: Array | None = None
 
     def init(self, fn, y, args, options, f_struct, aux_struct, tags) -> _State:
@@ -129,7 +132,7 @@ class NormalGaussNewton(optx.AbstractLeastSquaresSolver):
     def step(self, fn, y, args, options, state: _State, tags):
         del options, tags
         # One evaluation per step (one copy of the residual and its Jacobian in the program).
-        r, H, g, cost = _normal_equations(fn, self.jac_fn, state.y_eval, args)
+        r, H, g, cost = _normal_equations(fn, self.normal_fn, state.y_eval, args)
         first = state.num_steps == 0
         small = state.predicted <= self.rtol * cost + self.atol
         actual = state.cost - cost
@@ -156,7 +159,7 @@ class NormalGaussNewton(optx.AbstractLeastSquaresSolver):
         # The next step is negligible against the unknowns' own size: converged (this is what ends
         # exact, noise-free fits, whose cost sits at round-off where relative decreases are noise).
         if self.xscale is not None:
-            tiny_step = accept & ~first & (jnp.max(jnp.abs(d) / self.xscale) <= 1e-12)
+            tiny_step = accept & (jnp.max(jnp.abs(d) / self.xscale) <= 1e-12)
         else:
             tiny_step = jnp.array(False)
         # Stop after an accepted step whose predicted decrease was negligible (the point reached is

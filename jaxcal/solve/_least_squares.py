@@ -48,6 +48,7 @@ def least_squares(
     *,
     method: str = "lm",
     jacobian: Callable[[Any, Any], tuple[jax.Array, jax.Array]] | None = None,
+    normal_equations: Callable[[Any, Any, jax.Array], tuple[jax.Array, jax.Array, jax.Array]] | None = None,
     weights=None,
     noise: str = "estimate",
     noise_groups: tuple[int, ...] | None = None,
@@ -78,6 +79,11 @@ def least_squares(
             shape ``r.shape + (p,)``, in the tangent coordinates of the unknowns at ``x`` (a pose's
             right perturbation ``[rotation, translation]``, in the order of ``x0``'s leaves). It only
             steers the iterations and gives the covariance; check it against ``jax.jacfwd``.
+        normal_equations: optional ``(x, args, weights) -> (r, H, g)``: the unweighted residual and
+            the weighted normal equations ``H = J^T W^2 J``, ``g = J^T W^2 r`` in the same tangent
+            coordinates (``weights`` has the residual's shape). For residuals whose ``J^T J``
+            assembles from per-measurement blocks far cheaper than from the dense Jacobian (the
+            hand-eye pose residual); otherwise as ``jacobian``, which it replaces.
         weights: multiplies the residuals (broadcast to their shape), e.g. ``1/sigma`` per component
             or ``0`` for measurements left out (padding). Differentiable.
         noise: ``"estimate"`` scales the covariance by ``s^2 = |r|^2/(m - p)``; ``"known"`` takes the
@@ -105,6 +111,8 @@ def least_squares(
         :class:`Solution`. Eagerly, bad input raises ``ValueError``; under ``jit``/``vmap`` problems are
         reported in ``status_code`` instead.
     """
+    if jacobian is not None and normal_equations is not None:
+        raise ValueError("give jacobian or normal_equations, not both")
     if method not in _METHODS:
         raise ValueError(f"method must be one of {_METHODS}, got {method!r}")
     if noise not in ("estimate", "known"):
@@ -146,13 +154,28 @@ def least_squares(
     opts = _Options(method, noise, noise_groups, noise_scale, robust, robust_threshold, irls_steps,
                     recentre, max_steps, rtol, atol, rank_tol)
     w = jnp.ones(out_shape.shape, out_shape.dtype) if weights is None else weights
-    sol = _solve(residual_fn, jacobian, x0, args, w, noise_floor, opts, names, dims, kinds, unit)
+    if jacobian is not None:
+        normal_equations = _normal_from_jacobian(jacobian, m, p)
+    sol = _solve(residual_fn, normal_equations, x0, args, w, noise_floor, opts, names, dims, kinds, unit)
     if eager and int(sol.status_code) == _status.NONFINITE:
         raise ValueError(
             "least squares: residuals or solution not finite: check the data for NaN/inf and the "
             "residual function at the initial guess"
         )
     return sol
+
+
+class _normal_from_jacobian(eqx.Module):
+    """``(x, args, w) -> (r, H, g)`` from a closed-form ``(x, args) -> (r, J)``."""
+
+    jacobian: Callable = eqx.field(static=True)
+    m: int = eqx.field(static=True)
+    p: int = eqx.field(static=True)
+
+    def __call__(self, x, args, w):
+        r, J = self.jacobian(x, args)
+        Jw = (J * w[..., None]).reshape(self.m, self.p)
+        return r, Jw.T @ Jw, Jw.T @ (r * w).ravel()
 
 
 class _Options(NamedTuple):
@@ -233,7 +256,7 @@ def _group_sigmas(r, groups, n_groups, mask, p, median, floor):
 
 
 @eqx.filter_jit
-def _solve(residual_fn, jacobian, x0, args, weights, noise_floor, opts: _Options, names, dims, kinds,
+def _solve(residual_fn, normal, x0, args, weights, noise_floor, opts: _Options, names, dims, kinds,
            unit) -> Solution:
     (method, noise, noise_groups, noise_scale, robust, robust_threshold, irls_steps, recentre,
      max_steps, rtol, atol, rank_tol) = opts
@@ -256,16 +279,16 @@ def _solve(residual_fn, jacobian, x0, args, weights, noise_floor, opts: _Options
         base, data, w_all = chart_args
         return weighted(_manifold.retract(base, delta), data, w_all).ravel()
 
-    if jacobian is not None:
-        def chart_jac(delta, chart_args):
+    if normal is not None:
+        def chart_normal(delta, chart_args):
             base, data, w_all = chart_args
-            r, J = jacobian(_manifold.retract(base, delta), data)
-            Jw = (J * w_all[..., None]).reshape(m, p) @ _tangent_jacobian(base, delta)
-            return (r * w_all).ravel(), Jw
+            r, H, g = normal(_manifold.retract(base, delta), data, w_all)
+            T = _tangent_jacobian(base, delta)
+            return (r * w_all).ravel(), T.T @ H @ T, T.T @ g
     else:
-        chart_jac = None
+        chart_normal = None
 
-    solver = NormalGaussNewton(rtol=rtol, atol=atol, damping=(method == "lm"), jac_fn=chart_jac,
+    solver = NormalGaussNewton(rtol=rtol, atol=atol, damping=(method == "lm"), normal_fn=chart_normal,
                                xscale=_unknown_scale(jax.lax.stop_gradient(x0), p, out.dtype))
     adjoint = optx.ImplicitAdjoint(linear_solver=DenseQR())
     zeros = jnp.zeros(p, dtype=out.dtype)
@@ -297,13 +320,19 @@ def _solve(residual_fn, jacobian, x0, args, weights, noise_floor, opts: _Options
 
     def stage(k, carry):
         x, w_g, _, steps, _ = carry
+        # The stage index is not batched (a fori_loop counter), so these conditionals stay real
+        # branches under vmap: the noise is estimated once, the robust weights only when used.
         if noise_groups is not None:
-            r_w = weighted(x, args, w0).reshape(n_blocks, block_dim)
-            sig = _group_sigmas(r_w, noise_groups, max(noise_groups) + 1, row_live, p,
-                                noise_scale == "median" or robust is not None, noise_floor)
-            w_g = jnp.where(k == n_pre, w0 / sig[jnp.asarray(noise_groups)][None, :], w_g)
+            def whitened(x, w_g):
+                r_w = weighted(x, args, w0).reshape(n_blocks, block_dim)
+                sig = _group_sigmas(r_w, noise_groups, max(noise_groups) + 1, row_live, p,
+                                    noise_scale == "median" or robust is not None, noise_floor)
+                return w0 / sig[jnp.asarray(noise_groups)][None, :]
+
+            w_g = jax.lax.cond(k == n_pre, whitened, lambda x, w_g: w_g, x, w_g)
         if robust is not None:
-            bw = jnp.where(k >= n_pre, robust_weights_at(x, w_g), 1.0)
+            bw = jax.lax.cond(k >= n_pre, robust_weights_at, lambda x, w_g: jnp.ones(n_blocks, out.dtype),
+                              x, w_g)
         else:
             bw = jnp.ones(n_blocks, out.dtype)
         x_new, sol = run(x, args, w_g * jnp.sqrt(bw).reshape(row_shape))
@@ -322,17 +351,16 @@ def _solve(residual_fn, jacobian, x0, args, weights, noise_floor, opts: _Options
     # Covariance from the Jacobian at the estimate, in its own right tangents ([rotation, translation]: docs/conventions.md),
     # evaluated afresh (not taken from the solver's state) so that it is differentiable too: the
     # reported 1-sigma has a gradient (study.predicted_std_sensitivity).
-    if jacobian is not None:
-        r_u, J = jacobian(x_hat, args)
+    if normal is not None:
+        r_u, info, _ = normal(x_hat, args, w_all)
         r = (r_u * w_all).ravel()
-        J = (J * w_all[..., None]).reshape(m, p)
     else:
         def at_estimate(delta):
             return weighted(_manifold.retract(x_hat, delta), args, w_all).ravel()
 
         r = at_estimate(zeros)
         J = jax.jacfwd(at_estimate)(zeros)
-    info = J.T @ J
+        info = J.T @ J
     dof = m_eff - p
     if noise == "known":
         s2 = jnp.array(1.0, dtype=r.dtype)

@@ -1,0 +1,32 @@
+"""The hand-eye pose residual's closed-form normal equations against forward-mode differentiation
+of the residual itself, in the right tangents the driver uses (independent truth: jax.jacfwd)."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxcal as jc
+from jaxcal.handeye import _axxb_pose as pf
+from jaxcal.lie import se3
+
+
+@pytest.mark.parametrize("rotation_noise", [1e-3, 0.4])  # small and large rotation residuals (Jl^-1)
+def test_normal_equations_match_jacfwd(rotation_noise):
+    p = jc.sim.hand_eye_problem(jax.random.PRNGKey(3), n_poses=7, rotation_noise=rotation_noise,
+                                translation_noise=20.0, scale=1000.0)
+    G, C = jnp.asarray(p.T_base_gripper), jnp.asarray(p.T_cam_target)
+    X = jnp.asarray(p.X) @ se3.exp(jnp.array([0.05, -0.02, 0.03, 3.0, -2.0, 1.0]))
+    Y = pf.linear_start(G, C, jnp.ones(7))[1]
+    w = jnp.asarray(np.random.default_rng(0).uniform(0.1, 2.0, (7, 6)))
+
+    def weighted(d):
+        x = {"X": jc.solve.Pose(X @ se3.exp(d[:6])), "Y": jc.solve.Pose(Y @ se3.exp(d[6:]))}
+        return (pf.residual_fn(x, (G, C, None)) * w).ravel()
+
+    J = jax.jacfwd(weighted)(jnp.zeros(12))
+    rw = weighted(jnp.zeros(12))
+    r, H, g = pf.normal_equations(X, Y, pf.pack(G, C), w)
+    np.testing.assert_allclose(np.asarray(r * w).ravel(), rw, atol=1e-12)
+    np.testing.assert_allclose(H, J.T @ J, rtol=0, atol=1e-12 * float(jnp.abs(H).max()))
+    np.testing.assert_allclose(g, J.T @ rw, rtol=0, atol=1e-12 * float(jnp.abs(g).max()))
