@@ -45,8 +45,8 @@ def test_library_code_never_imports_the_cli():
     offenders = []
     for path in ROOT.rglob("*.py"):
         rel = path.relative_to(ROOT)
-        if rel.parts[0] in ("cli", "__main__.py"):
-            continue
+        if rel.parts[0] in ("cli", "__main__.py") or str(rel) == "__init__.py":
+            continue  # the command itself, and the package root declaring `jc.cli` for type checkers
         for node in ast.walk(ast.parse(path.read_text())):
             if isinstance(node, ast.ImportFrom):
                 mod = "." * node.level + (node.module or "")
