@@ -21,56 +21,69 @@ DATA = next(
      if (p / "shared" / "data" / "rct_charuco").is_dir()),
     Path(os.environ.get("JAXCAL_DATA", "/nonexistent")) / "rct_charuco",
 )
-SPEC = "charuco:7x5:0.036195:0.018256:DICT_6X6_250"
-TGT = V.parse_target(SPEC)
+SPEC = "charuco:7x5:36.195:18.256:DICT_6X6_250"  # mm, as the pose files below
+TGT_M = V.charuco(7, 5, 0.036195, 0.018256)  # the simulator's, in metres
 # tests/test_vision_render.py's half-resolution camera: cheap to render, markers still ~4 px per bit
 CAM = V.Camera(np.array([[900.0, 0, 401.0], [0, 905.0, 298.0], [0, 0, 1]]), [-0.1, 0.1, 0.001, -0.001, 0.0])
 SIZE = (800, 600)
-N = 10
+# 16 stations, 24 corners each, intrinsics refined with k3 held: the same compiled programs as the
+# real set's run below (16 images used), so the second test reuses the first one's compilation.
+N = 16
+REFINE = ("--refine-intrinsics", "--fix", "k3")
+
+
+def _mm(T):
+    T = np.array(T, float)
+    T[..., :3, 3] *= 1000.0
+    return T
 
 
 @pytest.fixture(scope="module")
 def rendered(tmp_path_factory):
-    """An eye-in-hand cell of N stations (metres): rendered PNGs, the pose CSV, the camera file."""
+    """An eye-in-hand cell of N stations: rendered PNGs, the pose CSV (mm), the camera file, and the
+    true X, Y in mm."""
     d = tmp_path_factory.mktemp("rendered")
-    cell = V.hand_eye_cell(jax.random.PRNGKey(7), N, camera=CAM, image_size=SIZE, max_angle=0.4)
+    cell = V.hand_eye_cell(jax.random.PRNGKey(7), N, camera=CAM, target=TGT_M, image_size=SIZE, max_angle=0.4)
     # no supersampling: 0.15 s an image; OpenCV's corners stay within ~0.25 px RMS
-    imgs = V.render_images(CAM, TGT, cell.T_cam_target, SIZE, key=jax.random.PRNGKey(8), supersample=1)
+    imgs = V.render_images(CAM, TGT_M, cell.T_cam_target, SIZE, key=jax.random.PRNGKey(8), supersample=1)
     (d / "images").mkdir()
     for i, img in enumerate(imgs):
         cv2.imwrite(str(d / "images" / f"{i}.png"), img)
     # one more station whose image shows no target: listed, kept in the report, not in the fit
     cv2.imwrite(str(d / "images" / f"{N}.png"), np.full((SIZE[1], SIZE[0]), 128, np.uint8))
-    G = np.asarray(cell.T_base_gripper)
+    G = _mm(cell.T_base_gripper)
     io.save_poses(d / "poses.csv", np.concatenate([G, G[:1]]))
     V.save_camera(d / "camera.yaml", CAM, SIZE)
-    return d, cell
+    return d, _mm(cell.X), _mm(cell.Y)
 
 
 def _args(d, *extra):
-    return ["calibrate", "hand-eye", "--robot", str(d / "poses.csv"), "--unit", "m", "--images", str(d / "images"),
+    return ["calibrate", "hand-eye", "--robot", str(d / "poses.csv"), "--unit", "mm", "--images", str(d / "images"),
             "--target", SPEC, "--camera", str(d / "camera.yaml"), *extra]
 
 
 def test_rendered_images_recover_X_within_3_sigma(rendered, tmp_path, capsys):
-    d, cell = rendered
+    d, X_true, Y_true = rendered
     out, png = tmp_path / "r.json", tmp_path / "r.png"
     backend = matplotlib.get_backend()
-    assert main(_args(d, "--json", str(out), "--plot", str(png))) == 0
+    assert main(_args(d, *REFINE, "--json", str(out), "--plot", str(png))) == 0
     assert matplotlib.get_backend() == backend  # the plot does not switch the user's backend
     text = capsys.readouterr()
-    assert "X = T_gripper_cam" in text.out and "1-sigma translation m" in text.out and "reprojection rms" in text.out
-    assert f"{N}.png: no detection (not used)" in text.err
+    assert "X = T_gripper_cam" in text.out and "1-sigma translation mm" in text.out and "fx:" in text.out
+    assert f"{N}.png: no detection (not used)" in text.err and "warning" not in text.err
     res = json.loads(out.read_text())
-    assert res["status"] == "ok" and res["setup"] == "eye_in_hand" and res["unit"] == "m"
+    assert res["status"] == "ok" and res["setup"] == "eye_in_hand" and res["unit"] == "mm"
     assert res["num_stations"] == N + 1 and res["num_used"] == N and res["per_image_rms_px"][N] is None
     assert res["corners"] == [24] * N + [0] and res["rms_px"] < 0.5
-    X, std = np.asarray(res["X"]), np.asarray(res["std"])
-    z = np.asarray(se3.local(X, cell.X)) / std[:6]
+    std = np.asarray(res["std"])
+    z = np.asarray(se3.local(np.asarray(res["X"]), X_true)) / std[:6]
     assert np.all(np.abs(z) < 3), z
-    z = np.asarray(se3.local(np.asarray(res["Y"]), cell.Y)) / std[6:12]
+    z = np.asarray(se3.local(np.asarray(res["Y"]), Y_true)) / std[6:12]
     assert np.all(np.abs(z) < 3), z
-    assert png.stat().st_size > 10_000
+    cam = np.concatenate([np.ravel(res["camera_matrix"])[[0, 4, 2, 5]], res["dist_coeffs"]])
+    z = (cam - np.asarray(CAM.params))[:8] / std[12:20]
+    assert np.all(np.abs(z) < 3), z
+    assert std[20] == 0.0 and png.stat().st_size > 10_000
 
 
 @pytest.mark.skipif(not DATA.is_dir(), reason=f"real ChArUco set not found ({DATA})")
@@ -83,7 +96,7 @@ def test_real_set_eye_to_hand_refining_intrinsics(tmp_path, capsys):
     out, png = tmp_path / "r.json", tmp_path / "r.png"
     rc = main(["calibrate", "hand-eye", "--robot", str(tmp_path / "poses.csv"), "--unit", "mm",
                "--images", str(DATA / "images"), "--target", "charuco:7x5:36.195:18.256:DICT_6X6_250",
-               "--camera", str(tmp_path / "cam.yaml"), "--eye-to-hand", "--refine-intrinsics", "--fix", "k3",
+               "--camera", str(tmp_path / "cam.yaml"), "--eye-to-hand", *REFINE,
                "--json", str(out), "--plot", str(png)])
     assert rc == 0
     text = capsys.readouterr()
@@ -102,7 +115,7 @@ def test_real_set_eye_to_hand_refining_intrinsics(tmp_path, capsys):
 
 
 def test_bad_input_is_a_clear_error(rendered, tmp_path, capsys):
-    d, _ = rendered
+    d = rendered[0]
 
     def err(argv):
         assert main(argv) == 1
@@ -133,3 +146,14 @@ def test_bad_input_is_a_clear_error(rendered, tmp_path, capsys):
     args[args.index("--robot") + 1] = str(tmp_path / "three.csv")
     args[args.index("--images") + 1] = str(blank)
     assert "was not detected in any of the 3 images" in err(args)
+
+
+def test_unit_mismatch_warning():
+    from jaxcal.cli._calibrate_images import _unit_check
+
+    G = np.tile(np.eye(4), (4, 1, 1))
+    G[:, :3, 3] = [[0, 0, 0], [0.1, 0, 0], [0, 0.1, 0], [0, 0, 0.1]]  # metres
+    C = G.copy()
+    assert _unit_check(G, C, "m") is None
+    C[:, :3, 3] *= 1000.0  # the board given in mm
+    assert "same length unit" in _unit_check(G, C, "m")

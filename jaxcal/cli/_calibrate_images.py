@@ -129,7 +129,8 @@ def run_hand_eye_images(args) -> int:
     if start.sum() < 3:
         raise ValueError(f"{args.images}: {int(start.sum())} images with >= 6 corners; the PnP start needs at "
                          "least 3 (and more stations for a useful hand-eye)")
-    C = np.asarray(V.solve_pnp(px[start], mask[start], target.points, camera, refine=False).T_cam_target)
+    # the start's own PnP call (same shapes: compiled once), for the unit check
+    C = np.asarray(V.solve_pnp(px, mask, target.points, camera, refine=False).T_cam_target)[start]
     warning = _unit_check(G[start], C, unit)
     if warning:
         print(warning, file=sys.stderr)
