@@ -157,3 +157,18 @@ def test_unit_mismatch_warning():
     assert _unit_check(G, C, "m") is None
     C[:, :3, 3] *= 1000.0  # the board given in mm
     assert "same length unit" in _unit_check(G, C, "m")
+
+
+def test_missing_opencv_is_a_clear_error(rendered, monkeypatch, capsys):
+    import builtins
+
+    real_import = builtins.__import__
+
+    def no_cv2(name, *args, **kwargs):
+        if name == "cv2":
+            raise ImportError("No module named 'cv2'")
+        return real_import(name, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "__import__", no_cv2)
+    assert main(_args(rendered[0])) == 1
+    assert "pip install jaxcal[vision]" in capsys.readouterr().err

@@ -96,7 +96,10 @@ def run_hand_eye_images(args) -> int:
     robot = io.load_poses(args.robot, unit=args.unit or None)
     unit = args.unit or robot.unit
     setup = args.setup.replace("-", "_")
-    obs = V.detect(args.images, target, progress=sys.stderr.isatty())
+    try:
+        obs = V.detect(args.images, target, progress=sys.stderr.isatty())
+    except ImportError as exc:  # OpenCV missing: say which extra installs it, without a traceback
+        raise ValueError(str(exc)) from None
     n_img, P = len(obs.names), target.num_points
     if len(robot) != n_img:
         raise ValueError(f"{args.robot} has {len(robot)} poses but {args.images} has {n_img} images: pose row i "
