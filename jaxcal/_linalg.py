@@ -185,10 +185,13 @@ def top_eigenvector(S, squarings: int = 16):
     repeated squaring: ``S^(2^k)`` (rescaled) tends to ``v v^T`` as ``(l2 / l1)^(2^k)``, so 16
     squarings resolve eigenvalue ratios up to 0.9994 to double precision (a nearly repeated top
     eigenvalue leaves ``v`` anywhere in its eigenspace). The sign is arbitrary."""
-    P = S / jnp.maximum(jnp.max(jnp.abs(S)), 1e-300)
-    for _ in range(squarings):
+    def square(_, P):
         P = P @ P
-        P = P / jnp.maximum(jnp.max(jnp.abs(P)), 1e-300)
+        return P / jnp.maximum(jnp.max(jnp.abs(P)), 1e-300)
+
+    # A loop, not unrolled: one squaring in the compiled program (this runs in every solver's
+    # covariance and in the hand-eye start).
+    P = jax.lax.fori_loop(0, squarings, square, S / jnp.maximum(jnp.max(jnp.abs(S)), 1e-300))
     # P ~ v v^T: its largest entry sits on the diagonal, in the column of v's largest component.
     k = jnp.argmax(jnp.max(jnp.abs(P), axis=0))
     v = S @ P[:, k]

@@ -255,7 +255,7 @@ def refine(G, C, X0, Y0, mask, noise, *, noise_known: bool, robust=None, robust_
                   noise_scale="median" if robust_scale else "rms")
     sol = least_squares(
         residual_fn, {"X": Pose(X0), "Y": Pose(Y0)}, (G, C, pack(G, C)), method=method,
-        normal_equations=normal_fn, recentre=0,
+        normal_equations=normal_fn, recentre=0, noise_at="start",
         weights=w, robust=robust, robust_threshold=robust_threshold, **kw,
     )
     X, Y = sol.x["X"], sol.x["Y"]

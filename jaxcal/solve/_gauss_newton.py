@@ -162,6 +162,11 @@ class NormalGaussNewton(optx.AbstractLeastSquaresSolver):
             tiny_step = accept & (jnp.max(jnp.abs(d) / self.xscale) <= 1e-12)
         else:
             tiny_step = jnp.array(False)
+        # Likewise when the model predicts the next step to gain nothing measurable: near a
+        # solution Gauss-Newton's model is exact to second order, so the step is taken without the
+        # evaluation that would only confirm it (one evaluation fewer per solve).
+        # (Not while the damping is large: a heavily damped step is short because of the damping.)
+        tiny_step = tiny_step | (accept & (lam <= 1e-3) & (predicted <= self.rtol * cost + self.atol))
         # Stop after an accepted step whose predicted decrease was negligible (the point reached is
         # converged), when the data are fitted exactly, or when no decrease can be found any more.
         terminate = (

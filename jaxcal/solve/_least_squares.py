@@ -54,6 +54,7 @@ def least_squares(
     noise_groups: tuple[int, ...] | None = None,
     noise_floor=0.0,
     noise_scale: str = "rms",
+    noise_at: str = "optimum",
     robust: str | None = None,
     robust_threshold: float | None = None,
     irls_steps: int = 4,
@@ -95,6 +96,11 @@ def least_squares(
             outliers; 3-column groups), and the final solve weighs each group by its inverse.
         noise_floor: per-group lower bound of those standard deviations (noise-free data then get
             finite weights).
+        noise_at: ``"optimum"`` (above), or ``"start"``: estimate the group noise from the residuals
+            at ``x0`` instead, differentiably through ``x0`` (so pass a start computed from the data,
+            e.g. a closed form, and its gradient flows), and solve once: half the work when ``x0``
+            is already close (the estimate only sets the groups' relative weights; the reported
+            covariance is scaled by the final residuals either way).
         robust: ``None``, ``"huber"`` or ``"cauchy"``, by IRLS on residual blocks (``irls_steps``
             reweightings). ``robust_threshold`` is in weighted-residual units per component; by default
             the standard constant times a robust (median) scale of the residuals. The implicit
@@ -119,6 +125,8 @@ def least_squares(
         raise ValueError(f"noise must be 'estimate' or 'known', got {noise!r}")
     if robust is not None and robust not in _robust.ROBUST_LOSSES:
         raise ValueError(f"robust must be None or one of {_robust.ROBUST_LOSSES}, got {robust!r}")
+    if noise_at not in ("optimum", "start"):
+        raise ValueError(f"noise_at must be 'optimum' or 'start', got {noise_at!r}")
     if noise_scale not in _NOISE_SCALES:
         raise ValueError(f"noise_scale must be one of {_NOISE_SCALES}, got {noise_scale!r}")
 
@@ -151,7 +159,7 @@ def least_squares(
     m = int(np.prod(out_shape.shape))
     if eager and m < p:
         raise ValueError(f"{m} residuals cannot determine {p} unknowns: add measurements")
-    opts = _Options(method, noise, noise_groups, noise_scale, robust, robust_threshold, irls_steps,
+    opts = _Options(method, noise, noise_groups, noise_scale, noise_at, robust, robust_threshold, irls_steps,
                     recentre, max_steps, rtol, atol, rank_tol)
     w = jnp.ones(out_shape.shape, out_shape.dtype) if weights is None else weights
     if jacobian is not None:
@@ -183,6 +191,7 @@ class _Options(NamedTuple):
     noise: str
     noise_groups: tuple[int, ...] | None
     noise_scale: str
+    noise_at: str
     robust: str | None
     robust_threshold: float | None
     irls_steps: int
@@ -258,7 +267,7 @@ def _group_sigmas(r, groups, n_groups, mask, p, median, floor):
 @eqx.filter_jit
 def _solve(residual_fn, normal, x0, args, weights, noise_floor, opts: _Options, names, dims, kinds,
            unit) -> Solution:
-    (method, noise, noise_groups, noise_scale, robust, robust_threshold, irls_steps, recentre,
+    (method, noise, noise_groups, noise_scale, noise_at, robust, robust_threshold, irls_steps, recentre,
      max_steps, rtol, atol, rank_tol) = opts
     p = sum(dims)
     out = jax.eval_shape(lambda x: jnp.asarray(residual_fn(x, args)), x0)
@@ -314,21 +323,23 @@ def _solve(residual_fn, normal, x0, args, weights, noise_floor, opts: _Options, 
     # Every stage runs the same optimistix solve (one copy in the compiled program): re-centring
     # stages and the first optimum at the caller's weights, then (noise groups) the problem whitened
     # by the noise estimated there, then (robust) IRLS reweightings, then the final solve.
-    n_pre = recentre + (1 if noise_groups is not None else 0)
+    at_start = noise_groups is not None and noise_at == "start"
+    n_pre = recentre + (1 if noise_groups is not None and not at_start else 0)
     n_stages = n_pre + (irls_steps if robust is not None else 0) + 1
     row_shape = (n_blocks,) + (1,) * (len(r_shape) - 1)
+
+    def whitened(x, w_g):
+        del w_g
+        r_w = weighted(x, args, w0).reshape(n_blocks, block_dim)
+        sig = _group_sigmas(r_w, noise_groups, max(noise_groups) + 1, row_live, p,
+                            noise_scale == "median" or robust is not None, noise_floor)
+        return w0 / sig[jnp.asarray(noise_groups)][None, :]
 
     def stage(k, carry):
         x, w_g, _, steps, _ = carry
         # The stage index is not batched (a fori_loop counter), so these conditionals stay real
         # branches under vmap: the noise is estimated once, the robust weights only when used.
-        if noise_groups is not None:
-            def whitened(x, w_g):
-                r_w = weighted(x, args, w0).reshape(n_blocks, block_dim)
-                sig = _group_sigmas(r_w, noise_groups, max(noise_groups) + 1, row_live, p,
-                                    noise_scale == "median" or robust is not None, noise_floor)
-                return w0 / sig[jnp.asarray(noise_groups)][None, :]
-
+        if noise_groups is not None and not at_start:
             w_g = jax.lax.cond(k == n_pre, whitened, lambda x, w_g: w_g, x, w_g)
         if robust is not None:
             bw = jax.lax.cond(k >= n_pre, robust_weights_at, lambda x, w_g: jnp.ones(n_blocks, out.dtype),
@@ -339,7 +350,10 @@ def _solve(residual_fn, normal, x0, args, weights, noise_floor, opts: _Options, 
         ok = sol.result == optx.RESULTS.successful
         return x_new, w_g, bw, steps + sol.stats["num_steps"], ok
 
-    init = (x0, w0, jnp.ones(n_blocks, out.dtype), jnp.array(0), jnp.array(True))
+    # With noise_at="start" the weights come from x0 itself, not stop-gradient'ed: its derivative
+    # with respect to the data (through the caller's start) is part of the estimate's gradient.
+    w_start = whitened(x0, w0) if at_start else w0
+    init = (x0, w_start, jnp.ones(n_blocks, out.dtype), jnp.array(0), jnp.array(True))
     if n_stages == 1:
         final = stage(0, init)
     else:
