@@ -33,8 +33,13 @@ CV = {
 
 def _cv2_solve(G, C, method):
     """OpenCV's gripper2base = T_base_gripper, target2cam = T_cam_target; returns cam2gripper = X."""
-    R, t = cv2.calibrateHandEye(list(G[:, :3, :3]), list(G[:, :3, 3:4]), list(C[:, :3, :3]), list(C[:, :3, 3:4]),
-                                method=method)
+    R, t = cv2.calibrateHandEye(
+        list(G[:, :3, :3]),
+        list(G[:, :3, 3:4]),
+        list(C[:, :3, :3]),
+        list(C[:, :3, 3:4]),
+        method=method,
+    )
     X = np.eye(4)
     X[:3, :3], X[:3, 3] = R, np.ravel(t)
     return X
@@ -52,8 +57,14 @@ def main(argv=None):
     p.add_argument("--per-call", type=int, default=50, help="problems timed one call at a time")
     args = p.parse_args(argv)
     n = args.problems
-    prob = jc.sim.hand_eye_problem(jax.random.PRNGKey(0), n_poses=args.poses, rotation_noise=SIGMA_ROT,
-                                   translation_noise=SIGMA_T, scale=1000.0, shape=(n,))
+    prob = jc.sim.hand_eye_problem(
+        jax.random.PRNGKey(0),
+        n_poses=args.poses,
+        rotation_noise=SIGMA_ROT,
+        translation_noise=SIGMA_T,
+        scale=1000.0,
+        shape=(n,),
+    )
     G, C = prob.T_base_gripper, prob.T_cam_target
     G_np, C_np = np.asarray(G), np.asarray(C)
     rows = []
@@ -76,7 +87,9 @@ def main(argv=None):
     ok = float(np.mean(np.asarray(r.ok)))
 
     t = time.perf_counter()
-    jax.block_until_ready(jc.hand_eye(G[0], C[0], method="lm").X)  # compiles the single-problem code
+    jax.block_until_ready(
+        jc.hand_eye(G[0], C[0], method="lm").X
+    )  # compiles the single-problem code
     compile_single = time.perf_counter() - t
     k = min(args.per_call, n)
     t = time.perf_counter()
@@ -88,13 +101,19 @@ def main(argv=None):
     rows.append(("jaxcal lm (call)", per_call, None, compile_single, err))
 
     park = dict((row[0], row[1]) for row in rows)["cv2 PARK"]
-    print(f"AX=XB eye-in-hand: {n} problems x {args.poses} stations, camera noise 0.1 deg / 0.5 mm "
-          f"({jax.devices()[0].platform}, {jax.device_count()} device); jaxcal status ok: {ok:.3f}")
-    print(f"{'method':18} {'ms/problem':>11} {'compile s':>10} {'speed vs cv2 PARK':>18} "
-          f"{'median X deg':>13} {'median X mm':>12}")
+    print(
+        f"AX=XB eye-in-hand: {n} problems x {args.poses} stations, camera noise 0.1 deg / 0.5 mm "
+        f"({jax.devices()[0].platform}, {jax.device_count()} device); jaxcal status ok: {ok:.3f}"
+    )
+    print(
+        f"{'method':18} {'ms/problem':>11} {'compile s':>10} {'speed vs cv2 PARK':>18} "
+        f"{'median X deg':>13} {'median X mm':>12}"
+    )
     for name, per_prob, _, comp, (e_deg, e_mm) in rows:
         cs = f"{comp:10.1f}" if comp is not None else f"{'-':>10}"
-        print(f"{name:18} {per_prob * 1e3:11.4f} {cs} {park / per_prob:17.1f}x {e_deg:13.5f} {e_mm:12.4f}")
+        print(
+            f"{name:18} {per_prob * 1e3:11.4f} {cs} {park / per_prob:17.1f}x {e_deg:13.5f} {e_mm:12.4f}"
+        )
     return rows
 
 

@@ -26,7 +26,11 @@ CV = {"cv2 SHAH": cv2.CALIB_ROBOT_WORLD_HAND_EYE_SHAH, "cv2 LI": cv2.CALIB_ROBOT
 def _cv2_solve(A, B, method):
     """OpenCV's A X = Z B with A = T_cam_world, B = T_gripper_base: returns (T_world_base, T_cam_gripper)."""
     R_bw, t_bw, R_gc, t_gc = cv2.calibrateRobotWorldHandEye(
-        list(A[:, :3, :3]), list(A[:, :3, 3:4]), list(B[:, :3, :3]), list(B[:, :3, 3:4]), method=method
+        list(A[:, :3, :3]),
+        list(A[:, :3, 3:4]),
+        list(B[:, :3, :3]),
+        list(B[:, :3, 3:4]),
+        method=method,
     )
     X, Z = np.eye(4), np.eye(4)
     X[:3, :3], X[:3, 3] = R_bw, t_bw.ravel()
@@ -90,15 +94,21 @@ def main(argv=None):
         rows.append((name, batch_s / n, per_call, compile_s, _errors(X, Y, cells)))
 
     cv_best = min(row[1] for row in rows if row[0].startswith("cv2"))
-    print(f"AX=YB robot-world/hand-eye: {n} problems x {args.poses} poses, noise 0.1 deg / 0.5 mm "
-          f"({jax.devices()[0].platform}, {jax.device_count()} device)")
-    print(f"{'method':14} {'batched ms/prob':>15} {'per call ms':>12} {'compile s':>10} {'vs best cv2':>11} "
-          f"{'X deg':>8} {'X mm':>7} {'Y deg':>8} {'Y mm':>7}")
+    print(
+        f"AX=YB robot-world/hand-eye: {n} problems x {args.poses} poses, noise 0.1 deg / 0.5 mm "
+        f"({jax.devices()[0].platform}, {jax.device_count()} device)"
+    )
+    print(
+        f"{'method':14} {'batched ms/prob':>15} {'per call ms':>12} {'compile s':>10} {'vs best cv2':>11} "
+        f"{'X deg':>8} {'X mm':>7} {'Y deg':>8} {'Y mm':>7}"
+    )
     for name, per_prob, per_call, comp, e in rows:
         pc = f"{per_call * 1e3:12.3f}" if per_call is not None else f"{'-':>12}"
         cs = f"{comp:10.1f}" if comp is not None else f"{'-':>10}"
-        print(f"{name:14} {per_prob * 1e3:15.3f} {pc} {cs} {cv_best / per_prob:10.1f}x "
-              f"{e[0]:8.4f} {e[1]:7.3f} {e[2]:8.4f} {e[3]:7.3f}")
+        print(
+            f"{name:14} {per_prob * 1e3:15.3f} {pc} {cs} {cv_best / per_prob:10.1f}x "
+            f"{e[0]:8.4f} {e[1]:7.3f} {e[2]:8.4f} {e[3]:7.3f}"
+        )
     return rows
 
 

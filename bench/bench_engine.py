@@ -43,8 +43,13 @@ def _timed(f, *a, repeat=1):
 
 
 def _cv2_park(G, C):
-    R, t = cv2.calibrateHandEye(list(G[:, :3, :3]), list(G[:, :3, 3:4]), list(C[:, :3, :3]),
-                                list(C[:, :3, 3:4]), method=cv2.CALIB_HAND_EYE_PARK)
+    R, t = cv2.calibrateHandEye(
+        list(G[:, :3, :3]),
+        list(G[:, :3, 3:4]),
+        list(C[:, :3, :3]),
+        list(C[:, :3, 3:4]),
+        method=cv2.CALIB_HAND_EYE_PARK,
+    )
     X = np.eye(4)
     X[:3, :3], X[:3, 3] = R, np.ravel(t)
     return X
@@ -84,8 +89,14 @@ def main(argv=None):
     args = ap.parse_args(argv)
     n = args.problems
     rows = []
-    prob = jc.sim.hand_eye_problem(jax.random.PRNGKey(0), n_poses=20, rotation_noise=SIGMA_ROT,
-                                   translation_noise=SIGMA_T, scale=1000.0, shape=(n,))
+    prob = jc.sim.hand_eye_problem(
+        jax.random.PRNGKey(0),
+        n_poses=20,
+        rotation_noise=SIGMA_ROT,
+        translation_noise=SIGMA_T,
+        scale=1000.0,
+        shape=(n,),
+    )
     G, C = np.asarray(prob.T_base_gripper), np.asarray(prob.T_cam_target)
     k_cv = min(n, 300)
     t_park, X_cv = _timed(lambda: np.stack([_cv2_park(G[k], C[k]) for k in range(k_cv)]))
@@ -98,7 +109,14 @@ def main(argv=None):
     t_batch, r = _timed(batched, G, C, repeat=3)
     err = np.median(np.asarray(se3.distance(r.X, prob.X)[1]))
     ok = float(np.mean(np.asarray(r.ok)))
-    rows.append((f"hand_eye lm batched (+cov; compile {t_compile:.1f} s; ok {ok:.3f})", t_batch / n, park, err))
+    rows.append(
+        (
+            f"hand_eye lm batched (+cov; compile {t_compile:.1f} s; ok {ok:.3f})",
+            t_batch / n,
+            park,
+            err,
+        )
+    )
 
     jc.hand_eye(G[0], C[0])  # compile the single-problem program
     k_call = min(n, 100)
@@ -107,8 +125,13 @@ def main(argv=None):
 
     # 40 data sets of 10..49 poses: size buckets (masked padding) share compiled programs.
     sizes = np.arange(10, 50)
-    big = jc.sim.hand_eye_problem(jax.random.PRNGKey(3), n_poses=int(sizes.max()), rotation_noise=SIGMA_ROT,
-                                  translation_noise=SIGMA_T, scale=1000.0)
+    big = jc.sim.hand_eye_problem(
+        jax.random.PRNGKey(3),
+        n_poses=int(sizes.max()),
+        rotation_noise=SIGMA_ROT,
+        translation_noise=SIGMA_T,
+        scale=1000.0,
+    )
     Gb, Cb = np.asarray(big.T_base_gripper), np.asarray(big.T_cam_target)
     t_sizes, _ = _timed(lambda: [jc.hand_eye(Gb[:s], Cb[:s]).X for s in sizes])
     rows.append(("40 data sets of 10..49 poses, total (s)", t_sizes, None, None))
@@ -121,9 +144,12 @@ def main(argv=None):
     def cv_shah():
         for k in range(k_s):
             cv2.calibrateRobotWorldHandEye(
-                list(B_w[k, :, :3, :3]), list(B_w[k, :, :3, 3:4]),
-                list(np.linalg.inv(A_w[k])[:, :3, :3]), list(np.linalg.inv(A_w[k])[:, :3, 3:4]),
-                method=cv2.CALIB_ROBOT_WORLD_HAND_EYE_SHAH)
+                list(B_w[k, :, :3, :3]),
+                list(B_w[k, :, :3, 3:4]),
+                list(np.linalg.inv(A_w[k])[:, :3, :3]),
+                list(np.linalg.inv(A_w[k])[:, :3, 3:4]),
+                method=cv2.CALIB_ROBOT_WORLD_HAND_EYE_SHAH,
+            )
 
     t_shah_cv, _ = _timed(cv_shah)
     shah_cv = t_shah_cv / k_s
@@ -144,8 +170,10 @@ def main(argv=None):
     t_g, _ = _timed(grad, C0, repeat=20)
     rows.append((f"implicit gradient / forward solve = {t_g / t_f:.2f}x", t_g, None, None))
 
-    print(f"one-driver engine ({jax.devices()[0].platform}, {os.cpu_count()} cpus), "
-          f"{n} eye-in-hand problems x 20 stations, 0.1 deg / 0.5 mm")
+    print(
+        f"one-driver engine ({jax.devices()[0].platform}, {os.cpu_count()} cpus), "
+        f"{n} eye-in-hand problems x 20 stations, 0.1 deg / 0.5 mm"
+    )
     print(f"{'what':62} {'ms/problem':>11} {'vs baseline':>12} {'median X mm':>12}")
     for name, t, base, e in rows:
         ratio = f"{base / t:11.1f}x" if base else f"{'':>12}"
@@ -158,21 +186,41 @@ def main(argv=None):
             _fresh_process(FIRST_HAND_EYE, cache)
             warm = _fresh_process(FIRST_HAND_EYE, cache)
             cold_c = _fresh_process(FIRST_AXBYCZ, None)
-            print(f"first hand_eye call in a fresh process: {cold:.1f} s cold, {warm:.1f} s with the "
-                  f"persistent cache; first solve_axbycz: {cold_c:.1f} s cold (import included)")
+            print(
+                f"first hand_eye call in a fresh process: {cold:.1f} s cold, {warm:.1f} s with the "
+                f"persistent cache; first solve_axbycz: {cold_c:.1f} s cold (import included)"
+            )
             with tempfile.TemporaryDirectory() as d:
                 rp, cp = os.path.join(d, "robot.csv"), os.path.join(d, "cam.csv")
                 for path, T in ((rp, G[0, :, :, :]), (cp, C[0])):
                     q, t = (np.asarray(a) for a in se3.to_qt(jnp.asarray(T)))
-                    np.savetxt(path, np.concatenate([t, q], 1), delimiter=",", fmt="%.6f",
-                               header="x,y,z,qw,qx,qy,qz", comments="")
-                cli = [sys.executable, "-m", "jaxcal", "calibrate", "hand-eye", "--robot", rp, "--sensor", cp]
+                    np.savetxt(
+                        path,
+                        np.concatenate([t, q], 1),
+                        delimiter=",",
+                        fmt="%.6f",
+                        header="x,y,z,qw,qx,qy,qz",
+                        comments="",
+                    )
+                cli = [
+                    sys.executable,
+                    "-m",
+                    "jaxcal",
+                    "calibrate",
+                    "hand-eye",
+                    "--robot",
+                    rp,
+                    "--sensor",
+                    cp,
+                ]
                 env = dict(os.environ, XDG_CACHE_HOME=cache)
                 env.pop("JAXCAL_NO_CACHE", None)
                 subprocess.run(cli, check=True, env=env, capture_output=True)
                 t = time.perf_counter()
                 subprocess.run(cli, check=True, env=env, capture_output=True)
-                print(f"second `jaxcal calibrate hand-eye` on the same files: {time.perf_counter() - t:.1f} s wall")
+                print(
+                    f"second `jaxcal calibrate hand-eye` on the same files: {time.perf_counter() - t:.1f} s wall"
+                )
     return rows
 
 

@@ -89,13 +89,19 @@ def _scipy_fit(nominal_links, free, q, T, B0, X0):
     x = out.x
     e = np.zeros(nominal_links.size)
     e[free] = x[12:]
-    return B0 @ _np_exp(x[:6]), X0 @ _np_exp(x[6:12]), nominal_links + e.reshape(nominal_links.shape)
+    return (
+        B0 @ _np_exp(x[:6]),
+        X0 @ _np_exp(x[6:12]),
+        nominal_links + e.reshape(nominal_links.shape),
+    )
 
 
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--robots", type=int, default=1000)
-    p.add_argument("--scipy", type=int, default=100, help="robots solved by scipy (timed per robot)")
+    p.add_argument(
+        "--scipy", type=int, default=100, help="robots solved by scipy (timed per robot)"
+    )
     p.add_argument("--configs", type=int, default=50)
     args = p.parse_args(argv)
     n, n_sp = args.robots, args.robots if args.scipy is None else min(args.scipy, args.robots)
@@ -106,14 +112,24 @@ def main(argv=None):
     q2 = jc.sim.joint_configurations(kh, m, 50)
     B = se3.exp(jnp.array([0.1, -0.2, 2.3, 1500.0, -200.0, 300.0]))
     X = se3.exp(jnp.array([0.05, 0.1, -0.1, 10.0, 20.0, 100.0]))
-    robots = jax.vmap(lambda k: jc.sim.robot_with_errors(k, m, 1.0, 0.1 * DEG)[0])(jax.random.split(ke, n))
-    T = jax.vmap(lambda r, k: jc.sim.tracker_poses(k, r, q, B, X, *TRACKER))(robots, jax.random.split(kn, n))
-    T2 = jax.vmap(lambda r, k: jc.sim.tracker_poses(k, r, q2, B, X, *TRACKER))(robots, jax.random.split(kh2, n))
+    robots = jax.vmap(lambda k: jc.sim.robot_with_errors(k, m, 1.0, 0.1 * DEG)[0])(
+        jax.random.split(ke, n)
+    )
+    T = jax.vmap(lambda r, k: jc.sim.tracker_poses(k, r, q, B, X, *TRACKER))(
+        robots, jax.random.split(kn, n)
+    )
+    T2 = jax.vmap(lambda r, k: jc.sim.tracker_poses(k, r, q2, B, X, *TRACKER))(
+        robots, jax.random.split(kh2, n)
+    )
     T_true2 = jax.vmap(lambda r: B @ r.forward(q2) @ X)(robots)
 
-    first = jc.calibrate_kinematics(m, q, T[0], sigma=TRACKER)  # identifiability on these configurations
+    first = jc.calibrate_kinematics(
+        m, q, T[0], sigma=TRACKER
+    )  # identifiability on these configurations
     fixed = first.fixed
-    solve = jax.jit(jax.vmap(lambda Ti: jc.calibrate_kinematics(m, q, Ti, fixed=fixed, sigma=TRACKER)))
+    solve = jax.jit(
+        jax.vmap(lambda Ti: jc.calibrate_kinematics(m, q, Ti, fixed=fixed, sigma=TRACKER))
+    )
     t0 = time.perf_counter()
     r = jax.block_until_ready(solve(T))
     t_first = time.perf_counter() - t0
@@ -122,7 +138,12 @@ def main(argv=None):
     t_jax = time.perf_counter() - t0
 
     def held_out(P):
-        return np.sqrt(np.mean(np.sum((np.asarray(P)[..., :3, 3] - np.asarray(T2)[: len(P), :, :3, 3]) ** 2, -1), -1))
+        return np.sqrt(
+            np.mean(
+                np.sum((np.asarray(P)[..., :3, 3] - np.asarray(T2)[: len(P), :, :3, 3]) ** 2, -1),
+                -1,
+            )
+        )
 
     pred = jax.vmap(lambda res: res.predict(q2))(r)
     err_jax = held_out(pred)
@@ -130,7 +151,9 @@ def main(argv=None):
     nominal = held_out(jnp.broadcast_to(B @ m.forward(q2) @ X, T2.shape))
 
     names = m.parameter_names
-    free = np.array([names.index(nm) for nm in names if nm not in fixed and not nm.startswith("beta")])
+    free = np.array(
+        [names.index(nm) for nm in names if nm not in fixed and not nm.startswith("beta")]
+    )
     links0 = np.asarray(m.links)[:, :4]
     free4 = np.array([(i // 5) * 4 + (i % 5) for i in free])
     qn, Tn = np.asarray(q), np.asarray(T)
@@ -145,20 +168,28 @@ def main(argv=None):
     diff = np.max(np.abs(np.stack(sp_pred)[..., :3, 3] - np.asarray(pred)[:n_sp, :, :3, 3]))
 
     ok = np.mean(np.asarray(r.status_code) == 0)
-    print(f"{n} UR5e robots x {args.configs} configurations, tracker {TRACKER[1]} mm / 0.002 deg, "
-          f"{len(free)} DH errors + base + tool identified")
+    print(
+        f"{n} UR5e robots x {args.configs} configurations, tracker {TRACKER[1]} mm / 0.002 deg, "
+        f"{len(free)} DH errors + base + tool identified"
+    )
     print(f"{'method':<28}{'per robot':>14}{'held-out rms (median)':>24}")
     print(f"{'nominal model':<28}{'':>14}{np.median(nominal):>21.4f} mm")
-    print(f"{'jaxcal vmapped (1 call)':<28}{t_jax / n * 1e3:>11.2f} ms{np.median(err_jax):>21.4f} mm"
-          f"   (compile + first call {t_first:.1f} s, {ok:.1%} ok)")
-    print(f"{'scipy least_squares loop':<28}{t_sp / n_sp * 1e3:>11.2f} ms{np.median(err_sp):>21.4f} mm"
-          f"   ({n_sp} robots)")
+    print(
+        f"{'jaxcal vmapped (1 call)':<28}{t_jax / n * 1e3:>11.2f} ms{np.median(err_jax):>21.4f} mm"
+        f"   (compile + first call {t_first:.1f} s, {ok:.1%} ok)"
+    )
+    print(
+        f"{'scipy least_squares loop':<28}{t_sp / n_sp * 1e3:>11.2f} ms{np.median(err_sp):>21.4f} mm"
+        f"   ({n_sp} robots)"
+    )
     print(f"{'  jaxcal on those robots':<28}{'':>14}{np.median(err_jax[:n_sp]):>21.4f} mm")
     steps = np.asarray(r.solution.num_steps)
     print(f"{'  jaxcal LM steps':<28}{'':>14}   median {np.median(steps):.0f}, max {steps.max()}")
     print(f"{'noise floor (true robot)':<28}{'':>14}{np.median(floor):>21.4f} mm")
-    print(f"speed-up jaxcal / scipy: {t_sp / n_sp / (t_jax / n):.1f}x;  max |prediction difference| "
-          f"{diff:.2e} mm")
+    print(
+        f"speed-up jaxcal / scipy: {t_sp / n_sp / (t_jax / n):.1f}x;  max |prediction difference| "
+        f"{diff:.2e} mm"
+    )
 
 
 if __name__ == "__main__":

@@ -20,8 +20,13 @@ SIGMA_ROT, SIGMA_T = np.radians(0.1), 0.5  # deg -> rad, mm
 
 
 def problem(key, level):
-    p = jc.sim.hand_eye_problem(key, n_poses=N_POSES, rotation_noise=level * SIGMA_ROT,
-                                translation_noise=level * SIGMA_T, scale=1000.0)
+    p = jc.sim.hand_eye_problem(
+        key,
+        n_poses=N_POSES,
+        rotation_noise=level * SIGMA_ROT,
+        translation_noise=level * SIGMA_T,
+        scale=1000.0,
+    )
     return (p.T_base_gripper, p.T_cam_target), p.X
 
 
@@ -41,8 +46,13 @@ def _scipy_residual(params, G, C):
 
 
 def _cv2_park(G, C):
-    R, t = cv2.calibrateHandEye(list(G[:, :3, :3]), list(G[:, :3, 3]), list(C[:, :3, :3]), list(C[:, :3, 3]),
-                                method=cv2.CALIB_HAND_EYE_PARK)
+    R, t = cv2.calibrateHandEye(
+        list(G[:, :3, :3]),
+        list(G[:, :3, 3]),
+        list(C[:, :3, :3]),
+        list(C[:, :3, 3]),
+        method=cv2.CALIB_HAND_EYE_PARK,
+    )
     return R, t
 
 
@@ -53,7 +63,9 @@ def main(n_problems: int = N_PROBLEMS, n_loop: int = 300) -> None:
     jc.study.monte_carlo(problem, [1.0], 1024, key, solve_lm, chunk_size=1024)
     compile_s = time.perf_counter() - t0
     t0 = time.perf_counter()
-    sweep = jc.study.monte_carlo(problem, [1.0], n_problems, jax.random.PRNGKey(1), solve_lm, chunk_size=1024)
+    sweep = jc.study.monte_carlo(
+        problem, [1.0], n_problems, jax.random.PRNGKey(1), solve_lm, chunk_size=1024
+    )
     jax_s = time.perf_counter() - t0
     jax_rate = n_problems / jax_s
 
@@ -72,21 +84,37 @@ def main(n_problems: int = N_PROBLEMS, n_loop: int = 300) -> None:
     for (G, C), X in data[:n_scipy]:
         G, C, X = np.asarray(G), np.asarray(C), np.asarray(X)
         R, t = _cv2_park(G, C)  # same start as jaxcal's default init
-        Y0 = np.mean(G @ np.block([[R, t.reshape(3, 1)], [np.zeros((1, 3)), np.ones((1, 1))]]) @ C, axis=0)
+        Y0 = np.mean(
+            G @ np.block([[R, t.reshape(3, 1)], [np.zeros((1, 3)), np.ones((1, 1))]]) @ C, axis=0
+        )
         U, _, Vt = np.linalg.svd(Y0[:3, :3])
-        x0 = np.concatenate([Rotation.from_matrix(R).as_rotvec(), t.ravel(),
-                             Rotation.from_matrix(U @ Vt).as_rotvec(), Y0[:3, 3]])
+        x0 = np.concatenate(
+            [
+                Rotation.from_matrix(R).as_rotvec(),
+                t.ravel(),
+                Rotation.from_matrix(U @ Vt).as_rotvec(),
+                Y0[:3, 3],
+            ]
+        )
         sol = least_squares(_scipy_residual, x0, args=(G, C), method="lm")
         sp_err.append(np.linalg.norm(sol.x[3:6] - X[:3, 3]))
     sp_rate = n_scipy / (time.perf_counter() - t0)
 
     jax_err = np.median(np.asarray(sweep.translation_error))
-    print(f"{n_problems} eye-in-hand problems x {N_POSES} poses, noise 0.1 deg / 0.5 mm, {jax.local_device_count()} device(s)")
+    print(
+        f"{n_problems} eye-in-hand problems x {N_POSES} poses, noise 0.1 deg / 0.5 mm, {jax.local_device_count()} device(s)"
+    )
     print(f"{'solver':<34} {'problems/s':>12} {'ratio vs cv2':>13} {'median trans err (mm)':>22}")
-    print(f"{'jaxcal hand_eye lm (vmapped)':<34} {jax_rate:12.1f} {jax_rate / cv_rate:13.1f} {jax_err:22.4f}")
+    print(
+        f"{'jaxcal hand_eye lm (vmapped)':<34} {jax_rate:12.1f} {jax_rate / cv_rate:13.1f} {jax_err:22.4f}"
+    )
     print(f"{'cv2 PARK, Python loop':<34} {cv_rate:12.1f} {1.0:13.1f} {np.median(cv_err):22.4f}")
-    print(f"{'scipy least_squares lm, loop':<34} {sp_rate:12.1f} {sp_rate / cv_rate:13.2f} {np.median(sp_err):22.4f}")
-    print(f"(compile + first 1024-problem sweep: {compile_s:.1f} s; loops timed on {n_loop} and {n_scipy} problems)")
+    print(
+        f"{'scipy least_squares lm, loop':<34} {sp_rate:12.1f} {sp_rate / cv_rate:13.2f} {np.median(sp_err):22.4f}"
+    )
+    print(
+        f"(compile + first 1024-problem sweep: {compile_s:.1f} s; loops timed on {n_loop} and {n_scipy} problems)"
+    )
 
 
 if __name__ == "__main__":

@@ -31,8 +31,13 @@ from jaxcal.vision._handeye import target_pose
 
 TGT = V.charuco(7, 5, 0.036195, 0.018256, "DICT_6X6_250")
 PTS = np.asarray(TGT.points)
-CV = {"TSAI": cv2.CALIB_HAND_EYE_TSAI, "PARK": cv2.CALIB_HAND_EYE_PARK, "HORAUD": cv2.CALIB_HAND_EYE_HORAUD,
-      "ANDREFF": cv2.CALIB_HAND_EYE_ANDREFF, "DANIILIDIS": cv2.CALIB_HAND_EYE_DANIILIDIS}
+CV = {
+    "TSAI": cv2.CALIB_HAND_EYE_TSAI,
+    "PARK": cv2.CALIB_HAND_EYE_PARK,
+    "HORAUD": cv2.CALIB_HAND_EYE_HORAUD,
+    "ANDREFF": cv2.CALIB_HAND_EYE_ANDREFF,
+    "DANIILIDIS": cv2.CALIB_HAND_EYE_DANIILIDIS,
+}
 
 
 def _default_data() -> Path:
@@ -68,8 +73,13 @@ def fit_opencv(T, px, m, size):
     Tinv = np.asarray(se3.inverse(T))  # eye-to-hand: gripper2base <- base2gripper
     best = None
     for name, flag in CV.items():
-        R, t = cv2.calibrateHandEye(list(Tinv[:, :3, :3]), list(Tinv[:, :3, 3:]), list(C[:, :3, :3]),
-                                    list(C[:, :3, 3:]), method=flag)
+        R, t = cv2.calibrateHandEye(
+            list(Tinv[:, :3, :3]),
+            list(Tinv[:, :3, 3:]),
+            list(C[:, :3, :3]),
+            list(C[:, :3, 3:]),
+            method=flag,
+        )
         X = _mat(R, t)
         Y = np.asarray(target_pose(X, T, C, "eye_to_hand"))
         r = rms(cam, X, Y, T, px, m)[0]
@@ -84,9 +94,14 @@ def fit_jaxcal(T, px, m, size):
     Xb = jc.hand_eye(T, C, setup="eye_to_hand", method="lm").X
     Yb = target_pose(Xb, T, C, "eye_to_hand")
     rc = V.reprojection_hand_eye(T, px, m, PTS, c.camera, setup="eye_to_hand", X0=Xb, Y0=Yb)
-    rd = V.reprojection_hand_eye(T, px, m, PTS, c.camera, setup="eye_to_hand", X0=rc.X, Y0=rc.Y,
-                                 refine_intrinsics=True)
-    return {"b": (c.camera, Xb, Yb), "c": (rc.camera, rc.X, rc.Y), "d": (rd.camera, rd.X, rd.Y)}, rc, rd
+    rd = V.reprojection_hand_eye(
+        T, px, m, PTS, c.camera, setup="eye_to_hand", X0=rc.X, Y0=rc.Y, refine_intrinsics=True
+    )
+    return (
+        {"b": (c.camera, Xb, Yb), "c": (rc.camera, rc.X, rc.Y), "d": (rd.camera, rd.X, rd.Y)},
+        rc,
+        rd,
+    )
 
 
 def real(data: Path):
@@ -97,8 +112,12 @@ def real(data: Path):
     px, m = np.asarray(obs.pixels)[keep], np.asarray(obs.mask)[keep]
     n = len(T)
     size = obs.image_size
-    labels = {"a": "(a) OpenCV calibrateCamera + calibrateHandEye", "b": "(b) pose-based hand_eye lm",
-              "c": "(c) reprojection lm", "d": "(d) reprojection lm + intrinsics"}
+    labels = {
+        "a": "(a) OpenCV calibrateCamera + calibrateHandEye",
+        "b": "(b) pose-based hand_eye lm",
+        "c": "(c) reprojection lm",
+        "d": "(d) reprojection lm + intrinsics",
+    }
     t0 = time.perf_counter()
     cam_a, Xa, Ya, best = fit_opencv(T, px, m, size)
     fits, rc, rd = fit_jaxcal(T, px, m, size)
@@ -112,12 +131,16 @@ def real(data: Path):
         f, _, _ = fit_jaxcal(T[tr], px[tr], m[tr], size)
         f["a"] = fit_opencv(T[tr], px[tr], m[tr], size)[:3]
         for key in "abcd":
-            held[key].append(rms(*f[key], T[k:k + 1], px[k:k + 1], m[k:k + 1])[1])
+            held[key].append(rms(*f[key], T[k : k + 1], px[k : k + 1], m[k : k + 1])[1])
     t_loo = time.perf_counter() - t0
-    print(f"real eye-to-hand ChArUco set: {n} images with >= 6 corners, {int(m.sum())} corners; "
-          f"OpenCV's best hand-eye method: {best}")
+    print(
+        f"real eye-to-hand ChArUco set: {n} images with >= 6 corners, {int(m.sum())} corners; "
+        f"OpenCV's best hand-eye method: {best}"
+    )
     print(f"full fit {t_full:.1f} s, leave-one-out {t_loo:.1f} s (compilation included)\n")
-    print("| method | reprojection RMS, all images (px) | leave-one-image-out prediction RMS (px) |")
+    print(
+        "| method | reprojection RMS, all images (px) | leave-one-image-out prediction RMS (px) |"
+    )
     print("|---|---|---|")
     for key in "abcd":
         e = np.concatenate(held[key])

@@ -92,8 +92,13 @@ def opencv_cell(T, px, m, K, d):
         _, rv, tv = cv2.solvePnP(PTS[m[i]], px[i][m[i]], K, d)
         C.append(_mat(cv2.Rodrigues(rv)[0], tv))
     C = np.stack(C)
-    R, t = cv2.calibrateHandEye(list(T[:, :3, :3]), list(T[:, :3, 3:]), list(C[:, :3, :3]), list(C[:, :3, 3:]),
-                                method=cv2.CALIB_HAND_EYE_PARK)
+    R, t = cv2.calibrateHandEye(
+        list(T[:, :3, :3]),
+        list(T[:, :3, 3:]),
+        list(C[:, :3, :3]),
+        list(C[:, :3, 3:]),
+        method=cv2.CALIB_HAND_EYE_PARK,
+    )
     return _mat(R, t), C
 
 
@@ -120,8 +125,16 @@ def run(cells: int = 1000, stations: int = 20, scipy_cells: int = 100, seed: int
     t_jc = (time.perf_counter() - t0) / cells
     ok = np.asarray(r.status_code) == 0
 
-    starts = [(X_cv[b], np.asarray(target_pose(X_cv[b], T[b], C_cv[b])), _inv(T[b]), px[b], m[b].astype(float))
-              for b in range(scipy_cells)]
+    starts = [
+        (
+            X_cv[b],
+            np.asarray(target_pose(X_cv[b], T[b], C_cv[b])),
+            _inv(T[b]),
+            px[b],
+            m[b].astype(float),
+        )
+        for b in range(scipy_cells)
+    ]
     t0 = time.perf_counter()
     X_sp, nfev = [], []
     for a in starts:
@@ -143,12 +156,24 @@ def run(cells: int = 1000, stations: int = 20, scipy_cells: int = 100, seed: int
 
     dR, dt = se3.distance(jnp.asarray(X_sp), r.X[:scipy_cells])
     return {
-        "cells": cells, "stations": stations, "scipy_cells": scipy_cells, "corners": int(m.sum()),
-        "t_cv": t_cv, "t_jc": t_jc, "t_first": t_first, "t_sp": t_sp, "ok": int(ok.sum()),
-        "err_cv": err(X_cv), "err_jc": err(r.X), "err_sp": err(X_sp, slice(0, scipy_cells)),
+        "cells": cells,
+        "stations": stations,
+        "scipy_cells": scipy_cells,
+        "corners": int(m.sum()),
+        "t_cv": t_cv,
+        "t_jc": t_jc,
+        "t_first": t_first,
+        "t_sp": t_sp,
+        "ok": int(ok.sum()),
+        "err_cv": err(X_cv),
+        "err_jc": err(r.X),
+        "err_sp": err(X_sp, slice(0, scipy_cells)),
         "err_jc_sub": err(r.X[:scipy_cells], slice(0, scipy_cells)),
         "err_cv_sub": err(X_cv[:scipy_cells], slice(0, scipy_cells)),
-        "sp_vs_jc": (float(np.degrees(np.max(np.asarray(dR)))), float(1000 * np.max(np.asarray(dt)))),
+        "sp_vs_jc": (
+            float(np.degrees(np.max(np.asarray(dR)))),
+            float(1000 * np.max(np.asarray(dt))),
+        ),
         "nfev": float(np.median(nfev)),
     }
 
@@ -182,7 +207,9 @@ def main(argv=None) -> int:
     ap.add_argument("--stations", type=int, default=20)
     ap.add_argument("--scipy-cells", type=int, default=100)
     ap.add_argument("--seed", type=int, default=0)
-    a = ap.parse_args([] if argv is None else argv)  # `jaxcal bench` calls main() under its own argv
+    a = ap.parse_args(
+        [] if argv is None else argv
+    )  # `jaxcal bench` calls main() under its own argv
     print(report(run(a.cells, a.stations, a.scipy_cells, a.seed)), flush=True)
     return 0
 

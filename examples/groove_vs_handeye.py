@@ -32,11 +32,15 @@ N_CAL, N_HELD = 15, 21  # calibration stations; held-out poses (20 motions)
 
 
 def _pose(rotvec, t):
-    return se3.from_rt(so3.exp_matrix(jnp.asarray(rotvec, jnp.float64)), jnp.asarray(t, jnp.float64))
+    return se3.from_rt(
+        so3.exp_matrix(jnp.asarray(rotvec, jnp.float64)), jnp.asarray(t, jnp.float64)
+    )
 
 
 T_FLANGE_TOOL = _pose([0.0, 0.0, 0.3], [0.0, 0.0, 120.0])  # CAD: groove frame in the flange frame
-T_MARKER_TOOL = _pose([0.3, -0.5, 0.9], [-40.0, 25.0, -60.0])  # unknown: the marker glued on the tool
+T_MARKER_TOOL = _pose(
+    [0.3, -0.5, 0.9], [-40.0, 25.0, -60.0]
+)  # unknown: the marker glued on the tool
 X_TRUE = T_FLANGE_TOOL @ se3.inverse(T_MARKER_TOOL)  # T_flange_marker
 T_BASE_CAM = _pose([np.pi, 0.0, 0.0], [600.0, 0.0, 1500.0])  # tracker above the cell, looking down
 TIP = jnp.array([0.3, -0.4, 150.0])  # probe tip in the probe's marker frame
@@ -45,8 +49,14 @@ TIP = jnp.array([0.3, -0.4, 150.0])  # probe tip in the probe's marker frame
 def robot_poses(key, n):
     """Flange poses in a 300 mm box under the tracker, tilted up to 35 degrees."""
     R0 = jnp.diag(jnp.array([1.0, -1.0, -1.0]))  # flange z down... tool facing the tracker
-    return jc.sim.random_poses_in_box(key, n, [600.0, 0.0, 500.0], [150.0, 150.0, 100.0], np.radians(35),
-                                      se3.from_rt(R0, jnp.zeros(3)))
+    return jc.sim.random_poses_in_box(
+        key,
+        n,
+        [600.0, 0.0, 500.0],
+        [150.0, 150.0, 100.0],
+        np.radians(35),
+        se3.from_rt(R0, jnp.zeros(3)),
+    )
 
 
 def track(key, T_cam_marker):
@@ -73,13 +83,29 @@ def one_trial(key):
     M_held = track(ks[3], cam_T @ G_held @ X_TRUE)
     # groove session: robot at its first station, probe pivot-calibrated, then tracing the grooves
     T_cam_marker = cam_T @ G_cal[0] @ X_TRUE
-    piv_T = track(ks[4], jc.sim.pivot_poses(ks[5], TIP, jnp.array([650.0, 50.0, 1100.0]), n=40, max_angle=0.5))
+    piv_T = track(
+        ks[4], jc.sim.pivot_poses(ks[5], TIP, jnp.array([650.0, 50.0, 1100.0]), n=40, max_angle=0.5)
+    )
     tip = jc.pivot_calibration(piv_T).tip
-    s = jc.sim.groove_probe_session(ks[6], T_cam_marker, T_MARKER_TOOL, TIP, n_per_groove=25, length=40.0,
-                                    n_origin=5, n_marker=20, trans_noise_rms=0.0)
+    s = jc.sim.groove_probe_session(
+        ks[6],
+        T_cam_marker,
+        T_MARKER_TOOL,
+        TIP,
+        n_per_groove=25,
+        length=40.0,
+        n_origin=5,
+        n_marker=20,
+        trans_noise_rms=0.0,
+    )
     k7 = jax.random.split(ks[7], 4)
     noisy = lambda k, T: track(k, T)
-    Tx, Ty, To, Tm = (noisy(k, T) for k, T in zip(k7, (s.T_cam_probe_x, s.T_cam_probe_y, s.T_cam_probe_origin, s.T_cam_marker)))
+    Tx, Ty, To, Tm = (
+        noisy(k, T)
+        for k, T in zip(
+            k7, (s.T_cam_probe_x, s.T_cam_probe_y, s.T_cam_probe_origin, s.T_cam_marker)
+        )
+    )
     out = {}
     for m in ("svd", "odr"):
         f = jc.tool_frame_from_probe(Tx, Ty, To, Tm, tip, method=m)
@@ -104,11 +130,15 @@ def main():
     keys = jax.random.split(jax.random.PRNGKey(args.seed), args.reps)
     results = [one_trial(k) for k in keys]
     names = list(results[0])
-    print(f"{args.reps} simulated sessions; tracker noise lateral {LATERAL} mm, depth {DEPTH} mm, "
-          f"rotation {np.degrees(ROT):.2f} deg (1-sigma per axis); {N_CAL} hand-eye stations; "
-          f"{N_HELD - 1} held-out motions each")
-    hdr = (f"{'method':<22} {'|X err| deg':>12} {'|X err| mm':>11}   "
-           f"{'held-out rot deg':>18} {'held-out trans mm':>18}")
+    print(
+        f"{args.reps} simulated sessions; tracker noise lateral {LATERAL} mm, depth {DEPTH} mm, "
+        f"rotation {np.degrees(ROT):.2f} deg (1-sigma per axis); {N_CAL} hand-eye stations; "
+        f"{N_HELD - 1} held-out motions each"
+    )
+    hdr = (
+        f"{'method':<22} {'|X err| deg':>12} {'|X err| mm':>11}   "
+        f"{'held-out rot deg':>18} {'held-out trans mm':>18}"
+    )
     print(hdr)
     print("-" * len(hdr))
     per = {}
@@ -118,8 +148,10 @@ def main():
         er = np.concatenate([r[n][2] for r in results])
         et = np.concatenate([r[n][3] for r in results])
         per[n] = (er, et)
-        print(f"{n:<22} {xr.mean():12.3f} {xt.mean():11.3f}   {er.mean():9.3f} ± {er.std():5.3f}"
-              f"   {et.mean():9.3f} ± {et.std():5.3f}")
+        print(
+            f"{n:<22} {xr.mean():12.3f} {xt.mean():11.3f}   {er.mean():9.3f} ± {er.std():5.3f}"
+            f"   {et.mean():9.3f} ± {et.std():5.3f}"
+        )
     try:
         import matplotlib
 
@@ -129,7 +161,9 @@ def main():
         fig, ax = plt.subplots(1, 2, figsize=(10, 4))
         for a, k, lab in ((ax[0], 1, "translation error (mm)"), (ax[1], 0, "rotation error (deg)")):
             a.boxplot([per[n][k] for n in names], showfliers=False)
-            a.set_xticks(range(1, len(names) + 1), [n.replace(" (", "\n(") for n in names], fontsize=8)
+            a.set_xticks(
+                range(1, len(names) + 1), [n.replace(" (", "\n(") for n in names], fontsize=8
+            )
             a.set_ylabel(lab)
             a.set_title("predicted vs measured marker motion")
         fig.tight_layout()

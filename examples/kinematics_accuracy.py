@@ -42,7 +42,9 @@ def run(name, kind, n, key):
         meas = jc.sim.tracker_points(kn, true, q, B, t, TRACKER[1])
         test = np.asarray(jc.sim.tracker_points(kn2, true, q2, B, t, TRACKER[1]))
         r = jc.calibrate_kinematics(m, q, meas, kind="point", sigma=TRACKER[1])
-        nominal = jc.calibrate_kinematics(m, q, meas, kind="point", fixed=m.parameter_names, sigma=TRACKER[1])
+        nominal = jc.calibrate_kinematics(
+            m, q, meas, kind="point", fixed=m.parameter_names, sigma=TRACKER[1]
+        )
         pos = lambda res: np.asarray(res.predict(q2))  # noqa: E731
         truth = np.asarray(se3.apply(B @ true.forward(q2), t))
 
@@ -64,11 +66,17 @@ def main(argv=None):
         rows.append((name, kind, len(r.names), len(r.fixed), nom, cal, floor, r.status))
         if i == 0:
             print(r.summary(), "\n")
-    print(f"held-out position error (rms over 50 configurations, mm), {args.configs} calibration configurations")
-    print(f"{'robot':<9}{'data':<7}{'unknowns':>9}{'fixed':>7}{'nominal':>10}{'calibrated':>12}"
-          f"{'noise floor':>13}{'ratio':>7}  status")
+    print(
+        f"held-out position error (rms over 50 configurations, mm), {args.configs} calibration configurations"
+    )
+    print(
+        f"{'robot':<9}{'data':<7}{'unknowns':>9}{'fixed':>7}{'nominal':>10}{'calibrated':>12}"
+        f"{'noise floor':>13}{'ratio':>7}  status"
+    )
     for name, kind, nu, nf, nom, cal, floor, status in rows:
-        print(f"{name:<9}{kind:<7}{nu:>9}{nf:>7}{nom:>10.4f}{cal:>12.4f}{floor:>13.4f}{cal / floor:>7.2f}  {status}")
+        print(
+            f"{name:<9}{kind:<7}{nu:>9}{nf:>7}{nom:>10.4f}{cal:>12.4f}{floor:>13.4f}{cal / floor:>7.2f}  {status}"
+        )
 
 
 if __name__ == "__main__":

@@ -24,7 +24,9 @@ import os
 # settings have to be made before JAX starts its CPU backend: single-threaded Eigen and synchronous
 # CPU dispatch.
 if "xla_cpu_multi_thread_eigen" not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_cpu_multi_thread_eigen=false").strip()
+    os.environ["XLA_FLAGS"] = (
+        os.environ.get("XLA_FLAGS", "") + " --xla_cpu_multi_thread_eigen=false"
+    ).strip()
 
 import jax
 
@@ -48,8 +50,13 @@ def errors(r, cell):
 def one_sigma(r):
     """Per unknown: 1-sigma of the rotation (deg) and translation (mm) error norms."""
     var = np.asarray(r.std) ** 2
-    return {n: (np.degrees(np.sqrt(var[6 * k : 6 * k + 3].sum())), np.sqrt(var[6 * k + 3 : 6 * k + 6].sum()))
-            for k, n in enumerate("XYZ")}
+    return {
+        n: (
+            np.degrees(np.sqrt(var[6 * k : 6 * k + 3].sum())),
+            np.sqrt(var[6 * k + 3 : 6 * k + 6].sum()),
+        )
+        for k, n in enumerate("XYZ")
+    }
 
 
 def plot(ej, et, path, n_cells):
@@ -59,7 +66,9 @@ def plot(ej, et, path, n_cells):
 
     fig = Figure(figsize=(10, 4))
     FigureCanvasAgg(fig)
-    for ax, (i, label) in zip(fig.subplots(1, 2), ((0, "rotation error (deg)"), (1, "translation error (mm)"))):
+    for ax, (i, label) in zip(
+        fig.subplots(1, 2), ((0, "rotation error (deg)"), (1, "translation error (mm)"))
+    ):
         data, pos, colors = [], [], []
         for k, n in enumerate("XYZ"):
             for j, (e, c) in enumerate(((ej, "tab:blue"), (et, "tab:orange"))):
@@ -79,40 +88,58 @@ def plot(ej, et, path, n_cells):
 
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("--cells", type=int, default=200, help="simulated cells for the error statistics")
+    ap.add_argument(
+        "--cells", type=int, default=200, help="simulated cells for the error statistics"
+    )
     ap.add_argument("--plot", default="multi_robot_cell.png", help="PNG of the errors per unknown")
     args = ap.parse_args()
     noise = dict(noise_rotation=np.radians(0.1), noise_translation=0.5)
     cell = jc.sim.multi_robot_cell(jax.random.PRNGKey(0), 20, n_fixed_a=10, n_fixed_c=10, **noise)
-    print(f"two-robot cell: {cell.A.shape[0]} measurements, sensor noise 0.1 deg / 0.5 mm per axis\n")
+    print(
+        f"two-robot cell: {cell.A.shape[0]} measurements, sensor noise 0.1 deg / 0.5 mm per axis\n"
+    )
 
     joint = jc.solve_axbycz(cell.A, cell.B, cell.C, unit="mm")
     two = jc.solve_axbycz(cell.A, cell.B, cell.C, method="two_step", unit="mm")
     print(joint.summary())
     print()
 
-    e_joint, e_two, s_joint, s_two = errors(joint, cell), errors(two, cell), one_sigma(joint), one_sigma(two)
+    e_joint, e_two, s_joint, s_two = (
+        errors(joint, cell),
+        errors(two, cell),
+        one_sigma(joint),
+        one_sigma(two),
+    )
     print("error and predicted 1-sigma (norm over the three axes)")
     print(f"{'':3} {'joint AXB=YCZ':>34} {'2-step (two AX=YB)':>34}")
-    print(f"{'':3} {'rot deg':>8} {'(1-sig)':>8} {'trans mm':>8} {'(1-sig)':>8} "
-          f"{'rot deg':>8} {'(1-sig)':>8} {'trans mm':>8} {'(1-sig)':>8}")
+    print(
+        f"{'':3} {'rot deg':>8} {'(1-sig)':>8} {'trans mm':>8} {'(1-sig)':>8} "
+        f"{'rot deg':>8} {'(1-sig)':>8} {'trans mm':>8} {'(1-sig)':>8}"
+    )
     for n in "XYZ":
         (ja, jd), (ta, td) = e_joint[n], e_two[n]
-        print(f"{n:3} {float(ja):8.4f} {s_joint[n][0]:8.4f} {float(jd):8.3f} {s_joint[n][1]:8.3f} "
-              f"{float(ta):8.4f} {s_two[n][0]:8.4f} {float(td):8.3f} {s_two[n][1]:8.3f}")
+        print(
+            f"{n:3} {float(ja):8.4f} {s_joint[n][0]:8.4f} {float(jd):8.3f} {s_joint[n][1]:8.3f} "
+            f"{float(ta):8.4f} {s_two[n][0]:8.4f} {float(td):8.3f} {s_two[n][1]:8.3f}"
+        )
     print("(the 2-step 1-sigma is the joint model's linearisation at the 2-step estimate)\n")
 
     # The same comparison over many simulated cells, solved in one compiled call per method.
-    cells = jc.sim.multi_robot_cell(jax.random.PRNGKey(1), 20, n_fixed_a=10, n_fixed_c=10, batch=(args.cells,),
-                                    **noise)
+    cells = jc.sim.multi_robot_cell(
+        jax.random.PRNGKey(1), 20, n_fixed_a=10, n_fixed_c=10, batch=(args.cells,), **noise
+    )
     rj = jc.solve_axbycz(cells.A, cells.B, cells.C, unit="mm")
     rt = jc.solve_axbycz(cells.A, cells.B, cells.C, method="two_step", unit="mm")
     ej, et = errors(rj, cells), errors(rt, cells)
-    print(f"over {args.cells} cells (all ok: joint {bool(np.all(rj.ok))}, 2-step {bool(np.all(rt.ok))}), RMS error:")
+    print(
+        f"over {args.cells} cells (all ok: joint {bool(np.all(rj.ok))}, 2-step {bool(np.all(rt.ok))}), RMS error:"
+    )
     print(f"{'':3} {'joint rot deg':>14} {'2-step rot deg':>15} {'joint mm':>10} {'2-step mm':>10}")
     for n in "XYZ":
         rms = lambda v: float(np.sqrt(np.mean(v**2)))  # noqa: E731
-        print(f"{n:3} {rms(ej[n][0]):14.4f} {rms(et[n][0]):15.4f} {rms(ej[n][1]):10.3f} {rms(et[n][1]):10.3f}")
+        print(
+            f"{n:3} {rms(ej[n][0]):14.4f} {rms(et[n][0]):15.4f} {rms(ej[n][1]):10.3f} {rms(et[n][1]):10.3f}"
+        )
     if args.plot:
         plot(ej, et, args.plot, args.cells)
         print(f"errors per unknown: {args.plot}")

@@ -21,8 +21,13 @@ MAX_TRANS = 1.5  # and 1.5 mm
 
 
 def problem(key, level, n_poses=20):
-    p = jc.sim.hand_eye_problem(key, n_poses=n_poses, rotation_noise=level * MAX_ROT,
-                                translation_noise=level * MAX_TRANS, scale=1000.0)
+    p = jc.sim.hand_eye_problem(
+        key,
+        n_poses=n_poses,
+        rotation_noise=level * MAX_ROT,
+        translation_noise=level * MAX_TRANS,
+        scale=1000.0,
+    )
     return (p.T_base_gripper, p.T_cam_target), p.X
 
 
@@ -38,16 +43,24 @@ def main():
     levels = np.linspace(1 / 6, 1.0, 6)
     solvers = {m: functools.partial(solver, method=m) for m in ("lm", "tsai", "park")}
     t0 = time.perf_counter()
-    sweeps = jc.study.monte_carlo(problem, levels, args.trials, jax.random.PRNGKey(0), solvers, progress=True)
-    print(f"{len(levels)} levels x {args.trials} trials x {len(solvers)} methods in {time.perf_counter() - t0:.1f} s")
+    sweeps = jc.study.monte_carlo(
+        problem, levels, args.trials, jax.random.PRNGKey(0), solvers, progress=True
+    )
+    print(
+        f"{len(levels)} levels x {args.trials} trials x {len(solvers)} methods in {time.perf_counter() - t0:.1f} s"
+    )
     print(f"level 1.0 = {np.degrees(MAX_ROT):.2f} deg / {MAX_TRANS} mm per axis")
     for s in sweeps.values():
         print(s.table(unit="mm"))
     lm = sweeps["lm"]
-    print("lm 1-sigma coverage per dof (rx ry rz tx ty tz), all levels pooled:",
-          np.round(lm.coverage().mean(0), 3))
+    print(
+        "lm 1-sigma coverage per dof (rx ry rz tx ty tz), all levels pooled:",
+        np.round(lm.coverage().mean(0), 3),
+    )
     for name in ("tsai", "park"):
-        ratio = np.median(np.asarray(sweeps[name].translation_error), 1) / np.median(np.asarray(lm.translation_error), 1)
+        ratio = np.median(np.asarray(sweeps[name].translation_error), 1) / np.median(
+            np.asarray(lm.translation_error), 1
+        )
         print(f"median translation error {name} / lm per level: {np.round(ratio, 3)}")
     jc.study.plot_sweep(sweeps, args.plot, unit="mm", title="eye-in-hand AX=XB, 20 stations")
     print(f"plot: {args.plot}")

@@ -49,9 +49,17 @@ def axxb_rows(d):
         try:
             X = jc.solve_axxb(d.A_train, d.B_train, method=method).X
         except (AttributeError, ImportError, NotImplementedError) as exc:
-            print(f"note: jc.solve_axxb(method={method!r}) unavailable ({exc}); row skipped", file=sys.stderr)
+            print(
+                f"note: jc.solve_axxb(method={method!r}) unavailable ({exc}); row skipped",
+                file=sys.stderr,
+            )
             continue
-        rows.append((method.upper() if method == "lm" else "Tsai", errors(rigid_prediction(X, d.B_test), d.A_test)))
+        rows.append(
+            (
+                method.upper() if method == "lm" else "Tsai",
+                errors(rigid_prediction(X, d.B_test), d.A_test),
+            )
+        )
     return rows
 
 
@@ -59,10 +67,16 @@ def direct_row(d, key, tracker_noise=(np.deg2rad(0.005), 0.02)):
     # An ideal laser tracker measures the platform and camera frames once, each with noise (rad, mm)
     # per axis; X follows directly, with no fit.
     k1, k2 = jax.random.split(key)
+
     def meas(k, T):
-        s = jnp.concatenate([tracker_noise[0] * jax.random.normal(k, (3,)),
-                             tracker_noise[1] * jax.random.normal(jax.random.fold_in(k, 1), (3,))])
+        s = jnp.concatenate(
+            [
+                tracker_noise[0] * jax.random.normal(k, (3,)),
+                tracker_noise[1] * jax.random.normal(jax.random.fold_in(k, 1), (3,)),
+            ]
+        )
         return se3.retract(T, s)
+
     T_tr_platform = se3.identity()
     X_direct = se3.inverse(meas(k1, T_tr_platform)) @ meas(k2, T_tr_platform @ d.X)
     return ("direct (tracker)", errors(rigid_prediction(X_direct, d.B_test), d.A_test))
@@ -71,14 +85,27 @@ def direct_row(d, key, tracker_noise=(np.deg2rad(0.005), 0.02)):
 def pecnn_rows(d, key, n_pairs, epochs, n_models, label=""):
     rows, times = [], []
     # A random subset: the pairs are ordered by pose index, i.e. by LHS position.
-    sub = np.sort(np.asarray(jax.random.permutation(jax.random.fold_in(key, n_pairs), d.A_train.shape[0]))[:n_pairs])
+    sub = np.sort(
+        np.asarray(jax.random.permutation(jax.random.fold_in(key, n_pairs), d.A_train.shape[0]))[
+            :n_pairs
+        ]
+    )
     for skip in (False, True):
-        fit = jc.learn.fit_pecnn(d.B_train[sub], d.A_train[sub], key, epochs=epochs, n_models=n_models,
-                                 linear_skip=skip, progress=True)
+        fit = jc.learn.fit_pecnn(
+            d.B_train[sub],
+            d.A_train[sub],
+            key,
+            epochs=epochs,
+            n_models=n_models,
+            linear_skip=skip,
+            progress=True,
+        )
         times.append(fit.train_time_s)
         ens = fit.model
         e = errors(ens.predict(d.B_test), d.A_test)
-        members = [errors(ens.member(i).predict(d.B_test), d.A_test)[0].mean() for i in range(ens.size)]
+        members = [
+            errors(ens.member(i).predict(d.B_test), d.A_test)[0].mean() for i in range(ens.size)
+        ]
         name = ("PECNN+skip" if skip else "PECNN") + label
         rows.append((name, e, (np.mean(members), np.std(members)), n_pairs))
     return rows, times
@@ -87,8 +114,10 @@ def pecnn_rows(d, key, n_pairs, epochs, n_models, label=""):
 def fmt(name, scenario, n, e, members=None):
     t, r = e
     extra = f"   members {members[0]:.4f} +- {members[1]:.4f}" if members is not None else ""
-    return (f"{name:<18} {scenario:<10} {n:>5}   {t.mean():.4f} +- {t.std():.4f}   "
-            f"{r.mean():.5f} +- {r.std():.5f}{extra}")
+    return (
+        f"{name:<18} {scenario:<10} {n:>5}   {t.mean():.4f} +- {t.std():.4f}   "
+        f"{r.mean():.5f} +- {r.std():.5f}{extra}"
+    )
 
 
 def main(argv=None):
@@ -111,7 +140,9 @@ def main(argv=None):
             results.append((name, scenario, n_tr, e, None))
         name, e = direct_row(d, k_direct)
         results.append((name, scenario, 0, e, None))
-        results.append(("simulator X", scenario, 0, errors(rigid_prediction(d.X, d.B_test), d.A_test), None))
+        results.append(
+            ("simulator X", scenario, 0, errors(rigid_prediction(d.X, d.B_test), d.A_test), None)
+        )
         sizes = (100, 300, 900) if scenario == "nonrigid" else (900,)
         for n in sizes:
             rows, times = pecnn_rows(d, k_net, min(n, n_tr), epochs, n_models)
@@ -121,12 +152,16 @@ def main(argv=None):
     total = time.perf_counter() - t_start
 
     print()
-    print(f"{'method':<18} {'errors':<10} {'pairs':>5}   {'translation mm':<18}   {'rotation deg':<20}")
+    print(
+        f"{'method':<18} {'errors':<10} {'pairs':>5}   {'translation mm':<18}   {'rotation deg':<20}"
+    )
     for name, scenario, n, e, members in results:
         print(fmt(name, scenario, n, e, members))
     print()
     for scenario, n, kind, t in train_times:
-        print(f"training time ({scenario}, {n} pairs, {kind}, {epochs} epochs x {n_models} members): {t:.1f} s")
+        print(
+            f"training time ({scenario}, {n} pairs, {kind}, {epochs} epochs x {n_models} members): {t:.1f} s"
+        )
     print(f"total run time: {total:.1f} s (CPU: {jax.devices()[0].device_kind})")
     plot(results, args.png)
 
@@ -149,7 +184,9 @@ def plot(results, path):
     ax.set_xticks(range(len(results)), labels, fontsize=6)
     ax.set_yscale("log")
     ax.set_ylabel("translation error of predicted motion (mm)")
-    ax.set_title("Predicted robot motion vs truth on 100 held-out pairs (blue: non-rigid errors, orange: none)")
+    ax.set_title(
+        "Predicted robot motion vs truth on 100 held-out pairs (blue: non-rigid errors, orange: none)"
+    )
     fig.tight_layout()
     fig.savefig(path, dpi=130)
     print(f"plot written to {path}")

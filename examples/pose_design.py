@@ -31,7 +31,9 @@ def scene(key, n_candidates=400):
     # Visible: target 0.2-0.8 m in front of the camera, within 35 deg of its optical axis.
     t = C[:, :3, 3]
     dist = jnp.linalg.norm(t, axis=-1)
-    visible = (t[:, 2] > 0) & (dist > 0.2) & (dist < 0.8) & (t[:, 2] / dist > jnp.cos(jnp.radians(35.0)))
+    visible = (
+        (t[:, 2] > 0) & (dist > 0.2) & (dist < 0.8) & (t[:, 2] / dist > jnp.cos(jnp.radians(35.0)))
+    )
     q = q[np.flatnonzero(np.asarray(visible))[:n_candidates]]
     return arm, X, Y, q
 
@@ -39,18 +41,22 @@ def scene(key, n_candidates=400):
 def design(arm, X, Y, q, k):
     J = jc.study.hand_eye_pose_jacobians(arm.forward(q), X, Y, SIGMA_ROT, SIGMA_T)
     sel = jc.study.select_poses(J, k)
-    jac1 = lambda qi: jc.study.hand_eye_pose_jacobians(arm.forward(qi)[None], X, Y, SIGMA_ROT, SIGMA_T)[0]  # noqa: E731
-    q_ref, start, end = jc.study.refine_design(q[sel.indices], jac1, arm.joint_lower, arm.joint_upper, maxiter=30)
+    jac1 = lambda qi: jc.study.hand_eye_pose_jacobians(
+        arm.forward(qi)[None], X, Y, SIGMA_ROT, SIGMA_T
+    )[0]  # noqa: E731
+    q_ref, start, end = jc.study.refine_design(
+        q[sel.indices], jac1, arm.joint_lower, arm.joint_upper, maxiter=30
+    )
     return sel, q_ref, start, end
-
-
 
 
 def real_errors(arm, X, Y, q_sets, key):
     """Rotation (deg) and translation (mm) errors of hand_eye LM, one per pose set (trial)."""
     G = arm.forward(q_sets)  # (T, k, 4, 4)
     C = se3.inverse(G @ X) @ Y
-    ang, dist = jax.jit(jax.vmap(lambda g, c, k: _one_error(g, c, k, X)))(G, C, jax.random.split(key, len(q_sets)))
+    ang, dist = jax.jit(jax.vmap(lambda g, c, k: _one_error(g, c, k, X)))(
+        G, C, jax.random.split(key, len(q_sets))
+    )
     return np.degrees(np.asarray(ang)), 1e3 * np.asarray(dist)
 
 
@@ -61,12 +67,19 @@ def plot(rows, path, k):
 
     fig = Figure(figsize=(10, 4))
     FigureCanvasAgg(fig)
-    for ax, (i, label) in zip(fig.subplots(1, 2), ((0, "rotation error (deg)"), (1, "translation error (mm)"))):
+    for ax, (i, label) in zip(
+        fig.subplots(1, 2), ((0, "rotation error (deg)"), (1, "translation error (mm)"))
+    ):
         hi = max(np.quantile(v[i], 0.99) for v in rows.values())
         bins = np.linspace(0.0, hi, 40)
         for name, v in rows.items():
-            ax.hist(v[i], bins=bins, histtype="step", linewidth=1.5,
-                    label=f"{name} (median {np.median(v[i]):.3g})")
+            ax.hist(
+                v[i],
+                bins=bins,
+                histtype="step",
+                linewidth=1.5,
+                label=f"{name} (median {np.median(v[i]):.3g})",
+            )
         ax.set_xlabel(label)
         ax.set_ylabel("trials")
         ax.legend(fontsize=8)
@@ -89,20 +102,28 @@ def main():
     args = ap.parse_args()
     arm, X, Y, q = scene(jax.random.PRNGKey(0))
     sel, q_ref, start, end = design(arm, X, Y, q, args.k)
-    print(f"{len(q)} visible candidates; D-optimal {args.k}-set log det {sel.log_det:.2f} "
-          f"({sel.exchanges} exchanges); joint-space refinement {start:.2f} -> {end:.2f}")
+    print(
+        f"{len(q)} visible candidates; D-optimal {args.k}-set log det {sel.log_det:.2f} "
+        f"({sel.exchanges} exchanges); joint-space refinement {start:.2f} -> {end:.2f}"
+    )
     C_ref = se3.inverse(arm.forward(q_ref) @ X) @ Y
     t = np.asarray(C_ref[:, :3, 3])
     seen = (t[:, 2] > 0) & (t[:, 2] / np.linalg.norm(t, axis=-1) > np.cos(np.radians(35.0)))
-    print(f"refined poses with the target still in the 35 deg view cone: {seen.sum()}/{len(seen)} "
-          "(the refinement enforces joint limits only, not visibility: check before using them)")
+    print(
+        f"refined poses with the target still in the 35 deg view cone: {seen.sum()}/{len(seen)} "
+        "(the refinement enforces joint limits only, not visibility: check before using them)"
+    )
     rng = np.random.default_rng(1)
     rand_sets = q[np.stack([rng.choice(len(q), args.k, replace=False) for _ in range(args.trials)])]
     key = jax.random.PRNGKey(2)
     rows = {
         "random": real_errors(arm, X, Y, rand_sets, key),
-        "D-optimal": real_errors(arm, X, Y, jnp.broadcast_to(q[sel.indices], (args.trials, args.k, 6)), key),
-        "D-opt + refined": real_errors(arm, X, Y, jnp.broadcast_to(q_ref, (args.trials, args.k, 6)), key),
+        "D-optimal": real_errors(
+            arm, X, Y, jnp.broadcast_to(q[sel.indices], (args.trials, args.k, 6)), key
+        ),
+        "D-opt + refined": real_errors(
+            arm, X, Y, jnp.broadcast_to(q_ref, (args.trials, args.k, 6)), key
+        ),
     }
     medians = {name: (np.median(r), np.median(t)) for name, (r, t) in rows.items()}
     print(f"{'pose set':<16} {'median rot err (deg)':>21} {'median trans err (mm)':>22}")

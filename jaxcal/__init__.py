@@ -101,8 +101,23 @@ if _typing.TYPE_CHECKING:  # what __getattr__ serves, spelled out for editors an
 
 # Subpackages are imported alone (``jaxcal.devices`` and ``jaxcal.cli`` without JAX); every other
 # public name comes from ``jaxcal._api``.
-_SUBPACKAGES = frozenset({"cli", "devices", "geometry", "handeye", "io", "kinematics", "learn", "lie", "plot",
-                          "sim", "solve", "study", "vision"})
+_SUBPACKAGES = frozenset(
+    {
+        "cli",
+        "devices",
+        "geometry",
+        "handeye",
+        "io",
+        "kinematics",
+        "learn",
+        "lie",
+        "plot",
+        "sim",
+        "solve",
+        "study",
+        "vision",
+    }
+)
 
 
 def _import(module: str):

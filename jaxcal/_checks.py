@@ -23,7 +23,9 @@ def as_numpy(name: str, value) -> np.ndarray:
     try:
         arr = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError) as exc:
-        raise ValueError(f"{name}: expected a numeric array, got {type(value).__name__} ({exc})") from None
+        raise ValueError(
+            f"{name}: expected a numeric array, got {type(value).__name__} ({exc})"
+        ) from None
     return arr
 
 
@@ -57,9 +59,11 @@ POSE_TOL = 1e-3  # |R^T R - I|, |det R - 1| and bottom-row error tolerated as ro
 def _det3(R: np.ndarray) -> np.ndarray:
     """Determinants of ``(..., 3, 3)`` matrices by the cofactor formula (numpy's LAPACK ``det`` costs
     a call per matrix)."""
-    return (R[..., 0, 0] * (R[..., 1, 1] * R[..., 2, 2] - R[..., 1, 2] * R[..., 2, 1])
-            - R[..., 0, 1] * (R[..., 1, 0] * R[..., 2, 2] - R[..., 1, 2] * R[..., 2, 0])
-            + R[..., 0, 2] * (R[..., 1, 0] * R[..., 2, 1] - R[..., 1, 1] * R[..., 2, 0]))
+    return (
+        R[..., 0, 0] * (R[..., 1, 1] * R[..., 2, 2] - R[..., 1, 2] * R[..., 2, 1])
+        - R[..., 0, 1] * (R[..., 1, 0] * R[..., 2, 2] - R[..., 1, 2] * R[..., 2, 0])
+        + R[..., 0, 2] * (R[..., 1, 0] * R[..., 2, 1] - R[..., 1, 1] * R[..., 2, 0])
+    )
 
 
 def _pose_defects(name: str, T, min_count: int | None, tol: float):
@@ -91,8 +95,10 @@ def _pose_defects(name: str, T, min_count: int | None, tol: float):
         elif det[idx] <= 0:
             why = f"rotation block is a reflection or singular (det = {det[idx]:.6f})"
         else:
-            why = (f"rotation block is not orthonormal with det +1 (|R^T R - I| = {orth[idx]:.2e}, "
-                   f"det = {det[idx]:.6f}; tolerance {tol:g})")
+            why = (
+                f"rotation block is not orthonormal with det +1 (|R^T R - I| = {orth[idx]:.2e}, "
+                f"det = {det[idx]:.6f}; tolerance {tol:g})"
+            )
         at = f"[{', '.join(map(str, idx))}]" if idx else ""
         raise ValueError(f"{name}{at}: not a rigid transform: {why}")
     return arr, np.maximum(orth, bottom)

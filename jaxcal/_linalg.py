@@ -185,6 +185,7 @@ def top_eigenvector(S, squarings: int = 16):
     repeated squaring: ``S^(2^k)`` (rescaled) tends to ``v v^T`` as ``(l2 / l1)^(2^k)``, so 16
     squarings resolve eigenvalue ratios up to 0.9994 to double precision (a nearly repeated top
     eigenvalue leaves ``v`` anywhere in its eigenspace). The sign is arbitrary."""
+
     def square(_, P):
         P = P @ P
         return P / jnp.maximum(jnp.max(jnp.abs(P)), 1e-300)
@@ -349,6 +350,7 @@ def householder_qr(A):
 
 def apply_qt(V, beta, b):
     """``Q^T b`` for ``b`` of length ``m`` (reflectors from :func:`householder_qr`)."""
+
     def step(k, b):
         v = V[:, k]
         return b - beta[k] * v * jnp.dot(v, b)

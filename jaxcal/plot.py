@@ -34,8 +34,19 @@ def figure(nrows: int = 1, ncols: int = 1, **kwargs):
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    grid = {k: kwargs.pop(k) for k in ("sharex", "sharey", "squeeze", "width_ratios", "height_ratios",
-                                         "subplot_kw", "gridspec_kw") if k in kwargs}
+    grid = {
+        k: kwargs.pop(k)
+        for k in (
+            "sharex",
+            "sharey",
+            "squeeze",
+            "width_ratios",
+            "height_ratios",
+            "subplot_kw",
+            "gridspec_kw",
+        )
+        if k in kwargs
+    }
     fig = Figure(**kwargs)
     FigureCanvasAgg(fig)
     return fig, fig.subplots(nrows, ncols, **grid)
@@ -78,8 +89,15 @@ def _unit_label(unit: str) -> str:
     return f" ({unit})" if unit else ""
 
 
-def plot_hand_eye_residuals(T_base_gripper, T_cam_target, result, path, setup: str = "eye_in_hand",
-                            unit: str = "", title: str = "") -> str:
+def plot_hand_eye_residuals(
+    T_base_gripper,
+    T_cam_target,
+    result,
+    path,
+    setup: str = "eye_in_hand",
+    unit: str = "",
+    title: str = "",
+) -> str:
     """Bar plots of the per-station rotation (deg) and translation residuals of ``result.X``
     (rejected stations, ``result.inliers`` False, in red). Returns ``str(path)``."""
     ang, dist = hand_eye_pose_residuals(T_base_gripper, T_cam_target, result.X, setup)
@@ -107,7 +125,9 @@ def _per_measurement(residuals, result):
     if isinstance(residuals, (tuple, list)) and len(residuals) == 2:
         ang, dist = (np.asarray(a, float).reshape(-1) for a in residuals)
         if ang.shape != dist.shape:
-            raise ValueError(f"plot_calibration: {ang.size} rotation but {dist.size} translation residuals")
+            raise ValueError(
+                f"plot_calibration: {ang.size} rotation but {dist.size} translation residuals"
+            )
         return ang, dist
     r = np.asarray(residuals, float)
     if r.ndim != 2 or r.shape[1] != 6:
@@ -118,7 +138,9 @@ def _per_measurement(residuals, result):
     return np.linalg.norm(r[:, :3], axis=1), np.linalg.norm(r[:, 3:], axis=1)
 
 
-def plot_calibration(result, path, *, residuals=None, unit: str | None = None, title: str = "") -> str:
+def plot_calibration(
+    result, path, *, residuals=None, unit: str | None = None, title: str = ""
+) -> str:
     """PNG of a hand-eye-family result (AX=XB, AX=YB or AXB=YCZ): what it determined and how well.
 
     Right column, always: the 1-sigma of every unknown (``X``, ``Y``, ``Z`` as solved), rotation in
@@ -141,7 +163,9 @@ def plot_calibration(result, path, *, residuals=None, unit: str | None = None, t
     """
     code = np.asarray(result.status_code)
     if code.ndim > 0:
-        raise ValueError(f"plot_calibration: plots one problem; got a batch of {code.size} (index it first)")
+        raise ValueError(
+            f"plot_calibration: plots one problem; got a batch of {code.size} (index it first)"
+        )
     unit = result.unit if unit is None else unit
     ulabel = _unit_label(unit)
     per = _per_measurement(residuals, result)
@@ -155,25 +179,38 @@ def plot_calibration(result, path, *, residuals=None, unit: str | None = None, t
         ang, dist = per
         idx = np.arange(ang.size)
         inl, colors = _inlier_colors(result, ang.size)
-        for ax, values, label in ((axes[0, 0], np.degrees(ang), "rotation residual (deg)"),
-                                  (axes[1, 0], dist, f"translation residual{ulabel}")):
+        for ax, values, label in (
+            (axes[0, 0], np.degrees(ang), "rotation residual (deg)"),
+            (axes[1, 0], dist, f"translation residual{ulabel}"),
+        ):
             ax.bar(idx, values, color=colors)
-            ax.axhline(float(np.sqrt(np.mean(values[inl] ** 2))) if inl.any() else 0.0, color="k", ls="--", lw=1,
-                       label="RMS")
+            ax.axhline(
+                float(np.sqrt(np.mean(values[inl] ** 2))) if inl.any() else 0.0,
+                color="k",
+                ls="--",
+                lw=1,
+                label="RMS",
+            )
             ax.set_ylabel(label)
             ax.grid(True, axis="y", alpha=0.3)
         axes[0, 0].legend(loc="upper right", fontsize=8)
         axes[1, 0].set_xlabel("measurement")
     width = 0.26
     axis_colors = ("tab:red", "tab:green", "tab:blue")
-    for row, (ax, scale, label) in enumerate(((axes[0, -1], np.degrees(1.0), "1-sigma rotation (deg)"),
-                                              (axes[1, -1], 1.0, f"1-sigma translation{ulabel}"))):
+    for row, (ax, scale, label) in enumerate(
+        (
+            (axes[0, -1], np.degrees(1.0), "1-sigma rotation (deg)"),
+            (axes[1, -1], 1.0, f"1-sigma translation{ulabel}"),
+        )
+    ):
         s = std.reshape(len(names), 6)[:, 3 * row : 3 * row + 3] * scale
         finite = np.isfinite(s)
         top = float(s[finite].max()) * 1.15 if finite.any() and s[finite].max() > 0 else 1.0
         for a in range(3):
             x = np.arange(len(names)) + (a - 1) * width
-            ax.bar(x, np.where(finite[:, a], s[:, a], 0.0), width, color=axis_colors[a], label="xyz"[a])
+            ax.bar(
+                x, np.where(finite[:, a], s[:, a], 0.0), width, color=axis_colors[a], label="xyz"[a]
+            )
             for k in np.flatnonzero(~finite[:, a]):
                 ax.bar(x[k], top, width, color="lightgrey", hatch="//", edgecolor="k")
                 ax.text(x[k], top, "undetermined", rotation=90, ha="center", va="top", fontsize=7)
@@ -195,15 +232,21 @@ def plot_sweep(sweeps, path, unit: str = "", title: str = "") -> str:
     for name, s in sweeps.items():
         x = np.asarray(s.noise_levels)
         ok = s.ok()
-        for ax, err, sl in ((axes[0], np.degrees(np.asarray(s.rotation_error)), slice(0, 3)),
-                            (axes[1], np.asarray(s.translation_error), slice(3, 6))):
-            med = np.array([np.median(err[i][ok[i]]) if ok[i].any() else np.nan for i in range(len(x))])
+        for ax, err, sl in (
+            (axes[0], np.degrees(np.asarray(s.rotation_error)), slice(0, 3)),
+            (axes[1], np.asarray(s.translation_error), slice(3, 6)),
+        ):
+            med = np.array(
+                [np.median(err[i][ok[i]]) if ok[i].any() else np.nan for i in range(len(x))]
+            )
             (line,) = ax.plot(x, med, marker="o", label=name)
             std = np.linalg.norm(np.asarray(s.std)[..., sl], axis=-1)
             if sl.start == 0:
                 std = np.degrees(std)
             if np.isfinite(std).any():
-                pred = np.array([np.nanmedian(std[i][ok[i]]) if ok[i].any() else np.nan for i in range(len(x))])
+                pred = np.array(
+                    [np.nanmedian(std[i][ok[i]]) if ok[i].any() else np.nan for i in range(len(x))]
+                )
                 ax.fill_between(x, 0, pred, color=line.get_color(), alpha=0.15)
     axes[0].set(xlabel="noise level", ylabel="median rotation error (deg)")
     axes[1].set(xlabel="noise level", ylabel=f"median translation error{_unit_label(unit)}")
@@ -229,11 +272,15 @@ def plot_kinematic_residuals(path, result, nominal, q, measurements, unit: str =
     F0 = nominal.forward(q)
     if result.kind == "pose":
         p_meas = np.asarray(measurements)[:, :3, 3]
-        before = np.linalg.norm(np.asarray(result.base @ F0 @ result.tool)[:, :3, 3] - p_meas, axis=-1)
+        before = np.linalg.norm(
+            np.asarray(result.base @ F0 @ result.tool)[:, :3, 3] - p_meas, axis=-1
+        )
         after = np.linalg.norm(np.asarray(result.predict(q))[:, :3, 3] - p_meas, axis=-1)
     else:
         p_meas = np.asarray(measurements)
-        before = np.linalg.norm(np.asarray(se3.apply(result.base @ F0, result.tool[:3, 3])) - p_meas, axis=-1)
+        before = np.linalg.norm(
+            np.asarray(se3.apply(result.base @ F0, result.tool[:3, 3])) - p_meas, axis=-1
+        )
         after = np.linalg.norm(np.asarray(result.predict(q)) - p_meas, axis=-1)
     fig, ax = figure(figsize=(8, 3.5))
     idx = np.arange(1, len(before) + 1)

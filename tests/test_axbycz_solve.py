@@ -14,8 +14,13 @@ from jaxcal.lie import se3
 
 def cell(key=0, n=20, n_fixed_a=8, n_fixed_c=8, noise=0.0, **kw):
     return jc.sim.multi_robot_cell(
-        jax.random.PRNGKey(key), n, n_fixed_a=n_fixed_a, n_fixed_c=n_fixed_c,
-        noise_rotation=np.radians(0.1) * noise, noise_translation=0.5 * noise, **kw,
+        jax.random.PRNGKey(key),
+        n,
+        n_fixed_a=n_fixed_a,
+        n_fixed_c=n_fixed_c,
+        noise_rotation=np.radians(0.1) * noise,
+        noise_translation=0.5 * noise,
+        **kw,
     )
 
 
@@ -30,7 +35,11 @@ def assert_recovers(r, c, tol=1e-9):
 def test_noise_free_recovery_designed_experiment(method):
     """Both robots moving, plus a group with robot 1 still and one with robot 2 still."""
     c = cell()
-    assert c.A.shape == (36, 4, 4) and int(jnp.sum(c.group == 1)) == 8 and int(jnp.sum(c.group == 2)) == 8
+    assert (
+        c.A.shape == (36, 4, 4)
+        and int(jnp.sum(c.group == 1)) == 8
+        and int(jnp.sum(c.group == 2)) == 8
+    )
     np.testing.assert_allclose(np.asarray(c.A @ c.X @ c.B), np.asarray(c.Y @ c.C @ c.Z), atol=1e-9)
     r = jc.solve_axbycz(c.A, c.B, c.C, method=method, unit="mm")
     assert_recovers(r, c)
@@ -71,7 +80,10 @@ def test_degenerate_data_are_refused():
         jc.solve_axbycz(const(c.A), B, c.C, unit="mm")
     # In a batch (as under jit/vmap) the status says so and the good problem is unaffected.
     r = jc.solve_axbycz(
-        jnp.stack([const(c.A), c.A]), jnp.stack([const(c.B), c.B]), jnp.stack([const(c.C), c.C]), unit="mm"
+        jnp.stack([const(c.A), c.A]),
+        jnp.stack([const(c.B), c.B]),
+        jnp.stack([const(c.C), c.C]),
+        unit="mm",
     )
     assert r.status[0].startswith("degenerate") and r.status[1] == "ok"
     assert r.X.shape == (2, 4, 4) and n == 36

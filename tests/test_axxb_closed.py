@@ -178,11 +178,17 @@ def test_pitfalls_quaternion_sign_flips_do_not_change_the_answer():
     X = se3_np([0.4, -1.1, 0.7], [0.1, 0.2, -0.3])
     A, B = _exact_motions(X, _random_motions(rng))
     # Noise, so that the methods' answers differ and each depends on every motion.
-    A = A @ np.array([se3_np(rng.normal(0, 1e-3, 3), rng.normal(0, 1e-3, 3)) for _ in range(N_MOTIONS)])
+    A = A @ np.array(
+        [se3_np(rng.normal(0, 1e-3, 3), rng.normal(0, 1e-3, 3)) for _ in range(N_MOTIONS)]
+    )
     m = mo.from_matrices(jnp.asarray(A), jnp.asarray(B))
     signs = jnp.asarray(rng.choice([-1.0, 1.0], (4, N_MOTIONS, 2)))
-    batch = mo.Motions(m.qA * signs[..., :1], jnp.broadcast_to(m.tA, (4, N_MOTIONS, 3)),
-                       m.qB * signs[..., 1:], jnp.broadcast_to(m.tB, (4, N_MOTIONS, 3)))
+    batch = mo.Motions(
+        m.qA * signs[..., :1],
+        jnp.broadcast_to(m.tA, (4, N_MOTIONS, 3)),
+        m.qB * signs[..., 1:],
+        jnp.broadcast_to(m.tB, (4, N_MOTIONS, 3)),
+    )
     batch = jax.tree_util.tree_map(lambda a, b: a.at[0].set(b), batch, m)  # first: as computed
     w = jnp.ones(N_MOTIONS)
     for k in range(len(CLOSED)):

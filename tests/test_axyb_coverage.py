@@ -24,14 +24,18 @@ def _solve_trials(G, C):
 
 
 def test_one_sigma_matches_empirical_spread():
-    cell = jc.sim.robot_world_cell(jax.random.PRNGKey(11), N, noise_rotation=0.0, noise_translation=0.0)
+    cell = jc.sim.robot_world_cell(
+        jax.random.PRNGKey(11), N, noise_rotation=0.0, noise_translation=0.0
+    )
     keys = jax.random.split(jax.random.PRNGKey(12), TRIALS)
     sigma_r, sigma_t = np.radians(0.1), 0.5
     C = jax.vmap(lambda k: jc.sim.sensor_noise(k, cell.T_cam_world_true, sigma_r, sigma_t))(keys)
     r = _solve_trials(cell.T_base_gripper, C)
     assert np.all(r.ok)
     # Errors as right-perturbation tangents at the truth, the covariance's coordinates.
-    err = np.concatenate([np.asarray(se3.local(cell.X, r.X)), np.asarray(se3.local(cell.Y, r.Y))], -1)
+    err = np.concatenate(
+        [np.asarray(se3.local(cell.X, r.X)), np.asarray(se3.local(cell.Y, r.Y))], -1
+    )
     empirical = err.std(axis=0)
     predicted = np.sqrt(np.mean(np.asarray(r.std) ** 2, axis=0))
     ratio = predicted / empirical

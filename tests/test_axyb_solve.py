@@ -32,7 +32,11 @@ def cv2_axyb(A, B, method):
     (base2gripper), so our (A, B, X, Y) are exactly its (A, B, X, Z)."""
     A, B = np.asarray(A), np.asarray(B)
     R_bw, t_bw, R_gc, t_gc = cv2.calibrateRobotWorldHandEye(
-        list(A[:, :3, :3]), list(A[:, :3, 3:4]), list(B[:, :3, :3]), list(B[:, :3, 3:4]), method=CV_METHODS[method]
+        list(A[:, :3, :3]),
+        list(A[:, :3, 3:4]),
+        list(B[:, :3, :3]),
+        list(B[:, :3, 3:4]),
+        method=CV_METHODS[method],
     )
     X, Y = np.eye(4), np.eye(4)
     X[:3, :3], X[:3, 3] = R_bw, t_bw.ravel()
@@ -53,7 +57,9 @@ def test_noise_free_recovery(method):
     assert r.status == "ok" and r.method == method and r.unit == "mm"
     for T, T_true in ((r.X, X), (r.Y, Y)):
         np.testing.assert_allclose(np.asarray(T)[:3, :3], np.asarray(T_true)[:3, :3], atol=1e-9)
-        np.testing.assert_allclose(np.asarray(T)[:3, 3], np.asarray(T_true)[:3, 3], atol=1e-9 * 1000)
+        np.testing.assert_allclose(
+            np.asarray(T)[:3, 3], np.asarray(T_true)[:3, 3], atol=1e-9 * 1000
+        )
     assert r.covariance.shape == (12, 12) and r.std.shape == (12,)
     assert float(r.residual_rms_rotation) < 1e-9 and float(r.residual_rms_translation) < 1e-6
     assert int(r.num_used) == N and int(r.num_rejected) == 0 and bool(np.all(r.inliers))
@@ -65,7 +71,10 @@ def test_noise_free_recovery(method):
 def test_closed_forms_match_opencv(method, noise):
     """Same data, same algorithm: OpenCV's numbers to 1e-9 with and without noise."""
     cell = jc.sim.robot_world_cell(
-        jax.random.PRNGKey(1), N, noise_rotation=np.radians(0.1) * noise, noise_translation=0.5 * noise
+        jax.random.PRNGKey(1),
+        N,
+        noise_rotation=np.radians(0.1) * noise,
+        noise_translation=0.5 * noise,
     )
     A = cell.T_cam_world
     B = se3.inverse(cell.T_base_gripper)
@@ -81,7 +90,9 @@ def test_closed_forms_match_opencv(method, noise):
 
 @pytest.mark.parametrize("setup", ["eye_in_hand", "eye_to_hand"])
 def test_robot_world_hand_eye_noise_free(setup):
-    cell = jc.sim.robot_world_cell(jax.random.PRNGKey(2), N, setup=setup, noise_rotation=0.0, noise_translation=0.0)
+    cell = jc.sim.robot_world_cell(
+        jax.random.PRNGKey(2), N, setup=setup, noise_rotation=0.0, noise_translation=0.0
+    )
     r = jc.robot_world_hand_eye(cell.T_base_gripper, cell.T_cam_world, setup=setup, unit="mm")
     assert r.status == "ok"
     for T, T_true in ((r.X, cell.X), (r.Y, cell.Y)):
@@ -99,7 +110,10 @@ def test_accuracy_against_opencv_over_200_cells():
     assert np.all(r.ok)
     lm = {"X": pose_error(r.X, cells.X), "Y": pose_error(r.Y, cells.Y)}
     # OpenCV's frames too: T_world_base = Y^-1 and T_cam_gripper = X^-1.
-    lm_inv = {"X": pose_error(se3.inverse(r.X), se3.inverse(cells.X)), "Y": pose_error(se3.inverse(r.Y), se3.inverse(cells.Y))}
+    lm_inv = {
+        "X": pose_error(se3.inverse(r.X), se3.inverse(cells.X)),
+        "Y": pose_error(se3.inverse(r.Y), se3.inverse(cells.Y)),
+    }
     A = np.asarray(cells.T_cam_world)
     B = np.asarray(se3.inverse(cells.T_base_gripper))
     for method in CV_METHODS:
@@ -115,7 +129,11 @@ def test_accuracy_against_opencv_over_200_cells():
             cv_rot, cv_t = np.mean(errs[name], axis=0)
             assert lm[name][0].mean() <= cv_rot, (method, name, "rotation")
             assert lm[name][1].mean() <= cv_t, (method, name, "translation")
-            assert lm_inv[name][1].mean() <= np.mean(errs_inv[name], axis=0)[1], (method, name, "opencv frame")
+            assert lm_inv[name][1].mean() <= np.mean(errs_inv[name], axis=0)[1], (
+                method,
+                name,
+                "opencv frame",
+            )
 
 
 def planar_problem(n=N):
@@ -177,7 +195,9 @@ def test_rough_guess_reaches_the_same_optimum():
     off = se3.exp(jnp.array([0.05, -0.08, 0.06, 20.0, -10.0, 15.0]))
     guess = (cell.X @ off, cell.Y @ se3.inverse(off))
     r1 = jc.robot_world_hand_eye(cell.T_base_gripper, cell.T_cam_world, noise=noise, unit="mm")
-    r2 = jc.robot_world_hand_eye(cell.T_base_gripper, cell.T_cam_world, noise=noise, init=guess, unit="mm")
+    r2 = jc.robot_world_hand_eye(
+        cell.T_base_gripper, cell.T_cam_world, noise=noise, init=guess, unit="mm"
+    )
     assert r1.status == "ok" and r2.status == "ok"
     assert abs(float(r1.noise_variance) - 1.0) < 1e-12  # known noise: s^2 = 1
     np.testing.assert_allclose(np.asarray(r2.X), np.asarray(r1.X), atol=1e-8)

@@ -27,7 +27,9 @@ import jaxcal as jc
 from jaxcal.cli import main as cli_main
 
 N = 8
-N_BIG = 12  # calibrate_laser needs >= 10 readings, solve_axbycz's Kronecker start >= 10 measurements
+N_BIG = (
+    12  # calibrate_laser needs >= 10 readings, solve_axbycz's Kronecker start >= 10 measurements
+)
 OUTCOMES: collections.Counter = collections.Counter()
 FLAGGED: list[str] = []  # results returned with a non-ok status, for the report
 
@@ -39,11 +41,28 @@ KNOWN_FAILING: dict[tuple[str, str], str] = {}
 # normal suite hand_eye, pivot_calibration and the line/plane/sphere fits run every case (the CLI
 # reuses their programs); for the other entry points only the cases refused at the Python boundary
 # run there, and the cases that reach the solver are `slow` (make test-slow).
-SOLVER_CASES = ("N=2", "identical poses", "nested lists", "float32", "rounded to 6 decimals",
-                "1e9-scale translations", "integers", "pure translations", "single-axis rotations",
-                "1e9 offset")
-SLOW_ENTRIES = ("solve_axxb", "solve_axyb", "robot_world_hand_eye", "solve_axbycz", "calibrate_laser",
-                "fit_cylinder", "fit_cube_corner", "groove_frame")
+SOLVER_CASES = (
+    "N=2",
+    "identical poses",
+    "nested lists",
+    "float32",
+    "rounded to 6 decimals",
+    "1e9-scale translations",
+    "integers",
+    "pure translations",
+    "single-axis rotations",
+    "1e9 offset",
+)
+SLOW_ENTRIES = (
+    "solve_axxb",
+    "solve_axyb",
+    "robot_world_hand_eye",
+    "solve_axbycz",
+    "calibrate_laser",
+    "fit_cylinder",
+    "fit_cube_corner",
+    "groove_frame",
+)
 
 
 # ----------------------------------------------------------------------------------- numpy scenes
@@ -98,7 +117,9 @@ INT_Y = _pose(np.rint(_rot([np.pi / 2, 0, 0])), [900.0, 150.0, -40.0])
 
 def _robot(kind: str, n: int, seed: int = 0) -> np.ndarray:
     rng = np.random.default_rng(seed)
-    return np.stack([_pose(R, t) for R, t in zip(_rotations(kind, n, rng), _translations(kind, n, rng))])
+    return np.stack(
+        [_pose(R, t) for R, t in zip(_rotations(kind, n, rng), _translations(kind, n, rng))]
+    )
 
 
 def _hand_eye_scene(kind: str, n: int = N):
@@ -115,7 +136,11 @@ def _scene(entry: str, kind: str) -> dict[str, np.ndarray]:
     args = _exact_scene(entry, kind)
     if kind != "integers":
         rng = np.random.default_rng(11)
-        k = "distances" if entry == "calibrate_laser" else [n for n in args if np.ndim(args[n]) == 3][-1]
+        k = (
+            "distances"
+            if entry == "calibrate_laser"
+            else [n for n in args if np.ndim(args[n]) == 3][-1]
+        )
         v = np.array(args[k], dtype=float)
         if v.ndim == 3:
             v[:, :3, 3] += 1e-3 * rng.normal(size=v[:, :3, 3].shape)
@@ -147,7 +172,9 @@ def _exact_scene(entry: str, kind: str) -> dict[str, np.ndarray]:
     if entry == "calibrate_laser":
         rng = np.random.default_rng(4)
         if kind == "generic":
-            R = np.stack([_rot(np.r_[rng.uniform(-0.3, 0.3, 2), rng.uniform(-1, 1)]) for _ in range(N_BIG)])
+            R = np.stack(
+                [_rot(np.r_[rng.uniform(-0.3, 0.3, 2), rng.uniform(-1, 1)]) for _ in range(N_BIG)]
+            )
         elif kind == "integers":
             R = np.stack([np.rint(_rot([0, 0, k * np.pi / 2])) for k in range(N_BIG)])
         else:
@@ -155,8 +182,14 @@ def _exact_scene(entry: str, kind: str) -> dict[str, np.ndarray]:
         t = rng.uniform(-80, 80, size=(N_BIG, 3)) * np.array([1, 1, 0.3]) + np.array([0, 0, 100.0])
         t = np.rint(t) if kind == "integers" else t
         T = np.stack([_pose(r, tt) for r, tt in zip(R, t)])
-        o, u = np.array([10.0, -5.0, 60.0]), np.array([0.05, -0.03, 1.0]) / np.linalg.norm([0.05, -0.03, 1.0])
-        n_pl, h = np.array([0.0, 0.0, 1.0]), 300.0  # the plane z = 300 in the base frame, facing the beam
+        o, u = (
+            np.array([10.0, -5.0, 60.0]),
+            np.array([0.05, -0.03, 1.0]) / np.linalg.norm([0.05, -0.03, 1.0]),
+        )
+        n_pl, h = (
+            np.array([0.0, 0.0, 1.0]),
+            300.0,
+        )  # the plane z = 300 in the base frame, facing the beam
         p0 = np.einsum("nij,j->ni", R, o) + t
         d = (h - p0 @ n_pl) / (np.einsum("nij,j->ni", R, u) @ n_pl)
         return {"T_base_flange": T, "distances": d}
@@ -167,7 +200,9 @@ POSE_ENTRIES = {
     "hand_eye": lambda a: jc.hand_eye(a["T_base_gripper"], a["T_cam_target"]),
     "solve_axxb": lambda a: jc.solve_axxb(a["A"], a["B"]),
     "solve_axyb": lambda a: jc.solve_axyb(a["A"], a["B"]),
-    "robot_world_hand_eye": lambda a: jc.robot_world_hand_eye(a["T_base_gripper"], a["T_cam_world"]),
+    "robot_world_hand_eye": lambda a: jc.robot_world_hand_eye(
+        a["T_base_gripper"], a["T_cam_world"]
+    ),
     "solve_axbycz": lambda a: jc.solve_axbycz(a["A"], a["B"], a["C"]),
     "pivot_calibration": lambda a: jc.pivot_calibration(a["T_cam_marker"]),
     "calibrate_laser": lambda a: jc.calibrate_laser(a["T_base_flange"], a["distances"]),
@@ -186,6 +221,7 @@ def _edit_first(fn):
         k = _first_pose(args)
         args[k] = fn(np.array(args[k], dtype=float))
         return args, k
+
     return case
 
 
@@ -193,6 +229,7 @@ def _set(idx, value):
     def fn(T):
         T[idx] = value
         return T
+
     return fn
 
 
@@ -209,17 +246,21 @@ def _scale(T):
 def _truncate(n):
     def case(args):
         return {k: np.asarray(v)[:n] for k, v in args.items()}, None
+
     return case
 
 
 def _all(fn):
     def case(args):
         return {k: fn(np.asarray(v)) for k, v in args.items()}, None
+
     return case
 
 
 def _identical(args):
-    return {k: np.broadcast_to(np.asarray(v)[:1], np.shape(v)).copy() for k, v in args.items()}, None
+    return {
+        k: np.broadcast_to(np.asarray(v)[:1], np.shape(v)).copy() for k, v in args.items()
+    }, None
 
 
 def _scale_translations(args):
@@ -237,6 +278,7 @@ def _scale_translations(args):
 def _kind(kind):
     def case(entry):
         return _scene(entry, kind), None
+
     case.scene = True
     return case
 
@@ -281,8 +323,11 @@ def _points_scene(entry: str) -> dict[str, np.ndarray]:
         return {"points": 25.0 * d / np.linalg.norm(d, axis=1, keepdims=True) + [3.0, -2.0, 40.0]}
     if entry == "fit_cylinder":
         a = rng.uniform(0, 2 * np.pi, N_BIG)
-        return {"points": np.c_[10.0 * np.cos(a), 10.0 * np.sin(a), rng.uniform(-30, 30, N_BIG)]
-                @ _rot([0.2, 0.4, 0.0]).T + [5.0, 6.0, 7.0]}
+        return {
+            "points": np.c_[10.0 * np.cos(a), 10.0 * np.sin(a), rng.uniform(-30, 30, N_BIG)]
+            @ _rot([0.2, 0.4, 0.0]).T
+            + [5.0, 6.0, 7.0]
+        }
     if entry == "fit_cube_corner":
         f = lambda i, j, k: np.stack([_ax(i, j, k, p) for p in rng.uniform(2, 20, (6, 2))])  # noqa: E731
         return {"points_a": f(0, 1, 2), "points_b": f(1, 2, 0), "points_c": f(2, 0, 1)}
@@ -323,12 +368,14 @@ def _edit_points(fn):
         k = _first_points(args)
         args[k] = fn(np.array(args[k], dtype=float))
         return args, k
+
     return case
 
 
 def _truncate_points(n):
     def case(args):
         return {k: (np.asarray(v)[:n] if np.ndim(v) == 2 else v) for k, v in args.items()}, None
+
     return case
 
 
@@ -394,7 +441,8 @@ def _params(entries, cases):
     for e in entries:
         for c in cases:
             if (e in SINGLE_INPUT and c == "mismatched batch") or (
-                    e == "pivot_calibration" and c == "mismatched N"):
+                e == "pivot_calibration" and c == "mismatched N"
+            ):
                 continue  # one input: nothing to mismatch
             marks = ()
             if (e, c) in KNOWN_FAILING:
@@ -412,7 +460,9 @@ def test_pose_entry_points(entry, case):
         args, bad = fn(entry)
     else:
         args, bad = fn(_scene(entry, "generic"))
-    names = (bad,) if bad is not None and case != "mismatched N" else (*_scene(entry, "generic"), entry)
+    names = (
+        (bad,) if bad is not None and case != "mismatched N" else (*_scene(entry, "generic"), entry)
+    )
     _judge(entry, lambda: POSE_ENTRIES[entry](args), names, must)
 
 
@@ -420,8 +470,11 @@ def test_pose_entry_points(entry, case):
 def test_point_entry_points(entry, case):
     fn, must = POINT_CASES[case]
     args, bad = fn(_points_scene(entry))
-    names = (bad,) if bad is not None and must == "error" and case != "mismatched batch" else (
-        *_points_scene(entry), entry)
+    names = (
+        (bad,)
+        if bad is not None and must == "error" and case != "mismatched batch"
+        else (*_points_scene(entry), entry)
+    )
     _judge(entry, lambda: POINT_ENTRIES[entry](args), names, must)
 
 
@@ -442,7 +495,9 @@ def test_rounded_laser_poses_calibrate_to_the_truth():
     a = _scene("calibrate_laser", "generic")
     f = jc.calibrate_laser(np.round(a["T_base_flange"], 6), np.round(a["distances"], 6))
     assert f.status == "ok" and f.input_correction > 1e-9
-    assert np.all(np.abs(np.asarray(f.origin) - [10.0, -5.0, 60.0]) < 5 * np.asarray(f.std[:3]) + 1e-6)
+    assert np.all(
+        np.abs(np.asarray(f.origin) - [10.0, -5.0, 60.0]) < 5 * np.asarray(f.std[:3]) + 1e-6
+    )
 
 
 # ----------------------------------------------------------------------------- io.load_poses
@@ -471,11 +526,19 @@ def _file_cases():
         "bad bottom row": (_matrix_csv(bottom), "error"),
         "string cell": (_matrix_csv(G).replace(rows[2].split(",")[5], "abc", 1), "error"),
         "ragged row": (_matrix_csv(G) + "1,2,3\n", "error"),
-        "rounded to 6 decimals": (header + "\n" + "".join(
-            ",".join(f"{v:.6f}" for v in M.ravel()) + "\n" for M in G), "ok"),
+        "rounded to 6 decimals": (
+            header + "\n" + "".join(",".join(f"{v:.6f}" for v in M.ravel()) + "\n" for M in G),
+            "ok",
+        ),
         "float32": (_matrix_csv(G.astype(np.float32)), "ok"),
-        "integers": (header + "\n" + "".join(
-            ",".join(str(int(v)) for v in M.ravel()) + "\n" for M in _robot("integers", N)), "ok"),
+        "integers": (
+            header
+            + "\n"
+            + "".join(
+                ",".join(str(int(v)) for v in M.ravel()) + "\n" for M in _robot("integers", N)
+            ),
+            "ok",
+        ),
         "1e9-scale translations": (_matrix_csv(_big(G)), "ok"),
         "pure translations": (_matrix_csv(_robot("pure translations", N)), "ok"),
         "json float32": (json.dumps({"poses": G.astype(np.float32).astype(float).tolist()}), "ok"),
@@ -508,7 +571,9 @@ def test_load_poses_on_files(tmp_path, case):
     else:
         assert np.all(np.isfinite(s.T)) and s.T.shape[1:] == (4, 4)
         R = s.T[:, :3, :3]
-        np.testing.assert_allclose(np.swapaxes(R, -1, -2) @ R, np.broadcast_to(np.eye(3), R.shape), atol=1e-12)
+        np.testing.assert_allclose(
+            np.swapaxes(R, -1, -2) @ R, np.broadcast_to(np.eye(3), R.shape), atol=1e-12
+        )
         outcome = "ok"
     OUTCOMES[outcome] += 1
     assert outcome == must, (case, outcome)
@@ -520,24 +585,84 @@ def _cli_cases():
     refl = C.copy()
     refl[2, :3, :3] = refl[2, :3, :3] @ np.diag([1, 1, -1.0])
     six = lambda T: "".join(  # noqa: E731
-        ",".join(f"{v:.6f}" for v in M.ravel()) + "\n" for M in T)
+        ",".join(f"{v:.6f}" for v in M.ravel()) + "\n" for M in T
+    )
     header = ",".join(f"m{i}{j}" for i in range(4) for j in range(4)) + "\n"
     pts = _points_scene("fit_plane")["points"]
     return {
         # name: (command, files {name: text}, expected exit, file the message must name)
-        "hand-eye rounded to 6 decimals": ("hand-eye", {"robot": header + six(G), "sensor": header + six(C)}, 0, None),
-        "hand-eye reflection in sensor file": ("hand-eye", {"robot": _matrix_csv(G), "sensor": _matrix_csv(refl)}, 1, "sensor"),
-        "hand-eye mismatched N": ("hand-eye", {"robot": _matrix_csv(G), "sensor": _matrix_csv(C[:-1])}, 1, "sensor"),
-        "hand-eye N=2": ("hand-eye", {"robot": _matrix_csv(G[:2]), "sensor": _matrix_csv(C[:2])}, 1, None),
-        "hand-eye NaN": ("hand-eye", {"robot": _matrix_csv(G).replace(repr(float(G[0, 0, 3])), "nan"),
-                                      "sensor": _matrix_csv(C)}, 1, "robot"),
-        "hand-eye string cell": ("hand-eye", {"robot": _matrix_csv(G), "sensor": header + "a," * 15 + "b\n"}, 1, "sensor"),
+        "hand-eye rounded to 6 decimals": (
+            "hand-eye",
+            {"robot": header + six(G), "sensor": header + six(C)},
+            0,
+            None,
+        ),
+        "hand-eye reflection in sensor file": (
+            "hand-eye",
+            {"robot": _matrix_csv(G), "sensor": _matrix_csv(refl)},
+            1,
+            "sensor",
+        ),
+        "hand-eye mismatched N": (
+            "hand-eye",
+            {"robot": _matrix_csv(G), "sensor": _matrix_csv(C[:-1])},
+            1,
+            "sensor",
+        ),
+        "hand-eye N=2": (
+            "hand-eye",
+            {"robot": _matrix_csv(G[:2]), "sensor": _matrix_csv(C[:2])},
+            1,
+            None,
+        ),
+        "hand-eye NaN": (
+            "hand-eye",
+            {
+                "robot": _matrix_csv(G).replace(repr(float(G[0, 0, 3])), "nan"),
+                "sensor": _matrix_csv(C),
+            },
+            1,
+            "robot",
+        ),
+        "hand-eye string cell": (
+            "hand-eye",
+            {"robot": _matrix_csv(G), "sensor": header + "a," * 15 + "b\n"},
+            1,
+            "sensor",
+        ),
         "hand-eye missing file": ("hand-eye", {"robot": _matrix_csv(G)}, 1, "sensor"),
-        "pivot rounded to 6 decimals": ("pivot", {"poses": header + six(_scene("pivot_calibration", "generic")["T_cam_marker"])}, 0, None),
-        "pivot single-axis rotations": ("pivot", {"poses": _matrix_csv(_scene("pivot_calibration", "single-axis rotations")["T_cam_marker"])}, 1, None),
-        "plane NaN point": ("plane", {"points": "x,y,z\n" + "".join(f"{a},{b},{c}\n" for a, b, c in pts).replace(str(pts[1, 1]), "nan")}, 1, "points"),
+        "pivot rounded to 6 decimals": (
+            "pivot",
+            {"poses": header + six(_scene("pivot_calibration", "generic")["T_cam_marker"])},
+            0,
+            None,
+        ),
+        "pivot single-axis rotations": (
+            "pivot",
+            {
+                "poses": _matrix_csv(
+                    _scene("pivot_calibration", "single-axis rotations")["T_cam_marker"]
+                )
+            },
+            1,
+            None,
+        ),
+        "plane NaN point": (
+            "plane",
+            {
+                "points": "x,y,z\n"
+                + "".join(f"{a},{b},{c}\n" for a, b, c in pts).replace(str(pts[1, 1]), "nan")
+            },
+            1,
+            "points",
+        ),
         "plane two points": ("plane", {"points": "x,y,z\n1,2,3\n4,5,6\n"}, 1, None),
-        "plane float32 points": ("plane", {"points": "x,y,z\n" + "".join(f"{a},{b},{c}\n" for a, b, c in pts.astype(np.float32))}, 0, None),
+        "plane float32 points": (
+            "plane",
+            {"points": "x,y,z\n" + "".join(f"{a},{b},{c}\n" for a, b, c in pts.astype(np.float32))},
+            0,
+            None,
+        ),
     }
 
 
@@ -572,6 +697,9 @@ def test_cli_on_files(tmp_path, capsys, case):
 def test_zz_report_outcome_counts():
     """Prints the corpus size and outcome counts (run with ``-s``); runs last in this file."""
     total = sum(OUTCOMES.values())
-    print(f"\nbad-input corpus: {total} cases judged: " + ", ".join(f"{k} {v}" for k, v in sorted(OUTCOMES.items())))
+    print(
+        f"\nbad-input corpus: {total} cases judged: "
+        + ", ".join(f"{k} {v}" for k, v in sorted(OUTCOMES.items()))
+    )
     print("flagged: " + "; ".join(FLAGGED))
     assert total > 0

@@ -23,8 +23,9 @@ from rosbags.typesys import get_types_from_msg  # noqa: E402
 
 STORES = {1: get_typestore(Stores.ROS1_NOETIC), 2: get_typestore(Stores.ROS2_HUMBLE)}
 # Noetic's store has no tf2_msgs; its definition is one line (tf2_msgs/msg/TFMessage.msg).
-STORES[1].register(get_types_from_msg("geometry_msgs/TransformStamped[] transforms",
-                                      "tf2_msgs/msg/TFMessage"))
+STORES[1].register(
+    get_types_from_msg("geometry_msgs/TransformStamped[] transforms", "tf2_msgs/msg/TFMessage")
+)
 T0 = 1_700_000_000  # an epoch-sized start, as real bags have (s)
 _quat = jax.jit(so3.from_matrix)
 K_TRUE = np.array([[610.5, 0.0, 321.25], [0.0, 611.0, 239.5], [0.0, 0.0, 1.0]])
@@ -82,14 +83,17 @@ class _Bag:
     def transform_stamped(self, t_ns, parent, child, T):
         g = self.types
         Q, p = self._qp(T)
-        tr = g["geometry_msgs/msg/Transform"](translation=g["geometry_msgs/msg/Vector3"](*p),
-                                              rotation=Q)
-        return g["geometry_msgs/msg/TransformStamped"](header=self.header(t_ns, parent),
-                                                        child_frame_id=child, transform=tr)
+        tr = g["geometry_msgs/msg/Transform"](
+            translation=g["geometry_msgs/msg/Vector3"](*p), rotation=Q
+        )
+        return g["geometry_msgs/msg/TransformStamped"](
+            header=self.header(t_ns, parent), child_frame_id=child, transform=tr
+        )
 
     def tf(self, t_ns, links, static=False):
         msg = self.types["tf2_msgs/msg/TFMessage"](
-            transforms=[self.transform_stamped(t_ns, p, c, T) for p, c, T in links])
+            transforms=[self.transform_stamped(t_ns, p, c, T) for p, c, T in links]
+        )
         self.add("/tf_static" if static else "/tf", t_ns, msg)
 
     def pose(self, topic, t_ns, frame, T):
@@ -105,23 +109,35 @@ class _Bag:
         pose = g["geometry_msgs/msg/Pose"](position=g["geometry_msgs/msg/Point"](*p), orientation=Q)
         pwc = g["geometry_msgs/msg/PoseWithCovariance"](pose=pose, covariance=np.zeros(36))
         twist = g["geometry_msgs/msg/TwistWithCovariance"](
-            twist=g["geometry_msgs/msg/Twist"](linear=g["geometry_msgs/msg/Vector3"](0, 0, 0),
-                                               angular=g["geometry_msgs/msg/Vector3"](0, 0, 0)),
-            covariance=np.zeros(36))
-        msg = g["nav_msgs/msg/Odometry"](header=self.header(t_ns, frame), child_frame_id=child,
-                                         pose=pwc, twist=twist)
+            twist=g["geometry_msgs/msg/Twist"](
+                linear=g["geometry_msgs/msg/Vector3"](0, 0, 0),
+                angular=g["geometry_msgs/msg/Vector3"](0, 0, 0),
+            ),
+            covariance=np.zeros(36),
+        )
+        msg = g["nav_msgs/msg/Odometry"](
+            header=self.header(t_ns, frame), child_frame_id=child, pose=pwc, twist=twist
+        )
         self.add(topic, t_ns, msg)
 
     def camera_info(self, topic, t_ns, frame):
         g = self.types
         P = np.hstack([K_TRUE, np.zeros((3, 1))]).ravel()
         names = ("D", "K", "R", "P") if self.ros == 1 else ("d", "k", "r", "p")
-        roi = g["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0, width=0,
-                                                    do_rectify=False)
+        roi = g["sensor_msgs/msg/RegionOfInterest"](
+            x_offset=0, y_offset=0, height=0, width=0, do_rectify=False
+        )
         kw = dict(zip(names, (D_TRUE, K_TRUE.ravel(), np.eye(3).ravel(), P)))
         msg = g["sensor_msgs/msg/CameraInfo"](
-            header=self.header(t_ns, frame), height=480, width=640, distortion_model="plumb_bob",
-            binning_x=0, binning_y=0, roi=roi, **kw)
+            header=self.header(t_ns, frame),
+            height=480,
+            width=640,
+            distortion_model="plumb_bob",
+            binning_x=0,
+            binning_y=0,
+            roi=roi,
+            **kw,
+        )
         self.add(topic, t_ns, msg)
 
     def close(self):
@@ -201,8 +217,16 @@ def test_tf_chain_and_topics_read_back_exactly(bags, cell, kind):
 @pytest.fixture(scope="module")
 def from_arrays(cell):
     # The CLI's own call (same options, so one compilation serves both).
-    return jc.hand_eye(cell["G"], cell["C"], setup="eye_in_hand", method="lm", robust=None,
-                       ransac=False, noise=None, unit="m")
+    return jc.hand_eye(
+        cell["G"],
+        cell["C"],
+        setup="eye_in_hand",
+        method="lm",
+        robust=None,
+        ransac=False,
+        noise=None,
+        unit="m",
+    )
 
 
 def test_noise_free_calibration_from_bag_equals_arrays(bags, cell, from_arrays):
@@ -211,19 +235,40 @@ def test_noise_free_calibration_from_bag_equals_arrays(bags, cell, from_arrays):
     base = jc.io.read_bag(bags["ros1"], ("world", "base_link"))  # static: one pose
     assert len(base) == 1
     G = np.linalg.inv(base.T[0]) @ robot.T
-    r = jc.hand_eye(G, sensor.T, setup="eye_in_hand", method="lm", robust=None, ransac=False,
-                    noise=None, unit="m")
+    r = jc.hand_eye(
+        G,
+        sensor.T,
+        setup="eye_in_hand",
+        method="lm",
+        robust=None,
+        ransac=False,
+        noise=None,
+        unit="m",
+    )
     assert str(r.status) == "ok"
     np.testing.assert_allclose(r.X, from_arrays.X, rtol=0, atol=1e-9)
     np.testing.assert_allclose(r.X, cell["X"], rtol=0, atol=1e-8)
 
 
-@pytest.mark.parametrize("kind,sensor", [("mcap", ["--sensor-frames", "camera:target"]),
-                                         ("ros1", ["--sensor-topic", "/aruco/pose"])])
+@pytest.mark.parametrize(
+    "kind,sensor",
+    [("mcap", ["--sensor-frames", "camera:target"]), ("ros1", ["--sensor-topic", "/aruco/pose"])],
+)
 def test_cli_hand_eye_from_bag(bags, cell, from_arrays, tmp_path, kind, sensor, capsys):
     out = tmp_path / "r.json"
-    rc = jc.cli.main(["calibrate", "hand-eye", "--bag", str(bags[kind]), "--robot-frames",
-                      "base_link:tool0", *sensor, "--json", str(out)])
+    rc = jc.cli.main(
+        [
+            "calibrate",
+            "hand-eye",
+            "--bag",
+            str(bags[kind]),
+            "--robot-frames",
+            "base_link:tool0",
+            *sensor,
+            "--json",
+            str(out),
+        ]
+    )
     assert rc == 0, capsys.readouterr().err
     doc = json.loads(out.read_text())
     assert doc["unit"] == "m" and doc["num_stations"] == N_STATIONS
@@ -244,22 +289,31 @@ def test_cli_bag_info(bags, capsys):
     info = jc.io.bag_info(bags["mcap"])
     assert info.truncated is None and info.format == "ROS 2 mcap"
     assert {(p, c, s) for p, c, s, *_ in info.tf} == {
-        ("world", "base_link", True), ("base_link", "link1", False), ("link1", "tool0", False),
-        ("camera", "target", False)}
+        ("world", "base_link", True),
+        ("base_link", "link1", False),
+        ("link1", "tool0", False),
+        ("camera", "target", False),
+    }
 
 
 def test_missing_frame_or_topic_names_what_exists(bags, capsys):
-    with pytest.raises(ValueError, match=r"no TF frame 'tool9'.*base_link, camera, link1, target, "
-                                         r"tool0, world"):
+    with pytest.raises(
+        ValueError,
+        match=r"no TF frame 'tool9'.*base_link, camera, link1, target, "
+        r"tool0, world",
+    ):
         jc.io.read_bag(bags["mcap"], ("base_link", "tool9"))
-    with pytest.raises(ValueError,
-                       match=r"no topic '/nope'.*/aruco/pose \(geometry_msgs/msg/PoseStamped\)"):
+    with pytest.raises(
+        ValueError, match=r"no topic '/nope'.*/aruco/pose \(geometry_msgs/msg/PoseStamped\)"
+    ):
         jc.io.read_bag(bags["ros1"], topic="/nope")
-    with pytest.raises(ValueError,
-                       match=r"/camera/camera_info is sensor_msgs/msg/CameraInfo, not a pose"):
+    with pytest.raises(
+        ValueError, match=r"/camera/camera_info is sensor_msgs/msg/CameraInfo, not a pose"
+    ):
         jc.io.read_bag(bags["ros1"], topic="/camera/camera_info")
-    with pytest.raises(ValueError,
-                       match=r"'camera' \(tree root 'camera'\) and 'tool0' \(tree root 'world'\)"):
+    with pytest.raises(
+        ValueError, match=r"'camera' \(tree root 'camera'\) and 'tool0' \(tree root 'world'\)"
+    ):
         jc.io.read_bag(bags["ros1"], ("camera", "tool0"))
     with pytest.raises(ValueError, match="exactly one of"):
         jc.io.read_bag(bags["ros1"], ("a", "b"), topic="/aruco/pose")
@@ -267,8 +321,18 @@ def test_missing_frame_or_topic_names_what_exists(bags, capsys):
         jc.io.read_bag(bags["ros1"], "base_link")
     with pytest.raises(FileNotFoundError, match="no such bag"):
         jc.io.read_bag(bags["ros1"].parent / "none.bag", ("a", "b"))
-    rc = jc.cli.main(["calibrate", "hand-eye", "--bag", str(bags["ros1"]), "--robot-frames",
-                      "base_link:tool0", "--sensor-frames", "camera:marker"])
+    rc = jc.cli.main(
+        [
+            "calibrate",
+            "hand-eye",
+            "--bag",
+            str(bags["ros1"]),
+            "--robot-frames",
+            "base_link:tool0",
+            "--sensor-frames",
+            "camera:marker",
+        ]
+    )
     err = capsys.readouterr().err
     assert rc == 1 and "no TF frame 'marker' in the bag; its frames: base_link" in err
 
@@ -314,10 +378,12 @@ def test_tf_tree_intermediate_static_frames_and_interpolation(tmp_path):
     B = _poses_at(_rodrigues(rng.normal(size=(len(tb), 3))), rng.normal(size=(len(tb), 3)))
     start = T0 * 10**9
     bag = _Bag(tmp_path / "tree", 2)
-    bag.tf(start, [("world", "base", S), ("tool0", "flange", F), ("world", "table", W)],
-           static=True)
-    events = sorted([(t, "a", i) for i, t in enumerate(ta)]
-                    + [(t, "b", i) for i, t in enumerate(tb)])
+    bag.tf(
+        start, [("world", "base", S), ("tool0", "flange", F), ("world", "table", W)], static=True
+    )
+    events = sorted(
+        [(t, "a", i) for i, t in enumerate(ta)] + [(t, "b", i) for i, t in enumerate(tb)]
+    )
     for t, which, i in events:
         if which == "a":
             bag.tf(start + int(t), [("base", "link1", A(np.array([t / 1e9]))[0])])
@@ -326,8 +392,11 @@ def test_tf_tree_intermediate_static_frames_and_interpolation(tmp_path):
     bag.close()
 
     inside = tb <= ta[-1]
-    with pytest.warns(UserWarning, match=rf"{(~inside).sum()} of {len(tb)} stamps of world->flange "
-                                         r"dropped: TF base->link1 is known only from"):
+    with pytest.warns(
+        UserWarning,
+        match=rf"{(~inside).sum()} of {len(tb)} stamps of world->flange "
+        r"dropped: TF base->link1 is known only from",
+    ):
         s = jc.io.read_bag(tmp_path / "tree", ("world", "flange"))
     np.testing.assert_array_equal(s.t, (start + tb[inside]) / 1e9)  # the child's own link's stamps
     truth = S @ A(tb[inside] / 1e9) @ B[inside] @ F
@@ -340,8 +409,10 @@ def test_tf_tree_intermediate_static_frames_and_interpolation(tmp_path):
     s3 = jc.io.read_bag(tmp_path / "tree", ("table", "base"))
     assert len(s3) == 1
     np.testing.assert_allclose(s3.T[0], np.linalg.inv(W) @ S, atol=1e-12)
-    with pytest.raises(ValueError, match="no stamp of base->tool0 falls inside"), \
-            pytest.warns(UserWarning, match="gaps over 0.015 s"):
+    with (
+        pytest.raises(ValueError, match="no stamp of base->tool0 falls inside"),
+        pytest.warns(UserWarning, match="gaps over 0.015 s"),
+    ):
         jc.io.read_bag(tmp_path / "tree", ("base", "tool0"), max_gap=0.015)
 
 
@@ -356,8 +427,9 @@ def _write_stream(path, cell, ros, chunk=None, abort_after=None, zstd=False):
     X, Y, C0 = cell["X"], cell["Y"], cell["C"][0]
 
     def C_of(t):  # the camera orbits the target origin (angular-speed bursts, as in test_io)
-        wv = np.stack([np.sin(1.3 * t) * np.exp(np.sin(0.7 * t)), np.cos(0.9 * t),
-                       np.sin(2.1 * t) ** 3], -1)
+        wv = np.stack(
+            [np.sin(1.3 * t) * np.exp(np.sin(0.7 * t)), np.cos(0.9 * t), np.sin(2.1 * t) ** 3], -1
+        )
         return C0 @ _poses_at(_rodrigues(0.3 * wv), np.zeros((len(t), 3)))
 
     tr = np.arange(1000) * 20_000_000  # ns after T0
@@ -366,8 +438,9 @@ def _write_stream(path, cell, ros, chunk=None, abort_after=None, zstd=False):
     C = C_of(tc / 1e9)
     start = T0 * 10**9
     b = _Bag(path, ros, chunk=chunk, zstd=zstd)
-    events = sorted([(t, 0, i) for i, t in enumerate(tr)]
-                    + [(t + OFFSET * 1e9, 1, i) for i, t in enumerate(tc)])
+    events = sorted(
+        [(t, 0, i) for i, t in enumerate(tr)] + [(t + OFFSET * 1e9, 1, i) for i, t in enumerate(tc)]
+    )
     for n, (t, which, i) in enumerate(events):
         if abort_after is not None and n == abort_after:
             b.w.abort()  # the recorder was killed: no index
@@ -383,17 +456,30 @@ def _write_stream(path, cell, ros, chunk=None, abort_after=None, zstd=False):
 @pytest.fixture(scope="module")
 def streams(cell, tmp_path_factory):
     d = tmp_path_factory.mktemp("streams")
-    return {"ros1": _write_stream(d / "s.bag", cell, 1, chunk=16384),
-            "mcap": _write_stream(d / "s_mcap", cell, 2),
-            "zstd": _write_stream(d / "s_zstd", cell, 2, zstd=True),
-            "active": _write_stream(d / "s.bag.active", cell, 1, chunk=16384, abort_after=900)}
+    return {
+        "ros1": _write_stream(d / "s.bag", cell, 1, chunk=16384),
+        "mcap": _write_stream(d / "s_mcap", cell, 2),
+        "zstd": _write_stream(d / "s_zstd", cell, 2, zstd=True),
+        "active": _write_stream(d / "s.bag.active", cell, 1, chunk=16384, abort_after=900),
+    }
 
 
 def test_cli_align_estimates_the_offset(streams, cell, tmp_path, capsys):
     out = tmp_path / "r.json"
-    args = ["calibrate", "hand-eye", "--bag", str(streams["ros1"]), "--robot-frames",
-            "base_link:tool0", "--sensor-topic", "/aruco/pose", "--max-poses", str(N_STATIONS),
-            "--json", str(out)]
+    args = [
+        "calibrate",
+        "hand-eye",
+        "--bag",
+        str(streams["ros1"]),
+        "--robot-frames",
+        "base_link:tool0",
+        "--sensor-topic",
+        "/aruco/pose",
+        "--max-poses",
+        str(N_STATIONS),
+        "--json",
+        str(out),
+    ]
     assert jc.cli.main([*args, "--align"]) == 0, capsys.readouterr().err
     doc = json.loads(out.read_text())
     assert abs(doc["time_offset_s"] - OFFSET) < 0.003
@@ -417,14 +503,15 @@ def test_truncated_bag_reads_what_it_can_and_says_so(streams, kind, tmp_path):
         shutil.copytree(streams[kind], cut)
         data = next(cut.glob("*.mcap")).read_bytes()
     target = cut if kind == "ros1" else next(cut.glob("*.mcap"))
-    target.write_bytes(data[:int(0.55 * len(data))])
-    with pytest.warns(jc.io.BagTruncatedWarning,
-                      match=r"read \d+ messages from t = 1700000000.000 s"):
+    target.write_bytes(data[: int(0.55 * len(data))])
+    with pytest.warns(
+        jc.io.BagTruncatedWarning, match=r"read \d+ messages from t = 1700000000.000 s"
+    ):
         part = jc.io.read_bag(cut, ("base_link", "tool0"))
     # zstd decodes whole blocks (128 KiB) only: less of a cut compressed chunk comes back.
     assert (0.05 if kind == "zstd" else 0.35) * len(full) < len(part) < 0.75 * len(full)
-    np.testing.assert_array_equal(part.t, full.t[:len(part)])
-    np.testing.assert_array_equal(part.T, full.T[:len(part)])
+    np.testing.assert_array_equal(part.t, full.t[: len(part)])
+    np.testing.assert_array_equal(part.T, full.T[: len(part)])
     with pytest.warns(jc.io.BagTruncatedWarning):
         info = jc.io.bag_info(cut)
     assert info.truncated and "TRUNCATED" in info.summary()
@@ -435,7 +522,7 @@ def test_unindexed_bag_of_a_killed_recorder(streams):
         s = jc.io.read_bag(streams["active"], ("base_link", "tool0"))
     full = jc.io.read_bag(streams["ros1"], ("base_link", "tool0"))
     assert 0 < len(s) < 900  # what the written chunks hold; the open one died with the recorder
-    np.testing.assert_array_equal(s.T, full.T[:len(s)])
+    np.testing.assert_array_equal(s.T, full.T[: len(s)])
 
 
 def test_ros2_without_metadata_and_a_cut_sqlite_bag(bags, cell, tmp_path):
@@ -449,6 +536,8 @@ def test_ros2_without_metadata_and_a_cut_sqlite_bag(bags, cell, tmp_path):
         np.testing.assert_allclose(s.T, cell["G"], atol=1e-12)
     # sqlite cannot open a cut database at all: one clear error naming the file.
     db = next((tmp_path / "db3").glob("*.db3"))
-    db.write_bytes(db.read_bytes()[:len(db.read_bytes()) // 2])
-    with pytest.raises(ValueError, match=rf"cannot read the ROS 2 sqlite3 bag {db.name}: .*malformed"):
+    db.write_bytes(db.read_bytes()[: len(db.read_bytes()) // 2])
+    with pytest.raises(
+        ValueError, match=rf"cannot read the ROS 2 sqlite3 bag {db.name}: .*malformed"
+    ):
         jc.io.read_bag(tmp_path / "db3", ("base_link", "tool0"))

@@ -16,15 +16,21 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
 def run(*args, timeout=300):
-    return subprocess.run([sys.executable, "-m", "jaxcal", *args], cwd=ROOT, capture_output=True,
-                          text=True, timeout=timeout)
+    return subprocess.run(
+        [sys.executable, "-m", "jaxcal", *args],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
 
 
 @pytest.fixture(scope="module")
 def cell(tmp_path_factory):
     d = tmp_path_factory.mktemp("cell")
-    prob = jc.sim.hand_eye_problem(jax.random.PRNGKey(3), n_poses=12, rotation_noise=1e-4,
-                                   translation_noise=0.05, scale=1000.0)
+    prob = jc.sim.hand_eye_problem(
+        jax.random.PRNGKey(3), n_poses=12, rotation_noise=1e-4, translation_noise=0.05, scale=1000.0
+    )
     jc.io.save_poses(d / "robot.csv", np.asarray(prob.T_base_gripper), unit="mm")
     jc.io.save_poses(d / "sensor.csv", np.asarray(prob.T_cam_target), unit="mm")
     return d, prob
@@ -33,8 +39,20 @@ def cell(tmp_path_factory):
 def test_calibrate_hand_eye_round_trip_with_json(cell):
     d, prob = cell
     out = d / "result.json"
-    proc = run("calibrate", "hand-eye", "--robot", str(d / "robot.csv"), "--sensor", str(d / "sensor.csv"),
-               "--unit", "mm", "--json", str(out), "--plot", str(d / "res.png"))
+    proc = run(
+        "calibrate",
+        "hand-eye",
+        "--robot",
+        str(d / "robot.csv"),
+        "--sensor",
+        str(d / "sensor.csv"),
+        "--unit",
+        "mm",
+        "--json",
+        str(out),
+        "--plot",
+        str(d / "res.png"),
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "1-sigma translation (mm" in proc.stdout and "status: ok" in proc.stdout
     doc = json.loads(out.read_text())
@@ -66,7 +84,9 @@ def test_mismatched_files_and_missing_file_fail_clearly(cell, tmp_path):
     jc.io.save_poses(short, np.asarray(prob.T_cam_target)[:5])
     proc = run("calibrate", "hand-eye", "--robot", str(d / "robot.csv"), "--sensor", str(short))
     assert proc.returncode == 1 and "rows must pair up" in proc.stderr
-    proc = run("calibrate", "hand-eye", "--robot", str(tmp_path / "nope.csv"), "--sensor", str(short))
+    proc = run(
+        "calibrate", "hand-eye", "--robot", str(tmp_path / "nope.csv"), "--sensor", str(short)
+    )
     assert proc.returncode == 1 and "no such file" in proc.stderr
 
 
@@ -85,17 +105,37 @@ def test_calibrate_plane_and_cylinder_from_point_files(tmp_path):
     e1 /= np.linalg.norm(e1)
     e2 = np.cross(n, e1)
     uv = rng.uniform(-20, 20, (40, 2))
-    plane_pts = np.array([5.0, 1.0, 60.0]) + uv[:, :1] * e1 + uv[:, 1:] * e2 + 0.01 * rng.normal(size=(40, 1)) * n
+    plane_pts = (
+        np.array([5.0, 1.0, 60.0])
+        + uv[:, :1] * e1
+        + uv[:, 1:] * e2
+        + 0.01 * rng.normal(size=(40, 1)) * n
+    )
     np.savetxt(tmp_path / "plane.csv", plane_pts, delimiter=",", header="x,y,z", comments="")
     out = tmp_path / "plane.json"
-    proc = run("calibrate", "plane", "--points", str(tmp_path / "plane.csv"), "--unit", "mm", "--json", str(out))
+    proc = run(
+        "calibrate",
+        "plane",
+        "--points",
+        str(tmp_path / "plane.csv"),
+        "--unit",
+        "mm",
+        "--json",
+        str(out),
+    )
     assert proc.returncode == 0, proc.stderr[-2000:]
     doc = json.loads(out.read_text())
-    assert abs(abs(np.dot(doc["normal"], n)) - 1.0) < 1e-5 and doc["unit"] == "mm" and len(doc["std"]) == 3
+    assert (
+        abs(abs(np.dot(doc["normal"], n)) - 1.0) < 1e-5
+        and doc["unit"] == "mm"
+        and len(doc["std"]) == 3
+    )
     # Cylinder: radius 12 mm about the z axis through (3, -4, 0), half of the circumference.
     ang = rng.uniform(0, np.pi, 200)
     z = rng.uniform(-30, 30, 200)
-    cyl = np.stack([3 + 12 * np.cos(ang), -4 + 12 * np.sin(ang), z], -1) + 0.005 * rng.normal(size=(200, 3))
+    cyl = np.stack([3 + 12 * np.cos(ang), -4 + 12 * np.sin(ang), z], -1) + 0.005 * rng.normal(
+        size=(200, 3)
+    )
     np.savetxt(tmp_path / "cyl.csv", cyl, delimiter=",")
     out = tmp_path / "cyl.json"
     proc = run("calibrate", "cylinder", "--points", str(tmp_path / "cyl.csv"), "--json", str(out))

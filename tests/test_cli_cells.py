@@ -38,7 +38,9 @@ def _cmd(*args):
 
 
 def run(env, *args, timeout=300):
-    return subprocess.run(_cmd(*args), cwd=ROOT, env=env, capture_output=True, text=True, timeout=timeout)
+    return subprocess.run(
+        _cmd(*args), cwd=ROOT, env=env, capture_output=True, text=True, timeout=timeout
+    )
 
 
 def finish(proc: subprocess.Popen, timeout=300) -> subprocess.CompletedProcess:
@@ -49,7 +51,9 @@ def finish(proc: subprocess.Popen, timeout=300) -> subprocess.CompletedProcess:
 @pytest.fixture(scope="module")
 def rw(tmp_path_factory):
     d = tmp_path_factory.mktemp("robot_world")
-    cell = jc.sim.robot_world_cell(jax.random.PRNGKey(11), N, noise_rotation=np.radians(0.05), noise_translation=0.2)
+    cell = jc.sim.robot_world_cell(
+        jax.random.PRNGKey(11), N, noise_rotation=np.radians(0.05), noise_translation=0.2
+    )
     jc.io.save_poses(d / "robot.csv", np.asarray(cell.T_base_gripper), unit="mm")
     jc.io.save_poses(d / "camera.csv", np.asarray(cell.T_cam_world), unit="mm")
     return d, cell
@@ -58,7 +62,9 @@ def rw(tmp_path_factory):
 @pytest.fixture(scope="module")
 def ab(tmp_path_factory):
     d = tmp_path_factory.mktemp("axbycz")
-    cell = jc.sim.multi_robot_cell(jax.random.PRNGKey(12), N, noise_rotation=np.radians(0.05), noise_translation=0.2)
+    cell = jc.sim.multi_robot_cell(
+        jax.random.PRNGKey(12), N, noise_rotation=np.radians(0.05), noise_translation=0.2
+    )
     for k in "ABC":
         jc.io.save_poses(d / f"{k}.csv", np.asarray(getattr(cell, k)), unit="mm")
     return d, cell
@@ -69,14 +75,42 @@ def solved(rw, ab, env):
     """Both solving commands, started together (each is mostly single-threaded compilation)."""
     # robot-world estimates the noise from the residuals; axbycz is told it (and compiles less so).
     d = rw[0]
-    rw_cmd = _cmd("robot-world", "--robot", str(d / "robot.csv"), "--sensor", str(d / "camera.csv"), "--unit", "mm",
-                  "--json", str(d / "result.json"), "--plot", str(d / "result.png"))
+    rw_cmd = _cmd(
+        "robot-world",
+        "--robot",
+        str(d / "robot.csv"),
+        "--sensor",
+        str(d / "camera.csv"),
+        "--unit",
+        "mm",
+        "--json",
+        str(d / "result.json"),
+        "--plot",
+        str(d / "result.png"),
+    )
     e, cell = ab
     noise = [str(np.degrees(cell.noise_rotation)), str(cell.noise_translation)]
-    ab_cmd = _cmd("axbycz", "--A", str(e / "A.csv"), "--B", str(e / "B.csv"), "--C", str(e / "C.csv"),
-                  "--unit", "mm", "--noise", *noise, "--json", str(e / "result.json"))
-    procs = {k: subprocess.Popen(c, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-             for k, c in (("robot-world", rw_cmd), ("axbycz", ab_cmd))}
+    ab_cmd = _cmd(
+        "axbycz",
+        "--A",
+        str(e / "A.csv"),
+        "--B",
+        str(e / "B.csv"),
+        "--C",
+        str(e / "C.csv"),
+        "--unit",
+        "mm",
+        "--noise",
+        *noise,
+        "--json",
+        str(e / "result.json"),
+    )
+    procs = {
+        k: subprocess.Popen(
+            c, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+        )
+        for k, c in (("robot-world", rw_cmd), ("axbycz", ab_cmd))
+    }
     done = {}
     yield lambda k: done.setdefault(k, finish(procs[k]))
     for p in procs.values():
@@ -93,7 +127,10 @@ def _within_5_sigma(doc, truth):
         err = np.asarray(se3.log(se3.inverse(np.asarray(T_true)) @ np.asarray(doc[name])))
         s = std[6 * k : 6 * k + 6]
         assert np.all(np.abs(err) < 5 * s), (name, err / s)
-        assert np.all(np.degrees(s[:3]) < 0.1) and np.all(s[3:] < 1.0), (name, s)  # noise 0.05 deg / 0.2 mm
+        assert np.all(np.degrees(s[:3]) < 0.1) and np.all(s[3:] < 1.0), (
+            name,
+            s,
+        )  # noise 0.05 deg / 0.2 mm
 
 
 def test_robot_world_json_matches_truth_and_plot(rw, solved):
@@ -105,8 +142,16 @@ def test_robot_world_json_matches_truth_and_plot(rw, solved):
     assert "status: ok" in proc.stdout and "1-sigma translation (mm" in proc.stdout
     assert "measurements used: 12" in proc.stdout and "warning" not in proc.stdout
     doc = json.loads(out.read_text())
-    assert doc["status"] == "ok" and doc["method"] == "lm" and doc["unit"] == "mm" and doc["noise"] is None
-    assert doc["frames"] == {"X": "T_gripper_cam", "Y": "T_base_world"} and doc["setup"] == "eye-in-hand"
+    assert (
+        doc["status"] == "ok"
+        and doc["method"] == "lm"
+        and doc["unit"] == "mm"
+        and doc["noise"] is None
+    )
+    assert (
+        doc["frames"] == {"X": "T_gripper_cam", "Y": "T_base_world"}
+        and doc["setup"] == "eye-in-hand"
+    )
     assert doc["num_measurements"] == N and len(doc["residuals_rotation_deg"]) == N
     assert np.asarray(doc["covariance"]).shape == (12, 12) and len(doc["std"]) == 12
     _within_5_sigma(doc, {"X": cell.X, "Y": cell.Y})
@@ -124,11 +169,23 @@ def test_robot_world_degenerate_data_fails_with_one_line(rw, solved, env, tmp_pa
     C = np.linalg.inv(np.asarray(cell.X)) @ np.linalg.inv(G) @ np.asarray(cell.Y)
     jc.io.save_poses(tmp_path / "robot.csv", G, unit="mm")
     jc.io.save_poses(tmp_path / "camera.csv", C, unit="mm")
-    proc = run(env, "robot-world", "--robot", str(tmp_path / "robot.csv"), "--sensor", str(tmp_path / "camera.csv"),
-               "--unit", "mm", "--json", str(tmp_path / "r.json"))
+    proc = run(
+        env,
+        "robot-world",
+        "--robot",
+        str(tmp_path / "robot.csv"),
+        "--sensor",
+        str(tmp_path / "camera.csv"),
+        "--unit",
+        "mm",
+        "--json",
+        str(tmp_path / "r.json"),
+    )
     assert proc.returncode == 1
     lines = proc.stderr.strip().splitlines()
-    assert len(lines) == 1 and "degenerate data" in lines[0] and "single axis" in lines[0], proc.stderr[-2000:]
+    assert len(lines) == 1 and "degenerate data" in lines[0] and "single axis" in lines[0], (
+        proc.stderr[-2000:]
+    )
     assert not (tmp_path / "r.json").exists()
 
 
@@ -138,7 +195,11 @@ def test_axbycz_json_matches_truth(ab, solved):
     proc = solved("axbycz")
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "X = T_flange1_sensor, Y = T_base1_base2, Z = T_flange2_marker" in proc.stdout
-    assert "Z =" in proc.stdout and "rank(J^T J): 18 of 18" in proc.stdout and "warning" not in proc.stdout
+    assert (
+        "Z =" in proc.stdout
+        and "rank(J^T J): 18 of 18" in proc.stdout
+        and "warning" not in proc.stdout
+    )
     doc = json.loads(out.read_text())
     assert doc["status"] == "ok" and doc["unit"] == "mm"
     assert doc["noise"] == {"rotation_deg": pytest.approx(0.05), "translation": pytest.approx(0.2)}
@@ -164,12 +225,24 @@ def test_axbycz_bad_file_names_the_line(ab, env, tmp_path):
 def test_help_explains_frames(env):
     proc = run(env, "robot-world", "--help")
     assert proc.returncode == 0
-    for s in ("T_base_gripper", "T_cam_world", "X = T_gripper_cam, Y = T_base_world", "eye-to-hand", "T_a_b"):
+    for s in (
+        "T_base_gripper",
+        "T_cam_world",
+        "X = T_gripper_cam, Y = T_base_world",
+        "eye-to-hand",
+        "T_a_b",
+    ):
         assert s in proc.stdout, s
     proc = run(env, "axbycz", "--help")
     assert proc.returncode == 0
-    for s in ("T_base1_flange1", "T_sensor_marker", "T_base2_flange2", "X = T_flange1_sensor",
-              "Y = T_base1_base2", "Z = T_flange2_marker"):
+    for s in (
+        "T_base1_flange1",
+        "T_sensor_marker",
+        "T_base2_flange2",
+        "X = T_flange1_sensor",
+        "Y = T_base1_base2",
+        "Z = T_flange2_marker",
+    ):
         assert s in proc.stdout, s
 
 
@@ -186,8 +259,9 @@ def test_residuals_vanish_at_the_truth(rw, ab):
     ang, dist = cells.axbycz_residuals(m.A, m.B_true, m.C, m.X, m.Y, m.Z)
     assert ang.shape == (N,) and np.max(ang) < 1e-9 and np.max(dist) < 1e-8
     # eye-to-hand: the gripper poses enter inverted (the sim's eye-to-hand cell is the inverse of this one)
-    ang, dist = cells.robot_world_residuals(np.linalg.inv(c.T_base_gripper), c.T_cam_world_true, c.X, c.Y,
-                                            "eye_to_hand")
+    ang, dist = cells.robot_world_residuals(
+        np.linalg.inv(c.T_base_gripper), c.T_cam_world_true, c.X, c.Y, "eye_to_hand"
+    )
     assert np.max(ang) < 1e-9 and np.max(dist) < 1e-9
     # the numpy pose distance is se3.distance
     ang, dist = cells.pose_distance(c.T_cam_world, c.T_cam_world_true)
@@ -201,11 +275,23 @@ def _result(std, condition=30.0, n=N, code=0, unknowns=2):
     eye = np.eye(4)
     std = np.asarray(std, float)
     return CalibrationResult(
-        X=eye, Y=eye if unknowns > 1 else None, Z=eye if unknowns > 2 else None,
-        covariance=np.diag(std**2), std=std, residual_rms_rotation=np.array(1e-3),
-        residual_rms_translation=np.array(0.3), rank=np.array(p), condition=np.array(condition),
-        noise_variance=np.array(1.0), num_steps=np.array(5), num_used=np.array(n), num_rejected=np.array(0),
-        inliers=np.ones(n, bool), status_code=np.array(code), method="lm", unit="mm",
+        X=eye,
+        Y=eye if unknowns > 1 else None,
+        Z=eye if unknowns > 2 else None,
+        covariance=np.diag(std**2),
+        std=std,
+        residual_rms_rotation=np.array(1e-3),
+        residual_rms_translation=np.array(0.3),
+        rank=np.array(p),
+        condition=np.array(condition),
+        noise_variance=np.array(1.0),
+        num_steps=np.array(5),
+        num_used=np.array(n),
+        num_rejected=np.array(0),
+        inliers=np.ones(n, bool),
+        status_code=np.array(code),
+        method="lm",
+        unit="mm",
     )
 
 
@@ -215,14 +301,35 @@ def test_warnings_name_the_weak_direction_and_too_large_residuals():
     assert cells.cell_warnings(_result(std), small, (0.05, 0.2), "mm") == []
     w = cells.cell_warnings(_result(std, condition=3e5), small, (0.05, 0.2), "mm")
     assert len(w) == 1 and "condition 3e+05" in w[0] and "Y y (9 mm)" in w[0]
-    w = cells.cell_warnings(_result(std), (small[0] * 10, small[1]), (0.05, 0.2), "mm", "--help; --setup?")
+    w = cells.cell_warnings(
+        _result(std), (small[0] * 10, small[1]), (0.05, 0.2), "mm", "--help; --setup?"
+    )
     assert len(w) == 1 and "rotation residual RMS" in w[0] and "--setup?" in w[0]
     w = cells.cell_warnings(_result(std, n=4), (small[0][:4], small[1][:4]), None, "mm")
     assert len(w) == 1 and "only 4 measurements" in w[0]
 
 
 def test_plot_calibration_with_and_without_residuals(tmp_path):
-    std = np.r_[1e-3, 2e-3, 3e-3, 0.2, 0.3, np.inf, 1e-3, 1e-3, 1e-3, 0.2, 0.2, 0.2, 1e-3, 1e-3, 1e-3, 0.1, 0.1, 0.1]
+    std = np.r_[
+        1e-3,
+        2e-3,
+        3e-3,
+        0.2,
+        0.3,
+        np.inf,
+        1e-3,
+        1e-3,
+        1e-3,
+        0.2,
+        0.2,
+        0.2,
+        1e-3,
+        1e-3,
+        1e-3,
+        0.1,
+        0.1,
+        0.1,
+    ]
     r = _result(std, unknowns=3)
     p1 = plot_calibration(r, tmp_path / "sigma.png")  # no residuals: the 1-sigma bars only
     p2 = plot_calibration(r, tmp_path / "both.png", residuals=np.full((N, 6), 1e-3), title="t")

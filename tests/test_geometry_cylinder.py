@@ -30,7 +30,9 @@ def _coverage(err, std):
 def arc_fits():
     """Noise-free element 0, then TRIALS noisy draws of a 60-degree arc; both methods, one call each."""
     clean = jc.sim.cylinder_points(KEY, POINT, AXIS, RADIUS, n=N, arc=np.pi / 3, length=40.0)
-    P = jnp.concatenate([clean[None], clean + SIGMA * jax.random.normal(jax.random.fold_in(KEY, 1), (TRIALS, N, 3))])
+    P = jnp.concatenate(
+        [clean[None], clean + SIGMA * jax.random.normal(jax.random.fold_in(KEY, 1), (TRIALS, N, 3))]
+    )
     return clean, P, jc.fit_cylinder(P, "quadric", hint=AXIS), jc.fit_cylinder(P, "lm", hint=AXIS)
 
 
@@ -70,7 +72,9 @@ def test_lm_partial_arc_unbiased_at_cramer_rao_and_no_worse_than_quadric(arc_fit
     err_q = np.asarray(fq.radius[1:] - RADIUS)
     # Cramer-Rao bound at the truth (the design is fixed): J of the orthogonal distances in the chart
     e1, e2 = perp_basis(AXIS)
-    J = jax.jacfwd(lambda d: cylinder_residuals(AXIS, POINT, e1, e2, RADIUS, d, clean))(jnp.zeros(5))
+    J = jax.jacfwd(lambda d: cylinder_residuals(AXIS, POINT, e1, e2, RADIUS, d, clean))(
+        jnp.zeros(5)
+    )
     crb = SIGMA**2 * np.linalg.inv(np.asarray(J.T @ J))
     sigma_r = np.sqrt(crb[4, 4])
     ratio = np.mean(np.abs(err_lm)) / (np.sqrt(2 / np.pi) * sigma_r)
@@ -94,14 +98,19 @@ def test_cylinder_degenerate_inputs():
 
 
 # ------------------------------------------------------------------------------------ cube corner
-T_CORNER = se3.from_rt(jc.lie.so3.exp_matrix(jnp.array([0.7, -0.4, 1.3])), jnp.array([300.0, -150.0, 20.0]))
+T_CORNER = se3.from_rt(
+    jc.lie.so3.exp_matrix(jnp.array([0.7, -0.4, 1.3])), jnp.array([300.0, -150.0, 20.0])
+)
 
 
 def test_cube_corner_exact_and_coverage():
     sigma = 0.01
     clean = jc.sim.cube_corner_points(KEY, T_CORNER, n_per_face=30, size=40.0)
     ks = jax.random.split(jax.random.fold_in(KEY, 3), 3)
-    faces = [jnp.concatenate([c[None], c + sigma * jax.random.normal(k, (TRIALS, *c.shape))]) for k, c in zip(ks, clean)]
+    faces = [
+        jnp.concatenate([c[None], c + sigma * jax.random.normal(k, (TRIALS, *c.shape))])
+        for k, c in zip(ks, clean)
+    ]
     f = jc.fit_cube_corner(*faces)
     assert np.all(f.status_code == 0)
     np.testing.assert_allclose(f.T[0], T_CORNER, atol=1e-9)

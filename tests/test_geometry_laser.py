@@ -29,7 +29,9 @@ def _coverage(err, std):
 
 def _untilted(n):
     """The flange only translates: the plane normal in the flange frame never changes (§5)."""
-    T = jc.sim.laser_poses(jax.random.fold_in(KEY, 5), _plane_aims(jax.random.fold_in(KEY, 3), n), O, U, max_tilt=0.0)
+    T = jc.sim.laser_poses(
+        jax.random.fold_in(KEY, 5), _plane_aims(jax.random.fold_in(KEY, 3), n), O, U, max_tilt=0.0
+    )
     T = T.at[:, :3, :3].set(T[0, :3, :3])
     beam = T[0, :3, :3] @ U
     d = (H_PL - (jnp.einsum("nij,j->ni", T[:, :3, :3], O) + T[:, :3, 3]) @ N_PL) / (beam @ N_PL)
@@ -44,9 +46,13 @@ def test_plane_target_exact_coverage_and_identifiability():
     n = scan.distances.shape[0]
     Tu, du = _untilted(n)
     # batch: [noise-free, TRIALS noisy, untilted]: one compiled call
-    d = jnp.concatenate([scan.distances[None],
-                         scan.distances + sigma * jax.random.normal(jax.random.fold_in(KEY, 2), (TRIALS, n)),
-                         du[None]])
+    d = jnp.concatenate(
+        [
+            scan.distances[None],
+            scan.distances + sigma * jax.random.normal(jax.random.fold_in(KEY, 2), (TRIALS, n)),
+            du[None],
+        ]
+    )
     Tb = jnp.concatenate([jnp.broadcast_to(scan.T_base_flange, (TRIALS + 1, n, 4, 4)), Tu[None]])
     f = jc.calibrate_laser(Tb, d, "plane", **START)
     assert np.all(f.status_code[:-1] == 0)
@@ -58,12 +64,15 @@ def test_plane_target_exact_coverage_and_identifiability():
     k = slice(1, TRIALS + 1)
     eb, pb = f.basis[k], f.plane_basis[k]
     n_true = sgn[k, None] * N_PL
-    err = jnp.concatenate([
-        O - f.origin[k],
-        jnp.einsum("j,nkj->nk", U, eb),
-        jnp.einsum("nj,nkj->nk", n_true, pb),
-        (sgn[k] * H_PL - f.plane_offset[k])[:, None],
-    ], -1)
+    err = jnp.concatenate(
+        [
+            O - f.origin[k],
+            jnp.einsum("j,nkj->nk", U, eb),
+            jnp.einsum("nj,nkj->nk", n_true, pb),
+            (sgn[k] * H_PL - f.plane_offset[k])[:, None],
+        ],
+        -1,
+    )
     cov = _coverage(err, f.std[k])
     assert np.all((cov > 0.8) & (cov < 1.25)), cov
     assert "singular values" in jax.tree_util.tree_map(lambda x: x[0], f).summary()
@@ -81,8 +90,13 @@ def test_sphere_target_exact():
     g = g / jnp.linalg.norm(g, axis=-1, keepdims=True)
     T = jc.sim.laser_poses(KEY, c + rho * g, O, U, max_tilt=0.3)
     scan = jc.sim.laser_scan(KEY, T, O, U, ("sphere", c, rho), noise=0.0)
-    f = jc.calibrate_laser(scan.T_base_flange, scan.distances, "sphere",
-                           origin0=O + jnp.array([1.0, -1.0, 1.0]), direction0=U)
+    f = jc.calibrate_laser(
+        scan.T_base_flange,
+        scan.distances,
+        "sphere",
+        origin0=O + jnp.array([1.0, -1.0, 1.0]),
+        direction0=U,
+    )
     assert f.status == "ok"
     np.testing.assert_allclose(f.origin, O, atol=1e-9)
     np.testing.assert_allclose(f.sphere_center, c, atol=1e-9)

@@ -61,7 +61,9 @@ def test_line_exact_coverage_and_closed_form():
     assert np.all((cov > 0.8) & (cov < 1.25)), cov
     # docs/geometry.md, 'Line': var(direction) = sigma^2 / sum_i s_i^2
     ss = jnp.sum(jnp.linspace(-20, 20, 30) ** 2)
-    np.testing.assert_allclose(np.sqrt(np.mean(f.std[1:, 0] ** 2)), SIG_LINE / np.sqrt(ss), rtol=0.05)
+    np.testing.assert_allclose(
+        np.sqrt(np.mean(f.std[1:, 0] ** 2)), SIG_LINE / np.sqrt(ss), rtol=0.05
+    )
 
 
 def test_line_gradient_matches_finite_differences():
@@ -118,7 +120,11 @@ C_SPH, R_SPH = jnp.array([10.0, -5.0, 30.0]), 12.7
 
 def test_sphere_exact_and_cap_coverage():
     sigma = 0.02
-    P = _batch(jc.sim.sphere_points(KEY, C_SPH, R_SPH, n=40, cap_angle=1.0), sigma, jax.random.fold_in(KEY, 5))
+    P = _batch(
+        jc.sim.sphere_points(KEY, C_SPH, R_SPH, n=40, cap_angle=1.0),
+        sigma,
+        jax.random.fold_in(KEY, 5),
+    )
     f = jc.fit_sphere(P)
     assert np.all(f.status_code == 0)
     np.testing.assert_allclose(f.center[0], C_SPH, atol=1e-9)
@@ -146,7 +152,9 @@ TIP, PIVOT = jnp.array([4.0, -3.0, 140.0]), jnp.array([20.0, 30.0, -900.0])
 def test_pivot_exact_and_coverage():
     clean = jc.sim.pivot_poses(KEY, TIP, PIVOT, n=30)
     noise = 0.25 / np.sqrt(3) * jax.random.normal(jax.random.fold_in(KEY, 6), (TRIALS, 30, 3))
-    T = jnp.concatenate([clean[None], jnp.broadcast_to(clean, (TRIALS, 30, 4, 4)).at[..., :3, 3].add(noise)])
+    T = jnp.concatenate(
+        [clean[None], jnp.broadcast_to(clean, (TRIALS, 30, 4, 4)).at[..., :3, 3].add(noise)]
+    )
     f = jc.pivot_calibration(T)
     np.testing.assert_allclose(f.tip[0], TIP, atol=1e-9)
     np.testing.assert_allclose(f.pivot[0], PIVOT, atol=1e-9)

@@ -24,17 +24,28 @@ def opencv_problem(seed, n=10):
     rng = np.random.default_rng(seed)
     axis = rng.normal(size=3)
     axis /= np.linalg.norm(axis)
-    X = np.asarray(se3.from_rt(so3.exp_matrix(axis * np.radians(rng.uniform(10, 50))),
-                               rng.uniform(0.05, 0.5, 3) * rng.choice([-1, 1], 3)))
+    X = np.asarray(
+        se3.from_rt(
+            so3.exp_matrix(axis * np.radians(rng.uniform(10, 50))),
+            rng.uniform(0.05, 0.5, 3) * rng.choice([-1, 1], 3),
+        )
+    )
     Y = np.asarray(se3.random(jax.random.PRNGKey(seed), (), translation_scale=1.0))  # T_base_target
-    G = np.asarray(se3.random(jax.random.PRNGKey(seed + 1000), (n,), translation_scale=0.5))  # T_base_gripper
+    G = np.asarray(
+        se3.random(jax.random.PRNGKey(seed + 1000), (n,), translation_scale=0.5)
+    )  # T_base_gripper
     C = np.linalg.inv(G @ X) @ Y  # T_cam_target: G X C = Y
     return G, C, X
 
 
 def cv2_hand_eye(G, C, method):
-    R, t = cv2.calibrateHandEye(list(G[:, :3, :3]), list(G[:, :3, 3]), list(C[:, :3, :3]), list(C[:, :3, 3]),
-                                method=CV2[method])
+    R, t = cv2.calibrateHandEye(
+        list(G[:, :3, :3]),
+        list(G[:, :3, 3]),
+        list(C[:, :3, :3]),
+        list(C[:, :3, 3]),
+        method=CV2[method],
+    )
     T = np.eye(4)
     T[:3, :3], T[:3, 3] = R, t.ravel()
     return T
@@ -55,7 +66,9 @@ def test_solve_axxb_on_motions_and_quaternion_sign_flips():
     A = np.linalg.inv(G[:-1]) @ G[1:]
     B = C[:-1] @ np.linalg.inv(C[1:])
     for method in CLOSED + ("lm",):
-        np.testing.assert_allclose(jc.solve_axxb(A, B, method=method).X, X, atol=1e-9, err_msg=method)
+        np.testing.assert_allclose(
+            jc.solve_axxb(A, B, method=method).X, X, atol=1e-9, err_msg=method
+        )
 
 
 def test_eye_to_hand_returns_base_cam():
@@ -69,8 +82,13 @@ def test_eye_to_hand_returns_base_cam():
 
 
 def test_lm_at_least_as_accurate_as_the_best_closed_form_over_200_noisy_problems():
-    prob = jc.sim.hand_eye_problem(jax.random.PRNGKey(7), n_poses=10, rotation_noise=0.002,
-                                   translation_noise=0.005, shape=(200,))
+    prob = jc.sim.hand_eye_problem(
+        jax.random.PRNGKey(7),
+        n_poses=10,
+        rotation_noise=0.002,
+        translation_noise=0.005,
+        shape=(200,),
+    )
     errs = {}
     for method in ("lm", "park", "tsai"):
         r = jc.hand_eye(prob.T_base_gripper, prob.T_cam_target, method=method)
@@ -79,15 +97,27 @@ def test_lm_at_least_as_accurate_as_the_best_closed_form_over_200_noisy_problems
     assert errs["lm"].mean() <= best_closed * 1.001, {m: e.mean() for m, e in errs.items()}
     # OpenCV's PARK on the same problems reaches the same accuracy (its pairing of motions differs, so
     # the per-problem answers differ at the noise level; the mean error agrees).
-    cv = [np.linalg.norm(cv2_hand_eye(np.asarray(prob.T_base_gripper[i]), np.asarray(prob.T_cam_target[i]), "park")[:3, 3]
-                         - np.asarray(prob.X[i, :3, 3])) for i in range(200)]
+    cv = [
+        np.linalg.norm(
+            cv2_hand_eye(
+                np.asarray(prob.T_base_gripper[i]), np.asarray(prob.T_cam_target[i]), "park"
+            )[:3, 3]
+            - np.asarray(prob.X[i, :3, 3])
+        )
+        for i in range(200)
+    ]
     assert abs(np.mean(cv) - errs["park"].mean()) < 0.1 * np.mean(cv)
     assert errs["lm"].mean() <= np.mean(cv)
 
 
 def test_lm_one_sigma_matches_the_empirical_spread():
-    prob = jc.sim.hand_eye_problem(jax.random.PRNGKey(8), n_poses=15, rotation_noise=0.001,
-                                   translation_noise=0.002, shape=(300,))
+    prob = jc.sim.hand_eye_problem(
+        jax.random.PRNGKey(8),
+        n_poses=15,
+        rotation_noise=0.001,
+        translation_noise=0.002,
+        shape=(300,),
+    )
     r = jc.hand_eye(prob.T_base_gripper, prob.T_cam_target, method="lm")
     ok = np.asarray(r.status_code) == 0
     assert ok.mean() > 0.95, np.unique(np.asarray(r.status), return_counts=True)

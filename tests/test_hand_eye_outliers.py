@@ -14,13 +14,20 @@ N_PROBLEMS, N_POSES, N_BAD = 8, 20, 4  # 4 of 20 stations = 20 %
 
 
 def _data():
-    prob = jc.sim.hand_eye_problem(jax.random.PRNGKey(7), n_poses=N_POSES, rotation_noise=0.002,
-                                   translation_noise=0.005, shape=(N_PROBLEMS,))
+    prob = jc.sim.hand_eye_problem(
+        jax.random.PRNGKey(7),
+        n_poses=N_POSES,
+        rotation_noise=0.002,
+        translation_noise=0.005,
+        shape=(N_PROBLEMS,),
+    )
     # Gross errors on the camera poses of the first N_BAD stations: 10-30 degrees and 5-15 cm.
     k1, k2, k3 = jax.random.split(jax.random.PRNGKey(8), 3)
     axis = jax.random.normal(k1, (N_PROBLEMS, N_BAD, 3))
     axis = axis / jnp.linalg.norm(axis, axis=-1, keepdims=True)
-    angle = jax.random.uniform(k2, (N_PROBLEMS, N_BAD, 1), minval=np.radians(10), maxval=np.radians(30))
+    angle = jax.random.uniform(
+        k2, (N_PROBLEMS, N_BAD, 1), minval=np.radians(10), maxval=np.radians(30)
+    )
     shift = jax.random.uniform(k3, (N_PROBLEMS, N_BAD, 3), minval=0.05, maxval=0.15)
     bad = se3.exp(jnp.concatenate([angle * axis, shift], -1)) @ prob.T_cam_target[:, :N_BAD]
     C_bad = prob.T_cam_target.at[:, :N_BAD].set(bad)

@@ -11,10 +11,17 @@ from jaxcal.handeye import _axxb_pose as pf
 from jaxcal.lie import se3
 
 
-@pytest.mark.parametrize("rotation_noise", [1e-3, 0.4])  # small and large rotation residuals (Jl^-1)
+@pytest.mark.parametrize(
+    "rotation_noise", [1e-3, 0.4]
+)  # small and large rotation residuals (Jl^-1)
 def test_normal_equations_match_jacfwd(rotation_noise):
-    p = jc.sim.hand_eye_problem(jax.random.PRNGKey(3), n_poses=7, rotation_noise=rotation_noise,
-                                translation_noise=20.0, scale=1000.0)
+    p = jc.sim.hand_eye_problem(
+        jax.random.PRNGKey(3),
+        n_poses=7,
+        rotation_noise=rotation_noise,
+        translation_noise=20.0,
+        scale=1000.0,
+    )
     G, C = jnp.asarray(p.T_base_gripper), jnp.asarray(p.T_cam_target)
     X = jnp.asarray(p.X) @ se3.exp(jnp.array([0.05, -0.02, 0.03, 3.0, -2.0, 1.0]))
     Y = pf.linear_start(G, C, jnp.ones(7))[1]

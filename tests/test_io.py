@@ -13,8 +13,11 @@ from jaxcal.lie import se3, so3
 
 # The published data sets ship in shared/ beside the checkout (as in CI); JAXCAL_DATA may point elsewhere.
 DATA = next(
-    (p / "shared" / "data" / "ethz-asl" for p in Path(__file__).resolve().parents
-     if (p / "shared" / "data" / "ethz-asl").is_dir()),
+    (
+        p / "shared" / "data" / "ethz-asl"
+        for p in Path(__file__).resolve().parents
+        if (p / "shared" / "data" / "ethz-asl").is_dir()
+    ),
     Path(os.environ.get("JAXCAL_DATA", "/nonexistent")) / "ethz-asl",
 )
 
@@ -46,7 +49,9 @@ def test_headerless_and_matrix_columns(tmp_path, poses):
     np.savetxt(p16, poses.reshape(len(poses), 16), delimiter=",", header=header, comments="")
     np.testing.assert_allclose(jc.io.load_poses(p16).T, poses, atol=1e-15)
     p17 = tmp_path / "p17.csv"
-    np.savetxt(p17, np.hstack([np.arange(len(poses))[:, None], poses.reshape(-1, 16)]), delimiter=",")
+    np.savetxt(
+        p17, np.hstack([np.arange(len(poses))[:, None], poses.reshape(-1, 16)]), delimiter=","
+    )
     got = jc.io.load_poses(p17)
     np.testing.assert_array_equal(got.t, np.arange(len(poses)))
 
@@ -60,14 +65,23 @@ def _write(tmp_path, text, name="bad.csv"):
 @pytest.mark.parametrize(
     "text, pattern",
     [
-        ("x,y,z,qw,qx,qy,qz\n1,2,3,1,0,0,0\n1,2,abc,1,0,0,0\n", r"bad.csv: line 3, column z: not a number: 'abc'"),
-        ("x,y,z,qw,qx,qy,qz\n1,2,3,0.9,0,0,0\n", r"line 2, column qw..qz: quaternion is not unit \(norm 0.900000\)"),
+        (
+            "x,y,z,qw,qx,qy,qz\n1,2,3,1,0,0,0\n1,2,abc,1,0,0,0\n",
+            r"bad.csv: line 3, column z: not a number: 'abc'",
+        ),
+        (
+            "x,y,z,qw,qx,qy,qz\n1,2,3,0.9,0,0,0\n",
+            r"line 2, column qw..qz: quaternion is not unit \(norm 0.900000\)",
+        ),
         ("x,y,z,qw,qx,qy,qz\n1,nan,3,1,0,0,0\n", r"line 2, column y: not finite"),
         ("x,y,z,qw,qx,qy,qz\n1,2,3,1,0,0\n", r"line 2: 6 values, header has 7"),
         ("a,b,c\n1,2,3\n", r"names neither"),
         ("1,2,3,4,5\n", r"5 columns without a header"),
         (
-            ",".join(f"m{i}{j}" for i in range(4) for j in range(4)) + "\n" + ",".join(["1"] * 16) + "\n",
+            ",".join(f"m{i}{j}" for i in range(4) for j in range(4))
+            + "\n"
+            + ",".join(["1"] * 16)
+            + "\n",
             r"line 2, column m00..m22: rotation block is not orthonormal",
         ),
         ("", r"no poses"),
@@ -125,7 +139,9 @@ def _coupled_streams(offset, seed=0):
 
     def motion(t):
         # Angular velocity bursts make |omega| informative (docs/io.md, 'Unsynchronised streams').
-        w = np.stack([np.sin(1.3 * t) * np.exp(np.sin(0.7 * t)), np.cos(0.9 * t), np.sin(2.1 * t) ** 3], -1)
+        w = np.stack(
+            [np.sin(1.3 * t) * np.exp(np.sin(0.7 * t)), np.cos(0.9 * t), np.sin(2.1 * t) ** 3], -1
+        )
         R = np.asarray(so3.exp_matrix(0.8 * w))
         T = np.tile(np.eye(4), (len(t), 1, 1))
         T[:, :3, :3] = R
@@ -169,7 +185,9 @@ def test_interpolation_is_exact_on_constant_rate_rotation():
     tq = np.array([0.05, 0.33, 0.97, 1.5])
     Ti, valid = jc.io.interpolate_poses(s, tq)
     np.testing.assert_array_equal(valid, [True, True, True, False])
-    np.testing.assert_allclose(Ti[:3, :3, :3], np.asarray(so3.exp_matrix(np.outer(1.5 * tq[:3], axis))), atol=1e-12)
+    np.testing.assert_allclose(
+        Ti[:3, :3, :3], np.asarray(so3.exp_matrix(np.outer(1.5 * tq[:3], axis))), atol=1e-12
+    )
     np.testing.assert_allclose(Ti[:3, :3, 3], np.outer(tq[:3], [1.0, 2.0, 3.0]), atol=1e-12)
 
 
@@ -206,11 +224,15 @@ def test_rounded_and_float32_matrices_are_snapped_onto_se3(tmp_path, poses):
     rows = [",".join(f"{v:.6f}" for v in T.ravel()) for T in poses]
     p6 = _write(tmp_path, header + "\n" + "\n".join(rows) + "\n", "six.csv")
     p32 = tmp_path / "f32.json"
-    p32.write_text(json.dumps({"unit": "mm", "poses": poses.astype(np.float32).astype(float).tolist()}))
+    p32.write_text(
+        json.dumps({"unit": "mm", "poses": poses.astype(np.float32).astype(float).tolist()})
+    )
     for path, err in ((p6, 5e-7), (p32, 1e-7)):
         s = jc.io.load_poses(path)
         R = s.T[:, :3, :3]
-        np.testing.assert_allclose(np.swapaxes(R, -1, -2) @ R, np.broadcast_to(np.eye(3), R.shape), atol=1e-14)
+        np.testing.assert_allclose(
+            np.swapaxes(R, -1, -2) @ R, np.broadcast_to(np.eye(3), R.shape), atol=1e-14
+        )
         assert np.all(np.linalg.det(R) > 0) and np.all(s.T[:, 3] == [0, 0, 0, 1])
         assert 1e-9 < s.input_correction < 1e-5
         np.testing.assert_allclose(s.T[:, :3, :3], poses[:, :3, :3], atol=10 * err)
@@ -218,5 +240,7 @@ def test_rounded_and_float32_matrices_are_snapped_onto_se3(tmp_path, poses):
     bent = poses.copy()
     bent[4, 0, 0] += 2e-3
     rows[4] = ",".join(f"{v:.6f}" for v in bent[4].ravel())
-    with pytest.raises(jc.io.PoseFileError, match=r"bent.csv: line 6, column m00..m22: rotation block"):
+    with pytest.raises(
+        jc.io.PoseFileError, match=r"bent.csv: line 6, column m00..m22: rotation block"
+    ):
         jc.io.load_poses(_write(tmp_path, header + "\n" + "\n".join(rows) + "\n", "bent.csv"))

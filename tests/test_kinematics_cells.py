@@ -38,8 +38,10 @@ def test_kinematic_hand_eye_beats_nominal_hand_eye(ur5e):
     he = jc.hand_eye(ur5e.forward(q), C, setup="eye_in_hand", method="lm")
     rot_k, tr_k = (float(v) for v in se3.distance(r.X, X_TRUE))
     rot_h, tr_h = (float(v) for v in se3.distance(he.X, X_TRUE))
-    print(f"X error: kinematic+hand-eye {tr_k:.4f} mm / {rot_k / DEG:.4f} deg; "
-          f"hand_eye(lm) on nominal flange poses {tr_h:.4f} mm / {rot_h / DEG:.4f} deg")
+    print(
+        f"X error: kinematic+hand-eye {tr_k:.4f} mm / {rot_k / DEG:.4f} deg; "
+        f"hand_eye(lm) on nominal flange poses {tr_h:.4f} mm / {rot_h / DEG:.4f} deg"
+    )
     assert r.status == "ok"
     assert tr_k <= 0.5 * tr_h and rot_k <= 0.5 * rot_h
     ry, ty = (float(v) for v in se3.distance(r.Y, Y_TRUE))
@@ -60,7 +62,9 @@ def test_plane_contacts_identify_what_they_can(ur5e):
     # the last link.
     assert {"theta_offset1", "d1", "theta_offset6", "d6", "a6", "alpha6"} <= set(fixed)
     assert "scale" in fixed["a2"]
-    true, err = jc.sim.robot_with_errors(jax.random.PRNGKey(3), ur5e, 1.0, 0.1 * DEG, only=report.identified)
+    true, err = jc.sim.robot_with_errors(
+        jax.random.PRNGKey(3), ur5e, 1.0, 0.1 * DEG, only=report.identified
+    )
     scene = jc.sim.plane_contacts(jax.random.PRNGKey(4), true, tool, per_plane=30)
     r = jc.calibrate_kinematics(ur5e, scene.q, scene.labels, kind="plane", tool=tool + 5.0)
     assert r.status == "ok" and set(r.fixed) == set(fixed)
@@ -81,12 +85,17 @@ def _coverage(m, n_robots, key):
     kq, ke, kn = jax.random.split(key, 3)
     q = jc.sim.joint_configurations(kq, m, 50)
     report = K.identifiability(m, q, B @ m.forward(q) @ X)
-    robots, errs = jax.vmap(lambda k: jc.sim.robot_with_errors(k, m, 1.0, 0.1 * DEG, only=report.identified))(
-        jax.random.split(ke, n_robots))
-    T = jax.vmap(lambda r, k: jc.sim.tracker_poses(k, r, q, B, X, *tracker))(robots, jax.random.split(kn, n_robots))
-    r = jax.jit(jax.vmap(lambda Ti: jc.calibrate_kinematics(m, q, Ti, fixed=report.fixed, sigma=tracker)))(T)
+    robots, errs = jax.vmap(
+        lambda k: jc.sim.robot_with_errors(k, m, 1.0, 0.1 * DEG, only=report.identified)
+    )(jax.random.split(ke, n_robots))
+    T = jax.vmap(lambda r, k: jc.sim.tracker_poses(k, r, q, B, X, *tracker))(
+        robots, jax.random.split(kn, n_robots)
+    )
+    r = jax.jit(
+        jax.vmap(lambda Ti: jc.calibrate_kinematics(m, q, Ti, fixed=report.fixed, sigma=tracker))
+    )(T)
     idx = np.array([m.parameter_names.index(nm) for nm in report.identified])
-    z = (np.asarray(r.errors) - np.asarray(errs)[:, idx]) / np.asarray(r.std)[:, 6:6 + len(idx)]
+    z = (np.asarray(r.errors) - np.asarray(errs)[:, idx]) / np.asarray(r.std)[:, 6 : 6 + len(idx)]
     assert np.all(np.asarray(r.status_code) == 0)
     return float(np.mean(np.abs(z) < 1.0)), z
 

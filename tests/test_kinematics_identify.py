@@ -67,15 +67,19 @@ def test_noise_free_pose_recovery(ur_noise_free):
     q, true, err, T, r, report = ur_noise_free
     assert r.status == "ok"
     idx = [true.parameter_names.index(nm) for nm in report.identified]
-    got = np.asarray(r.model.links).ravel()[idx] - np.asarray(K.robot("ur5e", "mm").links).ravel()[idx]
+    got = (
+        np.asarray(r.model.links).ravel()[idx]
+        - np.asarray(K.robot("ur5e", "mm").links).ravel()[idx]
+    )
     np.testing.assert_allclose(got, np.asarray(err)[idx], atol=1e-9)
     np.testing.assert_allclose(np.asarray(r.base), np.asarray(B_TRUE), atol=1e-9)
     np.testing.assert_allclose(np.asarray(r.tool), np.asarray(X_TRUE), atol=1e-9)
     assert float(r.rms_after[0]) < 1e-9 < 0.1 < float(r.rms_before[0])
     # predict() on new configurations equals the true robot.
     q2 = jc.sim.joint_configurations(jax.random.PRNGKey(7), true, 5)
-    np.testing.assert_allclose(np.asarray(r.predict(q2)), np.asarray(B_TRUE @ true.forward(q2) @ X_TRUE),
-                               atol=1e-8)
+    np.testing.assert_allclose(
+        np.asarray(r.predict(q2)), np.asarray(B_TRUE @ true.forward(q2) @ X_TRUE), atol=1e-8
+    )
     assert r.names[:6] == ("base.rx", "base.ry", "base.rz", "base.tx", "base.ty", "base.tz")
     assert "a2" in r.names and "theta_offset3" in r.names and "fixed" in r.summary()
 
@@ -111,7 +115,9 @@ def _held_out(model, key, n_fit=N, ls_nominal=False):
         return float(np.sqrt(np.mean(np.sum((np.asarray(P)[:, :3, 3] - p_meas) ** 2, -1))))
 
     if ls_nominal:  # nominal kinematics, base and tool by least squares
-        nominal = jc.calibrate_kinematics(model, q, T, fixed=model.parameter_names, sigma=TRACKER).predict(q2)
+        nominal = jc.calibrate_kinematics(
+            model, q, T, fixed=model.parameter_names, sigma=TRACKER
+        ).predict(q2)
     else:  # nominal kinematics, base and tool from the closed-form start (saves a compilation)
         B0, X0 = _initial_frames("pose", model.forward(q), T, jnp.eye(4))
         nominal = B0 @ model.forward(q2) @ X0
@@ -121,8 +127,10 @@ def _held_out(model, key, n_fit=N, ls_nominal=False):
 
 def test_noisy_held_out_accuracy_ur5e(ur5e, ur_noise_free):
     r, nominal, calibrated, floor = _held_out(ur5e, jax.random.PRNGKey(11))
-    print(f"ur5e: held-out position rms nominal {nominal:.4f} mm, calibrated {calibrated:.4f} mm, "
-          f"noise floor {floor:.4f} mm")
+    print(
+        f"ur5e: held-out position rms nominal {nominal:.4f} mm, calibrated {calibrated:.4f} mm, "
+        f"noise floor {floor:.4f} mm"
+    )
     assert r.status == "ok" and set(r.fixed) == UR_REDUNDANT
     assert nominal > 20 * floor
     assert calibrated <= 1.2 * floor
@@ -133,8 +141,10 @@ def test_noisy_held_out_accuracy_ur5e(ur5e, ur_noise_free):
 def test_noisy_held_out_accuracy_ls_nominal(name):
     m = K.robot(name, unit="mm")
     r, nominal, calibrated, floor = _held_out(m, jax.random.PRNGKey(11), ls_nominal=True)
-    print(f"{name}: held-out position rms nominal {nominal:.4f} mm, calibrated {calibrated:.4f} mm, "
-          f"noise floor {floor:.4f} mm")
+    print(
+        f"{name}: held-out position rms nominal {nominal:.4f} mm, calibrated {calibrated:.4f} mm, "
+        f"noise floor {floor:.4f} mm"
+    )
     assert r.status == "ok"
     assert nominal > 20 * floor
     assert calibrated <= 1.2 * floor
@@ -184,14 +194,35 @@ def test_cli_calibrate_kinematics(tmp_path, capsys, ur_noise_free):
     from jaxcal.cli._main import main
 
     q, true, err, T, r, report = ur_noise_free
-    np.savetxt(tmp_path / "q.csv", np.rad2deg(np.asarray(q)), delimiter=",",
-               header=",".join(f"q{i + 1}" for i in range(6)), comments="")
+    np.savetxt(
+        tmp_path / "q.csv",
+        np.rad2deg(np.asarray(q)),
+        delimiter=",",
+        header=",".join(f"q{i + 1}" for i in range(6)),
+        comments="",
+    )
     jc.io.save_poses(tmp_path / "tracker.csv", np.asarray(T), unit="mm")
     out = tmp_path / "r.json"
-    argv = ["calibrate", "kinematics", "--model", "ur5e", "--joints", str(tmp_path / "q.csv"), "--degrees",
-            "--measurements", str(tmp_path / "tracker.csv"), "--unit", "mm",
-            "--noise", str(TRACKER[0] / DEG), str(TRACKER[1]), "--json", str(out),
-            "--plot", str(tmp_path / "res.png")]
+    argv = [
+        "calibrate",
+        "kinematics",
+        "--model",
+        "ur5e",
+        "--joints",
+        str(tmp_path / "q.csv"),
+        "--degrees",
+        "--measurements",
+        str(tmp_path / "tracker.csv"),
+        "--unit",
+        "mm",
+        "--noise",
+        str(TRACKER[0] / DEG),
+        str(TRACKER[1]),
+        "--json",
+        str(out),
+        "--plot",
+        str(tmp_path / "res.png"),
+    ]
     assert main(argv) == 0
     text = capsys.readouterr().out
     assert "theta_offset1" in text and "redundant with base.rz" in text and "1-sigma" in text

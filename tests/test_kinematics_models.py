@@ -36,7 +36,9 @@ def _tr(x, y, z):
 
 def np_forward(table, q, convention, types=None, hayati=(), mount=None, flange=None):
     """Product of elementary transforms, one joint at a time (no shared code with jaxcal)."""
-    th, d, a, al, be = (np.asarray(table[k], float) for k in ("theta_offset", "d", "a", "alpha", "beta"))
+    th, d, a, al, be = (
+        np.asarray(table[k], float) for k in ("theta_offset", "d", "a", "alpha", "beta")
+    )
     T = np.eye(4) if mount is None else np.asarray(mount)
     for i in range(len(th)):
         pris = types is not None and types[i] == "P"
@@ -71,15 +73,22 @@ def test_presets_match_numpy_dh(name):
 def test_published_values_spot_checks():
     # UR5e at zero: x = a2 + a3, y = -(d4 + d6) ... from UR's table (flange frame origin).
     T = np.asarray(K.robot("ur5e").forward(jnp.zeros(6)))
-    np.testing.assert_allclose(T[:3, 3], [-0.425 - 0.3922, -(0.1333 + 0.0996), 0.1625 - 0.0997], atol=1e-12)
+    np.testing.assert_allclose(
+        T[:3, 3], [-0.425 - 0.3922, -(0.1333 + 0.0996), 0.1625 - 0.0997], atol=1e-12
+    )
     # Panda at zero: flange at x = 0.088, z = 0.333 + 0.316 + 0.384 - 0.107 (Franka's table).
     T = np.asarray(K.robot("panda").forward(jnp.zeros(7)))
     np.testing.assert_allclose(T[:3, 3], [0.088, 0.0, 0.333 + 0.316 + 0.384 - 0.107], atol=1e-12)
 
 
 def test_hayati_and_prismatic_match_numpy():
-    tab = dict(a=[0.1, 0.3, 0.2, 0.05], alpha=[np.pi / 2, 0.0, 0.3, -0.4], d=[0.2, 0.0, 0.1, 0.05],
-               theta_offset=[0.1, -0.2, 0.3, 0.0], beta=[0.0, 0.01, 0.0, 0.02])
+    tab = dict(
+        a=[0.1, 0.3, 0.2, 0.05],
+        alpha=[np.pi / 2, 0.0, 0.3, -0.4],
+        d=[0.2, 0.0, 0.1, 0.05],
+        theta_offset=[0.1, -0.2, 0.3, 0.0],
+        beta=[0.0, 0.01, 0.0, 0.02],
+    )
     q = RNG.uniform(-1, 1, (4, 4))
     for conv in ("standard", "modified"):
         m = K.from_dh(**tab, convention=conv, joint_types="RRPR", hayati=(2, 4))
@@ -124,10 +133,12 @@ def _urdf_from_dh(m, prismatic=()):
         T = parts[i]
         r, p, y = _rpy_of(T[:3, :3])
         kind = "fixed" if i == n else ("prismatic" if (i + 1) in prismatic else "revolute")
-        xml.append(f'<joint name="j{i}" type="{kind}"><parent link="l{i}"/><child link="l{i + 1}"/>'
-                   f'<origin xyz="{float(T[0, 3])!r} {float(T[1, 3])!r} {float(T[2, 3])!r}" '
-                   f'rpy="{float(r)!r} {float(p)!r} {float(y)!r}"/>'
-                   '<axis xyz="0 0 1"/><limit lower="-3" upper="3" effort="1" velocity="1"/></joint>')
+        xml.append(
+            f'<joint name="j{i}" type="{kind}"><parent link="l{i}"/><child link="l{i + 1}"/>'
+            f'<origin xyz="{float(T[0, 3])!r} {float(T[1, 3])!r} {float(T[2, 3])!r}" '
+            f'rpy="{float(r)!r} {float(p)!r} {float(y)!r}"/>'
+            '<axis xyz="0 0 1"/><limit lower="-3" upper="3" effort="1" velocity="1"/></joint>'
+        )
     xml.append("</robot>")
     return "\n".join(xml)
 
@@ -143,12 +154,18 @@ def test_urdf_of_preset_equals_dh(tmp_path, name):
     np.testing.assert_allclose(np.asarray(u.lower), -3.0)
     # Default base/tip (root and only leaf) and millimetres.
     u2 = K.from_urdf(path.read_text(), unit="mm")
-    np.testing.assert_allclose(np.asarray(u2.forward(q))[:, :3, 3], 1000 * np.asarray(m.forward(q))[:, :3, 3],
-                               atol=1e-9)
+    np.testing.assert_allclose(
+        np.asarray(u2.forward(q))[:, :3, 3], 1000 * np.asarray(m.forward(q))[:, :3, 3], atol=1e-9
+    )
 
 
 def test_urdf_prismatic():
-    tab = dict(a=[0.1, 0.3, 0.2], alpha=[np.pi / 2, 0.2, 0.0], d=[0.2, 0.1, 0.1], theta_offset=[0.1, -0.2, 0.3])
+    tab = dict(
+        a=[0.1, 0.3, 0.2],
+        alpha=[np.pi / 2, 0.2, 0.0],
+        d=[0.2, 0.1, 0.1],
+        theta_offset=[0.1, -0.2, 0.3],
+    )
     m = K.from_dh(**tab, joint_types="RPR")
     u = K.from_urdf(_urdf_from_dh(m, prismatic=(2,)))
     q = RNG.uniform(-1, 1, (5, 3))
@@ -159,8 +176,10 @@ def test_urdf_prismatic():
 def test_urdf_errors(tmp_path):
     with pytest.raises(FileNotFoundError, match="no such file"):
         K.from_urdf(str(tmp_path / "missing.urdf"))
-    bad = '<robot name="x"><link name="a"/><link name="b"/><joint name="j" type="floating">' \
-          '<parent link="a"/><child link="b"/></joint></robot>'
+    bad = (
+        '<robot name="x"><link name="a"/><link name="b"/><joint name="j" type="floating">'
+        '<parent link="a"/><child link="b"/></joint></robot>'
+    )
     with pytest.raises(ValueError, match="floating"):
         K.from_urdf(bad)
     with pytest.raises(ValueError, match="not a link"):
@@ -194,8 +213,9 @@ def test_jit_vmap_grad_over_robots():
     deltas = jnp.asarray(RNG.normal(0, 1e-3, (4, m.n_parameters)))
     batched = jax.jit(jax.vmap(lambda d: m.perturb(d).forward(q)))(deltas)
     for k in range(4):
-        np.testing.assert_allclose(np.asarray(batched[k]), np.asarray(m.perturb(deltas[k]).forward(q)),
-                                   atol=1e-14)
+        np.testing.assert_allclose(
+            np.asarray(batched[k]), np.asarray(m.perturb(deltas[k]).forward(q)), atol=1e-14
+        )
     # Gradient of the flange x w.r.t. a2 is cos(q1 + ...) path: compare with central differences.
     i_a2 = m.parameter_names.index("a2")
 

@@ -21,7 +21,9 @@ def test_latin_hypercube_one_sample_per_stratum():
 
 def test_forward_kinematics_inverts_inverse_kinematics():
     robot = ParallelRobot.create(jax.random.PRNGKey(1))
-    H = robot.home @ se3.from_rt(jc.sim.euler_xyz(jnp.array([0.05, -0.03, 0.02])), jnp.array([20.0, -10.0, 15.0]))
+    H = robot.home @ se3.from_rt(
+        jc.sim.euler_xyz(jnp.array([0.05, -0.03, 0.02])), jnp.array([20.0, -10.0, 15.0])
+    )
     legs = robot.leg_lengths(H, actual=True)
     # Start 2 mm / 0.5 deg away: Newton must come back to H.
     start = se3.retract(H, jnp.array([0.005, -0.004, 0.006, 1.0, -1.5, 0.8]))
@@ -46,7 +48,11 @@ def sets():
 
 def test_dataset_shapes_split_and_lhs_grid(sets):
     exact, real = sets
-    assert real.H_cmd.shape == (30, 4, 4) and real.A_train.shape == (24, 4, 4) and real.B_test.shape == (6, 4, 4)
+    assert (
+        real.H_cmd.shape == (30, 4, 4)
+        and real.A_train.shape == (24, 4, 4)
+        and real.B_test.shape == (6, 4, 4)
+    )
     idx = np.concatenate([real.train_idx, real.test_idx])
     assert sorted(idx.tolist()) == list(range(30))
     # 6 positions x 5 attitudes: each position repeats 5 times, within the +-25/15/15 mm box.
@@ -72,8 +78,14 @@ def test_exact_robot_is_rigid_and_errors_make_it_non_rigid(sets):
 
 def test_camera_noise_magnitude(sets):
     exact, real = sets
-    d = parallel_robot_dataset(jax.random.PRNGKey(4), n_positions=6, n_attitudes=5, test_fraction=0.2,
-                               nonrigid_scale=0.0, camera_noise=(1e-4, 0.05))
+    d = parallel_robot_dataset(
+        jax.random.PRNGKey(4),
+        n_positions=6,
+        n_attitudes=5,
+        test_fraction=0.2,
+        nonrigid_scale=0.0,
+        camera_noise=(1e-4, 0.05),
+    )
     # Right-perturbation noise per pose; 90 samples per group, so the sd is known to ~8 %.
     delta = np.asarray(se3.local(d.C_true, d.C))
     assert abs(np.sqrt(np.mean(delta[:, :3] ** 2)) / 1e-4 - 1) < 0.3

@@ -8,7 +8,15 @@ import numpy as np
 import pytest
 
 import jaxcal as jc
-from jaxcal.learn import PECNN, PECNNEnsemble, fit_pecnn, load_pecnn, param_count, pose_to_vector, save_pecnn
+from jaxcal.learn import (
+    PECNN,
+    PECNNEnsemble,
+    fit_pecnn,
+    load_pecnn,
+    param_count,
+    pose_to_vector,
+    save_pecnn,
+)
 from jaxcal.lie import se3
 
 
@@ -19,7 +27,9 @@ def _rigid_pairs(key, n, X):
     return B, X @ B @ se3.inverse(X)
 
 
-X_TRUE = se3.from_rt(jc.lie.so3.exp_matrix(jnp.array([0.3, -0.2, 0.5])), jnp.array([40.0, -20.0, 60.0]))
+X_TRUE = se3.from_rt(
+    jc.lie.so3.exp_matrix(jnp.array([0.3, -0.2, 0.5])), jnp.array([40.0, -20.0, 60.0])
+)
 
 
 @pytest.fixture(scope="module")
@@ -34,7 +44,9 @@ def test_layer_shapes_and_parameter_count():
     assert m.conv1.weight.shape == (6, 1, 3) and m.conv2.weight.shape == (16, 6, 3)
     # Pool 2 halves the length-6 sequence: 16 channels x 3 = 48 features into the FC stack.
     assert [fc.weight.shape for fc in m.fcs] == [(120, 48), (84, 120), (6, 84)]
-    expected = (6 * 1 * 3 + 6) + (16 * 6 * 3 + 16) + (48 * 120 + 120) + (120 * 84 + 84) + (84 * 6 + 6)
+    expected = (
+        (6 * 1 * 3 + 6) + (16 * 6 * 3 + 16) + (48 * 120 + 120) + (120 * 84 + 84) + (84 * 6 + 6)
+    )
     assert param_count(m) == expected == 16882
     h1 = m.conv1(jnp.ones((1, 6), m.dtype))
     assert h1.shape == (6, 6) and m.conv2(h1).shape == (16, 6)
@@ -52,7 +64,10 @@ def test_layer_shapes_and_parameter_count():
     assert abs(w.std() / np.sqrt(2.0 / 48) - 1.0) < 0.05
     assert np.all(np.asarray(m.fcs[0].bias) == 0)
     assert param_count(PECNN(jax.random.PRNGKey(0), linear_skip=True)) == expected + 42
-    assert param_count(PECNN(jax.random.PRNGKey(0), pool="none", fc_widths=())) == 24 + 304 + 96 * 6 + 6
+    assert (
+        param_count(PECNN(jax.random.PRNGKey(0), pool="none", fc_widths=()))
+        == 24 + 304 + 96 * 6 + 6
+    )
 
 
 def test_training_reduces_loss_and_learns_rigid_map(data):
@@ -69,8 +84,16 @@ def test_training_reduces_loss_and_learns_rigid_map(data):
 
 def test_linear_skip_on_rigid_noise_free_data_is_accurate(data):
     B, A, Bt, At = data
-    fit = fit_pecnn(B, A, jax.random.PRNGKey(2), epochs=30, batch_size=16, val_fraction=0.0, linear_skip=True,
-                    dtype=jnp.float64)
+    fit = fit_pecnn(
+        B,
+        A,
+        jax.random.PRNGKey(2),
+        epochs=30,
+        batch_size=16,
+        val_fraction=0.0,
+        linear_skip=True,
+        dtype=jnp.float64,
+    )
     ang, err = se3.distance(fit.model.predict(Bt), At)
     # The rigid map is nearly affine in [rotvec, t] for small rotations: errors well under 1 % of 25 mm.
     assert float(err.mean()) < 0.1
@@ -87,9 +110,13 @@ def test_vmapped_ensemble_equals_separate_training(data):
         one = fit_pecnn(B, A, k, split_key=key, **kw)
         np.testing.assert_array_equal(one.val_idx, ens.val_idx)
         np.testing.assert_allclose(one.train_loss[0], ens.train_loss[i], rtol=1e-9)
-        np.testing.assert_allclose(one.model.predict(B[:10]), ens.model.member(i).predict(B[:10]), rtol=1e-8, atol=1e-9)
+        np.testing.assert_allclose(
+            one.model.predict(B[:10]), ens.model.member(i).predict(B[:10]), rtol=1e-8, atol=1e-9
+        )
     # Members differ (different initialisations), and the ensemble is their mean.
-    outs = np.stack([np.asarray(pose_to_vector(ens.model.member(i).predict(B[:10]))) for i in range(3)])
+    outs = np.stack(
+        [np.asarray(pose_to_vector(ens.model.member(i).predict(B[:10]))) for i in range(3)]
+    )
     assert np.abs(outs[0] - outs[1]).max() > 1e-3
     mean, spread = ens.model.predict(B[:10], return_spread=True)
     np.testing.assert_allclose(pose_to_vector(mean), outs.mean(0), rtol=1e-9, atol=1e-10)
@@ -111,8 +138,16 @@ def test_float32_training_tracks_float64(data):
 
 def test_early_stopping_keeps_best_validation_epoch(data):
     B, A, _, _ = data
-    fit = fit_pecnn(B, A, jax.random.PRNGKey(4), epochs=1000, batch_size=16, val_fraction=0.25, patience=5,
-                    dtype=jnp.float64)
+    fit = fit_pecnn(
+        B,
+        A,
+        jax.random.PRNGKey(4),
+        epochs=1000,
+        batch_size=16,
+        val_fraction=0.25,
+        patience=5,
+        dtype=jnp.float64,
+    )
     assert fit.epochs_run < 1000
     best = int(fit.best_epoch[0])
     assert fit.val_loss[0, best] == fit.val_loss[0].min()
@@ -128,17 +163,35 @@ def test_early_stopping_keeps_best_validation_epoch(data):
 def test_save_load_round_trip(tmp_path, data):
     B, A, Bt, _ = data
     single = fit_pecnn(B, A, jax.random.PRNGKey(6), epochs=2, batch_size=16, val_fraction=0.0).model
-    ens = fit_pecnn(B, A, jax.random.PRNGKey(6), epochs=2, batch_size=16, val_fraction=0.25, n_models=3,
-                    dtype=jnp.float64).model
+    ens = fit_pecnn(
+        B,
+        A,
+        jax.random.PRNGKey(6),
+        epochs=2,
+        batch_size=16,
+        val_fraction=0.25,
+        n_models=3,
+        dtype=jnp.float64,
+    ).model
     # Untrained, non-default hyperparameters: the header must rebuild the same structure.
-    odd = PECNN(jax.random.PRNGKey(8), activation=jnp.tanh, linear_skip=True, fc_widths=(32,), pool="avg",
-                kernel_size=5, norm=single.norm, dtype=jnp.float64)
+    odd = PECNN(
+        jax.random.PRNGKey(8),
+        activation=jnp.tanh,
+        linear_skip=True,
+        fc_widths=(32,),
+        pool="avg",
+        kernel_size=5,
+        norm=single.norm,
+        dtype=jnp.float64,
+    )
     for name, m in (("one.eqx", single), ("ens.eqx", ens), ("odd.eqx", odd)):
         save_pecnn(tmp_path / name, m)
         back = load_pecnn(tmp_path / name)
         assert type(back) is type(m)
         np.testing.assert_array_equal(back.predict(Bt), m.predict(Bt))
-    np.testing.assert_array_equal(load_pecnn(tmp_path / "one.eqx").norm.out_scale, single.norm.out_scale)
+    np.testing.assert_array_equal(
+        load_pecnn(tmp_path / "one.eqx").norm.out_scale, single.norm.out_scale
+    )
     (tmp_path / "bad").write_bytes(b"not a model\n")
     with pytest.raises(ValueError, match="bad header|unknown format"):
         load_pecnn(tmp_path / "bad")
@@ -148,10 +201,14 @@ def test_save_load_round_trip(tmp_path, data):
 
 def test_normalisation_is_stored_and_grouped(data, capsys):
     B, A, _, _ = data
-    fit = fit_pecnn(B, A, jax.random.PRNGKey(7), epochs=2, batch_size=16, val_fraction=0.0, progress=True)
+    fit = fit_pecnn(
+        B, A, jax.random.PRNGKey(7), epochs=2, batch_size=16, val_fraction=0.0, progress=True
+    )
     err = capsys.readouterr().err
     assert err.startswith("\rPECNN [") and "epoch 2/2" in err and err.endswith("\n")
-    fit_pecnn(B, A, jax.random.PRNGKey(7), epochs=1, batch_size=16, val_fraction=0.0, progress=False)
+    fit_pecnn(
+        B, A, jax.random.PRNGKey(7), epochs=1, batch_size=16, val_fraction=0.0, progress=False
+    )
     assert capsys.readouterr().err == ""
     y = np.asarray(pose_to_vector(A))
     n = fit.model.norm
@@ -168,7 +225,12 @@ def test_input_validation(data):
     with pytest.raises(ValueError, match="same number"):
         fit_pecnn(B, A[:-1], key, epochs=1)
     with pytest.raises(ValueError, match="NaN"):
-        fit_pecnn(np.asarray(B).copy() * np.where(np.arange(96)[:, None, None] == 3, np.nan, 1.0), A, key, epochs=1)
+        fit_pecnn(
+            np.asarray(B).copy() * np.where(np.arange(96)[:, None, None] == 3, np.nan, 1.0),
+            A,
+            key,
+            epochs=1,
+        )
     with pytest.raises(ValueError, match="at least 8"):
         fit_pecnn(B[:8], A[:8], key, epochs=1)
     with pytest.raises(ValueError, match="expected motions"):

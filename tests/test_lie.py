@@ -32,7 +32,9 @@ def pose_from(axis, ang, t):
 # jit once: hypothesis then runs compiled code for every example.
 se3_roundtrip = jax.jit(lambda T: se3.exp(se3.log(T)))
 so3_roundtrip = jax.jit(lambda w: so3.log(so3.exp(w)))
-dq_product = jax.jit(lambda A, B: dualquat.to_se3(dualquat.mul(dualquat.from_se3(A), dualquat.from_se3(B))))
+dq_product = jax.jit(
+    lambda A, B: dualquat.to_se3(dualquat.mul(dualquat.from_se3(A), dualquat.from_se3(B)))
+)
 
 
 @SETTINGS
@@ -64,7 +66,9 @@ def test_so3_log_exp_roundtrip(axis, ang):
 @given(vec3, angle, vec3, vec3, angle, vec3, vec3, angle, vec3)
 def test_group_axioms(a1, g1, t1, a2, g2, t2, a3, g3, t3):
     A, B, C = pose_from(a1, g1, t1), pose_from(a2, g2, t2), pose_from(a3, g3, t3)
-    np.testing.assert_allclose(se3.compose(se3.compose(A, B), C), se3.compose(A, se3.compose(B, C)), atol=1e-10)
+    np.testing.assert_allclose(
+        se3.compose(se3.compose(A, B), C), se3.compose(A, se3.compose(B, C)), atol=1e-10
+    )
     np.testing.assert_allclose(se3.compose(A, se3.inverse(A)), np.eye(4), atol=1e-12)
     np.testing.assert_allclose(se3.compose(se3.identity(), A), A, atol=1e-15)
     np.testing.assert_allclose(se3.inverse(A), np.linalg.inv(np.asarray(A)), atol=1e-10)
@@ -117,7 +121,9 @@ def test_gradients_finite_at_singular_points(ang):
         assert np.all(np.isfinite(jac))
     # log∘exp is the identity below pi, so its Jacobian is I there.
     if ang < 3.0:
-        np.testing.assert_allclose(jax.jacfwd(lambda v: so3.log(so3.exp(v)))(w), np.eye(3), atol=1e-9)
+        np.testing.assert_allclose(
+            jax.jacfwd(lambda v: so3.log(so3.exp(v)))(w), np.eye(3), atol=1e-9
+        )
 
 
 def test_gradient_of_log_matches_finite_differences_near_pi():
@@ -177,11 +183,15 @@ def test_left_jacobian_and_adjoint():
     lhs = so3.exp_matrix(w + d)
     rhs = so3.exp_matrix(so3.left_jacobian(w) @ d) @ so3.exp_matrix(w)
     np.testing.assert_allclose(lhs, rhs, atol=1e-11)
-    np.testing.assert_allclose(so3.left_jacobian(w) @ so3.left_jacobian_inverse(w), np.eye(3), atol=1e-12)
+    np.testing.assert_allclose(
+        so3.left_jacobian(w) @ so3.left_jacobian_inverse(w), np.eye(3), atol=1e-12
+    )
     np.testing.assert_allclose(so3.right_jacobian(w), so3.left_jacobian(w).T, atol=1e-14)
     T = se3.exp(np.array([0.3, -1.2, 0.5, 1.0, 2.0, -3.0]))
     xi = np.array([0.1, 0.2, -0.3, 0.4, -0.5, 0.6])
-    np.testing.assert_allclose(T @ se3.exp(xi) @ se3.inverse(T), se3.exp(se3.adjoint(T) @ xi), atol=1e-12)
+    np.testing.assert_allclose(
+        T @ se3.exp(xi) @ se3.inverse(T), se3.exp(se3.adjoint(T) @ xi), atol=1e-12
+    )
 
 
 def test_se3_helpers():
@@ -198,7 +208,9 @@ def test_se3_helpers():
     assert Tb.shape == (3, 4, 4, 4)
     assert np.all(np.asarray(se3.distance(se3.identity(), Tb)[0]) <= 0.5 + 1e-12)
     p = np.array([1.0, -2.0, 0.5])
-    np.testing.assert_allclose(se3.apply(T1, p), (np.asarray(T1) @ np.append(p, 1.0))[:3], atol=1e-14)
+    np.testing.assert_allclose(
+        se3.apply(T1, p), (np.asarray(T1) @ np.append(p, 1.0))[:3], atol=1e-14
+    )
 
 
 def test_dualquat_screw_log_and_sclerp():

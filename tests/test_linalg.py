@@ -37,10 +37,14 @@ def test_dense_qr_matches_lstsq_tall_wide_transposed_and_ill_conditioned():
     solve = jax.jit(_solve)
     for shape in ((30, 6), (6, 6), (4, 9)):
         A, b = rng.normal(size=shape), rng.normal(size=shape[0])
-        np.testing.assert_allclose(np.asarray(solve(A, b)), np.linalg.lstsq(A, b, rcond=None)[0], atol=1e-13)
+        np.testing.assert_allclose(
+            np.asarray(solve(A, b)), np.linalg.lstsq(A, b, rcond=None)[0], atol=1e-13
+        )
     U, _ = np.linalg.qr(rng.normal(size=(30, 6)))
     W, _ = np.linalg.qr(rng.normal(size=(6, 6)))
-    A = U @ np.diag(np.logspace(0, -7, 6)) @ W.T  # condition 1e7: normal equations would lose it all
+    A = (
+        U @ np.diag(np.logspace(0, -7, 6)) @ W.T
+    )  # condition 1e7: normal equations would lose it all
     b = rng.normal(size=30)
     ref = np.linalg.lstsq(A, b, rcond=None)[0]
     assert np.abs(np.asarray(solve(A, b)) - ref).max() < 1e-8 * np.abs(ref).max()
@@ -72,8 +76,9 @@ def test_nearest_rotation_matches_svd_projection():
 def test_batched_solver_programs_contain_no_lapack_call():
     """The deadlock needs batched LAPACK custom calls; the LM solver core and the AX=XB / AX=YB
     solvers must not emit any (their HLO is inspected, nothing is run)."""
-    prob = jc.sim.hand_eye_problem(jax.random.PRNGKey(0), n_poses=8, rotation_noise=1e-3,
-                                   translation_noise=1e-3, shape=(4,))
+    prob = jc.sim.hand_eye_problem(
+        jax.random.PRNGKey(0), n_poses=8, rotation_noise=1e-3, translation_noise=1e-3, shape=(4,)
+    )
     programs = {
         "hand_eye lm": lambda G, C: jc.hand_eye(G, C, method="lm"),
         "solve_axyb lm": lambda G, C: jc.solve_axyb(C, jc.lie.se3.inverse(G), method="lm"),
@@ -84,6 +89,7 @@ def test_batched_solver_programs_contain_no_lapack_call():
 
 
 # -- every public vmapped program of the geometry fits and the simulators ---------------------------
+
 
 def _geometry_programs():
     """name -> (function of arrays, example arguments with a batch of 2): the whole public geometry
@@ -104,29 +110,46 @@ def _geometry_programs():
         "fit_cube_corner": (jc.fit_cube_corner, (pts(6), pts(6), pts(6))),
         "groove_frame odr": (lambda a, b, c: jc.groove_frame(a, b, c, "odr"), (pts(8), pts(8), o)),
         "groove_frame svd": (lambda a, b, c: jc.groove_frame(a, b, c, "svd"), (pts(8), pts(8), o)),
-        "groove_frame odr, no origin": (lambda a, b: jc.groove_frame(a, b, None, "odr"), (pts(8), pts(8))),
+        "groove_frame odr, no origin": (
+            lambda a, b: jc.groove_frame(a, b, None, "odr"),
+            (pts(8), pts(8)),
+        ),
         "pivot_calibration": (jc.pivot_calibration, (T,)),
         "calibrate_laser plane": (lambda A, B: jc.calibrate_laser(A, B, "plane"), (T, d)),
         "calibrate_laser sphere": (lambda A, B: jc.calibrate_laser(A, B, "sphere"), (T, d)),
         "probe_tips": (jax.vmap(lambda A, M: jc.geometry.probe_tips(A, tip, M)), (T, T[:, 0])),
         "mean_pose": (jax.vmap(jc.geometry.mean_pose), (T,)),
         "tool_frame_from_probe": (
-            jax.vmap(lambda A, B, M: jc.tool_frame_from_probe(A, B, None, M, tip)), (T, T, T[:, :3])),
-        "laser_points": (jax.vmap(lambda A, B: jc.geometry.laser_points(A, tip, tip / 100.0, B)), (T, d)),
+            jax.vmap(lambda A, B, M: jc.tool_frame_from_probe(A, B, None, M, tip)),
+            (T, T, T[:, :3]),
+        ),
+        "laser_points": (
+            jax.vmap(lambda A, B: jc.geometry.laser_points(A, tip, tip / 100.0, B)),
+            (T, d),
+        ),
     }
 
 
 def _lapack_calls(fn, args) -> list[str]:
     text = jax.jit(fn).lower(*args).as_text()
-    return sorted({line.split("@")[1].split("(")[0] for line in text.splitlines()
-                   if "custom_call" in line and "lapack" in line.lower() and "@" in line})
+    return sorted(
+        {
+            line.split("@")[1].split("(")[0]
+            for line in text.splitlines()
+            if "custom_call" in line and "lapack" in line.lower() and "@" in line
+        }
+    )
 
 
 def test_every_public_geometry_program_is_free_of_lapack():
     programs = _geometry_programs()
-    public = {n for n in jc.geometry.__all__ if callable(getattr(jc.geometry, n)) and n[0].islower()}
+    public = {
+        n for n in jc.geometry.__all__ if callable(getattr(jc.geometry, n)) and n[0].islower()
+    }
     covered = {name.split(" ")[0] for name in programs}
-    assert public <= covered, f"geometry entry points missing from this walk: {sorted(public - covered)}"
+    assert public <= covered, (
+        f"geometry entry points missing from this walk: {sorted(public - covered)}"
+    )
     found = {name: _lapack_calls(fn, args) for name, (fn, args) in programs.items()}
     assert not any(found.values()), {k: v for k, v in found.items() if v}
 

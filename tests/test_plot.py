@@ -26,8 +26,12 @@ def test_plots_leave_the_backend_and_pyplot_alone(tmp_path):
         "assert matplotlib.get_backend() == 'svg', matplotlib.get_backend()\n"
         "assert 'matplotlib.pyplot' not in sys.modules\n"
     )
-    r = subprocess.run([sys.executable, "-c", code, str(tmp_path / "a.png")], capture_output=True, text=True,
-                       timeout=120)
+    r = subprocess.run(
+        [sys.executable, "-c", code, str(tmp_path / "a.png")],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert r.returncode == 0, r.stderr
     assert (tmp_path / "a.png").read_bytes()[:4] == b"\x89PNG"
 
@@ -35,7 +39,9 @@ def test_plots_leave_the_backend_and_pyplot_alone(tmp_path):
 def test_hand_eye_residual_plot(tmp_path):
     prob = jc.sim.hand_eye_problem(jax.random.PRNGKey(0), 8, 1e-3, 1e-3)
     r = jc.hand_eye(prob.T_base_gripper, prob.T_cam_target, method="park")
-    out = plot.plot_hand_eye_residuals(prob.T_base_gripper, prob.T_cam_target, r, tmp_path / "r.png", unit="mm")
+    out = plot.plot_hand_eye_residuals(
+        prob.T_base_gripper, prob.T_cam_target, r, tmp_path / "r.png", unit="mm"
+    )
     assert out == str(tmp_path / "r.png") and (tmp_path / "r.png").stat().st_size > 1000
     ang, dist = plot.hand_eye_pose_residuals(prob.T_base_gripper, prob.T_cam_target, r.X)
     assert ang.shape == dist.shape == (len(prob.T_base_gripper),) and np.all(np.isfinite(dist))
@@ -51,8 +57,14 @@ def test_library_code_never_imports_the_cli():
             if isinstance(node, ast.ImportFrom):
                 mod = "." * node.level + (node.module or "")
                 names = [a.name for a in node.names]
-                if "cli" in mod.split(".") or (mod.strip(".") == "" and "cli" in names) or mod.startswith("jaxcal.cli"):
+                if (
+                    "cli" in mod.split(".")
+                    or (mod.strip(".") == "" and "cli" in names)
+                    or mod.startswith("jaxcal.cli")
+                ):
                     offenders.append(f"{rel}:{node.lineno}")
-            elif isinstance(node, ast.Import) and any(a.name.startswith("jaxcal.cli") for a in node.names):
+            elif isinstance(node, ast.Import) and any(
+                a.name.startswith("jaxcal.cli") for a in node.names
+            ):
                 offenders.append(f"{rel}:{node.lineno}")
     assert not offenders, offenders

@@ -11,9 +11,29 @@ import pytest
 import jaxcal as jc
 from jaxcal.kinematics import KinematicCalibration, KinematicHandEye
 
-RESULTS = [jc.Solution, jc.CalibrationResult, jc.LineFit, jc.PlaneFit, jc.FrameFit, jc.SphereFit,
-           jc.CylinderFit, jc.PivotFit, jc.LaserFit, KinematicCalibration, KinematicHandEye]
-COMMON = ("covariance", "std", "rank", "condition", "noise_variance", "num_steps", "status_code", "unit")
+RESULTS = [
+    jc.Solution,
+    jc.CalibrationResult,
+    jc.LineFit,
+    jc.PlaneFit,
+    jc.FrameFit,
+    jc.SphereFit,
+    jc.CylinderFit,
+    jc.PivotFit,
+    jc.LaserFit,
+    KinematicCalibration,
+    KinematicHandEye,
+]
+COMMON = (
+    "covariance",
+    "std",
+    "rank",
+    "condition",
+    "noise_variance",
+    "num_steps",
+    "status_code",
+    "unit",
+)
 
 
 @pytest.mark.parametrize("cls", RESULTS, ids=lambda c: c.__name__)
@@ -46,6 +66,8 @@ def test_batch_summary_is_shared():
     fb = jc.fit_plane(_plane_points((2, 3)))
     assert fb.batched
     assert fb.summary().splitlines() == ["plane fit: batch of 6 problems", "       6 x ok"]
-    sb = jc.fit_sphere(np.stack([np.eye(3) * 2, -np.eye(3) * 2]).reshape(6, 3)[None].repeat(2, 0)
-                       + np.random.default_rng(0).normal(size=(2, 6, 3)) * 1e-3)
+    sb = jc.fit_sphere(
+        np.stack([np.eye(3) * 2, -np.eye(3) * 2]).reshape(6, 3)[None].repeat(2, 0)
+        + np.random.default_rng(0).normal(size=(2, 6, 3)) * 1e-3
+    )
     assert sb.summary().startswith("sphere fit (lm): batch of 2 problems")

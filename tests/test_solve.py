@@ -27,7 +27,9 @@ def measure(key, n_trials=None):
 
 
 def solve_points(Q, method="lm", **kw):
-    return jc.least_squares(point_residual, {"T": jc.Pose(jnp.eye(4))}, (POINTS, Q), method=method, **kw)
+    return jc.least_squares(
+        point_residual, {"T": jc.Pose(jnp.eye(4))}, (POINTS, Q), method=method, **kw
+    )
 
 
 # Compiled once for the whole module.
@@ -81,12 +83,18 @@ def test_covariance_matches_monte_carlo_spread(monte_carlo):
 def test_known_noise_gives_same_covariance_as_estimated(monte_carlo):
     Qs, sols = monte_carlo
     known = jc.least_squares(
-        point_residual, {"T": jc.Pose(jnp.eye(4))}, (POINTS, Qs[0]), weights=1.0 / SIGMA, noise="known"
+        point_residual,
+        {"T": jc.Pose(jnp.eye(4))},
+        (POINTS, Qs[0]),
+        weights=1.0 / SIGMA,
+        noise="known",
     )
     assert float(known.noise_variance) == 1.0
     # (J^T W J)^-1 with the true sigma vs s^2 (J^T J)^-1: equal up to s^2 / sigma^2.
     scale = float(sols.noise_variance[0]) / SIGMA**2
-    np.testing.assert_allclose(np.asarray(sols.covariance[0]), scale * np.asarray(known.covariance), rtol=1e-6)
+    np.testing.assert_allclose(
+        np.asarray(sols.covariance[0]), scale * np.asarray(known.covariance), rtol=1e-6
+    )
     np.testing.assert_allclose(known.x["T"], sols.x["T"][0], atol=1e-10)
 
 
@@ -108,7 +116,7 @@ def test_implicit_gradient_matches_central_differences():
 
     g = jax.jit(jax.grad(f))(Q)
     eps = 1e-3  # the map is smooth: truncation ~1e-9 here, and the solves round-off jitter (~1e-13) stays far below
-    for (i, j) in [(0, 0), (3, 1), (17, 2), (24, 0)]:
+    for i, j in [(0, 0), (3, 1), (17, 2), (24, 0)]:
         E = jnp.zeros_like(Q).at[i, j].set(eps)
         fd = (f(Q + E) - f(Q - E)) / (2 * eps)
         np.testing.assert_allclose(g[i, j], fd, rtol=1e-5, atol=1e-12)

@@ -43,7 +43,13 @@ def extract(sol):
 @pytest.fixture(scope="module")
 def sweep():
     return jc.study.monte_carlo(
-        registration_problem, [0.001, 0.004], 600, jax.random.PRNGKey(0), solve, extract=extract, chunk_size=64
+        registration_problem,
+        [0.001, 0.004],
+        600,
+        jax.random.PRNGKey(0),
+        solve,
+        extract=extract,
+        chunk_size=64,
     )
 
 
@@ -51,7 +57,9 @@ def test_monte_carlo_shapes_errors_and_coverage(sweep):
     assert sweep.tangent_error.shape == (2, 600, 6) and sweep.status.shape == (2, 600)
     assert np.all(sweep.ok())
     # Errors scale with the noise (linear problem: 4x noise, ~4x error).
-    ratio = np.median(np.asarray(sweep.translation_error[1])) / np.median(np.asarray(sweep.translation_error[0]))
+    ratio = np.median(np.asarray(sweep.translation_error[1])) / np.median(
+        np.asarray(sweep.translation_error[0])
+    )
     assert 3.4 < ratio < 4.6
     cov = sweep.coverage()
     assert np.all((cov > 0.60) & (cov < 0.76)), cov
@@ -64,14 +72,21 @@ def test_monte_carlo_matches_a_python_loop(sweep):
     for i in (0, 63, 64, 599):  # both sides of a chunk boundary, and the padded last chunk
         data, T_true = registration_problem(keys[i], 0.004)
         sol = solve(data)
-        np.testing.assert_allclose(sweep.tangent_error[1, i], se3.local(T_true, sol.x["T"]), atol=1e-12)
+        np.testing.assert_allclose(
+            sweep.tangent_error[1, i], se3.local(T_true, sol.x["T"]), atol=1e-12
+        )
         np.testing.assert_allclose(sweep.std[1, i], sol.std, rtol=1e-9)
 
 
 def test_monte_carlo_compares_solvers_on_identical_problems():
     gn = lambda d: jc.least_squares(residual, {"T": jc.Pose(jnp.eye(4))}, d, method="gn")  # noqa: E731
     out = jc.study.monte_carlo(
-        registration_problem, [0.002], 32, jax.random.PRNGKey(5), {"lm": solve, "gn": gn}, extract=extract
+        registration_problem,
+        [0.002],
+        32,
+        jax.random.PRNGKey(5),
+        {"lm": solve, "gn": gn},
+        extract=extract,
     )
     assert set(out) == {"lm", "gn"}
     np.testing.assert_allclose(out["lm"].tangent_error, out["gn"].tangent_error, atol=1e-9)
@@ -89,18 +104,37 @@ print(json.dumps({"devices": jax.local_device_count(), "err": np.asarray(s.tange
 
 def test_monte_carlo_shards_over_two_host_devices():
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu")
-    proc = subprocess.run([sys.executable, "-c", SHARD_SCRIPT], cwd=root, env=env, capture_output=True, text=True, timeout=300)
+    env = dict(
+        os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu"
+    )
+    proc = subprocess.run(
+        [sys.executable, "-c", SHARD_SCRIPT],
+        cwd=root,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert proc.returncode == 0, proc.stderr[-2000:]
     got = json.loads(proc.stdout.strip().splitlines()[-1])
     assert got["devices"] == 2
-    ref = jc.study.monte_carlo(registration_problem, [0.003], 64, jax.random.PRNGKey(7), solve, extract=extract, chunk_size=64)
+    ref = jc.study.monte_carlo(
+        registration_problem,
+        [0.003],
+        64,
+        jax.random.PRNGKey(7),
+        solve,
+        extract=extract,
+        chunk_size=64,
+    )
     # Each device's half-batch stops iterating on its own, so answers agree to the LM tolerance.
     np.testing.assert_allclose(np.asarray(got["err"]), ref.tangent_error, atol=1e-8)
 
 
 def test_plot_sweep_writes_png(sweep, tmp_path):
-    path = jc.study.plot_sweep({"lm": sweep}, tmp_path / "sweep.png", unit="m", title="registration")
+    path = jc.study.plot_sweep(
+        {"lm": sweep}, tmp_path / "sweep.png", unit="m", title="registration"
+    )
     with open(path, "rb") as fh:
         assert fh.read(8) == b"\x89PNG\r\n\x1a\n"
 
@@ -121,11 +155,16 @@ def test_sensitivity_matches_finite_differences():
     ad = np.einsum("kij,ij->k", J, shift)
     R = np.asarray(solve_Q(Q).x["T"][:3, :3])
     np.testing.assert_allclose(ad[:3], 0.0, atol=1e-9)
-    np.testing.assert_allclose(ad[3:], R.T @ [1.0, 0.0, 0.0], atol=1e-9)  # tangent is in the pose's frame
+    np.testing.assert_allclose(
+        ad[3:], R.T @ [1.0, 0.0, 0.0], atol=1e-9
+    )  # tangent is in the pose's frame
 
 
 def test_select_poses_is_d_optimal_on_a_brute_force_problem():
-    J = jax.random.normal(jax.random.PRNGKey(8), (10, 2, 4)) * jnp.linspace(0.2, 2.0, 10)[:, None, None]
+    J = (
+        jax.random.normal(jax.random.PRNGKey(8), (10, 2, 4))
+        * jnp.linspace(0.2, 2.0, 10)[:, None, None]
+    )
     sel = jc.study.select_poses(J, 3)
     info = np.asarray(jnp.einsum("nip,niq->npq", J, J))
 
@@ -168,7 +207,9 @@ def _dh_numpy(dh, q):
 def test_serial_arm_forward_kinematics():
     arm = jc.sim.ur5()
     # UR5 zero configuration: flange at (a2 + a3, -(d4 + d6), d1 - d5).
-    np.testing.assert_allclose(arm.forward(jnp.zeros(6))[:3, 3], [-0.81725, -0.19145, 0.089159 - 0.09465], atol=1e-12)
+    np.testing.assert_allclose(
+        arm.forward(jnp.zeros(6))[:3, 3], [-0.81725, -0.19145, 0.089159 - 0.09465], atol=1e-12
+    )
     q = jc.sim.random_joint_configurations(jax.random.PRNGKey(1), arm, 5)
     T = arm.forward(q)
     for i in range(5):
@@ -181,7 +222,9 @@ def test_serial_arm_forward_kinematics():
 def test_latin_hypercube_strata_and_noise_statistics():
     n = 50
     lhs = jax.jit(jc.sim.latin_hypercube, static_argnums=1)
-    x = np.asarray(lhs(jax.random.PRNGKey(3), n, jnp.array([0.0, -1.0, 10.0]), jnp.array([1.0, 1.0, 20.0])))
+    x = np.asarray(
+        lhs(jax.random.PRNGKey(3), n, jnp.array([0.0, -1.0, 10.0]), jnp.array([1.0, 1.0, 20.0]))
+    )
     for j, (lo, hi) in enumerate([(0, 1), (-1, 1), (10, 20)]):
         strata = np.floor((x[:, j] - lo) / (hi - lo) * n).astype(int)
         assert sorted(strata.tolist()) == list(range(n))  # exactly one sample per stratum
@@ -191,9 +234,12 @@ def test_latin_hypercube_strata_and_noise_statistics():
     np.testing.assert_allclose(e[:, :3].std(0), 0.002, rtol=0.06)
     dt = np.asarray(noisy[:, :3, 3] - T[:, :3, 3])
     np.testing.assert_allclose(dt.std(0), [0.1, 0.1, 0.3], rtol=0.06)
-    P = jax.jit(jc.sim.random_poses_in_box, static_argnums=1)(jax.random.PRNGKey(5), 100, jnp.array([0.5, 0.0, 0.3]),
-                                                              jnp.array([0.1, 0.2, 0.05]), 0.4)
-    assert np.all(np.abs(np.asarray(P[:, :3, 3]) - [0.5, 0.0, 0.3]) <= np.array([0.1, 0.2, 0.05]) + 1e-12)
+    P = jax.jit(jc.sim.random_poses_in_box, static_argnums=1)(
+        jax.random.PRNGKey(5), 100, jnp.array([0.5, 0.0, 0.3]), jnp.array([0.1, 0.2, 0.05]), 0.4
+    )
+    assert np.all(
+        np.abs(np.asarray(P[:, :3, 3]) - [0.5, 0.0, 0.3]) <= np.array([0.1, 0.2, 0.05]) + 1e-12
+    )
     assert np.all(np.asarray(se3.distance(se3.identity(), P)[0]) <= 0.4 + 1e-12)
 
 
@@ -201,13 +247,16 @@ def test_hand_eye_design_information_matches_the_solver_covariance():
     # Two independent computations of the same Fisher information: the design's jacfwd of the pose
     # residual at the truth, and hand_eye's closed-form Jacobian at its estimate (known noise).
     sr, st = np.radians(0.05), 0.2
-    prob = jc.sim.hand_eye_problem(jax.random.PRNGKey(21), n_poses=10, rotation_noise=sr, translation_noise=st,
-                                   scale=1000.0)
+    prob = jc.sim.hand_eye_problem(
+        jax.random.PRNGKey(21), n_poses=10, rotation_noise=sr, translation_noise=st, scale=1000.0
+    )
     J = jc.study.hand_eye_pose_jacobians(prob.T_base_gripper_true, prob.X, prob.Y, sr, st)
     assert J.shape == (10, 6, 12)
     M = np.asarray(jnp.einsum("nip,niq->pq", J, J))
     cov_X = np.linalg.inv(M)[:6, :6]  # marginal of X
     r = jc.hand_eye(prob.T_base_gripper, prob.T_cam_target, noise=(sr, st))
-    np.testing.assert_allclose(np.sqrt(np.diag(np.asarray(r.covariance))), np.sqrt(np.diag(cov_X)), rtol=0.02)
+    np.testing.assert_allclose(
+        np.sqrt(np.diag(np.asarray(r.covariance))), np.sqrt(np.diag(cov_X)), rtol=0.02
+    )
     sel = jc.study.select_poses(J, 4)
     assert len(set(sel.indices.tolist())) == 4 and np.isfinite(sel.log_det)

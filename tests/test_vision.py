@@ -16,8 +16,11 @@ cv2 = pytest.importorskip("cv2")
 
 # The real set ships in shared/ beside the checkout (as in CI); JAXCAL_DATA may point elsewhere.
 DATA = next(
-    (p / "shared" / "data" / "rct_charuco" for p in Path(__file__).resolve().parents
-     if (p / "shared" / "data" / "rct_charuco").is_dir()),
+    (
+        p / "shared" / "data" / "rct_charuco"
+        for p in Path(__file__).resolve().parents
+        if (p / "shared" / "data" / "rct_charuco").is_dir()
+    ),
     Path(os.environ.get("JAXCAL_DATA", "/nonexistent")) / "rct_charuco",
 )
 needs_data = pytest.mark.skipif(not DATA.is_dir(), reason=f"real ChArUco set not found ({DATA})")
@@ -34,8 +37,9 @@ def _cv_camera(cam):
 
 # --- targets ---------------------------------------------------------------------------------
 def test_charuco_points_match_opencv_board():
-    board = cv2.aruco.CharucoBoard((5, 7), 0.036195, 0.018256,
-                                   cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_6X6_250))
+    board = cv2.aruco.CharucoBoard(
+        (5, 7), 0.036195, 0.018256, cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_6X6_250)
+    )
     np.testing.assert_allclose(TGT.points, np.asarray(board.getChessboardCorners()), atol=1e-7)
     assert TGT.num_points == 24
 
@@ -88,15 +92,18 @@ def test_jacobian_vs_opencv_and_manifold_differences(poses):
     for k in range(6):
         e = np.zeros(6)
         e[k] = h
-        fd = (CAM.project(T @ se3.exp(e), TGT.points) - CAM.project(T @ se3.exp(-e), TGT.points)) / (2 * h)
+        fd = (
+            CAM.project(T @ se3.exp(e), TGT.points) - CAM.project(T @ se3.exp(-e), TGT.points)
+        ) / (2 * h)
         np.testing.assert_allclose(np.asarray(J_pose[..., k]), np.asarray(fd), rtol=1e-6, atol=1e-5)
 
 
 def test_normalize_inverts_distortion(poses):
     px = CAM.project(poses[:2], TGT.points)
     p_cam = jnp.einsum("nij,pj->npi", poses[:2, :3, :3], TGT.points) + poses[:2, None, :3, 3]
-    np.testing.assert_allclose(np.asarray(CAM.normalize(px)), np.asarray(p_cam[..., :2] / p_cam[..., 2:]),
-                               atol=1e-10)
+    np.testing.assert_allclose(
+        np.asarray(CAM.normalize(px)), np.asarray(p_cam[..., :2] / p_cam[..., 2:]), atol=1e-10
+    )
 
 
 def test_camera_bad_input():
@@ -134,7 +141,9 @@ def test_calibrate_camera_noise_free_matches_opencv_and_truth(poses):
     c = V.calibrate_camera(pixels, mask, TGT.points, (1600, 1200))
     assert c.ok, c.status
     assert float(c.rms_px) < 1e-8
-    np.testing.assert_allclose(np.asarray(c.camera.params), np.asarray(CAM.params), rtol=1e-8, atol=1e-8)
+    np.testing.assert_allclose(
+        np.asarray(c.camera.params), np.asarray(CAM.params), rtol=1e-8, atol=1e-8
+    )
     np.testing.assert_allclose(np.asarray(c.T_cam_target), poses, atol=1e-9)
     # OpenCV on the same corners: both models reproject within 1e-6 px of each other, over the
     # corners (each with its own poses) and over a grid of rays off the target.
@@ -145,7 +154,9 @@ def test_calibrate_camera_noise_free_matches_opencv_and_truth(poses):
         ref_i, _ = cv2.projectPoints(np.asarray(TGT.points), rv[i], tv[i], K, d)
         got_i = np.asarray(c.camera.project(c.T_cam_target[i], TGT.points))
         np.testing.assert_allclose(got_i, ref_i[:, 0], atol=1e-6)
-    grid = jnp.stack(jnp.meshgrid(jnp.linspace(-0.4, 0.4, 9), jnp.linspace(-0.3, 0.3, 7)), -1).reshape(-1, 2)
+    grid = jnp.stack(
+        jnp.meshgrid(jnp.linspace(-0.4, 0.4, 9), jnp.linspace(-0.3, 0.3, 7)), -1
+    ).reshape(-1, 2)
     p_cam = jnp.concatenate([grid, jnp.ones((grid.shape[0], 1))], -1)
     ref = np.asarray(c.camera.project_camera_points(p_cam))
     got = np.asarray(cam_cv.project_camera_points(p_cam))
@@ -173,7 +184,9 @@ def test_calibrate_camera_bad_input(poses):
         V.calibrate_camera(pixels, mask[:, :3], TGT.points, (1600, 1200))
     bad = np.asarray(pixels).copy()
     bad[1, 2, 0] = np.nan
-    with pytest.raises(ValueError, match=r"NaN or infinity where mask is True \(first at \(1, 2\)\)"):
+    with pytest.raises(
+        ValueError, match=r"NaN or infinity where mask is True \(first at \(1, 2\)\)"
+    ):
         V.calibrate_camera(bad, mask, TGT.points, (1600, 1200))
     few = np.asarray(mask).copy()
     few[2, 3:] = False
@@ -206,7 +219,9 @@ def test_calibrate_camera_real_within_opencv_rms(real_obs):
     obs = real_obs.select(real_obs.counts >= 6)
     assert len(obs.names) == N_IMG
     c = V.calibrate_camera(obs.pixels, obs.mask, TGT.points, obs.image_size)
-    rms_cv, cam_cv, _, _ = _opencv_calibrate(np.asarray(obs.pixels), np.asarray(obs.mask), obs.image_size)
+    rms_cv, cam_cv, _, _ = _opencv_calibrate(
+        np.asarray(obs.pixels), np.asarray(obs.mask), obs.image_size
+    )
     assert c.ok, c.status
     assert float(c.rms_px) <= rms_cv + 1e-6, (float(c.rms_px), rms_cv)
     # same optimum: intrinsics agree within a small fraction of their 1-sigma

@@ -11,8 +11,11 @@ from jaxcal import vision as V
 from jaxcal.cli._main import main
 
 DATA = next(
-    (p / "shared" / "data" / "rct_charuco" for p in Path(__file__).resolve().parents
-     if (p / "shared" / "data" / "rct_charuco").is_dir()),
+    (
+        p / "shared" / "data" / "rct_charuco"
+        for p in Path(__file__).resolve().parents
+        if (p / "shared" / "data" / "rct_charuco").is_dir()
+    ),
     Path(os.environ.get("JAXCAL_DATA", "/nonexistent")) / "rct_charuco",
 )
 CAM = V.default_camera()
@@ -40,7 +43,9 @@ def test_opencv_filestorage_and_rct_intrinsics(tmp_path):
     assert size == (1600, 1200)
     if DATA.is_dir():
         cam, size = V.load_camera(DATA / "camera_intr.yaml")
-        assert np.asarray(cam.params)[:4].tolist() == [1400.0, 1400.0, 800.0, 600.0] and size is None
+        assert (
+            np.asarray(cam.params)[:4].tolist() == [1400.0, 1400.0, 800.0, 600.0] and size is None
+        )
     bad = tmp_path / "bad.yaml"
     bad.write_text("image_width: 10\n")
     with pytest.raises(ValueError, match="bad.yaml: no camera_matrix"):
@@ -50,9 +55,22 @@ def test_opencv_filestorage_and_rct_intrinsics(tmp_path):
 @pytest.mark.skipif(not DATA.is_dir(), reason=f"real ChArUco set not found ({DATA})")
 def test_calibrate_camera_cli_real_set(tmp_path, capsys):
     out = tmp_path / "r.json"
-    rc = main(["calibrate", "camera", "--images", str(DATA / "images"),
-               "--target", "charuco:7x5:0.036195:0.018256:DICT_6X6_250", "--json", str(out),
-               "--camera-out", str(tmp_path / "cam.yaml"), "--plot", str(tmp_path / "p.png")])
+    rc = main(
+        [
+            "calibrate",
+            "camera",
+            "--images",
+            str(DATA / "images"),
+            "--target",
+            "charuco:7x5:0.036195:0.018256:DICT_6X6_250",
+            "--json",
+            str(out),
+            "--camera-out",
+            str(tmp_path / "cam.yaml"),
+            "--plot",
+            str(tmp_path / "p.png"),
+        ]
+    )
     assert rc == 0
     text = capsys.readouterr()
     assert "skipping 2.png: 4 corners" in text.err and "reprojection rms" in text.out
@@ -64,7 +82,12 @@ def test_calibrate_camera_cli_real_set(tmp_path, capsys):
 
 
 def test_calibrate_camera_cli_errors(tmp_path, capsys):
-    assert main(["calibrate", "camera", "--images", str(tmp_path), "--target", "charuco:7x5:1"]) == 1
+    assert (
+        main(["calibrate", "camera", "--images", str(tmp_path), "--target", "charuco:7x5:1"]) == 1
+    )
     assert "target spec" in capsys.readouterr().err
-    assert main(["calibrate", "camera", "--images", str(tmp_path), "--target", "chessboard:7x5:1"]) == 1
+    assert (
+        main(["calibrate", "camera", "--images", str(tmp_path), "--target", "chessboard:7x5:1"])
+        == 1
+    )
     assert "no image files" in capsys.readouterr().err

@@ -17,14 +17,19 @@ from jaxcal.lie import se3
 cv2 = pytest.importorskip("cv2")
 
 DATA = next(
-    (p / "shared" / "data" / "rct_charuco" for p in Path(__file__).resolve().parents
-     if (p / "shared" / "data" / "rct_charuco").is_dir()),
+    (
+        p / "shared" / "data" / "rct_charuco"
+        for p in Path(__file__).resolve().parents
+        if (p / "shared" / "data" / "rct_charuco").is_dir()
+    ),
     Path(os.environ.get("JAXCAL_DATA", "/nonexistent")) / "rct_charuco",
 )
 SPEC = "charuco:7x5:36.195:18.256:DICT_6X6_250"  # mm, as the pose files below
 TGT_M = V.charuco(7, 5, 0.036195, 0.018256)  # the simulator's, in metres
 # tests/test_vision_render.py's half-resolution camera: cheap to render, markers still ~4 px per bit
-CAM = V.Camera(np.array([[900.0, 0, 401.0], [0, 905.0, 298.0], [0, 0, 1]]), [-0.1, 0.1, 0.001, -0.001, 0.0])
+CAM = V.Camera(
+    np.array([[900.0, 0, 401.0], [0, 905.0, 298.0], [0, 0, 1]]), [-0.1, 0.1, 0.001, -0.001, 0.0]
+)
 SIZE = (800, 600)
 # 16 stations, 24 corners each, intrinsics refined with k3 held: the same compiled programs as the
 # real set's run below (16 images used), so the second test reuses the first one's compilation.
@@ -43,9 +48,13 @@ def rendered(tmp_path_factory):
     """An eye-in-hand cell of N stations: rendered PNGs, the pose CSV (mm), the camera file, and the
     true X, Y in mm."""
     d = tmp_path_factory.mktemp("rendered")
-    cell = V.hand_eye_cell(jax.random.PRNGKey(7), N, camera=CAM, target=TGT_M, image_size=SIZE, max_angle=0.4)
+    cell = V.hand_eye_cell(
+        jax.random.PRNGKey(7), N, camera=CAM, target=TGT_M, image_size=SIZE, max_angle=0.4
+    )
     # no supersampling: 0.15 s an image; OpenCV's corners stay within ~0.25 px RMS
-    imgs = V.render_images(CAM, TGT_M, cell.T_cam_target, SIZE, key=jax.random.PRNGKey(8), supersample=1)
+    imgs = V.render_images(
+        CAM, TGT_M, cell.T_cam_target, SIZE, key=jax.random.PRNGKey(8), supersample=1
+    )
     (d / "images").mkdir()
     for i, img in enumerate(imgs):
         cv2.imwrite(str(d / "images" / f"{i}.png"), img)
@@ -58,8 +67,21 @@ def rendered(tmp_path_factory):
 
 
 def _args(d, *extra):
-    return ["calibrate", "hand-eye", "--robot", str(d / "poses.csv"), "--unit", "mm", "--images", str(d / "images"),
-            "--target", SPEC, "--camera", str(d / "camera.yaml"), *extra]
+    return [
+        "calibrate",
+        "hand-eye",
+        "--robot",
+        str(d / "poses.csv"),
+        "--unit",
+        "mm",
+        "--images",
+        str(d / "images"),
+        "--target",
+        SPEC,
+        "--camera",
+        str(d / "camera.yaml"),
+        *extra,
+    ]
 
 
 def test_rendered_images_recover_X_within_3_sigma(rendered, tmp_path, capsys):
@@ -69,11 +91,17 @@ def test_rendered_images_recover_X_within_3_sigma(rendered, tmp_path, capsys):
     assert main(_args(d, *REFINE, "--json", str(out), "--plot", str(png))) == 0
     assert matplotlib.get_backend() == backend  # the plot does not switch the user's backend
     text = capsys.readouterr()
-    assert "X = T_gripper_cam" in text.out and "1-sigma translation mm" in text.out and "fx:" in text.out
+    assert (
+        "X = T_gripper_cam" in text.out
+        and "1-sigma translation mm" in text.out
+        and "fx:" in text.out
+    )
     assert f"{N}.png: no detection (not used)" in text.err and "warning" not in text.err
     res = json.loads(out.read_text())
     assert res["status"] == "ok" and res["setup"] == "eye_in_hand" and res["unit"] == "mm"
-    assert res["num_stations"] == N + 1 and res["num_used"] == N and res["per_image_rms_px"][N] is None
+    assert (
+        res["num_stations"] == N + 1 and res["num_used"] == N and res["per_image_rms_px"][N] is None
+    )
     assert res["corners"] == [24] * N + [0] and res["rms_px"] < 0.5
     std = np.asarray(res["std"])
     z = np.asarray(se3.local(np.asarray(res["X"]), X_true)) / std[:6]
@@ -94,10 +122,28 @@ def test_real_set_eye_to_hand_refining_intrinsics(tmp_path, capsys):
     io.save_poses(tmp_path / "poses.csv", T)
     V.save_camera(tmp_path / "cam.yaml", V.Camera(ds.K_calibrated), (1600, 1200))
     out, png = tmp_path / "r.json", tmp_path / "r.png"
-    rc = main(["calibrate", "hand-eye", "--robot", str(tmp_path / "poses.csv"), "--unit", "mm",
-               "--images", str(DATA / "images"), "--target", "charuco:7x5:36.195:18.256:DICT_6X6_250",
-               "--camera", str(tmp_path / "cam.yaml"), "--eye-to-hand", *REFINE,
-               "--json", str(out), "--plot", str(png)])
+    rc = main(
+        [
+            "calibrate",
+            "hand-eye",
+            "--robot",
+            str(tmp_path / "poses.csv"),
+            "--unit",
+            "mm",
+            "--images",
+            str(DATA / "images"),
+            "--target",
+            "charuco:7x5:36.195:18.256:DICT_6X6_250",
+            "--camera",
+            str(tmp_path / "cam.yaml"),
+            "--eye-to-hand",
+            *REFINE,
+            "--json",
+            str(out),
+            "--plot",
+            str(png),
+        ]
+    )
     assert rc == 0
     text = capsys.readouterr()
     assert "2.png: partial detection, 4/24 corners" in text.err
@@ -125,9 +171,11 @@ def test_bad_input_is_a_clear_error(rendered, tmp_path, capsys):
 
     args = _args(d)
     i = args.index("--images") + 1
-    assert "not a directory" in err(args[:i] + [str(tmp_path / "nope")] + args[i + 1:])
+    assert "not a directory" in err(args[:i] + [str(tmp_path / "nope")] + args[i + 1 :])
     assert "--camera" in err(_args(d)[:-2] + ["--camera", str(tmp_path / "none.yaml")])
-    assert "target spec" in err(_args(d)[:-4] + ["--target", "charuco:7x5:1", "--camera", str(d / "camera.yaml")])
+    assert "target spec" in err(
+        _args(d)[:-4] + ["--target", "charuco:7x5:1", "--camera", str(d / "camera.yaml")]
+    )
     assert "--sensor cannot be used" in err(_args(d, "--sensor", str(d / "poses.csv")))
     assert "--method lm" in err(_args(d, "--method", "park"))
     # pose count != image count (detection runs first: the images' count is known then)

@@ -58,12 +58,21 @@ def test_noise_free_recovers_intrinsics_with_refine(exact_cells):
     cell = _cell(exact_cells, 1, "eye_to_hand")
     p = np.asarray(CAM.params) * np.array([1.01, 0.99, 1.01, 0.99, 0.8, 0.8, 0.5, 0.5, 0.8])
     cam0 = V.Camera.from_params(p)
-    r = V.reprojection_hand_eye(cell.T_base_gripper, cell.pixels, cell.mask, PTS, cam0,
-                                setup="eye_to_hand", refine_intrinsics=True)
+    r = V.reprojection_hand_eye(
+        cell.T_base_gripper,
+        cell.pixels,
+        cell.mask,
+        PTS,
+        cam0,
+        setup="eye_to_hand",
+        refine_intrinsics=True,
+    )
     assert r.ok, r.status
     np.testing.assert_allclose(np.asarray(r.X), np.asarray(cell.X), atol=1e-8)
     np.testing.assert_allclose(np.asarray(r.Y), np.asarray(cell.Y), atol=1e-8)
-    rel = np.abs(np.asarray(r.camera.params) - np.asarray(CAM.params)) / np.maximum(np.abs(CAM.params), 1.0)
+    rel = np.abs(np.asarray(r.camera.params) - np.asarray(CAM.params)) / np.maximum(
+        np.abs(CAM.params), 1.0
+    )
     assert rel.max() < 1e-8, rel
     assert r.covariance.shape == (21, 21) and "k3" in r.summary()
 
@@ -78,8 +87,9 @@ def _pnp_opencv(pixels, mask):
     return C
 
 
-_batched = jax.jit(jax.vmap(
-    lambda T, px, m, X0, Y0: V.reprojection_hand_eye(T, px, m, PTS, CAM, X0=X0, Y0=Y0)))
+_batched = jax.jit(
+    jax.vmap(lambda T, px, m, X0, Y0: V.reprojection_hand_eye(T, px, m, PTS, CAM, X0=X0, Y0=Y0))
+)
 
 
 def _compare(n_cells, seed, batched):
@@ -98,8 +108,9 @@ def _compare(n_cells, seed, batched):
         pose_X, rep_X, rep_std, ok = [], [], [], []
         for b in range(n_cells):
             pose_X.append(jc.hand_eye(T[b], C[b], method="lm").X)
-            r = V.reprojection_hand_eye(T[b], px[b], m[b], PTS, CAM, X0=pose_X[-1],
-                                        Y0=target_pose(pose_X[-1], T[b], C[b]))
+            r = V.reprojection_hand_eye(
+                T[b], px[b], m[b], PTS, CAM, X0=pose_X[-1], Y0=target_pose(pose_X[-1], T[b], C[b])
+            )
             rep_X.append(r.X), rep_std.append(r.std), ok.append(r.ok)
         pose_X, rep_X, rep_std = (jnp.stack(a) for a in (pose_X, rep_X, rep_std))
     assert np.all(np.asarray(ok))
@@ -128,9 +139,18 @@ def test_masked_corners_and_bad_input(exact_cells):
     cell = _cell(exact_cells, 2, "eye_in_hand")
     mask = np.asarray(cell.mask).copy()
     mask[::3, ::2] = False  # partial views are fine
-    px = np.where(mask[..., None], np.asarray(cell.pixels), np.nan)  # NaN where not observed is fine
-    r = V.reprojection_hand_eye(cell.T_base_gripper, px, mask, PTS, CAM, X0=cell.X @ se3.exp(
-        jnp.array([0.01, -0.02, 0.01, 0.005, 0.0, -0.003])), Y0=cell.Y)
+    px = np.where(
+        mask[..., None], np.asarray(cell.pixels), np.nan
+    )  # NaN where not observed is fine
+    r = V.reprojection_hand_eye(
+        cell.T_base_gripper,
+        px,
+        mask,
+        PTS,
+        CAM,
+        X0=cell.X @ se3.exp(jnp.array([0.01, -0.02, 0.01, 0.005, 0.0, -0.003])),
+        Y0=cell.Y,
+    )
     np.testing.assert_allclose(np.asarray(r.X), np.asarray(cell.X), atol=1e-8)
     assert list(np.asarray(r.num_corners)[:2]) == [12, 24]
     T = cell.T_base_gripper
@@ -148,8 +168,11 @@ def test_masked_corners_and_bad_input(exact_cells):
 
 # --- the real eye-to-hand ChArUco set ----------------------------------------------------------
 DATA = next(
-    (p / "shared" / "data" / "rct_charuco" for p in Path(__file__).resolve().parents
-     if (p / "shared" / "data" / "rct_charuco").is_dir()),
+    (
+        p / "shared" / "data" / "rct_charuco"
+        for p in Path(__file__).resolve().parents
+        if (p / "shared" / "data" / "rct_charuco").is_dir()
+    ),
     Path(os.environ.get("JAXCAL_DATA", "/nonexistent")) / "rct_charuco",
 )
 needs_data = pytest.mark.skipif(not DATA.is_dir(), reason=f"real ChArUco set not found ({DATA})")
@@ -157,7 +180,8 @@ needs_data = pytest.mark.skipif(not DATA.is_dir(), reason=f"real ChArUco set not
 
 def _bench():
     spec = importlib.util.spec_from_file_location(
-        "bench_vision", Path(__file__).resolve().parents[1] / "bench" / "bench_vision.py")
+        "bench_vision", Path(__file__).resolve().parents[1] / "bench" / "bench_vision.py"
+    )
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod
@@ -182,7 +206,9 @@ def test_real_set_reprojection_beats_pose_based():
     np.testing.assert_allclose(b.rms(r.camera, r.X, r.Y, T, px, m)[0], float(r.rms_px), rtol=1e-9)
     # README: OpenCV PARK puts the camera at (-0.031, 1.269, 0.279) m, the set's guess (-0.020, 1.278, 0.284)
     assert np.linalg.norm(np.asarray(r.X)[:3, 3] - [-0.020, 1.278, 0.284]) < 0.02
-    assert np.all(np.asarray(r.std)[:12] < np.array([1e-3] * 3 + [1e-3] * 3 + [2e-3] * 3 + [1e-3] * 3))
+    assert np.all(
+        np.asarray(r.std)[:12] < np.array([1e-3] * 3 + [1e-3] * 3 + [2e-3] * 3 + [1e-3] * 3)
+    )
 
 
 @needs_data
@@ -200,7 +226,7 @@ def test_real_set_leave_one_out_table(capsys):
         f, _, _ = b.fit_jaxcal(T[tr], px[tr], m[tr], obs.image_size)
         f["a"] = b.fit_opencv(T[tr], px[tr], m[tr], obs.image_size)[:3]
         for key in "abcd":
-            held[key].append(b.rms(*f[key], T[k:k + 1], px[k:k + 1], m[k:k + 1])[1])
+            held[key].append(b.rms(*f[key], T[k : k + 1], px[k : k + 1], m[k : k + 1])[1])
     e = {k: np.sqrt(np.mean(np.concatenate(v))) for k, v in held.items()}
     assert max(e["c"], e["d"]) < min(e["a"], e["b"]), e
 
@@ -221,4 +247,6 @@ def test_gradient_of_X_wrt_pixels_matches_central_differences():
         e = jnp.zeros_like(cell.pixels).at[idx].set(h)
         fd = (f(cell.pixels + e) - f(cell.pixels - e)) / (2 * h)
         # measured: 3e-4 relative (the driver's implicit adjoint at a 0.3 px-noise optimum)
-        np.testing.assert_allclose(np.asarray(g[(slice(None),) + idx]), np.asarray(fd), rtol=2e-3, atol=1e-10)
+        np.testing.assert_allclose(
+            np.asarray(g[(slice(None),) + idx]), np.asarray(fd), rtol=2e-3, atol=1e-10
+        )

@@ -11,12 +11,17 @@ cv2 = pytest.importorskip("cv2")
 
 TGT = V.charuco(7, 5, 0.036195, 0.018256)
 # Half the real set's resolution keeps the rendering cheap; markers still span ~4 px per bit.
-CAM = V.Camera(np.array([[900.0, 0, 401.0], [0, 905.0, 298.0], [0, 0, 1]]), [-0.1, 0.1, 0.001, -0.001, 0.0])
+CAM = V.Camera(
+    np.array([[900.0, 0, 401.0], [0, 905.0, 298.0], [0, 0, 1]]), [-0.1, 0.1, 0.001, -0.001, 0.0]
+)
 SIZE = (800, 600)
 
 
-@pytest.mark.parametrize("target", [TGT, V.chessboard(7, 9, 0.025), V.circle_grid(5, 6, 0.03)],
-                         ids=["charuco", "chessboard", "circles"])
+@pytest.mark.parametrize(
+    "target",
+    [TGT, V.chessboard(7, 9, 0.025), V.circle_grid(5, 6, 0.03)],
+    ids=["charuco", "chessboard", "circles"],
+)
 def test_detector_on_rendered_images_finds_true_corners(target):
     T = np.asarray(V.views(jax.random.PRNGKey(1), 1, target, max_angle=0.4))
     imgs = V.render_images(CAM, target, T, SIZE, key=jax.random.PRNGKey(2))
@@ -27,7 +32,10 @@ def test_detector_on_rendered_images_finds_true_corners(target):
     assert m.sum() >= 0.8 * m.size, obs.report()
     err = np.linalg.norm(np.asarray(obs.pixels) - truth, axis=-1)[m]
     # OpenCV's sub-pixel corners (blur 0.7 px, noise 2 grey levels): a tenth of a pixel or so
-    assert np.sqrt(np.mean(err**2)) < 0.25 and err.max() < 1.0, (np.sqrt(np.mean(err**2)), err.max())
+    assert np.sqrt(np.mean(err**2)) < 0.25 and err.max() < 1.0, (
+        np.sqrt(np.mean(err**2)),
+        err.max(),
+    )
 
 
 def test_missing_detection_keeps_the_row():
@@ -56,7 +64,9 @@ def test_detect_errors(monkeypatch):
     with pytest.raises(ImportError, match=r"pip install jaxcal\[vision\]"):
         V.detect([np.zeros((10, 10), np.uint8)], TGT)
     # the array core needs no OpenCV
-    assert np.asarray(CAM.project(np.asarray(V.views(jax.random.PRNGKey(1), 1, TGT)), TGT.points)).shape == (1, 24, 2)
+    assert np.asarray(
+        CAM.project(np.asarray(V.views(jax.random.PRNGKey(1), 1, TGT)), TGT.points)
+    ).shape == (1, 24, 2)
 
 
 @pytest.mark.slow

@@ -12,7 +12,9 @@ def _bench_dir() -> Path:
         d = base / "bench"
         if (d / "__init__.py").exists() or list(d.glob("bench_*.py")):
             return d
-    raise FileNotFoundError("no bench/ folder found: run `jaxcal bench` from a jaxcal source checkout")
+    raise FileNotFoundError(
+        "no bench/ folder found: run `jaxcal bench` from a jaxcal source checkout"
+    )
 
 
 def run_bench(names: list[str] | None = None) -> int:

@@ -31,17 +31,28 @@ def add_calibrate_parsers(sub) -> None:
     )
     he.add_argument("--robot", help="pose file of T_base_gripper (or --bag)")
     he.add_argument("--sensor", help="pose file of T_cam_target (or --bag)")
-    he.add_argument("--sensor-inverse", action="store_true",
-                    help="the sensor file holds T_target_cam (camera in the target frame); invert it")
+    he.add_argument(
+        "--sensor-inverse",
+        action="store_true",
+        help="the sensor file holds T_target_cam (camera in the target frame); invert it",
+    )
     he.add_argument("--setup", choices=("eye-in-hand", "eye-to-hand"), default="eye-in-hand")
     he.add_argument("--method", choices=_METHODS_AXXB, default="lm")
     he.add_argument("--robust", choices=("huber", "cauchy"), default=None)
     he.add_argument("--ransac", action="store_true", help="reject outlier poses by RANSAC")
-    he.add_argument("--noise", nargs=2, type=float, metavar=("ROT_DEG", "TRANS"),
-                    help="sensor noise 1-sigma (deg, length); default: estimated from the residuals")
-    he.add_argument("--align", action="store_true",
-                    help="the files are unsynchronised time-stamped streams: estimate the time offset and "
-                         "interpolate the robot stream at the sensor's stamps")
+    he.add_argument(
+        "--noise",
+        nargs=2,
+        type=float,
+        metavar=("ROT_DEG", "TRANS"),
+        help="sensor noise 1-sigma (deg, length); default: estimated from the residuals",
+    )
+    he.add_argument(
+        "--align",
+        action="store_true",
+        help="the files are unsynchronised time-stamped streams: estimate the time offset and "
+        "interpolate the robot stream at the sensor's stamps",
+    )
     he.add_argument("--max-poses", type=int, default=None, help="use this many well-spread poses")
     he.add_argument("--plot", metavar="PNG", help="write a plot of the per-pose residuals")
     _common(he)
@@ -61,7 +72,9 @@ def add_calibrate_parsers(sub) -> None:
     plane.add_argument("--points", required=True, help=pts_help)
     _common(plane)
     plane.set_defaults(run=_geometry_runner("plane"))
-    cyl = sub.add_parser("cylinder", help="cylinder through measured points (quadric start, LM refinement)")
+    cyl = sub.add_parser(
+        "cylinder", help="cylinder through measured points (quadric start, LM refinement)"
+    )
     cyl.add_argument("--points", required=True, help=pts_help)
     cyl.add_argument("--method", choices=("lm", "quadric"), default="lm")
     _common(cyl)
@@ -70,8 +83,12 @@ def add_calibrate_parsers(sub) -> None:
     sph.add_argument("--points", required=True, help=pts_help)
     _common(sph)
     sph.set_defaults(run=_geometry_runner("sphere"))
-    piv = sub.add_parser("pivot", help="probe tip (marker frame) and pivot point (camera frame) from tracker poses")
-    piv.add_argument("--poses", required=True, help="pose file of T_cam_marker while pivoting about the tip")
+    piv = sub.add_parser(
+        "pivot", help="probe tip (marker frame) and pivot point (camera frame) from tracker poses"
+    )
+    piv.add_argument(
+        "--poses", required=True, help="pose file of T_cam_marker while pivoting about the tip"
+    )
     _common(piv)
     piv.set_defaults(run=_geometry_runner("pivot"))
     gr = sub.add_parser("groove", help="tool frame from probe-tip points along its X and Y grooves")
@@ -153,9 +170,20 @@ def run_hand_eye(args) -> int:
     G, C, unit, offset = _load_pair(args)
     setup = args.setup.replace("-", "_")
     noise = None if args.noise is None else (np.radians(args.noise[0]), args.noise[1])
-    result = jc.hand_eye(G, C, setup=setup, method=args.method, robust=args.robust, ransac=args.ransac,
-                         noise=noise, unit=unit)
-    print(f"hand-eye ({args.setup}), {len(G)} stations" + (f", time offset {offset * 1e3:.2f} ms" if offset is not None else ""))
+    result = jc.hand_eye(
+        G,
+        C,
+        setup=setup,
+        method=args.method,
+        robust=args.robust,
+        ransac=args.ransac,
+        noise=noise,
+        unit=unit,
+    )
+    print(
+        f"hand-eye ({args.setup}), {len(G)} stations"
+        + (f", time offset {offset * 1e3:.2f} ms" if offset is not None else "")
+    )
     print(result.summary())
     if args.plot:
         from ..plot import plot_hand_eye_residuals
@@ -192,8 +220,13 @@ def _geometry_runner(problem: str):
             doc = {"tip": fit.tip, "pivot": fit.pivot}
         else:
             origin = io.load_points(args.origin)[0] if args.origin else None
-            fit = jc.groove_frame(io.load_points(args.points_x), io.load_points(args.points_y), origin,
-                                  method=args.method, unit=args.unit)
+            fit = jc.groove_frame(
+                io.load_points(args.points_x),
+                io.load_points(args.points_y),
+                origin,
+                method=args.method,
+                unit=args.unit,
+            )
             doc = {"T": fit.T}
         print(fit.summary())
         if args.json:

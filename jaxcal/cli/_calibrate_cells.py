@@ -28,7 +28,9 @@ AXBYCZ_FRAMES = {"X": "T_flange1_sensor", "Y": "T_base1_base2", "Z": "T_flange2_
 # result.summary() already warns above 1e8.
 _COND_WARN = 1e4
 _RESIDUAL_RATIO_WARN = 2.0  # residual RMS over what the stated --noise predicts
-_ROTATION_RMS_WARN_DEG = 1.0  # without --noise: a camera/tracker fit this bad means mismatched frames
+_ROTATION_RMS_WARN_DEG = (
+    1.0  # without --noise: a camera/tracker fit this bad means mismatched frames
+)
 _FEW_REDUNDANCY = 30  # 6N - p below this: the noise estimate (and so every 1-sigma) is itself rough
 
 _FRAMES_HELP = """\
@@ -45,24 +47,32 @@ def add_cell_parsers(sub) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter,
         description=(
             "Robot-world / hand-eye calibration, A_i X = Y B_i, solving for the camera on the robot AND the\n"
-            "calibration target (\"world\") in the robot base at once, one residual per station.\n"
+            'calibration target ("world") in the robot base at once, one residual per station.\n'
             "--robot holds T_base_gripper (the gripper in the robot base, from forward kinematics);\n"
             "--sensor holds T_cam_world (the target the camera sees; OpenCV's R/t_world2cam).\n"
             "eye-in-hand (camera on the gripper, target fixed): X = T_gripper_cam, Y = T_base_world,\n"
             "  T_base_gripper_i X = Y T_world_cam_i.\n"
             "eye-to-hand (camera fixed, target on the gripper): X = T_base_cam, Y = T_gripper_world.\n"
             "Methods: lm (maximum likelihood for camera noise, default), shah, li (closed forms as in\n"
-            "OpenCV's calibrateRobotWorldHandEye; li depends on the length unit).\n\n" + _FRAMES_HELP
+            "OpenCV's calibrateRobotWorldHandEye; li depends on the length unit).\n\n"
+            + _FRAMES_HELP
         ),
     )
     rw.add_argument("--robot", required=True, help="pose file of T_base_gripper")
-    rw.add_argument("--sensor", required=True, help="pose file of T_cam_world (target in the camera frame)")
-    rw.add_argument("--sensor-inverse", action="store_true",
-                    help="the sensor file holds T_world_cam (camera in the target frame); invert it")
+    rw.add_argument(
+        "--sensor", required=True, help="pose file of T_cam_world (target in the camera frame)"
+    )
+    rw.add_argument(
+        "--sensor-inverse",
+        action="store_true",
+        help="the sensor file holds T_world_cam (camera in the target frame); invert it",
+    )
     rw.add_argument("--setup", choices=("eye-in-hand", "eye-to-hand"), default="eye-in-hand")
     rw.add_argument("--method", choices=METHODS_ROBOT_WORLD, default="lm")
     _noise_arg(rw, "camera")
-    rw.add_argument("--plot", metavar="PNG", help="write a plot of the per-station residuals and the 1-sigma")
+    rw.add_argument(
+        "--plot", metavar="PNG", help="write a plot of the per-station residuals and the 1-sigma"
+    )
     _common(rw)
     rw.set_defaults(run=run_robot_world)
 
@@ -82,21 +92,40 @@ def add_cell_parsers(sub) -> None:
             + _FRAMES_HELP
         ),
     )
-    ab.add_argument("--A", dest="A", required=True, metavar="A.csv", help="pose file of T_base1_flange1")
-    ab.add_argument("--B", dest="B", required=True, metavar="B.csv", help="pose file of T_sensor_marker")
-    ab.add_argument("--C", dest="C", required=True, metavar="C.csv", help="pose file of T_base2_flange2")
+    ab.add_argument(
+        "--A", dest="A", required=True, metavar="A.csv", help="pose file of T_base1_flange1"
+    )
+    ab.add_argument(
+        "--B", dest="B", required=True, metavar="B.csv", help="pose file of T_sensor_marker"
+    )
+    ab.add_argument(
+        "--C", dest="C", required=True, metavar="C.csv", help="pose file of T_base2_flange2"
+    )
     ab.add_argument("--method", choices=METHODS_AXBYCZ, default="lm")
-    ab.add_argument("--init", choices=("auto", "groups", "kronecker"), default="auto",
-                    help="start of lm: held-still groups, the Kronecker form, or whichever fits better")
+    ab.add_argument(
+        "--init",
+        choices=("auto", "groups", "kronecker"),
+        default="auto",
+        help="start of lm: held-still groups, the Kronecker form, or whichever fits better",
+    )
     _noise_arg(ab, "sensor (B)")
-    ab.add_argument("--plot", metavar="PNG", help="write a plot of the per-measurement residuals and the 1-sigma")
+    ab.add_argument(
+        "--plot",
+        metavar="PNG",
+        help="write a plot of the per-measurement residuals and the 1-sigma",
+    )
     _common(ab)
     ab.set_defaults(run=run_axbycz)
 
 
 def _noise_arg(p, what: str) -> None:
-    p.add_argument("--noise", nargs=2, type=float, metavar=("ROT_DEG", "TRANS"),
-                   help=f"{what} noise 1-sigma per component (deg, length unit); default: estimated from the residuals")
+    p.add_argument(
+        "--noise",
+        nargs=2,
+        type=float,
+        metavar=("ROT_DEG", "TRANS"),
+        help=f"{what} noise 1-sigma per component (deg, length unit); default: estimated from the residuals",
+    )
 
 
 def load_pose_files(files: dict[str, str], unit: str = ""):
@@ -138,9 +167,13 @@ def pose_distance(T_pred, T_meas):
     ``(N, 4, 4)`` stacks (numpy only: no compilation in the command's report)."""
     T_pred, T_meas = np.asarray(T_pred, float), np.asarray(T_meas, float)
     dR = np.swapaxes(T_meas[:, :3, :3], -1, -2) @ T_pred[:, :3, :3]
-    vee = np.stack([dR[:, 2, 1] - dR[:, 1, 2], dR[:, 0, 2] - dR[:, 2, 0], dR[:, 1, 0] - dR[:, 0, 1]], -1)
+    vee = np.stack(
+        [dR[:, 2, 1] - dR[:, 1, 2], dR[:, 0, 2] - dR[:, 2, 0], dR[:, 1, 0] - dR[:, 0, 1]], -1
+    )
     # atan2 of sin and cos: accurate at small angles and near a half turn alike.
-    ang = np.arctan2(0.5 * np.linalg.norm(vee, axis=-1), 0.5 * (np.trace(dR, axis1=-2, axis2=-1) - 1.0))
+    ang = np.arctan2(
+        0.5 * np.linalg.norm(vee, axis=-1), 0.5 * (np.trace(dR, axis1=-2, axis2=-1) - 1.0)
+    )
     return ang, np.linalg.norm(T_pred[:, :3, 3] - T_meas[:, :3, 3], axis=-1)
 
 
@@ -163,7 +196,9 @@ def axbycz_residuals(A, B, C, X, Y, Z):
     return pose_distance(pred, B)
 
 
-def cell_warnings(result, residuals, noise_deg=None, unit: str = "", frames_hint: str = "--help") -> list[str]:
+def cell_warnings(
+    result, residuals, noise_deg=None, unit: str = "", frames_hint: str = "--help"
+) -> list[str]:
     """Advice on a result beyond what ``result.summary()`` says: weak conditioning (naming the worst
     determined coordinate), residuals too large for the stated or a plausible noise, and too little
     redundancy for the estimated 1-sigma to be trusted.
@@ -180,7 +215,12 @@ def cell_warnings(result, residuals, noise_deg=None, unit: str = "", frames_hint
     n = len(residuals[0])
     cond = float(result.condition)
     if np.isfinite(cond) and _COND_WARN < cond <= 1e8:
-        names = [f"{name} {kind}{ax}" for name, _ in result.unknowns() for kind in ("rot ", "") for ax in "xyz"]
+        names = [
+            f"{name} {kind}{ax}"
+            for name, _ in result.unknowns()
+            for kind in ("rot ", "")
+            for ax in "xyz"
+        ]
         scaled = np.where(np.arange(std.size) % 6 < 3, np.degrees(std), std)
         k = int(np.nanargmax(np.where(np.isfinite(scaled), scaled, -np.inf)))
         worst = f"{names[k]} ({scaled[k]:.3g} {'deg' if k % 6 < 3 else u})"
@@ -220,8 +260,17 @@ def _noise(args):
     return None if args.noise is None else (float(np.radians(args.noise[0])), float(args.noise[1]))
 
 
-def report(args, result, command: str, header: str, frames: dict, residuals, unit: str, extra: dict,
-           frames_hint: str = "--help") -> int:
+def report(
+    args,
+    result,
+    command: str,
+    header: str,
+    frames: dict,
+    residuals,
+    unit: str,
+    extra: dict,
+    frames_hint: str = "--help",
+) -> int:
     """Print the result table with frame names and warnings, write ``--plot`` and ``--json``, and
     return the exit code (1 unless the status is ok)."""
     print(header)
@@ -233,8 +282,14 @@ def report(args, result, command: str, header: str, frames: dict, residuals, uni
     if args.plot:
         from ..plot import plot_calibration
 
-        plot_calibration(result, args.plot, residuals=residuals, unit=unit,
-                         title=f"{command} ({result.method}): " + ", ".join(f"{k} = {v}" for k, v in frames.items()))
+        plot_calibration(
+            result,
+            args.plot,
+            residuals=residuals,
+            unit=unit,
+            title=f"{command} ({result.method}): "
+            + ", ".join(f"{k} = {v}" for k, v in frames.items()),
+        )
         print(f"plot: {args.plot}")
     if args.json:
         doc = {
@@ -242,7 +297,9 @@ def report(args, result, command: str, header: str, frames: dict, residuals, uni
             "num_measurements": int(len(residuals[0])),
             "rank": int(result.rank),
             "condition": float(result.condition),
-            "noise": None if args.noise is None else {"rotation_deg": args.noise[0], "translation": args.noise[1]},
+            "noise": None
+            if args.noise is None
+            else {"rotation_deg": args.noise[0], "translation": args.noise[1]},
             "residuals_rotation_deg": np.degrees(residuals[0]).tolist(),
             "residuals_translation": np.asarray(residuals[1]).tolist(),
             "warnings": warnings,
@@ -264,11 +321,21 @@ def run_robot_world(args) -> int:
     if args.sensor_inverse:
         C = np.linalg.inv(C)
     setup = args.setup.replace("-", "_")
-    result = jc.robot_world_hand_eye(G, C, setup=setup, method=args.method, noise=_noise(args), unit=unit)
+    result = jc.robot_world_hand_eye(
+        G, C, setup=setup, method=args.method, noise=_noise(args), unit=unit
+    )
     residuals = robot_world_residuals(G, C, result.X, result.Y, setup)
-    return report(args, result, "robot-world", f"robot-world ({args.setup}), {len(G)} stations",
-                  ROBOT_WORLD_FRAMES[setup], residuals, unit, {"setup": args.setup},
-                  "--help; --sensor-inverse? --setup?")
+    return report(
+        args,
+        result,
+        "robot-world",
+        f"robot-world ({args.setup}), {len(G)} stations",
+        ROBOT_WORLD_FRAMES[setup],
+        residuals,
+        unit,
+        {"setup": args.setup},
+        "--help; --sensor-inverse? --setup?",
+    )
 
 
 def run_axbycz(args) -> int:
@@ -277,7 +344,18 @@ def run_axbycz(args) -> int:
 
     poses, unit = load_pose_files({"--A": args.A, "--B": args.B, "--C": args.C}, args.unit)
     A, B, C = poses["--A"], poses["--B"], poses["--C"]
-    result = jc.solve_axbycz(A, B, C, method=args.method, init=args.init, noise=_noise(args), unit=unit)
+    result = jc.solve_axbycz(
+        A, B, C, method=args.method, init=args.init, noise=_noise(args), unit=unit
+    )
     residuals = axbycz_residuals(A, B, C, result.X, result.Y, result.Z)
-    return report(args, result, "axbycz", f"axbycz (two-robot cell), {len(A)} measurements", AXBYCZ_FRAMES,
-                  residuals, unit, {}, "--help: which file is A, B and C?")
+    return report(
+        args,
+        result,
+        "axbycz",
+        f"axbycz (two-robot cell), {len(A)} measurements",
+        AXBYCZ_FRAMES,
+        residuals,
+        unit,
+        {},
+        "--help: which file is A, B and C?",
+    )

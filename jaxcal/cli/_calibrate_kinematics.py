@@ -35,27 +35,51 @@ in the report. Parameters the data cannot determine are fixed at nominal and lis
 
 def add_kinematics_parser(sub) -> None:
     """Register ``kinematics`` on the ``jaxcal calibrate`` subparsers."""
-    p = sub.add_parser("kinematics", help="robot kinematic calibration (DH/POE) from joints + tracker/camera",
-                       description=_HELP, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = sub.add_parser(
+        "kinematics",
+        help="robot kinematic calibration (DH/POE) from joints + tracker/camera",
+        description=_HELP,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     p.add_argument("--model", required=True, help="preset name or URDF file")
     p.add_argument("--base-link", help="URDF base link")
     p.add_argument("--tip-link", help="URDF tip (flange) link")
-    p.add_argument("--hayati", action="store_true",
-                   help="use Hayati's beta on links joining parallel axes (presets)")
-    p.add_argument("--joints", required=True, help="CSV of joint readings (N rows, one column per joint)")
+    p.add_argument(
+        "--hayati",
+        action="store_true",
+        help="use Hayati's beta on links joining parallel axes (presets)",
+    )
+    p.add_argument(
+        "--joints", required=True, help="CSV of joint readings (N rows, one column per joint)"
+    )
     p.add_argument("--degrees", action="store_true", help="the joint file is in degrees")
     g = p.add_mutually_exclusive_group(required=True)
-    g.add_argument("--measurements", help="pose file of T_tracker_tool (--kind pose) or points x,y,z")
+    g.add_argument(
+        "--measurements", help="pose file of T_tracker_tool (--kind pose) or points x,y,z"
+    )
     g.add_argument("--camera", help="pose file of T_cam_target: joint kinematic + hand-eye")
     p.add_argument("--kind", choices=("pose", "point"), default="pose")
-    p.add_argument("--setup", choices=("eye_in_hand", "eye_to_hand", "eye-in-hand", "eye-to-hand"),
-                   default="eye_in_hand")
-    p.add_argument("--noise", nargs="+", type=float, metavar="SIGMA",
-                   help="measurement 1-sigma: ROT_DEG LENGTH for poses, LENGTH for points "
-                        "(default: estimated from the residuals)")
-    p.add_argument("--plot", metavar="PNG", help="write the per-configuration position residuals, nominal vs "
-                                             "calibrated")
-    p.add_argument("--fix", default="", help="comma-separated parameters to hold at nominal (e.g. a2,d4)")
+    p.add_argument(
+        "--setup",
+        choices=("eye_in_hand", "eye_to_hand", "eye-in-hand", "eye-to-hand"),
+        default="eye_in_hand",
+    )
+    p.add_argument(
+        "--noise",
+        nargs="+",
+        type=float,
+        metavar="SIGMA",
+        help="measurement 1-sigma: ROT_DEG LENGTH for poses, LENGTH for points "
+        "(default: estimated from the residuals)",
+    )
+    p.add_argument(
+        "--plot",
+        metavar="PNG",
+        help="write the per-configuration position residuals, nominal vs calibrated",
+    )
+    p.add_argument(
+        "--fix", default="", help="comma-separated parameters to hold at nominal (e.g. a2,d4)"
+    )
     _common(p, unit_help="length unit of the files (mm or m; default mm for presets)")
     p.set_defaults(run=run_kinematics)
 
@@ -66,7 +90,11 @@ def load_joints(path) -> np.ndarray:
     if not path.exists():
         raise ValueError(f"{path}: no such file")
     with path.open(newline="") as fh:
-        rows = [(i + 1, r) for i, r in enumerate(csv.reader(fh)) if r and not r[0].lstrip().startswith("#")]
+        rows = [
+            (i + 1, r)
+            for i, r in enumerate(csv.reader(fh))
+            if r and not r[0].lstrip().startswith("#")
+        ]
     if rows:
         try:
             float(rows[0][1][0])
@@ -84,7 +112,9 @@ def load_joints(path) -> np.ndarray:
             try:
                 v = float(text)
             except ValueError:
-                raise ValueError(f"{path}:{line}: column {c + 1}: not a number: {text.strip()!r}") from None
+                raise ValueError(
+                    f"{path}:{line}: column {c + 1}: not a number: {text.strip()!r}"
+                ) from None
             if not np.isfinite(v):
                 raise ValueError(f"{path}:{line}: column {c + 1}: not finite: {text.strip()!r}")
             vals.append(v)
@@ -101,8 +131,12 @@ def _model(args, unit):
             raise ValueError(f"--unit must be m or mm for a preset, got {unit!r}")
         return K.robot(args.model, unit=unit, hayati=args.hayati)
     if not Path(args.model).exists():
-        raise ValueError(f"--model: {args.model!r} is neither a preset ({', '.join(K.ROBOTS)}) nor a file")
-    return K.from_urdf(args.model, args.base_link, args.tip_link, unit=unit if unit in ("m", "mm") else "m")
+        raise ValueError(
+            f"--model: {args.model!r} is neither a preset ({', '.join(K.ROBOTS)}) nor a file"
+        )
+    return K.from_urdf(
+        args.model, args.base_link, args.tip_link, unit=unit if unit in ("m", "mm") else "m"
+    )
 
 
 def run_kinematics(args) -> int:
@@ -114,15 +148,19 @@ def run_kinematics(args) -> int:
     if args.degrees:
         q = np.deg2rad(q)
     if q.shape[1] != model.n_joints:
-        raise ValueError(f"{args.joints}: {q.shape[1]} joint columns, but the model "
-                         f"{model.name or args.model} has {model.n_joints} joints")
+        raise ValueError(
+            f"{args.joints}: {q.shape[1]} joint columns, but the model "
+            f"{model.name or args.model} has {model.n_joints} joints"
+        )
     fixed = [s.strip() for s in args.fix.split(",") if s.strip()] or None
     noise = args.noise
     if args.camera:
         C = jc.io.load_poses(args.camera, unit=args.unit or None).T
         _check_rows(args.camera, len(C), len(q), args.joints)
         sigma = None if noise is None else _pose_sigma(noise)
-        res = jc.kinematic_hand_eye(model, q, C, setup=args.setup.replace("-", "_"), sigma=sigma, fixed=fixed)
+        res = jc.kinematic_hand_eye(
+            model, q, C, setup=args.setup.replace("-", "_"), sigma=sigma, fixed=fixed
+        )
         r = res.calibration
     else:
         if args.kind == "pose":
@@ -134,11 +172,16 @@ def run_kinematics(args) -> int:
                 raise ValueError("--noise takes one LENGTH for point data")
             sigma = None if noise is None else noise[0]
         _check_rows(args.measurements, len(meas), len(q), args.joints)
-        res = r = jc.calibrate_kinematics(model, q, meas, kind=args.kind, sigma=sigma, fixed=fixed, unit=unit)
+        res = r = jc.calibrate_kinematics(
+            model, q, meas, kind=args.kind, sigma=sigma, fixed=fixed, unit=unit
+        )
     print(res.summary())
     if args.plot:
         if args.camera:
-            print("--plot: residual plots are drawn for tracker data (--measurements) only", file=sys.stderr)
+            print(
+                "--plot: residual plots are drawn for tracker data (--measurements) only",
+                file=sys.stderr,
+            )
         else:
             from ..plot import plot_kinematic_residuals
 

@@ -17,8 +17,12 @@ m00..m33, or JSON {"unit": "mm", "poses": [...]}.
 def _calibrate_parser(sub) -> None:
     from ._calibrate import add_calibrate_parsers
 
-    p = sub.add_parser("calibrate", help="calibrate from pose or point files", description=_HELP,
-                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = sub.add_parser(
+        "calibrate",
+        help="calibrate from pose or point files",
+        description=_HELP,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     problems = p.add_subparsers(dest="problem", required=True, metavar="PROBLEM")
     add_calibrate_parsers(problems)
     from ._calibrate_kinematics import add_kinematics_parser  # robot kinematic calibration
@@ -35,16 +39,26 @@ def main(argv: list[str] | None = None) -> int:
     if argv and argv[0] in ("record", "simulate", "collect"):
         from ..devices import _cli as devices_cli
 
-        cmd = {"record": devices_cli.record_command, "simulate": devices_cli.simulate_command,
-               "collect": devices_cli.collect_command}[argv[0]]
+        cmd = {
+            "record": devices_cli.record_command,
+            "simulate": devices_cli.simulate_command,
+            "collect": devices_cli.collect_command,
+        }[argv[0]]
         return cmd(argv[1:])
     parser = argparse.ArgumentParser(
-        prog="jaxcal", description="Differentiable robot and sensor calibration with uncertainty.\n\n" + _HELP,
+        prog="jaxcal",
+        description="Differentiable robot and sensor calibration with uncertainty.\n\n" + _HELP,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    demo = sub.add_parser("demo", help="calibrate simulated and real data; print results with 1-sigma")
-    demo.add_argument("--plot", default="jaxcal_demo_residuals.png", help="PNG of the residuals (default: %(default)s)")
+    demo = sub.add_parser(
+        "demo", help="calibrate simulated and real data; print results with 1-sigma"
+    )
+    demo.add_argument(
+        "--plot",
+        default="jaxcal_demo_residuals.png",
+        help="PNG of the residuals (default: %(default)s)",
+    )
     demo.add_argument("--no-real", action="store_true", help="skip the real ETH data set")
     _calibrate_parser(sub)
     from ._bag import add_bag_parser  # `jaxcal bag info`
@@ -59,10 +73,19 @@ def main(argv: list[str] | None = None) -> int:
     sweep.add_argument("--methods", default="lm,tsai,park")
     sweep.add_argument("--plot", default="jaxcal_sweep.png")
     sweep.add_argument("--seed", type=int, default=0)
-    sub.add_parser("record", help="record a device stream (see: jaxcal record --help)", add_help=False)
-    sub.add_parser("simulate", help="serve a simulated device on a pty (see: jaxcal simulate --help)", add_help=False)
-    sub.add_parser("collect", help="pair recorded streams into pose/point files (see: jaxcal collect --help)",
-                   add_help=False)
+    sub.add_parser(
+        "record", help="record a device stream (see: jaxcal record --help)", add_help=False
+    )
+    sub.add_parser(
+        "simulate",
+        help="serve a simulated device on a pty (see: jaxcal simulate --help)",
+        add_help=False,
+    )
+    sub.add_parser(
+        "collect",
+        help="pair recorded streams into pose/point files (see: jaxcal collect --help)",
+        add_help=False,
+    )
     bench = sub.add_parser("bench", help="run the benchmarks in bench/")
     bench.add_argument("names", nargs="*", help="bench modules to run (default: all)")
     args = parser.parse_args(argv)

@@ -5,8 +5,19 @@ from __future__ import annotations
 import numpy as np
 
 
-def plot_reprojection(path, names, per_image_rms_px, image, detected, reprojected, *, image_name: str = "",
-                      rms_px: float | None = None, corners=None, title: str = "") -> str:
+def plot_reprojection(
+    path,
+    names,
+    per_image_rms_px,
+    image,
+    detected,
+    reprojected,
+    *,
+    image_name: str = "",
+    rms_px: float | None = None,
+    corners=None,
+    title: str = "",
+) -> str:
     """PNG of a reprojection fit (camera or hand-eye from images): left, the RMS per image (px), images
     without a fitted value (``nan``: no or too few corners, not used) marked in grey; right, ``image``
     with the ``detected`` (green +) and ``reprojected`` (red x) corners, ``(K, 2)`` pixels each.
@@ -23,18 +34,31 @@ def plot_reprojection(path, names, per_image_rms_px, image, detected, reprojecte
     a.bar(idx[used], per[used], color="tab:blue")
     if (~used).any():
         top = float(per[used].max()) if used.any() else 1.0
-        a.bar(idx[~used], np.full((~used).sum(), 0.04 * top), color="lightgrey", hatch="//", edgecolor="k",
-              label="not used")
+        a.bar(
+            idx[~used],
+            np.full((~used).sum(), 0.04 * top),
+            color="lightgrey",
+            hatch="//",
+            edgecolor="k",
+            label="not used",
+        )
         a.legend(loc="upper right", fontsize=8)
     labels = list(names) if corners is None else [f"{n} ({int(c)})" for n, c in zip(names, corners)]
     a.set_xticks(idx, labels, rotation=60, fontsize=7)
     a.set_ylabel("reprojection RMS (px)")
     a.grid(True, axis="y", alpha=0.3)
-    a.set_title("per image" + ("" if corners is None else " (corners)")
-                + ("" if rms_px is None else f"; all: {float(rms_px):.3f} px"), fontsize=10)
+    a.set_title(
+        "per image"
+        + ("" if corners is None else " (corners)")
+        + ("" if rms_px is None else f"; all: {float(rms_px):.3f} px"),
+        fontsize=10,
+    )
     img = np.asarray(image)
     b.imshow(img if img.ndim == 2 else img[..., 2::-1], cmap="gray")
-    det, rep = np.asarray(detected, float).reshape(-1, 2), np.asarray(reprojected, float).reshape(-1, 2)
+    det, rep = (
+        np.asarray(detected, float).reshape(-1, 2),
+        np.asarray(reprojected, float).reshape(-1, 2),
+    )
     b.plot(det[:, 0], det[:, 1], "g+", ms=8, label="detected")
     b.plot(rep[:, 0], rep[:, 1], "rx", ms=6, label="reprojected")
     both = np.concatenate([det, rep])

@@ -96,7 +96,12 @@ def nonfinite_status(*arrays) -> Array:
     return jnp.where(ok, _status.OK, _status.NONFINITE).astype(jnp.int32)
 
 
-def batched(core: Callable, arrays: tuple, event_ndims: tuple[int, ...], names: tuple[str, ...] | None = None):
+def batched(
+    core: Callable,
+    arrays: tuple,
+    event_ndims: tuple[int, ...],
+    names: tuple[str, ...] | None = None,
+):
     """Apply ``core`` (one problem) over the leading batch dimensions of ``arrays``.
 
     ``event_ndims[k]`` is the number of trailing dimensions of one problem's ``arrays[k]`` (``None``
@@ -115,7 +120,9 @@ def batched(core: Callable, arrays: tuple, event_ndims: tuple[int, ...], names: 
             raise ValueError(f"{which} have different batch shapes: {batch} and {b}")
     if not batch:
         return core(*arrays)
-    flat = [None if a is None else jnp.reshape(a, (-1, *jnp.shape(a)[len(batch):])) for a in arrays]
+    flat = [
+        None if a is None else jnp.reshape(a, (-1, *jnp.shape(a)[len(batch) :])) for a in arrays
+    ]
     axes = [None if a is None else 0 for a in flat]
     out = jax.vmap(core, in_axes=axes)(*flat)
     return jax.tree_util.tree_map(lambda x: jnp.reshape(x, (*batch, *jnp.shape(x)[1:])), out)
@@ -130,7 +137,11 @@ def raise_if_bad(result, what: str, messages: dict[int, str] | None = None, eage
     for bad in (_status.NONFINITE, _status.DEGENERATE, _status.TOO_FEW):
         if np.any(code == bad):
             text = (messages or {}).get(bad, _status.message(bad))
-            idx = "" if code.ndim == 0 else f" (batch index {tuple(int(i) for i in np.argwhere(code == bad)[0])})"
+            idx = (
+                ""
+                if code.ndim == 0
+                else f" (batch index {tuple(int(i) for i in np.argwhere(code == bad)[0])})"
+            )
             raise ValueError(f"{what}: {text}{idx}")
     return result
 
@@ -145,7 +156,9 @@ def check_points(name: str, P, min_count: int) -> bool:
     if _checks.is_traced(P):
         return False
     _checks.check_finite(name, P)
-    coincident = point_spread(P) <= 1e-9 * (1.0 + np.max(np.abs(np.asarray(P, np.float64)), axis=(-2, -1)))
+    coincident = point_spread(P) <= 1e-9 * (
+        1.0 + np.max(np.abs(np.asarray(P, np.float64)), axis=(-2, -1))
+    )
     if n >= 2 and np.any(coincident):
         raise ValueError(f"{name}: all points coincide (no spread to fit)" + first_bad(coincident))
     return True

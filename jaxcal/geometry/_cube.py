@@ -24,7 +24,9 @@ def _core(pa, pb, pc, sigma):
     for k, P in enumerate(faces):
         others = jnp.concatenate([faces[j] for j in range(3) if j != k])
         c, n, lam = _plane.closed_form(P)
-        code = jnp.where(lam[1] <= 1e-10 * jnp.maximum(lam[2], 1e-300), _status.DEGENERATE, _status.OK)
+        code = jnp.where(
+            lam[1] <= 1e-10 * jnp.maximum(lam[2], 1e-300), _status.DEGENERATE, _status.OK
+        )
         # Orient inward: the other faces' points lie on the positive side of this face.
         n = jnp.where(jnp.dot(jnp.mean(others, 0) - c, n) < 0, -n, n)
         normals.append(n)
@@ -45,15 +47,26 @@ def _core(pa, pb, pc, sigma):
         return w * jnp.concatenate([se3.apply(Ti, P)[:, k] for k, P in enumerate(data)])
 
     # Gauss-Newton: the closed-form start is at noise level, so no damping is needed.
-    sol = least_squares(residual, {"T": Pose(T0)}, faces, method="gn", recentre=0, max_steps=20,
-                        noise="estimate" if sigma is None else "known")
+    sol = least_squares(
+        residual,
+        {"T": Pose(T0)},
+        faces,
+        method="gn",
+        recentre=0,
+        max_steps=20,
+        noise="estimate" if sigma is None else "known",
+    )
     T = sol.x["T"]
     r = sol.residuals / w
     gap = jnp.sqrt(jnp.mean((N @ T[:3, 3] - h) ** 2))
     # Faces nearly parallel, or given in left-handed order (det < 0): no consistent corner frame.
     bad = (jnp.abs(detN) < 0.5) | (detN < 0)
-    code = C.combine_status(C.nonfinite_status(pa, pb, pc), *codes,
-                            jnp.where(bad, _status.DEGENERATE, _status.OK), sol.status_code)
+    code = C.combine_status(
+        C.nonfinite_status(pa, pb, pc),
+        *codes,
+        jnp.where(bad, _status.DEGENERATE, _status.OK),
+        sol.status_code,
+    )
     s2 = sol.noise_variance * (1.0 if sigma is None else sigma**2)
     values = dict(T=T, residual_rms=jnp.sqrt(jnp.mean(r * r)), orthogonality_error=ortho, gap=gap)
     return values, Statistics.of(sol, status_code=code, noise_variance=s2)
@@ -62,9 +75,14 @@ def _core(pa, pb, pc, sigma):
 _core_jit = jax.jit(_core)
 
 
-def fit_cube_corner(points_a: Float[Array, "... N 3"], points_b: Float[Array, "... M 3"],
-                    points_c: Float[Array, "... K 3"], *, sigma: float | None = None,
-                    unit: str = "") -> FrameFit:
+def fit_cube_corner(
+    points_a: Float[Array, "... N 3"],
+    points_b: Float[Array, "... M 3"],
+    points_c: Float[Array, "... K 3"],
+    *,
+    sigma: float | None = None,
+    unit: str = "",
+) -> FrameFit:
     """Frame at a cube corner from points on its three faces.
 
     The faces ``a, b, c`` become the planes ``x = 0, y = 0, z = 0`` of the returned frame, whose axes
@@ -89,29 +107,45 @@ def fit_cube_corner(points_a: Float[Array, "... N 3"], points_b: Float[Array, ".
         batches = [f.shape[:-2] for f in faces]
         for k in (1, 2):
             if batches[k] != batches[0]:
-                raise ValueError(f"fit_cube_corner: points_a and points_{'abc'[k]} have different batch "
-                                 f"shapes: {batches[0]} and {batches[k]}")
+                raise ValueError(
+                    f"fit_cube_corner: points_a and points_{'abc'[k]} have different batch "
+                    f"shapes: {batches[0]} and {batches[k]}"
+                )
         normals = []
         for k, P in enumerate(faces):
             c, lam, V = C.principal_axes(P)
             if np.any(lam[..., 1] <= 1e-10 * np.maximum(lam[..., 2], 1e-300)):
-                raise ValueError(f"fit_cube_corner points_{'abc'[k]}: the face's points are collinear")
+                raise ValueError(
+                    f"fit_cube_corner points_{'abc'[k]}: the face's points are collinear"
+                )
             n = V[..., :, 0]
             others = np.concatenate([faces[j] for j in range(3) if j != k], axis=-2).mean(axis=-2)
             s = np.sign(np.sum((others - c) * n, axis=-1, keepdims=True))
             normals.append(n * np.where(s == 0, 1.0, s))
         det = np.linalg.det(np.stack(normals, axis=-2))
         if np.any(np.abs(det) < 0.5):
-            raise ValueError("fit_cube_corner: two faces are (nearly) parallel" + C.first_bad(np.abs(det) < 0.5))
+            raise ValueError(
+                "fit_cube_corner: two faces are (nearly) parallel" + C.first_bad(np.abs(det) < 0.5)
+            )
         if np.any(det < 0):
-            raise ValueError("fit_cube_corner: faces given in left-handed order (a, b, c must be the "
-                             "x, y, z faces): swap two faces" + C.first_bad(det < 0))
+            raise ValueError(
+                "fit_cube_corner: faces given in left-handed order (a, b, c must be the "
+                "x, y, z faces): swap two faces" + C.first_bad(det < 0)
+            )
     f64 = lambda a: jnp.asarray(a, jnp.float64)
-    values, stats = C.batched(lambda a, b, c: _core_jit(a, b, c, sigma),
-                              (f64(points_a), f64(points_b), f64(points_c)),
-                              (2, 2, 2), ("fit_cube_corner points_a", "points_b", "points_c"))
+    values, stats = C.batched(
+        lambda a, b, c: _core_jit(a, b, c, sigma),
+        (f64(points_a), f64(points_b), f64(points_c)),
+        (2, 2, 2),
+        ("fit_cube_corner points_a", "points_b", "points_c"),
+    )
     res = FrameFit(**values, **stats._asdict(), method="cube-corner", unit=unit)
-    return C.raise_if_bad(res, "fit_cube_corner", {
-        _status.DEGENERATE: "faces are collinear, (nearly) parallel, or given in left-handed order "
-        "(swap two faces)",
-    }, eager)
+    return C.raise_if_bad(
+        res,
+        "fit_cube_corner",
+        {
+            _status.DEGENERATE: "faces are collinear, (nearly) parallel, or given in left-handed order "
+            "(swap two faces)",
+        },
+        eager,
+    )

@@ -51,7 +51,8 @@ class CylinderFit(Result):
             value_line("point", self.point, unit=self.unit),
             value_line("axis", self.axis),
             value_line("radius", self.radius, s[4:], unit=self.unit),
-            "1-sigma axis (deg, principal): {:.3g} {:.3g}".format(*tilt) + f"   axis position: {s[2]:.3g} {s[3]:.3g}",
+            "1-sigma axis (deg, principal): {:.3g} {:.3g}".format(*tilt)
+            + f"   axis position: {s[2]:.3g} {s[3]:.3g}",
             f"residual RMS: {float(self.residual_rms):.4g}   rank: {int(self.rank)} of 5   "
             f"condition: {float(self.condition):.3g}   raw quadric eigenvalues: "
             + " ".join(f"{v:.3f}" for v in np.asarray(self.quadric_eigenvalues)),
@@ -110,7 +111,9 @@ def quadric_cylinder(points):
     x, y, z = ((points - m) / sc).T
     D = jnp.stack([x * x, y * y, z * z, x * y, x * z, y * z, x, y, z, jnp.ones_like(x)], -1)
     v = _smallest_right_singular_vector(D)
-    Q = jnp.array([[v[0], v[3] / 2, v[4] / 2], [v[3] / 2, v[1], v[5] / 2], [v[4] / 2, v[5] / 2, v[2]]])
+    Q = jnp.array(
+        [[v[0], v[3] / 2, v[4] / 2], [v[3] / 2, v[1], v[5] / 2], [v[4] / 2, v[5] / 2, v[2]]]
+    )
     tr = jnp.trace(Q)
     Q = Q * 2.0 / jnp.where(jnp.abs(tr) > 1e-300, tr, 1.0)
     lam, V = la.eigh_ad(Q)
@@ -148,8 +151,15 @@ def _core(points, hint, sigma, method, max_steps):
             b, P = data
             return w * cylinder_residuals(*b, delta, P)
 
-        sol = least_squares(residual, jnp.zeros(5), (base, points), method="lm", recentre=0,
-                            noise="estimate" if sigma is None else "known", max_steps=max_steps)
+        sol = least_squares(
+            residual,
+            jnp.zeros(5),
+            (base, points),
+            method="lm",
+            recentre=0,
+            noise="estimate" if sigma is None else "known",
+            max_steps=max_steps,
+        )
         d = sol.x
         u = _orient(C.chart_unit(base[0], base[2], base[3], d[:2]), hint)
         p0 = _recentre(base[1] + d[2] * base[2] + d[3] * base[3], u, points)
@@ -164,18 +174,35 @@ def _core(points, hint, sigma, method, max_steps):
     q = points - jnp.mean(points, axis=0)
     ev = la.eigh_ad(q.T @ q)[0]
     degenerate = ev[0] <= 1e-10 * jnp.maximum(ev[2], 1e-300)
-    code = C.combine_status(C.nonfinite_status(points, r), jnp.where(degenerate, _status.DEGENERATE, _status.OK),
-                            code_fit, jnp.where(rank < 5, _status.RANK_DEFICIENT, _status.OK))
-    values = dict(point=p0, axis=u, radius=R, basis=jnp.stack([e1, e2]), residual_rms=jnp.sqrt(jnp.mean(r * r)),
-                  quadric_eigenvalues=lam)
+    code = C.combine_status(
+        C.nonfinite_status(points, r),
+        jnp.where(degenerate, _status.DEGENERATE, _status.OK),
+        code_fit,
+        jnp.where(rank < 5, _status.RANK_DEFICIENT, _status.OK),
+    )
+    values = dict(
+        point=p0,
+        axis=u,
+        radius=R,
+        basis=jnp.stack([e1, e2]),
+        residual_rms=jnp.sqrt(jnp.mean(r * r)),
+        quadric_eigenvalues=lam,
+    )
     return values, Statistics(cov, std, rank, cond, s2, steps, code)
 
 
 _core_jit = jax.jit(_core, static_argnums=(3, 4))
 
 
-def fit_cylinder(points: Float[Array, "... N 3"], method: str = "lm", *, hint=None,
-                 sigma: float | None = None, max_steps: int = 64, unit: str = "") -> CylinderFit:
+def fit_cylinder(
+    points: Float[Array, "... N 3"],
+    method: str = "lm",
+    *,
+    hint=None,
+    sigma: float | None = None,
+    max_steps: int = 64,
+    unit: str = "",
+) -> CylinderFit:
     """Cylinder through ``points`` (``(..., N, 3)``, ``N >= 9``).
 
     ``"quadric"``: the linear general-quadric fit (on centred, scaled points) gives candidate axes;
@@ -199,11 +226,18 @@ def fit_cylinder(points: Float[Array, "... N 3"], method: str = "lm", *, hint=No
         lam = C.scatter_eigenvalues(points)
         bad = lam[..., 0] <= 1e-10 * np.maximum(lam[..., 2], 1e-300)
         if np.any(bad):
-            raise ValueError("fit_cylinder: points are coplanar: no cylinder is determined" + C.first_bad(bad))
+            raise ValueError(
+                "fit_cylinder: points are coplanar: no cylinder is determined" + C.first_bad(bad)
+            )
     P = jnp.asarray(points, jnp.float64)
     hint = None if hint is None else jnp.asarray(hint, jnp.float64)
     values, stats = C.batched(lambda a: _core_jit(a, hint, sigma, method, max_steps), (P,), (2,))
     res = CylinderFit(**values, **stats._asdict(), method=method, unit=unit)
-    return C.raise_if_bad(res, "fit_cylinder", {
-        _status.DEGENERATE: "points are coplanar: no cylinder is determined",
-    }, eager)
+    return C.raise_if_bad(
+        res,
+        "fit_cylinder",
+        {
+            _status.DEGENERATE: "points are coplanar: no cylinder is determined",
+        },
+        eager,
+    )

@@ -49,6 +49,8 @@ class FrameFit(Result):
         )
         out.append(self.rank_line())
         if self.input_correction:
-            out.append(f"input poses snapped to SE(3): largest correction {self.input_correction:.2g} "
-                       "(Frobenius)")
+            out.append(
+                f"input poses snapped to SE(3): largest correction {self.input_correction:.2g} "
+                "(Frobenius)"
+            )
         return out

@@ -57,25 +57,35 @@ class LaserFit(Result):
 
     def _summary_lines(self) -> list[str]:
         s = np.asarray(self.std)
-        out = [f"{self.title()}: {self.status}   steps: {int(self.num_steps)}",
-               value_line("beam origin (flange)", self.origin, s[:3], unit=self.unit),
-               value_line("beam direction (flange)", self.direction),
-               f"1-sigma direction (deg, chart a b): {np.degrees(s[3]):.3g} {np.degrees(s[4]):.3g}"]
+        out = [
+            f"{self.title()}: {self.status}   steps: {int(self.num_steps)}",
+            value_line("beam origin (flange)", self.origin, s[:3], unit=self.unit),
+            value_line("beam direction (flange)", self.direction),
+            f"1-sigma direction (deg, chart a b): {np.degrees(s[3]):.3g} {np.degrees(s[4]):.3g}",
+        ]
         if self.target == "plane":
             out.append(value_line("plane normal (base)", self.plane_normal))
             out.append(value_line("plane offset", self.plane_offset, s[7:8], unit=self.unit))
         else:
-            out.append(value_line("sphere center (base)", self.sphere_center, s[5:8], unit=self.unit))
+            out.append(
+                value_line("sphere center (base)", self.sphere_center, s[5:8], unit=self.unit)
+            )
             out.append(value_line("sphere radius", self.sphere_radius, s[8:9], unit=self.unit))
         sv = np.asarray(self.singular_values)
-        out.append(f"residual RMS: {float(self.residual_rms):.4g}   rank: {int(self.rank)} of {sv.size}   "
-                   f"condition: {float(self.condition):.3g}")
+        out.append(
+            f"residual RMS: {float(self.residual_rms):.4g}   rank: {int(self.rank)} of {sv.size}   "
+            f"condition: {float(self.condition):.3g}"
+        )
         out.append("singular values of J: " + " ".join(f"{v:.3g}" for v in sv))
-        out.append(f"input poses snapped to SE(3): largest correction {self.input_correction:.2g} "
-                   "(Frobenius)")
+        out.append(
+            f"input poses snapped to SE(3): largest correction {self.input_correction:.2g} "
+            "(Frobenius)"
+        )
         if int(self.rank) < sv.size:
-            out.append("warning: not identifiable: tilt the flange about two axes relative to the target "
-                       "and vary the stand-off distance")
+            out.append(
+                "warning: not identifiable: tilt the flange about two axes relative to the target "
+                "and vary the stand-off distance"
+            )
         return out
 
 
@@ -128,8 +138,15 @@ def _core(T, d, o0, u0, target, radius, sigma, max_steps):
         return jnp.linalg.norm(p - cen, axis=-1) - rad, (o, u, cen, rad)
 
     p_dim = 5 + n_target
-    sol = least_squares(lambda x, a: w * model(x, a[0], a[1])[0], jnp.zeros(p_dim), (base, (T, d)), recentre=0,
-                        method="lm", noise="estimate" if sigma is None else "known", max_steps=max_steps)
+    sol = least_squares(
+        lambda x, a: w * model(x, a[0], a[1])[0],
+        jnp.zeros(p_dim),
+        (base, (T, d)),
+        recentre=0,
+        method="lm",
+        noise="estimate" if sigma is None else "known",
+        max_steps=max_steps,
+    )
     o, u, ta, tbv = model(sol.x, base, (T, d))[1]
     # Re-centre every chart at the estimate; covariance there.
     if target == "plane":
@@ -145,14 +162,31 @@ def _core(T, d, o0, u0, target, radius, sigma, max_steps):
     # Singular values from the plain-jnp eigen-decomposition of J^T J (descending, like svd); values
     # below about 1e-8 of the largest are at rounding level.
     sv = jnp.sqrt(jnp.maximum(la.eigh_ad(J.T @ J)[0], 0.0))[::-1]
-    code = C.combine_status(C.nonfinite_status(T, d, r), sol.status_code,
-                            jnp.where(rank < p_dim, _status.RANK_DEFICIENT, _status.OK))
+    code = C.combine_status(
+        C.nonfinite_status(T, d, r),
+        sol.status_code,
+        jnp.where(rank < p_dim, _status.RANK_DEFICIENT, _status.OK),
+    )
     rms = jnp.sqrt(jnp.mean(r * r)) / w
     noise = s2 * (1.0 if sigma is None else sigma**2)
-    values = dict(origin=o, direction=u, basis=jnp.stack(b2[1][1:]), plane_normal=None, plane_offset=None,
-                  plane_basis=None, sphere_center=None, sphere_radius=None, singular_values=sv, residual_rms=rms)
+    values = dict(
+        origin=o,
+        direction=u,
+        basis=jnp.stack(b2[1][1:]),
+        plane_normal=None,
+        plane_offset=None,
+        plane_basis=None,
+        sphere_center=None,
+        sphere_radius=None,
+        singular_values=sv,
+        residual_rms=rms,
+    )
     if target == "plane":
-        values.update(plane_normal=ta, plane_offset=tbv, plane_basis=jnp.stack(C.perp_basis(jax.lax.stop_gradient(ta))))
+        values.update(
+            plane_normal=ta,
+            plane_offset=tbv,
+            plane_basis=jnp.stack(C.perp_basis(jax.lax.stop_gradient(ta))),
+        )
     else:
         values.update(sphere_center=ta, sphere_radius=tbv)
     return values, Statistics(cov, std, rank, cond, noise, sol.num_steps, code)
@@ -161,10 +195,18 @@ def _core(T, d, o0, u0, target, radius, sigma, max_steps):
 _core_jit = jax.jit(_core, static_argnums=(4, 7))
 
 
-def calibrate_laser(T_base_flange: Float[Array, "... N 4 4"], distances: Float[Array, "... N"],
-                    target: str = "plane", *, origin0=(0.0, 0.0, 0.0), direction0=(0.0, 0.0, 1.0),
-                    radius: float | None = None, sigma: float | None = None, max_steps: int = 64,
-                    unit: str = "") -> LaserFit:
+def calibrate_laser(
+    T_base_flange: Float[Array, "... N 4 4"],
+    distances: Float[Array, "... N"],
+    target: str = "plane",
+    *,
+    origin0=(0.0, 0.0, 0.0),
+    direction0=(0.0, 0.0, 1.0),
+    radius: float | None = None,
+    sigma: float | None = None,
+    max_steps: int = 64,
+    unit: str = "",
+) -> LaserFit:
     """Calibrate a single-point laser on the flange from poses and distance readings of one target.
 
     Model (docs/geometry.md, 'Flange laser'): ``p_i = T_base_flange_i @ (o + d_i u)`` lies on the target: a plane ``n.p = h`` or a
@@ -187,26 +229,42 @@ def calibrate_laser(T_base_flange: Float[Array, "... N 4 4"], distances: Float[A
     """
     if target not in ("plane", "sphere"):
         raise ValueError(f"calibrate_laser: target must be 'plane' or 'sphere', got {target!r}")
-    T_base_flange, correction = _checks.rigid_poses("calibrate_laser T_base_flange", T_base_flange,
-                                                    min_count=1)
+    T_base_flange, correction = _checks.rigid_poses(
+        "calibrate_laser T_base_flange", T_base_flange, min_count=1
+    )
     n = np.shape(T_base_flange)[-3]
     if np.shape(distances) != np.shape(T_base_flange)[:-2]:
-        raise ValueError(f"calibrate_laser distances: expected shape {np.shape(T_base_flange)[:-2]}, "
-                         f"got {np.shape(distances)}")
+        raise ValueError(
+            f"calibrate_laser distances: expected shape {np.shape(T_base_flange)[:-2]}, "
+            f"got {np.shape(distances)}"
+        )
     need = 9 if (target == "sphere" and radius is None) else 8
     if n < need + 1:
-        raise ValueError(f"calibrate_laser: need at least {need + 1} readings for {need} unknowns, got {n}")
+        raise ValueError(
+            f"calibrate_laser: need at least {need + 1} readings for {need} unknowns, got {n}"
+        )
     _checks.check_finite("calibrate_laser distances", distances)
     eager = not _checks.is_traced(T_base_flange, distances)
     T = jnp.asarray(T_base_flange, jnp.float64)
     dd = jnp.asarray(distances, jnp.float64)
     o0 = jnp.asarray(origin0, jnp.float64)
     u0 = C.normalize(jnp.asarray(direction0, jnp.float64))
-    values, stats = C.batched(lambda a, b: _core_jit(a, b, o0, u0, target, radius, sigma, max_steps), (T, dd), (3, 1))
+    values, stats = C.batched(
+        lambda a, b: _core_jit(a, b, o0, u0, target, radius, sigma, max_steps), (T, dd), (3, 1)
+    )
     p = 5 + (3 if target == "plane" or radius is not None else 4)
     names = ("origin.x", "origin.y", "origin.z", "direction.a", "direction.b") + (
-        ("normal.a", "normal.b", "offset") if target == "plane"
-        else ("center.x", "center.y", "center.z") + (() if radius is not None else ("radius",)))
+        ("normal.a", "normal.b", "offset")
+        if target == "plane"
+        else ("center.x", "center.y", "center.z") + (() if radius is not None else ("radius",))
+    )
     assert len(names) == p
-    res = LaserFit(**values, **stats._asdict(), target=target, names=names, unit=unit, input_correction=correction)
+    res = LaserFit(
+        **values,
+        **stats._asdict(),
+        target=target,
+        names=names,
+        unit=unit,
+        input_correction=correction,
+    )
     return C.raise_if_bad(res, "calibrate_laser", None, eager)

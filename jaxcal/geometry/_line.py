@@ -90,16 +90,26 @@ def _core(points, hint, sigma, rank_tol):
     cov, std, rank, cond, _ = C.gauss_covariance(jax.jacfwd(fn)(jnp.zeros(4)), s2, rank_tol)
     # Degenerate when the spread along the line does not dominate (lam1 ~ lam2) or is zero.
     degenerate = (lam[2] <= 0) | (lam[1] > 0.5 * lam[2])
-    code = C.combine_status(C.nonfinite_status(points, r), jnp.where(degenerate, _status.DEGENERATE, _status.OK))
-    values = dict(point=c, direction=d, basis=jnp.stack([e1, e2]), residual_rms=jnp.sqrt(jnp.mean(r * r) * 2))
+    code = C.combine_status(
+        C.nonfinite_status(points, r), jnp.where(degenerate, _status.DEGENERATE, _status.OK)
+    )
+    values = dict(
+        point=c, direction=d, basis=jnp.stack([e1, e2]), residual_rms=jnp.sqrt(jnp.mean(r * r) * 2)
+    )
     return values, Statistics(cov, std, rank, cond, s2, jnp.zeros((), jnp.int32), code)
 
 
 _core_jit = jax.jit(_core, static_argnums=(3,))
 
 
-def fit_line(points: Float[Array, "... N 3"], *, hint=None, sigma: float | None = None,
-             rank_tol: float = 1e-9, unit: str = "") -> LineFit:
+def fit_line(
+    points: Float[Array, "... N 3"],
+    *,
+    hint=None,
+    sigma: float | None = None,
+    rank_tol: float = 1e-9,
+    unit: str = "",
+) -> LineFit:
     """Orthogonal-distance (total least squares) 3-D line through ``points``.
 
     The estimate is the centroid and the principal axis of the scatter (exact ODR for isotropic
@@ -121,12 +131,19 @@ def fit_line(points: Float[Array, "... N 3"], *, hint=None, sigma: float | None 
         lam = C.scatter_eigenvalues(points)
         bad = (lam[..., 2] <= 0) | (lam[..., 1] > 0.5 * lam[..., 2])
         if np.any(bad):
-            raise ValueError("fit_line: points have no dominant direction (coincident, or as spread "
-                             "across as along)" + C.first_bad(bad))
+            raise ValueError(
+                "fit_line: points have no dominant direction (coincident, or as spread "
+                "across as along)" + C.first_bad(bad)
+            )
     P = jnp.asarray(points, dtype=jnp.float64)
     hint = None if hint is None else jnp.asarray(hint, dtype=jnp.float64)
     values, stats = C.batched(lambda x: _core_jit(x, hint, sigma, rank_tol), (P,), (2,))
     res = LineFit(**values, **stats._asdict(), num_points=int(P.shape[-2]), unit=unit)
-    return C.raise_if_bad(res, "fit_line", {
-        _status.DEGENERATE: "points have no dominant direction (coincident, or as spread across as along)"
-    }, eager)
+    return C.raise_if_bad(
+        res,
+        "fit_line",
+        {
+            _status.DEGENERATE: "points have no dominant direction (coincident, or as spread across as along)"
+        },
+        eager,
+    )

@@ -65,24 +65,42 @@ def _core(T, sigma):
 
     def residual(x, data):
         R_, t_ = data
-        return (jnp.einsum("nij,j->ni", R_, x["tip"]) + t_ - x["pivot"]) * (1.0 if sigma is None else 1.0 / sigma)
+        return (jnp.einsum("nij,j->ni", R_, x["tip"]) + t_ - x["pivot"]) * (
+            1.0 if sigma is None else 1.0 / sigma
+        )
 
-    sol = least_squares(residual, {"tip": x0[:3], "pivot": x0[3:]}, (R, t), method="gn",
-                        noise="estimate" if sigma is None else "known", recentre=0, max_steps=8)
+    sol = least_squares(
+        residual,
+        {"tip": x0[:3], "pivot": x0[3:]},
+        (R, t),
+        method="gn",
+        noise="estimate" if sigma is None else "known",
+        recentre=0,
+        max_steps=8,
+    )
     r = jnp.einsum("nij,j->ni", R, sol.x["tip"]) + t - sol.x["pivot"]
     degenerate = S[-1] < 1e-6 * S[0]
-    code = C.combine_status(C.nonfinite_status(T), jnp.where(degenerate, _status.DEGENERATE, _status.OK), sol.status_code)
+    code = C.combine_status(
+        C.nonfinite_status(T),
+        jnp.where(degenerate, _status.DEGENERATE, _status.OK),
+        sol.status_code,
+    )
     s2 = sol.noise_variance * (1.0 if sigma is None else sigma**2)
-    values = dict(tip=sol.x["tip"], pivot=sol.x["pivot"], residual_rms=jnp.sqrt(jnp.mean(jnp.sum(r * r, -1))),
-                  sigma_min=S[-1])
+    values = dict(
+        tip=sol.x["tip"],
+        pivot=sol.x["pivot"],
+        residual_rms=jnp.sqrt(jnp.mean(jnp.sum(r * r, -1))),
+        sigma_min=S[-1],
+    )
     return values, Statistics.of(sol, status_code=code, noise_variance=s2)
 
 
 _core_jit = jax.jit(_core)
 
 
-def pivot_calibration(T_cam_marker: Float[Array, "... N 4 4"], *, sigma: float | None = None,
-                      unit: str = "") -> PivotFit:
+def pivot_calibration(
+    T_cam_marker: Float[Array, "... N 4 4"], *, sigma: float | None = None, unit: str = ""
+) -> PivotFit:
     """Tip offset and pivot point from ``N >= 3`` poses of a tool pivoting about its tip.
 
     Model: ``R_i tip + t_i = pivot`` for each pose ``T_cam_marker_i = (R_i, t_i)``. Poses within
@@ -94,8 +112,9 @@ def pivot_calibration(T_cam_marker: Float[Array, "... N 4 4"], *, sigma: float |
         ValueError: eagerly, for bad poses, fewer than 3 poses, or rotations about a single axis
         (the tip's and pivot's components along it trade off).
     """
-    T_cam_marker, correction = _checks.rigid_poses("pivot_calibration T_cam_marker", T_cam_marker,
-                                                   min_count=3)
+    T_cam_marker, correction = _checks.rigid_poses(
+        "pivot_calibration T_cam_marker", T_cam_marker, min_count=3
+    )
     eager = not _checks.is_traced(T_cam_marker)
     if eager:
         R = T_cam_marker[..., :3, :3]
@@ -104,12 +123,19 @@ def pivot_calibration(T_cam_marker: Float[Array, "... N 4 4"], *, sigma: float |
         S = np.linalg.svd(D, compute_uv=False)
         bad = S[..., -1] < 1e-6 * np.maximum(S[..., 0], 1e-300)
         if np.any(bad):
-            raise ValueError("pivot_calibration: the poses rotate about a single axis (or not at all): "
-                             "tilt the tool about at least two different axes" + C.first_bad(bad))
+            raise ValueError(
+                "pivot_calibration: the poses rotate about a single axis (or not at all): "
+                "tilt the tool about at least two different axes" + C.first_bad(bad)
+            )
     T = jnp.asarray(T_cam_marker, jnp.float64)
     values, stats = C.batched(lambda a: _core_jit(a, sigma), (T,), (3,))
     res = PivotFit(**values, **stats._asdict(), unit=unit, input_correction=correction)
-    return C.raise_if_bad(res, "pivot_calibration", {
-        _status.DEGENERATE: "the poses rotate about a single axis (or not at all): tilt the tool about "
-        "at least two different axes",
-    }, eager)
+    return C.raise_if_bad(
+        res,
+        "pivot_calibration",
+        {
+            _status.DEGENERATE: "the poses rotate about a single axis (or not at all): tilt the tool about "
+            "at least two different axes",
+        },
+        eager,
+    )

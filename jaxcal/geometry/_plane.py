@@ -73,7 +73,11 @@ def closed_form(points, hint=None):
     n = V[:, 0]
     ref = -c if hint is None else jnp.asarray(hint, n.dtype)
     # Fallback orientation when the plane passes through the origin: largest component positive.
-    ref = jnp.where(jnp.abs(jnp.dot(n, ref)) > 1e-12 * (1 + jnp.linalg.norm(c)), ref, n * jnp.sign(n[jnp.argmax(jnp.abs(n))]))
+    ref = jnp.where(
+        jnp.abs(jnp.dot(n, ref)) > 1e-12 * (1 + jnp.linalg.norm(c)),
+        ref,
+        n * jnp.sign(n[jnp.argmax(jnp.abs(n))]),
+    )
     return c, jnp.where(jnp.dot(n, ref) < 0, -n, n), lam
 
 
@@ -86,17 +90,30 @@ def _core(points, hint, sigma, rank_tol):
     cov, std, rank, cond, _ = C.gauss_covariance(jax.jacfwd(fn)(jnp.zeros(3)), s2, rank_tol)
     # Collinear (or coincident) points: the second in-plane spread vanishes next to the first.
     degenerate = lam[1] <= 1e-10 * jnp.maximum(lam[2], 1e-300)
-    code = C.combine_status(C.nonfinite_status(points, r), jnp.where(degenerate, _status.DEGENERATE, _status.OK))
-    values = dict(point=c, normal=n, offset=jnp.dot(n, c), basis=jnp.stack([e1, e2]),
-                  residual_rms=jnp.sqrt(jnp.mean(r * r)))
+    code = C.combine_status(
+        C.nonfinite_status(points, r), jnp.where(degenerate, _status.DEGENERATE, _status.OK)
+    )
+    values = dict(
+        point=c,
+        normal=n,
+        offset=jnp.dot(n, c),
+        basis=jnp.stack([e1, e2]),
+        residual_rms=jnp.sqrt(jnp.mean(r * r)),
+    )
     return values, Statistics(cov, std, rank, cond, s2, jnp.zeros((), jnp.int32), code)
 
 
 _core_jit = jax.jit(_core, static_argnums=(3,))
 
 
-def fit_plane(points: Float[Array, "... N 3"], *, hint=None, sigma: float | None = None,
-              rank_tol: float = 1e-9, unit: str = "") -> PlaneFit:
+def fit_plane(
+    points: Float[Array, "... N 3"],
+    *,
+    hint=None,
+    sigma: float | None = None,
+    rank_tol: float = 1e-9,
+    unit: str = "",
+) -> PlaneFit:
     """Orthogonal-distance plane through ``points`` (centroid and least-scatter eigenvector).
 
     Exact ODR for isotropic Gaussian noise; covariance ``s^2 (J^T J)^-1`` of the point-to-plane
@@ -115,12 +132,17 @@ def fit_plane(points: Float[Array, "... N 3"], *, hint=None, sigma: float | None
         lam = C.scatter_eigenvalues(points)
         bad = lam[..., 1] <= 1e-10 * np.maximum(lam[..., 2], 1e-300)
         if np.any(bad):
-            raise ValueError("fit_plane: points are collinear (or coincident): a plane is not determined"
-                             + C.first_bad(bad))
+            raise ValueError(
+                "fit_plane: points are collinear (or coincident): a plane is not determined"
+                + C.first_bad(bad)
+            )
     P = jnp.asarray(points, dtype=jnp.float64)
     hint = None if hint is None else jnp.asarray(hint, dtype=jnp.float64)
     values, stats = C.batched(lambda x: _core_jit(x, hint, sigma, rank_tol), (P,), (2,))
     res = PlaneFit(**values, **stats._asdict(), num_points=int(P.shape[-2]), unit=unit)
-    return C.raise_if_bad(res, "fit_plane", {
-        _status.DEGENERATE: "points are collinear (or coincident): a plane is not determined"
-    }, eager)
+    return C.raise_if_bad(
+        res,
+        "fit_plane",
+        {_status.DEGENERATE: "points are collinear (or coincident): a plane is not determined"},
+        eager,
+    )

@@ -61,9 +61,18 @@ def _core(points, sigma, method):
     fn = lambda x, P: w * _residual(x, P)
     x0 = {"center": jax.lax.stop_gradient(c0), "radius": jax.lax.stop_gradient(R0)}
     if method == "lm":
-        sol = least_squares(fn, x0, points, method="lm", recentre=0, noise="estimate" if sigma is None else "known")
+        sol = least_squares(
+            fn, x0, points, method="lm", recentre=0, noise="estimate" if sigma is None else "known"
+        )
         c, R = sol.x["center"], sol.x["radius"]
-        cov, std, rank, cond, steps, code_fit = sol.covariance, sol.std, sol.rank, sol.condition, sol.num_steps, sol.status_code
+        cov, std, rank, cond, steps, code_fit = (
+            sol.covariance,
+            sol.std,
+            sol.rank,
+            sol.condition,
+            sol.num_steps,
+            sol.status_code,
+        )
     else:
         c, R = c0, R0
         flat = lambda d: fn({"center": c + d[:3], "radius": R + d[3]}, points)
@@ -73,16 +82,25 @@ def _core(points, sigma, method):
         steps, code_fit = jnp.array(0), jnp.array(_status.OK)
     r = _residual({"center": c, "radius": R}, points)
     s2 = C.noise_variance(r, 4, sigma)
-    code = C.combine_status(C.nonfinite_status(points), jnp.where(degenerate, _status.DEGENERATE, _status.OK), code_fit)
-    return (dict(center=c, radius=R, residual_rms=jnp.sqrt(jnp.mean(r * r))),
-            Statistics(cov, std, rank, cond, s2, steps, code))
+    code = C.combine_status(
+        C.nonfinite_status(points), jnp.where(degenerate, _status.DEGENERATE, _status.OK), code_fit
+    )
+    return (
+        dict(center=c, radius=R, residual_rms=jnp.sqrt(jnp.mean(r * r))),
+        Statistics(cov, std, rank, cond, s2, steps, code),
+    )
 
 
 _core_jit = jax.jit(_core, static_argnums=(2,))
 
 
-def fit_sphere(points: Float[Array, "... N 3"], method: str = "lm", *, sigma: float | None = None,
-               unit: str = "") -> SphereFit:
+def fit_sphere(
+    points: Float[Array, "... N 3"],
+    method: str = "lm",
+    *,
+    sigma: float | None = None,
+    unit: str = "",
+) -> SphereFit:
     """Sphere through ``points`` (``(..., N, 3)``, ``N >= 4``, not coplanar).
 
     ``"kasa"`` is the linear algebraic fit (biased low on small caps); ``"lm"`` (default) refines it
@@ -99,10 +117,18 @@ def fit_sphere(points: Float[Array, "... N 3"], method: str = "lm", *, sigma: fl
         lam = C.scatter_eigenvalues(points)
         bad = lam[..., 0] <= 1e-10 * np.maximum(lam[..., 2], 1e-300)
         if np.any(bad):
-            raise ValueError("fit_sphere: points are coplanar: the sphere's centre is not determined" + C.first_bad(bad))
+            raise ValueError(
+                "fit_sphere: points are coplanar: the sphere's centre is not determined"
+                + C.first_bad(bad)
+            )
     P = jnp.asarray(points, jnp.float64)
     values, stats = C.batched(lambda a: _core_jit(a, sigma, method), (P,), (2,))
     res = SphereFit(**values, **stats._asdict(), method=method, unit=unit)
-    return C.raise_if_bad(res, "fit_sphere", {
-        _status.DEGENERATE: "points are coplanar: the sphere's centre is not determined",
-    }, eager)
+    return C.raise_if_bad(
+        res,
+        "fit_sphere",
+        {
+            _status.DEGENERATE: "points are coplanar: the sphere's centre is not determined",
+        },
+        eager,
+    )

@@ -50,7 +50,9 @@ class AlignedPoses:
 
 def _as_series(name, s) -> PoseSeries:
     if not isinstance(s, PoseSeries) or s.t is None:
-        raise ValueError(f"{name}: expected a PoseSeries with time stamps (e.g. from jaxcal.io.load_ethz)")
+        raise ValueError(
+            f"{name}: expected a PoseSeries with time stamps (e.g. from jaxcal.io.load_ethz)"
+        )
     if len(s) < 3:
         raise ValueError(f"{name}: need at least 3 poses to interpolate, got {len(s)}")
     if np.any(np.diff(s.t) <= 0):
@@ -92,7 +94,11 @@ def _smooth(x: np.ndarray, width: int) -> np.ndarray:
 
 
 def estimate_time_offset(
-    a: PoseSeries, b: PoseSeries, max_offset: float = 2.0, dt: float | None = None, smooth_s: float = 0.1
+    a: PoseSeries,
+    b: PoseSeries,
+    max_offset: float = 2.0,
+    dt: float | None = None,
+    smooth_s: float = 0.1,
 ) -> float:
     """Time offset (s) between two rigidly coupled streams from their angular-speed norms.
 
@@ -111,8 +117,12 @@ def estimate_time_offset(
     grid_a = np.arange(a.t[0], a.t[-1], dt)
     grid_b = np.arange(b.t[0], b.t[-1], dt)
     width = max(1, int(round(smooth_s / dt)))
-    wa = _smooth(np.minimum(sa := _angular_speed(a, grid_a, np.inf), np.percentile(sa, 99.0)), width)
-    wb = _smooth(np.minimum(sb := _angular_speed(b, grid_b, np.inf), np.percentile(sb, 99.0)), width)
+    wa = _smooth(
+        np.minimum(sa := _angular_speed(a, grid_a, np.inf), np.percentile(sa, 99.0)), width
+    )
+    wb = _smooth(
+        np.minimum(sb := _angular_speed(b, grid_b, np.inf), np.percentile(sb, 99.0)), width
+    )
     ta, tb = grid_a[:-1], grid_b[:-1]
     max_lag = int(np.ceil(max_offset / dt))
     # Candidate offset tau = (tb0 - ta0) + k dt: wb[j] pairs with wa[j + shift].
@@ -143,8 +153,13 @@ def estimate_time_offset(
     return float(tb[0] - (ta[0] + shift * dt))
 
 
-def align_streams(a: PoseSeries, b: PoseSeries, offset: float | None = None, max_gap: float = 0.1,
-                  max_offset: float = 2.0) -> AlignedPoses:
+def align_streams(
+    a: PoseSeries,
+    b: PoseSeries,
+    offset: float | None = None,
+    max_gap: float = 0.1,
+    max_offset: float = 2.0,
+) -> AlignedPoses:
     """Pair two pose streams: ``a`` interpolated (slerp) at ``b``'s stamps, after shifting ``a`` by
     the time offset (estimated by :func:`estimate_time_offset` when ``offset`` is None). Stamps where
     ``a`` has no samples within ``max_gap`` seconds on both sides are dropped."""
@@ -154,7 +169,9 @@ def align_streams(a: PoseSeries, b: PoseSeries, offset: float | None = None, max
         offset = estimate_time_offset(a, b, max_offset=max_offset)
     T_a, valid = interpolate_poses(a, b.t - offset, max_gap=max_gap)
     if not valid.any():
-        raise ValueError("align_streams: no stamps of b fall inside a (check the offset and max_gap)")
+        raise ValueError(
+            "align_streams: no stamps of b fall inside a (check the offset and max_gap)"
+        )
     return AlignedPoses(T_a[valid], b.T[valid], b.t[valid], float(offset), estimated)
 
 

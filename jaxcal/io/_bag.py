@@ -60,12 +60,18 @@ def _rosbags() -> dict[str, Any]:
         from rosbags.typesys.msg import normalize_msgtype
     except ImportError:
         raise ImportError(
-            "reading ROS bags needs the optional 'rosbags' package: " + _INSTALL_HINT
+            "reading ROS bags needs the optional 'rosbags' package: "
+            + _INSTALL_HINT
             + " (or pip install rosbags)"
         ) from None
-    return dict(AnyReader=AnyReader, Stores=Stores, get_typestore=get_typestore,
-                get_types_from_msg=get_types_from_msg, get_types_from_idl=get_types_from_idl,
-                normalize_msgtype=normalize_msgtype)
+    return dict(
+        AnyReader=AnyReader,
+        Stores=Stores,
+        get_typestore=get_typestore,
+        get_types_from_msg=get_types_from_msg,
+        get_types_from_idl=get_types_from_idl,
+        normalize_msgtype=normalize_msgtype,
+    )
 
 
 # --------------------------------------------------------------------------------------------
@@ -81,7 +87,8 @@ class _Raw:
     types: dict[str, str] = dataclasses.field(default_factory=dict)
     stamps: dict[str, list[int]] = dataclasses.field(default_factory=lambda: defaultdict(list))
     msgs: dict[str, list[tuple[int, Any]]] = dataclasses.field(
-        default_factory=lambda: defaultdict(list))
+        default_factory=lambda: defaultdict(list)
+    )
     problem: str | None = None  # why reading stopped early
 
 
@@ -132,7 +139,7 @@ def _ros1_fields(block: bytes) -> dict[str, bytes]:
     fields, pos = {}, 0
     while pos + 4 <= len(block):
         n = _u32(block, pos)
-        name, _, value = block[pos + 4:pos + 4 + n].partition(b"=")
+        name, _, value = block[pos + 4 : pos + 4 + n].partition(b"=")
         fields[name.decode()] = value
         pos += 4 + n
     return fields
@@ -145,10 +152,10 @@ def _ros1_records(buf: bytes, pos: int):
         hlen = _u32(buf, pos)
         if pos + 4 + hlen > len(buf):
             raise _Cut
-        fields = _ros1_fields(buf[pos + 4:pos + 4 + hlen])
+        fields = _ros1_fields(buf[pos + 4 : pos + 4 + hlen])
         pos += 4 + hlen
         dlen = _u32(buf, pos)
-        data = buf[pos + 4:pos + 4 + dlen]
+        data = buf[pos + 4 : pos + 4 + dlen]
         pos += 4 + dlen
         if len(data) < dlen:
             raise _Cut((fields, data))
@@ -178,8 +185,10 @@ def _scan_ros1(buf: bytes, raw: _Raw, want, normalize) -> tuple[dict, dict]:
             if op == 0x07:  # connection
                 c = _ros1_fields(data)
                 conns[_u32(fields["conn"], 0)] = (
-                    fields["topic"].decode(), normalize(c["type"].decode()),
-                    c.get("message_definition", b"").decode())
+                    fields["topic"].decode(),
+                    normalize(c["type"].decode()),
+                    c.get("message_definition", b"").decode(),
+                )
             elif op == 0x02:  # message data
                 cid = _u32(fields["conn"], 0)
                 if cid not in conns:
@@ -217,7 +226,7 @@ def _scan_ros1(buf: bytes, raw: _Raw, want, normalize) -> tuple[dict, dict]:
 
 def _mcap_str(buf: bytes, pos: int) -> tuple[str, int]:
     n = _u32(buf, pos)
-    return buf[pos + 4:pos + 4 + n].decode(), pos + 4 + n
+    return buf[pos + 4 : pos + 4 + n].decode(), pos + 4 + n
 
 
 def _mcap_records(buf: bytes, pos: int):
@@ -226,7 +235,7 @@ def _mcap_records(buf: bytes, pos: int):
             raise _Cut
         op = buf[pos]
         (n,) = struct.unpack_from("<Q", buf, pos + 1)
-        body = buf[pos + 9:pos + 9 + n]
+        body = buf[pos + 9 : pos + 9 + n]
         pos += 9 + n
         if len(body) < n:
             raise _Cut((op, body))
@@ -248,7 +257,7 @@ def _scan_mcap(buf: bytes, raw: _Raw, want, normalize=None) -> tuple[dict, dict]
                 (sid,) = struct.unpack_from("<H", body, 0)
                 name, p = _mcap_str(body, 2)
                 enc, p = _mcap_str(body, p)
-                schemas[sid] = (name, enc, body[p + 4:p + 4 + _u32(body, p)].decode())
+                schemas[sid] = (name, enc, body[p + 4 : p + 4 + _u32(body, p)].decode())
             elif op == 0x04:  # channel: id, schema id, topic, ...
                 cid, sid = struct.unpack_from("<HH", body, 0)
                 topic, _ = _mcap_str(body, 4)
@@ -264,7 +273,7 @@ def _scan_mcap(buf: bytes, raw: _Raw, want, normalize=None) -> tuple[dict, dict]
                     payloads[topic].append((t, body[22:]))
             elif op == 0x06:  # chunk: start, end, size, crc, compression, records
                 comp, p = _mcap_str(body, 28)
-                data = body[p + 8:]
+                data = body[p + 8 :]
                 inner(_mcap_records(_mcap_decompress(comp, data), 0))
             elif op == 0x02:  # footer
                 ended = True
@@ -277,7 +286,7 @@ def _scan_mcap(buf: bytes, raw: _Raw, want, normalize=None) -> tuple[dict, dict]
         if op == 0x06:
             try:
                 comp, p = _mcap_str(body, 28)
-                inner(_mcap_records(_mcap_decompress(comp, body[p + 8:]), 0))
+                inner(_mcap_records(_mcap_decompress(comp, body[p + 8 :]), 0))
             except Exception:  # a compressed chunk cut in half: nothing more to recover
                 pass
     if not ended:
@@ -299,11 +308,16 @@ def _scan_sqlite(path: Path, raw: _Raw, want) -> tuple[dict, dict]:
         rows = con.execute("SELECT id, name, type FROM topics")
         topics = {i: (name, typ) for i, name, typ in rows}
     except sqlite3.DatabaseError as err:
-        raise ValueError(f"{raw.path}: cannot read the ROS 2 sqlite3 bag {path.name}: "
-                         f"{err}") from None
+        raise ValueError(
+            f"{raw.path}: cannot read the ROS 2 sqlite3 bag {path.name}: {err}"
+        ) from None
     try:
-        defs = {typ: (enc, text) for typ, enc, text in con.execute(
-            "SELECT topic_type, encoding, encoded_message_definition FROM message_definitions")}
+        defs = {
+            typ: (enc, text)
+            for typ, enc, text in con.execute(
+                "SELECT topic_type, encoding, encoded_message_definition FROM message_definitions"
+            )
+        }
     except sqlite3.DatabaseError:  # before Iron: no definitions stored, the default store serves
         defs = {}
     conns, payloads = {}, defaultdict(list)
@@ -371,8 +385,9 @@ def _deserialize_scanned(rb, raw: _Raw, conns: dict, payloads: dict, ros1: bool)
                 break
 
 
-def _load(path, want: Callable[[str, str], bool], all_stamps: bool = False,
-          stacklevel: int = 5) -> _Raw:
+def _load(
+    path, want: Callable[[str, str], bool], all_stamps: bool = False, stacklevel: int = 5
+) -> _Raw:
     """One pass over the bag at ``path``: the types of all topics, the record stamps (all topics
     when ``all_stamps``), and the deserialized messages of the topics ``want(topic, type)``
     picks."""
@@ -391,8 +406,9 @@ def _load(path, want: Callable[[str, str], bool], all_stamps: bool = False,
     ros1 = head.startswith(_ROS1_MAGIC)
     if not (ros1 or head.startswith(_MCAP_MAGIC) or head.startswith(_SQLITE_MAGIC)):
         raise ValueError(f"{path}: not a ROS bag (neither ROS 1 .bag nor ROS 2 .mcap/.db3)")
-    fmt = "ROS 1 bag" if ros1 else (
-        "ROS 2 mcap" if head.startswith(_MCAP_MAGIC) else "ROS 2 sqlite3")
+    fmt = (
+        "ROS 1 bag" if ros1 else ("ROS 2 mcap" if head.startswith(_MCAP_MAGIC) else "ROS 2 sqlite3")
+    )
     raw = _Raw(str(path), fmt)
     bag_dir = storage.parent if (storage.parent / "metadata.yaml").exists() and not ros1 else None
     reason = None
@@ -432,8 +448,11 @@ def _warn_problem(raw: _Raw, stacklevel: int) -> None:
     n = sum(len(v) for v in raw.stamps.values())
     ts = [t for v in raw.stamps.values() for t in v]
     span = f" from t = {min(ts) * 1e-9:.3f} s to {max(ts) * 1e-9:.3f} s" if ts else ""
-    warnings.warn(f"{raw.path}: {raw.problem}; read {n} messages{span}, the rest is lost",
-                  BagTruncatedWarning, stacklevel=stacklevel)
+    warnings.warn(
+        f"{raw.path}: {raw.problem}; read {n} messages{span}, the rest is lost",
+        BagTruncatedWarning,
+        stacklevel=stacklevel,
+    )
 
 
 # --------------------------------------------------------------------------------------------
@@ -469,8 +488,8 @@ def _rotations(q: np.ndarray) -> np.ndarray:
     size = max(8, 1 << (len(q) - 1).bit_length())
     padded = np.zeros((size, 4))
     padded[:, 0] = 1.0
-    padded[:len(q)] = q
-    return np.asarray(_to_matrix(padded))[:len(q)]
+    padded[: len(q)] = q
+    return np.asarray(_to_matrix(padded))[: len(q)]
 
 
 def _inverse(T: np.ndarray) -> np.ndarray:
@@ -491,8 +510,10 @@ def _stamp_of(header, t_record: int, stamp: str) -> int:
 def _increasing(t: np.ndarray, T: np.ndarray, what: str) -> tuple[np.ndarray, np.ndarray]:
     """Sort by stamp; of repeated stamps keep the last message."""
     if np.all(t == 0.0):
-        raise ValueError(f"{what}: every header stamp is zero; pass stamp='record' to use the "
-                         "times the bag recorded the messages at")
+        raise ValueError(
+            f"{what}: every header stamp is zero; pass stamp='record' to use the "
+            "times the bag recorded the messages at"
+        )
     order = np.argsort(t, kind="stable")
     t, T = t[order], T[order]
     keep = np.append(np.diff(t) > 0, True)
@@ -555,8 +576,10 @@ def _tf_chain(links: dict, parent: str, child: str, where: str) -> tuple[list, l
         while out[-1] in up:
             if len(parents[out[-1]]) > 1:
                 names = " and ".join(repr(k.parent) for k in parents[out[-1]])
-                raise ValueError(f"{where}: TF frame {out[-1]!r} has two parents, {names}; a TF "
-                                 "tree gives each frame one parent")
+                raise ValueError(
+                    f"{where}: TF frame {out[-1]!r} has two parents, {names}; a TF "
+                    "tree gives each frame one parent"
+                )
             out.append(up[out[-1]].parent)
             if len(out) > len(frames) + 1:
                 raise ValueError(f"{where}: the TF frames around {f!r} form a loop")
@@ -565,10 +588,12 @@ def _tf_chain(links: dict, parent: str, child: str, where: str) -> tuple[list, l
     a_p, a_c = ancestry(parent), ancestry(child)
     common = next((f for f in a_c if f in set(a_p)), None)
     if common is None:
-        raise ValueError(f"{where}: TF frames {parent!r} (tree root {a_p[-1]!r}) and {child!r} "
-                         f"(tree root {a_c[-1]!r}) are not connected")
-    down_p = [up[f] for f in a_p[:a_p.index(common)]][::-1]
-    down_c = [up[f] for f in a_c[:a_c.index(common)]][::-1]
+        raise ValueError(
+            f"{where}: TF frames {parent!r} (tree root {a_p[-1]!r}) and {child!r} "
+            f"(tree root {a_c[-1]!r}) are not connected"
+        )
+    down_p = [up[f] for f in a_p[: a_p.index(common)]][::-1]
+    down_c = [up[f] for f in a_c[: a_c.index(common)]][::-1]
     return down_p, down_c
 
 
@@ -604,9 +629,11 @@ def _compose_chain(links: dict, parent: str, child: str, where: str, max_gap: fl
             at[id(link)] = np.broadcast_to(link.T, (len(t), 4, 4))
             continue
         if len(link.t) < 3:
-            raise ValueError(f"{where}: TF {link.parent}->{link.child} has only {len(link.t)} "
-                             "updates in the bag, too few to interpolate (publish a fixed link on "
-                             "/tf_static)")
+            raise ValueError(
+                f"{where}: TF {link.parent}->{link.child} has only {len(link.t)} "
+                "updates in the bag, too few to interpolate (publish a fixed link on "
+                "/tf_static)"
+            )
         T, valid = _link_at(link, t, max_gap)
         at[id(link)] = T
         if not valid.all():
@@ -615,11 +642,15 @@ def _compose_chain(links: dict, parent: str, child: str, where: str, max_gap: fl
                 f"TF {link.parent}->{link.child} is known only from {link.t[0] / 1e9:.3f} to "
                 f"{link.t[-1] / 1e9:.3f} s"
                 + (f" (or with gaps over {max_gap} s)" if np.isfinite(max_gap) else "")
-                + " and is not extrapolated", stacklevel=5)
+                + " and is not extrapolated",
+                stacklevel=5,
+            )
         keep &= valid
     if not keep.any():
-        raise ValueError(f"{where}: no stamp of {parent}->{child} falls inside the time range of "
-                         "every link of its TF chain")
+        raise ValueError(
+            f"{where}: no stamp of {parent}->{child} falls inside the time range of "
+            "every link of its TF chain"
+        )
 
     def product(links_down):
         T = np.tile(np.eye(4), (int(keep.sum()), 1, 1))
@@ -686,19 +717,30 @@ def _camera_info(raw: _Raw, topic: str, stamp: str) -> CameraInfo:
         raise ValueError(f"{raw.path}: topic {topic} has no messages that could be read")
 
     def field(msg, name):  # ROS 1 names K, D, P; ROS 2 names k, d, p
-        return np.asarray(getattr(msg, name.lower(), None) if hasattr(msg, name.lower())
-                          else getattr(msg, name), dtype=float)
+        return np.asarray(
+            getattr(msg, name.lower(), None) if hasattr(msg, name.lower()) else getattr(msg, name),
+            dtype=float,
+        )
 
     t_rec, last = items[-1]
     K = field(last, "K").reshape(3, 3)
     changed = any(not np.array_equal(field(m, "K").reshape(3, 3), K) for _, m in items[:-1])
     if changed:
-        warnings.warn(f"{raw.path}: {topic}: K changes during the bag; returning the last "
-                      "message's", stacklevel=5)
+        warnings.warn(
+            f"{raw.path}: {topic}: K changes during the bag; returning the last message's",
+            stacklevel=5,
+        )
     t = np.asarray([_stamp_of(m.header, tr, stamp) for tr, m in items]) / 1e9
-    return CameraInfo(K, field(last, "D"), str(last.distortion_model), int(last.width),
-                      int(last.height), _frame(last.header.frame_id),
-                      field(last, "P").reshape(3, 4), t)
+    return CameraInfo(
+        K,
+        field(last, "D"),
+        str(last.distortion_model),
+        int(last.width),
+        int(last.height),
+        _frame(last.header.frame_id),
+        field(last, "P").reshape(3, 4),
+        t,
+    )
 
 
 # --------------------------------------------------------------------------------------------
@@ -717,8 +759,9 @@ def _check_topic(raw: _Raw, topic: str, allowed: tuple[str, ...], kind: str) -> 
     if raw.types[topic] not in allowed:
         names = ", ".join(a.replace("/msg/", "/") for a in allowed)
         hint = "; for TF use frames=(parent, child)" if raw.types[topic] in _TF_TYPES else ""
-        raise ValueError(f"{raw.path}: topic {topic} is {raw.types[topic]}, not a {kind} "
-                         f"({names}){hint}")
+        raise ValueError(
+            f"{raw.path}: topic {topic} is {raw.types[topic]}, not a {kind} ({names}){hint}"
+        )
 
 
 def _parse_frames(frames) -> tuple[str, str]:
@@ -731,7 +774,8 @@ def _parse_frames(frames) -> tuple[str, str]:
         parent, child = frames
     except (TypeError, ValueError):
         raise TypeError(
-            f"frames: expected (parent, child) or 'parent:child', got {frames!r}") from None
+            f"frames: expected (parent, child) or 'parent:child', got {frames!r}"
+        ) from None
     if not (isinstance(parent, str) and isinstance(child, str) and parent and child):
         raise TypeError(f"frames: expected two frame names, got {frames!r}")
     return _frame(parent), _frame(child)
@@ -744,8 +788,9 @@ class _Request:
     def __init__(self, frames=None, topic=None, camera_info=None, tf_topics=("/tf", "/tf_static")):
         given = [x is not None for x in (frames, topic, camera_info)]
         if sum(given) != 1:
-            raise ValueError("read_bag: give exactly one of frames=(parent, child), topic=... or "
-                             "camera_info=...")
+            raise ValueError(
+                "read_bag: give exactly one of frames=(parent, child), topic=... or camera_info=..."
+            )
         self.frames = None if frames is None else _parse_frames(frames)
         self.topic = topic
         self.camera_info = camera_info
@@ -760,8 +805,10 @@ class _Request:
         if self.frames is not None:
             present = [k for k in self.tf_topics if k in raw.types]
             if not present:
-                raise ValueError(f"{raw.path}: no TF topic ({', '.join(self.tf_topics)}) in the "
-                                 f"bag; its topics: {_topics_listing(raw)}")
+                raise ValueError(
+                    f"{raw.path}: no TF topic ({', '.join(self.tf_topics)}) in the "
+                    f"bag; its topics: {_topics_listing(raw)}"
+                )
             links = _tf_links(raw, present, stamp)
             parent, child = self.frames
             t, T = _compose_chain(links, parent, child, raw.path, max_gap)
@@ -866,23 +913,30 @@ class BagInfo:
 
     def summary(self) -> str:
         n = sum(x[2] for x in self.topics)
-        lines = [f"{self.path}: {self.format}, {n} messages, {self.duration:.3f} s "
-                 f"({self.start:.3f} to {self.end:.3f})"]
+        lines = [
+            f"{self.path}: {self.format}, {n} messages, {self.duration:.3f} s "
+            f"({self.start:.3f} to {self.end:.3f})"
+        ]
         if self.truncated:
             lines.append(f"  TRUNCATED: {self.truncated}")
         w = max([len(x[0]) for x in self.topics] + [5])
         wt = max([len(x[1]) for x in self.topics] + [4])
-        lines.append(f"  {'topic':<{w}}  {'type':<{wt}}  {'count':>7}  {'rate Hz':>8}  "
-                     f"{'duration s':>10}")
+        lines.append(
+            f"  {'topic':<{w}}  {'type':<{wt}}  {'count':>7}  {'rate Hz':>8}  {'duration s':>10}"
+        )
         for name, typ, count, rate, t0, t1 in self.topics:
             lines.append(f"  {name:<{w}}  {typ:<{wt}}  {count:>7}  {_hz(rate)}  {t1 - t0:>10.3f}")
         if self.tf:
             wf = max(len(f"{p}->{c}") for p, c, *_ in self.tf)
-            lines.append(f"  TF frames:\n  {'parent->child':<{wf}}  {'kind':<7}  {'count':>7}  "
-                         f"{'rate Hz':>8}  {'duration s':>10}")
+            lines.append(
+                f"  TF frames:\n  {'parent->child':<{wf}}  {'kind':<7}  {'count':>7}  "
+                f"{'rate Hz':>8}  {'duration s':>10}"
+            )
             for p, c, static, count, rate, t0, t1 in self.tf:
-                lines.append(f"  {p + '->' + c:<{wf}}  {'static' if static else 'dynamic':<7}  "
-                             f"{count:>7}  {_hz(rate)}  {t1 - t0:>10.3f}")
+                lines.append(
+                    f"  {p + '->' + c:<{wf}}  {'static' if static else 'dynamic':<7}  "
+                    f"{count:>7}  {_hz(rate)}  {t1 - t0:>10.3f}"
+                )
         return "\n".join(lines)
 
     def __str__(self) -> str:
@@ -900,8 +954,12 @@ def _rate(t: np.ndarray) -> float:
 def bag_info(path: str | Path, tf_topics: tuple[str, ...] = ("/tf", "/tf_static")) -> BagInfo:
     """Topics (type, count, rate, duration) and TF links (parent->child, static or not, count, rate)
     of a bag; see :func:`read_bag` for the formats. ``print(bag_info(path))`` shows a table."""
-    raw = _load(path, lambda topic, typ: topic in tf_topics and typ in _TF_TYPES, all_stamps=True,
-                stacklevel=4)
+    raw = _load(
+        path,
+        lambda topic, typ: topic in tf_topics and typ in _TF_TYPES,
+        all_stamps=True,
+        stacklevel=4,
+    )
     topics = []
     for name, typ in sorted(raw.types.items()):
         t = np.sort(np.asarray(raw.stamps.get(name, []), dtype=np.int64)) * 1e-9
@@ -921,8 +979,17 @@ def bag_info(path: str | Path, tf_topics: tuple[str, ...] = ("/tf", "/tf_static"
     for key in sorted(links):
         link = links[key]
         t = link.t / 1e9
-        tf.append((link.parent, link.child, link.static, counts[key],
-                   np.nan if link.static else _rate(t), float(t[0]), float(t[-1])))
+        tf.append(
+            (
+                link.parent,
+                link.child,
+                link.static,
+                counts[key],
+                np.nan if link.static else _rate(t),
+                float(t[0]),
+                float(t[-1]),
+            )
+        )
     all_t = [t for v in raw.stamps.values() for t in v]
     start, end = (min(all_t) * 1e-9, max(all_t) * 1e-9) if all_t else (np.nan, np.nan)
     return BagInfo(str(path), raw.format, start, end, tuple(topics), tuple(tf), raw.problem)

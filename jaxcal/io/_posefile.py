@@ -60,7 +60,9 @@ def _parse_float(path, line, col_name, text) -> float:
     try:
         value = float(text)
     except ValueError:
-        raise PoseFileError(f"{_where(path, line, col_name)}: not a number: {text.strip()!r}") from None
+        raise PoseFileError(
+            f"{_where(path, line, col_name)}: not a number: {text.strip()!r}"
+        ) from None
     if not math.isfinite(value):
         raise PoseFileError(f"{_where(path, line, col_name)}: not finite: {text.strip()!r}")
     return value
@@ -69,7 +71,9 @@ def _parse_float(path, line, col_name, text) -> float:
 def _unit_quaternion(path, line, q: np.ndarray) -> np.ndarray:
     n = float(np.linalg.norm(q))
     if abs(n - 1.0) > _UNIT_TOL:
-        raise PoseFileError(f"{_where(path, line, 'qw..qz')}: quaternion is not unit (norm {n:.6f})")
+        raise PoseFileError(
+            f"{_where(path, line, 'qw..qz')}: quaternion is not unit (norm {n:.6f})"
+        )
     return q / n
 
 
@@ -158,10 +162,16 @@ def _sidecar_unit(path: Path) -> str:
 def _load_csv(path: Path, unit: str | None) -> PoseSeries:
     file_unit = _sidecar_unit(path)
     if unit is not None and file_unit and unit != file_unit:
-        raise PoseFileError(f"{path}: sidecar unit is {file_unit!r}, caller asked for {unit!r} (no silent conversion)")
+        raise PoseFileError(
+            f"{path}: sidecar unit is {file_unit!r}, caller asked for {unit!r} (no silent conversion)"
+        )
     unit = unit or file_unit or None
     with path.open(newline="") as fh:
-        rows = [(i + 1, row) for i, row in enumerate(csv.reader(fh)) if row and not row[0].lstrip().startswith("#")]
+        rows = [
+            (i + 1, row)
+            for i, row in enumerate(csv.reader(fh))
+            if row and not row[0].lstrip().startswith("#")
+        ]
     if not rows:
         raise PoseFileError(f"{path}: no poses in file")
     first_line, first = rows[0]
@@ -189,7 +199,9 @@ def _load_csv(path: Path, unit: str | None) -> PoseSeries:
     poses, quats, stamps, raw = [], [], [], []
     for line, row in rows:
         if len(row) != len(columns):
-            raise PoseFileError(f"{_where(path, line)}: {len(row)} values, header has {len(columns)}")
+            raise PoseFileError(
+                f"{_where(path, line)}: {len(row)} values, header has {len(columns)}"
+            )
         values = {name: _parse_float(path, line, name, text) for name, text in zip(columns, row)}
         if kind == "quat":
             q = np.array([values["qw"], values["qx"], values["qy"], values["qz"]])
@@ -203,7 +215,11 @@ def _load_csv(path: Path, unit: str | None) -> PoseSeries:
             stamps.append(values["t"])
     if not poses:
         raise PoseFileError(f"{path}: no poses in file")
-    T = poses_from_quaternions(np.stack(quats), np.asarray(poses)) if kind == "quat" else np.stack(poses)
+    T = (
+        poses_from_quaternions(np.stack(quats), np.asarray(poses))
+        if kind == "quat"
+        else np.stack(poses)
+    )
     t = np.asarray(stamps) if has_t else None
     return PoseSeries(T, t, unit or "", str(path), _correction(raw, T) if kind == "matrix" else 0.0)
 
@@ -212,12 +228,16 @@ def _load_json(path: Path, unit: str | None) -> PoseSeries:
     try:
         doc = json.loads(path.read_text())
     except json.JSONDecodeError as exc:
-        raise PoseFileError(f"{_where(path, exc.lineno, exc.colno)}: invalid JSON: {exc.msg}") from None
+        raise PoseFileError(
+            f"{_where(path, exc.lineno, exc.colno)}: invalid JSON: {exc.msg}"
+        ) from None
     if not isinstance(doc, dict) or "poses" not in doc:
         raise PoseFileError(f"{path}: expected an object with a 'poses' list")
     file_unit = str(doc.get("unit", ""))
     if unit is not None and file_unit and unit != file_unit:
-        raise PoseFileError(f"{path}: file unit is {file_unit!r}, caller asked for {unit!r} (no silent conversion)")
+        raise PoseFileError(
+            f"{path}: file unit is {file_unit!r}, caller asked for {unit!r} (no silent conversion)"
+        )
     if not isinstance(doc["poses"], list):
         raise PoseFileError(f"{path}: 'poses' must be a list of 4x4 matrices")
     poses, raw = [], []
@@ -268,7 +288,9 @@ def save_poses(path, T, t=None, unit: str = "", fmt: str | None = None) -> None:
         quats = np.asarray(so3.from_matrix(T[:, :3, :3]))  # w >= 0
         for i, Ti in enumerate(T):
             row = [*Ti[:3, 3], *quats[i]]
-            w.writerow(([repr(float(t[i]))] if t is not None else []) + [repr(float(v)) for v in row])
+            w.writerow(
+                ([repr(float(t[i]))] if t is not None else []) + [repr(float(v)) for v in row]
+            )
 
 
 def load_points(path) -> np.ndarray:
@@ -277,11 +299,17 @@ def load_points(path) -> np.ndarray:
     if not path.exists():
         raise PoseFileError(f"{path}: no such file")
     with path.open(newline="") as fh:
-        rows = [(i + 1, row) for i, row in enumerate(csv.reader(fh)) if row and not row[0].lstrip().startswith("#")]
+        rows = [
+            (i + 1, row)
+            for i, row in enumerate(csv.reader(fh))
+            if row and not row[0].lstrip().startswith("#")
+        ]
     if rows and _is_header(rows[0][1]):
         cols = [c.strip().lower() for c in rows[0][1]]
         if cols[:3] != ["x", "y", "z"]:
-            raise PoseFileError(f"{_where(path, rows[0][0])}: expected header x,y,z, got {','.join(cols)!r}")
+            raise PoseFileError(
+                f"{_where(path, rows[0][0])}: expected header x,y,z, got {','.join(cols)!r}"
+            )
         rows = rows[1:]
     pts = []
     for line, row in rows:

@@ -7,7 +7,13 @@ from pathlib import Path
 import numpy as np
 
 from .. import _checks
-from ._posefile import PoseFileError, PoseSeries, _parse_float, _unit_quaternion, poses_from_quaternions
+from ._posefile import (
+    PoseFileError,
+    PoseSeries,
+    _parse_float,
+    _unit_quaternion,
+    poses_from_quaternions,
+)
 
 
 def load_ethz(path) -> PoseSeries:
@@ -24,7 +30,9 @@ def load_ethz(path) -> PoseSeries:
             continue
         cells = text.split(",")
         if len(cells) != 8:
-            raise PoseFileError(f"{path}: line {line}: expected 8 values t,x,y,z,qx,qy,qz,qw, got {len(cells)}")
+            raise PoseFileError(
+                f"{path}: line {line}: expected 8 values t,x,y,z,qx,qy,qz,qw, got {len(cells)}"
+            )
         v = [_parse_float(path, line, n, c) for n, c in zip(names, cells)]
         stamps.append(v[0])
         xyz.append(v[1:4])
@@ -50,7 +58,9 @@ def from_rt(R, t, unit: str = "") -> PoseSeries:
         _checks.check_finite("from_rt R", R)
         R = np.asarray(so3.exp_matrix(R))
     if R.ndim != 3 or R.shape[1:] != (3, 3):
-        raise ValueError(f"from_rt R: expected rotations (N, 3, 3) or rotation vectors (N, 3), got {R.shape}")
+        raise ValueError(
+            f"from_rt R: expected rotations (N, 3, 3) or rotation vectors (N, 3), got {R.shape}"
+        )
     if t.size != 3 * len(R):
         raise ValueError(f"from_rt t: expected {len(R)} translations (N, 3), got shape {t.shape}")
     T = np.tile(np.eye(4), (len(R), 1, 1))
@@ -70,11 +80,13 @@ def load_visp_yaml(path, unit: str = "m") -> PoseSeries:
     for line, text in enumerate(path.read_text().splitlines(), start=1):
         s = text.split("#", 1)[0].strip()
         if s.startswith("data:"):  # flow form on one line: data: [[tx], [ty], ...]
-            s = s[len("data:"):].strip()
+            s = s[len("data:") :].strip()
         if s.startswith("- [") or s.startswith("["):
             inner = s.lstrip("- ").replace("[", " ").replace("]", " ")
             values.extend(_parse_float(path, line, None, c) for c in inner.split(",") if c.strip())
     if not values or len(values) % 6:
-        raise PoseFileError(f"{path}: expected blocks of 6 values (tx ty tz tux tuy tuz), got {len(values)}")
+        raise PoseFileError(
+            f"{path}: expected blocks of 6 values (tx ty tz tux tuy tuz), got {len(values)}"
+        )
     v = np.asarray(values).reshape(-1, 6)
     return from_rt(v[:, 3:], v[:, :3], unit)

@@ -24,4 +24,11 @@ __all__ = [
     "KinematicHandEye",
     "observability_indices",
     "rank_revealing",
-   "KinematicModel", "from_dh", "parallel_joints", "with_hayati", "robot", "ROBOTS", "from_urdf"]
+    "KinematicModel",
+    "from_dh",
+    "parallel_joints",
+    "with_hayati",
+    "robot",
+    "ROBOTS",
+    "from_urdf",
+]

@@ -190,18 +190,26 @@ class KinematicCalibration(Result):
 
 def _is_angle_name(name: str) -> bool:
     last = name.split(".")[-1]
-    return last in ("rx", "ry", "rz") or name.rstrip("0123456789") in ("theta_offset", "alpha", "beta")
+    return last in ("rx", "ry", "rz") or name.rstrip("0123456789") in (
+        "theta_offset",
+        "alpha",
+        "beta",
+    )
 
 
 def _summary_lines(r: KinematicCalibration) -> list[str]:
     u = r.unit or "(data unit)"
-    lines = [f"kinematic calibration ({r.kind} data, {r.model.convention} model"
-             f"{' ' + r.model.name if r.model.name else ''}): {r.status}"]
+    lines = [
+        f"kinematic calibration ({r.kind} data, {r.model.convention} model"
+        f"{' ' + r.model.name if r.model.name else ''}): {r.status}"
+    ]
     rb, ra = np.asarray(r.rms_before), np.asarray(r.rms_after)
     lines.append(f"position residual rms: nominal {rb[0]:.4g} {u} -> calibrated {ra[0]:.4g} {u}")
     if r.kind == "pose":
-        lines.append(f"rotation residual rms: nominal {np.rad2deg(rb[1]):.4g} deg -> calibrated "
-                     f"{np.rad2deg(ra[1]):.4g} deg")
+        lines.append(
+            f"rotation residual rms: nominal {np.rad2deg(rb[1]):.4g} deg -> calibrated "
+            f"{np.rad2deg(ra[1]):.4g} deg"
+        )
     obs = r.observability
     if obs:
         lines.append("observability: " + "  ".join(f"{k} {v:.3g}" for k, v in obs.items()))
@@ -211,7 +219,9 @@ def _summary_lines(r: KinematicCalibration) -> list[str]:
     for i, nm in enumerate(r.names):
         ang = _is_angle_name(nm) and not nm.startswith("plane")
         scale = 180.0 / np.pi if ang else 1.0
-        lines.append(f"{nm:<16}{values[i] * scale:>14.6g}{std[i] * scale:>12.3g}  {'deg' if ang else u}")
+        lines.append(
+            f"{nm:<16}{values[i] * scale:>14.6g}{std[i] * scale:>12.3g}  {'deg' if ang else u}"
+        )
     if r.fixed:
         lines.append("fixed (not identified):")
         lines += [f"  {nm:<16}{why}" for nm, why in r.fixed.items()]
@@ -230,8 +240,11 @@ def _named_values(r: KinematicCalibration) -> np.ndarray:
         if head == "base":
             out.append(lb[_POSE_NAMES.index(tail)])
         elif head == "tool":
-            out.append(lt[_POSE_NAMES.index(tail)] if tail in _POSE_NAMES
-                       else np.asarray(r.tool)[:3, 3]["xyz".index(tail)])
+            out.append(
+                lt[_POSE_NAMES.index(tail)]
+                if tail in _POSE_NAMES
+                else np.asarray(r.tool)[:3, 3]["xyz".index(tail)]
+            )
         elif head.startswith("plane"):
             j = int(head[5:]) - 1
             out.append(planes[j, 3] if tail == "d" else np.nan)
@@ -258,7 +271,9 @@ def _candidates(model: KinematicModel) -> list[int]:
 
 def _validate(model, q, measurements, kind):
     if not isinstance(model, KinematicModel):
-        raise TypeError(f"calibrate_kinematics: model must be a KinematicModel, got {type(model).__name__}")
+        raise TypeError(
+            f"calibrate_kinematics: model must be a KinematicModel, got {type(model).__name__}"
+        )
     if kind not in KINDS:
         raise ValueError(f"calibrate_kinematics: kind must be one of {KINDS}, got {kind!r}")
     qa = _checks.as_numpy("q", q)
@@ -266,32 +281,42 @@ def _validate(model, q, measurements, kind):
     if qa.ndim != 2:
         raise ValueError(f"calibrate_kinematics: q must have shape (N, {n}), got {qa.shape}")
     if qa.shape[1] != n:
-        raise ValueError(f"calibrate_kinematics: q has {qa.shape[1]} columns but the model "
-                         f"{model.name or ''} has {n} joints")
+        raise ValueError(
+            f"calibrate_kinematics: q has {qa.shape[1]} columns but the model "
+            f"{model.name or ''} has {n} joints"
+        )
     _checks.check_finite("q", qa)
     lo, hi = np.asarray(model.lower), np.asarray(model.upper)
     bad = (qa < lo - 1e-9) | (qa > hi + 1e-9)
     if bad.any():
         i, j = (int(v) for v in np.argwhere(bad)[0])
-        raise ValueError(f"calibrate_kinematics: q[{i}, {j}] = {qa[i, j]:.6g} is outside joint {j + 1}'s "
-                         f"limits [{lo[j]:.6g}, {hi[j]:.6g}] ({int(bad.any(1).sum())} configurations "
-                         "outside the limits)")
+        raise ValueError(
+            f"calibrate_kinematics: q[{i}, {j}] = {qa[i, j]:.6g} is outside joint {j + 1}'s "
+            f"limits [{lo[j]:.6g}, {hi[j]:.6g}] ({int(bad.any(1).sum())} configurations "
+            "outside the limits)"
+        )
     N = qa.shape[0]
     if kind == "pose":
         _checks.check_poses("measurements", measurements, min_count=1)
         shape = np.shape(measurements)
         if shape[:-2] != (N,):
-            raise ValueError(f"calibrate_kinematics: measurements must be ({N}, 4, 4) poses, got {shape}")
+            raise ValueError(
+                f"calibrate_kinematics: measurements must be ({N}, 4, 4) poses, got {shape}"
+            )
     elif kind == "point":
         arr = _checks.as_numpy("measurements", measurements)
         if arr.shape != (N, 3):
-            raise ValueError(f"calibrate_kinematics: measurements must be ({N}, 3) points, got {arr.shape}")
+            raise ValueError(
+                f"calibrate_kinematics: measurements must be ({N}, 3) points, got {arr.shape}"
+            )
         _checks.check_finite("measurements", arr)
     else:
         arr = np.asarray(measurements)
         if arr.shape != (N,) or not np.issubdtype(arr.dtype, np.integer) or (arr < 0).any():
-            raise ValueError(f"calibrate_kinematics: for kind='plane' measurements are ({N},) "
-                             f"non-negative integer plane labels, got shape {arr.shape}, dtype {arr.dtype}")
+            raise ValueError(
+                f"calibrate_kinematics: for kind='plane' measurements are ({N},) "
+                f"non-negative integer plane labels, got shape {arr.shape}, dtype {arr.dtype}"
+            )
 
 
 def calibrate_kinematics(
@@ -346,22 +371,31 @@ def calibrate_kinematics(
     if eager:
         _validate(model, q, measurements, kind)
     elif fixed is None:
-        raise ValueError("calibrate_kinematics: under jit/vmap pass fixed= (e.g. the .fixed of an eager "
-                         "result on the same configurations)")
+        raise ValueError(
+            "calibrate_kinematics: under jit/vmap pass fixed= (e.g. the .fixed of an eager "
+            "result on the same configurations)"
+        )
     if not identify_base and kind != "plane" and base is None:
         raise ValueError("calibrate_kinematics: identify_base=False needs base=")
     q = jnp.asarray(q, dtype=jnp.result_type(float))
     pnames = model.parameter_names
     user_fixed = {}
     if fixed is not None:
-        items = fixed.items() if isinstance(fixed, dict) else ((nm, "fixed by the user") for nm in fixed)
+        items = (
+            fixed.items()
+            if isinstance(fixed, dict)
+            else ((nm, "fixed by the user") for nm in fixed)
+        )
         user_fixed = {str(nm): str(why) for nm, why in items}
     unknown = [nm for nm in user_fixed if nm not in pnames]
     if unknown:
-        raise ValueError(f"calibrate_kinematics: fixed names {unknown} are not parameters of the model "
-                         f"(e.g. {', '.join(pnames[:5])}, ...)")
-    nominal = eqx.tree_at(lambda m: (m.lower, m.upper), model,
-                          (jnp.zeros(model.n_joints), jnp.zeros(model.n_joints)))
+        raise ValueError(
+            f"calibrate_kinematics: fixed names {unknown} are not parameters of the model "
+            f"(e.g. {', '.join(pnames[:5])}, ...)"
+        )
+    nominal = eqx.tree_at(
+        lambda m: (m.lower, m.upper), model, (jnp.zeros(model.n_joints), jnp.zeros(model.n_joints))
+    )
     N = q.shape[0]
 
     if kind == "pose":
@@ -376,8 +410,10 @@ def calibrate_kinematics(
         labels = np.asarray(measurements)
         counts = np.bincount(labels)
         if (counts < 3).any():
-            raise ValueError(f"calibrate_kinematics: plane {int(np.argmin(counts))} has "
-                             f"{int(counts.min())} contacts; every plane needs at least 3")
+            raise ValueError(
+                f"calibrate_kinematics: plane {int(np.argmin(counts))} has "
+                f"{int(counts.min())} contacts; every plane needs at least 3"
+            )
         meas = jax.nn.one_hot(jnp.asarray(labels), counts.size, dtype=q.dtype)
     if kind == "pose":
         tool0 = None if tool is None else jnp.asarray(tool, q.dtype)
@@ -391,8 +427,10 @@ def calibrate_kinematics(
         _checks.check_poses("base", base0)
     sig = None if sigma is None else jnp.atleast_1d(jnp.asarray(sigma, q.dtype))
     if sig is not None and sig.shape != ((2,) if kind == "pose" else (1,)):
-        raise ValueError("calibrate_kinematics: sigma is (rotation_rad, length) for poses, a length for "
-                         f"points and planes; got {sigma!r}")
+        raise ValueError(
+            "calibrate_kinematics: sigma is (rotation_rad, length) for poses, a length for "
+            f"points and planes; got {sigma!r}"
+        )
     cfg = _Config(kind, identify_base or kind == "plane", sig is not None, bool(_inverse))
     x0, args, w = _start(cfg, nominal, q, meas, base0, tool0, sig)
     if not cfg.identify_base and kind != "plane":
@@ -406,53 +444,87 @@ def calibrate_kinematics(
     if kind == "plane":
         # Points on unknown planes fix the robot only up to size (p -> s p, d -> s d): hold the
         # longest nominal length at nominal as the scale.
-        lengths = [i for i in cand if pnames[i].rstrip("0123456789") in ("a", "d")
-                   or pnames[i].split(".")[-1] in ("tx", "ty", "tz")]
+        lengths = [
+            i
+            for i in cand
+            if pnames[i].rstrip("0123456789") in ("a", "d")
+            or pnames[i].split(".")[-1] in ("tx", "ty", "tz")
+        ]
         if lengths:
             nom = np.abs(np.asarray(model.links).ravel())
             if model.convention == "poe":
                 nom = np.linalg.norm(np.asarray(model.links)[:, 3:], axis=1).repeat(6)
             i_scale = max(lengths, key=lambda i: nom[i])
-            reasons[pnames[i_scale]] = ("sets the scale: plane contacts determine the robot only up "
-                                        "to its size (held at nominal)")
+            reasons[pnames[i_scale]] = (
+                "sets the scale: plane contacts determine the robot only up "
+                "to its size (held at nominal)"
+            )
             cand = [i for i in cand if i != i_scale]
     if eager:
         full = _Residual(kind, tuple(cand), model.n_parameters, bool(_inverse))
         x_full = dict(x0, params=jnp.zeros(len(cand), q.dtype))
         order_names = _leaf_names(x_full, kind, [pnames[i] for i in cand])
         J = np.asarray(_identification_jacobian(_with_base(full, args), x_full, args, w))
-        prio = [i for i, nm in enumerate(order_names) if nm in frame_names] + \
-               [i for i, nm in enumerate(order_names) if nm not in frame_names]
+        prio = [i for i, nm in enumerate(order_names) if nm in frame_names] + [
+            i for i, nm in enumerate(order_names) if nm not in frame_names
+        ]
         ident = rank_revealing(J, order_names, prio, rank_tol)
         observ = ident.indices
         bad_frames = [order_names[i] for i in ident.dropped if order_names[i] in frame_names]
         if bad_frames:
-            raise ValueError(f"calibrate_kinematics: the measurements cannot determine "
-                             f"{', '.join(bad_frames)} ({N} configurations): add configurations that "
-                             "move every joint")
+            raise ValueError(
+                f"calibrate_kinematics: the measurements cannot determine "
+                f"{', '.join(bad_frames)} ({N} configurations): add configurations that "
+                "move every joint"
+            )
         for i, why in ident.dropped.items():
             reasons[order_names[i]] = why
         if cand and len(ident.kept) == len(frame_names):
-            raise ValueError("calibrate_kinematics: the data determine none of the kinematic parameters "
-                             "(only the base/tool frames): add configurations that move every joint")
+            raise ValueError(
+                "calibrate_kinematics: the data determine none of the kinematic parameters "
+                "(only the base/tool frames): add configurations that move every joint"
+            )
     free = tuple(i for i in cand if pnames[i] not in reasons)
     if _report_only:
-        return IdentifiabilityReport(tuple(pnames[i] for i in free),
-                                     {nm: reasons[nm] for nm in pnames if nm in reasons}, observ)
+        return IdentifiabilityReport(
+            tuple(pnames[i] for i in free),
+            {nm: reasons[nm] for nm in pnames if nm in reasons},
+            observ,
+        )
     resid = _with_base(_Residual(kind, free, model.n_parameters, bool(_inverse)), args)
     x0 = dict(x0, params=jnp.zeros(len(free), q.dtype))
     u = unit if unit is not None else model.unit
-    sol = least_squares(resid, x0, args, method=method, weights=w,
-                        noise="estimate" if sigma is None else "known", recentre=recentre,
-                        max_steps=max_steps, rtol=rtol, atol=atol, unit=u)
+    sol = least_squares(
+        resid,
+        x0,
+        args,
+        method=method,
+        weights=w,
+        noise="estimate" if sigma is None else "known",
+        recentre=recentre,
+        max_steps=max_steps,
+        rtol=rtol,
+        atol=atol,
+        unit=u,
+    )
     base_hat, tool_hat, planes, e_full, rms_before, rms_after = _finish(resid, x0, sol.x, args)
     names = _leaf_names(x0, kind, [pnames[i] for i in free])
     fixed_items = tuple((nm, reasons[nm]) for nm in pnames if nm in reasons)
     return KinematicCalibration(
-        model=model.perturb(e_full), base=base_hat, tool=tool_hat, planes=planes, errors=sol.x["params"],
-        rms_before=rms_before, rms_after=rms_after, solution=sol, **Statistics.of(sol)._asdict(),
-        kind=kind, names=tuple(names),
-        fixed_items=fixed_items, observability_items=tuple(observ.items()), unit=u,
+        model=model.perturb(e_full),
+        base=base_hat,
+        tool=tool_hat,
+        planes=planes,
+        errors=sol.x["params"],
+        rms_before=rms_before,
+        rms_after=rms_after,
+        solution=sol,
+        **Statistics.of(sol)._asdict(),
+        kind=kind,
+        names=tuple(names),
+        fixed_items=fixed_items,
+        observability_items=tuple(observ.items()),
+        unit=u,
     )
 
 
@@ -466,8 +538,9 @@ class IdentifiabilityReport(NamedTuple):
     observability: dict[str, float]
 
 
-def identifiability(model: KinematicModel, q, measurements, kind: str = "pose",
-                    **kwargs) -> IdentifiabilityReport:
+def identifiability(
+    model: KinematicModel, q, measurements, kind: str = "pose", **kwargs
+) -> IdentifiabilityReport:
     """The identifiability analysis of :func:`calibrate_kinematics` alone (same arguments), without
     solving: which link parameters the data determine, which they cannot and why (eager only)."""
     return calibrate_kinematics(model, q, measurements, kind, _report_only=True, **kwargs)
@@ -490,11 +563,18 @@ def _start(cfg: _Config, nominal: KinematicModel, q, meas, base0, tool0, sig):
         pts = se3.apply(F0, tool0)
         basis, d0 = _initial_planes(pts, meas)
         args["plane_basis"] = basis
-        x0 = {"tool": tool0, "planes": jnp.concatenate([jnp.zeros((basis.shape[0], 2)), d0[:, None]], 1)}
+        x0 = {
+            "tool": tool0,
+            "planes": jnp.concatenate([jnp.zeros((basis.shape[0], 2)), d0[:, None]], 1),
+        }
         pos = pts
     else:
-        start_tool = (jnp.eye(4, dtype=q.dtype) if tool0 is None else tool0) if kind == "pose" else tool0
-        B_est, X_est = _initial_frames(kind, F0, se3.inverse(meas) if cfg.inverse else meas, start_tool)
+        start_tool = (
+            (jnp.eye(4, dtype=q.dtype) if tool0 is None else tool0) if kind == "pose" else tool0
+        )
+        B_est, X_est = _initial_frames(
+            kind, F0, se3.inverse(meas) if cfg.inverse else meas, start_tool
+        )
         if tool0 is not None:
             X_est = tool0
         B0 = B_est if base0 is None else base0
@@ -516,8 +596,10 @@ def _start(cfg: _Config, nominal: KinematicModel, q, meas, base0, tool0, sig):
 @eqx.filter_jit
 def _identification_jacobian(res, x_full, args, w):
     """Jacobian of the weighted residuals w.r.t. every candidate unknown's tangent, at the start."""
-    p = sum(6 if isinstance(v, Pose) else jnp.size(v) for v in jax.tree_util.tree_leaves(
-        x_full, is_leaf=lambda z: isinstance(z, Pose)))
+    p = sum(
+        6 if isinstance(v, Pose) else jnp.size(v)
+        for v in jax.tree_util.tree_leaves(x_full, is_leaf=lambda z: isinstance(z, Pose))
+    )
 
     def flat(delta):
         return (res(retract(x_full, delta), args) * w).ravel()
@@ -546,9 +628,13 @@ def _finish(resid, x0, x, args):
     def rms(xx):
         r = resid(xx, args)
         if kind == "pose":
-            return jnp.stack([jnp.sqrt(jnp.mean(jnp.sum(r[:, 3:] ** 2, -1))),
-                              jnp.sqrt(jnp.mean(jnp.sum(r[:, :3] ** 2, -1)))])
-        return jnp.stack([jnp.sqrt(jnp.mean(jnp.sum(r ** 2, -1))), jnp.zeros((), r.dtype)])
+            return jnp.stack(
+                [
+                    jnp.sqrt(jnp.mean(jnp.sum(r[:, 3:] ** 2, -1))),
+                    jnp.sqrt(jnp.mean(jnp.sum(r[:, :3] ** 2, -1))),
+                ]
+            )
+        return jnp.stack([jnp.sqrt(jnp.mean(jnp.sum(r**2, -1))), jnp.zeros((), r.dtype)])
 
     # The nominal model with the identified frames (poses/points) or its own start planes (planes).
     nominal_x = dict(wrapped if kind != "plane" else x0, params=jnp.zeros_like(x["params"]))
@@ -594,8 +680,17 @@ def _leaf_names(x0, kind, param_names) -> list[str]:
     return out
 
 
-def candidate_jacobians(model: KinematicModel, q, kind: str = "pose", *, base=None, tool=None, sigma=None,
-                        fixed=None, rank_tol: float = 1e-8):
+def candidate_jacobians(
+    model: KinematicModel,
+    q,
+    kind: str = "pose",
+    *,
+    base=None,
+    tool=None,
+    sigma=None,
+    fixed=None,
+    rank_tol: float = 1e-8,
+):
     """Whitened identification Jacobian blocks of candidate configurations, for pose-set design.
 
     The measurements are predicted with the nominal model (``base``/``tool``: expected
@@ -608,18 +703,24 @@ def candidate_jacobians(model: KinematicModel, q, kind: str = "pose", *, base=No
         raise ValueError(f"candidate_jacobians: kind must be 'pose' or 'point', got {kind!r}")
     q = jnp.asarray(q, dtype=jnp.result_type(float))
     B = jnp.eye(4) if base is None else jnp.asarray(base, q.dtype)
-    X = (jnp.eye(4) if kind == "pose" else jnp.zeros(3)) if tool is None else jnp.asarray(tool, q.dtype)
+    X = (
+        (jnp.eye(4) if kind == "pose" else jnp.zeros(3))
+        if tool is None
+        else jnp.asarray(tool, q.dtype)
+    )
     if kind == "point" and X.shape == (4, 4):
         X = X[:3, 3]
     F = model.forward(q)
     meas = B @ F @ X if kind == "pose" else se3.apply(B @ F, X)
-    report = identifiability(model, q, meas, kind, base=B, tool=X, sigma=sigma, fixed=fixed,
-                             rank_tol=rank_tol)
+    report = identifiability(
+        model, q, meas, kind, base=B, tool=X, sigma=sigma, fixed=fixed, rank_tol=rank_tol
+    )
     pnames = model.parameter_names
     free = tuple(pnames.index(nm) for nm in report.identified)
     sig = None if sigma is None else jnp.atleast_1d(jnp.asarray(sigma, q.dtype))
-    nominal = eqx.tree_at(lambda m: (m.lower, m.upper), model,
-                          (jnp.zeros(model.n_joints), jnp.zeros(model.n_joints)))
+    nominal = eqx.tree_at(
+        lambda m: (m.lower, m.upper), model, (jnp.zeros(model.n_joints), jnp.zeros(model.n_joints))
+    )
     x0, args, w = _start(_Config(kind, True, sig is not None), nominal, q, meas, B, X, sig)
     x_full = dict(x0, params=jnp.zeros(len(free), q.dtype))
     J = _identification_jacobian(_Residual(kind, free, model.n_parameters), x_full, args, w)

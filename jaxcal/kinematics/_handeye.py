@@ -60,8 +60,10 @@ class KinematicHandEye(Result):
         inv = "Y" if self.setup == "eye_in_hand" else "X"
         other = "X" if inv == "Y" else "Y"
         head = f"{self.title()}: {other} = tool frame; {inv} = inverse of the table's base frame"
-        return [head] + [line.replace("base.", f"inv({inv}).").replace("tool.", f"{other}.")
-                         for line in self.calibration._summary_lines()]
+        return [head] + [
+            line.replace("base.", f"inv({inv}).").replace("tool.", f"{other}.")
+            for line in self.calibration._summary_lines()
+        ]
 
 
 def kinematic_hand_eye(
@@ -100,8 +102,18 @@ def kinematic_hand_eye(
         meas = C  # T_cam_target = X^-1 F Y
         base = None if X is None else se3.inverse(jnp.asarray(X))
         tool = None if Y is None else jnp.asarray(Y)
-    r = calibrate_kinematics(model, q, meas, "pose", base=base, tool=tool, sigma=sigma, fixed=fixed,
-                             _inverse=setup == "eye_in_hand", **kwargs)
+    r = calibrate_kinematics(
+        model,
+        q,
+        meas,
+        "pose",
+        base=base,
+        tool=tool,
+        sigma=sigma,
+        fixed=fixed,
+        _inverse=setup == "eye_in_hand",
+        **kwargs,
+    )
     B = r.base
     inverted = se3.inverse(B)
     if setup == "eye_in_hand":
@@ -113,16 +125,26 @@ def kinematic_hand_eye(
     p = len(names)
     M = jnp.eye(p, dtype=r.covariance.dtype)
     ib = names.index("base.rx")
-    M = M.at[ib:ib + 6, ib:ib + 6].set(-se3.adjoint(B))
+    M = M.at[ib : ib + 6, ib : ib + 6].set(-se3.adjoint(B))
     cov = M @ jnp.where(jnp.isfinite(r.covariance), r.covariance, 0.0) @ M.T
     cov = jnp.where(jnp.isfinite(r.covariance), cov, r.covariance)
     inv_name, tool_name = ("Y", "X") if setup == "eye_in_hand" else ("X", "Y")
-    renamed = [nm.replace("base.", f"{inv_name}.").replace("tool.", f"{tool_name}.") for nm in names]
+    renamed = [
+        nm.replace("base.", f"{inv_name}.").replace("tool.", f"{tool_name}.") for nm in names
+    ]
     order = [renamed.index(f"X.{s}") for s in ("rx", "ry", "rz", "tx", "ty", "tz")]
     order += [renamed.index(f"Y.{s}") for s in ("rx", "ry", "rz", "tx", "ty", "tz")]
     order += [i for i, nm in enumerate(renamed) if not nm.startswith(("X.", "Y."))]
     idx = jnp.array(order)
     cov = cov[idx][:, idx]
     stats = Statistics.of(r, covariance=cov, std=jnp.sqrt(jnp.diag(cov)))
-    return KinematicHandEye(X=Xh, Y=Yh, model=r.model, calibration=r, **stats._asdict(), unit=r.unit,
-                            setup=setup, names=tuple(renamed[i] for i in order))
+    return KinematicHandEye(
+        X=Xh,
+        Y=Yh,
+        model=r.model,
+        calibration=r,
+        **stats._asdict(),
+        unit=r.unit,
+        setup=setup,
+        names=tuple(renamed[i] for i in order),
+    )

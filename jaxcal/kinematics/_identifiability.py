@@ -36,12 +36,19 @@ def observability_indices(J: np.ndarray) -> dict[str, float]:
     with np.errstate(divide="ignore"):
         o1 = float(np.exp(np.mean(np.log(s))) / np.sqrt(m)) if smin > 0 else 0.0
         o5 = float(1.0 / np.sum(1.0 / s)) if smin > 0 else 0.0
-    return {"O1": o1, "O2": smin / smax, "O3": smin, "O4": smin * smin / smax, "O5": o5,
-            "condition": smax / smin if smin > 0 else float("inf")}
+    return {
+        "O1": o1,
+        "O2": smin / smax,
+        "O3": smin,
+        "O4": smin * smin / smax,
+        "O5": o5,
+        "condition": smax / smin if smin > 0 else float("inf"),
+    }
 
 
-def rank_revealing(J: np.ndarray, names: list[str], order: list[int] | None = None,
-                   rank_tol: float = 1e-8) -> Identifiability:
+def rank_revealing(
+    J: np.ndarray, names: list[str], order: list[int] | None = None, rank_tol: float = 1e-8
+) -> Identifiability:
     """Keep, in ``order``, each column of ``J`` (m, P) that is not (numerically) a combination of the
     columns kept before it.
 

@@ -56,13 +56,17 @@ def trans_z(z: Array) -> Array:
     return _trans(2, z)
 
 
-def standard_dh(theta: Array, d: Array, a: Array, alpha: Array, beta: Array) -> Float[Array, "... 4 4"]:
+def standard_dh(
+    theta: Array, d: Array, a: Array, alpha: Array, beta: Array
+) -> Float[Array, "... 4 4"]:
     """Standard DH (Denavit & Hartenberg 1955) ``Rz(theta) Tz(d) Tx(a) Rx(alpha)``, followed by
     Hayati's ``Ry(beta)`` (Hayati & Mirmirani 1985; ``beta = 0`` gives plain DH)."""
     return rot_z(theta) @ trans_z(d) @ trans_x(a) @ rot_x(alpha) @ rot_y(beta)
 
 
-def modified_dh(theta: Array, d: Array, a: Array, alpha: Array, beta: Array) -> Float[Array, "... 4 4"]:
+def modified_dh(
+    theta: Array, d: Array, a: Array, alpha: Array, beta: Array
+) -> Float[Array, "... 4 4"]:
     """Modified DH (Craig 1986) ``Rx(alpha_{i-1}) Ry(beta) Tx(a_{i-1}) Rz(theta_i) Tz(d_i)``; the
     Hayati-style ``Ry(beta)`` tilts a nearly parallel axis (``beta = 0`` gives plain Craig DH)."""
     return rot_x(alpha) @ rot_y(beta) @ trans_x(a) @ rot_z(theta) @ trans_z(d)
@@ -77,21 +81,27 @@ def standard_dh_closed(theta: Array, d: Array, a: Array, alpha: Array) -> Float[
     """``Rz(theta) Tz(d) Tx(a) Rx(alpha)`` written out entry by entry (one op set for every link)."""
     ct, st, ca, sa = jnp.cos(theta), jnp.sin(theta), jnp.cos(alpha), jnp.sin(alpha)
     o, one = jnp.zeros_like(ct), jnp.ones_like(ct)
-    return jnp.stack([
-        jnp.stack([ct, -st * ca, st * sa, a * ct], -1),
-        jnp.stack([st, ct * ca, -ct * sa, a * st], -1),
-        jnp.stack([o, sa, ca, d], -1),
-        jnp.stack([o, o, o, one], -1),
-    ], -2)
+    return jnp.stack(
+        [
+            jnp.stack([ct, -st * ca, st * sa, a * ct], -1),
+            jnp.stack([st, ct * ca, -ct * sa, a * st], -1),
+            jnp.stack([o, sa, ca, d], -1),
+            jnp.stack([o, o, o, one], -1),
+        ],
+        -2,
+    )
 
 
 def modified_dh_closed(theta: Array, d: Array, a: Array, alpha: Array) -> Float[Array, "... 4 4"]:
     """``Rx(alpha) Tx(a) Rz(theta) Tz(d)`` (Craig) written out entry by entry."""
     ct, st, ca, sa = jnp.cos(theta), jnp.sin(theta), jnp.cos(alpha), jnp.sin(alpha)
     o, one = jnp.zeros_like(ct), jnp.ones_like(ct)
-    return jnp.stack([
-        jnp.stack([ct, -st, o, a], -1),
-        jnp.stack([st * ca, ct * ca, -sa, -sa * d], -1),
-        jnp.stack([st * sa, ct * sa, ca, ca * d], -1),
-        jnp.stack([o, o, o, one], -1),
-    ], -2)
+    return jnp.stack(
+        [
+            jnp.stack([ct, -st, o, a], -1),
+            jnp.stack([st * ca, ct * ca, -sa, -sa * d], -1),
+            jnp.stack([st * sa, ct * sa, ca, ca * d], -1),
+            jnp.stack([o, o, o, one], -1),
+        ],
+        -2,
+    )

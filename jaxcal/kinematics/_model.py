@@ -80,7 +80,9 @@ class KinematicModel(eqx.Module):
         if self.hayati:
             # Hayati's Ry(beta): after Rx(alpha) (standard) or between Rx(alpha) and Tx(a) (modified;
             # Rx Ry Tx Rz Tz = Rx Ry Rx^-1 . Rx Tx Rz Tz).
-            beta = jnp.where(jnp.asarray(np.isin(np.arange(self.n_joints) + 1, self.hayati)), L[:, 4], 0.0)
+            beta = jnp.where(
+                jnp.asarray(np.isin(np.arange(self.n_joints) + 1, self.hayati)), L[:, 4], 0.0
+            )
             Ry = _links.rot_y(jnp.broadcast_to(beta, th.shape))
             if self.convention == "standard":
                 T = T @ Ry
@@ -135,7 +137,10 @@ class KinematicModel(eqx.Module):
 
     def parameter_is_angle(self) -> np.ndarray:
         """Boolean ``(P,)``: the error-vector entry is an angle (rad) rather than a length."""
-        fields = [nm.split(".")[-1] if "." in nm else nm.rstrip("0123456789") for nm in self.parameter_names]
+        fields = [
+            nm.split(".")[-1] if "." in nm else nm.rstrip("0123456789")
+            for nm in self.parameter_names
+        ]
         return np.array([f in _ANGLE_FIELDS for f in fields])
 
     def perturb(self, delta: Float[Array, " P"]) -> "KinematicModel":
@@ -173,12 +178,25 @@ class KinematicModel(eqx.Module):
                 th, d = self.links[i, 0], self.links[i, 1]
                 F = T @ L @ se3.inverse(_links.rot_z(th) @ _links.trans_z(d))
             z, p = F[:3, 2], F[:3, 3]
-            screws.append(jnp.concatenate([z, -jnp.cross(z, p)]) if kind == "R"
-                          else jnp.concatenate([jnp.zeros(3), z]))
+            screws.append(
+                jnp.concatenate([z, -jnp.cross(z, p)])
+                if kind == "R"
+                else jnp.concatenate([jnp.zeros(3), z])
+            )
             T = T @ L
         M = T @ self.flange
-        return KinematicModel(jnp.stack(screws), jnp.eye(4), M, self.lower, self.upper, "poe",
-                              self.joint_types, (), self.name, self.unit)
+        return KinematicModel(
+            jnp.stack(screws),
+            jnp.eye(4),
+            M,
+            self.lower,
+            self.upper,
+            "poe",
+            self.joint_types,
+            (),
+            self.name,
+            self.unit,
+        )
 
     def scaled(self, factor: float, unit: str) -> "KinematicModel":
         """The model with every length multiplied by ``factor`` and labelled ``unit``."""
@@ -193,8 +211,18 @@ class KinematicModel(eqx.Module):
             links = self.links.at[:, 1:3].multiply(s)
         lower = jnp.where(pris, self.lower * s, self.lower)
         upper = jnp.where(pris, self.upper * s, self.upper)
-        return KinematicModel(links, mount, flange, lower, upper, self.convention, self.joint_types,
-                              self.hayati, self.name, unit)
+        return KinematicModel(
+            links,
+            mount,
+            flange,
+            lower,
+            upper,
+            self.convention,
+            self.joint_types,
+            self.hayati,
+            self.name,
+            unit,
+        )
 
 
 def _forward_impl(model: KinematicModel, q: Array) -> Array:
@@ -241,7 +269,9 @@ def from_dh(
     fixed ``(4, 4)`` transforms before the first and after the last link (identity by default).
     """
     if convention not in ("standard", "modified"):
-        raise ValueError(f"from_dh: convention must be 'standard' or 'modified', got {convention!r}")
+        raise ValueError(
+            f"from_dh: convention must be 'standard' or 'modified', got {convention!r}"
+        )
     cols = []
     for nm, v in (("theta_offset", theta_offset), ("d", d), ("a", a), ("alpha", alpha)):
         arr = np.asarray(v, dtype=np.float64)
@@ -252,14 +282,18 @@ def from_dh(
         cols.append(arr)
     n = cols[0].size
     if any(c.size != n for c in cols):
-        raise ValueError(f"from_dh: a, alpha, d, theta_offset must have the same length, got "
-                         f"{[c.size for c in cols]}")
+        raise ValueError(
+            f"from_dh: a, alpha, d, theta_offset must have the same length, got "
+            f"{[c.size for c in cols]}"
+        )
     if n == 0:
         raise ValueError("from_dh: the table has no joints")
     b = np.zeros(n) if beta is None else np.asarray(beta, dtype=np.float64).reshape(n)
     jt = tuple("R" * n) if joint_types is None else tuple(joint_types)
     if len(jt) != n or any(k not in ("R", "P") for k in jt):
-        raise ValueError(f"from_dh: joint_types must be {n} letters 'R' or 'P', got {joint_types!r}")
+        raise ValueError(
+            f"from_dh: joint_types must be {n} letters 'R' or 'P', got {joint_types!r}"
+        )
     hayati = tuple(sorted(int(j) for j in hayati))
     if any(j < 1 or j > n for j in hayati):
         raise ValueError(f"from_dh: hayati joints are 1-based in 1..{n}, got {hayati}")
@@ -270,9 +304,16 @@ def from_dh(
         raise ValueError("from_dh: lower joint limits above upper ones")
     eye = np.eye(4)
     return KinematicModel(
-        links, jnp.asarray(eye if mount is None else mount, dtype=jnp.float64),
+        links,
+        jnp.asarray(eye if mount is None else mount, dtype=jnp.float64),
         jnp.asarray(eye if flange is None else flange, dtype=jnp.float64),
-        jnp.asarray(lo), jnp.asarray(hi), convention, jt, hayati, name, unit,
+        jnp.asarray(lo),
+        jnp.asarray(hi),
+        convention,
+        jt,
+        hayati,
+        name,
+        unit,
     )
 
 
@@ -295,5 +336,15 @@ def with_hayati(model: KinematicModel, joints: tuple[int, ...] | None = None) ->
     if model.convention == "poe":
         raise ValueError("with_hayati: a POE model needs no Hayati parameters")
     joints = parallel_joints(model) if joints is None else tuple(sorted(int(j) for j in joints))
-    return KinematicModel(model.links, model.mount, model.flange, model.lower, model.upper,
-                          model.convention, model.joint_types, joints, model.name, model.unit)
+    return KinematicModel(
+        model.links,
+        model.mount,
+        model.flange,
+        model.lower,
+        model.upper,
+        model.convention,
+        model.joint_types,
+        joints,
+        model.name,
+        model.unit,
+    )

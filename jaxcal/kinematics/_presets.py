@@ -12,25 +12,44 @@ _UR_LIMIT = np.full(6, 2 * _PI)  # e-Series: +-360 deg on every joint
 
 
 def _ur(d1, a2, a3, d4, d5, d6, name):
-    return dict(a=[0.0, a2, a3, 0.0, 0.0, 0.0], alpha=_UR_ALPHA, d=[d1, 0.0, 0.0, d4, d5, d6],
-                theta_offset=np.zeros(6), convention="standard", lower=-_UR_LIMIT, upper=_UR_LIMIT,
-                name=name)
+    return dict(
+        a=[0.0, a2, a3, 0.0, 0.0, 0.0],
+        alpha=_UR_ALPHA,
+        d=[d1, 0.0, 0.0, d4, d5, d6],
+        theta_offset=np.zeros(6),
+        convention="standard",
+        lower=-_UR_LIMIT,
+        upper=_UR_LIMIT,
+        name=name,
+    )
 
 
 def _iiwa(d1, d3, d5, d7, name):
     lim = np.deg2rad([170, 120, 170, 120, 170, 120, 175])
-    return dict(a=np.zeros(7), alpha=[-_PI / 2, _PI / 2, _PI / 2, -_PI / 2, -_PI / 2, _PI / 2, 0.0],
-                d=[d1, 0.0, d3, 0.0, d5, 0.0, d7], theta_offset=np.zeros(7), convention="standard",
-                lower=-lim, upper=lim, name=name)
+    return dict(
+        a=np.zeros(7),
+        alpha=[-_PI / 2, _PI / 2, _PI / 2, -_PI / 2, -_PI / 2, _PI / 2, 0.0],
+        d=[d1, 0.0, d3, 0.0, d5, 0.0, d7],
+        theta_offset=np.zeros(7),
+        convention="standard",
+        lower=-lim,
+        upper=lim,
+        name=name,
+    )
 
 
 _TABLES = {
     # Corke, Robotics Toolbox for MATLAB, mdl_puma560 (standard DH; Corke & Armstrong-Helouvry 1994).
     "puma560": dict(
-        a=[0.0, 0.4318, 0.0203, 0.0, 0.0, 0.0], alpha=[_PI / 2, 0.0, -_PI / 2, _PI / 2, -_PI / 2, 0.0],
-        d=[0.0, 0.0, 0.15005, 0.4318, 0.0, 0.0], theta_offset=np.zeros(6), convention="standard",
+        a=[0.0, 0.4318, 0.0203, 0.0, 0.0, 0.0],
+        alpha=[_PI / 2, 0.0, -_PI / 2, _PI / 2, -_PI / 2, 0.0],
+        d=[0.0, 0.0, 0.15005, 0.4318, 0.0, 0.0],
+        theta_offset=np.zeros(6),
+        convention="standard",
         lower=np.deg2rad([-160, -45, -225, -110, -100, -266]),
-        upper=np.deg2rad([160, 225, 45, 170, 100, 266]), name="puma560"),
+        upper=np.deg2rad([160, 225, 45, 170, 100, 266]),
+        name="puma560",
+    ),
     # Universal Robots, "DH parameters for calculations of kinematics and dynamics" (UR e-Series).
     "ur5e": _ur(0.1625, -0.425, -0.3922, 0.1333, 0.0997, 0.0996, "ur5e"),
     "ur10e": _ur(0.1807, -0.6127, -0.57155, 0.17415, 0.11985, 0.11655, "ur10e"),
@@ -42,10 +61,14 @@ _TABLES = {
     "panda": dict(
         a=[0.0, 0.0, 0.0, 0.0825, -0.0825, 0.0, 0.088],
         alpha=[0.0, -_PI / 2, _PI / 2, _PI / 2, -_PI / 2, _PI / 2, _PI / 2],
-        d=[0.333, 0.0, 0.316, 0.0, 0.384, 0.0, 0.0], theta_offset=np.zeros(7), convention="modified",
+        d=[0.333, 0.0, 0.316, 0.0, 0.384, 0.0, 0.0],
+        theta_offset=np.zeros(7),
+        convention="modified",
         lower=[-2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973],
-        upper=[2.8973, 1.7628, 2.8973, -0.0698, 2.8973, 3.7525, 2.8973], name="panda",
-        flange=np.array([[1.0, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0.107], [0, 0, 0, 1]])),
+        upper=[2.8973, 1.7628, 2.8973, -0.0698, 2.8973, 3.7525, 2.8973],
+        name="panda",
+        flange=np.array([[1.0, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0.107], [0, 0, 0, 1]]),
+    ),
 }
 
 ROBOTS = tuple(_TABLES)

@@ -34,8 +34,9 @@ def _rpy(r: float, p: float, y: float) -> np.ndarray:
     return Rz @ Ry @ Rx
 
 
-def from_urdf(path, base_link: str | None = None, tip_link: str | None = None,
-              unit: str = "m") -> KinematicModel:
+def from_urdf(
+    path, base_link: str | None = None, tip_link: str | None = None, unit: str = "m"
+) -> KinematicModel:
     """The chain from ``base_link`` to ``tip_link`` of a URDF file (or XML string) as a POE model.
 
     Revolute, continuous and prismatic joints move; fixed joints fold into the chain. Each joint's
@@ -66,7 +67,9 @@ def from_urdf(path, base_link: str | None = None, tip_link: str | None = None,
     if base_link is None:
         roots = sorted(links - set(joints))
         if len(roots) != 1:
-            raise ValueError(f"from_urdf: {where}: cannot tell the base link among {roots}; pass base_link")
+            raise ValueError(
+                f"from_urdf: {where}: cannot tell the base link among {roots}; pass base_link"
+            )
         base_link = roots[0]
     if tip_link is None:
         leaves = sorted(set(joints) - parents)
@@ -90,8 +93,18 @@ def from_urdf(path, base_link: str | None = None, tip_link: str | None = None,
     for j in chain:
         jname = j.get("name")
         origin = j.find("origin")
-        xyz = _floats(None if origin is None else origin.get("xyz"), 3, np.zeros(3), f"joint {jname!r} origin xyz")
-        rpy = _floats(None if origin is None else origin.get("rpy"), 3, np.zeros(3), f"joint {jname!r} origin rpy")
+        xyz = _floats(
+            None if origin is None else origin.get("xyz"),
+            3,
+            np.zeros(3),
+            f"joint {jname!r} origin xyz",
+        )
+        rpy = _floats(
+            None if origin is None else origin.get("rpy"),
+            3,
+            np.zeros(3),
+            f"joint {jname!r} origin rpy",
+        )
         step = np.eye(4)
         step[:3, :3], step[:3, 3] = _rpy(*rpy), xyz
         T = T @ step
@@ -99,27 +112,52 @@ def from_urdf(path, base_link: str | None = None, tip_link: str | None = None,
         if kind == "fixed":
             continue
         if kind not in _MOVING:
-            raise ValueError(f"from_urdf: joint {jname!r} has type {kind!r}; only revolute, continuous, "
-                             "prismatic and fixed joints are supported")
+            raise ValueError(
+                f"from_urdf: joint {jname!r} has type {kind!r}; only revolute, continuous, "
+                "prismatic and fixed joints are supported"
+            )
         ax = j.find("axis")
-        axis = _floats(None if ax is None else ax.get("xyz"), 3, [1.0, 0.0, 0.0], f"joint {jname!r} axis")
+        axis = _floats(
+            None if ax is None else ax.get("xyz"), 3, [1.0, 0.0, 0.0], f"joint {jname!r} axis"
+        )
         if np.linalg.norm(axis) < 1e-12:
             raise ValueError(f"from_urdf: joint {jname!r} has a zero axis")
         w = T[:3, :3] @ (axis / np.linalg.norm(axis))
         p = T[:3, 3]
         types.append(_MOVING[kind])
-        screws.append(np.concatenate([w, -np.cross(w, p)]) if kind != "prismatic"
-                      else np.concatenate([np.zeros(3), w]))
+        screws.append(
+            np.concatenate([w, -np.cross(w, p)])
+            if kind != "prismatic"
+            else np.concatenate([np.zeros(3), w])
+        )
         lim = j.find("limit")
-        lo = -np.inf if (lim is None or kind == "continuous" or lim.get("lower") is None) else float(lim.get("lower"))
-        hi = np.inf if (lim is None or kind == "continuous" or lim.get("upper") is None) else float(lim.get("upper"))
+        lo = (
+            -np.inf
+            if (lim is None or kind == "continuous" or lim.get("lower") is None)
+            else float(lim.get("lower"))
+        )
+        hi = (
+            np.inf
+            if (lim is None or kind == "continuous" or lim.get("upper") is None)
+            else float(lim.get("upper"))
+        )
         lower.append(lo)
         upper.append(hi)
     if not screws:
         raise ValueError(f"from_urdf: no moving joint between {base_link!r} and {tip_link!r}")
     name = root.get("name", "")
-    m = KinematicModel(jnp.asarray(np.stack(screws)), jnp.eye(4), jnp.asarray(T), jnp.asarray(lower),
-                       jnp.asarray(upper), "poe", tuple(types), (), name, "m")
+    m = KinematicModel(
+        jnp.asarray(np.stack(screws)),
+        jnp.eye(4),
+        jnp.asarray(T),
+        jnp.asarray(lower),
+        jnp.asarray(upper),
+        "poe",
+        tuple(types),
+        (),
+        name,
+        "m",
+    )
     if unit == "m":
         return m
     if unit != "mm":

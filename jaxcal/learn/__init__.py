@@ -15,8 +15,14 @@ from ._pecnn import (
 from ._serial import load_pecnn, save_pecnn
 
 __all__ = [
-    "PECNN", "PECNNEnsemble", "Normalisation", "param_count",
-    "PECNNFit", "fit_pecnn",
-    "pose_to_vector", "vector_to_pose",
-    "save_pecnn", "load_pecnn",
+    "PECNN",
+    "PECNNEnsemble",
+    "Normalisation",
+    "param_count",
+    "PECNNFit",
+    "fit_pecnn",
+    "pose_to_vector",
+    "vector_to_pose",
+    "save_pecnn",
+    "load_pecnn",
 ]

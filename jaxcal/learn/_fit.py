@@ -59,7 +59,9 @@ def _loss(model: PECNN, z, y):
 
 @eqx.filter_jit
 def _init_models(keys, norm, linear_skip, dtype, kwargs):
-    return eqx.filter_vmap(lambda k: PECNN(k, norm=norm, linear_skip=linear_skip, dtype=dtype, **dict(kwargs)))(keys)
+    return eqx.filter_vmap(
+        lambda k: PECNN(k, norm=norm, linear_skip=linear_skip, dtype=dtype, **dict(kwargs))
+    )(keys)
 
 
 @eqx.filter_jit
@@ -72,11 +74,15 @@ def _member_epoch(p, s, best_p, best_v, since, k, epoch, static, data, lr, n_bat
     zx_tr, zy_tr, zx_va, zy_va = data
     optim = optax.adam(lr)
     n_train = zx_tr.shape[0]
-    idx = jax.random.permutation(jax.random.fold_in(k, epoch), n_train)[: n_batches * bs].reshape(n_batches, bs)
+    idx = jax.random.permutation(jax.random.fold_in(k, epoch), n_train)[: n_batches * bs].reshape(
+        n_batches, bs
+    )
 
     def step(carry, batch):
         p, s = carry
-        loss, g = eqx.filter_value_and_grad(lambda q: _loss(eqx.combine(q, static), zx_tr[batch], zy_tr[batch]))(p)
+        loss, g = eqx.filter_value_and_grad(
+            lambda q: _loss(eqx.combine(q, static), zx_tr[batch], zy_tr[batch])
+        )(p)
         updates, s = optim.update(g, s, p)
         return (eqx.apply_updates(p, updates), s), loss
 
@@ -92,12 +98,15 @@ def _member_epoch(p, s, best_p, best_v, since, k, epoch, static, data, lr, n_bat
 
 
 @eqx.filter_jit
-def _epoch(params, opt_state, best_p, best_v, since, keys, epoch, static, data, lr, n_batches, bs, has_val):
+def _epoch(
+    params, opt_state, best_p, best_v, since, keys, epoch, static, data, lr, n_batches, bs, has_val
+):
     # One epoch for every member at once; `static` holds the (stacked) normalisation, so it is
     # vmapped too. Module level, so repeated fits with equal shapes reuse the compiled code.
     fn = lambda *a: _member_epoch(*a, n_batches, bs, has_val)  # noqa: E731
     return eqx.filter_vmap(fn, in_axes=(0, 0, 0, 0, 0, 0, None, 0, None, None))(
-        params, opt_state, best_p, best_v, since, keys, epoch, static, data, lr)
+        params, opt_state, best_p, best_v, since, keys, epoch, static, data, lr
+    )
 
 
 class _Progress:
@@ -110,8 +119,10 @@ class _Progress:
         frac = epoch / self.total
         bar = "#" * int(24 * frac) + "." * (24 - int(24 * frac))
         val_s = "" if not np.isfinite(val) else f" val {val:.3e}"
-        sys.stderr.write(f"\rPECNN [{bar}] epoch {epoch}/{self.total} loss {train:.3e}{val_s} "
-                         f"{time.perf_counter() - self.t0:.1f}s")
+        sys.stderr.write(
+            f"\rPECNN [{bar}] epoch {epoch}/{self.total} loss {train:.3e}{val_s} "
+            f"{time.perf_counter() - self.t0:.1f}s"
+        )
         sys.stderr.flush()
 
     def close(self):
@@ -157,7 +168,9 @@ def fit_pecnn(
     xb = _as_vectors("B", B)
     ya = _as_vectors("A", A)
     if xb.shape[0] != ya.shape[0]:
-        raise ValueError(f"B and A must hold the same number of pairs, got {xb.shape[0]} and {ya.shape[0]}")
+        raise ValueError(
+            f"B and A must hold the same number of pairs, got {xb.shape[0]} and {ya.shape[0]}"
+        )
     n = xb.shape[0]
     if epochs < 1 or n_models < 1 or batch_size < 1:
         raise ValueError("fit_pecnn: epochs, n_models and batch_size must be >= 1")
@@ -168,7 +181,9 @@ def fit_pecnn(
         n_val = 1
     n_train = n - n_val
     if n_train < 8:
-        raise ValueError(f"fit_pecnn: need at least 8 training pairs after the validation split, got {n_train}")
+        raise ValueError(
+            f"fit_pecnn: need at least 8 training pairs after the validation split, got {n_train}"
+        )
     if patience is not None and (patience < 1 or n_val == 0):
         raise ValueError("fit_pecnn: early stopping needs patience >= 1 and a validation set")
 
@@ -193,12 +208,17 @@ def fit_pecnn(
         models = eqx.tree_at(
             lambda m: (m.skip.weight, m.skip.bias, m.fcs[-1].weight),
             models,
-            (jnp.broadcast_to(W[:6].T, (k, 6, 6)).astype(dtype), jnp.broadcast_to(W[6], (k, 6)).astype(dtype),
-             jnp.zeros_like(models.fcs[-1].weight)),
+            (
+                jnp.broadcast_to(W[:6].T, (k, 6, 6)).astype(dtype),
+                jnp.broadcast_to(W[6], (k, 6)).astype(dtype),
+                jnp.zeros_like(models.fcs[-1].weight),
+            ),
         )
     # Train everything but the normalisation.
     spec = jax.tree_util.tree_map(eqx.is_inexact_array, models)
-    spec = eqx.tree_at(lambda m: m.norm, spec, replace_fn=lambda s: jax.tree_util.tree_map(lambda _: False, s))
+    spec = eqx.tree_at(
+        lambda m: m.norm, spec, replace_fn=lambda s: jax.tree_util.tree_map(lambda _: False, s)
+    )
     params, static = eqx.partition(models, spec)
     opt_state = _opt_init(params)
     bs = min(batch_size, n_train)
@@ -218,8 +238,20 @@ def fit_pecnn(
     epochs_run = 0
     for epoch in range(epochs):
         params, opt_state, best_p, best_v, since, tr, va = _epoch(
-            params, opt_state, best_p, best_v, since, data_keys, jnp.asarray(epoch), static,
-            (zx_tr, zy_tr, zx_va, zy_va), lr, n_batches, bs, has_val)
+            params,
+            opt_state,
+            best_p,
+            best_v,
+            since,
+            data_keys,
+            jnp.asarray(epoch),
+            static,
+            (zx_tr, zy_tr, zx_va, zy_va),
+            lr,
+            n_batches,
+            bs,
+            has_val,
+        )
         tr, va, since_np = np.asarray(tr), np.asarray(va), np.asarray(since)
         best_epoch = np.where(since_np == 0, epoch, best_epoch)
         train_hist.append(tr)
@@ -234,5 +266,13 @@ def fit_pecnn(
 
     trained = eqx.combine(best_p, static)
     model = PECNNEnsemble(trained) if n_models > 1 else PECNNEnsemble(trained).member(0)
-    return PECNNFit(model, np.stack(train_hist, 1), np.stack(val_hist, 1), best_epoch, epochs_run,
-                    train_idx, val_idx, elapsed)
+    return PECNNFit(
+        model,
+        np.stack(train_hist, 1),
+        np.stack(val_hist, 1),
+        best_epoch,
+        epochs_run,
+        train_idx,
+        val_idx,
+        elapsed,
+    )

@@ -48,7 +48,9 @@ class Normalisation(eqx.Module):
         return cls(z, o, z, o)
 
     @classmethod
-    def fit(cls, x: Float[Array, "N 6"], y: Float[Array, "N 6"], floor: float = 1e-12) -> "Normalisation":
+    def fit(
+        cls, x: Float[Array, "N 6"], y: Float[Array, "N 6"], floor: float = 1e-12
+    ) -> "Normalisation":
         x = jnp.asarray(x, jnp.float64)
         y = jnp.asarray(y, jnp.float64)
         in_mean = x.mean(0)
@@ -69,9 +71,13 @@ def _kaiming_layers(key, layers, dtype):
     out, start = [], 0
     for l, size in zip(layers, sizes):
         fan_in = math.prod(l.weight.shape[1:])
-        w = (z[start : start + size].reshape(l.weight.shape) * math.sqrt(2.0 / fan_in)).astype(dtype)
+        w = (z[start : start + size].reshape(l.weight.shape) * math.sqrt(2.0 / fan_in)).astype(
+            dtype
+        )
         start += size
-        out.append(eqx.tree_at(lambda m: (m.weight, m.bias), l, (w, jnp.zeros(l.bias.shape, dtype))))
+        out.append(
+            eqx.tree_at(lambda m: (m.weight, m.bias), l, (w, jnp.zeros(l.bias.shape, dtype)))
+        )
     return out
 
 
@@ -118,7 +124,9 @@ class PECNN(eqx.Module):
         dtype=jnp.float32,
     ):
         if kernel_size < 1 or kernel_size % 2 == 0:
-            raise ValueError(f"PECNN: kernel_size must be odd and >= 1 (same padding), got {kernel_size}")
+            raise ValueError(
+                f"PECNN: kernel_size must be odd and >= 1 (same padding), got {kernel_size}"
+            )
         if pool not in ("max", "avg", "none"):
             raise ValueError(f"PECNN: pool must be 'max', 'avg' or 'none', got {pool!r}")
         length = 6 if pool == "none" else 6 // pool_size
@@ -128,17 +136,23 @@ class PECNN(eqx.Module):
         c1, c2 = channels
         widths = (c2 * length, *fc_widths, 6)
         shape = lambda cls, *a, **k: eqx.filter_eval_shape(cls, *a, key=key, dtype=dtype, **k)  # noqa: E731
-        skeletons = [shape(eqx.nn.Conv1d, 1, c1, kernel_size, padding=pad),
-                     shape(eqx.nn.Conv1d, c1, c2, kernel_size, padding=pad)]
+        skeletons = [
+            shape(eqx.nn.Conv1d, 1, c1, kernel_size, padding=pad),
+            shape(eqx.nn.Conv1d, c1, c2, kernel_size, padding=pad),
+        ]
         skeletons += [shape(eqx.nn.Linear, a, b) for a, b in zip(widths[:-1], widths[1:])]
         layers = _kaiming_layers(key, skeletons, dtype)
         self.conv1, self.conv2, self.fcs = layers[0], layers[1], tuple(layers[2:])
         # Optional affine skip (not in the paper): the CNN then learns the residual of a linear map;
         # zero here, ``fit_pecnn`` starts it at the least-squares affine fit.
         self.skip = (
-            eqx.tree_at(lambda l: (l.weight, l.bias), shape(eqx.nn.Linear, 6, 6),
-                        (jnp.zeros((6, 6), dtype), jnp.zeros(6, dtype)))
-            if linear_skip else None
+            eqx.tree_at(
+                lambda l: (l.weight, l.bias),
+                shape(eqx.nn.Linear, 6, 6),
+                (jnp.zeros((6, 6), dtype), jnp.zeros(6, dtype)),
+            )
+            if linear_skip
+            else None
         )
         self.norm = Normalisation.identity() if norm is None else norm
         self.activation = activation
@@ -226,4 +240,6 @@ def param_count(model: PECNN | PECNNEnsemble) -> int:
     if isinstance(model, PECNNEnsemble):
         model = model.member(0)
     net = eqx.tree_at(lambda m: m.norm, model, replace_fn=lambda _: None)
-    return sum(int(a.size) for a in jax.tree_util.tree_leaves(eqx.filter(net, eqx.is_inexact_array)))
+    return sum(
+        int(a.size) for a in jax.tree_util.tree_leaves(eqx.filter(net, eqx.is_inexact_array))
+    )

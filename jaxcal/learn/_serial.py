@@ -42,7 +42,9 @@ def save_pecnn(path: str | os.PathLike, model: PECNN | PECNNEnsemble) -> None:
     elif isinstance(model, PECNN):
         header = {"format": "jaxcal-pecnn-1", "ensemble": 0, **_hyper(model)}
     else:
-        raise ValueError(f"save_pecnn: expected a PECNN or PECNNEnsemble, got {type(model).__name__}")
+        raise ValueError(
+            f"save_pecnn: expected a PECNN or PECNNEnsemble, got {type(model).__name__}"
+        )
     with open(path, "wb") as f:
         f.write((json.dumps(header) + "\n").encode())
         eqx.tree_serialise_leaves(f, model)
@@ -67,7 +69,12 @@ def load_pecnn(path: str | os.PathLike) -> PECNN | PECNNEnsemble:
             raise ValueError(f"load_pecnn: {path} has unknown format {header.get('format')!r}")
         k = int(header.pop("ensemble"))
         header.pop("format")
-        kw = dict(header, channels=tuple(header["channels"]), fc_widths=tuple(header["fc_widths"]),
-                  activation=_ACTIVATIONS[header["activation"]], dtype=jnp.dtype(header["dtype"]))
+        kw = dict(
+            header,
+            channels=tuple(header["channels"]),
+            fc_widths=tuple(header["fc_widths"]),
+            activation=_ACTIVATIONS[header["activation"]],
+            dtype=jnp.dtype(header["dtype"]),
+        )
         skeleton = _skeleton(k, tuple(sorted(kw.items())))
         return eqx.tree_deserialise_leaves(f, skeleton)

@@ -136,11 +136,15 @@ def power(dq: Float[ArrayLike, "... 8"], s: Float[ArrayLike, "..."]) -> Float[Ar
     return exp(s[..., None] * log(dq))
 
 
-def sclerp(a: Float[ArrayLike, "... 8"], b: Float[ArrayLike, "... 8"], s: Float[ArrayLike, "..."]) -> Float[Array, "... 8"]:
+def sclerp(
+    a: Float[ArrayLike, "... 8"], b: Float[ArrayLike, "... 8"], s: Float[ArrayLike, "..."]
+) -> Float[Array, "... 8"]:
     """Screw linear interpolation ``a (a^* b)^s``: ``s = 0`` gives ``a``, ``s = 1`` gives ``b``."""
     return canonical(mul(a, power(mul(conjugate(a), b), s)))
 
 
-def transform_point(dq: Float[ArrayLike, "... 8"], p: Float[ArrayLike, "... 3"]) -> Float[Array, "... 3"]:
+def transform_point(
+    dq: Float[ArrayLike, "... 8"], p: Float[ArrayLike, "... 3"]
+) -> Float[Array, "... 3"]:
     """Apply the rigid motion to points ``p``."""
     return se3.apply(to_se3(dq), p)

@@ -13,7 +13,9 @@ from jaxtyping import Array, ArrayLike, Float
 from . import _so3 as so3
 
 
-def from_rt(R: Float[ArrayLike, "... 3 3"], t: Float[ArrayLike, "... 3"]) -> Float[Array, "... 4 4"]:
+def from_rt(
+    R: Float[ArrayLike, "... 3 3"], t: Float[ArrayLike, "... 3"]
+) -> Float[Array, "... 4 4"]:
     """Pose from rotation matrix and translation."""
     R, t = jnp.asarray(R), jnp.asarray(t)
     batch = jnp.broadcast_shapes(R.shape[:-2], t.shape[:-1])
@@ -46,7 +48,9 @@ def identity(shape: tuple[int, ...] = (), dtype=jnp.float64) -> Float[Array, "..
     return jnp.broadcast_to(jnp.eye(4, dtype=dtype), (*shape, 4, 4))
 
 
-def compose(T_a_b: Float[ArrayLike, "... 4 4"], T_b_c: Float[ArrayLike, "... 4 4"]) -> Float[Array, "... 4 4"]:
+def compose(
+    T_a_b: Float[ArrayLike, "... 4 4"], T_b_c: Float[ArrayLike, "... 4 4"]
+) -> Float[Array, "... 4 4"]:
     """``T_a_c = T_a_b @ T_b_c``."""
     return jnp.asarray(T_a_b) @ jnp.asarray(T_b_c)
 
@@ -93,17 +97,23 @@ def adjoint(T: Float[ArrayLike, "... 4 4"]) -> Float[Array, "... 6 6"]:
     return jnp.concatenate([top, bottom], -2)
 
 
-def retract(T: Float[ArrayLike, "... 4 4"], delta: Float[ArrayLike, "... 6"]) -> Float[Array, "... 4 4"]:
+def retract(
+    T: Float[ArrayLike, "... 4 4"], delta: Float[ArrayLike, "... 6"]
+) -> Float[Array, "... 4 4"]:
     """Right perturbation ``T ⊕ delta = T @ exp(delta)``."""
     return jnp.asarray(T) @ exp(delta)
 
 
-def local(T0: Float[ArrayLike, "... 4 4"], T1: Float[ArrayLike, "... 4 4"]) -> Float[Array, "... 6"]:
+def local(
+    T0: Float[ArrayLike, "... 4 4"], T1: Float[ArrayLike, "... 4 4"]
+) -> Float[Array, "... 6"]:
     """Right difference ``T1 ⊖ T0 = log(T0^{-1} T1)`` (inverse of :func:`retract`)."""
     return log(inverse(T0) @ jnp.asarray(T1))
 
 
-def distance(T0: Float[ArrayLike, "... 4 4"], T1: Float[ArrayLike, "... 4 4"]) -> tuple[Float[Array, "..."], Float[Array, "..."]]:
+def distance(
+    T0: Float[ArrayLike, "... 4 4"], T1: Float[ArrayLike, "... 4 4"]
+) -> tuple[Float[Array, "..."], Float[Array, "..."]]:
     """Rotation angle (rad) of ``R0^T R1`` and Euclidean distance ``|t1 - t0|`` between poses."""
     R0, t0 = to_rt(T0)
     R1, t1 = to_rt(T1)

@@ -236,7 +236,12 @@ def from_matrix(R: Float[ArrayLike, "... 3 3"]) -> Float[Array, "... 4"]:
     r12, r20, r21 = R[..., 1, 2], R[..., 2, 0], R[..., 2, 1]
     # 4*q_k^2 for each candidate pivot k in (w, x, y, z).
     pivots = jnp.stack(
-        [1.0 + r00 + r11 + r22, 1.0 + r00 - r11 - r22, 1.0 - r00 + r11 - r22, 1.0 - r00 - r11 + r22],
+        [
+            1.0 + r00 + r11 + r22,
+            1.0 + r00 - r11 - r22,
+            1.0 - r00 + r11 - r22,
+            1.0 - r00 - r11 + r22,
+        ],
         -1,
     )
     cand = jnp.stack(
@@ -293,7 +298,9 @@ def random(key: jax.Array, shape: tuple[int, ...] = (), dtype=jnp.float64) -> Fl
     return normalize(g)
 
 
-def random_matrix(key: jax.Array, shape: tuple[int, ...] = (), dtype=jnp.float64) -> Float[Array, "... 3 3"]:
+def random_matrix(
+    key: jax.Array, shape: tuple[int, ...] = (), dtype=jnp.float64
+) -> Float[Array, "... 3 3"]:
     """Uniformly distributed random rotation matrices of batch ``shape``."""
     return to_matrix(random(key, shape, dtype))
 

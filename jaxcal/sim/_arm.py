@@ -63,7 +63,9 @@ class SerialArm(eqx.Module):
             T = T @ _dh_transform(q[..., i] + th, d, a, al)
         return T
 
-    def with_errors(self, key: jax.Array, length_sigma: float = 1e-4, angle_sigma: float = 1e-4) -> "SerialArm":
+    def with_errors(
+        self, key: jax.Array, length_sigma: float = 1e-4, angle_sigma: float = 1e-4
+    ) -> "SerialArm":
         """The same arm with Gaussian DH-parameter errors (the "real" robot behind a nominal model)."""
         k1, k2 = jax.random.split(key)
         noise = jnp.concatenate(
@@ -92,12 +94,16 @@ def latin_hypercube(key: jax.Array, n: int, lower, upper) -> Float[Array, "n d"]
     lower, upper = jnp.asarray(lower, float), jnp.asarray(upper, float)
     d = lower.shape[-1]
     k_perm, k_u = jax.random.split(key)
-    perms = jax.vmap(lambda k: jax.random.permutation(k, n))(jax.random.split(k_perm, d)).T  # (n, d)
+    perms = jax.vmap(lambda k: jax.random.permutation(k, n))(
+        jax.random.split(k_perm, d)
+    ).T  # (n, d)
     u = (perms + jax.random.uniform(k_u, (n, d))) / n
     return lower + u * (upper - lower)
 
 
-def random_joint_configurations(key: jax.Array, arm: SerialArm, n: int, margin: float = 0.0, lhs: bool = False):
+def random_joint_configurations(
+    key: jax.Array, arm: SerialArm, n: int, margin: float = 0.0, lhs: bool = False
+):
     """``n`` joint configurations inside the arm's limits (shrunk by ``margin`` rad), uniform or LHS."""
     lo, hi = arm.joint_lower + margin, arm.joint_upper - margin
     if lhs:
@@ -135,8 +141,14 @@ def perturb_poses(
 
 
 def tracker_noise(
-    key: jax.Array, T_cam_marker: Float[Array, "... 4 4"], lateral_sigma: float, depth_sigma: float, rotation_sigma: float
+    key: jax.Array,
+    T_cam_marker: Float[Array, "... 4 4"],
+    lateral_sigma: float,
+    depth_sigma: float,
+    rotation_sigma: float,
 ) -> Float[Array, "... 4 4"]:
     """Optical-tracker-like noise: position error larger along the camera's viewing axis (z) than
     across it, plus isotropic rotation noise on SO(3)."""
-    return perturb_poses(key, T_cam_marker, rotation_sigma, jnp.array([lateral_sigma, lateral_sigma, depth_sigma]))
+    return perturb_poses(
+        key, T_cam_marker, rotation_sigma, jnp.array([lateral_sigma, lateral_sigma, depth_sigma])
+    )

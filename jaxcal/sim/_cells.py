@@ -20,7 +20,14 @@ from jaxtyping import Array, Float, Int
 from ..lie import _se3 as se3
 from ..lie import _so3 as so3
 
-__all__ = ["RobotWorldCell", "robot_world_cell", "MultiRobotCell", "multi_robot_cell", "sensor_noise", "view_poses"]
+__all__ = [
+    "RobotWorldCell",
+    "robot_world_cell",
+    "MultiRobotCell",
+    "multi_robot_cell",
+    "sensor_noise",
+    "view_poses",
+]
 
 
 def _random_rotations(key, shape, max_angle=None):
@@ -41,7 +48,9 @@ def _random_poses(key, shape, rotation_max_angle, t_low, t_high):
     return se3.from_rt(R, t)
 
 
-def view_poses(key, n: int, standoff: float, max_tilt: float = np.radians(40.0)) -> Float[Array, "n 4 4"]:
+def view_poses(
+    key, n: int, standoff: float, max_tilt: float = np.radians(40.0)
+) -> Float[Array, "n 4 4"]:
     """``T_sensor_object`` poses of an object in front of a sensor looking along its ``+z``.
 
     The object sits at ``0.7 .. 1.3 x standoff`` along the axis, up to ``0.2 x standoff`` off it,
@@ -134,7 +143,9 @@ def robot_world_cell(
         return G, C_meas, C, X, Y
 
     G, C_meas, C, X, Y = _batch(one, key, batch)
-    return RobotWorldCell(G, C_meas, C, X, Y, float(noise_rotation), float(noise_translation), setup, unit)
+    return RobotWorldCell(
+        G, C_meas, C, X, Y, float(noise_rotation), float(noise_translation), setup, unit
+    )
 
 
 class MultiRobotCell(NamedTuple):
@@ -188,9 +199,17 @@ def multi_robot_cell(
         kx, ky, kz, ka, kb, kr = jax.random.split(k, 6)
         X = _random_poses(kx, (), None, -0.1 * scale, 0.1 * scale)
         Z = _random_poses(kz, (), None, -0.1 * scale, 0.1 * scale)
-        Y = _random_poses(ky, (), None, jnp.array([1.5, -0.5, -0.2]) * scale, jnp.array([2.0, 0.5, 0.2]) * scale)
+        Y = _random_poses(
+            ky, (), None, jnp.array([1.5, -0.5, -0.2]) * scale, jnp.array([2.0, 0.5, 0.2]) * scale
+        )
         total = n + n_fixed_a + n_fixed_c
-        A = _random_poses(ka, (total,), None, jnp.array([0.0, -0.5, 0.2]) * scale, jnp.array([1.0, 0.5, 1.2]) * scale)
+        A = _random_poses(
+            ka,
+            (total,),
+            None,
+            jnp.array([0.0, -0.5, 0.2]) * scale,
+            jnp.array([1.0, 0.5, 1.2]) * scale,
+        )
         B = view_poses(kb, total, standoff * scale, max_tilt)
         Xi, Zi = se3.inverse(X), se3.inverse(Z)
         Yi = se3.inverse(Y)
@@ -202,10 +221,16 @@ def multi_robot_cell(
         C = C.at[s:].set(C[s])
         A = A.at[s:].set(Y @ C[s:] @ Z @ se3.inverse(B[s:]) @ Xi)
         group = jnp.concatenate(
-            [jnp.zeros(n, jnp.int32), jnp.ones(n_fixed_a, jnp.int32), jnp.full(n_fixed_c, 2, jnp.int32)]
+            [
+                jnp.zeros(n, jnp.int32),
+                jnp.ones(n_fixed_a, jnp.int32),
+                jnp.full(n_fixed_c, 2, jnp.int32),
+            ]
         )
         B_meas = sensor_noise(kr, B, noise_rotation, noise_translation)
         return A, B_meas, C, B, X, Y, Z, group
 
     A, B, C, B_true, X, Y, Z, group = _batch(one, key, batch)
-    return MultiRobotCell(A, B, C, B_true, X, Y, Z, group, float(noise_rotation), float(noise_translation), unit)
+    return MultiRobotCell(
+        A, B, C, B_true, X, Y, Z, group, float(noise_rotation), float(noise_translation), unit
+    )

@@ -40,7 +40,10 @@ __all__ = [
 ]
 
 POLARIS_NOISE_RMS = 0.25  # mm, 3-D RMS of a tracked point (NDI Polaris-like)
-ILD1700_RANGE = (45.0, 95.0)  # mm, measuring range of an optoNCDT ILD1700-50 (start 45 mm, span 50 mm)
+ILD1700_RANGE = (
+    45.0,
+    95.0,
+)  # mm, measuring range of an optoNCDT ILD1700-50 (start 45 mm, span 50 mm)
 ILD1700_NOISE = 0.01  # mm, 1-sigma distance noise used by default
 
 
@@ -76,8 +79,15 @@ def plane_points(key, point, normal, n: int = 50, size: float = 40.0, noise: flo
 
 
 @partial(jax.jit, static_argnames=("n",))
-def sphere_points(key, center, radius, n: int = 50, cap_angle: float = np.pi, axis=(0.0, 0.0, 1.0),
-                  noise: float = 0.0):
+def sphere_points(
+    key,
+    center,
+    radius,
+    n: int = 50,
+    cap_angle: float = np.pi,
+    axis=(0.0, 0.0, 1.0),
+    noise: float = 0.0,
+):
     """``n`` points uniform on the spherical cap of half-angle ``cap_angle`` (pi: whole sphere) about
     ``axis``; noise per coordinate."""
     k1, k2, k3 = jax.random.split(key, 3)
@@ -92,8 +102,17 @@ def sphere_points(key, center, radius, n: int = 50, cap_angle: float = np.pi, ax
 
 
 @partial(jax.jit, static_argnames=("n",))
-def cylinder_points(key, point, axis, radius, n: int = 200, arc: float = 2 * np.pi,
-                    length: float = 40.0, noise: float = 0.0, arc_center: float = 0.0):
+def cylinder_points(
+    key,
+    point,
+    axis,
+    radius,
+    n: int = 200,
+    arc: float = 2 * np.pi,
+    length: float = 40.0,
+    noise: float = 0.0,
+    arc_center: float = 0.0,
+):
     """``n`` points uniform on a cylinder patch: angles in ``arc_center +- arc/2`` (rad, measured in
     the axis' perpendicular basis), axial positions in ``+- length/2`` about ``point``; noise per
     coordinate. Returns ``(n, 3)``."""
@@ -102,14 +121,23 @@ def cylinder_points(key, point, axis, radius, n: int = 200, arc: float = 2 * np.
     e1, e2 = _basis(u)
     ang = arc_center + jax.random.uniform(k1, (n,), minval=-arc / 2, maxval=arc / 2)
     z = jax.random.uniform(k2, (n,), minval=-length / 2, maxval=length / 2)
-    P = (jnp.asarray(point, jnp.float64) + z[:, None] * u
-         + radius * (jnp.cos(ang)[:, None] * e1 + jnp.sin(ang)[:, None] * e2))
+    P = (
+        jnp.asarray(point, jnp.float64)
+        + z[:, None] * u
+        + radius * (jnp.cos(ang)[:, None] * e1 + jnp.sin(ang)[:, None] * e2)
+    )
     return P + noise * jax.random.normal(k3, P.shape)
 
 
 @partial(jax.jit, static_argnames=("n_per_face",))
-def cube_corner_points(key, T_base_corner, n_per_face: int = 40, size: float = 40.0,
-                       margin: float = 3.0, noise: float = 0.0):
+def cube_corner_points(
+    key,
+    T_base_corner,
+    n_per_face: int = 40,
+    size: float = 40.0,
+    margin: float = 3.0,
+    noise: float = 0.0,
+):
     """Points on the three faces ``x=0, y=0, z=0`` of a cube corner frame (the cube in the positive
     octant), ``margin`` away from the edges. Returns ``(points_a, points_b, points_c)``."""
     out = []
@@ -141,8 +169,15 @@ class GrooveScene(NamedTuple):
 
 
 @partial(jax.jit, static_argnames=("n_per_groove",))
-def groove_plate(key, T_cam_tool, n_per_groove: int = 30, length: float = 40.0, start: float = 5.0,
-                 noise_rms: float = POLARIS_NOISE_RMS, anisotropy=(1.0, 1.0, 1.0)) -> GrooveScene:
+def groove_plate(
+    key,
+    T_cam_tool,
+    n_per_groove: int = 30,
+    length: float = 40.0,
+    start: float = 5.0,
+    noise_rms: float = POLARIS_NOISE_RMS,
+    anisotropy=(1.0, 1.0, 1.0),
+) -> GrooveScene:
     """A groove plate: points at ``start .. start+length`` along the tool's x and y axes (ordered
     outward) and the origin, mapped to the camera and perturbed by tracker noise (3-D RMS
     ``noise_rms``, relative per-camera-axis std ``anisotropy``, e.g. ``(1, 1, 3)``)."""
@@ -178,10 +213,21 @@ def _noisy_pose(key, T, rot_noise, trans_noise_rms, anisotropy):
 
 
 @partial(jax.jit, static_argnames=("n_per_groove", "n_origin", "n_marker"))
-def groove_probe_session(key, T_cam_marker, T_marker_tool, tip, n_per_groove: int = 30,
-                         length: float = 40.0, start: float = 5.0, n_origin: int = 1, n_marker: int = 10,
-                         trans_noise_rms: float = POLARIS_NOISE_RMS, rot_noise: float = 0.0,
-                         anisotropy=(1.0, 1.0, 1.0), max_tilt: float = 0.5) -> ProbeSession:
+def groove_probe_session(
+    key,
+    T_cam_marker,
+    T_marker_tool,
+    tip,
+    n_per_groove: int = 30,
+    length: float = 40.0,
+    start: float = 5.0,
+    n_origin: int = 1,
+    n_marker: int = 10,
+    trans_noise_rms: float = POLARIS_NOISE_RMS,
+    rot_noise: float = 0.0,
+    anisotropy=(1.0, 1.0, 1.0),
+    max_tilt: float = 0.5,
+) -> ProbeSession:
     """Simulated tracker data for :func:`jaxcal.tool_frame_from_probe`: the probe (tip offset ``tip``
     in its frame) is held at random tilts up to ``max_tilt`` rad with its tip on the grooves, and each
     probe and marker pose gets tracker noise (translation 3-D RMS ``trans_noise_rms`` with per-axis
@@ -196,7 +242,9 @@ def groove_probe_session(key, T_cam_marker, T_marker_tool, tip, n_per_groove: in
     def probes(k, q_tool):
         n = q_tool.shape[0]
         k1, k2 = jax.random.split(k)
-        R = T_cam_tool[:3, :3] @ so3.exp_matrix(max_tilt * jax.random.uniform(k1, (n, 3), minval=-1, maxval=1))
+        R = T_cam_tool[:3, :3] @ so3.exp_matrix(
+            max_tilt * jax.random.uniform(k1, (n, 3), minval=-1, maxval=1)
+        )
         p = se3.apply(T_cam_tool, q_tool)
         T = se3.from_rt(R, p - R @ tip)
         return _noisy_pose(k2, T, rot_noise, trans_noise_rms, anisotropy)
@@ -204,13 +252,23 @@ def groove_probe_session(key, T_cam_marker, T_marker_tool, tip, n_per_groove: in
     Tx = probes(ks[0], jnp.stack([s, z, z], -1))
     Ty = probes(ks[1], jnp.stack([z, s, z], -1))
     To = probes(ks[2], jnp.zeros((n_origin, 3)))
-    Ms = _noisy_pose(ks[3], jnp.broadcast_to(M, (n_marker, 4, 4)), rot_noise, trans_noise_rms, anisotropy)
+    Ms = _noisy_pose(
+        ks[3], jnp.broadcast_to(M, (n_marker, 4, 4)), rot_noise, trans_noise_rms, anisotropy
+    )
     return ProbeSession(Tx, Ty, To, Ms, jnp.asarray(T_marker_tool, jnp.float64), tip)
 
 
 @partial(jax.jit, static_argnames=("n",))
-def pivot_poses(key, tip, pivot, n: int = 40, max_angle: float = 0.6, rot_noise: float = 0.0,
-                trans_noise_rms: float = 0.0, anisotropy=(1.0, 1.0, 1.0)):
+def pivot_poses(
+    key,
+    tip,
+    pivot,
+    n: int = 40,
+    max_angle: float = 0.6,
+    rot_noise: float = 0.0,
+    trans_noise_rms: float = 0.0,
+    anisotropy=(1.0, 1.0, 1.0),
+):
     """``n`` tracker poses ``T_cam_marker`` of a tool pivoting with its tip (``tip`` in the marker
     frame) on ``pivot`` (camera frame), tilted about random axes up to ``max_angle``; with noise."""
     k1, k2 = jax.random.split(key)
@@ -244,9 +302,20 @@ def laser_poses(key, aim_points, origin, direction, standoff=(55.0, 85.0), max_t
     e1, e2 = _basis(u)
     F = jnp.stack([e1, e2, u], -1)  # flange frame -> "beam frame" columns
     B = jnp.diag(jnp.array([1.0, -1.0, -1.0]))  # beam frame -> base: beam along -z
-    tilt = so3.exp_matrix(jnp.concatenate(
-        [max_tilt * jax.random.uniform(k1, (n, 2), minval=-1, maxval=1) / np.sqrt(2), jnp.zeros((n, 1))], -1))
-    roll = so3.exp_matrix(jnp.concatenate([jnp.zeros((n, 2)), jax.random.uniform(k2, (n, 1), minval=-np.pi, maxval=np.pi)], -1))
+    tilt = so3.exp_matrix(
+        jnp.concatenate(
+            [
+                max_tilt * jax.random.uniform(k1, (n, 2), minval=-1, maxval=1) / np.sqrt(2),
+                jnp.zeros((n, 1)),
+            ],
+            -1,
+        )
+    )
+    roll = so3.exp_matrix(
+        jnp.concatenate(
+            [jnp.zeros((n, 2)), jax.random.uniform(k2, (n, 1), minval=-np.pi, maxval=np.pi)], -1
+        )
+    )
     R = tilt @ B[None] @ roll @ F.T[None]
     d = jax.random.uniform(k3, (n,), minval=standoff[0], maxval=standoff[1])
     beam = jnp.einsum("nij,j->ni", R, u)
@@ -278,8 +347,16 @@ def _ray_hit(p, v, target):
     raise ValueError(f"unknown target kind {kind!r}")
 
 
-def laser_scan(key, T_base_flange, origin, direction, target, noise: float = ILD1700_NOISE,
-               measuring_range=ILD1700_RANGE, drop_out_of_range: bool = True) -> LaserScan:
+def laser_scan(
+    key,
+    T_base_flange,
+    origin,
+    direction,
+    target,
+    noise: float = ILD1700_NOISE,
+    measuring_range=ILD1700_RANGE,
+    drop_out_of_range: bool = True,
+) -> LaserScan:
     """Laser readings for flange poses: ray ``T @ (origin + d direction)`` intersected with ``target``
     (``("plane", n, h)``, ``("sphere", c, rho)`` or ``("cylinder", point, axis, R)``, base frame),
     plus Gaussian noise ``noise``; readings outside ``measuring_range`` (or misses) are dropped, as

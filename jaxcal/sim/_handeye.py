@@ -50,13 +50,27 @@ def add_pose_noise(key, T, rotation_noise=0.0, translation_noise=0.0):
     return se3.from_rt(R, T[..., :3, 3] + e_t)
 
 
-def _one(key, n_poses, rotation_noise, translation_noise, setup, robot_rotation_noise,
-         robot_translation_noise, max_angle, target_distance, scale):
+def _one(
+    key,
+    n_poses,
+    rotation_noise,
+    translation_noise,
+    setup,
+    robot_rotation_noise,
+    robot_translation_noise,
+    max_angle,
+    target_distance,
+    scale,
+):
     kx, kxt, ky, kw, kj, kn, kg = jax.random.split(key, 7)
     # Hand-eye transform: uniform rotation (180 degree mounts included), offset up to 0.1 m per axis.
-    X = se3.from_rt(so3.random_matrix(kx), jax.random.uniform(kxt, (3,), minval=-0.1, maxval=0.1) * scale)
+    X = se3.from_rt(
+        so3.random_matrix(kx), jax.random.uniform(kxt, (3,), minval=-0.1, maxval=0.1) * scale
+    )
     # Nominal sensor pose: target straight ahead at target_distance, facing the camera.
-    C0 = se3.from_rt(jnp.diag(jnp.array([1.0, -1.0, -1.0])), jnp.array([0.0, 0.0, target_distance * scale]))
+    C0 = se3.from_rt(
+        jnp.diag(jnp.array([1.0, -1.0, -1.0])), jnp.array([0.0, 0.0, target_distance * scale])
+    )
     # Y: whatever the first nominal station implies (a random base pose of the scene).
     Y = se3.random(ky, (), translation_scale=1.0 * scale)
     # Stations: C_i = C0 Exp(omega_i) rotates about the target origin; plus a small jitter.
@@ -110,8 +124,16 @@ def hand_eye_problem(
     if int(n_poses) < 1:
         raise ValueError(f"n_poses must be positive, got {n_poses}")
     fn = lambda k: _one(  # noqa: E731
-        k, int(n_poses), rotation_noise, translation_noise, setup, robot_rotation_noise,
-        robot_translation_noise, max_angle, target_distance, scale,
+        k,
+        int(n_poses),
+        rotation_noise,
+        translation_noise,
+        setup,
+        robot_rotation_noise,
+        robot_translation_noise,
+        max_angle,
+        target_distance,
+        scale,
     )
     shape = tuple(shape)
     if not shape:

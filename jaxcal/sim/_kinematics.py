@@ -51,10 +51,15 @@ def robot_with_errors(
         if model.convention == "poe":
             scale[i] = angle_sigma if nm.split(".")[1].startswith("r") else length_sigma
             continue
-        field, j = nm.rstrip("0123456789"), int(nm[len(nm.rstrip("0123456789")):])
+        field, j = nm.rstrip("0123456789"), int(nm[len(nm.rstrip("0123456789")) :])
         hay = j in model.hayati
-        scale[i] = {"theta_offset": offset_sigma, "d": 0.0 if hay else length_sigma, "a": length_sigma,
-                    "alpha": angle_sigma, "beta": angle_sigma if hay else 0.0}[field]
+        scale[i] = {
+            "theta_offset": offset_sigma,
+            "d": 0.0 if hay else length_sigma,
+            "a": length_sigma,
+            "alpha": angle_sigma,
+            "beta": angle_sigma if hay else 0.0,
+        }[field]
     if only is not None:
         keep = set(only)
         scale = np.where([nm in keep for nm in names], scale, 0.0)
@@ -62,8 +67,9 @@ def robot_with_errors(
     return model.perturb(e), e
 
 
-def joint_configurations(key: jax.Array, model: KinematicModel, n: int, margin: float = 0.05,
-                         span: float = np.pi) -> jax.Array:
+def joint_configurations(
+    key: jax.Array, model: KinematicModel, n: int, margin: float = 0.05, span: float = np.pi
+) -> jax.Array:
     """``(n, dof)`` configurations uniform within the joint limits shrunk by ``margin`` (rad), and
     within ``+-span`` where a limit is unknown or wider."""
     lo = jnp.maximum(model.lower + margin, -span)
@@ -71,16 +77,24 @@ def joint_configurations(key: jax.Array, model: KinematicModel, n: int, margin: 
     return jax.random.uniform(key, (n, model.n_joints), minval=lo, maxval=hi)
 
 
-def tracker_poses(key: jax.Array, true_model: KinematicModel, q, T_tracker_base, T_flange_tool,
-                  rotation_sigma: float, translation_sigma: float) -> jax.Array:
+def tracker_poses(
+    key: jax.Array,
+    true_model: KinematicModel,
+    q,
+    T_tracker_base,
+    T_flange_tool,
+    rotation_sigma: float,
+    translation_sigma: float,
+) -> jax.Array:
     """``(N, 4, 4)`` measured ``T_tracker_tool = T_tracker_base F(q) T_flange_tool`` with tracker noise
     (rotation rad in the tool frame, translation in the tracker frame)."""
     T = jnp.asarray(T_tracker_base) @ true_model.forward(q) @ jnp.asarray(T_flange_tool)
     return perturb_poses(key, T, rotation_sigma, translation_sigma)
 
 
-def tracker_points(key: jax.Array, true_model: KinematicModel, q, T_tracker_base, tool_point,
-                   sigma: float) -> jax.Array:
+def tracker_points(
+    key: jax.Array, true_model: KinematicModel, q, T_tracker_base, tool_point, sigma: float
+) -> jax.Array:
     """``(N, 3)`` measured reflector positions ``T_tracker_base F(q) tool_point`` plus isotropic
     Gaussian noise ``sigma``."""
     p = se3.apply(jnp.asarray(T_tracker_base) @ true_model.forward(q), jnp.asarray(tool_point))
@@ -97,9 +111,17 @@ class PlaneScene(NamedTuple):
     tool_point: jax.Array
 
 
-def plane_contacts(key: jax.Array, true_model: KinematicModel, tool_point, per_plane: int = 30,
-                   normals=None, sigma: float = 0.0, margin: float = 0.05, span: float = np.pi,
-                   max_tries: int = 20) -> PlaneScene:
+def plane_contacts(
+    key: jax.Array,
+    true_model: KinematicModel,
+    tool_point,
+    per_plane: int = 30,
+    normals=None,
+    sigma: float = 0.0,
+    margin: float = 0.05,
+    span: float = np.pi,
+    max_tries: int = 20,
+) -> PlaneScene:
     """Configurations where the true robot's tool point touches ``len(normals)`` planes (default
     three, tilted and mutually non-parallel), found by Newton steps in joint space from random
     configurations (minimum-norm correction of the signed distance). ``sigma`` adds Gaussian noise
@@ -127,11 +149,16 @@ def plane_contacts(key: jax.Array, true_model: KinematicModel, tool_point, per_p
         n, d = normals[k], d_planes[k]
         got = []
         for t in range(max_tries):
-            q = np.asarray(joint_configurations(jax.random.fold_in(key, 1000 * k + t), true_model,
-                                                4 * per_plane, margin, span))
+            q = np.asarray(
+                joint_configurations(
+                    jax.random.fold_in(key, 1000 * k + t), true_model, 4 * per_plane, margin, span
+                )
+            )
             target = np.zeros(len(q))
             if sigma > 0:
-                target = sigma * np.asarray(jax.random.normal(jax.random.fold_in(k_n, 1000 * k + t), (len(q),)))
+                target = sigma * np.asarray(
+                    jax.random.normal(jax.random.fold_in(k_n, 1000 * k + t), (len(q),))
+                )
             for _ in range(30):
                 f = np.asarray(pts(q)) @ n - d - target
                 g = np.einsum("j,ijk->ik", n, np.asarray(jac(q)))

@@ -28,7 +28,9 @@ from jaxtyping import Array, Float
 from .. import _checks
 from ..lie import se3, so3
 from ..solve import Pose, least_squares
-from ._arm import latin_hypercube  # McKay, Beckman & Conover 1979; shared with the serial-arm sampler
+from ._arm import (
+    latin_hypercube,
+)  # McKay, Beckman & Conover 1979; shared with the serial-arm sampler
 
 __all__ = ["ParallelRobot", "ParallelDataset", "parallel_robot_dataset", "euler_xyz"]
 
@@ -45,7 +47,9 @@ def euler_xyz(angles: Float[Array, "... 3"]) -> Float[Array, "... 3 3"]:
 
 def _hexagon(radius: float, half_sep_deg: float) -> np.ndarray:
     # Three joint pairs 120 deg apart, each pair split by +-half_sep (the classic 6-6 Stewart layout).
-    ang = np.deg2rad(np.array([k * 120.0 + s * half_sep_deg for k in range(3) for s in (-1.0, 1.0)]))
+    ang = np.deg2rad(
+        np.array([k * 120.0 + s * half_sep_deg for k in range(3) for s in (-1.0, 1.0)])
+    )
     return np.stack([radius * np.cos(ang), radius * np.sin(ang), np.zeros(6)], axis=1)
 
 
@@ -85,7 +89,9 @@ class ParallelRobot(eqx.Module):
         ``leg_offset`` mm, relative ``leg_scale``); ``key=None`` gives an error-free robot. Default
         strokes: +-50 mm in x and y, 150 mm total in z, +-14, +-7, +-5 deg."""
         b = jnp.asarray(_hexagon(base_radius, 10.0))
-        p = jnp.asarray(_hexagon(platform_radius, 50.0))  # rotated pairs give the crossed-leg layout
+        p = jnp.asarray(
+            _hexagon(platform_radius, 50.0)
+        )  # rotated pairs give the crossed-leg layout
         if key is None:
             db = jnp.zeros((6, 3))
             dp = jnp.zeros((6, 3))
@@ -105,8 +111,12 @@ class ParallelRobot(eqx.Module):
         return eqx.tree_at(
             lambda r: (r.base_joint_error, r.platform_joint_error, r.leg_offset, r.leg_scale),
             self,
-            (factor * self.base_joint_error, factor * self.platform_joint_error, factor * self.leg_offset,
-             factor * self.leg_scale),
+            (
+                factor * self.base_joint_error,
+                factor * self.platform_joint_error,
+                factor * self.leg_offset,
+                factor * self.leg_scale,
+            ),
         )
 
     def _legs(self, H, b, p):
@@ -114,15 +124,22 @@ class ParallelRobot(eqx.Module):
         v = t[..., None, :] + jnp.einsum("...ij,kj->...ki", R, p) - b
         return jnp.sqrt(jnp.sum(v * v, axis=-1))
 
-    def leg_lengths(self, H: Float[Array, "... 4 4"], actual: bool = False) -> Float[Array, "... 6"]:
+    def leg_lengths(
+        self, H: Float[Array, "... 4 4"], actual: bool = False
+    ) -> Float[Array, "... 6"]:
         """Inverse kinematics: leg lengths (mm) for platform poses ``H = T_base_platform``, with the
         nominal geometry (what the controller commands) or the actual one."""
         if actual:
-            return self._legs(H, self.base_joints + self.base_joint_error,
-                              self.platform_joints + self.platform_joint_error)
+            return self._legs(
+                H,
+                self.base_joints + self.base_joint_error,
+                self.platform_joints + self.platform_joint_error,
+            )
         return self._legs(H, self.base_joints, self.platform_joints)
 
-    def forward(self, lengths: Float[Array, "6"], init: Float[Array, "4 4"], steps: int = 8) -> Float[Array, "4 4"]:
+    def forward(
+        self, lengths: Float[Array, "6"], init: Float[Array, "4 4"], steps: int = 8
+    ) -> Float[Array, "4 4"]:
         """Forward kinematics of the *actual* geometry: the pose with these leg lengths, solved by the
         foundation driver (Gauss-Newton on the right tangent, six legs for six unknowns, at most
         ``steps`` iterations: quadratic convergence from a start within a few mm)."""
@@ -131,8 +148,17 @@ class ParallelRobot(eqx.Module):
             robot, l = data
             return robot.leg_lengths(x["H"].T, actual=True) - l
 
-        sol = least_squares(resid, {"H": Pose(init)}, (self, lengths), method="gn", recentre=0,
-                            max_steps=steps, noise="known", rtol=1e-10, atol=1e-30)
+        sol = least_squares(
+            resid,
+            {"H": Pose(init)},
+            (self, lengths),
+            method="gn",
+            recentre=0,
+            max_steps=steps,
+            noise="known",
+            rtol=1e-10,
+            atol=1e-30,
+        )
         return sol.x["H"]  # the solution carries the pose matrix itself
 
     def reach(self, H_cmd: Float[Array, "... 4 4"]) -> Float[Array, "... 4 4"]:
@@ -181,7 +207,9 @@ def _camera_systematic(C: Array, depth_scale: float, tilt: float) -> Array:
     R, t = se3.to_rt(C)
     z = t[..., 2:3]
     lateral = t[..., :2] / z
-    rot = tilt * jnp.concatenate([lateral[..., 1:2], -lateral[..., 0:1], jnp.zeros_like(z)], axis=-1)
+    rot = tilt * jnp.concatenate(
+        [lateral[..., 1:2], -lateral[..., 0:1], jnp.zeros_like(z)], axis=-1
+    )
     r2 = jnp.sum(lateral**2, axis=-1, keepdims=True)
     t_meas = t * (1.0 + depth_scale * (1.0 + r2))
     return se3.from_rt(so3.exp_matrix(rot) @ R, t_meas)
@@ -217,35 +245,72 @@ def parallel_robot_dataset(
     if n_positions < 1 or n_attitudes < 1:
         raise ValueError("parallel_robot_dataset: n_positions and n_attitudes must be >= 1")
     if not 0.0 < test_fraction < 1.0:
-        raise ValueError(f"parallel_robot_dataset: test_fraction must be in (0, 1), got {test_fraction}")
+        raise ValueError(
+            f"parallel_robot_dataset: test_fraction must be in (0, 1), got {test_fraction}"
+        )
     n_test = int(round(n * test_fraction))
     if n_test < 2 or n - n_test < 2:
-        raise ValueError(f"parallel_robot_dataset: {n} poses are too few for a {test_fraction} test split")
+        raise ValueError(
+            f"parallel_robot_dataset: {n} poses are too few for a {test_fraction} test split"
+        )
     box = np.asarray(box, np.float64)
     angles = np.asarray(angles, np.float64)
     if box.shape != (3,) or angles.shape != (3,) or (box < 0).any() or (angles < 0).any():
-        raise ValueError("parallel_robot_dataset: box and angles must be 3 non-negative full widths")
+        raise ValueError(
+            "parallel_robot_dataset: box and angles must be 3 non-negative full widths"
+        )
     if nonrigid_scale < 0:
-        raise ValueError(f"parallel_robot_dataset: nonrigid_scale must be >= 0, got {nonrigid_scale}")
+        raise ValueError(
+            f"parallel_robot_dataset: nonrigid_scale must be >= 0, got {nonrigid_scale}"
+        )
     k_rob, k_sim = jax.random.split(key)
     if robot is None:
         robot = ParallelRobot.create(k_rob)
     strokes = np.asarray(robot.strokes)
     if (box / 2 > strokes[:3]).any() or (angles / 2 > strokes[3:]).any():
-        raise ValueError(f"parallel_robot_dataset: sampling box exceeds the robot strokes {strokes}")
+        raise ValueError(
+            f"parallel_robot_dataset: sampling box exceeds the robot strokes {strokes}"
+        )
     if X is None:
         # Camera beside the platform centre looking up (z up) with a small tilt.
-        X = se3.from_rt(so3.exp_matrix(jnp.array([0.05, -0.03, 0.4])), jnp.array([60.0, -25.0, 40.0]))
+        X = se3.from_rt(
+            so3.exp_matrix(jnp.array([0.05, -0.03, 0.4])), jnp.array([60.0, -25.0, 40.0])
+        )
     _checks.check_poses("X", X)
     f = lambda v: jnp.asarray(v, jnp.float64)  # noqa: E731  (arrays, not static: no recompiles)
-    return _simulate(k_sim, robot.scaled(nonrigid_scale), f(X), n_positions, n_attitudes, n_test, f(box),
-                     f(angles), f(nonrigid_scale), f(camera_noise), f(camera_depth_scale), f(camera_tilt),
-                     f(target_distance))
+    return _simulate(
+        k_sim,
+        robot.scaled(nonrigid_scale),
+        f(X),
+        n_positions,
+        n_attitudes,
+        n_test,
+        f(box),
+        f(angles),
+        f(nonrigid_scale),
+        f(camera_noise),
+        f(camera_depth_scale),
+        f(camera_tilt),
+        f(target_distance),
+    )
 
 
 @eqx.filter_jit
-def _simulate(key, robot, X, n_positions, n_attitudes, n_test, box, angles, nonrigid_scale, camera_noise,
-              camera_depth_scale, camera_tilt, target_distance):
+def _simulate(
+    key,
+    robot,
+    X,
+    n_positions,
+    n_attitudes,
+    n_test,
+    box,
+    angles,
+    nonrigid_scale,
+    camera_noise,
+    camera_depth_scale,
+    camera_tilt,
+    target_distance,
+):
     n = n_positions * n_attitudes
     box, angles = jnp.asarray(box), jnp.asarray(angles)
     k_pos, k_att, k_split, k_pair, k_noise = jax.random.split(key, 5)
@@ -255,13 +320,25 @@ def _simulate(key, robot, X, n_positions, n_attitudes, n_test, box, angles, nonr
     t = jnp.repeat(pos[:, None], n_attitudes, axis=1).reshape(n, 3)
     H_cmd = robot.home @ se3.from_rt(R, t)
     H_true = robot.reach(H_cmd)
-    T_base_target = robot.home @ X @ se3.from_rt(so3.exp_matrix(jnp.array([0.02, 0.01, -0.2])),
-                                                  jnp.array([10.0, -5.0, target_distance]))
+    T_base_target = (
+        robot.home
+        @ X
+        @ se3.from_rt(
+            so3.exp_matrix(jnp.array([0.02, 0.01, -0.2])), jnp.array([10.0, -5.0, target_distance])
+        )
+    )
     C_true = se3.inverse(X) @ se3.inverse(H_true) @ T_base_target
-    C_sys = _camera_systematic(C_true, nonrigid_scale * camera_depth_scale, nonrigid_scale * camera_tilt)
+    C_sys = _camera_systematic(
+        C_true, nonrigid_scale * camera_depth_scale, nonrigid_scale * camera_tilt
+    )
     rot_sd, trans_sd = camera_noise
-    noise = jnp.concatenate([rot_sd * jax.random.normal(k_noise, (n, 3)),
-                             trans_sd * jax.random.normal(jax.random.fold_in(k_noise, 1), (n, 3))], axis=1)
+    noise = jnp.concatenate(
+        [
+            rot_sd * jax.random.normal(k_noise, (n, 3)),
+            trans_sd * jax.random.normal(jax.random.fold_in(k_noise, 1), (n, 3)),
+        ],
+        axis=1,
+    )
     C = se3.retract(C_sys, noise)
 
     perm = jax.random.permutation(k_split, n)
@@ -277,5 +354,20 @@ def _simulate(key, robot, X, n_positions, n_attitudes, n_test, box, angles, nonr
     kp1, kp2 = jax.random.split(k_pair)
     A_tr, B_tr, At_tr = pairs(train_idx, kp1)
     A_te, B_te, At_te = pairs(test_idx, kp2)
-    return ParallelDataset(H_cmd, H_true, C_true, C, X, T_base_target, train_idx, test_idx,
-                           A_tr, B_tr, At_tr, A_te, B_te, At_te, robot)
+    return ParallelDataset(
+        H_cmd,
+        H_true,
+        C_true,
+        C,
+        X,
+        T_base_target,
+        train_idx,
+        test_idx,
+        A_tr,
+        B_tr,
+        At_tr,
+        A_te,
+        B_te,
+        At_te,
+        robot,
+    )

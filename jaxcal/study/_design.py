@@ -141,7 +141,12 @@ def _pose_residual(X, Y, G, C):
 
 
 def hand_eye_pose_jacobians(
-    T_base_gripper, X, Y, rotation_sigma: float, translation_sigma: float, setup: str = "eye_in_hand"
+    T_base_gripper,
+    X,
+    Y,
+    rotation_sigma: float,
+    translation_sigma: float,
+    setup: str = "eye_in_hand",
 ):
     """``(N, 6, 12)`` whitened Jacobians of the maximum-likelihood hand-eye residual (one camera pose
     per robot pose; unknowns X then Y, right perturbations) at nominal ``X = T_gripper_cam`` and

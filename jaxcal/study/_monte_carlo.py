@@ -68,9 +68,17 @@ class Sweep(eqx.Module):
         has_std = np.isfinite(np.asarray(self.std)).any(axis=(1, 2))
         for i, level in enumerate(np.asarray(self.noise_levels)):
             ok = self.ok()[i]
-            r = np.degrees(np.median(np.asarray(self.rotation_error)[i][ok])) if ok.any() else np.nan
+            r = (
+                np.degrees(np.median(np.asarray(self.rotation_error)[i][ok]))
+                if ok.any()
+                else np.nan
+            )
             t = np.median(np.asarray(self.translation_error)[i][ok]) if ok.any() else np.nan
-            c = f"{cov[i, :3].mean():.3f} / {cov[i, 3:].mean():.3f}" if has_std[i] else "  no 1-sigma "
+            c = (
+                f"{cov[i, :3].mean():.3f} / {cov[i, 3:].mean():.3f}"
+                if has_std[i]
+                else "  no 1-sigma "
+            )
             lines.append(f"  {level:10.4g} | {r:12.5g} | {t:12.5g} | {c} | {ok.sum()}/{ok.size}")
         return "\n".join(lines)
 

@@ -50,9 +50,11 @@ class CameraCalibration(_status.StatusResult):
     def summary(self) -> str:
         p = np.asarray(self.camera.params)
         s = np.asarray(self.std)
-        lines = [f"status: {self.status}   images: {len(np.asarray(self.num_corners))}   corners: "
-                 f"{int(np.sum(self.num_corners))}   steps: {int(self.num_steps)}",
-                 f"reprojection rms: {float(self.rms_px):.4f} px"]
+        lines = [
+            f"status: {self.status}   images: {len(np.asarray(self.num_corners))}   corners: "
+            f"{int(np.sum(self.num_corners))}   steps: {int(self.num_steps)}",
+            f"reprojection rms: {float(self.rms_px):.4f} px",
+        ]
         for name, v, e in zip(PARAM_NAMES, p, s):
             tag = "  (fixed)" if name in self.fixed else ""
             lines.append(f"  {name:>2}: {v: .8g} ± {e:.3g}{tag}")
@@ -70,7 +72,9 @@ def check_observations(fn: str, pixels, mask, points, min_per_image: int = 0):
     if pixels.ndim < 3 or pixels.shape[-1] != 2:
         raise ValueError(f"{fn}: pixels must have shape (N, P, 2), got {pixels.shape}")
     if points.ndim != 2 or points.shape[-1] != 3 or points.shape[0] != pixels.shape[-2]:
-        raise ValueError(f"{fn}: points must have shape (P, 3) with P = {pixels.shape[-2]}, got {points.shape}")
+        raise ValueError(
+            f"{fn}: points must have shape (P, 3) with P = {pixels.shape[-2]}, got {points.shape}"
+        )
     mask = jnp.ones(pixels.shape[:-1], bool) if mask is None else jnp.asarray(mask)
     if mask.shape != pixels.shape[:-1]:
         raise ValueError(f"{fn}: mask must have shape {pixels.shape[:-1]}, got {mask.shape}")
@@ -81,14 +85,18 @@ def check_observations(fn: str, pixels, mask, points, min_per_image: int = 0):
         px = np.asarray(pixels)
         bad = m & ~np.all(np.isfinite(px), -1)
         if bad.any():
-            raise ValueError(f"{fn}: pixels contain NaN or infinity where mask is True "
-                             f"(first at {tuple(int(i) for i in np.argwhere(bad)[0])})")
+            raise ValueError(
+                f"{fn}: pixels contain NaN or infinity where mask is True "
+                f"(first at {tuple(int(i) for i in np.argwhere(bad)[0])})"
+            )
         _checks.check_finite(f"{fn}: points", points)
         counts = m.reshape(-1, m.shape[-1]).sum(-1)
         if min_per_image and (counts < min_per_image).any():
             i = int(np.argmax(counts < min_per_image))
-            raise ValueError(f"{fn}: image {i} has {int(counts[i])} observed corners, needs at least "
-                             f"{min_per_image} (drop it or mask it out)")
+            raise ValueError(
+                f"{fn}: image {i} has {int(counts[i])} observed corners, needs at least "
+                f"{min_per_image} (drop it or mask it out)"
+            )
     pixels = jnp.where(mask[..., None], pixels, 0.0)
     return pixels, mask, points
 
@@ -148,15 +156,21 @@ def calibrate_camera(
     Returns:
         :class:`CameraCalibration`.
     """
-    pixels, mask, points = check_observations("calibrate_camera", pixels, mask, points, min_per_image=4)
+    pixels, mask, points = check_observations(
+        "calibrate_camera", pixels, mask, points, min_per_image=4
+    )
     if np.shape(image_size) != (2,) or min(image_size) <= 0:
-        raise ValueError(f"calibrate_camera: image_size must be (width, height) in pixels, got {image_size!r}")
+        raise ValueError(
+            f"calibrate_camera: image_size must be (width, height) in pixels, got {image_size!r}"
+        )
     bad = [f for f in fixed if f not in PARAM_NAMES]
     if bad:
         raise ValueError(f"calibrate_camera: fixed names {bad} not in {PARAM_NAMES}")
     n_img = pixels.shape[0]
     if n_img < 2 and camera0 is None:
-        raise ValueError("calibrate_camera: needs at least 2 images (or camera0 and fixed intrinsics)")
+        raise ValueError(
+            "calibrate_camera: needs at least 2 images (or camera0 and fixed intrinsics)"
+        )
     w, h = (float(v) for v in image_size)
     if camera0 is None:
         c = jnp.array([(w - 1) / 2, (h - 1) / 2], pixels.dtype)
@@ -175,8 +189,14 @@ def calibrate_camera(
     T0 = pnp.T_cam_target
     x0 = {"intrinsics": base[free] / scale, "poses": jnp.zeros((n_img, 6), pixels.dtype)}
     maskf = mask.astype(pixels.dtype)
-    sol = least_squares(_residual, x0, (base, jnp.asarray(free), scale, T0, pixels, maskf, points),
-                        robust=robust, max_steps=max_steps, recentre=0)
+    sol = least_squares(
+        _residual,
+        x0,
+        (base, jnp.asarray(free), scale, T0, pixels, maskf, points),
+        robust=robust,
+        max_steps=max_steps,
+        recentre=0,
+    )
     return _finish(sol, base, free, scale, T0, mask, n_img, tuple(fixed))
 
 
@@ -200,8 +220,15 @@ def _finish(sol, base, free, scale, T0, mask, n_img, fixed):
     cov_free = sol.covariance[:nf, :nf] * fix * jnp.outer(scale, scale)
     cov = jnp.zeros((9, 9), params.dtype).at[np.ix_(free, free)].set(cov_free)
     return CameraCalibration(
-        camera=Camera.from_params(params), T_cam_target=T, covariance=cov,
-        std=jnp.sqrt(jnp.diag(cov)), rms_px=rms, per_image_rms_px=per,
-        num_corners=jnp.sum(mask, -1), noise_variance=sol.noise_variance * fix,
-        num_steps=sol.num_steps, status_code=sol.status_code, fixed=fixed,
+        camera=Camera.from_params(params),
+        T_cam_target=T,
+        covariance=cov,
+        std=jnp.sqrt(jnp.diag(cov)),
+        rms_px=rms,
+        per_image_rms_px=per,
+        num_corners=jnp.sum(mask, -1),
+        noise_variance=sol.noise_variance * fix,
+        num_steps=sol.num_steps,
+        status_code=sol.status_code,
+        fixed=fixed,
     )

@@ -28,7 +28,9 @@ class Camera(eqx.Module):
     K: Float[Array, "... 3 3"]
     dist: Float[Array, "... 5"]
 
-    def __init__(self, K: Float[ArrayLike, "... 3 3"], dist: Float[ArrayLike, "... 5"] | None = None):
+    def __init__(
+        self, K: Float[ArrayLike, "... 3 3"], dist: Float[ArrayLike, "... 5"] | None = None
+    ):
         K = jnp.asarray(K)
         if not jnp.issubdtype(K.dtype, jnp.floating):
             K = K.astype(jnp.result_type(float))
@@ -40,15 +42,21 @@ class Camera(eqx.Module):
         if dist.shape[-1:] == (4,):
             dist = jnp.concatenate([dist, jnp.zeros(dist.shape[:-1] + (1,), K.dtype)], -1)
         if dist.shape[-1:] != (5,):
-            raise ValueError(f"Camera: dist must have 4 or 5 coefficients (k1 k2 p1 p2 [k3]), got {dist.shape}")
+            raise ValueError(
+                f"Camera: dist must have 4 or 5 coefficients (k1 k2 p1 p2 [k3]), got {dist.shape}"
+            )
         if not isinstance(K, jax.core.Tracer) and not isinstance(dist, jax.core.Tracer):
             k = np.asarray(K)
             if not np.all(np.isfinite(k)) or not np.all(np.isfinite(np.asarray(dist))):
                 raise ValueError("Camera: K and dist must be finite")
-            if np.any(np.abs(k[..., 0, 1]) > 1e-12) or np.any(np.abs(k[..., 1, 0]) > 0) or np.any(
-                np.abs(k[..., 2, :] - np.array([0.0, 0.0, 1.0])) > 1e-12
+            if (
+                np.any(np.abs(k[..., 0, 1]) > 1e-12)
+                or np.any(np.abs(k[..., 1, 0]) > 0)
+                or np.any(np.abs(k[..., 2, :] - np.array([0.0, 0.0, 1.0])) > 1e-12)
             ):
-                raise ValueError("Camera: K must be [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] (no skew)")
+                raise ValueError(
+                    "Camera: K must be [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] (no skew)"
+                )
             if np.any(k[..., 0, 0] <= 0) or np.any(k[..., 1, 1] <= 0):
                 raise ValueError("Camera: focal lengths fx, fy must be positive")
         self.K = K
@@ -74,8 +82,9 @@ class Camera(eqx.Module):
         """Pixels of points given in the camera frame (no check that ``z > 0``)."""
         return project_params(self.params, jnp.asarray(p_cam))
 
-    def project(self, T_cam_target: Float[ArrayLike, "... 4 4"],
-                points: Float[ArrayLike, "P 3"]) -> Float[Array, "... P 2"]:
+    def project(
+        self, T_cam_target: Float[ArrayLike, "... 4 4"], points: Float[ArrayLike, "P 3"]
+    ) -> Float[Array, "... P 2"]:
         """Pixels ``(..., P, 2)`` of target ``points`` (target frame, any length unit) seen from the
         pose ``T_cam_target`` (maps target to camera coordinates, same length unit)."""
         return _project_jit(self.params, jnp.asarray(T_cam_target), jnp.asarray(points))
@@ -86,7 +95,9 @@ class Camera(eqx.Module):
         intrinsics in :data:`PARAM_NAMES` order. Vmap it for batches."""
         return _jacobian_jit(self.params, jnp.asarray(T_cam_target), jnp.asarray(points))
 
-    def normalize(self, pixels: Float[ArrayLike, "... 2"], iterations: int = 20) -> Float[Array, "... 2"]:
+    def normalize(
+        self, pixels: Float[ArrayLike, "... 2"], iterations: int = 20
+    ) -> Float[Array, "... 2"]:
         """Undistorted normalised coordinates ``(x/z, y/z)`` of pixels (fixed-point inversion of the
         distortion, as ``cv2.undistortPoints``; exact for ``dist = 0``)."""
         return _normalize_jit(self.params, jnp.asarray(pixels), iterations)
@@ -105,7 +116,9 @@ def _k_from(f4):
     z = jnp.zeros_like(f4[..., 0])
     o = jnp.ones_like(f4[..., 0])
     fx, fy, cx, cy = (f4[..., i] for i in range(4))
-    return jnp.stack([jnp.stack([fx, z, cx], -1), jnp.stack([z, fy, cy], -1), jnp.stack([z, z, o], -1)], -2)
+    return jnp.stack(
+        [jnp.stack([fx, z, cx], -1), jnp.stack([z, fy, cy], -1), jnp.stack([z, z, o], -1)], -2
+    )
 
 
 def distort(dist, xy):

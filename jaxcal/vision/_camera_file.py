@@ -20,20 +20,28 @@ def save_camera(path, camera: Camera, image_size: tuple[int, int], name: str = "
     K = np.asarray(camera.K, float)
     d = np.asarray(camera.dist, float)
     P = np.hstack([K, np.zeros((3, 1))])
-    info = {"image_width": int(image_size[0]), "image_height": int(image_size[1]), "camera_name": name,
-            "camera_matrix": {"rows": 3, "cols": 3, "data": K.ravel().tolist()},
-            "distortion_model": "plumb_bob",
-            "distortion_coefficients": {"rows": 1, "cols": 5, "data": d.tolist()},
-            "rectification_matrix": {"rows": 3, "cols": 3, "data": np.eye(3).ravel().tolist()},
-            "projection_matrix": {"rows": 3, "cols": 4, "data": P.ravel().tolist()}}
+    info = {
+        "image_width": int(image_size[0]),
+        "image_height": int(image_size[1]),
+        "camera_name": name,
+        "camera_matrix": {"rows": 3, "cols": 3, "data": K.ravel().tolist()},
+        "distortion_model": "plumb_bob",
+        "distortion_coefficients": {"rows": 1, "cols": 5, "data": d.tolist()},
+        "rectification_matrix": {"rows": 3, "cols": 3, "data": np.eye(3).ravel().tolist()},
+        "projection_matrix": {"rows": 3, "cols": 4, "data": P.ravel().tolist()},
+    }
     if path.suffix.lower() == ".json":
         path.write_text(json.dumps(info, indent=2) + "\n")
         return path
     lines = []
     for k, v in info.items():
         if isinstance(v, dict):
-            lines += [f"{k}:", f"  rows: {v['rows']}", f"  cols: {v['cols']}",
-                      "  data: [" + ", ".join(repr(float(x)) for x in v["data"]) + "]"]
+            lines += [
+                f"{k}:",
+                f"  rows: {v['rows']}",
+                f"  cols: {v['cols']}",
+                "  data: [" + ", ".join(repr(float(x)) for x in v["data"]) + "]",
+            ]
         else:
             lines.append(f"{k}: {v}")
     path.write_text("\n".join(lines) + "\n")
@@ -81,12 +89,25 @@ def load_camera(path) -> tuple[Camera, tuple[int, int] | None]:
 
         cv2 = require_cv2()
         fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
-        node = next((fs.getNode(k) for k in ("camera_matrix", "K", "cameraMatrix") if not fs.getNode(k).empty()), None)
+        node = next(
+            (
+                fs.getNode(k)
+                for k in ("camera_matrix", "K", "cameraMatrix")
+                if not fs.getNode(k).empty()
+            ),
+            None,
+        )
         if node is None:
             raise ValueError(f"{path}: no camera_matrix (or K) in the OpenCV file")
         K = node.mat()
-        dn = next((fs.getNode(k) for k in ("distortion_coefficients", "dist_coeffs", "D", "distCoeffs")
-                   if not fs.getNode(k).empty()), None)
+        dn = next(
+            (
+                fs.getNode(k)
+                for k in ("distortion_coefficients", "dist_coeffs", "D", "distCoeffs")
+                if not fs.getNode(k).empty()
+            ),
+            None,
+        )
         d = np.zeros(5) if dn is None else np.ravel(dn.mat())
         w, h = fs.getNode("image_width").real(), fs.getNode("image_height").real()
         fs.release()
@@ -97,7 +118,9 @@ def load_camera(path) -> tuple[Camera, tuple[int, int] | None]:
         K = np.array([[f["fx"], 0, f["cx"]], [0, f["fy"], f["cy"]], [0, 0, 1]])
         return _camera(K, np.zeros(5), path), None
     if "camera_matrix" not in info:
-        raise ValueError(f"{path}: no camera_matrix (ROS camera_info) or intrinsics (fx, fy, cx, cy)")
+        raise ValueError(
+            f"{path}: no camera_matrix (ROS camera_info) or intrinsics (fx, fy, cx, cy)"
+        )
     K = _numbers(info["camera_matrix"], path, "camera_matrix").reshape(3, 3)
     d = _numbers(info.get("distortion_coefficients", []), path, "distortion_coefficients")
     size = None

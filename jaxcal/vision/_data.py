@@ -35,7 +35,9 @@ def _flat_yaml(path: Path) -> dict[str, float]:
         try:
             out[key.strip()] = float(value)
         except ValueError:
-            raise ValueError(f"{path}: line {lineno}, key {key.strip()}: not a number: {value.strip()!r}") from None
+            raise ValueError(
+                f"{path}: line {lineno}, key {key.strip()}: not a number: {value.strip()!r}"
+            ) from None
     return out
 
 
@@ -72,5 +74,9 @@ def load_rct_charuco(root) -> RCTDataset:
         poses.append(np.asarray(se3.from_qt(q, np.array([d["x"], d["y"], d["z"]]))))
         images.append(root / img)
     cal = root / "camera_intr_calibrated.yaml"
-    return RCTDataset(images, np.stack(poses), _K(_flat_yaml(root / "camera_intr.yaml")),
-                      _K(_flat_yaml(cal)) if cal.exists() else None)
+    return RCTDataset(
+        images,
+        np.stack(poses),
+        _K(_flat_yaml(root / "camera_intr.yaml")),
+        _K(_flat_yaml(cal)) if cal.exists() else None,
+    )

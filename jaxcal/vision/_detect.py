@@ -53,20 +53,29 @@ class Observations(eqx.Module):
     def report(self) -> str:
         """One line per image: name and points found (``none`` where detection failed)."""
         P = self.mask.shape[-1]
-        return "\n".join(f"{n}: {c}/{P}" + ("  (none)" if c == 0 else "") for n, c in zip(self.names, self.counts))
+        return "\n".join(
+            f"{n}: {c}/{P}" + ("  (none)" if c == 0 else "")
+            for n, c in zip(self.names, self.counts)
+        )
 
     def select(self, index) -> "Observations":
         """Subset of images (``index``: slice, ints or a boolean array)."""
         idx = np.arange(len(self.names))[index]
-        return Observations(np.asarray(self.pixels)[idx], np.asarray(self.mask)[idx], self.image_size,
-                            tuple(self.names[i] for i in np.atleast_1d(idx)))
+        return Observations(
+            np.asarray(self.pixels)[idx],
+            np.asarray(self.mask)[idx],
+            self.image_size,
+            tuple(self.names[i] for i in np.atleast_1d(idx)),
+        )
 
 
 def _dictionary(cv2, name: str):
     try:
         code = getattr(cv2.aruco, name)
     except AttributeError:
-        raise ValueError(f"unknown ArUco dictionary {name!r} (an OpenCV name such as 'DICT_6X6_250')") from None
+        raise ValueError(
+            f"unknown ArUco dictionary {name!r} (an OpenCV name such as 'DICT_6X6_250')"
+        ) from None
     return cv2.aruco.getPredefinedDictionary(code)
 
 
@@ -75,8 +84,12 @@ def opencv_board(target: Target):
     cv2 = require_cv2()
     if target.kind != "charuco":
         raise ValueError(f"opencv_board: needs a charuco target, got {target.kind}")
-    return cv2.aruco.CharucoBoard((target.cols, target.rows), target.square, target.marker,
-                                  _dictionary(cv2, target.dictionary))
+    return cv2.aruco.CharucoBoard(
+        (target.cols, target.rows),
+        target.square,
+        target.marker,
+        _dictionary(cv2, target.dictionary),
+    )
 
 
 def load_images(source) -> tuple[list[np.ndarray], list[str]]:
@@ -133,8 +146,11 @@ def _detector(cv2, target: Target) -> Callable:
 
         return run
     if target.kind == "chessboard":
+
         def run(gray):
-            ok, corners = cv2.findChessboardCornersSB(gray, target.pattern_size, cv2.CALIB_CB_ACCURACY)
+            ok, corners = cv2.findChessboardCornersSB(
+                gray, target.pattern_size, cv2.CALIB_CB_ACCURACY
+            )
             if not ok:
                 return np.zeros((P, 2)), np.zeros(P, bool)
             return np.asarray(corners, np.float64).reshape(P, 2), np.ones(P, bool)
@@ -162,7 +178,9 @@ def detect(images, target: Target, *, progress: bool = False) -> Observations:
     :meth:`Observations.report`. ``progress`` prints a bar on stderr. Needs ``jaxcal[vision]``.
     """
     if not isinstance(target, Target):
-        raise TypeError(f"detect: target must be a jaxcal.vision.Target, got {type(target).__name__}")
+        raise TypeError(
+            f"detect: target must be a jaxcal.vision.Target, got {type(target).__name__}"
+        )
     cv2 = require_cv2()
     imgs, names = load_images(images)
     if not imgs:

@@ -63,22 +63,31 @@ class ReprojectionHandEyeResult(_status.StatusResult):
         if code.ndim > 0:
             codes, counts = np.unique(code, return_counts=True)
             lines = [f"reprojection hand-eye: batch of {code.size} problems"]
-            return "\n".join(lines + [f"  {n:6d} x {_status.message(c)}" for c, n in zip(codes, counts)])
+            return "\n".join(
+                lines + [f"  {n:6d} x {_status.message(c)}" for c, n in zip(codes, counts)]
+            )
         u = f" {self.unit}" if self.unit else ""
         std = np.asarray(self.std)
-        names = ("X = T_gripper_cam", "Y = T_base_target") if self.setup == "eye_in_hand" else (
-            "X = T_base_cam", "Y = T_gripper_target")
-        lines = [f"reprojection hand-eye ({self.setup})   status: {self.status}   steps: {int(self.num_steps)}",
-                 f"images: {len(np.asarray(self.num_corners))}   corners: {int(np.sum(self.num_corners))}"
-                 f"   reprojection rms: {float(self.rms_px):.4f} px"]
+        names = (
+            ("X = T_gripper_cam", "Y = T_base_target")
+            if self.setup == "eye_in_hand"
+            else ("X = T_base_cam", "Y = T_gripper_target")
+        )
+        lines = [
+            f"reprojection hand-eye ({self.setup})   status: {self.status}   steps: {int(self.num_steps)}",
+            f"images: {len(np.asarray(self.num_corners))}   corners: {int(np.sum(self.num_corners))}"
+            f"   reprojection rms: {float(self.rms_px):.4f} px",
+        ]
         for k, (name, T) in enumerate(zip(names, (self.X, self.Y))):
             q, t = (np.asarray(a) for a in se3.to_qt(T))
-            s = std[6 * k: 6 * k + 6]
-            lines += [f"{name}:",
-                      "  quaternion (w, x, y, z): " + "  ".join(f"{v: .6f}" for v in q),
-                      f"  translation{u}: " + "  ".join(f"{v: .6f}" for v in t),
-                      "  1-sigma rotation (deg): " + "  ".join(f"{v:.3g}" for v in np.degrees(s[:3])),
-                      f"  1-sigma translation{u}: " + "  ".join(f"{v:.3g}" for v in s[3:])]
+            s = std[6 * k : 6 * k + 6]
+            lines += [
+                f"{name}:",
+                "  quaternion (w, x, y, z): " + "  ".join(f"{v: .6f}" for v in q),
+                f"  translation{u}: " + "  ".join(f"{v: .6f}" for v in t),
+                "  1-sigma rotation (deg): " + "  ".join(f"{v:.3g}" for v in np.degrees(s[:3])),
+                f"  1-sigma translation{u}: " + "  ".join(f"{v:.3g}" for v in s[3:]),
+            ]
         if self.refine_intrinsics:
             p = np.asarray(self.camera.params)
             lines.append("camera:")
@@ -104,8 +113,10 @@ def _start(T_bg, pixels, mask, points, camera, setup, eager):
     if eager:
         keep = np.asarray(mask).sum(-1) >= 6
         if keep.sum() < 3:
-            raise ValueError("reprojection_hand_eye: fewer than 3 images with >= 6 corners to start from; "
-                             "give X0 and Y0")
+            raise ValueError(
+                "reprojection_hand_eye: fewer than 3 images with >= 6 corners to start from; "
+                "give X0 and Y0"
+            )
         T_bg, C = np.asarray(T_bg)[keep], np.asarray(C)[keep]
     X = hand_eye(T_bg, C, setup=setup, method="lm").X
     return X, target_pose(X, T_bg, C, setup)
@@ -167,7 +178,9 @@ def reprojection_hand_eye(
     if setup not in SETUPS:
         raise ValueError(f"reprojection_hand_eye: setup must be one of {SETUPS}, got {setup!r}")
     if not isinstance(camera, Camera):
-        raise TypeError(f"reprojection_hand_eye: camera must be a jaxcal.vision.Camera, got {type(camera).__name__}")
+        raise TypeError(
+            f"reprojection_hand_eye: camera must be a jaxcal.vision.Camera, got {type(camera).__name__}"
+        )
     bad = [f for f in fixed if f not in PARAM_NAMES]
     if bad:
         raise ValueError(f"reprojection_hand_eye: fixed names {bad} not in {PARAM_NAMES}")
@@ -177,8 +190,10 @@ def reprojection_hand_eye(
     if eager:
         _checks.check_poses("T_base_gripper", T_bg, min_count=3)
         if T_bg.shape != (pixels.shape[0], 4, 4):
-            raise ValueError(f"reprojection_hand_eye: T_base_gripper must have shape ({pixels.shape[0]}, 4, 4) "
-                             f"(one pose per image), got {T_bg.shape}")
+            raise ValueError(
+                f"reprojection_hand_eye: T_base_gripper must have shape ({pixels.shape[0]}, 4, 4) "
+                f"(one pose per image), got {T_bg.shape}"
+            )
         for name, v in (("X0", X0), ("Y0", Y0)):
             if v is not None:
                 _checks.check_poses(name, v)
@@ -202,8 +217,16 @@ def reprojection_hand_eye(
         r0 = np.linalg.norm(np.asarray(_residual(x0, args)), axis=-1)[np.asarray(mask).ravel()]
         k = {"huber": 1.345, "cauchy": 2.385}.get(robust, 1.345)
         robust_threshold = k * 1.4826 * float(np.median(r0)) / np.sqrt(2.0)  # per coordinate
-    sol = least_squares(_residual, x0, args, robust=robust, robust_threshold=robust_threshold,
-                        max_steps=max_steps, recentre=0, unit=unit)
+    sol = least_squares(
+        _residual,
+        x0,
+        args,
+        robust=robust,
+        robust_threshold=robust_threshold,
+        max_steps=max_steps,
+        recentre=0,
+        unit=unit,
+    )
     return _finish(sol, base, free, scale, mask, setup, bool(refine_intrinsics), unit, camera)
 
 
@@ -218,15 +241,27 @@ def _finish(sol, base, free, scale, mask, setup, refine, unit, camera):
         idx = np.concatenate([np.arange(12), 12 + np.asarray(free)])
         cov = jnp.zeros((21, 21), cov.dtype).at[np.ix_(idx, idx)].set(cov)
     return ReprojectionHandEyeResult(
-        X=sol.x["X"], Y=sol.x["Y"], camera=camera, covariance=cov, std=jnp.sqrt(jnp.diagonal(cov)),
-        rms_px=rms, per_image_rms_px=per,
-        num_corners=jnp.sum(mask, -1), noise_variance=sol.noise_variance * fix, rank=sol.rank,
-        num_steps=sol.num_steps, status_code=sol.status_code, setup=setup, refine_intrinsics=refine,
+        X=sol.x["X"],
+        Y=sol.x["Y"],
+        camera=camera,
+        covariance=cov,
+        std=jnp.sqrt(jnp.diagonal(cov)),
+        rms_px=rms,
+        per_image_rms_px=per,
+        num_corners=jnp.sum(mask, -1),
+        noise_variance=sol.noise_variance * fix,
+        rank=sol.rank,
+        num_steps=sol.num_steps,
+        status_code=sol.status_code,
+        setup=setup,
+        refine_intrinsics=refine,
         unit=unit,
     )
 
 
-def reprojection_robot_world(T_base_gripper, pixels, mask, points, camera, **kwargs) -> ReprojectionHandEyeResult:
+def reprojection_robot_world(
+    T_base_gripper, pixels, mask, points, camera, **kwargs
+) -> ReprojectionHandEyeResult:
     """The robot-world form ``T_base_gripper_i X = Y T_world_cam_i`` from pixels, the world being the
     target: the same maximum-likelihood problem as :func:`reprojection_hand_eye` (``Y`` =
     ``T_base_world``, eye-in-hand), returned unchanged."""

@@ -24,7 +24,9 @@ def _normaliser(xy, w):
     return jnp.array([[s, 0.0, -s * c[0]], [0.0, s, -s * c[1]], [0.0, 0.0, 1.0]], dtype=xy.dtype)
 
 
-def homography(src: Float[Array, "P 2"], dst: Float[Array, "P 2"], mask: Bool[Array, " P"] | None = None):
+def homography(
+    src: Float[Array, "P 2"], dst: Float[Array, "P 2"], mask: Bool[Array, " P"] | None = None
+):
     """``H`` (3x3, ``H[2, 2] = 1``) with ``dst ~ H [src, 1]`` from the corners where ``mask`` is True
     (at least 4, not 3 on a line), by the conditioned direct linear transform (Hartley & Zisserman,
     Multiple View Geometry, Alg. 4.2). Jit/vmap safe; masked corners do not count."""
@@ -43,7 +45,9 @@ def homography(src: Float[Array, "P 2"], dst: Float[Array, "P 2"], mask: Bool[Ar
     Hn = V[:, 0].reshape(3, 3)
     # inv(Td) in closed form (no LAPACK under vmap): undo the scale and the shift.
     s, c = Td[0, 0], -Td[:2, 2] / Td[0, 0]
-    Td_inv = jnp.array([[1.0 / s, 0.0, c[0]], [0.0, 1.0 / s, c[1]], [0.0, 0.0, 1.0]], dtype=src.dtype)
+    Td_inv = jnp.array(
+        [[1.0 / s, 0.0, c[0]], [0.0, 1.0 / s, c[1]], [0.0, 0.0, 1.0]], dtype=src.dtype
+    )
     H = Td_inv @ Hn @ Ts
     return H / H[2, 2]
 
@@ -72,8 +76,9 @@ def _pnp_one(params, pixels, mask, points, refine: bool):
     maskf = mask.astype(pixels.dtype)
     if not refine:
         return T0, jnp.int32(0)
-    sol = least_squares(_pnp_residual, {"T": Pose(T0)}, (params, pixels, maskf, points),
-                        recentre=0, max_steps=50)
+    sol = least_squares(
+        _pnp_residual, {"T": Pose(T0)}, (params, pixels, maskf, points), recentre=0, max_steps=50
+    )
     return sol.x["T"], sol.status_code
 
 

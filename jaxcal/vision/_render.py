@@ -38,8 +38,15 @@ def board_image(target: Target, pixels_per_unit: float, border: float = 1.0):
         img = np.full((h, w), 255, np.uint8)
         for x, y in pts:
             cx, cy = (x + target.square) * s, (y + target.square) * s
-            cv2.circle(img, (int(round(cx * 16)), int(round(cy * 16))), int(round(0.3 * sq * 16)), 0, -1,
-                       cv2.LINE_AA, shift=4)
+            cv2.circle(
+                img,
+                (int(round(cx * 16)), int(round(cy * 16))),
+                int(round(0.3 * sq * 16)),
+                0,
+                -1,
+                cv2.LINE_AA,
+                shift=4,
+            )
         origin = np.array([pad + sq, pad + sq], float)
     else:
         raise ValueError(f"board_image: unknown target kind {target.kind!r}")
@@ -60,9 +67,18 @@ def _maps(params, T, uv):
     return p[..., :2], lam > 0
 
 
-def render_images(camera: Camera, target: Target, T_cam_target, image_size: tuple[int, int], *,
-                  key=None, blur: float = 0.7, noise: float = 2.0, supersample: int = 2,
-                  background: int = 128) -> np.ndarray:
+def render_images(
+    camera: Camera,
+    target: Target,
+    T_cam_target,
+    image_size: tuple[int, int],
+    *,
+    key=None,
+    blur: float = 0.7,
+    noise: float = 2.0,
+    supersample: int = 2,
+    background: int = 128,
+) -> np.ndarray:
     """Gray uint8 images ``(N, height, width)`` of ``target`` seen through ``camera`` (distortion
     included) at the poses ``T_cam_target`` ``(N, 4, 4)``: each pixel's ray meets the board plane and
     samples the printed board (``cv2.remap``), ``supersample`` x ``supersample`` samples averaged per
@@ -86,8 +102,14 @@ def render_images(camera: Camera, target: Target, T_cam_target, image_size: tupl
         mx = (p[..., 0] * s + origin[0] - 0.5).astype(np.float32)
         my = (p[..., 1] * s + origin[1] - 0.5).astype(np.float32)
         mx[~front] = -1e6
-        img = cv2.remap(board, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
-                        borderValue=float(background))
+        img = cv2.remap(
+            board,
+            mx,
+            my,
+            cv2.INTER_LINEAR,
+            borderMode=cv2.BORDER_CONSTANT,
+            borderValue=float(background),
+        )
         if ss > 1:
             img = cv2.resize(img, (w, h), interpolation=cv2.INTER_AREA)
         if blur > 0:

@@ -38,7 +38,11 @@ class Target(eqx.Module):
         return (self.cols - 1, self.rows - 1)
 
     def __repr__(self) -> str:
-        extra = f", marker={self.marker}, dictionary={self.dictionary}" if self.kind == "charuco" else ""
+        extra = (
+            f", marker={self.marker}, dictionary={self.dictionary}"
+            if self.kind == "charuco"
+            else ""
+        )
         return f"Target({self.kind}, rows={self.rows}, cols={self.cols}, square={self.square}{extra}, P={self.num_points})"
 
 
@@ -61,10 +65,14 @@ def chessboard(rows: int, cols: int, square: float) -> Target:
     """Chessboard of ``rows x cols`` squares of side ``square``: ``(rows-1)*(cols-1)`` interior
     corners, origin at the first corner the detector reports, ``x`` along its rows."""
     _check_grid("chessboard", rows, cols, square, 3)
-    return Target(_inner_corners(rows, cols, float(square)), "chessboard", int(rows), int(cols), float(square))
+    return Target(
+        _inner_corners(rows, cols, float(square)), "chessboard", int(rows), int(cols), float(square)
+    )
 
 
-def charuco(rows: int, cols: int, square: float, marker: float, dictionary: str = "DICT_6X6_250") -> Target:
+def charuco(
+    rows: int, cols: int, square: float, marker: float, dictionary: str = "DICT_6X6_250"
+) -> Target:
     """ChArUco board of ``rows x cols`` squares (``cv2.aruco.CharucoBoard((cols, rows), ...)``), ArUco
     markers of side ``marker`` from ``dictionary`` (an ``cv2.aruco`` name). Points are the
     ``(rows-1)*(cols-1)`` chessboard corners by ChArUco id: the board frame has its origin at the outer
@@ -72,9 +80,13 @@ def charuco(rows: int, cols: int, square: float, marker: float, dictionary: str 
     ``((j % (cols-1) + 1) * square, (j // (cols-1) + 1) * square, 0)``."""
     _check_grid("charuco", rows, cols, square, 2)
     if not np.isfinite(marker) or not 0 < marker < square:
-        raise ValueError(f"charuco: marker must be a positive length below square ({square}), got {marker!r}")
+        raise ValueError(
+            f"charuco: marker must be a positive length below square ({square}), got {marker!r}"
+        )
     if not isinstance(dictionary, str) or not dictionary.startswith("DICT_"):
-        raise ValueError(f"charuco: dictionary must be an OpenCV name such as 'DICT_6X6_250', got {dictionary!r}")
+        raise ValueError(
+            f"charuco: dictionary must be an OpenCV name such as 'DICT_6X6_250', got {dictionary!r}"
+        )
     pts = _inner_corners(rows, cols, float(square))
     pts[:, :2] += float(square)
     return Target(pts, "charuco", int(rows), int(cols), float(square), float(marker), dictionary)
@@ -89,7 +101,9 @@ def circle_grid(rows: int, cols: int, spacing: float, asymmetric: bool = False) 
     i, j = i.ravel(), j.ravel()
     x = (2 * j + i % 2) * spacing if asymmetric else j * spacing
     pts = np.stack([x, i * spacing, np.zeros(i.size)], -1).astype(np.float64)
-    return Target(pts, "circle_grid", int(rows), int(cols), float(spacing), asymmetric=bool(asymmetric))
+    return Target(
+        pts, "circle_grid", int(rows), int(cols), float(spacing), asymmetric=bool(asymmetric)
+    )
 
 
 def parse_target(spec: str) -> Target:
