@@ -267,9 +267,15 @@ _DEFAULT_KEY = np.zeros(2, np.uint32)  # jax.random.PRNGKey(0), without an eager
 _BUCKETS = (4, 6, 8, 12, 16, 24, 32, 48, 64, 96, 128, 192, 256, 384, 512, 768, 1024)
 
 
-def bucket_size(n: int) -> int:
-    """The padded size for ``n`` measurements: the next bucket (``n`` itself beyond the last)."""
-    return next((b for b in _BUCKETS if b >= n), n)
+# One problem at a time the cost is the per-operation overhead, not the padded size: few, coarse
+# buckets, so that calibrating data sets of many sizes compiles two or three programs.
+_SINGLE_BUCKETS = (24, 64, 256, 1024)
+
+
+def bucket_size(n: int, single: bool = False) -> int:
+    """The padded size for ``n`` measurements: the next bucket (``n`` itself beyond the last);
+    ``single``: for one problem (coarser buckets)."""
+    return next((b for b in (_SINGLE_BUCKETS if single else _BUCKETS) if b >= n), n)
 
 
 def _pad(T, n_to):
@@ -297,7 +303,7 @@ def _run(fn, what, P, Q, names, min_count, noise, ransac_threshold, key, options
     # Plain numpy for every small argument: each eager jnp call would be a dispatch of its own.
     ones = np.ones(2)
     n = P.shape[-3]
-    n_pad = n if (traced or cfg.ransac) else bucket_size(n)
+    n_pad = n if (traced or cfg.ransac) else bucket_size(n, single=np.ndim(P) == 3)
     if not traced:
         P, Q = _pad(P, n_pad), _pad(Q, n_pad)
     valid = np.arange(n_pad) < n
@@ -394,6 +400,7 @@ def hand_eye(
     points=None,
     camera=None,
     refine_intrinsics: bool = False,
+    fixed=(),
 ) -> CalibrationResult:
     """Hand-eye calibration from absolute poses (or, with ``pixels``, from the target's corners).
 
@@ -420,11 +427,12 @@ def hand_eye(
             2 motions with non-parallel axes), inlier test in rotation and translation, consensus
             refit; the mask is ``inliers``.
         unit: length unit for ``summary()``.
-        pixels, mask, points, camera, refine_intrinsics: instead of ``T_cam_target``, the target
-            corners seen at each station (``(N, P, 2)`` pixels, ``(N, P)`` mask, ``(P, 3)`` target
-            points, a :class:`jaxcal.vision.Camera`): maximum likelihood over the reprojection error
-            (:func:`jaxcal.vision.reprojection_hand_eye`, whose result is returned; ``r.Y`` the
-            target pose, ``r.rms_px``), optionally refining the intrinsics.
+        pixels, mask, points, camera, refine_intrinsics, fixed: instead of ``T_cam_target``, the
+            target corners seen at each station (``(N, P, 2)`` pixels, ``(N, P)`` mask, ``(P, 3)``
+            target points, a :class:`jaxcal.vision.Camera`): maximum likelihood over the
+            reprojection error (:func:`jaxcal.vision.reprojection_hand_eye`, whose result is
+            returned; ``r.Y`` the target pose, ``r.rms_px``), optionally refining the intrinsics
+            except the names in ``fixed`` (e.g. ``("k3",)``).
 
     Gradients: ``jax.grad`` through the result is the exact derivative of this call (implicit
     function theorem through both driver solves, the estimated noise included), except for discrete
@@ -451,7 +459,7 @@ def hand_eye(
             mask = np.isfinite(np.asarray(pixels)).all(-1)
         return reprojection_hand_eye(
             T_base_gripper, pixels, mask, points, camera, setup=setup, refine_intrinsics=refine_intrinsics,
-            robust=robust, robust_threshold=robust_threshold, unit=unit,
+            robust=robust, robust_threshold=robust_threshold, unit=unit, fixed=tuple(fixed),
         )
     if T_cam_target is None:
         raise ValueError("hand_eye: T_cam_target is required (or pixels=, points=, camera= for corners)")

@@ -43,7 +43,8 @@ def _core(A, B, init_X, init_Y, noise, method, init, max_steps, unit):
     else:
         x0 = (init_X, init_Y)
     x, cov, std, rank, cond, s2, steps, code, r_raw = rf.fit(
-        axyb_residual, x0, data, noise, floor_t, max_steps, method == "lm"
+        axyb_residual, x0, data, noise, floor_t, max_steps, method == "lm",
+        recentre=0 if init_X is None else 1,  # a closed-form start needs no re-centring solve
     )
     spread = jnp.minimum(rf.axis_spread(A), rf.axis_spread(B))
     code = jnp.where(spread < rf.AXIS_SPREAD_TOL, _status.DEGENERATE, code)

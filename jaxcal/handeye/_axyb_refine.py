@@ -47,13 +47,18 @@ def rms_parts(r):
     return rot, trans
 
 
-def noise_weights(r, p, floor_t):
+def noise_weights(r, p, floor_t, mask=None):
     """Per-component weights ``1/sigma`` from residuals at an estimate (closed forms; dof-corrected,
-    floored so a perfect fit gives large finite weights)."""
-    m = r.size
-    corr = m / max(m - p, 1)
-    s_rot = jnp.maximum(jnp.sqrt(jnp.mean(r[:, :3] ** 2) * corr), 1e-7)
-    s_t = jnp.maximum(jnp.sqrt(jnp.mean(r[:, 3:] ** 2) * corr), floor_t)
+    floored at ``1e-7`` rad and ``floor_t`` so a perfect fit gives large finite weights, with a finite
+    gradient). ``mask`` (``(N,)``, 0 or 1): the rows that count."""
+    rows = jnp.ones(r.shape[0], r.dtype) if mask is None else jnp.asarray(mask, r.dtype)
+    n = jnp.sum(rows)
+    sq = jnp.where(rows[:, None] > 0, r * r, 0.0)
+    corr = 6 * n / jnp.maximum(6 * n - p, 1.0)
+    v_rot = jnp.sum(sq[:, :3]) / jnp.maximum(3 * n, 1.0) * corr
+    v_t = jnp.sum(sq[:, 3:]) / jnp.maximum(3 * n, 1.0) * corr
+    s_rot = jnp.sqrt(jnp.maximum(v_rot, 1e-14))
+    s_t = jnp.sqrt(jnp.maximum(v_t, floor_t**2))
     return jnp.concatenate([jnp.full(3, 1.0 / s_rot), jnp.full(3, 1.0 / s_t)])
 
 
@@ -68,14 +73,16 @@ def translation_floor(*poses):
     return 1e-7 * jnp.maximum(scale, 1.0e-300) + 1e-300
 
 
-def refine(residual_fn, x0, data, noise, floor_t, max_steps, mask=None):
+def refine(residual_fn, x0, data, noise, floor_t, max_steps, mask=None, recentre: int = 1):
     """Joint refinement of the poses in the tuple ``x0`` on the driver (Levenberg-Marquardt);
     returns the driver's :class:`~jaxcal.solve.Solution`.
 
     With ``noise = (sigma_R, sigma_t)`` the residuals are whitened by it and the covariance is
-    ``(J^T J)^-1``. Without, the driver estimates the two sigmas at a first optimum (translations
-    weighted by the data's length scale there) and solves again whitened by them; the covariance is
-    ``s^2 (J^T J)^-1``. ``mask`` (``(N,)``, 0 or 1) drops measurements.
+    ``(J^T J)^-1``. Without, the driver estimates the two sigmas at a first optimum (weighted by
+    the sigmas of the start's own residuals, :func:`noise_weights`) and solves again whitened by
+    them; the covariance is ``s^2 (J^T J)^-1``. ``mask`` (``(N,)``, 0 or 1) drops measurements.
+    ``recentre``: extra solves before those (the driver's option; 0 for starts already close, e.g.
+    closed forms).
     """
     n = jax.eval_shape(lambda: residual_fn(tuple(Pose(T) for T in x0), data)).shape[0]
     rows = jnp.ones((n, 1), x0[0].dtype) if mask is None else mask[:, None].astype(x0[0].dtype)
@@ -84,14 +91,26 @@ def refine(residual_fn, x0, data, noise, floor_t, max_steps, mask=None):
         w = known_weights(noise, x0[0].dtype)[None, :] * rows
         kw = dict(noise="known")
     else:
+        # The first optimum, where the driver estimates the two sigmas, must already weigh rotation
+        # against translation about right: with a wrong ratio one group's noise leaks into the other's
+        # residuals there (translations weighted by the data's length scale, 1 rad ~ 3.6 m in the
+        # 1-sigma test's cell, inflated sigma_t by 5 %). The start's residuals (a closed form, close)
+        # give that ratio; a non-finite start falls back to the length scale.
         length = floor_t * 1e7
-        w = jnp.concatenate([jnp.ones(3, x0[0].dtype), jnp.full(3, 1.0 / length)])[None, :] * rows
+        w_len = jnp.concatenate([jnp.ones(3, x0[0].dtype), jnp.full(3, 1.0 / length)])
+        w1 = noise_weights(residual_fn(xs, data), 6 * len(x0), floor_t, rows[:, 0])
+        w1 = jnp.where(jnp.all(jnp.isfinite(w1)), w1, w_len)
+        w = w1[None, :] * rows
+        # The driver compares the floors with the sigmas of the *weighted* residuals: 1e-7 rad and
+        # floor_t in those units (floor_t itself there meant 1e-7 length^2, 1.3 mm in that cell, above
+        # its 0.5 mm noise: sigma_t came out 2.6x too large).
         kw = dict(noise="estimate", noise_groups=NOISE_GROUPS,
-                  noise_floor=jnp.stack([jnp.asarray(1e-7, x0[0].dtype), floor_t]))
-    return least_squares(residual_fn, xs, data, weights=w, method="lm", max_steps=max_steps, **kw)
+                  noise_floor=jnp.stack([1e-7 * w1[0], floor_t * w1[3]]))
+    return least_squares(residual_fn, xs, data, weights=w, method="lm", max_steps=max_steps,
+                         recentre=recentre, **kw)
 
 
-def fit(residual_fn, x, data, noise, floor_t, max_steps, lm: bool):
+def fit(residual_fn, x, data, noise, floor_t, max_steps, lm: bool, recentre: int = 1):
     """Refine the start ``x`` (a tuple of poses) when ``lm``, else keep it, and linearise there.
 
     Returns ``(x, cov, std, rank, condition, s2, steps, code, residuals)``; rank and covariance by
@@ -100,7 +119,7 @@ def fit(residual_fn, x, data, noise, floor_t, max_steps, lm: bool):
     """
     p = 6 * len(x)
     if lm:
-        sol = refine(residual_fn, x, data, noise, floor_t, max_steps)
+        sol = refine(residual_fn, x, data, noise, floor_t, max_steps, recentre=recentre)
         x = tuple(sol.x)
         cov, std, rank, cond, s2 = sol.covariance, sol.std, sol.rank, sol.condition, sol.noise_variance
         code, steps = sol.status_code, sol.num_steps
