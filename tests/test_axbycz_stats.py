@@ -29,7 +29,6 @@ def errors(r, c):
     return np.concatenate([np.asarray(se3.local(T_true, T)) for T, T_true in ((r.X, c.X), (r.Y, c.Y), (r.Z, c.Z))], -1)
 
 
-@pytest.mark.slow  # KNOWN FAILING since the one-driver change (ratios up to 1.9 on Y/Z translation): open
 def test_one_sigma_matches_empirical_spread():
     c = jc.sim.multi_robot_cell(jax.random.PRNGKey(20), 20, n_fixed_a=8, n_fixed_c=8, noise_rotation=0.0, noise_translation=0.0)
     keys = jax.random.split(jax.random.PRNGKey(21), TRIALS)
