@@ -37,3 +37,25 @@ def test_normal_equations_match_jacfwd(rotation_noise):
     np.testing.assert_allclose(np.asarray(r * w).ravel(), rw, atol=1e-12)
     np.testing.assert_allclose(H, J.T @ J, rtol=0, atol=1e-12 * float(jnp.abs(H).max()))
     np.testing.assert_allclose(g, J.T @ rw, rtol=0, atol=1e-12 * float(jnp.abs(g).max()))
+
+
+def test_axyb_normal_equations_match_jacfwd():
+    from jaxcal.handeye import _axyb
+
+    cell = jc.sim.robot_world_cell(jax.random.PRNGKey(5), 6)
+    A, B = jnp.asarray(cell.T_base_gripper), jnp.asarray(cell.T_cam_world)
+    X = jnp.asarray(cell.X) @ se3.exp(jnp.array([0.03, 0.01, -0.02, 0.01, 0.02, -0.01]))
+    Y = jnp.asarray(cell.Y) @ se3.exp(jnp.array([-0.02, 0.04, 0.01, -0.03, 0.01, 0.02]))
+    data = (A, B, pf.pack(se3.inverse(A), B))  # any poses serve for the derivative check
+    w = jnp.asarray(np.random.default_rng(1).uniform(0.1, 2.0, (6, 6)))
+
+    def weighted(d):
+        x = (jc.solve.Pose(X @ se3.exp(d[:6])), jc.solve.Pose(Y @ se3.exp(d[6:])))
+        return (_axyb.axyb_residual(x, data) * w).ravel()
+
+    J = jax.jacfwd(weighted)(jnp.zeros(12))
+    rw = weighted(jnp.zeros(12))
+    r, H, g = _axyb.axyb_normal_equations((jc.solve.Pose(X), jc.solve.Pose(Y)), data, w)
+    np.testing.assert_allclose(np.asarray(r * w).ravel(), rw, atol=1e-12)
+    np.testing.assert_allclose(H, J.T @ J, rtol=0, atol=1e-12 * float(jnp.abs(H).max()))
+    np.testing.assert_allclose(g, J.T @ rw, rtol=0, atol=1e-12 * float(jnp.abs(g).max()))

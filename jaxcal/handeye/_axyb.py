@@ -16,6 +16,7 @@ import numpy as np
 from .. import _checks
 from ..lie import _se3 as se3
 from ..solve import _status
+from . import _axxb_pose as pose_form
 from . import _axyb_closed as closed
 from . import _axyb_refine as rf
 
@@ -28,13 +29,26 @@ _CLOSED = {"shah": closed.shah, "li": closed.li}
 
 def axyb_residual(x, data):
     """Predicted minus measured ``B_i = Y^-1 A_i X`` (``(N, 6)``, unweighted)."""
-    A, B = data
+    A, B = data[0], data[1]
     X, Y = x[0].T, x[1].T
     return rf.pose_residual(se3.inverse(Y) @ A @ X, B)
 
 
+# x = (X, Y) in the driver's order; the hand-eye pose form orders its unknowns the other way round.
+_SWAP = np.r_[6:12, 0:6]
+
+
+def axyb_normal_equations(x, data, w):
+    """Closed-form ``(r, H, g)`` of :func:`axyb_residual` for the driver: ``B_i ~ Y^-1 A_i X`` is the
+    hand-eye pose form ``C_i ~ X'^-1 G_i^-1 Y'`` with ``X' = Y``, ``G_i = A_i^-1``, ``Y' = X`` and the
+    residual's sign flipped (``H`` and ``g`` unchanged by it); ``data[2]`` is
+    ``pose_form.pack(inv(A), B)``."""
+    r, H, g = pose_form.normal_equations(x[1].T, x[0].T, data[2], w)
+    return -r, H[_SWAP][:, _SWAP], g[_SWAP]
+
+
 def _core(A, B, init_X, init_Y, noise, method, init, max_steps, unit):
-    data = (A, B)
+    data = (A, B, pose_form.pack(se3.inverse(A), B))
     floor_t = rf.translation_floor(A, B)
     if method != "lm":
         x0 = _CLOSED[method](A, B)
@@ -45,6 +59,7 @@ def _core(A, B, init_X, init_Y, noise, method, init, max_steps, unit):
     x, cov, std, rank, cond, s2, steps, code, r_raw = rf.fit(
         axyb_residual, x0, data, noise, floor_t, max_steps, method == "lm",
         recentre=0 if init_X is None else 1,  # a closed-form start needs no re-centring solve
+        normal_equations=axyb_normal_equations,
     )
     spread = jnp.minimum(rf.axis_spread(A), rf.axis_spread(B))
     code = jnp.where(spread < rf.AXIS_SPREAD_TOL, _status.DEGENERATE, code)

@@ -73,7 +73,8 @@ def translation_floor(*poses):
     return 1e-7 * jnp.maximum(scale, 1.0e-300) + 1e-300
 
 
-def refine(residual_fn, x0, data, noise, floor_t, max_steps, mask=None, recentre: int = 1):
+def refine(residual_fn, x0, data, noise, floor_t, max_steps, mask=None, recentre: int = 1,
+           normal_equations=None):
     """Joint refinement of the poses in the tuple ``x0`` on the driver (Levenberg-Marquardt);
     returns the driver's :class:`~jaxcal.solve.Solution`.
 
@@ -82,7 +83,7 @@ def refine(residual_fn, x0, data, noise, floor_t, max_steps, mask=None, recentre
     the sigmas of the start's own residuals, :func:`noise_weights`) and solves again whitened by
     them; the covariance is ``s^2 (J^T J)^-1``. ``mask`` (``(N,)``, 0 or 1) drops measurements.
     ``recentre``: extra solves before those (the driver's option; 0 for starts already close, e.g.
-    closed forms).
+    closed forms). ``normal_equations``: the residual's closed-form ``(r, H, g)`` (driver option).
     """
     n = jax.eval_shape(lambda: residual_fn(tuple(Pose(T) for T in x0), data)).shape[0]
     rows = jnp.ones((n, 1), x0[0].dtype) if mask is None else mask[:, None].astype(x0[0].dtype)
@@ -107,10 +108,11 @@ def refine(residual_fn, x0, data, noise, floor_t, max_steps, mask=None, recentre
         kw = dict(noise="estimate", noise_groups=NOISE_GROUPS,
                   noise_floor=jnp.stack([1e-7 * w1[0], floor_t * w1[3]]))
     return least_squares(residual_fn, xs, data, weights=w, method="lm", max_steps=max_steps,
-                         recentre=recentre, **kw)
+                         recentre=recentre, normal_equations=normal_equations, **kw)
 
 
-def fit(residual_fn, x, data, noise, floor_t, max_steps, lm: bool, recentre: int = 1):
+def fit(residual_fn, x, data, noise, floor_t, max_steps, lm: bool, recentre: int = 1,
+        normal_equations=None):
     """Refine the start ``x`` (a tuple of poses) when ``lm``, else keep it, and linearise there.
 
     Returns ``(x, cov, std, rank, condition, s2, steps, code, residuals)``; rank and covariance by
@@ -119,7 +121,8 @@ def fit(residual_fn, x, data, noise, floor_t, max_steps, lm: bool, recentre: int
     """
     p = 6 * len(x)
     if lm:
-        sol = refine(residual_fn, x, data, noise, floor_t, max_steps, recentre=recentre)
+        sol = refine(residual_fn, x, data, noise, floor_t, max_steps, recentre=recentre,
+                     normal_equations=normal_equations)
         x = tuple(sol.x)
         cov, std, rank, cond, s2 = sol.covariance, sol.std, sol.rank, sol.condition, sol.noise_variance
         code, steps = sol.status_code, sol.num_steps
