@@ -15,7 +15,7 @@ def main(argv=None) -> int:
     for name in names:
         print(f"\n== {name} ==", flush=True)
         module = importlib.import_module(f"bench.{name}")
-        run = getattr(module, "main")
+        run = module.main
         takes_argv = "argv" in inspect.signature(run).parameters
         run([]) if takes_argv else run()
     return 0

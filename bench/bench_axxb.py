@@ -1,4 +1,5 @@
-"""Hand-eye AX=XB: jaxcal (one vmapped call, and per call) against cv2.calibrateHandEye's five methods.
+"""Hand-eye AX=XB: jaxcal (one vmapped call, and per call) against cv2.calibrateHandEye's five
+methods.
 
 The same simulated eye-in-hand problems for every method (20 stations each, camera noise 0.1 deg /
 0.5 mm per axis, lengths in mm). OpenCV is called once per problem in a Python loop; jaxcal solves
@@ -32,7 +33,8 @@ CV = {
 
 
 def _cv2_solve(G, C, method):
-    """OpenCV's gripper2base = T_base_gripper, target2cam = T_cam_target; returns cam2gripper = X."""
+    """OpenCV's gripper2base = T_base_gripper, target2cam = T_cam_target; returns cam2gripper =
+    X."""
     R, t = cv2.calibrateHandEye(
         list(G[:, :3, :3]),
         list(G[:, :3, 3:4]),
@@ -112,7 +114,8 @@ def main(argv=None):
     for name, per_prob, _, comp, (e_deg, e_mm) in rows:
         cs = f"{comp:10.1f}" if comp is not None else f"{'-':>10}"
         print(
-            f"{name:18} {per_prob * 1e3:11.4f} {cs} {park / per_prob:17.1f}x {e_deg:13.5f} {e_mm:12.4f}"
+            f"{name:18} {per_prob * 1e3:11.4f} {cs} {park / per_prob:17.1f}x "
+            f"{e_deg:13.5f} {e_mm:12.4f}"
         )
     return rows
 

@@ -24,7 +24,8 @@ CV = {"cv2 SHAH": cv2.CALIB_ROBOT_WORLD_HAND_EYE_SHAH, "cv2 LI": cv2.CALIB_ROBOT
 
 
 def _cv2_solve(A, B, method):
-    """OpenCV's A X = Z B with A = T_cam_world, B = T_gripper_base: returns (T_world_base, T_cam_gripper)."""
+    """OpenCV's A X = Z B with A = T_cam_world, B = T_gripper_base: returns (T_world_base,
+    T_cam_gripper)."""
     R_bw, t_bw, R_gc, t_gc = cv2.calibrateRobotWorldHandEye(
         list(A[:, :3, :3]),
         list(A[:, :3, 3:4]),
@@ -99,7 +100,8 @@ def main(argv=None):
         f"({jax.devices()[0].platform}, {jax.device_count()} device)"
     )
     print(
-        f"{'method':14} {'batched ms/prob':>15} {'per call ms':>12} {'compile s':>10} {'vs best cv2':>11} "
+        f"{'method':14} {'batched ms/prob':>15} {'per call ms':>12} {'compile s':>10} "
+        f"{'vs best cv2':>11} "
         f"{'X deg':>8} {'X mm':>7} {'Y deg':>8} {'Y mm':>7}"
     )
     for name, per_prob, per_call, comp, e in rows:

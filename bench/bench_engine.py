@@ -56,7 +56,8 @@ def _cv2_park(G, C):
 
 
 def _fresh_process(code: str, cache_dir: str | None) -> float:
-    """Wall time of ``python -c code`` in a new process (the persistent cache off, or in a folder)."""
+    """Wall time of ``python -c code`` in a new process (the persistent cache off, or in a
+    folder)."""
     env = dict(os.environ)
     if cache_dir is None:
         env["JAXCAL_NO_CACHE"] = "1"
@@ -219,7 +220,8 @@ def main(argv=None):
                 t = time.perf_counter()
                 subprocess.run(cli, check=True, env=env, capture_output=True)
                 print(
-                    f"second `jaxcal calibrate hand-eye` on the same files: {time.perf_counter() - t:.1f} s wall"
+                    f"second `jaxcal calibrate hand-eye` on the same files: "
+                    f"{time.perf_counter() - t:.1f} s wall"
                 )
     return rows
 

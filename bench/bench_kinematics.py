@@ -4,12 +4,12 @@
 Each robot is a UR5e (mm) with random errors of 1 mm / 0.1 deg on every DH parameter, measured by a
 6-D tracker (0.02 mm / 0.002 deg) at the same 50 joint configurations. Unknowns: base and tool
 frames and the 16 identifiable DH errors (jaxcal's identifiability report on the configurations).
-scipy minimises the same residual (``log(T_meas^-1 T_pred)``, weighted by the tracker noise) from the
-same start with its LM and finite-difference Jacobian. Accuracy: held-out position error against
+scipy minimises the same residual (``log(T_meas^-1 T_pred)``, weighted by the tracker noise) from
+the same start with its LM and finite-difference Jacobian. Accuracy: held-out position error against
 fresh tracker measurements at 50 other configurations (the noise floor is the true robot's).
 
-Run: ``.venv/bin/python -m bench.bench_kinematics [--robots 1000] [--scipy 100]`` (scipy is timed per
-robot on the first ``--scipy`` robots: 1000 of them take minutes).
+Run: ``.venv/bin/python -m bench.bench_kinematics [--robots 1000] [--scipy 100]`` (scipy is timed
+per robot on the first ``--scipy`` robots: 1000 of them take minutes).
 """
 
 from __future__ import annotations
@@ -179,7 +179,8 @@ def main(argv=None):
         f"   (compile + first call {t_first:.1f} s, {ok:.1%} ok)"
     )
     print(
-        f"{'scipy least_squares loop':<28}{t_sp / n_sp * 1e3:>11.2f} ms{np.median(err_sp):>21.4f} mm"
+        f"{'scipy least_squares loop':<28}{t_sp / n_sp * 1e3:>11.2f} "
+        f"ms{np.median(err_sp):>21.4f} mm"
         f"   ({n_sp} robots)"
     )
     print(f"{'  jaxcal on those robots':<28}{'':>14}{np.median(err_jax[:n_sp]):>21.4f} mm")

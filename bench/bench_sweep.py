@@ -102,18 +102,22 @@ def main(n_problems: int = N_PROBLEMS, n_loop: int = 300) -> None:
 
     jax_err = np.median(np.asarray(sweep.translation_error))
     print(
-        f"{n_problems} eye-in-hand problems x {N_POSES} poses, noise 0.1 deg / 0.5 mm, {jax.local_device_count()} device(s)"
+        f"{n_problems} eye-in-hand problems x {N_POSES} poses, noise 0.1 deg / 0.5 mm, "
+        f"{jax.local_device_count()} device(s)"
     )
     print(f"{'solver':<34} {'problems/s':>12} {'ratio vs cv2':>13} {'median trans err (mm)':>22}")
     print(
-        f"{'jaxcal hand_eye lm (vmapped)':<34} {jax_rate:12.1f} {jax_rate / cv_rate:13.1f} {jax_err:22.4f}"
+        f"{'jaxcal hand_eye lm (vmapped)':<34} {jax_rate:12.1f} "
+        f"{jax_rate / cv_rate:13.1f} {jax_err:22.4f}"
     )
     print(f"{'cv2 PARK, Python loop':<34} {cv_rate:12.1f} {1.0:13.1f} {np.median(cv_err):22.4f}")
     print(
-        f"{'scipy least_squares lm, loop':<34} {sp_rate:12.1f} {sp_rate / cv_rate:13.2f} {np.median(sp_err):22.4f}"
+        f"{'scipy least_squares lm, loop':<34} {sp_rate:12.1f} {sp_rate / cv_rate:13.2f} "
+        f"{np.median(sp_err):22.4f}"
     )
     print(
-        f"(compile + first 1024-problem sweep: {compile_s:.1f} s; loops timed on {n_loop} and {n_scipy} problems)"
+        f"(compile + first 1024-problem sweep: {compile_s:.1f} s; loops timed on {n_loop} "
+        f"and {n_scipy} problems)"
     )
 
 

@@ -1,14 +1,16 @@
 """jaxcal.vision benchmarks.
 
-``real``: the real eye-to-hand ChArUco set (``shared/data/rct_charuco``, 15 usable images): reprojection
-RMS (px) over all corners and leave-one-image-out prediction RMS (px) of the held-out image's corners
-from its robot pose, for (a) OpenCV ``calibrateCamera`` + its per-image poses + ``calibrateHandEye``
-(best of its five methods by training RMS), (b) pose-based ``jaxcal.hand_eye(method="lm")`` on the
-poses of ``jaxcal.calibrate_camera``, (c) reprojection LM (:func:`jaxcal.vision.reprojection_hand_eye`)
-with those intrinsics, (d) reprojection LM refining the intrinsics too.
+``real``: the real eye-to-hand ChArUco set (``shared/data/rct_charuco``, 15 usable images):
+reprojection RMS (px) over all corners and leave-one-image-out prediction RMS (px) of the held-out
+image's corners from its robot pose, for (a) OpenCV ``calibrateCamera`` + its per-image poses +
+``calibrateHandEye`` (best of its five methods by training RMS), (b) pose-based
+``jaxcal.hand_eye(method="lm")`` on the poses of ``jaxcal.calibrate_camera``, (c) reprojection LM
+(:func:`jaxcal.vision.reprojection_hand_eye`) with those intrinsics, (d) reprojection LM refining
+the intrinsics too.
 
-``batch``: runs ``bench/bench_vision_batch.py`` (reprojection LM over many simulated cells: one vmapped
-jaxcal call vs the OpenCV pipeline in a Python loop and vs ``scipy.optimize.least_squares``).
+``batch``: runs ``bench/bench_vision_batch.py`` (reprojection LM over many simulated cells: one
+vmapped jaxcal call vs the OpenCV pipeline in a Python loop and vs
+``scipy.optimize.least_squares``).
 
 Run: ``.venv/bin/python -m bench.bench_vision real [--data DIR]`` or ``... batch [--cells 1000]``
 """
@@ -25,11 +27,11 @@ import jax.numpy as jnp
 import numpy as np
 
 import jaxcal as jc
-from jaxcal import vision as V
+from jaxcal import vision
 from jaxcal.lie import se3
 from jaxcal.vision._handeye import target_pose
 
-TGT = V.charuco(7, 5, 0.036195, 0.018256, "DICT_6X6_250")
+TGT = vision.charuco(7, 5, 0.036195, 0.018256, "DICT_6X6_250")
 PTS = np.asarray(TGT.points)
 CV = {
     "TSAI": cv2.CALIB_HAND_EYE_TSAI,
@@ -66,10 +68,10 @@ def rms(cam, X, Y, T, px, m):
 
 def fit_opencv(T, px, m, size):
     objp = [PTS[mi] for mi in m]
-    imgp = [p[mi] for p, mi in zip(px, m)]
+    imgp = [p[mi] for p, mi in zip(px, m, strict=False)]
     _, K, d, rv, tv = cv2.calibrateCamera(objp, imgp, size, None, None)
-    cam = V.Camera(K, d.ravel())
-    C = np.stack([_mat(cv2.Rodrigues(r)[0], t) for r, t in zip(rv, tv)])
+    cam = vision.Camera(K, d.ravel())
+    C = np.stack([_mat(cv2.Rodrigues(r)[0], t) for r, t in zip(rv, tv, strict=False)])
     Tinv = np.asarray(se3.inverse(T))  # eye-to-hand: gripper2base <- base2gripper
     best = None
     for name, flag in CV.items():
@@ -93,8 +95,8 @@ def fit_jaxcal(T, px, m, size):
     C = c.T_cam_target
     Xb = jc.hand_eye(T, C, setup="eye_to_hand", method="lm").X
     Yb = target_pose(Xb, T, C, "eye_to_hand")
-    rc = V.reprojection_hand_eye(T, px, m, PTS, c.camera, setup="eye_to_hand", X0=Xb, Y0=Yb)
-    rd = V.reprojection_hand_eye(
+    rc = vision.reprojection_hand_eye(T, px, m, PTS, c.camera, setup="eye_to_hand", X0=Xb, Y0=Yb)
+    rd = vision.reprojection_hand_eye(
         T, px, m, PTS, c.camera, setup="eye_to_hand", X0=rc.X, Y0=rc.Y, refine_intrinsics=True
     )
     return (
@@ -105,8 +107,8 @@ def fit_jaxcal(T, px, m, size):
 
 
 def real(data: Path):
-    ds = V.load_rct_charuco(data)
-    obs = V.detect(ds.images, TGT)
+    ds = vision.load_rct_charuco(data)
+    obs = vision.detect(ds.images, TGT)
     keep = obs.counts >= 6
     T = ds.T_base_wrist[keep]
     px, m = np.asarray(obs.pixels)[keep], np.asarray(obs.mask)[keep]

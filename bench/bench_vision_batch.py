@@ -1,26 +1,29 @@
-"""Batched reprojection hand-eye: many simulated cells in one vmapped jaxcal call, against the OpenCV
-pipeline in a Python loop and against ``scipy.optimize.least_squares`` on the same residual.
+"""Batched reprojection hand-eye: many simulated cells in one vmapped jaxcal call, against the
+OpenCV pipeline in a Python loop and against ``scipy.optimize.least_squares`` on the same residual.
 
 Cells: :func:`jaxcal.vision.hand_eye_cell` (corner-only simulator, no rendering), eye-in-hand, the
 shipped 7x5 ChArUco board (24 corners, those outside the 1600x1200 image masked), 0.3 px Gaussian
 pixel noise, ``--stations`` robot stations per cell (default 20).
 
-- OpenCV: per cell, ``cv2.solvePnP`` (iterative) on every image, then ``cv2.calibrateHandEye`` (PARK),
+- OpenCV: per cell, ``cv2.solvePnP`` (iterative) on every image, then ``cv2.calibrateHandEye``
+(PARK),
   all in a Python loop; timed over every cell.
 - jaxcal: ``jax.jit(jax.vmap(vision.reprojection_hand_eye))`` over all cells in one call: per-image
   PnP start (homography), pose-based ``hand_eye(method="lm")``, then maximum likelihood over every
   corner on the ``jaxcal.least_squares`` driver, covariance included. Timed on its second call
   (the first, compilation included, is printed too).
-- scipy: ``least_squares(method="lm")`` on the same reprojection residual written in numpy (X and the
-  target pose Y as rotation vector + translation increments, Jacobian by finite differences), started
-  from the OpenCV pipeline's X (and the Y it implies), on the first ``--scipy-cells`` cells; timed
-  per cell (the solve only: the start is the OpenCV row's work). Its X is also compared with jaxcal's
-  (the same optimum up to the tolerances).
+- scipy: ``least_squares(method="lm")`` on the same reprojection residual written in numpy (X and
+the
+  target pose Y as rotation vector + translation increments, Jacobian by finite differences),
+  started from the OpenCV pipeline's X (and the Y it implies), on the first ``--scipy-cells`` cells;
+  timed per cell (the solve only: the start is the OpenCV row's work). Its X is also compared with
+  jaxcal's (the same optimum up to the tolerances).
 
 Errors of X against the truth: medians over the cells each method ran on. Ratios are of per-cell
 times measured in this run.
 
-Run: ``.venv/bin/python -m bench.bench_vision_batch [--cells 1000] [--stations 20] [--scipy-cells 100]``
+Run: ``.venv/bin/python -m bench.bench_vision_batch [--cells 1000] [--stations 20] [--scipy-cells
+100]``
 """
 
 from __future__ import annotations
@@ -35,11 +38,11 @@ import jax.numpy as jnp
 import numpy as np
 from scipy.optimize import least_squares as scipy_least_squares
 
-from jaxcal import vision as V
+from jaxcal import vision
 from jaxcal.lie import se3
 from jaxcal.vision._handeye import target_pose
 
-TGT = V.charuco(7, 5, 0.036195, 0.018256, "DICT_6X6_250")
+TGT = vision.charuco(7, 5, 0.036195, 0.018256, "DICT_6X6_250")
 PTS = np.asarray(TGT.points)
 
 
@@ -103,8 +106,8 @@ def opencv_cell(T, px, m, K, d):
 
 
 def run(cells: int = 1000, stations: int = 20, scipy_cells: int = 100, seed: int = 0) -> dict:
-    cam = V.default_camera()
-    prob = V.hand_eye_cell(jax.random.PRNGKey(seed), stations, noise_px=0.3, shape=(cells,))
+    cam = vision.default_camera()
+    prob = vision.hand_eye_cell(jax.random.PRNGKey(seed), stations, noise_px=0.3, shape=(cells,))
     T, px, m = (np.asarray(a) for a in (prob.T_base_gripper, prob.pixels, prob.mask))
     K, d = np.asarray(cam.K), np.asarray(cam.dist)
     params = np.asarray(cam.params)
@@ -116,7 +119,7 @@ def run(cells: int = 1000, stations: int = 20, scipy_cells: int = 100, seed: int
         X_cv[b], C_cv[b] = opencv_cell(T[b], px[b], m[b], K, d)
     t_cv = (time.perf_counter() - t0) / cells
 
-    f = jax.jit(jax.vmap(lambda T, px, m: V.reprojection_hand_eye(T, px, m, PTS, cam)))
+    f = jax.jit(jax.vmap(lambda T, px, m: vision.reprojection_hand_eye(T, px, m, PTS, cam)))
     t0 = time.perf_counter()
     r = jax.block_until_ready(f(T, px, m))
     t_first = time.perf_counter() - t0
@@ -181,21 +184,29 @@ def run(cells: int = 1000, stations: int = 20, scipy_cells: int = 100, seed: int
 def report(s: dict) -> str:
     n, ns = s["cells"], s["scipy_cells"]
     lines = [
-        f"{n} simulated eye-in-hand cells x {s['stations']} stations, 0.3 px noise, {s['corners'] / (n * s['stations']):.1f} "
+        f"{n} simulated eye-in-hand cells x {s['stations']} stations, 0.3 px noise, "
+        f"{s['corners'] / (n * s['stations']):.1f} "
         f"corners per image (24-corner ChArUco, 1600x1200); jaxcal status ok: {s['ok']}/{n}",
         "",
-        "| method | per cell (ms) | jaxcal faster by | median X rotation error (deg) | median X translation error (mm) |",
+        "| method | per cell (ms) | jaxcal faster by | median X rotation error (deg) | "
+        "median X translation error (mm) |",
         "|---|---|---|---|---|",
-        f"| OpenCV `solvePnP` + `calibrateHandEye` PARK (Python loop, {n} cells) | {1e3 * s['t_cv']:.3f} | "
+        f"| OpenCV `solvePnP` + `calibrateHandEye` PARK (Python loop, {n} cells) | "
+        f"{1e3 * s['t_cv']:.3f} | "
         f"{s['t_cv'] / s['t_jc']:.1f}x | {s['err_cv'][0]:.4f} | {s['err_cv'][1]:.3f} |",
-        f"| jaxcal `reprojection_hand_eye`, one vmapped call ({n} cells; first call {s['t_first']:.1f} s) | "
+        f"| jaxcal `reprojection_hand_eye`, one vmapped call ({n} cells; first call "
+        f"{s['t_first']:.1f} s) | "
         f"{1e3 * s['t_jc']:.3f} | 1x | {s['err_jc'][0]:.4f} | {s['err_jc'][1]:.3f} |",
         f"| scipy `least_squares` lm, numpy residual, from OpenCV's X ({ns} cells, solve only) | "
-        f"{1e3 * s['t_sp']:.3f} | {s['t_sp'] / s['t_jc']:.1f}x | {s['err_sp'][0]:.4f} | {s['err_sp'][1]:.3f} |",
+        f"{1e3 * s['t_sp']:.3f} | {s['t_sp'] / s['t_jc']:.1f}x | {s['err_sp'][0]:.4f} | "
+        f"{s['err_sp'][1]:.3f} |",
         "",
-        f"On the {ns} scipy cells: OpenCV {s['err_cv_sub'][0]:.4f} deg / {s['err_cv_sub'][1]:.3f} mm, jaxcal "
-        f"{s['err_jc_sub'][0]:.4f} deg / {s['err_jc_sub'][1]:.3f} mm (medians); scipy vs jaxcal X at most "
-        f"{s['sp_vs_jc'][0]:.2e} deg / {s['sp_vs_jc'][1]:.2e} mm apart; scipy median {s['nfev']:.0f} residual "
+        f"On the {ns} scipy cells: OpenCV {s['err_cv_sub'][0]:.4f} deg / "
+        f"{s['err_cv_sub'][1]:.3f} mm, jaxcal "
+        f"{s['err_jc_sub'][0]:.4f} deg / {s['err_jc_sub'][1]:.3f} mm (medians); scipy vs "
+        f"jaxcal X at most "
+        f"{s['sp_vs_jc'][0]:.2e} deg / {s['sp_vs_jc'][1]:.2e} mm apart; scipy median "
+        f"{s['nfev']:.0f} residual "
         "evaluations per cell (finite-difference Jacobian included).",
     ]
     return "\n".join(lines)

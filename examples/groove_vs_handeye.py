@@ -6,7 +6,8 @@ Setup (millimetres): a robot carries a tool whose groove frame is known from CAD
 (``T_flange_tool``); a tracked marker is glued to the tool at an unknown ``T_marker_tool``. The
 quantity of interest is ``X = T_flange_marker``:
 - groove methods: the robot holds still, a pivot-calibrated tracked probe traces the tool's X and Y
-  grooves and touches its origin, giving ``T_marker_tool``; then ``X = T_flange_tool @ inv(T_marker_tool)``;
+  grooves and touches its origin, giving ``T_marker_tool``; then ``X = T_flange_tool @
+  inv(T_marker_tool)``;
 - AX=XB: ``jc.hand_eye`` (maximum likelihood ``"lm"``) on 15 robot stations and marker poses.
 Evaluation: for held-out motions ``A = inv(G_k) G_k+1`` the predicted marker motion ``inv(X) A X``
 is compared with the measured one ``inv(M_k) M_k+1`` (rotation deg, translation mm). The row
@@ -99,11 +100,16 @@ def one_trial(key):
         trans_noise_rms=0.0,
     )
     k7 = jax.random.split(ks[7], 4)
-    noisy = lambda k, T: track(k, T)
+
+    def noisy(k, T):
+        return track(k, T)
+
     Tx, Ty, To, Tm = (
         noisy(k, T)
         for k, T in zip(
-            k7, (s.T_cam_probe_x, s.T_cam_probe_y, s.T_cam_probe_origin, s.T_cam_marker)
+            k7,
+            (s.T_cam_probe_x, s.T_cam_probe_y, s.T_cam_probe_origin, s.T_cam_marker),
+            strict=False,
         )
     )
     out = {}

@@ -1,11 +1,11 @@
 """Absolute accuracy before and after kinematic calibration, on simulated robots.
 
 Each robot (UR5e, Puma 560; millimetres) gets random errors of 1 mm / 0.1 deg on every DH parameter.
-A 6-D tracker (0.02 mm / 0.002 deg) or a laser tracker's reflector (0.02 mm, positions only) measures
-the tool at 50 random joint configurations; jaxcal identifies the base and tool frames and every DH
-error the data determine (the report says which it fixes and why). Accuracy is the position error
-at 50 other configurations, against fresh measurements there; the noise floor is what the true robot
-scores against the same measurements.
+A 6-D tracker (0.02 mm / 0.002 deg) or a laser tracker's reflector (0.02 mm, positions only)
+measures the tool at 50 random joint configurations; jaxcal identifies the base and tool frames and
+every DH error the data determine (the report says which it fixes and why). Accuracy is the position
+error at 50 other configurations, against fresh measurements there; the noise floor is what the true
+robot scores against the same measurements.
 
     python examples/kinematics_accuracy.py [--configs 50] [--seed 0]
 """
@@ -67,7 +67,8 @@ def main(argv=None):
         if i == 0:
             print(r.summary(), "\n")
     print(
-        f"held-out position error (rms over 50 configurations, mm), {args.configs} calibration configurations"
+        f"held-out position error (rms over 50 configurations, mm), {args.configs} "
+        f"calibration configurations"
     )
     print(
         f"{'robot':<9}{'data':<7}{'unknowns':>9}{'fixed':>7}{'nominal':>10}{'calibrated':>12}"
@@ -75,7 +76,8 @@ def main(argv=None):
     )
     for name, kind, nu, nf, nom, cal, floor, status in rows:
         print(
-            f"{name:<9}{kind:<7}{nu:>9}{nf:>7}{nom:>10.4f}{cal:>12.4f}{floor:>13.4f}{cal / floor:>7.2f}  {status}"
+            f"{name:<9}{kind:<7}{nu:>9}{nf:>7}{nom:>10.4f}{cal:>12.4f}{floor:>13.4f}"
+            f"{cal / floor:>7.2f}  {status}"
         )
 
 

@@ -32,10 +32,11 @@ import jax
 
 jax.config.update("jax_cpu_enable_async_dispatch", False)  # see above
 
-import numpy as np
+# The rest only after JAX's CPU settings above (hence E402).
+import numpy as np  # noqa: E402
 
-import jaxcal as jc
-from jaxcal.lie import se3
+import jaxcal as jc  # noqa: E402
+from jaxcal.lie import se3  # noqa: E402
 
 
 def errors(r, cell):
@@ -60,14 +61,17 @@ def one_sigma(r):
 
 
 def plot(ej, et, path, n_cells):
-    """Box plots of the per-cell rotation and translation errors of X, Y, Z: joint vs 2-step (PNG)."""
+    """Box plots of the per-cell rotation and translation errors of X, Y, Z: joint vs 2-step
+    (PNG)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
     fig = Figure(figsize=(10, 4))
     FigureCanvasAgg(fig)
     for ax, (i, label) in zip(
-        fig.subplots(1, 2), ((0, "rotation error (deg)"), (1, "translation error (mm)"))
+        fig.subplots(1, 2),
+        ((0, "rotation error (deg)"), (1, "translation error (mm)")),
+        strict=False,
     ):
         data, pos, colors = [], [], []
         for k, n in enumerate("XYZ"):
@@ -76,7 +80,7 @@ def plot(ej, et, path, n_cells):
                 pos.append(3 * k + j)
                 colors.append(c)
         bp = ax.boxplot(data, positions=pos, widths=0.7, patch_artist=True, showfliers=False)
-        for patch, c in zip(bp["boxes"], colors):
+        for patch, c in zip(bp["boxes"], colors, strict=False):
             patch.set_facecolor(c)
         ax.set_xticks([3 * k + 0.5 for k in range(3)], list("XYZ"))
         ax.set_ylabel(label)
@@ -132,13 +136,15 @@ def main():
     rt = jc.solve_axbycz(cells.A, cells.B, cells.C, method="two_step", unit="mm")
     ej, et = errors(rj, cells), errors(rt, cells)
     print(
-        f"over {args.cells} cells (all ok: joint {bool(np.all(rj.ok))}, 2-step {bool(np.all(rt.ok))}), RMS error:"
+        f"over {args.cells} cells (all ok: joint {bool(np.all(rj.ok))}, 2-step "
+        f"{bool(np.all(rt.ok))}), RMS error:"
     )
     print(f"{'':3} {'joint rot deg':>14} {'2-step rot deg':>15} {'joint mm':>10} {'2-step mm':>10}")
     for n in "XYZ":
         rms = lambda v: float(np.sqrt(np.mean(v**2)))  # noqa: E731
         print(
-            f"{n:3} {rms(ej[n][0]):14.4f} {rms(et[n][0]):15.4f} {rms(ej[n][1]):10.3f} {rms(et[n][1]):10.3f}"
+            f"{n:3} {rms(ej[n][0]):14.4f} {rms(et[n][0]):15.4f} {rms(ej[n][1]):10.3f} "
+            f"{rms(et[n][1]):10.3f}"
         )
     if args.plot:
         plot(ej, et, args.plot, args.cells)

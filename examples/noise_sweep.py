@@ -1,8 +1,8 @@
 """Monte-Carlo noise sweep for eye-in-hand AX=XB: jaxcal's maximum-likelihood LM vs Tsai vs Park.
 
 6 noise levels x 1000 trials, every trial a new random cell (20 stations, mm units); all trials of a
-level solve in one vectorised, compiled call. Prints median errors and 1-sigma coverage per level and
-writes noise_sweep.png (error vs noise with the predicted 1-sigma band).
+level solve in one vectorised, compiled call. Prints median errors and 1-sigma coverage per level
+and writes noise_sweep.png (error vs noise with the predicted 1-sigma band).
 
     python examples/noise_sweep.py [--trials 1000] [--plot noise_sweep.png]
 """
@@ -47,7 +47,8 @@ def main():
         problem, levels, args.trials, jax.random.PRNGKey(0), solvers, progress=True
     )
     print(
-        f"{len(levels)} levels x {args.trials} trials x {len(solvers)} methods in {time.perf_counter() - t0:.1f} s"
+        f"{len(levels)} levels x {args.trials} trials x {len(solvers)} methods in "
+        f"{time.perf_counter() - t0:.1f} s"
     )
     print(f"level 1.0 = {np.degrees(MAX_ROT):.2f} deg / {MAX_TRANS} mm per axis")
     for s in sweeps.values():

@@ -1,15 +1,16 @@
-"""PECNN vs hand-eye calibration on a simulated 6-DOF parallel platform (cf. Zhou et al., Table VIII).
+"""PECNN vs hand-eye calibration on a simulated 6-DOF parallel platform (cf. Zhou et al., Table
+VIII).
 
     .venv/bin/python examples/pecnn_table.py [--quick] [--png pecnn_table.png] [--seed 0]
 
-Data (jc.sim.parallel_robot_dataset): 25 LHS positions x 40 LHS attitudes = 1000 poses in a 50x30x30 mm
-box and 10/4/3 deg; split 9:1; each split's poses paired with a shuffled copy: 900 training and 100 test
-pairs ``(B, A)``: ``B`` the measured camera motion, ``A`` the robot motion as the controller reports it
-(nominal kinematics). The platform has joint and leg errors, the camera a pose-dependent bias, so ``A``
-is not exactly ``X B X^-1`` for any rigid ``X``.
+Data (jc.sim.parallel_robot_dataset): 25 LHS positions x 40 LHS attitudes = 1000 poses in a 50x30x30
+mm box and 10/4/3 deg; split 9:1; each split's poses paired with a shuffled copy: 900 training and
+100 test pairs ``(B, A)``: ``B`` the measured camera motion, ``A`` the robot motion as the
+controller reports it (nominal kinematics). The platform has joint and leg errors, the camera a
+pose-dependent bias, so ``A`` is not exactly ``X B X^-1`` for any rigid ``X``.
 
-Each method predicts ``A`` from ``B`` on the 100 test pairs; errors are the Euclidean distance of the
-predicted translation (mm) and the rotation angle (deg), mean +- sd over the test pairs:
+Each method predicts ``A`` from ``B`` on the 100 test pairs; errors are the Euclidean distance of
+the predicted translation (mm) and the rotation angle (deg), mean +- sd over the test pairs:
 - Tsai, LM: ``X`` from ``jc.solve_axxb`` on the training pairs, prediction ``X B X^-1``;
 - direct: ``X`` measured by an ideal external tracker with its own noise (no calibration fit);
 - simulator X: the exact ``X`` of the simulation (with non-rigid errors a fitted X can do better: it
@@ -17,7 +18,8 @@ predicted translation (mm) and the rotation angle (deg), mean +- sd over the tes
 - PECNN: ``jc.learn.fit_pecnn`` (100 epochs, Adam 1e-3, ensemble of 5 initialisations trained under
   vmap; the row is the ensemble mean; "members" gives the members' mean error +- sd across members);
 - PECNN+skip: the same with an affine skip path (our addition, not the paper's).
-Then PECNN with 100/300/900 training pairs, and everything again with the non-rigid errors set to zero.
+Then PECNN with 100/300/900 training pairs, and everything again with the non-rigid errors set to
+zero.
 """
 
 from __future__ import annotations
@@ -153,14 +155,16 @@ def main(argv=None):
 
     print()
     print(
-        f"{'method':<18} {'errors':<10} {'pairs':>5}   {'translation mm':<18}   {'rotation deg':<20}"
+        f"{'method':<18} {'errors':<10} {'pairs':>5}   {'translation mm':<18}   "
+        f"{'rotation deg':<20}"
     )
     for name, scenario, n, e, members in results:
         print(fmt(name, scenario, n, e, members))
     print()
     for scenario, n, kind, t in train_times:
         print(
-            f"training time ({scenario}, {n} pairs, {kind}, {epochs} epochs x {n_models} members): {t:.1f} s"
+            f"training time ({scenario}, {n} pairs, {kind}, {epochs} epochs x {n_models} "
+            f"members): {t:.1f} s"
         )
     print(f"total run time: {total:.1f} s (CPU: {jax.devices()[0].device_kind})")
     plot(results, args.png)
@@ -185,7 +189,8 @@ def plot(results, path):
     ax.set_yscale("log")
     ax.set_ylabel("translation error of predicted motion (mm)")
     ax.set_title(
-        "Predicted robot motion vs truth on 100 held-out pairs (blue: non-rigid errors, orange: none)"
+        "Predicted robot motion vs truth on 100 held-out pairs (blue: non-rigid errors, "
+        "orange: none)"
     )
     fig.tight_layout()
     fig.savefig(path, dpi=130)

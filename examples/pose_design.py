@@ -41,9 +41,10 @@ def scene(key, n_candidates=400):
 def design(arm, X, Y, q, k):
     J = jc.study.hand_eye_pose_jacobians(arm.forward(q), X, Y, SIGMA_ROT, SIGMA_T)
     sel = jc.study.select_poses(J, k)
-    jac1 = lambda qi: jc.study.hand_eye_pose_jacobians(
-        arm.forward(qi)[None], X, Y, SIGMA_ROT, SIGMA_T
-    )[0]  # noqa: E731
+
+    def jac1(qi):
+        return jc.study.hand_eye_pose_jacobians(arm.forward(qi)[None], X, Y, SIGMA_ROT, SIGMA_T)[0]
+
     q_ref, start, end = jc.study.refine_design(
         q[sel.indices], jac1, arm.joint_lower, arm.joint_upper, maxiter=30
     )
@@ -68,7 +69,9 @@ def plot(rows, path, k):
     fig = Figure(figsize=(10, 4))
     FigureCanvasAgg(fig)
     for ax, (i, label) in zip(
-        fig.subplots(1, 2), ((0, "rotation error (deg)"), (1, "translation error (mm)"))
+        fig.subplots(1, 2),
+        ((0, "rotation error (deg)"), (1, "translation error (mm)")),
+        strict=False,
     ):
         hi = max(np.quantile(v[i], 0.99) for v in rows.values())
         bins = np.linspace(0.0, hi, 40)

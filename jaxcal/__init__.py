@@ -50,8 +50,7 @@ __version__ = "0.1.0"
 
 
 if _typing.TYPE_CHECKING:  # what __getattr__ serves, spelled out for editors and type checkers
-    from . import cli as cli
-    from . import devices as devices
+    from . import cli as cli, devices as devices
     from ._api import (
         CalibrationResult as CalibrationResult,
         CylinderFit as CylinderFit,
@@ -133,8 +132,9 @@ def _import(module: str):
 
 
 def __getattr__(name: str):
-    # PEP 562: load on first access, then cache in the module's namespace. Private names fall through
-    # to the import system (so `from jaxcal import _checks` imports the submodule, no cycle).
+    # PEP 562: load on first access, then cache in the module's namespace. Private names fall
+    # through to the import system (so `from jaxcal import _checks` imports the submodule, no
+    # cycle).
     if name.startswith("_"):
         raise AttributeError(name)
     if name in _SUBPACKAGES:

@@ -45,7 +45,8 @@ def check_trailing_shape(name: str, value, trailing: tuple[int, ...], min_leadin
     shape = np.shape(value)
     k = len(trailing)
     ok = len(shape) >= k + min_leading and all(
-        want == -1 or got == want for got, want in zip(shape[len(shape) - k :], trailing)
+        want == -1 or got == want
+        for got, want in zip(shape[len(shape) - k :], trailing, strict=True)
     )
     if not ok:
         pretty = ", ".join("N" if t == -1 else str(t) for t in trailing)
@@ -53,12 +54,13 @@ def check_trailing_shape(name: str, value, trailing: tuple[int, ...], min_leadin
         raise ValueError(f"{name}: expected shape ({lead}{pretty}), got {tuple(shape)}")
 
 
-POSE_TOL = 1e-3  # |R^T R - I|, |det R - 1| and bottom-row error tolerated as rounding (6-digit or float32 files)
+# |R^T R - I|, |det R - 1| and bottom-row error tolerated as rounding (6-digit or float32 files)
+POSE_TOL = 1e-3
 
 
 def _det3(R: np.ndarray) -> np.ndarray:
-    """Determinants of ``(..., 3, 3)`` matrices by the cofactor formula (numpy's LAPACK ``det`` costs
-    a call per matrix)."""
+    """Determinants of ``(..., 3, 3)`` matrices by the cofactor formula (numpy's LAPACK ``det``
+    costs a call per matrix)."""
     return (
         R[..., 0, 0] * (R[..., 1, 1] * R[..., 2, 2] - R[..., 1, 2] * R[..., 2, 1])
         - R[..., 0, 1] * (R[..., 1, 0] * R[..., 2, 2] - R[..., 1, 2] * R[..., 2, 0])
@@ -135,17 +137,17 @@ def rigid_poses(name: str, T, *, tol: float = POSE_TOL, min_count: int | None = 
     """Validate poses at the Python boundary and snap them onto SE(3).
 
     Accepts nested lists, ints, float32 or float64 arrays of shape ``(..., 4, 4)``; returns
-    ``(T_fixed, max_correction)``: float64 numpy poses whose rotation blocks are the nearest rotations
-    (polar projection) and bottom rows exactly ``[0, 0, 0, 1]``, and the largest Frobenius norm of
-    ``T_fixed - T`` over the poses (0.0 for exact input; about 1e-6 for poses printed to 6 digits or
-    stored in float32). Inside a JAX transformation (tracers) only the shape is checked and
-    ``(T, 0.0)`` comes back unchanged.
+    ``(T_fixed, max_correction)``: float64 numpy poses whose rotation blocks are the nearest
+    rotations (polar projection) and bottom rows exactly ``[0, 0, 0, 1]``, and the largest Frobenius
+    norm of ``T_fixed - T`` over the poses (0.0 for exact input; about 1e-6 for poses printed to 6
+    digits or stored in float32). Inside a JAX transformation (tracers) only the shape is checked
+    and ``(T, 0.0)`` comes back unchanged.
 
     Raises:
         TypeError: for a string or other non-array input.
         ValueError: naming ``name``, the first bad index and the defect: wrong shape, NaN/inf, fewer
-            than ``min_count`` poses, a bottom row, ``|det R - 1|`` or ``|R^T R - I|`` beyond ``tol``,
-            or a reflection.
+            than ``min_count`` poses, a bottom row, ``|det R - 1|`` or ``|R^T R - I|`` beyond
+            ``tol``, or a reflection.
     """
     if is_traced(T):
         check_trailing_shape(name, T, (4, 4), min_leading=0 if min_count is None else 1)

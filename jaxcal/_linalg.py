@@ -3,16 +3,15 @@
 Why not ``jnp.linalg``: under ``vmap`` on CPU each batched LAPACK call (``syevd``, ``gesdd``,
 ``potrf``...) fans its batch out over XLA's intra-op thread pool and blocks until it is done. When
 the thunk executor runs two such calls at once on a pool with as many threads (two cores), both
-workers wait for each other forever: the batched solve hangs in ``block_until_ready`` (seen here with
-jaxlib 0.10.2, stack in ``jax::ParallelBatchMap``). These routines are elementwise arithmetic on
-the batch, which never blocks, and for matrices of size 3 to 12 they are also faster.
+workers wait for each other forever: the batched solve hangs in ``block_until_ready`` (seen here
+with jaxlib 0.10.2, stack in ``jax::ParallelBatchMap``). These routines are elementwise arithmetic
+on the batch, which never blocks, and for matrices of size 3 to 12 they are also faster.
 """
 
 from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 SWEEPS = {2: 2, 3: 5, 4: 5, 6: 6, 8: 7, 9: 7}
 
@@ -82,7 +81,7 @@ def _eigh_unrolled(A, sweeps):
 
     def sweep(_, carry):
         a, v = carry
-        a = dict(zip(upper, a))
+        a = dict(zip(upper, a, strict=True))
         for p, q in pairs:
             a, v = rotate(a, v, p, q)
         return tuple(a[k] for k in upper), v
@@ -91,7 +90,7 @@ def _eigh_unrolled(A, sweeps):
     a0 = tuple(A[i, j] for i, j in upper)
     v0 = tuple(eye[i, j] for i in range(n) for j in range(n))
     a, v = jax.lax.fori_loop(0, sweeps, sweep, (a0, v0))
-    a = dict(zip(upper, a))
+    a = dict(zip(upper, a, strict=True))
     full = jnp.stack([jnp.stack([a[key(i, j)] for j in range(n)]) for i in range(n)])
     return full, jnp.stack(v).reshape(n, n)
 
@@ -209,8 +208,8 @@ def det3(M):
 
 
 def horn_matrix(M):
-    """Horn's symmetric 4x4 ``N`` of a 3x3 ``M``: ``q^T N q = tr(R(q)^T M)`` for unit ``q = (w, x, y, z)``
-    (Horn 1987, eq. 43)."""
+    """Horn's symmetric 4x4 ``N`` of a 3x3 ``M``: ``q^T N q = tr(R(q)^T M)`` for unit ``q = (w, x,
+    y, z)`` (Horn 1987, eq. 43)."""
     m = M
     return jnp.array(
         [
@@ -223,10 +222,10 @@ def horn_matrix(M):
 
 
 def nearest_rotation(M):
-    """The rotation closest to a 3x3 ``M`` in the Frobenius norm (maximiser of ``tr(R^T M)``), never a
-    reflection: the unit quaternion of the largest eigenvalue of Horn's ``N`` (:func:`horn_matrix`),
-    equivalent to ``U diag(1, 1, det(U V^T)) V^T`` of the SVD. A rank-1 ``M``, which fixes no rotation,
-    leaves the answer anywhere in the family that fits it."""
+    """The rotation closest to a 3x3 ``M`` in the Frobenius norm (maximiser of ``tr(R^T M)``), never
+    a reflection: the unit quaternion of the largest eigenvalue of Horn's ``N``
+    (:func:`horn_matrix`), equivalent to ``U diag(1, 1, det(U V^T)) V^T`` of the SVD. A rank-1
+    ``M``, which fixes no rotation, leaves the answer anywhere in the family that fits it."""
     _, V = eigh(horn_matrix(M))
     return quat_to_matrix(V[:, -1])
 
@@ -251,8 +250,8 @@ def pinv_solve(N, b, rel_tol: float = 1e-12):
 
 
 def sym_solve(H, b, rel_tol: float = 1e-12):
-    """``H^-1 b`` for a symmetric (possibly indefinite) ``H``; directions with ``|eigenvalue|`` below
-    ``rel_tol`` times the largest are left out."""
+    """``H^-1 b`` for a symmetric (possibly indefinite) ``H``; directions with ``|eigenvalue|``
+    below ``rel_tol`` times the largest are left out."""
     evals, evecs = eigh(H)
     big = jnp.maximum(jnp.max(jnp.abs(evals)), 1e-300)
     good = jnp.abs(evals) > rel_tol * big
@@ -261,7 +260,8 @@ def sym_solve(H, b, rel_tol: float = 1e-12):
 
 
 def cholesky(A):
-    """Lower Cholesky factor of a symmetric positive definite ``(n, n)`` matrix (column by column)."""
+    """Lower Cholesky factor of a symmetric positive definite ``(n, n)`` matrix (column by
+    column)."""
     n = A.shape[-1]
     L = jnp.zeros_like(A)
     for j in range(n):
@@ -299,7 +299,8 @@ def lstsq(M, b, rel_tol: float = 1e-12):
 
 
 def svd_top(K):
-    """Top singular triple ``(u, s, v)`` of a small ``(m, n)`` ``K`` (from the eigenvectors of ``K^T K``)."""
+    """Top singular triple ``(u, s, v)`` of a small ``(m, n)`` ``K`` (from the eigenvectors of ``K^T
+    K``)."""
     evals, V = eigh(K.T @ K)
     v = V[:, -1]
     u = K @ v
@@ -317,14 +318,15 @@ _sequential_null_vector = jax.custom_batching.sequential_vmap(_smallest_right_si
 
 
 def null_vector(M):
-    """Unit right singular vector of the smallest singular value of ``(m, n)`` ``M``, for matrices too
-    large for Jacobi (``n`` ~ 90). No gradient flows through it: it serves closed-form *starts*."""
+    """Unit right singular vector of the smallest singular value of ``(m, n)`` ``M``, for matrices
+    too large for Jacobi (``n`` ~ 90). No gradient flows through it: it serves closed-form
+    *starts*."""
     return _sequential_null_vector(jax.lax.stop_gradient(M))
 
 
 def householder_qr(A):
-    """Householder QR of a tall ``(m, n)`` ``A`` (``m >= n``): ``(V, beta, R)`` with ``R`` the ``(n, n)``
-    upper triangle and column ``k`` of ``V`` (zero above row ``k``) the reflector
+    """Householder QR of a tall ``(m, n)`` ``A`` (``m >= n``): ``(V, beta, R)`` with ``R`` the ``(n,
+    n)`` upper triangle and column ``k`` of ``V`` (zero above row ``k``) the reflector
     ``H_k = I - beta_k v_k v_k^T`` (Golub & Van Loan, Algorithm 5.2.1; as accurate as LAPACK's
     ``geqrf``). A ``fori_loop`` over the columns with row masks keeps the compiled program small."""
     m, n = A.shape
@@ -377,8 +379,8 @@ def _safe_diag(R, rel_tol):
 
 
 def solve_upper(R, b, rel_tol: float = 1e-13):
-    """``R^-1 b`` by back substitution; components on a pivot below ``rel_tol`` times the largest are
-    set to zero (a rank-deficient ``R`` gives a finite basic solution, never NaN)."""
+    """``R^-1 b`` by back substitution; components on a pivot below ``rel_tol`` times the largest
+    are set to zero (a rank-deficient ``R`` gives a finite basic solution, never NaN)."""
     n = R.shape[0]
     keep, d = _safe_diag(R, rel_tol)
 
@@ -410,8 +412,9 @@ def solve_upper_transpose(R, b, rel_tol: float = 1e-13):
 @jax.custom_jvp
 def eigh_ad(S):
     """:func:`eigh` with the analytic first-order perturbation rule as its derivative
-    (``dw = diag(V^T dS V)``, ``dV = V (F o V^T dS V)``, ``F_ij = 1 / (w_j - w_i)``; pairs closer than
-    rounding get ``F = 0``, so a repeated eigenvalue gives finite, not infinite, derivatives)."""
+    (``dw = diag(V^T dS V)``, ``dV = V (F o V^T dS V)``, ``F_ij = 1 / (w_j - w_i)``; pairs closer
+    than rounding get ``F = 0``, so a repeated eigenvalue gives finite, not infinite,
+    derivatives)."""
     return eigh(S)
 
 
@@ -428,8 +431,8 @@ def _eigh_ad_jvp(primals, tangents):
 
 
 def lstsq_ad(M, b, ridge: float = 1e-13):
-    """Least-squares ``x`` of ``M x = b`` (``(m, n)``, ``m >= n`` small, ``b`` a vector) by Cholesky on
-    the column-scaled normal equations with a rounding-level ridge: plain arithmetic, so its
+    """Least-squares ``x`` of ``M x = b`` (``(m, n)``, ``m >= n`` small, ``b`` a vector) by Cholesky
+    on the column-scaled normal equations with a rounding-level ridge: plain arithmetic, so its
     derivative is the exact least-squares derivative for full column rank, and a rank-deficient
     ``M`` gives a finite (ridge-regularised) answer instead of NaN. For the well-posed closed forms
     of the geometry fits (Kasa sphere and circle, the laser's linear step); :func:`lstsq` is the
@@ -479,8 +482,8 @@ def cho_solve_looped(L, b):
 def lstsq_cholesky(M, b, ridge: float = 1e-13):
     """Least-squares ``x`` of ``M x = b`` (``(m, n)``, ``m >= n``, ``b`` a vector) on the
     column-scaled normal equations with :func:`cholesky_looped` (a compiled program of constant size
-    and ``O(n^3)`` work, where :func:`lstsq`'s Jacobi eigen-solver loops over every pair of columns).
-    A rounding-level ridge keeps a rank-deficient ``M`` finite."""
+    and ``O(n^3)`` work, where :func:`lstsq`'s Jacobi eigen-solver loops over every pair of
+    columns). A rounding-level ridge keeps a rank-deficient ``M`` finite."""
     scale = jnp.sqrt(jnp.sum(M * M, axis=0))
     scale = jnp.where(scale > 0, scale, 1.0)
     Ms = M / scale

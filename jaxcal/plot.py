@@ -4,7 +4,8 @@ Every figure is built on matplotlib's object API (:class:`matplotlib.figure.Figu
 canvas attached), never through ``pyplot``: plotting here neither switches the user's backend (a
 notebook's inline or widget backend stays as it is) nor registers figures with pyplot's window
 manager. :func:`figure` and :func:`save` are the two primitives the plots below share; code that
-draws its own figure uses them the same way (``fig, axes = figure(1, 2)``, draw, ``save(fig, path)``).
+draws its own figure uses them the same way (``fig, axes = figure(1, 2)``, draw, ``save(fig,
+path)``).
 
 Angles are drawn in degrees, lengths in the data's own unit (named by ``unit``).
 """
@@ -29,8 +30,8 @@ __all__ = [
 def figure(nrows: int = 1, ncols: int = 1, **kwargs):
     """A new ``Figure`` (Agg canvas, not known to pyplot) and its axes, as ``plt.subplots`` returns
     them: ``(fig, axes)``; ``kwargs`` go to ``Figure`` (``figsize``, ``dpi``) or, for ``sharex``,
-    ``sharey``, ``squeeze``, ``width_ratios``, ``height_ratios``, ``subplot_kw`` and ``gridspec_kw``,
-    to ``Figure.subplots``."""
+    ``sharey``, ``squeeze``, ``width_ratios``, ``height_ratios``, ``subplot_kw`` and
+    ``gridspec_kw``, to ``Figure.subplots``."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -116,8 +117,9 @@ def plot_hand_eye_residuals(
 
 
 def _per_measurement(residuals, result):
-    """``(angle_rad (N,), distance (N,))`` from an explicit ``residuals`` or ``result.residuals``, or
-    ``None``. Accepts the pair or an ``(N, 6)`` tangent array ``[rotation (rad), translation]``."""
+    """``(angle_rad (N,), distance (N,))`` from an explicit ``residuals`` or ``result.residuals``,
+    or ``None``. Accepts the pair or an ``(N, 6)`` tangent array ``[rotation (rad),
+    translation]``."""
     if residuals is None:
         residuals = getattr(result, "residuals", None)
     if residuals is None:
@@ -152,7 +154,8 @@ def plot_calibration(
     Args:
         result: one (not batched) :class:`jaxcal.handeye.CalibrationResult`.
         path: PNG file to write.
-        residuals: per-measurement residuals, ``(angle_rad (N,), distance (N,))`` or an ``(N, 6)`` array
+        residuals: per-measurement residuals, ``(angle_rad (N,), distance (N,))`` or an ``(N, 6)``
+        array
             ``[rotation (rad), translation]``; default ``result.residuals`` where the result carries
             one, else only the 1-sigma are drawn.
         unit: length unit for the labels; default ``result.unit``.

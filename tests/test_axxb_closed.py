@@ -20,9 +20,8 @@ from test_axxb_helpers import (
 )
 
 import jaxcal as jc
-from jaxcal.handeye import _axxb_closed as cf
-from jaxcal.handeye import _motions as mo
-from jaxcal.lie import se3, so3
+from jaxcal.handeye import _axxb_closed as cf, _motions as mo
+from jaxcal.lie import so3
 
 CLOSED = ("tsai", "park", "horaud", "andreff", "daniilidis")
 ALL = CLOSED + ("lm",)
@@ -61,7 +60,7 @@ def test_noise_free_agrees_with_truth_and_opencv(method, clean, solved):
     X = np.asarray(r.X)
     assert np.abs(X - X_true).max() < 1e-9
     if method != "lm":
-        X_cv = np.array([cv_hand_eye(g, c, method) for g, c in zip(G[:50], C[:50])])
+        X_cv = np.array([cv_hand_eye(g, c, method) for g, c in zip(G[:50], C[:50], strict=True)])
         assert np.abs(X[:50] - X_cv).max() < 1e-9
 
 
@@ -108,7 +107,8 @@ def test_eye_to_hand(method):
 
 
 # --------------------------------------------------------------------------------------------
-# Pitfalls (docs/handeye.md, 'Pitfalls the implementation guards against'), on motions with the closed forms directly
+# Pitfalls (docs/handeye.md, 'Pitfalls the implementation guards against'), on motions with the
+# closed forms directly
 # --------------------------------------------------------------------------------------------
 
 
@@ -132,15 +132,18 @@ def _random_motions(rng, m=N_MOTIONS, angle_range=(0.3, 2.5), t_scale=0.5):
     axes = rng.normal(size=(m, 3))
     axes /= np.linalg.norm(axes, axis=1, keepdims=True)
     ang = rng.uniform(*angle_range, m)
-    return np.array([se3_np(a * w, rng.uniform(-t_scale, t_scale, 3)) for a, w in zip(axes, ang)])
+    return np.array(
+        [se3_np(a * w, rng.uniform(-t_scale, t_scale, 3)) for a, w in zip(axes, ang, strict=False)]
+    )
 
 
 @pytest.fixture(scope="module")
 def pitfall_cases():
-    """Six exact motion sets (docs/handeye.md, 'Pitfalls the implementation guards against'): hand-eye rotations at, near and away from 180
-    degrees (Tsai's tan(theta/2) diverges there) over motions that include exact and near 180-degree
-    turns (w ~ 0: the canonical quaternion sign is arbitrary), and orientation-only data (zero
-    translations: Andreff's right-hand side and Daniilidis' u1.w1 vanish)."""
+    """Six exact motion sets (docs/handeye.md, 'Pitfalls the implementation guards against'):
+    hand-eye rotations at, near and away from 180 degrees (Tsai's tan(theta/2) diverges there) over
+    motions that include exact and near 180-degree turns (w ~ 0: the canonical quaternion sign is
+    arbitrary), and orientation-only data (zero translations: Andreff's right-hand side and
+    Daniilidis' u1.w1 vanish)."""
     rng = np.random.default_rng(3)
     B = _random_motions(rng)
     for k, ang in ((0, np.pi), (1, np.pi - 1e-7), (2, np.pi - 1e-3)):

@@ -64,7 +64,8 @@ def _cv_pose(rng, min_theta, max_theta, tmin, tmax):
 
 
 def opencv_problem(rng, n_poses=10, noise=False):
-    """``(T_base_gripper (N,4,4), T_cam_target (N,4,4), X = T_gripper_cam)`` by OpenCV's protocol."""
+    """``(T_base_gripper (N,4,4), T_cam_target (N,4,4), X = T_gripper_cam)`` by OpenCV's
+    protocol."""
     d = np.pi / 180.0
     X = _cv_pose(rng, 10 * d, 50 * d, 0.05, 0.5)
     T_base_target = _cv_pose(rng, 5 * d, 85 * d, 0.5, 3.5)
@@ -83,7 +84,7 @@ def opencv_problem(rng, n_poses=10, noise=False):
 def opencv_batch(seed, n_problems, n_poses=10, noise=False):
     rng = np.random.default_rng(seed)
     out = [opencv_problem(rng, n_poses, noise) for _ in range(n_problems)]
-    return tuple(np.array(a) for a in zip(*out))
+    return tuple(np.array(a) for a in zip(*out, strict=False))
 
 
 def cv_hand_eye(G, C, method, setup="eye_in_hand"):
@@ -108,7 +109,7 @@ def rvec_tvec_diff(X_est, X_true):
     rv = np.array(
         [
             np.linalg.norm(rvec_of(a[:3, :3]) - rvec_of(b[:3, :3]))
-            for a, b in zip(X_est.reshape(-1, 4, 4), X_true.reshape(-1, 4, 4))
+            for a, b in zip(X_est.reshape(-1, 4, 4), X_true.reshape(-1, 4, 4), strict=True)
         ]
     )
     tv = np.linalg.norm(X_est[..., :3, 3] - X_true[..., :3, 3], axis=-1).reshape(-1)
@@ -253,7 +254,15 @@ ISSUE_24871_T_GRIPPER2BASE = np.array(
 
 def issue_24871():
     G = np.array(
-        [pose(R, t) for R, t in zip(ISSUE_24871_R_GRIPPER2BASE, ISSUE_24871_T_GRIPPER2BASE)]
+        [
+            pose(R, t)
+            for R, t in zip(ISSUE_24871_R_GRIPPER2BASE, ISSUE_24871_T_GRIPPER2BASE, strict=False)
+        ]
     )
-    C = np.array([pose(R, t) for R, t in zip(ISSUE_24871_R_TARGET2CAM, ISSUE_24871_T_TARGET2CAM)])
+    C = np.array(
+        [
+            pose(R, t)
+            for R, t in zip(ISSUE_24871_R_TARGET2CAM, ISSUE_24871_T_TARGET2CAM, strict=False)
+        ]
+    )
     return G, C, ISSUE_24871_X

@@ -18,8 +18,8 @@ N = 20
 
 @jax.jit
 def _solve_trials(G, C):
-    """The robot poses broadcast over the trials, one batched solve (compiled once, at module scope);
-    noise scales estimated from the residuals (the default)."""
+    """The robot poses broadcast over the trials, one batched solve (compiled once, at module
+    scope); noise scales estimated from the residuals (the default)."""
     return jc.robot_world_hand_eye(jnp.broadcast_to(G, C.shape), C, unit="mm")
 
 
@@ -40,8 +40,8 @@ def test_one_sigma_matches_empirical_spread():
     predicted = np.sqrt(np.mean(np.asarray(r.std) ** 2, axis=0))
     ratio = predicted / empirical
     assert np.all((ratio > 0.8) & (ratio < 1.25)), ratio
-    # The estimated noise scale matches the simulated one (s^2 about 1 by construction of the weights,
-    # so check the RMS residuals against the simulated per-component sigmas instead).
+    # The estimated noise scale matches the simulated one (s^2 about 1 by construction of the
+    # weights, so check the RMS residuals against the simulated per-component sigmas instead).
     assert abs(np.median(np.asarray(r.residual_rms_rotation)) / (np.sqrt(3) * sigma_r) - 1) < 0.1
     assert abs(np.median(np.asarray(r.residual_rms_translation)) / (np.sqrt(3) * sigma_t) - 1) < 0.1
     # No bias beyond a fraction of the spread.

@@ -4,11 +4,12 @@ Each (entry point, input) pair must end in one of
 - ``ok``: a result whose status is "ok" and whose every floating-point value is finite;
 - ``flagged``: a result returned with a non-ok status (rank deficient, not converged), never
   silently "ok";
-- ``error``: ``ValueError``/``TypeError`` whose message names the argument (or file) at fault, or for
+- ``error``: ``ValueError``/``TypeError`` whose message names the argument (or file) at fault, or
+for
   defects of the data as a whole (no motion, one rotation axis) the entry point;
-never another exception type, never "ok" with a non-finite value. Cases marked ``must="ok"`` are real
-inputs that have to calibrate (rounded prints, float32, nested lists); ``must="error"`` are defects
-that have to be refused.
+never another exception type, never "ok" with a non-finite value. Cases marked ``must="ok"`` are
+real inputs that have to calibrate (rounded prints, float32, nested lists); ``must="error"`` are
+defects that have to be refused.
 
 Poses are noise-free consistent scenes built here in numpy (independent of jaxcal.sim). N is fixed
 per entry point (8 poses, 12 where the method needs more) so that every case that reaches a solver
@@ -27,9 +28,8 @@ import jaxcal as jc
 from jaxcal.cli import main as cli_main
 
 N = 8
-N_BIG = (
-    12  # calibrate_laser needs >= 10 readings, solve_axbycz's Kronecker start >= 10 measurements
-)
+# calibrate_laser needs >= 10 readings, solve_axbycz's Kronecker start >= 10 measurements
+N_BIG = 12
 OUTCOMES: collections.Counter = collections.Counter()
 FLAGGED: list[str] = []  # results returned with a non-ok status, for the report
 
@@ -118,7 +118,10 @@ INT_Y = _pose(np.rint(_rot([np.pi / 2, 0, 0])), [900.0, 150.0, -40.0])
 def _robot(kind: str, n: int, seed: int = 0) -> np.ndarray:
     rng = np.random.default_rng(seed)
     return np.stack(
-        [_pose(R, t) for R, t in zip(_rotations(kind, n, rng), _translations(kind, n, rng))]
+        [
+            _pose(R, t)
+            for R, t in zip(_rotations(kind, n, rng), _translations(kind, n, rng), strict=False)
+        ]
     )
 
 
@@ -181,7 +184,7 @@ def _exact_scene(entry: str, kind: str) -> dict[str, np.ndarray]:
             R = _rotations(kind, N_BIG, rng)
         t = rng.uniform(-80, 80, size=(N_BIG, 3)) * np.array([1, 1, 0.3]) + np.array([0, 0, 100.0])
         t = np.rint(t) if kind == "integers" else t
-        T = np.stack([_pose(r, tt) for r, tt in zip(R, t)])
+        T = np.stack([_pose(r, tt) for r, tt in zip(R, t, strict=True)])
         o, u = (
             np.array([10.0, -5.0, 60.0]),
             np.array([0.05, -0.03, 1.0]) / np.linalg.norm([0.05, -0.03, 1.0]),

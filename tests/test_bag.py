@@ -4,7 +4,6 @@ the CLI."""
 
 import json
 import sys
-import warnings
 
 import jax
 import numpy as np
@@ -15,11 +14,17 @@ from jaxcal.lie import so3
 
 rosbags = pytest.importorskip("rosbags")
 from rosbags.rosbag1 import Writer as Writer1  # noqa: E402
-from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin  # noqa: E402
-from rosbags.rosbag2 import Writer as Writer2  # noqa: E402
-from rosbags.typesys import Stores, get_typestore  # noqa: E402
-
-from rosbags.typesys import get_types_from_msg  # noqa: E402
+from rosbags.rosbag2 import (  # noqa: E402
+    CompressionFormat,
+    CompressionMode,
+    StoragePlugin,
+    Writer as Writer2,
+)
+from rosbags.typesys import (  # noqa: E402
+    Stores,
+    get_types_from_msg,
+    get_typestore,
+)
 
 STORES = {1: get_typestore(Stores.ROS1_NOETIC), 2: get_typestore(Stores.ROS2_HUMBLE)}
 # Noetic's store has no tf2_msgs; its definition is one line (tf2_msgs/msg/TFMessage.msg).
@@ -127,7 +132,7 @@ class _Bag:
         roi = g["sensor_msgs/msg/RegionOfInterest"](
             x_offset=0, y_offset=0, height=0, width=0, do_rectify=False
         )
-        kw = dict(zip(names, (D_TRUE, K_TRUE.ravel(), np.eye(3).ravel(), P)))
+        kw = dict(zip(names, (D_TRUE, K_TRUE.ravel(), np.eye(3).ravel(), P), strict=False))
         msg = g["sensor_msgs/msg/CameraInfo"](
             header=self.header(t_ns, frame),
             height=480,

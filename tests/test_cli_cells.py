@@ -1,5 +1,5 @@
-"""``jaxcal calibrate robot-world`` and ``jaxcal calibrate axbycz`` end to end (subprocess) on pose files
-generated from ``jc.sim`` cells with known ground truth, plus the report helpers in process.
+"""``jaxcal calibrate robot-world`` and ``jaxcal calibrate axbycz`` end to end (subprocess) on pose
+files generated from ``jc.sim`` cells with known ground truth, plus the report helpers in process.
 
 Each subprocess pays JAX start-up and compilation: the two solving calls run side by side, and all
 calls share a persistent compilation cache in a temporary folder of this module, so the failing
@@ -17,9 +17,9 @@ import pytest
 
 import jaxcal as jc
 from jaxcal.cli import _calibrate_cells as cells
-from jaxcal.plot import plot_calibration
 from jaxcal.handeye._result import CalibrationResult
 from jaxcal.lie import se3
+from jaxcal.plot import plot_calibration
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 N = 12
@@ -120,8 +120,8 @@ def solved(rw, ab, env):
 
 
 def _within_5_sigma(doc, truth):
-    """Each unknown's right-perturbation error ``Log(T_true^-1 T_est)`` per component within 5 sigma,
-    and the sigma themselves small (a huge sigma would make the first check empty)."""
+    """Each unknown's right-perturbation error ``Log(T_true^-1 T_est)`` per component within 5
+    sigma, and the sigma themselves small (a huge sigma would make the first check empty)."""
     std = np.asarray(doc["std"], float)
     for k, (name, T_true) in enumerate(truth.items()):
         err = np.asarray(se3.log(se3.inverse(np.asarray(T_true)) @ np.asarray(doc[name])))
@@ -246,7 +246,8 @@ def test_help_explains_frames(env):
         assert s in proc.stdout, s
 
 
-# --- in process: residual conventions against ground truth, warnings, the plot ---------------------
+# --- in process: residual conventions against ground truth, warnings, the plot
+# ---------------------
 
 
 def test_residuals_vanish_at_the_truth(rw, ab):
@@ -258,7 +259,8 @@ def test_residuals_vanish_at_the_truth(rw, ab):
     _, m = ab
     ang, dist = cells.axbycz_residuals(m.A, m.B_true, m.C, m.X, m.Y, m.Z)
     assert ang.shape == (N,) and np.max(ang) < 1e-9 and np.max(dist) < 1e-8
-    # eye-to-hand: the gripper poses enter inverted (the sim's eye-to-hand cell is the inverse of this one)
+    # eye-to-hand: the gripper poses enter inverted (the sim's eye-to-hand cell is the inverse of
+    # this one)
     ang, dist = cells.robot_world_residuals(
         np.linalg.inv(c.T_base_gripper), c.T_cam_world_true, c.X, c.Y, "eye_to_hand"
     )

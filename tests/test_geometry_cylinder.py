@@ -1,5 +1,5 @@
-"""Cylinder (constrained quadric and geometric LM) and cube corner against simulated truth, including
-the partial-arc case (60 degree arc, 0.05 mm noise) against the Cramer-Rao bound."""
+"""Cylinder (constrained quadric and geometric LM) and cube corner against simulated truth,
+including the partial-arc case (60 degree arc, 0.05 mm noise) against the Cramer-Rao bound."""
 
 from __future__ import annotations
 
@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 import jaxcal as jc
-from jaxcal.geometry._cylinder import cylinder_residuals
 from jaxcal.geometry._common import perp_basis
+from jaxcal.geometry._cylinder import cylinder_residuals
 from jaxcal.lie import se3
 
 KEY = jax.random.PRNGKey(4)
@@ -28,7 +28,8 @@ def _coverage(err, std):
 
 @pytest.fixture(scope="module")
 def arc_fits():
-    """Noise-free element 0, then TRIALS noisy draws of a 60-degree arc; both methods, one call each."""
+    """Noise-free element 0, then TRIALS noisy draws of a 60-degree arc; both methods, one call
+    each."""
     clean = jc.sim.cylinder_points(KEY, POINT, AXIS, RADIUS, n=N, arc=np.pi / 3, length=40.0)
     P = jnp.concatenate(
         [clean[None], clean + SIGMA * jax.random.normal(jax.random.fold_in(KEY, 1), (TRIALS, N, 3))]
@@ -70,7 +71,8 @@ def test_lm_partial_arc_unbiased_at_cramer_rao_and_no_worse_than_quadric(arc_fit
     assert np.all(np.asarray(fl.status_code[1:]) == 0)
     err_lm = np.asarray(fl.radius[1:] - RADIUS)
     err_q = np.asarray(fq.radius[1:] - RADIUS)
-    # Cramer-Rao bound at the truth (the design is fixed): J of the orthogonal distances in the chart
+    # Cramer-Rao bound at the truth (the design is fixed): J of the orthogonal distances in the
+    # chart
     e1, e2 = perp_basis(AXIS)
     J = jax.jacfwd(lambda d: cylinder_residuals(AXIS, POINT, e1, e2, RADIUS, d, clean))(
         jnp.zeros(5)
@@ -109,7 +111,7 @@ def test_cube_corner_exact_and_coverage():
     ks = jax.random.split(jax.random.fold_in(KEY, 3), 3)
     faces = [
         jnp.concatenate([c[None], c + sigma * jax.random.normal(k, (TRIALS, *c.shape))])
-        for k, c in zip(ks, clean)
+        for k, c in zip(ks, clean, strict=False)
     ]
     f = jc.fit_cube_corner(*faces)
     assert np.all(f.status_code == 0)

@@ -1,5 +1,6 @@
 """Flange laser model calibration (beam origin and direction plus the scanned target) against
-simulated ILD1700-like scans: exact without noise, reported 1-sigma vs Monte-Carlo, identifiability."""
+simulated ILD1700-like scans: exact without noise, reported 1-sigma vs Monte-Carlo,
+identifiability."""
 
 from __future__ import annotations
 
@@ -11,11 +12,13 @@ import jaxcal as jc
 
 KEY = jax.random.PRNGKey(17)
 TRIALS = 200
-O = jnp.array([12.0, -8.0, 60.0])
+ORIGIN = jnp.array([12.0, -8.0, 60.0])
 U = jnp.array([0.05, -0.03, 1.0]) / jnp.linalg.norm(jnp.array([0.05, -0.03, 1.0]))
 N_PL = jnp.array([0.1, 0.05, 1.0]) / jnp.linalg.norm(jnp.array([0.1, 0.05, 1.0]))
 H_PL = 5.0
-START = dict(origin0=O + jnp.array([2.0, -1.0, 3.0]), direction0=U + jnp.array([0.03, 0.02, 0.0]))
+START = dict(
+    origin0=ORIGIN + jnp.array([2.0, -1.0, 3.0]), direction0=U + jnp.array([0.03, 0.02, 0.0])
+)
 
 
 def _plane_aims(key, n):
@@ -30,18 +33,24 @@ def _coverage(err, std):
 def _untilted(n):
     """The flange only translates: the plane normal in the flange frame never changes (§5)."""
     T = jc.sim.laser_poses(
-        jax.random.fold_in(KEY, 5), _plane_aims(jax.random.fold_in(KEY, 3), n), O, U, max_tilt=0.0
+        jax.random.fold_in(KEY, 5),
+        _plane_aims(jax.random.fold_in(KEY, 3), n),
+        ORIGIN,
+        U,
+        max_tilt=0.0,
     )
     T = T.at[:, :3, :3].set(T[0, :3, :3])
     beam = T[0, :3, :3] @ U
-    d = (H_PL - (jnp.einsum("nij,j->ni", T[:, :3, :3], O) + T[:, :3, 3]) @ N_PL) / (beam @ N_PL)
+    d = (H_PL - (jnp.einsum("nij,j->ni", T[:, :3, :3], ORIGIN) + T[:, :3, 3]) @ N_PL) / (
+        beam @ N_PL
+    )
     return T, d
 
 
 def test_plane_target_exact_coverage_and_identifiability():
     sigma = jc.sim.ILD1700_NOISE
-    T = jc.sim.laser_poses(KEY, _plane_aims(jax.random.fold_in(KEY, 1), 60), O, U)
-    scan = jc.sim.laser_scan(KEY, T, O, U, ("plane", N_PL, H_PL), noise=0.0)
+    T = jc.sim.laser_poses(KEY, _plane_aims(jax.random.fold_in(KEY, 1), 60), ORIGIN, U)
+    scan = jc.sim.laser_scan(KEY, T, ORIGIN, U, ("plane", N_PL, H_PL), noise=0.0)
     assert scan.num_dropped == 0 and np.all((scan.distances > 45) & (scan.distances < 95))
     n = scan.distances.shape[0]
     Tu, du = _untilted(n)
@@ -56,7 +65,7 @@ def test_plane_target_exact_coverage_and_identifiability():
     Tb = jnp.concatenate([jnp.broadcast_to(scan.T_base_flange, (TRIALS + 1, n, 4, 4)), Tu[None]])
     f = jc.calibrate_laser(Tb, d, "plane", **START)
     assert np.all(f.status_code[:-1] == 0)
-    np.testing.assert_allclose(f.origin[0], O, atol=1e-9)
+    np.testing.assert_allclose(f.origin[0], ORIGIN, atol=1e-9)
     np.testing.assert_allclose(f.direction[0], U, atol=1e-12)
     sgn = np.sign(np.asarray(f.plane_normal @ N_PL))
     np.testing.assert_allclose(f.plane_offset[0], sgn[0] * H_PL, atol=1e-9)
@@ -66,7 +75,7 @@ def test_plane_target_exact_coverage_and_identifiability():
     n_true = sgn[k, None] * N_PL
     err = jnp.concatenate(
         [
-            O - f.origin[k],
+            ORIGIN - f.origin[k],
             jnp.einsum("j,nkj->nk", U, eb),
             jnp.einsum("nj,nkj->nk", n_true, pb),
             (sgn[k] * H_PL - f.plane_offset[k])[:, None],
@@ -88,16 +97,16 @@ def test_sphere_target_exact():
     g = jax.random.normal(jax.random.fold_in(KEY, 4), (40, 3))
     g = g.at[:, 2].set(jnp.abs(g[:, 2]) + 0.5)
     g = g / jnp.linalg.norm(g, axis=-1, keepdims=True)
-    T = jc.sim.laser_poses(KEY, c + rho * g, O, U, max_tilt=0.3)
-    scan = jc.sim.laser_scan(KEY, T, O, U, ("sphere", c, rho), noise=0.0)
+    T = jc.sim.laser_poses(KEY, c + rho * g, ORIGIN, U, max_tilt=0.3)
+    scan = jc.sim.laser_scan(KEY, T, ORIGIN, U, ("sphere", c, rho), noise=0.0)
     f = jc.calibrate_laser(
         scan.T_base_flange,
         scan.distances,
         "sphere",
-        origin0=O + jnp.array([1.0, -1.0, 1.0]),
+        origin0=ORIGIN + jnp.array([1.0, -1.0, 1.0]),
         direction0=U,
     )
     assert f.status == "ok"
-    np.testing.assert_allclose(f.origin, O, atol=1e-9)
+    np.testing.assert_allclose(f.origin, ORIGIN, atol=1e-9)
     np.testing.assert_allclose(f.sphere_center, c, atol=1e-9)
     np.testing.assert_allclose(f.sphere_radius, rho, atol=1e-9)

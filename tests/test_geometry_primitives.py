@@ -10,7 +10,6 @@ import numpy as np
 import pytest
 
 import jaxcal as jc
-from jaxcal.lie import se3
 
 KEY = jax.random.PRNGKey(20261212)
 TRIALS = 300

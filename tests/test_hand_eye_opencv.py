@@ -1,4 +1,5 @@
-"""AX=XB against OpenCV and simulated truth (the lead's acceptance checks of the hand-eye solvers)."""
+"""AX=XB against OpenCV and simulated truth (the lead's acceptance checks of the hand-eye
+solvers)."""
 
 import cv2
 import jax
@@ -95,8 +96,8 @@ def test_lm_at_least_as_accurate_as_the_best_closed_form_over_200_noisy_problems
         errs[method] = np.asarray(jax.vmap(lambda a, b: se3.distance(a, b)[1])(r.X, prob.X))
     best_closed = min(errs[m].mean() for m in ("park", "tsai"))
     assert errs["lm"].mean() <= best_closed * 1.001, {m: e.mean() for m, e in errs.items()}
-    # OpenCV's PARK on the same problems reaches the same accuracy (its pairing of motions differs, so
-    # the per-problem answers differ at the noise level; the mean error agrees).
+    # OpenCV's PARK on the same problems reaches the same accuracy (its pairing of motions differs,
+    # so the per-problem answers differ at the noise level; the mean error agrees).
     cv = [
         np.linalg.norm(
             cv2_hand_eye(

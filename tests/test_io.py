@@ -11,7 +11,8 @@ import pytest
 import jaxcal as jc
 from jaxcal.lie import se3, so3
 
-# The published data sets ship in shared/ beside the checkout (as in CI); JAXCAL_DATA may point elsewhere.
+# The published data sets ship in shared/ beside the checkout (as in CI); JAXCAL_DATA may point
+# elsewhere.
 DATA = next(
     (
         p / "shared" / "data" / "ethz-asl"
@@ -122,7 +123,8 @@ def test_ethz_reader_on_shipped_data():
     assert (len(a), len(b)) == (2817, 1703) and a.unit == "m"
     assert np.all(np.diff(a.t) > 0) and np.all(np.diff(b.t) > 0)
     assert bool(np.all(se3.is_pose(a.T, 1e-9)))
-    # First line: 1487321563.68, 0.6177..., qx, qy, qz, qw = 0.5347..., -0.5142..., -0.4965..., -0.4506...
+    # First line: 1487321563.68, 0.6177..., qx, qy, qz, qw = 0.5347..., -0.5142..., -0.4965...,
+    # -0.4506...
     q = np.asarray(so3.from_matrix(a.T[0, :3, :3]))
     ref = np.array([-0.450630511528, 0.534764115264, -0.514214591398, -0.496530801764])
     np.testing.assert_allclose(np.abs(q @ ref), 1.0, atol=1e-9)
@@ -133,7 +135,8 @@ def test_ethz_reader_on_shipped_data():
 
 
 def _coupled_streams(offset, seed=0):
-    """Two rigidly coupled bodies with bursts of rotation; b's clock runs ``offset`` s ahead of a."""
+    """Two rigidly coupled bodies with bursts of rotation; b's clock runs ``offset`` s ahead of
+    a."""
     rng = np.random.default_rng(seed)
     X = np.asarray(se3.exp(np.array([0.3, -0.2, 0.9, 0.05, 0.1, -0.02])))
 

@@ -70,10 +70,12 @@ def test_wrong_count_and_missing_file_are_refused(tmp_path):
 
 
 def test_visp_flow_form_on_one_line(tmp_path):
-    """``data: [[tx], [ty], [tz], [tux], [tuy], [tuz]]`` on one line, as the reader's docstring promises."""
+    """``data: [[tx], [ty], [tz], [tux], [tuy], [tuz]]`` on one line, as the reader's docstring
+    promises."""
     f = tmp_path / "flow.yaml"
     f.write_text(
-        "rows: 6\ncols: 1\ndata: [[0.1], [-0.2], [0.3], [0.0], [0.0], [1.5707963267948966]]  # a quarter turn\n"
+        "rows: 6\ncols: 1\ndata: [[0.1], [-0.2], [0.3], [0.0], [0.0], "
+        "[1.5707963267948966]]  # a quarter turn\n"
     )
     T = np.asarray(jc.io.load_visp_yaml(f).T)
     assert T.shape == (1, 4, 4)

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import jaxcal as jc
-from jaxcal import kinematics as K
+from jaxcal import kinematics
 from jaxcal.lie import _se3 as se3
 
 DEG = np.pi / 180
@@ -18,7 +18,7 @@ CAMERA = (0.02 * DEG, 0.05)
 
 @pytest.fixture(scope="module")
 def ur5e():
-    return K.robot("ur5e", unit="mm")
+    return kinematics.robot("ur5e", unit="mm")
 
 
 def _cell(m, key, only=None, n=50):
@@ -31,7 +31,7 @@ def _cell(m, key, only=None, n=50):
 
 def test_kinematic_hand_eye_beats_nominal_hand_eye(ur5e):
     q, _, C = _cell(ur5e, jax.random.PRNGKey(0))
-    report = K.identifiability(ur5e, q, se3.inverse(C))
+    report = kinematics.identifiability(ur5e, q, se3.inverse(C))
     # The flange frame is a convention: errors only where the data can see them, so X is unique.
     q, true, C = _cell(ur5e, jax.random.PRNGKey(1), only=report.identified)
     r = jc.kinematic_hand_eye(ur5e, q, C, setup="eye_in_hand", sigma=CAMERA)
@@ -56,7 +56,9 @@ def test_kinematic_hand_eye_beats_nominal_hand_eye(ur5e):
 def test_plane_contacts_identify_what_they_can(ur5e):
     tool = jnp.array([10.0, 20.0, 150.0])
     scene0 = jc.sim.plane_contacts(jax.random.PRNGKey(2), ur5e, tool, per_plane=30)
-    report = K.identifiability(ur5e, scene0.q, scene0.labels, kind="plane", tool=tool + 5.0)
+    report = kinematics.identifiability(
+        ur5e, scene0.q, scene0.labels, kind="plane", tool=tool + 5.0
+    )
     fixed = report.fixed
     # Planes absorb the base: theta_offset1, d1; one length sets the scale; the tool point absorbs
     # the last link.
@@ -84,7 +86,7 @@ def _coverage(m, n_robots, key):
     tracker = (0.002 * DEG, 0.02)
     kq, ke, kn = jax.random.split(key, 3)
     q = jc.sim.joint_configurations(kq, m, 50)
-    report = K.identifiability(m, q, B @ m.forward(q) @ X)
+    report = kinematics.identifiability(m, q, B @ m.forward(q) @ X)
     robots, errs = jax.vmap(
         lambda k: jc.sim.robot_with_errors(k, m, 1.0, 0.1 * DEG, only=report.identified)
     )(jax.random.split(ke, n_robots))
@@ -110,14 +112,14 @@ def test_one_sigma_coverage_small(ur5e):
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["ur5e", "puma560"])
 def test_one_sigma_coverage_200_robots(name):
-    cov, z = _coverage(K.robot(name, unit="mm"), 200, jax.random.PRNGKey(9))
+    cov, z = _coverage(kinematics.robot(name, unit="mm"), 200, jax.random.PRNGKey(9))
     print(f"{name}: 1-sigma coverage over 200 robots x {z.shape[1]} parameters: {cov:.3f}")
     assert 0.60 <= cov <= 0.76
 
 
 def test_d_optimal_configurations_beat_random(ur5e):
     cand = jc.sim.joint_configurations(jax.random.PRNGKey(12), ur5e, 120)
-    J, names = K.candidate_jacobians(ur5e, cand, sigma=(0.002 * DEG, 0.02))
+    J, names = kinematics.candidate_jacobians(ur5e, cand, sigma=(0.002 * DEG, 0.02))
     assert J.shape == (120, 6, len(names)) and "a2" in names and "d1" not in names
     sel = jc.study.select_poses(J, 12)
     chosen = np.asarray(sel.indices)

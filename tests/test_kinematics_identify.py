@@ -1,5 +1,6 @@
 """Kinematic identification against simulated ground truth: noise-free recovery, the known
-redundancies, noisy held-out accuracy vs the noise floor, implicit gradients vs central differences."""
+redundancies, noisy held-out accuracy vs the noise floor, implicit gradients vs central
+differences."""
 
 import jax
 import jax.numpy as jnp
@@ -7,7 +8,7 @@ import numpy as np
 import pytest
 
 import jaxcal as jc
-from jaxcal import kinematics as K
+from jaxcal import kinematics
 from jaxcal.kinematics._calibrate import _initial_frames
 from jaxcal.lie import _se3 as se3
 
@@ -16,8 +17,9 @@ N = 50
 B_TRUE = se3.exp(jnp.array([0.1, -0.2, 2.3, 1500.0, -200.0, 300.0]))  # T_tracker_base (mm)
 X_TRUE = se3.exp(jnp.array([0.05, 0.1, -0.1, 10.0, 20.0, 100.0]))  # T_flange_tool (mm)
 TRACKER = (0.002 * DEG, 0.02)  # rotation (rad), translation (mm)
-# The redundancies of a 6R arm with 3 parallel middle axes in standard DH (docs/kinematics.md, 'Identifiability'):
-# base absorbs d1, theta1; the tool absorbs the last link; d2, d3, d4 only count as a sum.
+# The redundancies of a 6R arm with 3 parallel middle axes in standard DH (docs/kinematics.md,
+# 'Identifiability'): base absorbs d1, theta1; the tool absorbs the last link; d2, d3, d4 only count
+# as a sum.
 UR_REDUNDANT = {"theta_offset1", "d1", "d3", "d4", "theta_offset6", "d6", "a6", "alpha6"}
 
 
@@ -31,13 +33,13 @@ def _data(model, key, n=N, noise=(0.0, 0.0), only=None, length=1.0, angle=0.1 * 
 
 @pytest.fixture(scope="module")
 def ur5e():
-    return K.robot("ur5e", unit="mm")
+    return kinematics.robot("ur5e", unit="mm")
 
 
 @pytest.fixture(scope="module")
 def ur_noise_free(ur5e):
     q, _, _, T = _data(ur5e, jax.random.PRNGKey(0))
-    report = K.identifiability(ur5e, q, T)
+    report = kinematics.identifiability(ur5e, q, T)
     q, true, err, T = _data(ur5e, jax.random.PRNGKey(1), only=report.identified)
     return q, true, err, T, jc.calibrate_kinematics(ur5e, q, T, sigma=TRACKER), report
 
@@ -54,9 +56,9 @@ def test_ur5e_redundant_parameters_are_the_known_ones(ur5e, ur_noise_free):
 
 
 def test_ur5e_hayati_redundancies(ur5e):
-    m = K.robot("ur5e", unit="mm", hayati=True)
+    m = kinematics.robot("ur5e", unit="mm", hayati=True)
     q, _, _, T = _data(m, jax.random.PRNGKey(0))
-    report = K.identifiability(m, q, T)
+    report = kinematics.identifiability(m, q, T)
     # With beta on the parallel links, d2 and d3 leave the model and nothing else is redundant.
     assert set(report.fixed) == UR_REDUNDANT - {"d3", "d4"}
     assert "beta2" in report.identified and "d4" in report.identified
@@ -69,7 +71,7 @@ def test_noise_free_pose_recovery(ur_noise_free):
     idx = [true.parameter_names.index(nm) for nm in report.identified]
     got = (
         np.asarray(r.model.links).ravel()[idx]
-        - np.asarray(K.robot("ur5e", "mm").links).ravel()[idx]
+        - np.asarray(kinematics.robot("ur5e", "mm").links).ravel()[idx]
     )
     np.testing.assert_allclose(got, np.asarray(err)[idx], atol=1e-9)
     np.testing.assert_allclose(np.asarray(r.base), np.asarray(B_TRUE), atol=1e-9)
@@ -89,7 +91,7 @@ def test_noise_free_point_recovery(ur5e):
     q = jc.sim.joint_configurations(kq, ur5e, N)
     t = jnp.array([10.0, 20.0, 100.0])
     p0 = jc.sim.tracker_points(ke, ur5e, q, B_TRUE, t, 0.0)
-    report = K.identifiability(ur5e, q, p0, kind="point")
+    report = kinematics.identifiability(ur5e, q, p0, kind="point")
     # Position-only data: the tool point absorbs the whole last link (no tool orientation).
     assert UR_REDUNDANT <= set(report.fixed)
     true, err = jc.sim.robot_with_errors(ke, ur5e, 1.0, 0.1 * DEG, only=report.identified)
@@ -139,7 +141,7 @@ def test_noisy_held_out_accuracy_ur5e(ur5e, ur_noise_free):
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["ur5e", "puma560"])
 def test_noisy_held_out_accuracy_ls_nominal(name):
-    m = K.robot(name, unit="mm")
+    m = kinematics.robot(name, unit="mm")
     r, nominal, calibrated, floor = _held_out(m, jax.random.PRNGKey(11), ls_nominal=True)
     print(
         f"{name}: held-out position rms nominal {nominal:.4f} mm, calibrated {calibrated:.4f} mm, "
@@ -171,7 +173,7 @@ def test_clear_errors(ur5e, ur_noise_free):
     q, _, _, T, r, _ = ur_noise_free
     with pytest.raises(ValueError, match="7 columns but the model ur5e has 6 joints"):
         jc.calibrate_kinematics(ur5e, jnp.zeros((N, 7)), T)
-    puma = K.robot("puma560", "mm")
+    puma = kinematics.robot("puma560", "mm")
     bad = np.zeros((N, 6))
     bad[4, 1] = -1.5  # joint 2 limit is -45 deg
     with pytest.raises(ValueError, match=r"q\[4, 1\].*outside joint 2's limits"):
@@ -241,7 +243,7 @@ def test_cli_calibrate_kinematics(tmp_path, capsys, ur_noise_free):
 
 def _recovery(model, key):
     q, _, _, T = _data(model, key)
-    report = K.identifiability(model, q, T)
+    report = kinematics.identifiability(model, q, T)
     q, true, err, T = _data(model, jax.random.fold_in(key, 1), only=report.identified)
     r = jc.calibrate_kinematics(model, q, T, sigma=TRACKER)
     assert r.status == "ok" and set(r.fixed) == set(report.fixed)
@@ -253,14 +255,15 @@ def _recovery(model, key):
 
 
 def test_noise_free_recovery_poe():
-    m = K.robot("ur5e", unit="mm").to_poe()
+    m = kinematics.robot("ur5e", unit="mm").to_poe()
     report = _recovery(m, jax.random.PRNGKey(21))
-    # 4 per revolute joint + 6 (Everett et al. 1987): 24 + 6 = 30 with base and tool's 12, so 18 screw
-    # parameters; each joint's motion along its own screw (2 per joint) and the base's 6 are absorbed.
+    # 4 per revolute joint + 6 (Everett et al. 1987): 24 + 6 = 30 with base and tool's 12, so 18
+    # screw parameters; each joint's motion along its own screw (2 per joint) and the base's 6 are
+    # absorbed.
     assert len(report.identified) == 18
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("name,hayati", [("ur5e", True), ("panda", False), ("iiwa7", False)])
 def test_noise_free_recovery_other_models(name, hayati):
-    _recovery(K.robot(name, unit="mm", hayati=hayati), jax.random.PRNGKey(22))
+    _recovery(kinematics.robot(name, unit="mm", hayati=hayati), jax.random.PRNGKey(22))

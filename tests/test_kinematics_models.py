@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import jaxcal as jc
-from jaxcal import kinematics as K
+from jaxcal import kinematics
 
 RNG = np.random.default_rng(0)
 
@@ -55,9 +55,9 @@ def _table(m):
     return {k: np.asarray(v) for k, v in m.nominal_dh().items()}
 
 
-@pytest.mark.parametrize("name", K.ROBOTS)
+@pytest.mark.parametrize("name", kinematics.ROBOTS)
 def test_presets_match_numpy_dh(name):
-    m = K.robot(name)
+    m = kinematics.robot(name)
     q = RNG.uniform(-2, 2, (5, m.n_joints))
     got = np.asarray(m.forward(q))
     for i in range(5):
@@ -65,19 +65,19 @@ def test_presets_match_numpy_dh(name):
         np.testing.assert_allclose(got[i], want, atol=1e-12)
     # POE form of the same chain, and millimetres.
     np.testing.assert_allclose(np.asarray(m.to_poe().forward(q)), got, atol=1e-12)
-    mm = np.asarray(K.robot(name, unit="mm").forward(q))
+    mm = np.asarray(kinematics.robot(name, unit="mm").forward(q))
     np.testing.assert_allclose(mm[:, :3, 3], 1000 * got[:, :3, 3], atol=1e-9)
     np.testing.assert_allclose(mm[:, :3, :3], got[:, :3, :3], atol=1e-12)
 
 
 def test_published_values_spot_checks():
     # UR5e at zero: x = a2 + a3, y = -(d4 + d6) ... from UR's table (flange frame origin).
-    T = np.asarray(K.robot("ur5e").forward(jnp.zeros(6)))
+    T = np.asarray(kinematics.robot("ur5e").forward(jnp.zeros(6)))
     np.testing.assert_allclose(
         T[:3, 3], [-0.425 - 0.3922, -(0.1333 + 0.0996), 0.1625 - 0.0997], atol=1e-12
     )
     # Panda at zero: flange at x = 0.088, z = 0.333 + 0.316 + 0.384 - 0.107 (Franka's table).
-    T = np.asarray(K.robot("panda").forward(jnp.zeros(7)))
+    T = np.asarray(kinematics.robot("panda").forward(jnp.zeros(7)))
     np.testing.assert_allclose(T[:3, 3], [0.088, 0.0, 0.333 + 0.316 + 0.384 - 0.107], atol=1e-12)
 
 
@@ -91,7 +91,7 @@ def test_hayati_and_prismatic_match_numpy():
     )
     q = RNG.uniform(-1, 1, (4, 4))
     for conv in ("standard", "modified"):
-        m = K.from_dh(**tab, convention=conv, joint_types="RRPR", hayati=(2, 4))
+        m = kinematics.from_dh(**tab, convention=conv, joint_types="RRPR", hayati=(2, 4))
         got = np.asarray(m.forward(q))
         for i in range(4):
             want = np_forward(tab, q[i], conv, types="RRPR", hayati=(2, 4))
@@ -100,9 +100,9 @@ def test_hayati_and_prismatic_match_numpy():
 
 
 def test_parallel_joints_and_hayati_preset():
-    assert K.parallel_joints(K.robot("ur5e")) == (2, 3)
-    assert K.parallel_joints(K.robot("puma560")) == (2,)
-    assert K.robot("ur5e", hayati=True).hayati == (2, 3)
+    assert kinematics.parallel_joints(kinematics.robot("ur5e")) == (2, 3)
+    assert kinematics.parallel_joints(kinematics.robot("puma560")) == (2,)
+    assert kinematics.robot("ur5e", hayati=True).hayati == (2, 3)
 
 
 # ------------------------------------------------------------------------------------- URDF
@@ -145,15 +145,15 @@ def _urdf_from_dh(m, prismatic=()):
 
 @pytest.mark.parametrize("name", ["ur5e", "panda", "puma560"])
 def test_urdf_of_preset_equals_dh(tmp_path, name):
-    m = K.robot(name)
+    m = kinematics.robot(name)
     path = tmp_path / f"{name}.urdf"
     path.write_text(_urdf_from_dh(m))
-    u = K.from_urdf(str(path), "l0", f"l{m.n_joints + 1}")
+    u = kinematics.from_urdf(str(path), "l0", f"l{m.n_joints + 1}")
     q = RNG.uniform(-2, 2, (6, m.n_joints))
     np.testing.assert_allclose(np.asarray(u.forward(q)), np.asarray(m.forward(q)), atol=1e-12)
     np.testing.assert_allclose(np.asarray(u.lower), -3.0)
     # Default base/tip (root and only leaf) and millimetres.
-    u2 = K.from_urdf(path.read_text(), unit="mm")
+    u2 = kinematics.from_urdf(path.read_text(), unit="mm")
     np.testing.assert_allclose(
         np.asarray(u2.forward(q))[:, :3, 3], 1000 * np.asarray(m.forward(q))[:, :3, 3], atol=1e-9
     )
@@ -166,8 +166,8 @@ def test_urdf_prismatic():
         d=[0.2, 0.1, 0.1],
         theta_offset=[0.1, -0.2, 0.3],
     )
-    m = K.from_dh(**tab, joint_types="RPR")
-    u = K.from_urdf(_urdf_from_dh(m, prismatic=(2,)))
+    m = kinematics.from_dh(**tab, joint_types="RPR")
+    u = kinematics.from_urdf(_urdf_from_dh(m, prismatic=(2,)))
     q = RNG.uniform(-1, 1, (5, 3))
     np.testing.assert_allclose(np.asarray(u.forward(q)), np.asarray(m.forward(q)), atol=1e-12)
     assert u.joint_types == ("R", "P", "R")
@@ -175,21 +175,21 @@ def test_urdf_prismatic():
 
 def test_urdf_errors(tmp_path):
     with pytest.raises(FileNotFoundError, match="no such file"):
-        K.from_urdf(str(tmp_path / "missing.urdf"))
+        kinematics.from_urdf(str(tmp_path / "missing.urdf"))
     bad = (
         '<robot name="x"><link name="a"/><link name="b"/><joint name="j" type="floating">'
         '<parent link="a"/><child link="b"/></joint></robot>'
     )
     with pytest.raises(ValueError, match="floating"):
-        K.from_urdf(bad)
+        kinematics.from_urdf(bad)
     with pytest.raises(ValueError, match="not a link"):
-        K.from_urdf(bad.replace("floating", "revolute"), tip_link="c")
+        kinematics.from_urdf(bad.replace("floating", "revolute"), tip_link="c")
 
 
 # --------------------------------------------------------------------------------- Jacobian
 @pytest.mark.parametrize("name", ["ur5e", "panda"])
 def test_geometric_jacobian_vs_finite_differences(name):
-    m = K.robot(name)
+    m = kinematics.robot(name)
     q = RNG.uniform(-1.5, 1.5, m.n_joints)
     J = np.asarray(m.jacobian(q))
     h = 1e-6
@@ -208,7 +208,7 @@ def test_geometric_jacobian_vs_finite_differences(name):
 
 
 def test_jit_vmap_grad_over_robots():
-    m = K.robot("ur5e")
+    m = kinematics.robot("ur5e")
     q = jnp.asarray(RNG.uniform(-1, 1, (3, 6)))
     deltas = jnp.asarray(RNG.normal(0, 1e-3, (4, m.n_parameters)))
     batched = jax.jit(jax.vmap(lambda d: m.perturb(d).forward(q)))(deltas)
@@ -229,11 +229,11 @@ def test_jit_vmap_grad_over_robots():
 
 def test_bad_tables():
     with pytest.raises(ValueError, match="same length"):
-        K.from_dh([0, 1], [0, 0, 0], [0, 0], [0, 0])
+        kinematics.from_dh([0, 1], [0, 0, 0], [0, 0], [0, 0])
     with pytest.raises(ValueError, match="convention"):
-        K.from_dh([0], [0], [0], [0], convention="craig")
+        kinematics.from_dh([0], [0], [0], [0], convention="craig")
     with pytest.raises(ValueError, match="unknown robot"):
-        K.robot("abb")
+        kinematics.robot("abb")
     with pytest.raises(ValueError, match="unit"):
-        K.robot("ur5e", unit="inch")
+        kinematics.robot("ur5e", unit="inch")
     assert jc.kinematics.robot("ur5e").n_parameters == 30

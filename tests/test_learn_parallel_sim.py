@@ -90,7 +90,8 @@ def test_camera_noise_magnitude(sets):
     delta = np.asarray(se3.local(d.C_true, d.C))
     assert abs(np.sqrt(np.mean(delta[:, :3] ** 2)) / 1e-4 - 1) < 0.3
     assert abs(np.sqrt(np.mean(delta[:, 3:] ** 2)) / 0.05 - 1) < 0.3
-    # Without noise and errors, measured = true camera poses; the systematic error is pose dependent.
+    # Without noise and errors, measured = true camera poses; the systematic error is pose
+    # dependent.
     assert float(jnp.abs(exact.C - exact.C_true).max()) < 1e-9
     bias = np.asarray(se3.local(real.C_true, real.C))
     assert bias[:, 3:].std(0).max() > 1e-3

@@ -59,7 +59,8 @@ def test_layer_shapes_and_parameter_count():
     x = jax.random.normal(jax.random.PRNGKey(1), (6, 6), jnp.float64)
     np.testing.assert_allclose(_conv(m5.conv2, x), m5.conv2(x), rtol=1e-12, atol=1e-12)
     assert m(jnp.arange(6.0)).shape == (6,)
-    # Kaiming normal: sd sqrt(2 / fan_in) (5760 weights: sampling error of the sd ~1 %), zero biases.
+    # Kaiming normal: sd sqrt(2 / fan_in) (5760 weights: sampling error of the sd ~1 %), zero
+    # biases.
     w = np.asarray(m.fcs[0].weight, np.float64)
     assert abs(w.std() / np.sqrt(2.0 / 48) - 1.0) < 0.05
     assert np.all(np.asarray(m.fcs[0].bias) == 0)
@@ -75,7 +76,8 @@ def test_training_reduces_loss_and_learns_rigid_map(data):
     fit = fit_pecnn(B, A, jax.random.PRNGKey(1), epochs=60, batch_size=16, val_fraction=0.0)
     assert fit.train_loss.shape == (1, 60) and np.all(np.isnan(fit.val_loss))
     assert fit.train_loss[0, -1] < fit.train_loss[0, 0] / 20
-    # Held-out pairs: compare to the trivial predictor (the training-mean motion) and to ground truth.
+    # Held-out pairs: compare to the trivial predictor (the training-mean motion) and to ground
+    # truth.
     _, err = se3.distance(fit.model.predict(Bt), At)
     trivial = np.linalg.norm(At[:, :3, 3] - A[:, :3, 3].mean(0), axis=-1).mean()
     # The plain CNN (no skip) generalises slowly from 96 pairs and 360 Adam steps: a loose bound.
@@ -95,7 +97,8 @@ def test_linear_skip_on_rigid_noise_free_data_is_accurate(data):
         dtype=jnp.float64,
     )
     ang, err = se3.distance(fit.model.predict(Bt), At)
-    # The rigid map is nearly affine in [rotvec, t] for small rotations: errors well under 1 % of 25 mm.
+    # The rigid map is nearly affine in [rotvec, t] for small rotations: errors well under 1 % of 25
+    # mm.
     assert float(err.mean()) < 0.1
     assert float(np.rad2deg(ang).mean()) < 0.05
 
@@ -152,7 +155,8 @@ def test_early_stopping_keeps_best_validation_epoch(data):
     best = int(fit.best_epoch[0])
     assert fit.val_loss[0, best] == fit.val_loss[0].min()
     assert fit.epochs_run == best + 1 + 5
-    # The returned weights are those of the best epoch (recompute its validation loss independently).
+    # The returned weights are those of the best epoch (recompute its validation loss
+    # independently).
     m = fit.model
     zx = (pose_to_vector(B[fit.val_idx]) - m.norm.in_mean) / m.norm.in_scale
     zy = (pose_to_vector(A[fit.val_idx]) - m.norm.out_mean) / m.norm.out_scale

@@ -4,8 +4,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from hypothesis import given, settings
-from hypothesis import strategies as st
+from hypothesis import given, settings, strategies as st
 from hypothesis.extra.numpy import arrays
 from scipy.spatial.transform import Rotation
 
@@ -216,11 +215,12 @@ def test_se3_helpers():
 def test_dualquat_screw_log_and_sclerp():
     T = se3.exp(np.array([0.3, -0.9, 0.4, 0.2, 0.5, -0.1]))
     dq = dualquat.from_se3(T)
-    theta, d, l, m = dualquat.screw(dq)
-    # Rebuild from screw parameters: rotation theta about axis l through p = l x m, slide d along l.
-    p = np.cross(l, m)
-    R = so3.exp_matrix(theta * l)
-    t = (np.eye(3) - R) @ p + d * l
+    theta, d, l_axis, m = dualquat.screw(dq)
+    # Rebuild from screw parameters: rotation theta about the axis l through p = l x m, slide d
+    # along l.
+    p = np.cross(l_axis, m)
+    R = so3.exp_matrix(theta * l_axis)
+    t = (np.eye(3) - R) @ p + d * l_axis
     np.testing.assert_allclose(se3.from_rt(R, t), T, atol=1e-12)
     np.testing.assert_allclose(dualquat.log(dq), se3.log(T), atol=1e-12)
     np.testing.assert_allclose(dualquat.to_se3(dualquat.exp(dualquat.log(dq))), T, atol=1e-12)

@@ -42,9 +42,7 @@ def test_dense_qr_matches_lstsq_tall_wide_transposed_and_ill_conditioned():
         )
     U, _ = np.linalg.qr(rng.normal(size=(30, 6)))
     W, _ = np.linalg.qr(rng.normal(size=(6, 6)))
-    A = (
-        U @ np.diag(np.logspace(0, -7, 6)) @ W.T
-    )  # condition 1e7: normal equations would lose it all
+    A = U @ np.diag(np.logspace(0, -7, 6)) @ W.T  # condition 1e7: normal equations lose it all
     b = rng.normal(size=30)
     ref = np.linalg.lstsq(A, b, rcond=None)[0]
     assert np.abs(np.asarray(solve(A, b)) - ref).max() < 1e-8 * np.abs(ref).max()
@@ -88,7 +86,8 @@ def test_batched_solver_programs_contain_no_lapack_call():
         assert "lapack" not in text.lower(), name
 
 
-# -- every public vmapped program of the geometry fits and the simulators ---------------------------
+# -- every public vmapped program of the geometry fits and the simulators
+# ---------------------------
 
 
 def _geometry_programs():

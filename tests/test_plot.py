@@ -1,5 +1,5 @@
-"""jaxcal.plot draws through matplotlib's object API: it never switches the user's backend or imports
-pyplot, and library code does not reach into the command-line package."""
+"""jaxcal.plot draws through matplotlib's object API: it never switches the user's backend or
+imports pyplot, and library code does not reach into the command-line package."""
 
 from __future__ import annotations
 
@@ -52,7 +52,8 @@ def test_library_code_never_imports_the_cli():
     for path in ROOT.rglob("*.py"):
         rel = path.relative_to(ROOT)
         if rel.parts[0] in ("cli", "__main__.py") or str(rel) == "__init__.py":
-            continue  # the command itself, and the package root declaring `jc.cli` for type checkers
+            # the command itself, and the package root declaring `jc.cli` for type checkers
+            continue
         for node in ast.walk(ast.parse(path.read_text())):
             if isinstance(node, ast.ImportFrom):
                 mod = "." * node.level + (node.module or "")

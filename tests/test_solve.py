@@ -1,5 +1,5 @@
-"""The manifold least-squares driver on a problem with known truth: a rigid pose from 3-D point pairs
-(``q_i = T p_i + noise``), plus a mixed pose + vector problem."""
+"""The manifold least-squares driver on a problem with known truth: a rigid pose from 3-D point
+pairs (``q_i = T p_i + noise``), plus a mixed pose + vector problem."""
 
 import jax
 import jax.numpy as jnp
@@ -115,7 +115,9 @@ def test_implicit_gradient_matches_central_differences():
         return T[0, 3] + 0.5 * T[1, 2]  # mixes translation and rotation
 
     g = jax.jit(jax.grad(f))(Q)
-    eps = 1e-3  # the map is smooth: truncation ~1e-9 here, and the solves round-off jitter (~1e-13) stays far below
+    # the map is smooth: truncation ~1e-9 here, and the solves' round-off jitter (~1e-13) stays far
+    # below
+    eps = 1e-3
     for i, j in [(0, 0), (3, 1), (17, 2), (24, 0)]:
         E = jnp.zeros_like(Q).at[i, j].set(eps)
         fd = (f(Q + E) - f(Q - E)) / (2 * eps)

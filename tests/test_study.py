@@ -97,8 +97,10 @@ import json, jax, numpy as np, sys
 sys.path.insert(0, "tests")
 import jaxcal as jc
 from test_study import registration_problem, solve, extract
-s = jc.study.monte_carlo(registration_problem, [0.003], 64, jax.random.PRNGKey(7), solve, extract=extract, chunk_size=64)
-print(json.dumps({"devices": jax.local_device_count(), "err": np.asarray(s.tangent_error).tolist()}))
+s = jc.study.monte_carlo(registration_problem, [0.003], 64, jax.random.PRNGKey(7), solve,
+                         extract=extract, chunk_size=64)
+err = np.asarray(s.tangent_error).tolist()
+print(json.dumps({"devices": jax.local_device_count(), "err": err}))
 """
 
 
@@ -191,7 +193,7 @@ def test_refine_design_reaches_the_closed_form_optimum():
 
 def _dh_numpy(dh, q):
     T = np.eye(4)
-    for (th0, d, a, al), qi in zip(np.asarray(dh), q):
+    for (th0, d, a, al), qi in zip(np.asarray(dh), q, strict=False):
         th = th0 + qi
         ct, st, ca, sa = np.cos(th), np.sin(th), np.cos(al), np.sin(al)
         Rz = np.array([[ct, -st, 0, 0], [st, ct, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]])

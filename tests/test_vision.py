@@ -8,8 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-import jaxcal as jc
-from jaxcal import vision as V
+from jaxcal import vision
 from jaxcal.lie import se3
 
 cv2 = pytest.importorskip("cv2")
@@ -25,8 +24,8 @@ DATA = next(
 )
 needs_data = pytest.mark.skipif(not DATA.is_dir(), reason=f"real ChArUco set not found ({DATA})")
 
-TGT = V.charuco(7, 5, 0.036195, 0.018256, "DICT_6X6_250")
-CAM = V.default_camera()
+TGT = vision.charuco(7, 5, 0.036195, 0.018256, "DICT_6X6_250")
+CAM = vision.default_camera()
 N_IMG = 15  # the real set's usable images: the synthetic test reuses the same compiled solve
 
 
@@ -45,24 +44,24 @@ def test_charuco_points_match_opencv_board():
 
 
 def test_parse_target_and_bad_targets():
-    t = V.parse_target("charuco:7x5:36.195:18.256:DICT_6X6_250")
+    t = vision.parse_target("charuco:7x5:36.195:18.256:DICT_6X6_250")
     assert t.kind == "charuco" and t.rows == 7 and t.cols == 5 and t.square == 36.195
-    assert V.parse_target("chessboard:8x6:25").num_points == 35
-    g = V.parse_target("circles:4x11:20:asymmetric")
+    assert vision.parse_target("chessboard:8x6:25").num_points == 35
+    g = vision.parse_target("circles:4x11:20:asymmetric")
     assert g.asymmetric and g.num_points == 44 and g.pattern_size == (11, 4)
     with pytest.raises(ValueError, match="target spec"):
-        V.parse_target("charuco:7x5:36")
+        vision.parse_target("charuco:7x5:36")
     with pytest.raises(ValueError, match="marker"):
-        V.charuco(7, 5, 0.03, 0.04)
+        vision.charuco(7, 5, 0.03, 0.04)
     with pytest.raises(ValueError, match="rows"):
-        V.chessboard(1, 5, 0.03)
+        vision.chessboard(1, 5, 0.03)
 
 
 # --- camera ----------------------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def poses():
     # 15 stations of a simulated cell: the same compiled simulator as tests/test_vision_handeye.py's
-    cells = V.hand_eye_cell(jax.random.PRNGKey(3), 20, noise_px=0.0, shape=(24,))
+    cells = vision.hand_eye_cell(jax.random.PRNGKey(3), 20, noise_px=0.0, shape=(24,))
     return np.asarray(cells.T_cam_target[5, :N_IMG])
 
 
@@ -70,7 +69,7 @@ def test_projection_matches_opencv(poses):
     K, d = _cv_camera(CAM)
     got = np.asarray(CAM.project(poses, TGT.points))
     assert got.shape == (N_IMG, 24, 2)
-    for T, g in zip(poses, got):
+    for T, g in zip(poses, got, strict=False):
         rv, _ = cv2.Rodrigues(T[:3, :3])
         ref, _ = cv2.projectPoints(np.asarray(TGT.points), rv, T[:3, 3], K, d)
         np.testing.assert_allclose(g, ref[:, 0], atol=1e-9)
@@ -108,20 +107,20 @@ def test_normalize_inverts_distortion(poses):
 
 def test_camera_bad_input():
     with pytest.raises(ValueError, match="K must have shape"):
-        V.Camera(np.eye(2))
+        vision.Camera(np.eye(2))
     with pytest.raises(ValueError, match="no skew"):
-        V.Camera([[1000.0, 3.0, 5.0], [0, 1000.0, 5.0], [0, 0, 1]])
+        vision.Camera([[1000.0, 3.0, 5.0], [0, 1000.0, 5.0], [0, 0, 1]])
     with pytest.raises(ValueError, match="dist"):
-        V.Camera(np.asarray(CAM.K), np.zeros(3))
+        vision.Camera(np.asarray(CAM.K), np.zeros(3))
     with pytest.raises(ValueError, match="finite"):
-        V.Camera(np.asarray(CAM.K), [np.nan, 0, 0, 0, 0])
+        vision.Camera(np.asarray(CAM.K), [np.nan, 0, 0, 0, 0])
 
 
 def test_homography_pnp_exact_without_noise(poses):
     px = CAM.project(poses, TGT.points)
     mask = np.ones((N_IMG, 24), bool)
     mask[0, ::2] = False  # 12 corners in two staggered rows
-    r = V.solve_pnp(px, mask, TGT.points, CAM, refine=False)
+    r = vision.solve_pnp(px, mask, TGT.points, CAM, refine=False)
     np.testing.assert_allclose(np.asarray(r.T_cam_target), poses, atol=1e-8)
     assert np.all(np.asarray(r.rms_px) < 1e-6)
     assert list(np.asarray(r.num_corners)[:2]) == [12, 24]
@@ -130,15 +129,18 @@ def test_homography_pnp_exact_without_noise(poses):
 # --- calibrate_camera --------------------------------------------------------------------------
 def _opencv_calibrate(pixels, mask, image_size):
     objp = [np.asarray(TGT.points, np.float64)[m] for m in np.asarray(mask)]
-    imgp = [np.asarray(p, np.float64)[m] for p, m in zip(np.asarray(pixels), np.asarray(mask))]
+    imgp = [
+        np.asarray(p, np.float64)[m]
+        for p, m in zip(np.asarray(pixels), np.asarray(mask), strict=False)
+    ]
     crit = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 200, 1e-15)
     rms, K, d, rv, tv = cv2.calibrateCamera(objp, imgp, image_size, None, None, criteria=crit)
-    return rms, V.Camera(K, d.ravel()), rv, tv
+    return rms, vision.Camera(K, d.ravel()), rv, tv
 
 
 def test_calibrate_camera_noise_free_matches_opencv_and_truth(poses):
-    pixels, mask = V.simulate_corners(jax.random.PRNGKey(1), CAM, TGT.points, poses)
-    c = V.calibrate_camera(pixels, mask, TGT.points, (1600, 1200))
+    pixels, mask = vision.simulate_corners(jax.random.PRNGKey(1), CAM, TGT.points, poses)
+    c = vision.calibrate_camera(pixels, mask, TGT.points, (1600, 1200))
     assert c.ok, c.status
     assert float(c.rms_px) < 1e-8
     np.testing.assert_allclose(
@@ -165,8 +167,8 @@ def test_calibrate_camera_noise_free_matches_opencv_and_truth(poses):
 
 def test_calibrate_camera_covariance_with_noise(poses):
     # 0.3 px noise: the 1-sigma from the covariance matches the scatter of 1 fit's error (z-score)
-    pixels, mask = V.simulate_corners(jax.random.PRNGKey(2), CAM, TGT.points, poses, 0.3)
-    c = V.calibrate_camera(pixels, mask, TGT.points, (1600, 1200))
+    pixels, mask = vision.simulate_corners(jax.random.PRNGKey(2), CAM, TGT.points, poses, 0.3)
+    c = vision.calibrate_camera(pixels, mask, TGT.points, (1600, 1200))
     assert c.ok
     z = (np.asarray(c.camera.params) - np.asarray(CAM.params)) / np.asarray(c.std)
     assert np.all(np.abs(z) < 4.5), z
@@ -177,25 +179,25 @@ def test_calibrate_camera_covariance_with_noise(poses):
 
 
 def test_calibrate_camera_bad_input(poses):
-    pixels, mask = V.simulate_corners(jax.random.PRNGKey(1), CAM, TGT.points, poses[:3])
+    pixels, mask = vision.simulate_corners(jax.random.PRNGKey(1), CAM, TGT.points, poses[:3])
     with pytest.raises(ValueError, match="pixels must have shape"):
-        V.calibrate_camera(pixels[..., :1], mask, TGT.points, (1600, 1200))
+        vision.calibrate_camera(pixels[..., :1], mask, TGT.points, (1600, 1200))
     with pytest.raises(ValueError, match="mask must have shape"):
-        V.calibrate_camera(pixels, mask[:, :3], TGT.points, (1600, 1200))
+        vision.calibrate_camera(pixels, mask[:, :3], TGT.points, (1600, 1200))
     bad = np.asarray(pixels).copy()
     bad[1, 2, 0] = np.nan
     with pytest.raises(
         ValueError, match=r"NaN or infinity where mask is True \(first at \(1, 2\)\)"
     ):
-        V.calibrate_camera(bad, mask, TGT.points, (1600, 1200))
+        vision.calibrate_camera(bad, mask, TGT.points, (1600, 1200))
     few = np.asarray(mask).copy()
     few[2, 3:] = False
     with pytest.raises(ValueError, match="image 2 has 3 observed corners"):
-        V.calibrate_camera(pixels, few, TGT.points, (1600, 1200))
+        vision.calibrate_camera(pixels, few, TGT.points, (1600, 1200))
     with pytest.raises(ValueError, match="fixed names"):
-        V.calibrate_camera(pixels, mask, TGT.points, (1600, 1200), fixed=("k4",))
+        vision.calibrate_camera(pixels, mask, TGT.points, (1600, 1200), fixed=("k4",))
     with pytest.raises(ValueError, match="image_size"):
-        V.calibrate_camera(pixels, mask, TGT.points, (1600,))
+        vision.calibrate_camera(pixels, mask, TGT.points, (1600,))
 
 
 # --- real data -------------------------------------------------------------------------------
@@ -203,7 +205,7 @@ def test_calibrate_camera_bad_input(poses):
 def real_obs():
     if not DATA.is_dir():
         pytest.skip(f"real ChArUco set not found ({DATA})")
-    return V.detect(DATA / "images", TGT)
+    return vision.detect(DATA / "images", TGT)
 
 
 @needs_data
@@ -218,7 +220,7 @@ def test_detect_real_charuco(real_obs):
 def test_calibrate_camera_real_within_opencv_rms(real_obs):
     obs = real_obs.select(real_obs.counts >= 6)
     assert len(obs.names) == N_IMG
-    c = V.calibrate_camera(obs.pixels, obs.mask, TGT.points, obs.image_size)
+    c = vision.calibrate_camera(obs.pixels, obs.mask, TGT.points, obs.image_size)
     rms_cv, cam_cv, _, _ = _opencv_calibrate(
         np.asarray(obs.pixels), np.asarray(obs.mask), obs.image_size
     )

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from jaxcal import vision as V
+from jaxcal import vision
 from jaxcal.cli._main import main
 
 DATA = next(
@@ -18,13 +18,13 @@ DATA = next(
     ),
     Path(os.environ.get("JAXCAL_DATA", "/nonexistent")) / "rct_charuco",
 )
-CAM = V.default_camera()
+CAM = vision.default_camera()
 
 
 @pytest.mark.parametrize("suffix", [".yaml", ".json"])
 def test_camera_file_round_trip(tmp_path, suffix):
-    path = V.save_camera(tmp_path / f"cam{suffix}", CAM, (1600, 1200))
-    cam, size = V.load_camera(path)
+    path = vision.save_camera(tmp_path / f"cam{suffix}", CAM, (1600, 1200))
+    cam, size = vision.load_camera(path)
     np.testing.assert_allclose(np.asarray(cam.params), np.asarray(CAM.params), rtol=1e-15)
     assert size == (1600, 1200)
 
@@ -38,18 +38,18 @@ def test_opencv_filestorage_and_rct_intrinsics(tmp_path):
     fs.write("camera_matrix", np.asarray(CAM.K))
     fs.write("distortion_coefficients", np.asarray(CAM.dist)[None])
     fs.release()
-    cam, size = V.load_camera(path)
+    cam, size = vision.load_camera(path)
     np.testing.assert_allclose(np.asarray(cam.params), np.asarray(CAM.params), rtol=1e-15)
     assert size == (1600, 1200)
     if DATA.is_dir():
-        cam, size = V.load_camera(DATA / "camera_intr.yaml")
+        cam, size = vision.load_camera(DATA / "camera_intr.yaml")
         assert (
             np.asarray(cam.params)[:4].tolist() == [1400.0, 1400.0, 800.0, 600.0] and size is None
         )
     bad = tmp_path / "bad.yaml"
     bad.write_text("image_width: 10\n")
     with pytest.raises(ValueError, match="bad.yaml: no camera_matrix"):
-        V.load_camera(bad)
+        vision.load_camera(bad)
 
 
 @pytest.mark.skipif(not DATA.is_dir(), reason=f"real ChArUco set not found ({DATA})")
@@ -76,7 +76,7 @@ def test_calibrate_camera_cli_real_set(tmp_path, capsys):
     assert "skipping 2.png: 4 corners" in text.err and "reprojection rms" in text.out
     res = json.loads(out.read_text())
     assert res["status"] == "ok" and len(res["images"]) == 15 and res["rms_px"] < 0.6
-    cam, size = V.load_camera(tmp_path / "cam.yaml")
+    cam, size = vision.load_camera(tmp_path / "cam.yaml")
     np.testing.assert_allclose(np.asarray(cam.K), res["camera_matrix"], rtol=1e-12)
     assert size == (1600, 1200) and (tmp_path / "p.png").stat().st_size > 10_000
 

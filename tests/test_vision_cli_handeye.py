@@ -1,4 +1,5 @@
-"""`jaxcal calibrate hand-eye --images`: rendered images with ground truth, the real ChArUco set, bad input."""
+"""`jaxcal calibrate hand-eye --images`: rendered images with ground truth, the real ChArUco set,
+bad input."""
 
 import json
 import os
@@ -9,8 +10,7 @@ import matplotlib
 import numpy as np
 import pytest
 
-from jaxcal import io
-from jaxcal import vision as V
+from jaxcal import io, vision
 from jaxcal.cli._main import main
 from jaxcal.lie import se3
 
@@ -25,9 +25,9 @@ DATA = next(
     Path(os.environ.get("JAXCAL_DATA", "/nonexistent")) / "rct_charuco",
 )
 SPEC = "charuco:7x5:36.195:18.256:DICT_6X6_250"  # mm, as the pose files below
-TGT_M = V.charuco(7, 5, 0.036195, 0.018256)  # the simulator's, in metres
+TGT_M = vision.charuco(7, 5, 0.036195, 0.018256)  # the simulator's, in metres
 # tests/test_vision_render.py's half-resolution camera: cheap to render, markers still ~4 px per bit
-CAM = V.Camera(
+CAM = vision.Camera(
     np.array([[900.0, 0, 401.0], [0, 905.0, 298.0], [0, 0, 1]]), [-0.1, 0.1, 0.001, -0.001, 0.0]
 )
 SIZE = (800, 600)
@@ -48,11 +48,11 @@ def rendered(tmp_path_factory):
     """An eye-in-hand cell of N stations: rendered PNGs, the pose CSV (mm), the camera file, and the
     true X, Y in mm."""
     d = tmp_path_factory.mktemp("rendered")
-    cell = V.hand_eye_cell(
+    cell = vision.hand_eye_cell(
         jax.random.PRNGKey(7), N, camera=CAM, target=TGT_M, image_size=SIZE, max_angle=0.4
     )
     # no supersampling: 0.15 s an image; OpenCV's corners stay within ~0.25 px RMS
-    imgs = V.render_images(
+    imgs = vision.render_images(
         CAM, TGT_M, cell.T_cam_target, SIZE, key=jax.random.PRNGKey(8), supersample=1
     )
     (d / "images").mkdir()
@@ -62,7 +62,7 @@ def rendered(tmp_path_factory):
     cv2.imwrite(str(d / "images" / f"{N}.png"), np.full((SIZE[1], SIZE[0]), 128, np.uint8))
     G = _mm(cell.T_base_gripper)
     io.save_poses(d / "poses.csv", np.concatenate([G, G[:1]]))
-    V.save_camera(d / "camera.yaml", CAM, SIZE)
+    vision.save_camera(d / "camera.yaml", CAM, SIZE)
     return d, _mm(cell.X), _mm(cell.Y)
 
 
@@ -116,11 +116,11 @@ def test_rendered_images_recover_X_within_3_sigma(rendered, tmp_path, capsys):
 
 @pytest.mark.skipif(not DATA.is_dir(), reason=f"real ChArUco set not found ({DATA})")
 def test_real_set_eye_to_hand_refining_intrinsics(tmp_path, capsys):
-    ds = V.load_rct_charuco(DATA)
+    ds = vision.load_rct_charuco(DATA)
     T = ds.T_base_wrist.copy()
     T[:, :3, 3] *= 1000.0  # the set is in metres; the board spec below in mm
     io.save_poses(tmp_path / "poses.csv", T)
-    V.save_camera(tmp_path / "cam.yaml", V.Camera(ds.K_calibrated), (1600, 1200))
+    vision.save_camera(tmp_path / "cam.yaml", vision.Camera(ds.K_calibrated), (1600, 1200))
     out, png = tmp_path / "r.json", tmp_path / "r.png"
     rc = main(
         [

@@ -1,4 +1,5 @@
-"""jaxcal.vision.reprojection_hand_eye: exact recovery, accuracy vs the pose-based form, coverage."""
+"""jaxcal.vision.reprojection_hand_eye: exact recovery, accuracy vs the pose-based form,
+coverage."""
 
 import importlib.util
 import os
@@ -10,14 +11,14 @@ import numpy as np
 import pytest
 
 import jaxcal as jc
-from jaxcal import vision as V
+from jaxcal import vision
 from jaxcal.lie import se3
 from jaxcal.vision._handeye import target_pose
 
 cv2 = pytest.importorskip("cv2")
 
-TGT = V.charuco(7, 5, 0.036195, 0.018256)
-CAM = V.default_camera()
+TGT = vision.charuco(7, 5, 0.036195, 0.018256)
+CAM = vision.default_camera()
 PTS = np.asarray(TGT.points)
 N = 20
 
@@ -27,13 +28,15 @@ def _errors(Xh, X):
     return np.degrees(np.asarray(dR)), 1000 * np.asarray(dt)
 
 
-N_CELLS = 24  # the fast comparison's cells (and tests/test_vision.py's views); the noise-free tests take cells of the same batch
+# the fast comparison's cells (and tests/test_vision.py's views); the noise-free tests take cells
+# of the same batch
+N_CELLS = 24
 
 
 @pytest.fixture(scope="module")
 def exact_cells():
     # one compiled simulator call (noise is an argument, not a recompilation)
-    return V.hand_eye_cell(jax.random.PRNGKey(3), N, noise_px=0.0, shape=(N_CELLS,))
+    return vision.hand_eye_cell(jax.random.PRNGKey(3), N, noise_px=0.0, shape=(N_CELLS,))
 
 
 def _cell(cells, b, setup):
@@ -46,7 +49,9 @@ def _cell(cells, b, setup):
 @pytest.mark.parametrize("setup", ["eye_in_hand", "eye_to_hand"])
 def test_noise_free_recovers_X_Y(exact_cells, setup):
     cell = _cell(exact_cells, 0, setup)
-    r = V.reprojection_hand_eye(cell.T_base_gripper, cell.pixels, cell.mask, PTS, CAM, setup=setup)
+    r = vision.reprojection_hand_eye(
+        cell.T_base_gripper, cell.pixels, cell.mask, PTS, CAM, setup=setup
+    )
     assert r.ok, r.status
     np.testing.assert_allclose(np.asarray(r.X), np.asarray(cell.X), atol=1e-8)
     np.testing.assert_allclose(np.asarray(r.Y), np.asarray(cell.Y), atol=1e-8)
@@ -57,8 +62,8 @@ def test_noise_free_recovers_X_Y(exact_cells, setup):
 def test_noise_free_recovers_intrinsics_with_refine(exact_cells):
     cell = _cell(exact_cells, 1, "eye_to_hand")
     p = np.asarray(CAM.params) * np.array([1.01, 0.99, 1.01, 0.99, 0.8, 0.8, 0.5, 0.5, 0.8])
-    cam0 = V.Camera.from_params(p)
-    r = V.reprojection_hand_eye(
+    cam0 = vision.Camera.from_params(p)
+    r = vision.reprojection_hand_eye(
         cell.T_base_gripper,
         cell.pixels,
         cell.mask,
@@ -88,14 +93,16 @@ def _pnp_opencv(pixels, mask):
 
 
 _batched = jax.jit(
-    jax.vmap(lambda T, px, m, X0, Y0: V.reprojection_hand_eye(T, px, m, PTS, CAM, X0=X0, Y0=Y0))
+    jax.vmap(
+        lambda T, px, m, X0, Y0: vision.reprojection_hand_eye(T, px, m, PTS, CAM, X0=X0, Y0=Y0)
+    )
 )
 
 
 def _compare(n_cells, seed, batched):
     """Median X errors of reprojection ML over pose-based ML on OpenCV's PnP poses of the same
     corners, and the 1-sigma coverage of the reprojection covariance (0.3 px, 20 stations)."""
-    cells = V.hand_eye_cell(jax.random.PRNGKey(seed), N, noise_px=0.3, shape=(n_cells,))
+    cells = vision.hand_eye_cell(jax.random.PRNGKey(seed), N, noise_px=0.3, shape=(n_cells,))
     # (n_cells == N_CELLS reuses the compiled simulator of the exact cells)
     px, m = np.asarray(cells.pixels), np.asarray(cells.mask)
     T = np.asarray(cells.T_base_gripper)
@@ -108,7 +115,7 @@ def _compare(n_cells, seed, batched):
         pose_X, rep_X, rep_std, ok = [], [], [], []
         for b in range(n_cells):
             pose_X.append(jc.hand_eye(T[b], C[b], method="lm").X)
-            r = V.reprojection_hand_eye(
+            r = vision.reprojection_hand_eye(
                 T[b], px[b], m[b], PTS, CAM, X0=pose_X[-1], Y0=target_pose(pose_X[-1], T[b], C[b])
             )
             rep_X.append(r.X), rep_std.append(r.std), ok.append(r.ok)
@@ -142,7 +149,7 @@ def test_masked_corners_and_bad_input(exact_cells):
     px = np.where(
         mask[..., None], np.asarray(cell.pixels), np.nan
     )  # NaN where not observed is fine
-    r = V.reprojection_hand_eye(
+    r = vision.reprojection_hand_eye(
         cell.T_base_gripper,
         px,
         mask,
@@ -155,15 +162,15 @@ def test_masked_corners_and_bad_input(exact_cells):
     assert list(np.asarray(r.num_corners)[:2]) == [12, 24]
     T = cell.T_base_gripper
     with pytest.raises(ValueError, match="setup"):
-        V.reprojection_hand_eye(T, cell.pixels, cell.mask, PTS, CAM, setup="eye_on_hand")
+        vision.reprojection_hand_eye(T, cell.pixels, cell.mask, PTS, CAM, setup="eye_on_hand")
     with pytest.raises(TypeError, match="camera"):
-        V.reprojection_hand_eye(T, cell.pixels, cell.mask, PTS, np.eye(3))
+        vision.reprojection_hand_eye(T, cell.pixels, cell.mask, PTS, np.eye(3))
     with pytest.raises(ValueError, match="one pose per image"):
-        V.reprojection_hand_eye(T[:-1], cell.pixels, cell.mask, PTS, CAM)
+        vision.reprojection_hand_eye(T[:-1], cell.pixels, cell.mask, PTS, CAM)
     with pytest.raises(ValueError, match="both X0 and Y0"):
-        V.reprojection_hand_eye(T, cell.pixels, cell.mask, PTS, CAM, X0=cell.X)
+        vision.reprojection_hand_eye(T, cell.pixels, cell.mask, PTS, CAM, X0=cell.X)
     with pytest.raises(ValueError, match="NaN or infinity where mask is True"):
-        V.reprojection_hand_eye(T, px, np.asarray(cell.mask), PTS, CAM)
+        vision.reprojection_hand_eye(T, px, np.asarray(cell.mask), PTS, CAM)
 
 
 # --- the real eye-to-hand ChArUco set ----------------------------------------------------------
@@ -190,21 +197,22 @@ def _bench():
 @needs_data
 @pytest.mark.slow
 def test_real_set_reprojection_beats_pose_based():
-    ds = V.load_rct_charuco(DATA)
+    ds = vision.load_rct_charuco(DATA)
     assert ds.T_base_wrist.shape == (16, 4, 4) and ds.K_nominal[0, 0] == 1400.0
-    obs = V.detect(ds.images, TGT)
+    obs = vision.detect(ds.images, TGT)
     keep = obs.counts >= 6
     T, px, m = ds.T_base_wrist[keep], np.asarray(obs.pixels)[keep], np.asarray(obs.mask)[keep]
     c = jc.calibrate_camera(px, m, PTS, obs.image_size)
     Xb = jc.hand_eye(T, c.T_cam_target, setup="eye_to_hand", method="lm").X
     Yb = target_pose(Xb, T, c.T_cam_target, "eye_to_hand")
-    r = V.reprojection_hand_eye(T, px, m, PTS, c.camera, setup="eye_to_hand")  # its own start
+    r = vision.reprojection_hand_eye(T, px, m, PTS, c.camera, setup="eye_to_hand")  # its own start
     assert r.ok, r.status
     b = _bench()
     rms_pose = b.rms(c.camera, Xb, Yb, T, px, m)[0]
     assert float(r.rms_px) < 0.7 * rms_pose, (float(r.rms_px), rms_pose)
     np.testing.assert_allclose(b.rms(r.camera, r.X, r.Y, T, px, m)[0], float(r.rms_px), rtol=1e-9)
-    # README: OpenCV PARK puts the camera at (-0.031, 1.269, 0.279) m, the set's guess (-0.020, 1.278, 0.284)
+    # README: OpenCV PARK puts the camera at (-0.031, 1.269, 0.279) m, the set's guess (-0.020,
+    # 1.278, 0.284)
     assert np.linalg.norm(np.asarray(r.X)[:3, 3] - [-0.020, 1.278, 0.284]) < 0.02
     assert np.all(
         np.asarray(r.std)[:12] < np.array([1e-3] * 3 + [1e-3] * 3 + [2e-3] * 3 + [1e-3] * 3)
@@ -216,8 +224,8 @@ def test_real_set_reprojection_beats_pose_based():
 def test_real_set_leave_one_out_table(capsys):
     # the issue's acceptance table: (c) and (d) beat (a) and (b) on the held-out corners
     b = _bench()
-    ds = V.load_rct_charuco(DATA)
-    obs = V.detect(ds.images, TGT)
+    ds = vision.load_rct_charuco(DATA)
+    obs = vision.detect(ds.images, TGT)
     keep = obs.counts >= 6
     T, px, m = ds.T_base_wrist[keep], np.asarray(obs.pixels)[keep], np.asarray(obs.mask)[keep]
     held = {k: [] for k in "abcd"}
@@ -233,12 +241,12 @@ def test_real_set_leave_one_out_table(capsys):
 
 @pytest.mark.slow
 def test_gradient_of_X_wrt_pixels_matches_central_differences():
-    cell = V.hand_eye_cell(jax.random.PRNGKey(9), N, noise_px=0.3)
+    cell = vision.hand_eye_cell(jax.random.PRNGKey(9), N, noise_px=0.3)
     T, m = cell.T_base_gripper, cell.mask
     X0, Y0 = cell.X, cell.Y  # the same start for every call: the derivative of one solve
 
     def f(px):
-        r = V.reprojection_hand_eye(T, px, m, PTS, CAM, X0=X0, Y0=Y0)
+        r = vision.reprojection_hand_eye(T, px, m, PTS, CAM, X0=X0, Y0=Y0)
         return se3.log(r.X)[jnp.array([0, 4])]  # one rotation and one translation coordinate
 
     g = jax.jit(jax.jacrev(f))(cell.pixels)

@@ -1,4 +1,5 @@
-"""``jaxcal calibrate <problem>``: pose/point files in, a result with 1-sigma out (``--json`` too)."""
+"""``jaxcal calibrate <problem>``: pose/point files in, a result with 1-sigma out (``--json``
+too)."""
 
 from __future__ import annotations
 
@@ -22,8 +23,10 @@ def add_calibrate_parsers(sub) -> None:
         help="AX=XB hand-eye from robot and sensor pose files, or robot poses and images",
         formatter_class=argparse.RawDescriptionHelpFormatter,
         description=(
-            "Hand-eye calibration. --robot holds T_base_gripper (the gripper in the robot base, from\n"
-            "forward kinematics); --sensor holds T_cam_target (the target seen by the camera). Row i of\n"
+            "Hand-eye calibration. --robot holds T_base_gripper (the gripper in the "
+            "robot base, from\n"
+            "forward kinematics); --sensor holds T_cam_target (the target seen by the "
+            "camera). Row i of\n"
             "both files is the same station, unless --align pairs two time-stamped streams.\n"
             "eye-in-hand: camera on the gripper, X = T_gripper_cam.  eye-to-hand: camera fixed,\n"
             "target on the gripper, X = T_base_cam."
@@ -128,7 +131,8 @@ def _load_pair(args):
         G, C = robot.T, T_cam
         if len(G) != len(C):
             raise ValueError(
-                f"{args.robot} has {len(G)} poses but {args.sensor} has {len(C)}: rows must pair up "
+                f"{args.robot} has {len(G)} poses but {args.sensor} has {len(C)}: rows "
+                f"must pair up "
                 "(or pass --align for time-stamped streams)"
             )
     if args.max_poses is not None and args.max_poses < len(G):
@@ -138,7 +142,8 @@ def _load_pair(args):
 
 
 def result_json(result, unit: str, extra: dict | None = None) -> dict:
-    """The ``--json`` document of a calibration result (docs/io.md, 'The --json result document')."""
+    """The ``--json`` document of a calibration result (docs/io.md, 'The --json result
+    document')."""
     doc = {"status": str(result.status)}
     for name, T in result.unknowns():
         doc[name] = np.asarray(T).tolist()
@@ -204,6 +209,7 @@ def run_hand_eye(args) -> int:
 def _geometry_runner(problem: str):
     def run(args) -> int:
         import jaxcal as jc
+
         from .. import io
 
         if problem == "plane":

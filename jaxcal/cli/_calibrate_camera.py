@@ -1,4 +1,5 @@
-"""``jaxcal calibrate camera``: intrinsics from images of a target (detection with a progress bar)."""
+"""``jaxcal calibrate camera``: intrinsics from images of a target (detection with a progress
+bar)."""
 
 from __future__ import annotations
 
@@ -13,9 +14,9 @@ def add_camera_parser(sub) -> None:
     p = sub.add_parser(
         "camera",
         help="camera intrinsics and distortion from images of a target",
-        description="Detect the target in every image (OpenCV, needs jaxcal[vision]), then fit the pinhole "
-        "+ Brown-Conrady camera (fx fy cx cy k1 k2 p1 p2 k3) by maximum likelihood over the "
-        "reprojection error, with 1-sigma. Target spec: charuco:ROWSxCOLS:SQUARE:MARKER:DICT, "
+        description="Detect the target in every image (OpenCV, needs jaxcal[vision]), then fit the "
+        "pinhole + Brown-Conrady camera (fx fy cx cy k1 k2 p1 p2 k3) by maximum likelihood over "
+        "the reprojection error, with 1-sigma. Target spec: charuco:ROWSxCOLS:SQUARE:MARKER:DICT, "
         "chessboard:ROWSxCOLS:SQUARE or circles:ROWSxCOLS:SPACING[:asymmetric] (squares counted, "
         "lengths in your unit).",
     )
@@ -41,13 +42,13 @@ def add_camera_parser(sub) -> None:
 
 
 def run_camera(args) -> int:
-    from .. import vision as V
+    from .. import vision
 
-    target = V.parse_target(args.target)
+    target = vision.parse_target(args.target)
     fixed = tuple(f.strip() for f in args.fix.split(",") if f.strip())
-    obs = V.detect(args.images, target, progress=sys.stderr.isatty())
+    obs = vision.detect(args.images, target, progress=sys.stderr.isatty())
     use = obs.counts >= args.min_corners
-    for name, c in zip(obs.names, obs.counts):
+    for name, c in zip(obs.names, obs.counts, strict=False):
         if c < args.min_corners:
             print(f"skipping {name}: {c} corners (< {args.min_corners})", file=sys.stderr)
     if use.sum() < 2:
@@ -55,13 +56,14 @@ def run_camera(args) -> int:
             f"{args.images}: the target was found in {int(use.sum())} images, need at least 2"
         )
     sel = obs.select(use)
-    cal = V.calibrate_camera(sel.pixels, sel.mask, target.points, sel.image_size, fixed=fixed)
+    cal = vision.calibrate_camera(sel.pixels, sel.mask, target.points, sel.image_size, fixed=fixed)
     print(
-        f"images: {len(obs.names)} ({int(use.sum())} used)   image size: {sel.image_size[0]}x{sel.image_size[1]}"
+        f"images: {len(obs.names)} ({int(use.sum())} used)   image size: "
+        f"{sel.image_size[0]}x{sel.image_size[1]}"
     )
     print(cal.summary())
     if args.camera_out:
-        V.save_camera(args.camera_out, cal.camera, sel.image_size)
+        vision.save_camera(args.camera_out, cal.camera, sel.image_size)
         print(f"camera file: {args.camera_out}")
     if args.json:
         out = {
@@ -69,7 +71,7 @@ def run_camera(args) -> int:
             "image_size": list(sel.image_size),
             "camera_matrix": np.asarray(cal.camera.K).tolist(),
             "dist_coeffs": np.asarray(cal.camera.dist).tolist(),
-            "parameters": list(V.PARAM_NAMES),
+            "parameters": list(vision.PARAM_NAMES),
             "std": np.asarray(cal.std).tolist(),
             "covariance": np.asarray(cal.covariance).tolist(),
             "rms_px": float(cal.rms_px),
@@ -86,12 +88,12 @@ def run_camera(args) -> int:
 
 
 def _plot(path, images, obs, sel, cal, target):
-    from .. import vision as V
+    from .. import vision
     from ._plot_vision import plot_reprojection
 
     per = np.asarray(cal.per_image_rms_px)
     worst = int(np.argmax(per))
-    img = V.load_images([Path(images) / sel.names[worst]])[0][0]
+    img = vision.load_images([Path(images) / sel.names[worst]])[0][0]
     m = np.asarray(sel.mask[worst])
     rep = np.asarray(cal.camera.project(cal.T_cam_target[worst], target.points))[m]
     plot_reprojection(

@@ -1,5 +1,6 @@
-"""``jaxcal calibrate robot-world`` (A_i X = Y B_i) and ``jaxcal calibrate axbycz`` (A_i X B_i = Y C_i Z):
-pose files in, every unknown with its 1-sigma out (``--json`` too), the same report as ``hand-eye``.
+"""``jaxcal calibrate robot-world`` (A_i X = Y B_i) and ``jaxcal calibrate axbycz`` (A_i X B_i = Y
+C_i Z): pose files in, every unknown with its 1-sigma out (``--json`` too), the same report as
+``hand-eye``.
 
 Nothing here imports JAX at module level, so ``--help`` answers at once.
 """
@@ -16,7 +17,8 @@ from ._calibrate import _common, _write_json, result_json
 METHODS_ROBOT_WORLD = ("lm", "shah", "li")
 METHODS_AXBYCZ = ("lm", "two_step", "kronecker")
 
-#: What X and Y are in each robot-world setup (docs/conventions.md: ``T_a_b`` = frame b seen from a).
+#: What X and Y are in each robot-world setup
+#: (docs/conventions.md: ``T_a_b`` = frame b seen from a).
 ROBOT_WORLD_FRAMES = {
     "eye_in_hand": {"X": "T_gripper_cam", "Y": "T_base_world"},
     "eye_to_hand": {"X": "T_base_cam", "Y": "T_gripper_world"},
@@ -28,14 +30,14 @@ AXBYCZ_FRAMES = {"X": "T_flange1_sensor", "Y": "T_base1_base2", "Z": "T_flange2_
 # result.summary() already warns above 1e8.
 _COND_WARN = 1e4
 _RESIDUAL_RATIO_WARN = 2.0  # residual RMS over what the stated --noise predicts
-_ROTATION_RMS_WARN_DEG = (
-    1.0  # without --noise: a camera/tracker fit this bad means mismatched frames
-)
+# without --noise: a camera/tracker fit this bad means mismatched frames
+_ROTATION_RMS_WARN_DEG = 1.0
 _FEW_REDUNDANCY = 30  # 6N - p below this: the noise estimate (and so every 1-sigma) is itself rough
 
 _FRAMES_HELP = """\
-Frames: T_a_b maps frame-b coordinates into frame a (frame b seen from a). Row i of every file is the
-same measurement. Lengths stay in the files' unit (--unit names it); angles are degrees in the report.
+Frames: T_a_b maps frame-b coordinates into frame a (frame b seen from a). Row i of every file is
+the same measurement. Lengths stay in the files' unit (--unit names it); angles are degrees in the
+report.
 """
 
 
@@ -46,14 +48,19 @@ def add_cell_parsers(sub) -> None:
         help="AX=YB robot-world / hand-eye: camera on the robot and target pose, from pose files",
         formatter_class=argparse.RawDescriptionHelpFormatter,
         description=(
-            "Robot-world / hand-eye calibration, A_i X = Y B_i, solving for the camera on the robot AND the\n"
+            "Robot-world / hand-eye calibration, A_i X = Y B_i, solving for the camera "
+            "on the robot AND the\n"
             'calibration target ("world") in the robot base at once, one residual per station.\n'
-            "--robot holds T_base_gripper (the gripper in the robot base, from forward kinematics);\n"
+            "--robot holds T_base_gripper (the gripper in the robot base, from forward "
+            "kinematics);\n"
             "--sensor holds T_cam_world (the target the camera sees; OpenCV's R/t_world2cam).\n"
-            "eye-in-hand (camera on the gripper, target fixed): X = T_gripper_cam, Y = T_base_world,\n"
+            "eye-in-hand (camera on the gripper, target fixed): X = T_gripper_cam, Y = "
+            "T_base_world,\n"
             "  T_base_gripper_i X = Y T_world_cam_i.\n"
-            "eye-to-hand (camera fixed, target on the gripper): X = T_base_cam, Y = T_gripper_world.\n"
-            "Methods: lm (maximum likelihood for camera noise, default), shah, li (closed forms as in\n"
+            "eye-to-hand (camera fixed, target on the gripper): X = T_base_cam, Y = "
+            "T_gripper_world.\n"
+            "Methods: lm (maximum likelihood for camera noise, default), shah, li "
+            "(closed forms as in\n"
             "OpenCV's calibrateRobotWorldHandEye; li depends on the length unit).\n\n"
             + _FRAMES_HELP
         ),
@@ -83,13 +90,16 @@ def add_cell_parsers(sub) -> None:
         description=(
             "Multi-robot cell calibration, A_i X B_i = Y C_i Z (both sides are T_base1_marker).\n"
             "--A holds T_base1_flange1 (robot 1's flange in its base, forward kinematics);\n"
-            "--B holds T_sensor_marker (what the sensor on robot 1 measures of the marker on robot 2);\n"
+            "--B holds T_sensor_marker (what the sensor on robot 1 measures of the "
+            "marker on robot 2);\n"
             "--C holds T_base2_flange2 (robot 2's flange in its base).\n"
             "Unknowns: X = T_flange1_sensor, Y = T_base1_base2, Z = T_flange2_marker.\n"
-            "Both robots must move, each rotating about several axes; a robot that never moves is refused.\n"
-            "Methods: lm (joint least squares over X, Y, Z, default), two_step (needs >= 3 measurements\n"
-            "with robot 1 held still and >= 3 with robot 2 held still), kronecker (linear, >= 10).\n\n"
-            + _FRAMES_HELP
+            "Both robots must move, each rotating about several axes; a robot that never "
+            "moves is refused.\n"
+            "Methods: lm (joint least squares over X, Y, Z, default), two_step (needs >= "
+            "3 measurements\n"
+            "with robot 1 held still and >= 3 with robot 2 held still), kronecker "
+            "(linear, >= 10).\n\n" + _FRAMES_HELP
         ),
     )
     ab.add_argument(
@@ -124,7 +134,8 @@ def _noise_arg(p, what: str) -> None:
         nargs=2,
         type=float,
         metavar=("ROT_DEG", "TRANS"),
-        help=f"{what} noise 1-sigma per component (deg, length unit); default: estimated from the residuals",
+        help=f"{what} noise 1-sigma per component (deg, length unit); default: estimated from "
+        f"the residuals",
     )
 
 
@@ -178,9 +189,9 @@ def pose_distance(T_pred, T_meas):
 
 
 def robot_world_residuals(T_base_gripper, T_cam_world, X, Y, setup: str = "eye_in_hand"):
-    """Per-station residuals of a robot-world solution: rotation angle (rad) and translation distance
-    between each measured ``T_cam_world`` and the predicted ``X^-1 G_i^-1 Y`` (``G = T_base_gripper``,
-    or its inverse for eye-to-hand). Returns two ``(N,)`` arrays."""
+    """Per-station residuals of a robot-world solution: rotation angle (rad) and translation
+    distance between each measured ``T_cam_world`` and the predicted ``X^-1 G_i^-1 Y`` (``G =
+    T_base_gripper``, or its inverse for eye-to-hand). Returns two ``(N,)`` arrays."""
     G = np.asarray(T_base_gripper, float)
     if setup == "eye_to_hand":
         G = np.linalg.inv(G)
@@ -189,8 +200,9 @@ def robot_world_residuals(T_base_gripper, T_cam_world, X, Y, setup: str = "eye_i
 
 
 def axbycz_residuals(A, B, C, X, Y, Z):
-    """Per-measurement residuals of an AXB=YCZ solution: rotation angle (rad) and translation distance
-    between each measured ``B_i`` and the predicted ``X^-1 A_i^-1 Y C_i Z``. Returns two ``(N,)`` arrays."""
+    """Per-measurement residuals of an AXB=YCZ solution: rotation angle (rad) and translation
+    distance between each measured ``B_i`` and the predicted ``X^-1 A_i^-1 Y C_i Z``. Returns two
+    ``(N,)`` arrays."""
     X, Y, Z = (np.asarray(T, float) for T in (X, Y, Z))
     pred = np.linalg.inv(X) @ np.linalg.inv(np.asarray(A, float)) @ Y @ np.asarray(C, float) @ Z
     return pose_distance(pred, B)
@@ -225,7 +237,8 @@ def cell_warnings(
         k = int(np.nanargmax(np.where(np.isfinite(scaled), scaled, -np.inf)))
         worst = f"{names[k]} ({scaled[k]:.3g} {'deg' if k % 6 < 3 else u})"
         out.append(
-            f"weakly conditioned (condition {cond:.3g}): least determined is {worst}; add measurements with "
+            f"weakly conditioned (condition {cond:.3g}): least determined is {worst}; add "
+            f"measurements with "
             "large rotations about different axes"
         )
     rot_rms = float(np.sqrt(np.mean(residuals[0] ** 2)))
@@ -238,19 +251,22 @@ def cell_warnings(
         ):
             if sigma > 0 and rms > _RESIDUAL_RATIO_WARN * np.sqrt(3.0) * sigma:
                 out.append(
-                    f"{what} residual RMS {shown} is {rms / (np.sqrt(3.0) * sigma):.1f}x what --noise predicts: "
+                    f"{what} residual RMS {shown} is {rms / (np.sqrt(3.0) * sigma):.1f}x "
+                    f"what --noise predicts: "
                     f"the 1-sigma are too small. Check the frames ({frames_hint}), the row pairing "
                     "and the unit, or give the real noise"
                 )
     elif np.degrees(rot_rms) > _ROTATION_RMS_WARN_DEG:
         out.append(
-            f"rotation residual RMS {np.degrees(rot_rms):.3g} deg is large for a camera or tracker: check the "
+            f"rotation residual RMS {np.degrees(rot_rms):.3g} deg is large for a camera "
+            f"or tracker: check the "
             f"frames ({frames_hint}) and that row i of every file is the same measurement"
         )
     redundancy = 6 * n - std.size
     if noise_deg is None and redundancy < _FEW_REDUNDANCY:
         out.append(
-            f"only {n} measurements ({redundancy} residual degrees of freedom): the 1-sigma rest on a rough "
+            f"only {n} measurements ({redundancy} residual degrees of freedom): the "
+            f"1-sigma rest on a rough "
             "noise estimate; record more, or give --noise"
         )
     return out

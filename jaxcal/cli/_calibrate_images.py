@@ -1,8 +1,8 @@
 """``jaxcal calibrate hand-eye --images DIR``: hand-eye from robot poses and images of a target.
 
 Detection (OpenCV, with a progress bar), then the per-image PnP start and the maximum-likelihood
-reprojection fit of :func:`jaxcal.vision.reprojection_hand_eye` (run by ``jaxcal.least_squares``), the
-result with 1-sigma, and a PNG of the per-image reprojection RMS with one image's detected and
+reprojection fit of :func:`jaxcal.vision.reprojection_hand_eye` (run by ``jaxcal.least_squares``),
+the result with 1-sigma, and a PNG of the per-image reprojection RMS with one image's detected and
 reprojected corners.
 """
 
@@ -74,7 +74,8 @@ def _check_args(args) -> None:
     given = [flag for name, flag in _POSE_ONLY if getattr(args, name, None)]
     if given:
         raise ValueError(
-            f"--images takes the camera poses from the images: {', '.join(given)} cannot be used with it"
+            f"--images takes the camera poses from the images: {', '.join(given)} cannot "
+            f"be used with it"
         )
     if args.method != "lm":
         raise ValueError(
@@ -109,27 +110,27 @@ def _unit_check(G, C, unit: str) -> str | None:
         return None
     u = f" {unit}" if unit else ""
     return (
-        f"warning: the robot positions spread {sg:.4g}{u} but the target positions seen by the camera "
+        f"warning: the robot positions spread {sg:.4g}{u} but the target positions seen "
+        f"by the camera "
         f"(PnP, target spec units) {sc:.4g}: are --robot and --target in the same length unit?"
     )
 
 
 def run_hand_eye_images(args) -> int:
-    from .. import io
-    from .. import vision as V
+    from .. import io, vision
 
     _check_args(args)
-    target = V.parse_target(args.target)
-    camera, cam_size = V.load_camera(args.camera)
+    target = vision.parse_target(args.target)
+    camera, cam_size = vision.load_camera(args.camera)
     fixed = tuple(f.strip() for f in args.fix.split(",") if f.strip())
-    bad = [f for f in fixed if f not in V.PARAM_NAMES]
+    bad = [f for f in fixed if f not in vision.PARAM_NAMES]
     if bad:
-        raise ValueError(f"--fix: {bad} not among {', '.join(V.PARAM_NAMES)}")
+        raise ValueError(f"--fix: {bad} not among {', '.join(vision.PARAM_NAMES)}")
     robot = io.load_poses(args.robot, unit=args.unit or None)
     unit = args.unit or robot.unit
     setup = args.setup.replace("-", "_")
     try:
-        obs = V.detect(args.images, target, progress=sys.stderr.isatty())
+        obs = vision.detect(args.images, target, progress=sys.stderr.isatty())
     except ImportError as exc:  # OpenCV missing: say which extra installs it, without a traceback
         raise ValueError(str(exc)) from None
     n_img, P = len(obs.names), target.num_points
@@ -150,7 +151,7 @@ def run_hand_eye_images(args) -> int:
             "images (check rows x cols, which count squares, and the dictionary)"
         )
     use = counts >= args.min_corners
-    for name, c in zip(obs.names, counts):
+    for name, c in zip(obs.names, counts, strict=False):
         if c == 0:
             print(f"{name}: no detection (not used)", file=sys.stderr)
         elif c < args.min_corners:
@@ -176,11 +177,13 @@ def run_hand_eye_images(args) -> int:
             "least 3 (and more stations for a useful hand-eye)"
         )
     # the start's own PnP call (same shapes: compiled once), for the unit check
-    C = np.asarray(V.solve_pnp(px, mask, target.points, camera, refine=False).T_cam_target)[start]
+    C = np.asarray(vision.solve_pnp(px, mask, target.points, camera, refine=False).T_cam_target)[
+        start
+    ]
     warning = _unit_check(G[start], C, unit)
     if warning:
         print(warning, file=sys.stderr)
-    r = V.reprojection_hand_eye(
+    r = vision.reprojection_hand_eye(
         G,
         px,
         mask,
@@ -202,7 +205,7 @@ def run_hand_eye_images(args) -> int:
     print(r.summary())
     cells = [
         f"{n} {c}/{P} " + (f"{v:.3f}" if np.isfinite(v) else "unused")
-        for n, c, v in zip(obs.names, counts, per)
+        for n, c, v in zip(obs.names, counts, per, strict=False)
     ]
     width = max(len(c) for c in cells) + 3
     print("per image (corners, reprojection rms px):")
@@ -234,7 +237,7 @@ def predicted_corners(result, T_base_gripper, points, setup: str):
 
 
 def _plot(path, images, obs, use, per, r, target, setup, G):
-    from .. import vision as V
+    from .. import vision
     from ._plot_vision import plot_reprojection
 
     k = int(np.nanargmax(per))
@@ -242,7 +245,7 @@ def _plot(path, images, obs, use, per, r, target, setup, G):
     row = int(np.searchsorted(np.flatnonzero(use), k))  # its row among the used images (G's rows)
     m = np.asarray(obs.mask[k])
     rep = predicted_corners(r, G[row : row + 1], target.points, setup)[0][m]
-    img = V.load_images([Path(images) / name])[0][0]
+    img = vision.load_images([Path(images) / name])[0][0]
     plot_reprojection(
         path,
         obs.names,

@@ -1,6 +1,6 @@
-"""``jaxcal calibrate kinematics``: a robot's joint readings and tracker (or camera) measurements in,
-the identified kinematic parameters with 1-sigma, the fixed ones and why, and before/after residuals
-out (``--json`` too).
+"""``jaxcal calibrate kinematics``: a robot's joint readings and tracker (or camera) measurements
+in, the identified kinematic parameters with 1-sigma, the fixed ones and why, and before/after
+residuals out (``--json`` too).
 
 Nothing here imports JAX at module level, so ``--help`` answers at once.
 """
@@ -28,8 +28,9 @@ the robot's model together with the tracker's pose in the robot base and the too
 --camera  instead of --measurements: a pose file of T_cam_target, calibrated jointly with hand-eye
           (--setup eye_in_hand: X = T_flange_cam, Y = T_base_target; eye_to_hand: X = T_base_cam,
           Y = T_flange_target).
-Lengths stay in the files' unit (--unit, which the model's lengths are scaled to); angles are degrees
-in the report. Parameters the data cannot determine are fixed at nominal and listed with the reason.
+Lengths stay in the files' unit (--unit, which the model's lengths are scaled to); angles are
+degrees in the report. Parameters the data cannot determine are fixed at nominal and listed with
+the reason.
 """
 
 
@@ -85,7 +86,8 @@ def add_kinematics_parser(sub) -> None:
 
 
 def load_joints(path) -> np.ndarray:
-    """Joint readings ``(N, n)`` from a CSV (header optional); errors name the file, line, column."""
+    """Joint readings ``(N, n)`` from a CSV (header optional); errors name the file, line,
+    column."""
     path = Path(path)
     if not path.exists():
         raise ValueError(f"{path}: no such file")
@@ -203,7 +205,8 @@ def _check_rows(path, n_meas, n_q, joints):
 
 
 def result_doc(res, r, unit) -> dict:
-    """The JSON document of a kinematic calibration (the hand-eye --json keys plus the parameters; docs/io.md)."""
+    """The JSON document of a kinematic calibration (the hand-eye --json keys plus the parameters;
+    docs/io.md)."""
     from ..kinematics._calibrate import _named_values
 
     doc = {

@@ -41,7 +41,8 @@ def simulated(plot: str | None = None) -> None:
     )  # mm
     print("== simulated eye-in-hand cell: 20 stations, camera noise 0.1 deg / 0.5 mm (1-sigma) ==")
     print(
-        f"{'method':<11} {'rot err (deg)':>14} {'trans err (mm)':>15} {'1-sigma rot (deg)':>18} {'1-sigma trans (mm)':>19} {'time (s)':>9}"
+        f"{'method':<11} {'rot err (deg)':>14} {'trans err (mm)':>15} "
+        f"{'1-sigma rot (deg)':>18} {'1-sigma trans (mm)':>19} {'time (s)':>9}"
     )
     results = {}
     for method in METHODS:
@@ -53,11 +54,13 @@ def simulated(plot: str | None = None) -> None:
         s_rot = np.degrees(np.linalg.norm(std[:3])) if np.all(np.isfinite(std)) else float("nan")
         s_t = np.linalg.norm(std[3:]) if np.all(np.isfinite(std)) else float("nan")
         print(
-            f"{method:<11} {np.degrees(float(ang)):14.4f} {float(dist):15.4f} {s_rot:18.4f} {s_t:19.4f} {dt:9.2f}"
+            f"{method:<11} {np.degrees(float(ang)):14.4f} {float(dist):15.4f} "
+            f"{s_rot:18.4f} {s_t:19.4f} {dt:9.2f}"
         )
         results[method] = r
     print(
-        "(time includes compilation on first use; 1-sigma is the norm over the 3 axes, closed forms report none)"
+        "(time includes compilation on first use; 1-sigma is the norm over the 3 axes, "
+        "closed forms report none)"
     )
     print()
     print("maximum-likelihood (lm) result:")
@@ -94,8 +97,10 @@ def real_ethz(plot: str | None = None) -> None:
     idx = np.sort(jc.io.select_spread_poses(aligned.T_a, 60))
     G, C = aligned.T_a[idx], aligned.T_b[idx]
     print(
-        f"robot {len(robot)} poses at ~{1 / np.median(np.diff(robot.t)):.0f} Hz, camera {len(cam)} at "
-        f"~{1 / np.median(np.diff(cam.t)):.0f} Hz; estimated time offset {aligned.offset * 1e3:.1f} ms; "
+        f"robot {len(robot)} poses at ~{1 / np.median(np.diff(robot.t)):.0f} Hz, camera "
+        f"{len(cam)} at "
+        f"~{1 / np.median(np.diff(cam.t)):.0f} Hz; estimated time offset "
+        f"{aligned.offset * 1e3:.1f} ms; "
         f"{len(aligned.t)} paired stamps, {len(idx)} well-spread stations used"
     )
     r = jc.hand_eye(G, C, method="lm", robust="huber", unit="m")

@@ -1,4 +1,5 @@
-"""The reprojection plot of the image commands (``jaxcal calibrate camera`` and ``hand-eye --images``)."""
+"""The reprojection plot of the image commands (``jaxcal calibrate camera`` and ``hand-eye
+--images``)."""
 
 from __future__ import annotations
 
@@ -18,9 +19,10 @@ def plot_reprojection(
     corners=None,
     title: str = "",
 ) -> str:
-    """PNG of a reprojection fit (camera or hand-eye from images): left, the RMS per image (px), images
-    without a fitted value (``nan``: no or too few corners, not used) marked in grey; right, ``image``
-    with the ``detected`` (green +) and ``reprojected`` (red x) corners, ``(K, 2)`` pixels each.
+    """PNG of a reprojection fit (camera or hand-eye from images): left, the RMS per image (px),
+    images without a fitted value (``nan``: no or too few corners, not used) marked in grey; right,
+    ``image`` with the ``detected`` (green +) and ``reprojected`` (red x) corners, ``(K, 2)`` pixels
+    each.
 
     Drawn with :func:`jaxcal.plot.figure` (a ``Figure`` on an Agg canvas): the caller's pyplot
     backend is untouched.
@@ -43,7 +45,11 @@ def plot_reprojection(
             label="not used",
         )
         a.legend(loc="upper right", fontsize=8)
-    labels = list(names) if corners is None else [f"{n} ({int(c)})" for n, c in zip(names, corners)]
+    labels = (
+        list(names)
+        if corners is None
+        else [f"{n} ({int(c)})" for n, c in zip(names, corners, strict=False)]
+    )
     a.set_xticks(idx, labels, rotation=60, fontsize=7)
     a.set_ylabel("reprojection RMS (px)")
     a.grid(True, axis="y", alpha=0.3)

@@ -45,7 +45,8 @@ def run_sweep(args) -> int:
         problem, levels, args.trials, jax.random.PRNGKey(args.seed), solvers, progress=True
     )
     print(
-        f"noise level 1.0 = {args.max_rotation_noise_deg} deg and {args.max_translation_noise} mm (1-sigma per axis)"
+        f"noise level 1.0 = {args.max_rotation_noise_deg} deg and "
+        f"{args.max_translation_noise} mm (1-sigma per axis)"
     )
     for s in sweeps.values():
         print(s.table(unit="mm"))

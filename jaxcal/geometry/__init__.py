@@ -1,5 +1,5 @@
-"""Geometric calibration: lines, planes, groove tool frames, cube corners, cylinders, spheres, pivots,
-and the flange-mounted laser."""
+"""Geometric calibration: lines, planes, groove tool frames, cube corners, cylinders, spheres,
+pivots, and the flange-mounted laser."""
 
 from ._cube import fit_cube_corner
 from ._cylinder import CylinderFit, fit_cylinder

@@ -22,8 +22,8 @@ def normalize(v: Float[Array, "... 3"]) -> Float[Array, "... 3"]:
 def perp_basis(u: Float[Array, " 3"]) -> tuple[Array, Array]:
     """Two unit vectors ``e1, e2`` with ``(u, e1, e2)`` right-handed orthonormal.
 
-    Piecewise smooth in ``u`` (it picks the coordinate axis least aligned with ``u``); used for chart
-    bases, which are held constant while differentiating.
+    Piecewise smooth in ``u`` (it picks the coordinate axis least aligned with ``u``); used for
+    chart bases, which are held constant while differentiating.
     """
     a = jnp.abs(u)
     ref = jnp.where(
@@ -37,7 +37,8 @@ def perp_basis(u: Float[Array, " 3"]) -> tuple[Array, Array]:
 
 
 def chart_unit(u: Array, e1: Array, e2: Array, ab: Float[Array, " 2"]) -> Array:
-    """Unit vector ``normalize(u + a e1 + b e2)``: a 2-parameter chart of the sphere around ``u``."""
+    """Unit vector ``normalize(u + a e1 + b e2)``: a 2-parameter chart of the sphere around
+    ``u``."""
     return normalize(u + ab[0] * e1 + ab[1] * e2)
 
 
@@ -109,7 +110,7 @@ def batched(
     the arrays in the error.
     """
     batch, first = None, None
-    for k, (a, nd) in enumerate(zip(arrays, event_ndims)):
+    for k, (a, nd) in enumerate(zip(arrays, event_ndims, strict=False)):
         if a is None:
             continue
         b = tuple(jnp.shape(a)[: jnp.ndim(a) - nd])
@@ -179,7 +180,8 @@ def scatter_eigenvalues(P) -> np.ndarray:
 
 
 def principal_axes(P) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Numpy centroid, ascending scatter eigenvalues and eigenvectors (columns) of ``(..., N, 3)``."""
+    """Numpy centroid, ascending scatter eigenvalues and eigenvectors (columns) of ``(..., N,
+    3)``."""
     P = np.asarray(P, np.float64)
     c = P.mean(axis=-2, keepdims=True)
     q = P - c

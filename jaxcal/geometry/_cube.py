@@ -1,4 +1,5 @@
-"""Cube-corner work object from points on three faces (docs/geometry.md, 'Cube corner'), refined as one rigid frame."""
+"""Cube-corner work object from points on three faces (docs/geometry.md, 'Cube corner'), refined as
+one rigid frame."""
 
 from __future__ import annotations
 
@@ -7,14 +8,13 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from ..lie import _se3 as se3
 from .. import _linalg as la
+from ..lie import _se3 as se3
 from ..solve import _status
-from ..solve._result import Statistics
 from ..solve._least_squares import least_squares
 from ..solve._manifold import Pose
-from . import _common as C
-from . import _plane
+from ..solve._result import Statistics
+from . import _common as common, _plane
 from ._frame import FrameFit
 
 
@@ -61,8 +61,8 @@ def _core(pa, pb, pc, sigma):
     gap = jnp.sqrt(jnp.mean((N @ T[:3, 3] - h) ** 2))
     # Faces nearly parallel, or given in left-handed order (det < 0): no consistent corner frame.
     bad = (jnp.abs(detN) < 0.5) | (detN < 0)
-    code = C.combine_status(
-        C.nonfinite_status(pa, pb, pc),
+    code = common.combine_status(
+        common.nonfinite_status(pa, pb, pc),
         *codes,
         jnp.where(bad, _status.DEGENERATE, _status.OK),
         sol.status_code,
@@ -85,15 +85,16 @@ def fit_cube_corner(
 ) -> FrameFit:
     """Frame at a cube corner from points on its three faces.
 
-    The faces ``a, b, c`` become the planes ``x = 0, y = 0, z = 0`` of the returned frame, whose axes
-    point into the cube (along the edges), so ``(a, b, c)`` must be given in right-handed order.
-    Three plane fits, the corner ``N p = h`` and the nearest rotation to the normals start a joint LM
-    over the frame (faces orthogonal by construction) with point-to-face distances as residuals.
+    The faces ``a, b, c`` become the planes ``x = 0, y = 0, z = 0`` of the returned frame, whose
+    axes point into the cube (along the edges), so ``(a, b, c)`` must be given in right-handed
+    order. Three plane fits, the corner ``N p = h`` and the nearest rotation to the normals start a
+    joint LM over the frame (faces orthogonal by construction) with point-to-face distances as
+    residuals.
 
     Returns:
         :class:`FrameFit` (``T`` = ``T_data_corner``, 6x6 right-perturbation covariance;
-        ``orthogonality_error``: largest non-orthogonality of the raw normals; ``gap``: RMS offset of
-        the raw planes at the fitted corner).
+        ``orthogonality_error``: largest non-orthogonality of the raw normals; ``gap``: RMS offset
+        of the raw planes at the fitted corner).
 
     Raises:
         ValueError: eagerly, for bad shapes, NaN/inf, fewer than 3 points per face, collinear face
@@ -101,7 +102,7 @@ def fit_cube_corner(
     """
     eager = True
     for name, P in (("points_a", points_a), ("points_b", points_b), ("points_c", points_c)):
-        eager = C.check_points(f"fit_cube_corner {name}", P, 3) and eager
+        eager = common.check_points(f"fit_cube_corner {name}", P, 3) and eager
     if eager:
         faces = [np.asarray(p, np.float64) for p in (points_a, points_b, points_c)]
         batches = [f.shape[:-2] for f in faces]
@@ -113,7 +114,7 @@ def fit_cube_corner(
                 )
         normals = []
         for k, P in enumerate(faces):
-            c, lam, V = C.principal_axes(P)
+            c, lam, V = common.principal_axes(P)
             if np.any(lam[..., 1] <= 1e-10 * np.maximum(lam[..., 2], 1e-300)):
                 raise ValueError(
                     f"fit_cube_corner points_{'abc'[k]}: the face's points are collinear"
@@ -125,27 +126,33 @@ def fit_cube_corner(
         det = np.linalg.det(np.stack(normals, axis=-2))
         if np.any(np.abs(det) < 0.5):
             raise ValueError(
-                "fit_cube_corner: two faces are (nearly) parallel" + C.first_bad(np.abs(det) < 0.5)
+                "fit_cube_corner: two faces are (nearly) parallel"
+                + common.first_bad(np.abs(det) < 0.5)
             )
         if np.any(det < 0):
             raise ValueError(
                 "fit_cube_corner: faces given in left-handed order (a, b, c must be the "
-                "x, y, z faces): swap two faces" + C.first_bad(det < 0)
+                "x, y, z faces): swap two faces" + common.first_bad(det < 0)
             )
-    f64 = lambda a: jnp.asarray(a, jnp.float64)
-    values, stats = C.batched(
+
+    def f64(a):
+        return jnp.asarray(a, jnp.float64)
+
+    values, stats = common.batched(
         lambda a, b, c: _core_jit(a, b, c, sigma),
         (f64(points_a), f64(points_b), f64(points_c)),
         (2, 2, 2),
         ("fit_cube_corner points_a", "points_b", "points_c"),
     )
     res = FrameFit(**values, **stats._asdict(), method="cube-corner", unit=unit)
-    return C.raise_if_bad(
+    return common.raise_if_bad(
         res,
         "fit_cube_corner",
         {
-            _status.DEGENERATE: "faces are collinear, (nearly) parallel, or given in left-handed order "
-            "(swap two faces)",
+            _status.DEGENERATE: (
+                "faces are collinear, (nearly) parallel, or given in left-handed order "
+                "(swap two faces)"
+            ),
         },
         eager,
     )

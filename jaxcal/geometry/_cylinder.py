@@ -1,4 +1,5 @@
-"""Cylinder: constrained linear quadric fit, then geometric LM in a minimal chart (docs/geometry.md, 'Cylinder')."""
+"""Cylinder: constrained linear quadric fit, then geometric LM in a minimal chart (docs/geometry.md,
+'Cylinder')."""
 
 from __future__ import annotations
 
@@ -10,9 +11,9 @@ from jaxtyping import Array, Float
 
 from .. import _linalg as la
 from ..solve import _status
-from ..solve._result import Result, Statistics, value_line
 from ..solve._least_squares import least_squares
-from . import _common as C
+from ..solve._result import Result, Statistics, value_line
+from . import _common as common
 
 
 class CylinderFit(Result):
@@ -24,20 +25,21 @@ class CylinderFit(Result):
         radius: radius (length unit).
         basis: ``(2, 3)`` unit vectors ``e1, e2`` perpendicular to ``axis``.
         covariance: ``(5, 5)`` of ``[a, b, s, t, radius]``: perturbed axis
-            ``normalize(axis + a e1 + b e2)`` (rad), axis point ``point + s e1 + t e2``; the along-axis
-            position is a gauge and is not a parameter.
-        std: ``(5,)``. residual_rms: RMS of the orthogonal distances ``|(I - aa^T)(p - point)| - R``.
-        quadric_eigenvalues: ``(3,)`` eigenvalues of the unconstrained quadric's quadratic part,
+            ``normalize(axis + a e1 + b e2)`` (rad), axis point ``point + s e1 + t e2``; the
+            along-axis position is a gauge and is not a parameter.
+        std: ``(5,)``. residual_rms: RMS of the orthogonal distances ``|(I - aa^T)(p - point)| -
+        R``. quadric_eigenvalues: ``(3,)`` eigenvalues of the unconstrained quadric's quadratic
+        part,
             scaled to sum 2 (a cylinder has ``(0, 1, 1)``): how cylinder-like the raw data are.
         noise_variance, rank, condition, num_steps, status_code, method, unit.
     """
 
-    point: Float[Array, "3"]
-    axis: Float[Array, "3"]
+    point: Float[Array, " 3"]
+    axis: Float[Array, " 3"]
     radius: Float[Array, ""]
     basis: Float[Array, "2 3"]
     residual_rms: Float[Array, ""]
-    quadric_eigenvalues: Float[Array, "3"]
+    quadric_eigenvalues: Float[Array, " 3"]
     method: str = eqx.field(static=True, default="lm")
 
     def title(self) -> str:
@@ -45,7 +47,7 @@ class CylinderFit(Result):
 
     def _summary_lines(self) -> list[str]:
         s = np.asarray(self.std)
-        tilt = C.tilt_std_deg(self.covariance)
+        tilt = common.tilt_std_deg(self.covariance)
         return [
             f"cylinder fit ({self.method}): {self.status}   steps: {int(self.num_steps)}",
             value_line("point", self.point, unit=self.unit),
@@ -61,7 +63,7 @@ class CylinderFit(Result):
 
 def cylinder_residuals(u, p0, e1, e2, R, delta, points):
     """Orthogonal distances ``(N,)`` to the cylinder in the chart ``delta = [a, b, s, t, dR]``."""
-    u2 = C.chart_unit(u, e1, e2, delta[:2])
+    u2 = common.chart_unit(u, e1, e2, delta[:2])
     q = points - (p0 + delta[2] * e1 + delta[3] * e2)
     perp = q - (q @ u2)[:, None] * u2
     return jnp.sqrt(jnp.sum(perp * perp, -1)) - (R + delta[4])
@@ -71,7 +73,7 @@ def _circle_given_axis(points, u):
     """Constrained linear quadric for a fixed axis: with ``Q = I - uu^T`` the quadric is
     ``|P p|^2 + g.p + J = 0``, i.e. a Kasa circle in the plane perpendicular to ``u``: always a real
     cylinder. Returns the axis point nearest the centroid, radius and the geometric RMS."""
-    e1, e2 = C.perp_basis(u)
+    e1, e2 = common.perp_basis(u)
     m = jnp.mean(points, axis=0)
     q = points - m
     xy = jnp.stack([q @ e1, q @ e2], -1)
@@ -86,10 +88,10 @@ def _circle_given_axis(points, u):
 
 
 def _smallest_right_singular_vector(D):
-    """Right singular vector of the smallest singular value of a tall ``D`` in plain jnp: Householder
-    QR (``D = QR``, no squaring), the eigenvector of ``R^T R`` as a start, then inverse iteration on
-    ``R^T R`` through two triangular solves (each step divides the error by ``(s_min / s_next)^2``).
-    A zero pivot of ``R`` (noise-free data) already makes the start exact."""
+    """Right singular vector of the smallest singular value of a tall ``D`` in plain jnp:
+    Householder QR (``D = QR``, no squaring), the eigenvector of ``R^T R`` as a start, then inverse
+    iteration on ``R^T R`` through two triangular solves (each step divides the error by ``(s_min /
+    s_next)^2``). A zero pivot of ``R`` (noise-free data) already makes the start exact."""
     _, _, R = la.householder_qr(D)
     v = la.eigh_ad(R.T @ R)[1][:, 0]
     # Shift by a rounding-level amount so an exactly singular R stays invertible.
@@ -103,9 +105,10 @@ def _smallest_right_singular_vector(D):
 
 
 def quadric_cylinder(points):
-    """Algebraic start (docs/geometry.md, 'Cylinder'): general quadric by SVD on centred, scaled points; candidate axes are
-    the eigenvectors of its quadratic part; each gets the constrained (true-cylinder) fit and the one
-    with the smallest geometric RMS wins. Returns ``(p0, u, R, eigenvalues)``."""
+    """Algebraic start (docs/geometry.md, 'Cylinder'): general quadric by SVD on centred, scaled
+    points; candidate axes are the eigenvectors of its quadratic part; each gets the constrained
+    (true-cylinder) fit and the one with the smallest geometric RMS wins. Returns ``(p0, u, R,
+    eigenvalues)``."""
     m = jnp.mean(points, axis=0)
     sc = jnp.sqrt(jnp.mean(jnp.sum((points - m) ** 2, -1)))
     x, y, z = ((points - m) / sc).T
@@ -138,13 +141,12 @@ def _recentre(p0, u, points):
 
 
 def _core(points, hint, sigma, method, max_steps):
-    n = points.shape[0]
     p0, u, R, lam = quadric_cylinder(points)
     u = _orient(u, hint)
     p0 = _recentre(p0, u, points)
     steps, code_fit = jnp.array(0), jnp.array(_status.OK, jnp.int32)
     if method == "lm":
-        base = jax.lax.stop_gradient((u, p0, *C.perp_basis(u), R))
+        base = jax.lax.stop_gradient((u, p0, *common.perp_basis(u), R))
         w = 1.0 if sigma is None else 1.0 / sigma
 
         def residual(delta, data):
@@ -161,21 +163,24 @@ def _core(points, hint, sigma, method, max_steps):
             max_steps=max_steps,
         )
         d = sol.x
-        u = _orient(C.chart_unit(base[0], base[2], base[3], d[:2]), hint)
+        u = _orient(common.chart_unit(base[0], base[2], base[3], d[:2]), hint)
         p0 = _recentre(base[1] + d[2] * base[2] + d[3] * base[3], u, points)
         R = base[4] + d[4]
         steps, code_fit = sol.num_steps, sol.status_code
     # Covariance in the chart centred at the estimate (exact tangent there).
-    e1, e2 = C.perp_basis(jax.lax.stop_gradient(u))
-    fn = lambda delta: cylinder_residuals(u, p0, e1, e2, R, delta, points)
+    e1, e2 = common.perp_basis(jax.lax.stop_gradient(u))
+
+    def fn(delta):
+        return cylinder_residuals(u, p0, e1, e2, R, delta, points)
+
     r = fn(jnp.zeros(5))
-    s2 = C.noise_variance(r, 5, sigma)
-    cov, std, rank, cond, _ = C.gauss_covariance(jax.jacfwd(fn)(jnp.zeros(5)), s2)
+    s2 = common.noise_variance(r, 5, sigma)
+    cov, std, rank, cond, _ = common.gauss_covariance(jax.jacfwd(fn)(jnp.zeros(5)), s2)
     q = points - jnp.mean(points, axis=0)
     ev = la.eigh_ad(q.T @ q)[0]
     degenerate = ev[0] <= 1e-10 * jnp.maximum(ev[2], 1e-300)
-    code = C.combine_status(
-        C.nonfinite_status(points, r),
+    code = common.combine_status(
+        common.nonfinite_status(points, r),
         jnp.where(degenerate, _status.DEGENERATE, _status.OK),
         code_fit,
         jnp.where(rank < 5, _status.RANK_DEFICIENT, _status.OK),
@@ -206,34 +211,38 @@ def fit_cylinder(
     """Cylinder through ``points`` (``(..., N, 3)``, ``N >= 9``).
 
     ``"quadric"``: the linear general-quadric fit (on centred, scaled points) gives candidate axes;
-    for each, the quadric constrained to a true cylinder (quadratic part ``I - uu^T``) is again linear,
-    and the candidate with the smallest orthogonal RMS is returned, so the result is always a real
-    cylinder (never a cone, ellipse or complex radius), though biased on partial arcs.
+    for each, the quadric constrained to a true cylinder (quadratic part ``I - uu^T``) is again
+    linear, and the candidate with the smallest orthogonal RMS is returned, so the result is always
+    a real cylinder (never a cone, ellipse or complex radius), though biased on partial arcs.
     ``"lm"`` (default): geometric refinement of the orthogonal distances by the foundation LM in a
     minimal 5-parameter chart (axis on the sphere's tangent, axis point perpendicular to the axis,
     radius); unbiased to first order and at the Cramér-Rao bound, also on partial arcs.
     Covariance ``s^2 (J^T J)^-1`` in that chart for both methods (see :class:`CylinderFit`); for
-    ``"quadric"`` it describes the noise only, not the algebraic bias (on a 60-degree arc with 0.05 mm
-    noise the quadric's axis-tilt errors were about 6x its reported 1-sigma, the LM's 0.95-1.06x).
+    ``"quadric"`` it describes the noise only, not the algebraic bias (on a 60-degree arc with 0.05
+    mm noise the quadric's axis-tilt errors were about 6x its reported 1-sigma, the LM's
+    0.95-1.06x).
 
     Raises:
         ValueError: eagerly, for bad shapes, NaN/inf, fewer than 9 points, or coplanar points.
     """
     if method not in ("lm", "quadric"):
         raise ValueError(f"fit_cylinder: method must be 'lm' or 'quadric', got {method!r}")
-    eager = C.check_points("fit_cylinder points", points, 9)
+    eager = common.check_points("fit_cylinder points", points, 9)
     if eager:
-        lam = C.scatter_eigenvalues(points)
+        lam = common.scatter_eigenvalues(points)
         bad = lam[..., 0] <= 1e-10 * np.maximum(lam[..., 2], 1e-300)
         if np.any(bad):
             raise ValueError(
-                "fit_cylinder: points are coplanar: no cylinder is determined" + C.first_bad(bad)
+                "fit_cylinder: points are coplanar: no cylinder is determined"
+                + common.first_bad(bad)
             )
     P = jnp.asarray(points, jnp.float64)
     hint = None if hint is None else jnp.asarray(hint, jnp.float64)
-    values, stats = C.batched(lambda a: _core_jit(a, hint, sigma, method, max_steps), (P,), (2,))
+    values, stats = common.batched(
+        lambda a: _core_jit(a, hint, sigma, method, max_steps), (P,), (2,)
+    )
     res = CylinderFit(**values, **stats._asdict(), method=method, unit=unit)
-    return C.raise_if_bad(
+    return common.raise_if_bad(
         res,
         "fit_cylinder",
         {

@@ -15,12 +15,14 @@ class FrameFit(Result):
     Attributes:
         T: ``(4, 4)`` the frame in the points' frame (e.g. ``T_cam_tool`` or ``T_marker_tool``).
         covariance: ``(6, 6)`` right-perturbation covariance ``T @ exp(delta)``, ``delta = [rotation
-            (rad, about T's own axes), translation (length, along T's own axes)]`` (docs/conventions.md).
+            (rad, about T's own axes), translation (length, along T's own axes)]``
+            (docs/conventions.md).
         std: ``(6,)``.
         residual_rms: RMS of the point residuals (orthogonal distances) of the fit.
         noise_variance: ``s^2`` (per coordinate) that scaled the covariance.
         orthogonality_error: rad; groove frames ``|90 deg - angle(d_x, d_y)|`` of the raw line fits,
-            cube corners the largest pairwise ``|90 deg - angle(n_i, n_j)|`` of the raw plane normals.
+            cube corners the largest pairwise ``|90 deg - angle(n_i, n_j)|`` of the raw plane
+            normals.
         gap: groove frames: length of the common perpendicular of the two groove lines (0 for
             coplanar grooves); cube corners: RMS of the raw planes' offsets at the fitted corner.
         rank, condition: of ``J^T J``; num_steps: optimiser iterations (0 for closed forms).
@@ -45,7 +47,8 @@ class FrameFit(Result):
         out += pose_lines("", self.T, self.std, self.unit)
         out.append(
             f"residual RMS: {float(self.residual_rms):.4g} {u}   non-orthogonality of raw fits: "
-            f"{np.degrees(float(self.orthogonality_error)):.3g} deg   gap: {float(self.gap):.3g} {u}"
+            f"{np.degrees(float(self.orthogonality_error)):.3g} deg   gap: "
+            f"{float(self.gap):.3g} {u}"
         )
         out.append(self.rank_line())
         if self.input_correction:

@@ -1,5 +1,6 @@
-"""Single-point laser on the robot flange (docs/geometry.md, 'Flange laser'): beam origin ``o`` and unit direction
-``u`` in the flange frame, calibrated jointly with the scanned plane or sphere of unknown pose."""
+"""Single-point laser on the robot flange (docs/geometry.md, 'Flange laser'): beam origin ``o`` and
+unit direction ``u`` in the flange frame, calibrated jointly with the scanned plane or sphere of
+unknown pose."""
 
 from __future__ import annotations
 
@@ -9,14 +10,12 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from .. import _checks
-from .. import _linalg as la
+from .. import _checks, _linalg as la
 from ..lie import _se3 as se3
 from ..solve import _status
-from ..solve._result import Result, Statistics, value_line
 from ..solve._least_squares import least_squares
-from . import _common as C
-from . import _plane, _sphere
+from ..solve._result import Result, Statistics, value_line
+from . import _common as common, _plane, _sphere
 
 
 class LaserFit(Result):
@@ -27,9 +26,10 @@ class LaserFit(Result):
         direction: ``(3,)`` unit beam direction in the flange frame.
         basis: ``(2, 3)`` chart of ``direction``: perturbed ``normalize(direction + a e1 + b e2)``.
         target: ``"plane"`` or ``"sphere"``.
-        plane_normal, plane_offset: the plane ``{x : n.x = offset}`` in the base frame (plane target);
-        plane_basis: its normal's chart.  sphere_center, sphere_radius: sphere target (base frame).
-        covariance: ``(p, p)`` over ``names``: ``origin (3), direction a b (2)``, then ``normal a b,
+        plane_normal, plane_offset: the plane ``{x : n.x = offset}`` in the base frame (plane
+        target); plane_basis: its normal's chart.  sphere_center, sphere_radius: sphere target (base
+        frame). covariance: ``(p, p)`` over ``names``: ``origin (3), direction a b (2)``, then
+        ``normal a b,
             offset`` (plane) or ``center (3)[, radius]`` (sphere).
         std: ``(p,)``. singular_values: of the whitened Jacobian at the solution (identifiability:
             a near-zero value is a combination the poses cannot separate). rank, condition.
@@ -38,8 +38,8 @@ class LaserFit(Result):
             SE(3) (rounded or float32 poses; 0 for exact rotations).
     """
 
-    origin: Float[Array, "3"]
-    direction: Float[Array, "3"]
+    origin: Float[Array, " 3"]
+    direction: Float[Array, " 3"]
     basis: Float[Array, "2 3"]
     plane_normal: Array | None
     plane_offset: Array | None
@@ -97,28 +97,29 @@ def laser_points(T_base_flange, origin, direction, distances):
 def _core(T, d, o0, u0, target, radius, sigma, max_steps):
     R, t = T[:, :3, :3], T[:, :3, 3]
     P = laser_points(T, o0, u0, d)
-    eu1, eu2 = C.perp_basis(u0)
+    eu1, eu2 = common.perp_basis(u0)
     if target == "plane":
         c, n, _ = _plane.closed_form(P)
         h = jnp.dot(n, c)
-        # Linear step with the target fixed: rows [m_i^T, d_i m_i^T] [o; u~] = h - n.t_i (docs/geometry.md, 'Flange laser').
+        # Linear step with the target fixed: rows [m_i^T, d_i m_i^T] [o; u~] = h - n.t_i
+        # (docs/geometry.md, 'Flange laser').
         m = jnp.einsum("nji,j->ni", R, n)
         A = jnp.concatenate([m, d[:, None] * m], -1)
         sol_lin = la.lstsq_ad(A, h - t @ n)
         ut = sol_lin[3:]
         ok_lin = jnp.isfinite(sol_lin).all() & (jnp.abs(jnp.sqrt(jnp.sum(ut * ut)) - 1.0) < 0.2)
         o_start = jnp.where(ok_lin, sol_lin[:3], o0)
-        u_start = jnp.where(ok_lin, C.normalize(ut), u0)
+        u_start = jnp.where(ok_lin, common.normalize(ut), u0)
         c, n, _ = _plane.closed_form(laser_points(T, o_start, u_start, d), n)
         h = jnp.dot(n, c)
-        tb = (n, *C.perp_basis(n), h)
+        tb = (n, *common.perp_basis(n), h)
         n_target = 3
     else:
         o_start, u_start = o0, u0
         cs, rs = _sphere.kasa(P)
         tb = (cs, rs if radius is None else jnp.asarray(radius, T.dtype))
         n_target = 4 if radius is None else 3
-    ub = (u_start, *C.perp_basis(u_start))
+    ub = (u_start, *common.perp_basis(u_start))
     base = jax.lax.stop_gradient((o_start, ub, tb))
     w = 1.0 if sigma is None else 1.0 / sigma
 
@@ -126,11 +127,11 @@ def _core(T, d, o0, u0, target, radius, sigma, max_steps):
         (ob, (u_, e1, e2), tgt) = b
         T_, d_ = data
         o = ob + delta[:3]
-        u = C.chart_unit(u_, e1, e2, delta[3:5])
+        u = common.chart_unit(u_, e1, e2, delta[3:5])
         p = laser_points(T_, o, u, d_)
         if target == "plane":
             n_, f1, f2, h_ = tgt
-            nn = C.chart_unit(n_, f1, f2, delta[5:7])
+            nn = common.chart_unit(n_, f1, f2, delta[5:7])
             return p @ nn - (h_ + delta[7]), (o, u, nn, h_ + delta[7])
         cc, rr = tgt
         cen = cc + delta[5:8]
@@ -150,20 +151,23 @@ def _core(T, d, o0, u0, target, radius, sigma, max_steps):
     o, u, ta, tbv = model(sol.x, base, (T, d))[1]
     # Re-centre every chart at the estimate; covariance there.
     if target == "plane":
-        tb2 = (ta, *C.perp_basis(jax.lax.stop_gradient(ta)), tbv)
+        tb2 = (ta, *common.perp_basis(jax.lax.stop_gradient(ta)), tbv)
     else:
         tb2 = (ta, tbv)
-    b2 = (o, (u, *C.perp_basis(jax.lax.stop_gradient(u))), tb2)
-    fn = lambda delta: w * model(delta, b2, (T, d))[0]
+    b2 = (o, (u, *common.perp_basis(jax.lax.stop_gradient(u))), tb2)
+
+    def fn(delta):
+        return w * model(delta, b2, (T, d))[0]
+
     r = fn(jnp.zeros(p_dim))
-    s2 = jnp.asarray(1.0) if sigma is not None else C.noise_variance(r, p_dim, None)
+    s2 = jnp.asarray(1.0) if sigma is not None else common.noise_variance(r, p_dim, None)
     J = jax.jacfwd(fn)(jnp.zeros(p_dim))
-    cov, std, rank, cond, _ = C.gauss_covariance(J, s2)
+    cov, std, rank, cond, _ = common.gauss_covariance(J, s2)
     # Singular values from the plain-jnp eigen-decomposition of J^T J (descending, like svd); values
     # below about 1e-8 of the largest are at rounding level.
     sv = jnp.sqrt(jnp.maximum(la.eigh_ad(J.T @ J)[0], 0.0))[::-1]
-    code = C.combine_status(
-        C.nonfinite_status(T, d, r),
+    code = common.combine_status(
+        common.nonfinite_status(T, d, r),
         sol.status_code,
         jnp.where(rank < p_dim, _status.RANK_DEFICIENT, _status.OK),
     )
@@ -185,7 +189,7 @@ def _core(T, d, o0, u0, target, radius, sigma, max_steps):
         values.update(
             plane_normal=ta,
             plane_offset=tbv,
-            plane_basis=jnp.stack(C.perp_basis(jax.lax.stop_gradient(ta))),
+            plane_basis=jnp.stack(common.perp_basis(jax.lax.stop_gradient(ta))),
         )
     else:
         values.update(sphere_center=ta, sphere_radius=tbv)
@@ -209,11 +213,12 @@ def calibrate_laser(
 ) -> LaserFit:
     """Calibrate a single-point laser on the flange from poses and distance readings of one target.
 
-    Model (docs/geometry.md, 'Flange laser'): ``p_i = T_base_flange_i @ (o + d_i u)`` lies on the target: a plane ``n.p = h`` or a
-    sphere ``|p - c| = rho`` (``radius`` fixes ``rho`` for a calibrated ball), both of unknown pose.
-    Start: nominal ``origin0``/``direction0`` (CAD) -> target fit to the nominal points -> (plane)
-    linear solve for ``(o, u)``; then a joint LM over the 5 sensor parameters (``u`` on its sphere
-    chart) and the 3 or 4 target parameters, with covariance and the Jacobian's singular values.
+    Model (docs/geometry.md, 'Flange laser'): ``p_i = T_base_flange_i @ (o + d_i u)`` lies on the
+    target: a plane ``n.p = h`` or a sphere ``|p - c| = rho`` (``radius`` fixes ``rho`` for a
+    calibrated ball), both of unknown pose. Start: nominal ``origin0``/``direction0`` (CAD) ->
+    target fit to the nominal points -> (plane) linear solve for ``(o, u)``; then a joint LM over
+    the 5 sensor parameters (``u`` on its sphere chart) and the 3 or 4 target parameters, with
+    covariance and the Jacobian's singular values.
 
     Args:
         T_base_flange: ``(..., N, 4, 4)`` flange poses from the robot, ``N >= 9``; poses within 1e-3
@@ -221,8 +226,9 @@ def calibrate_laser(
         distances: ``(..., N)`` laser readings (same length unit as the poses).
         target: ``"plane"`` or ``"sphere"``. sigma: known reading noise (estimated by default).
 
-    Identifiability: the flange must tilt about two axes relative to the target and the stand-off must
-    vary; otherwise ``status`` is rank-deficient and ``singular_values`` shows which combination is lost.
+    Identifiability: the flange must tilt about two axes relative to the target and the stand-off
+    must vary; otherwise ``status`` is rank-deficient and ``singular_values`` shows which
+    combination is lost.
 
     Raises:
         ValueError: eagerly, for bad shapes, non-rigid poses, NaN/inf or too few readings.
@@ -248,8 +254,8 @@ def calibrate_laser(
     T = jnp.asarray(T_base_flange, jnp.float64)
     dd = jnp.asarray(distances, jnp.float64)
     o0 = jnp.asarray(origin0, jnp.float64)
-    u0 = C.normalize(jnp.asarray(direction0, jnp.float64))
-    values, stats = C.batched(
+    u0 = common.normalize(jnp.asarray(direction0, jnp.float64))
+    values, stats = common.batched(
         lambda a, b: _core_jit(a, b, o0, u0, target, radius, sigma, max_steps), (T, dd), (3, 1)
     )
     p = 5 + (3 if target == "plane" or radius is not None else 4)
@@ -267,4 +273,4 @@ def calibrate_laser(
         unit=unit,
         input_correction=correction,
     )
-    return C.raise_if_bad(res, "calibrate_laser", None, eager)
+    return common.raise_if_bad(res, "calibrate_laser", None, eager)

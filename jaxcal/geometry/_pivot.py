@@ -1,4 +1,5 @@
-"""Pivot calibration of a tool tip (docs/geometry.md, 'Pivot calibration'): linear least squares, then LM with covariance."""
+"""Pivot calibration of a tool tip (docs/geometry.md, 'Pivot calibration'): linear least squares,
+then LM with covariance."""
 
 from __future__ import annotations
 
@@ -8,12 +9,11 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from .. import _checks
-from .. import _linalg as la
+from .. import _checks, _linalg as la
 from ..solve import _status
-from ..solve._result import Result, Statistics, value_line
 from ..solve._least_squares import least_squares
-from . import _common as C
+from ..solve._result import Result, Statistics, value_line
+from . import _common as common
 
 
 class PivotFit(Result):
@@ -30,8 +30,8 @@ class PivotFit(Result):
             SE(3) (rounded or float32 poses; 0 for exact rotations).
     """
 
-    tip: Float[Array, "3"]
-    pivot: Float[Array, "3"]
+    tip: Float[Array, " 3"]
+    pivot: Float[Array, " 3"]
     residual_rms: Float[Array, ""]
     sigma_min: Float[Array, ""]
     input_correction: float = eqx.field(static=True, default=0.0)
@@ -47,7 +47,8 @@ class PivotFit(Result):
             value_line("pivot (tracker frame)", self.pivot, s[3:], unit=self.unit),
             f"residual RMS: {float(self.residual_rms):.4g}   sigma_min: {float(self.sigma_min):.4g}"
             f"   rank: {int(self.rank)} of 6",
-            f"input poses snapped to SE(3): largest correction {self.input_correction:.2g} (Frobenius)",
+            f"input poses snapped to SE(3): largest correction "
+            f"{self.input_correction:.2g} (Frobenius)",
         ]
 
 
@@ -80,8 +81,8 @@ def _core(T, sigma):
     )
     r = jnp.einsum("nij,j->ni", R, sol.x["tip"]) + t - sol.x["pivot"]
     degenerate = S[-1] < 1e-6 * S[0]
-    code = C.combine_status(
-        C.nonfinite_status(T),
+    code = common.combine_status(
+        common.nonfinite_status(T),
         jnp.where(degenerate, _status.DEGENERATE, _status.OK),
         sol.status_code,
     )
@@ -104,9 +105,10 @@ def pivot_calibration(
     """Tip offset and pivot point from ``N >= 3`` poses of a tool pivoting about its tip.
 
     Model: ``R_i tip + t_i = pivot`` for each pose ``T_cam_marker_i = (R_i, t_i)``. Poses within
-    1e-3 of rigid (rounded, float32) are snapped onto SE(3) first (``input_correction``). Linear least
-    squares on the stacked ``[R_i, -I]`` gives the estimate, a Gauss-Newton pass of the foundation
-    driver the covariance ``s^2 (J^T J)^-1`` (``sigma``: known per-coordinate residual noise).
+    1e-3 of rigid (rounded, float32) are snapped onto SE(3) first (``input_correction``). Linear
+    least squares on the stacked ``[R_i, -I]`` gives the estimate, a Gauss-Newton pass of the
+    foundation driver the covariance ``s^2 (J^T J)^-1`` (``sigma``: known per-coordinate residual
+    noise).
 
     Raises:
         ValueError: eagerly, for bad poses, fewer than 3 poses, or rotations about a single axis
@@ -125,17 +127,19 @@ def pivot_calibration(
         if np.any(bad):
             raise ValueError(
                 "pivot_calibration: the poses rotate about a single axis (or not at all): "
-                "tilt the tool about at least two different axes" + C.first_bad(bad)
+                "tilt the tool about at least two different axes" + common.first_bad(bad)
             )
     T = jnp.asarray(T_cam_marker, jnp.float64)
-    values, stats = C.batched(lambda a: _core_jit(a, sigma), (T,), (3,))
+    values, stats = common.batched(lambda a: _core_jit(a, sigma), (T,), (3,))
     res = PivotFit(**values, **stats._asdict(), unit=unit, input_correction=correction)
-    return C.raise_if_bad(
+    return common.raise_if_bad(
         res,
         "pivot_calibration",
         {
-            _status.DEGENERATE: "the poses rotate about a single axis (or not at all): tilt the tool about "
-            "at least two different axes",
+            _status.DEGENERATE: (
+                "the poses rotate about a single axis (or not at all): tilt the tool about "
+                "at least two different axes"
+            ),
         },
         eager,
     )

@@ -11,7 +11,7 @@ from jaxtyping import Array, Float
 from .. import _linalg as la
 from ..solve import _status
 from ..solve._result import Result, Statistics, value_line
-from . import _common as C
+from . import _common as common
 
 
 class PlaneFit(Result):
@@ -31,8 +31,8 @@ class PlaneFit(Result):
             :class:`jaxcal.solve.Result`.
     """
 
-    point: Float[Array, "3"]
-    normal: Float[Array, "3"]
+    point: Float[Array, " 3"]
+    normal: Float[Array, " 3"]
     offset: Float[Array, ""]
     basis: Float[Array, "2 3"]
     residual_rms: Float[Array, ""]
@@ -41,13 +41,13 @@ class PlaneFit(Result):
     @property
     def normal_covariance(self) -> Array:
         """``(3, 3)`` covariance of the unit normal (rank 2)."""
-        return C.chart_covariance(self.basis, self.covariance[..., :2, :2])
+        return common.chart_covariance(self.basis, self.covariance[..., :2, :2])
 
     def title(self) -> str:
         return "plane fit"
 
     def _summary_lines(self) -> list[str]:
-        tilt = C.tilt_std_deg(self.covariance)
+        tilt = common.tilt_std_deg(self.covariance)
         return [
             f"plane fit: {self.status}   points: {self.num_points}",
             value_line("point", self.point, unit=self.unit),
@@ -60,7 +60,7 @@ class PlaneFit(Result):
 
 def plane_residuals(n, p, e1, e2, delta, points):
     """Signed distances ``(N,)`` of the points to the plane in the chart ``delta = [a, b, h]``."""
-    n2 = C.chart_unit(n, e1, e2, delta[:2])
+    n2 = common.chart_unit(n, e1, e2, delta[:2])
     return (points - (p + delta[2] * n)) @ n2
 
 
@@ -83,15 +83,18 @@ def closed_form(points, hint=None):
 
 def _core(points, hint, sigma, rank_tol):
     c, n, lam = closed_form(points, hint)
-    e1, e2 = C.perp_basis(jax.lax.stop_gradient(n))
-    fn = lambda delta: plane_residuals(n, c, e1, e2, delta, points)
+    e1, e2 = common.perp_basis(jax.lax.stop_gradient(n))
+
+    def fn(delta):
+        return plane_residuals(n, c, e1, e2, delta, points)
+
     r = fn(jnp.zeros(3))
-    s2 = C.noise_variance(r, 3, sigma)
-    cov, std, rank, cond, _ = C.gauss_covariance(jax.jacfwd(fn)(jnp.zeros(3)), s2, rank_tol)
+    s2 = common.noise_variance(r, 3, sigma)
+    cov, std, rank, cond, _ = common.gauss_covariance(jax.jacfwd(fn)(jnp.zeros(3)), s2, rank_tol)
     # Collinear (or coincident) points: the second in-plane spread vanishes next to the first.
     degenerate = lam[1] <= 1e-10 * jnp.maximum(lam[2], 1e-300)
-    code = C.combine_status(
-        C.nonfinite_status(points, r), jnp.where(degenerate, _status.DEGENERATE, _status.OK)
+    code = common.combine_status(
+        common.nonfinite_status(points, r), jnp.where(degenerate, _status.DEGENERATE, _status.OK)
     )
     values = dict(
         point=c,
@@ -127,20 +130,20 @@ def fit_plane(
     Raises:
         ValueError: eagerly, for bad shapes, NaN/inf, fewer than 3 points, or collinear points.
     """
-    eager = C.check_points("fit_plane points", points, 3)
+    eager = common.check_points("fit_plane points", points, 3)
     if eager:
-        lam = C.scatter_eigenvalues(points)
+        lam = common.scatter_eigenvalues(points)
         bad = lam[..., 1] <= 1e-10 * np.maximum(lam[..., 2], 1e-300)
         if np.any(bad):
             raise ValueError(
                 "fit_plane: points are collinear (or coincident): a plane is not determined"
-                + C.first_bad(bad)
+                + common.first_bad(bad)
             )
     P = jnp.asarray(points, dtype=jnp.float64)
     hint = None if hint is None else jnp.asarray(hint, dtype=jnp.float64)
-    values, stats = C.batched(lambda x: _core_jit(x, hint, sigma, rank_tol), (P,), (2,))
+    values, stats = common.batched(lambda x: _core_jit(x, hint, sigma, rank_tol), (P,), (2,))
     res = PlaneFit(**values, **stats._asdict(), num_points=int(P.shape[-2]), unit=unit)
-    return C.raise_if_bad(
+    return common.raise_if_bad(
         res,
         "fit_plane",
         {_status.DEGENERATE: "points are collinear (or coincident): a plane is not determined"},

@@ -10,9 +10,9 @@ from jaxtyping import Array, Float
 
 from .. import _linalg as la
 from ..solve import _status
-from ..solve._result import Result, Statistics, value_line
 from ..solve._least_squares import least_squares
-from . import _common as C
+from ..solve._result import Result, Statistics, value_line
+from . import _common as common
 
 
 class SphereFit(Result):
@@ -20,7 +20,7 @@ class SphereFit(Result):
     ``std`` (4,), ``residual_rms`` (RMS of ``|p - center| - radius``), method, and the statistics of
     :class:`jaxcal.solve.Result`."""
 
-    center: Float[Array, "3"]
+    center: Float[Array, " 3"]
     radius: Float[Array, ""]
     residual_rms: Float[Array, ""]
     method: str = eqx.field(static=True, default="lm")
@@ -58,7 +58,10 @@ def _core(points, sigma, method):
     lam = la.eigh_ad(q.T @ q)[0]
     degenerate = lam[0] <= 1e-10 * jnp.maximum(lam[2], 1e-300)
     w = 1.0 if sigma is None else 1.0 / sigma
-    fn = lambda x, P: w * _residual(x, P)
+
+    def fn(x, P):
+        return w * _residual(x, P)
+
     x0 = {"center": jax.lax.stop_gradient(c0), "radius": jax.lax.stop_gradient(R0)}
     if method == "lm":
         sol = least_squares(
@@ -75,15 +78,20 @@ def _core(points, sigma, method):
         )
     else:
         c, R = c0, R0
-        flat = lambda d: fn({"center": c + d[:3], "radius": R + d[3]}, points)
+
+        def flat(d):
+            return fn({"center": c + d[:3], "radius": R + d[3]}, points)
+
         r0 = flat(jnp.zeros(4))
-        s2 = 1.0 if sigma is not None else C.noise_variance(r0, 4, None)
-        cov, std, rank, cond, _ = C.gauss_covariance(jax.jacfwd(flat)(jnp.zeros(4)), s2)
+        s2 = 1.0 if sigma is not None else common.noise_variance(r0, 4, None)
+        cov, std, rank, cond, _ = common.gauss_covariance(jax.jacfwd(flat)(jnp.zeros(4)), s2)
         steps, code_fit = jnp.array(0), jnp.array(_status.OK)
     r = _residual({"center": c, "radius": R}, points)
-    s2 = C.noise_variance(r, 4, sigma)
-    code = C.combine_status(
-        C.nonfinite_status(points), jnp.where(degenerate, _status.DEGENERATE, _status.OK), code_fit
+    s2 = common.noise_variance(r, 4, sigma)
+    code = common.combine_status(
+        common.nonfinite_status(points),
+        jnp.where(degenerate, _status.DEGENERATE, _status.OK),
+        code_fit,
     )
     return (
         dict(center=c, radius=R, residual_rms=jnp.sqrt(jnp.mean(r * r))),
@@ -112,19 +120,19 @@ def fit_sphere(
     """
     if method not in ("lm", "kasa"):
         raise ValueError(f"fit_sphere: method must be 'lm' or 'kasa', got {method!r}")
-    eager = C.check_points("fit_sphere points", points, 4)
+    eager = common.check_points("fit_sphere points", points, 4)
     if eager:
-        lam = C.scatter_eigenvalues(points)
+        lam = common.scatter_eigenvalues(points)
         bad = lam[..., 0] <= 1e-10 * np.maximum(lam[..., 2], 1e-300)
         if np.any(bad):
             raise ValueError(
                 "fit_sphere: points are coplanar: the sphere's centre is not determined"
-                + C.first_bad(bad)
+                + common.first_bad(bad)
             )
     P = jnp.asarray(points, jnp.float64)
-    values, stats = C.batched(lambda a: _core_jit(a, sigma, method), (P,), (2,))
+    values, stats = common.batched(lambda a: _core_jit(a, sigma, method), (P,), (2,))
     res = SphereFit(**values, **stats._asdict(), method=method, unit=unit)
-    return C.raise_if_bad(
+    return common.raise_if_bad(
         res,
         "fit_sphere",
         {

@@ -7,8 +7,8 @@ from ._align import (
     interpolate_poses,
     select_spread_poses,
 )
-from ._posefile import PoseFileError, PoseSeries, load_points, load_poses, save_poses
 from ._bag import BagInfo, BagTruncatedWarning, CameraInfo, bag_info, read_bag
+from ._posefile import PoseFileError, PoseSeries, load_points, load_poses, save_poses
 from ._readers import from_rt, load_ethz, load_visp_yaml
 
 __all__ = [

@@ -1,7 +1,7 @@
 """Unsynchronised pose streams: interpolation (slerp), time-offset estimation, pose selection.
 
-Time offset convention: ``offset`` is added to stream ``a``'s clock to put it on stream ``b``'s clock,
-so the event ``a`` stamps at ``t`` is stamped ``t + offset`` by ``b``.
+Time offset convention: ``offset`` is added to stream ``a``'s clock to put it on stream ``b``'s
+clock, so the event ``a`` stamps at ``t`` is stamped ``t + offset`` by ``b``.
 """
 
 from __future__ import annotations
@@ -13,7 +13,6 @@ import numpy as np
 
 from ..lie import _so3 as so3
 from ._posefile import PoseSeries
-
 
 # One compiled function per operation: eager JAX would dispatch (and compile) op by op per shape.
 _quat_of = jax.jit(so3.from_matrix)
@@ -38,7 +37,8 @@ class AlignedPoses:
     Attributes:
         T_a, T_b: ``(M, 4, 4)`` poses of each stream at the same instants (``a`` interpolated).
         t: ``(M,)`` the instants on ``b``'s clock (s).
-        offset: the time offset used (s, see module docstring); ``estimated``: whether it was estimated.
+        offset: the time offset used (s, see module docstring); ``estimated``: whether it was
+        estimated.
     """
 
     T_a: np.ndarray
@@ -103,9 +103,10 @@ def estimate_time_offset(
     """Time offset (s) between two rigidly coupled streams from their angular-speed norms.
 
     ``|omega_a(t)| = |omega_b(t + offset)|`` holds whatever the rigid transform between the bodies
-    (docs/io.md, 'Unsynchronised streams'; Furrer et al. FSR 2017). Both are resampled on a common grid, clipped at the
-    99th percentile, smoothed, and compared by the mean-removed normalised cross-correlation (which,
-    unlike the plain one, does not favour large overlaps); the peak is refined by a parabola.
+    (docs/io.md, 'Unsynchronised streams'; Furrer et al. FSR 2017). Both are resampled on a common
+    grid, clipped at the 99th percentile, smoothed, and compared by the mean-removed normalised
+    cross-correlation (which, unlike the plain one, does not favour large overlaps); the peak is
+    refined by a parabola.
     """
     a, b = _as_series("a", a), _as_series("b", b)
     if dt is None:
@@ -161,8 +162,8 @@ def align_streams(
     max_offset: float = 2.0,
 ) -> AlignedPoses:
     """Pair two pose streams: ``a`` interpolated (slerp) at ``b``'s stamps, after shifting ``a`` by
-    the time offset (estimated by :func:`estimate_time_offset` when ``offset`` is None). Stamps where
-    ``a`` has no samples within ``max_gap`` seconds on both sides are dropped."""
+    the time offset (estimated by :func:`estimate_time_offset` when ``offset`` is None). Stamps
+    where ``a`` has no samples within ``max_gap`` seconds on both sides are dropped."""
     b = _as_series("b", b)
     estimated = offset is None
     if estimated:

@@ -3,8 +3,8 @@
 Built on the pure-Python ``rosbags`` package (no ROS install), an optional dependency
 (``pip install jaxcal[ros]``) imported only when a bag is read. Lengths are metres, as ROS defines
 them (REP 103); stamps are seconds (float64, the bag's own clock); poses are ``T_parent_child``
-(docs/conventions.md: frame ``child`` seen from ``parent``), quaternions in ROS order ``(x, y, z, w)`` on
-disk and ``(w, x, y, z)`` inside jaxcal.
+(docs/conventions.md: frame ``child`` seen from ``parent``), quaternions in ROS order ``(x, y, z,
+w)`` on disk and ``(w, x, y, z)`` inside jaxcal.
 
 A bag cut short (a recorder killed: a ROS 1 ``.bag.active`` without index, an ``.mcap`` without
 its footer, a copy that stopped half way) is read record by record up to the first incomplete one;
@@ -20,8 +20,9 @@ import dataclasses
 import struct
 import warnings
 from collections import defaultdict
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import jax
 import numpy as np

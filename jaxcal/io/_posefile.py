@@ -1,5 +1,5 @@
-"""Pose and point files in jaxcal's formats (docs/io.md) (CSV with header, JSON), with errors that name the
-file, line and column of a bad value."""
+"""Pose and point files in jaxcal's formats (docs/io.md) (CSV with header, JSON), with errors that
+name the file, line and column of a bad value."""
 
 from __future__ import annotations
 
@@ -78,7 +78,8 @@ def _unit_quaternion(path, line, q: np.ndarray) -> np.ndarray:
 
 
 def poses_from_quaternions(q: np.ndarray, xyz: np.ndarray) -> np.ndarray:
-    """``(N, 4, 4)`` poses from ``(N, 4)`` unit quaternions ``(w, x, y, z)`` and ``(N, 3)`` positions."""
+    """``(N, 4, 4)`` poses from ``(N, 4)`` unit quaternions ``(w, x, y, z)`` and ``(N, 3)``
+    positions."""
     T = np.tile(np.eye(4), (len(q), 1, 1))
     T[:, :3, :3] = np.asarray(so3.to_matrix(np.asarray(q, dtype=float)))
     T[:, :3, 3] = xyz
@@ -125,10 +126,10 @@ def _is_header(row: list[str]) -> bool:
 def load_poses(path, unit: str | None = None) -> PoseSeries:
     """Read poses from a CSV or JSON file (docs/io.md, 'Pose files').
 
-    CSV: a header naming the columns ``x,y,z,qw,qx,qy,qz`` (optionally a leading ``t`` in seconds) or
-    ``m00..m33`` (row-major matrix); without a header the column count (7, 8, 16 or 17) decides. A
-    sidecar ``<file>.meta.json`` (``{"unit": "mm"}``, written by ``jaxcal collect``) gives the unit.
-    JSON: ``{"unit": "mm", "poses": [[[4x4]], ...], "t": [...]?}``.
+    CSV: a header naming the columns ``x,y,z,qw,qx,qy,qz`` (optionally a leading ``t`` in seconds)
+    or ``m00..m33`` (row-major matrix); without a header the column count (7, 8, 16 or 17) decides.
+    A sidecar ``<file>.meta.json`` (``{"unit": "mm"}``, written by ``jaxcal collect``) gives the
+    unit. JSON: ``{"unit": "mm", "poses": [[[4x4]], ...], "t": [...]?}``.
 
     Args:
         unit: the length unit of the file. CSV files carry none, so this names it; for JSON it must
@@ -163,7 +164,8 @@ def _load_csv(path: Path, unit: str | None) -> PoseSeries:
     file_unit = _sidecar_unit(path)
     if unit is not None and file_unit and unit != file_unit:
         raise PoseFileError(
-            f"{path}: sidecar unit is {file_unit!r}, caller asked for {unit!r} (no silent conversion)"
+            f"{path}: sidecar unit is {file_unit!r}, caller asked for {unit!r} (no silent "
+            f"conversion)"
         )
     unit = unit or file_unit or None
     with path.open(newline="") as fh:
@@ -202,7 +204,10 @@ def _load_csv(path: Path, unit: str | None) -> PoseSeries:
             raise PoseFileError(
                 f"{_where(path, line)}: {len(row)} values, header has {len(columns)}"
             )
-        values = {name: _parse_float(path, line, name, text) for name, text in zip(columns, row)}
+        values = {
+            name: _parse_float(path, line, name, text)
+            for name, text in zip(columns, row, strict=True)
+        }
         if kind == "quat":
             q = np.array([values["qw"], values["qx"], values["qy"], values["qz"]])
             quats.append(_unit_quaternion(path, line, q))
@@ -315,7 +320,12 @@ def load_points(path) -> np.ndarray:
     for line, row in rows:
         if len(row) < 3:
             raise PoseFileError(f"{_where(path, line)}: expected 3 values x,y,z, got {len(row)}")
-        pts.append([_parse_float(path, line, name, text) for name, text in zip("xyz", row[:3])])
+        pts.append(
+            [
+                _parse_float(path, line, name, text)
+                for name, text in zip("xyz", row[:3], strict=True)
+            ]
+        )
     if not pts:
         raise PoseFileError(f"{path}: no points in file")
     return np.asarray(pts)

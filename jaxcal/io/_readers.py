@@ -33,7 +33,7 @@ def load_ethz(path) -> PoseSeries:
             raise PoseFileError(
                 f"{path}: line {line}: expected 8 values t,x,y,z,qx,qy,qz,qw, got {len(cells)}"
             )
-        v = [_parse_float(path, line, n, c) for n, c in zip(names, cells)]
+        v = [_parse_float(path, line, n, c) for n, c in zip(names, cells, strict=True)]
         stamps.append(v[0])
         xyz.append(v[1:4])
         quats.append(_unit_quaternion(path, line, np.array([v[7], v[4], v[5], v[6]])))

@@ -12,12 +12,11 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from .. import _checks
-from .. import _linalg as la
+from .. import _checks, _linalg as la
 from ..lie import _se3 as se3
 from ..solve import Pose, least_squares
-from ..solve._result import Result, Statistics
 from ..solve._manifold import retract
+from ..solve._result import Result, Statistics
 from ._identifiability import rank_revealing
 from ._model import KinematicModel
 
@@ -75,7 +74,8 @@ def _planes(u: Float[Array, "K 3"], basis: Float[Array, "K 3 3"]):
 
 # ------------------------------------------------------------------------------ initial guesses
 def _horn(a: Array, b: Array) -> Array:
-    """``T`` minimising ``sum |T a_i - b_i|^2`` (Horn 1987, via :func:`jaxcal._linalg.nearest_rotation`)."""
+    """``T`` minimising ``sum |T a_i - b_i|^2`` (Horn 1987, via
+    :func:`jaxcal._linalg.nearest_rotation`)."""
     ca, cb = a.mean(0), b.mean(0)
     R = la.nearest_rotation((b - cb).T @ (a - ca))
     return se3.from_rt(R, cb - R @ ca)
@@ -124,10 +124,12 @@ class KinematicCalibration(Result):
     Attributes:
         model: the calibrated model (same type and convention as the nominal one).
         base: ``(4, 4)`` ``T_tracker_base`` (``"pose"``/``"point"``; identity for ``"plane"``).
-        tool: ``(4, 4)`` ``T_flange_tool``; for ``"point"``/``"plane"`` data only its translation (the
+        tool: ``(4, 4)`` ``T_flange_tool``; for ``"point"``/``"plane"`` data only its translation
+        (the
             tool point) is identified and the rotation is the identity.
-        planes: ``(K, 4)`` identified planes ``[n, d]`` (``n . p = d`` in the base frame), ``"plane"``.
-        errors: ``(k,)`` identified link-parameter errors (nominal + errors = calibrated), ordered as
+        planes: ``(K, 4)`` identified planes ``[n, d]`` (``n . p = d`` in the base frame),
+        ``"plane"``. errors: ``(k,)`` identified link-parameter errors (nominal + errors =
+        calibrated), ordered as
             the link parameters in :attr:`names`.
         covariance, std: over the identified unknowns in the order of :attr:`names` (rad, length;
             pose blocks are right perturbations ``[rotation, translation]``).
@@ -172,8 +174,8 @@ class KinematicCalibration(Result):
 
     def predict(self, q: Float[Array, "... n"]):
         """Predicted measurements at configurations ``q``: ``(..., 4, 4)`` ``T_tracker_tool`` for
-        ``"pose"``, ``(..., 3)`` tool points in the tracker frame for ``"point"``, tool points in the
-        base frame for ``"plane"``."""
+        ``"pose"``, ``(..., 3)`` tool points in the tracker frame for ``"point"``, tool points in
+        the base frame for ``"plane"``."""
         F = self.model.forward(q)
         if self.kind == "pose":
             return self.base @ F @ self.tool
@@ -343,21 +345,23 @@ def calibrate_kinematics(
     """Identify a serial robot's kinematic errors from measurements at joint configurations ``q``.
 
     Args:
-        model: nominal :class:`KinematicModel` (lengths in the data's unit, e.g. ``robot(name, "mm")``).
-        q: ``(N, n)`` joint configurations (rad / length), inside the model's joint limits.
-        measurements: ``kind="pose"``: ``(N, 4, 4)`` ``T_tracker_tool`` (a 6-D tracker);
+        model: nominal :class:`KinematicModel` (lengths in the data's unit, e.g. ``robot(name,
+        "mm")``). q: ``(N, n)`` joint configurations (rad / length), inside the model's joint
+        limits. measurements: ``kind="pose"``: ``(N, 4, 4)`` ``T_tracker_tool`` (a 6-D tracker);
             ``"point"``: ``(N, 3)`` tool points in the tracker frame (a laser tracker's reflector);
             ``"plane"``: ``(N,)`` integer labels: the tool point touched plane ``label`` (unknown
             planes, closed loop; the base frame is then not observable and not identified).
-        base, tool: initial ``T_tracker_base`` (4, 4) and ``T_flange_tool`` (4, 4) or tool point (3,);
+        base, tool: initial ``T_tracker_base`` (4, 4) and ``T_flange_tool`` (4, 4) or tool point
+        (3,);
             by default estimated in closed form from the nominal model (tool from the flange).
-        sigma: measurement 1-sigma: ``(rotation_rad, length)`` for poses, a length for points/planes.
+        sigma: measurement 1-sigma: ``(rotation_rad, length)`` for poses, a length for
+        points/planes.
             Given: the covariance uses it (``noise="known"``); omitted: the noise is estimated and
             rotation residuals are weighted by the spread of the measured positions.
         fixed: names (or a ``{name: reason}`` dict, e.g. a previous result's ``.fixed``) to hold at
             nominal. Eagerly, the data decide the rest (rank-revealing QR at the start, in the order
-            base, tool, planes, then joint by joint); under ``jit``/``vmap`` ``fixed`` is required and
-            used as given.
+            base, tool, planes, then joint by joint); under ``jit``/``vmap`` ``fixed`` is required
+            and used as given.
         identify_base: identify ``base`` (otherwise it is held at the given ``base``).
         rank_tol: relative size below which a unit-scaled Jacobian column counts as redundant.
         method, max_steps, recentre, rtol, atol: passed to :func:`jaxcal.least_squares`

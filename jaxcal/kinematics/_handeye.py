@@ -1,5 +1,6 @@
 """Joint kinematic and hand-eye calibration: the robot's parameters with ``X`` and ``Y`` of
-``A X = Y B``, where ``A`` comes from the (calibrated) kinematic model rather than the controller."""
+``A X = Y B``, where ``A`` comes from the (calibrated) kinematic model rather than the
+controller."""
 
 from __future__ import annotations
 
@@ -81,11 +82,11 @@ def kinematic_hand_eye(
     """Calibrate the robot's kinematics jointly with hand-eye ``X`` and ``Y``.
 
     Eye-in-hand (camera on the flange, target fixed): ``T_cam_target_i = X^-1 F(q_i)^-1 Y`` with
-    ``X = T_flange_cam`` and ``Y = T_base_target``. Eye-to-hand (camera fixed, target on the flange):
-    ``T_cam_target_i = X^-1 F(q_i) Y`` with ``X = T_base_cam``, ``Y = T_flange_target``. ``F`` is the
-    model's ``T_base_flange``, so unlike :func:`jaxcal.hand_eye` the flange poses are not taken as
-    truth. ``X``/``Y``: optional initial guesses; ``sigma``: camera noise ``(rotation_rad, length)``;
-    other keywords go to :func:`calibrate_kinematics`.
+    ``X = T_flange_cam`` and ``Y = T_base_target``. Eye-to-hand (camera fixed, target on the
+    flange): ``T_cam_target_i = X^-1 F(q_i) Y`` with ``X = T_base_cam``, ``Y = T_flange_target``.
+    ``F`` is the model's ``T_base_flange``, so unlike :func:`jaxcal.hand_eye` the flange poses are
+    not taken as truth. ``X``/``Y``: optional initial guesses; ``sigma``: camera noise
+    ``(rotation_rad, length)``; other keywords go to :func:`calibrate_kinematics`.
     """
     if setup not in SETUPS:
         raise ValueError(f"kinematic_hand_eye: setup must be one of {SETUPS}, got {setup!r}")
@@ -120,7 +121,8 @@ def kinematic_hand_eye(
         Xh, Yh = r.tool, inverted
     else:
         Xh, Yh = inverted, r.tool
-    # Re-express the base block for its inverse (right perturbations): inv(B exp(d)) = inv(B) exp(-Ad_B d).
+    # Re-express the base block for its inverse (right perturbations): inv(B exp(d)) = inv(B)
+    # exp(-Ad_B d).
     names = list(r.names)
     p = len(names)
     M = jnp.eye(p, dtype=r.covariance.dtype)

@@ -49,8 +49,8 @@ def observability_indices(J: np.ndarray) -> dict[str, float]:
 def rank_revealing(
     J: np.ndarray, names: list[str], order: list[int] | None = None, rank_tol: float = 1e-8
 ) -> Identifiability:
-    """Keep, in ``order``, each column of ``J`` (m, P) that is not (numerically) a combination of the
-    columns kept before it.
+    """Keep, in ``order``, each column of ``J`` (m, P) that is not (numerically) a combination of
+    the columns kept before it.
 
     Columns are scaled to unit norm first (so lengths and angles compare); a column whose component
     orthogonal to the kept ones is below ``rank_tol`` is dropped, with a reason naming the kept

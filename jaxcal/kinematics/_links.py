@@ -1,7 +1,7 @@
 """Link transforms of the Denavit-Hartenberg family and the screw exponential of POE models.
 
-Every function is elementwise in plain ``jnp`` (no LAPACK), so it runs under ``jit``/``vmap``/``grad``.
-Angles in radians, lengths in the caller's unit.
+Every function is elementwise in plain ``jnp`` (no LAPACK), so it runs under
+``jit``/``vmap``/``grad``. Angles in radians, lengths in the caller's unit.
 """
 
 from __future__ import annotations
@@ -78,7 +78,8 @@ def screw_exp(xi: Float[Array, "... 6"], q: Array) -> Float[Array, "... 4 4"]:
 
 
 def standard_dh_closed(theta: Array, d: Array, a: Array, alpha: Array) -> Float[Array, "... 4 4"]:
-    """``Rz(theta) Tz(d) Tx(a) Rx(alpha)`` written out entry by entry (one op set for every link)."""
+    """``Rz(theta) Tz(d) Tx(a) Rx(alpha)`` written out entry by entry (one op set for every
+    link)."""
     ct, st, ca, sa = jnp.cos(theta), jnp.sin(theta), jnp.cos(alpha), jnp.sin(alpha)
     o, one = jnp.zeros_like(ct), jnp.ones_like(ct)
     return jnp.stack(

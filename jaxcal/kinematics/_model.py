@@ -15,8 +15,7 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from .. import _checks
-from ..lie import _se3 as se3
-from ..lie import _so3 as so3
+from ..lie import _se3 as se3, _so3 as so3
 from . import _links
 
 CONVENTIONS = ("standard", "modified", "poe")
@@ -29,9 +28,11 @@ class KinematicModel(eqx.Module):
     """A serial chain ``T_base_flange(q)``.
 
     Attributes:
-        links: DH conventions: ``(n, 5)`` rows ``[theta_offset (rad), d, a, alpha (rad), beta (rad)]``
+        links: DH conventions: ``(n, 5)`` rows ``[theta_offset (rad), d, a, alpha (rad), beta
+        (rad)]``
             (for ``"modified"`` row ``i`` holds Craig's ``a_{i-1}, alpha_{i-1}`` with joint ``i``'s
-            ``theta, d``). POE: ``(n, 6)`` joint screws ``[omega, v]`` in the base frame at ``q = 0``.
+            ``theta, d``). POE: ``(n, 6)`` joint screws ``[omega, v]`` in the base frame at ``q =
+            0``.
         mount: ``(4, 4)`` fixed transform from the base frame to the chain's first frame (DH) .
         flange: ``(4, 4)`` fixed transform from the last link frame to the flange (DH); for POE the
             home pose ``M = T_base_flange(0)``.
@@ -78,8 +79,8 @@ class KinematicModel(eqx.Module):
         else:
             T = _links.modified_dh_closed(th, d, a, al)
         if self.hayati:
-            # Hayati's Ry(beta): after Rx(alpha) (standard) or between Rx(alpha) and Tx(a) (modified;
-            # Rx Ry Tx Rz Tz = Rx Ry Rx^-1 . Rx Tx Rz Tz).
+            # Hayati's Ry(beta): after Rx(alpha) (standard) or between Rx(alpha) and Tx(a)
+            # (modified; Rx Ry Tx Rz Tz = Rx Ry Rx^-1 . Rx Tx Rz Tz).
             beta = jnp.where(
                 jnp.asarray(np.isin(np.arange(self.n_joints) + 1, self.hayati)), L[:, 4], 0.0
             )
@@ -99,8 +100,8 @@ class KinematicModel(eqx.Module):
         return _forward_impl(self, q) if _checks.is_traced(self, q) else _forward(self, q)
 
     def jacobian(self, q: Float[Array, "... n"]) -> Float[Array, "... 6 n"]:
-        """Geometric Jacobian in the base frame: rows ``[omega (3), v (3)]`` (docs/conventions.md order), ``v``
-        the velocity of the flange origin, so ``d p_flange = J[3:] dq`` and
+        """Geometric Jacobian in the base frame: rows ``[omega (3), v (3)]`` (docs/conventions.md
+        order), ``v`` the velocity of the flange origin, so ``d p_flange = J[3:] dq`` and
         ``dR R^T = hat(J[:3] dq)``."""
         q = jnp.asarray(q)
         return self._jacobian_impl(q) if _checks.is_traced(self, q) else _jacobian(self, q)
@@ -143,7 +144,7 @@ class KinematicModel(eqx.Module):
         ]
         return np.array([f in _ANGLE_FIELDS for f in fields])
 
-    def perturb(self, delta: Float[Array, " P"]) -> "KinematicModel":
+    def perturb(self, delta: Float[Array, " P"]) -> KinematicModel:
         """The model with the error vector ``delta`` applied: DH rows get ``links + delta``; POE
         screws get ``xi_i <- Ad(exp(delta_i)) xi_i`` (the joint axis moved rigidly, still a proper
         screw). ``delta`` is ordered as :attr:`parameter_names`."""
@@ -159,7 +160,7 @@ class KinematicModel(eqx.Module):
             raise ValueError("nominal_dh: a POE model has no DH table")
         return {f: self.links[:, k] for k, f in enumerate(DH_FIELDS)}
 
-    def to_poe(self) -> "KinematicModel":
+    def to_poe(self) -> KinematicModel:
         """The same chain as a POE model (screws from the zero configuration), exactly equal in
         forward kinematics."""
         if self.convention == "poe":
@@ -198,7 +199,7 @@ class KinematicModel(eqx.Module):
             self.unit,
         )
 
-    def scaled(self, factor: float, unit: str) -> "KinematicModel":
+    def scaled(self, factor: float, unit: str) -> KinematicModel:
         """The model with every length multiplied by ``factor`` and labelled ``unit``."""
         s = float(factor)
         mount = self.mount.at[:3, 3].multiply(s)

@@ -39,7 +39,8 @@ def _iiwa(d1, d3, d5, d7, name):
 
 
 _TABLES = {
-    # Corke, Robotics Toolbox for MATLAB, mdl_puma560 (standard DH; Corke & Armstrong-Helouvry 1994).
+    # Corke, Robotics Toolbox for MATLAB, mdl_puma560 (standard DH; Corke & Armstrong-Helouvry
+    # 1994).
     "puma560": dict(
         a=[0.0, 0.4318, 0.0203, 0.0, 0.0, 0.0],
         alpha=[_PI / 2, 0.0, -_PI / 2, _PI / 2, -_PI / 2, 0.0],
@@ -57,7 +58,8 @@ _TABLES = {
     # 360/420/400/126 mm, axis limits), in the usual standard-DH frame assignment.
     "iiwa7": _iiwa(0.340, 0.400, 0.400, 0.126, "iiwa7"),
     "iiwa14": _iiwa(0.360, 0.420, 0.400, 0.126, "iiwa14"),
-    # Franka Emika, "Robot and interface specifications" (modified DH, Craig) incl. flange d = 0.107.
+    # Franka Emika, "Robot and interface specifications" (modified DH, Craig) incl. flange d =
+    # 0.107.
     "panda": dict(
         a=[0.0, 0.0, 0.0, 0.0825, -0.0825, 0.0, 0.088],
         alpha=[0.0, -_PI / 2, _PI / 2, _PI / 2, -_PI / 2, _PI / 2, _PI / 2],

@@ -41,8 +41,8 @@ def from_urdf(
 
     Revolute, continuous and prismatic joints move; fixed joints fold into the chain. Each joint's
     ``<origin xyz rpy>`` and ``<axis xyz>`` give its screw in the base frame at ``q = 0``;
-    ``<limit lower upper>`` gives the joint limits (none for continuous joints). The model's flange is
-    ``tip_link``. By default the base is the root link and the tip the chain's only leaf. URDF
+    ``<limit lower upper>`` gives the joint limits (none for continuous joints). The model's flange
+    is ``tip_link``. By default the base is the root link and the tip the chain's only leaf. URDF
     lengths are metres; ``unit="mm"`` scales them.
     """
     text = str(path)

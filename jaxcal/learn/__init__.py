@@ -1,7 +1,7 @@
 """Learned pose-error compensation: PECNN (Zhou et al., Rev. Sci. Instrum. 2023) on equinox + optax.
 
-``fit_pecnn(B, A, key)`` learns the robot motion ``A = f(B)`` from camera motions ``B`` directly, with
-no explicit hand-eye ``X``, so it can absorb non-rigid errors (kinematic errors, camera bias).
+``fit_pecnn(B, A, key)`` learns the robot motion ``A = f(B)`` from camera motions ``B`` directly,
+with no explicit hand-eye ``X``, so it can absorb non-rigid errors (kinematic errors, camera bias).
 """
 
 from ._features import pose_to_vector, vector_to_pose

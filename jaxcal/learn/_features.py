@@ -1,4 +1,5 @@
-"""Pose <-> 6-vector features for the learned motion map: ``[rotation vector (3, rad), translation (3)]``.
+"""Pose <-> 6-vector features for the learned motion map: ``[rotation vector (3, rad), translation
+(3)]``.
 
 The rotation vector (not Euler angles) keeps the map smooth and isotropic; the translation is the
 plain translation column (not the SE(3) log's ``J^-1 t``), so translation errors of a prediction are

@@ -1,5 +1,5 @@
-"""Training PECNN: optax Adam, jitted epochs of mini-batches, validation split, early stopping, and a
-vmapped ensemble over initialisations."""
+"""Training PECNN: optax Adam, jitted epochs of mini-batches, validation split, early stopping, and
+a vmapped ensemble over initialisations."""
 
 from __future__ import annotations
 
@@ -23,11 +23,12 @@ __all__ = ["PECNNFit", "fit_pecnn"]
 class PECNNFit(NamedTuple):
     """Result of :func:`fit_pecnn`.
 
-    ``model``: a :class:`PECNN` (``n_models == 1``) or :class:`PECNNEnsemble`, with the weights of the
-    epoch of lowest validation loss (the last epoch when there is no validation set).
-    ``train_loss``/``val_loss``: ``(K, epochs_run)`` improved-MSE (normalised units) per member and epoch
-    (``val_loss`` NaN without validation). ``best_epoch``: ``(K,)``. ``train_idx``/``val_idx``: the pairs
-    used for each. ``train_time_s``: wall time of the training loop incl. compilation.
+    ``model``: a :class:`PECNN` (``n_models == 1``) or :class:`PECNNEnsemble`, with the weights of
+    the epoch of lowest validation loss (the last epoch when there is no validation set).
+    ``train_loss``/``val_loss``: ``(K, epochs_run)`` improved-MSE (normalised units) per member and
+    epoch (``val_loss`` NaN without validation). ``best_epoch``: ``(K,)``.
+    ``train_idx``/``val_idx``: the pairs used for each. ``train_time_s``: wall time of the training
+    loop incl. compilation.
     """
 
     model: PECNN | PECNNEnsemble
@@ -150,20 +151,22 @@ def fit_pecnn(
 ) -> PECNNFit:
     """Train PECNN to map camera motions ``B`` to robot motions ``A`` (``A = f(B)``, no explicit X).
 
-    ``B``, ``A``: ``(N, 4, 4)`` motion pairs (lengths in the data's unit, e.g. mm) or ``(N, 6)`` vectors
-    ``[rotvec (rad), t]``. A fraction ``val_fraction`` of the pairs (drawn with ``split_key``, default
-    ``key``) is held out for validation; normalisation is fitted on the rest and stored in the model.
-    Adam (``learning_rate``, the paper's 1e-3) on shuffled mini-batches of ``batch_size`` (the last
-    incomplete batch of each epoch is dropped; a fresh shuffle every epoch), ``epochs`` epochs, each a
-    single jitted call. ``patience``: stop once no member's validation loss improved for that many
-    epochs. ``n_models > 1`` trains an ensemble under ``jax.vmap``: member ``i`` uses the key
-    ``jax.random.split(key, n_models)[i]`` and gives exactly what ``fit_pecnn(..., key=that key,
-    split_key=key)`` gives alone. ``linear_skip`` adds an affine skip path started at the least-squares
-    fit with a zero output layer (not in the paper). ``progress``: a carriage-return progress line on
-    stderr (default: only when stderr is a terminal). Other keyword arguments go to :class:`PECNN`.
+    ``B``, ``A``: ``(N, 4, 4)`` motion pairs (lengths in the data's unit, e.g. mm) or ``(N, 6)``
+    vectors ``[rotvec (rad), t]``. A fraction ``val_fraction`` of the pairs (drawn with
+    ``split_key``, default ``key``) is held out for validation; normalisation is fitted on the rest
+    and stored in the model. Adam (``learning_rate``, the paper's 1e-3) on shuffled mini-batches of
+    ``batch_size`` (the last incomplete batch of each epoch is dropped; a fresh shuffle every
+    epoch), ``epochs`` epochs, each a single jitted call. ``patience``: stop once no member's
+    validation loss improved for that many epochs. ``n_models > 1`` trains an ensemble under
+    ``jax.vmap``: member ``i`` uses the key ``jax.random.split(key, n_models)[i]`` and gives exactly
+    what ``fit_pecnn(..., key=that key, split_key=key)`` gives alone. ``linear_skip`` adds an affine
+    skip path started at the least-squares fit with a zero output layer (not in the paper).
+    ``progress``: a carriage-return progress line on stderr (default: only when stderr is a
+    terminal). Other keyword arguments go to :class:`PECNN`.
 
     ``dtype``: the network's weights and arithmetic (float32 default; normalisation and the pose
-    conversions stay float64). Loss: MSE of the group-normalised outputs (see :class:`Normalisation`).
+    conversions stay float64). Loss: MSE of the group-normalised outputs (see
+    :class:`Normalisation`).
     """
     xb = _as_vectors("B", B)
     ya = _as_vectors("A", A)

@@ -20,7 +20,8 @@ def _hyper(m: PECNN) -> dict:
     act = {v: k for k, v in _ACTIVATIONS.items()}.get(m.activation)
     if act is None:
         raise ValueError(
-            f"save_pecnn: cannot save a custom activation {m.activation!r}; use one of {sorted(_ACTIVATIONS)}"
+            f"save_pecnn: cannot save a custom activation {m.activation!r}; use one of "
+            f"{sorted(_ACTIVATIONS)}"
         )
     return {
         "kernel_size": int(m.conv1.kernel_size[0]),
@@ -35,8 +36,8 @@ def _hyper(m: PECNN) -> dict:
 
 
 def save_pecnn(path: str | os.PathLike, model: PECNN | PECNNEnsemble) -> None:
-    """Write ``model`` (weights and normalisation) to ``path``: one JSON line of hyperparameters, then
-    equinox's serialised leaves."""
+    """Write ``model`` (weights and normalisation) to ``path``: one JSON line of hyperparameters,
+    then equinox's serialised leaves."""
     if isinstance(model, PECNNEnsemble):
         header = {"format": "jaxcal-pecnn-1", "ensemble": model.size, **_hyper(model.member(0))}
     elif isinstance(model, PECNN):

@@ -1,13 +1,12 @@
-"""Lie-group core: pure array functions on SO(3) (quaternions, matrices), SE(3) and dual quaternions.
+"""Lie-group core: pure array functions on SO(3) (quaternions, matrices), SE(3) and dual
+quaternions.
 
-Conventions (docs/conventions.md): quaternions ``(w, x, y, z)``, unit, returned with ``w >= 0``; poses are
-``(..., 4, 4)`` matrices ``T_a_b``; SE(3) tangents are ``[rotation (3), translation (3)]`` with right
-perturbation ``T @ exp(delta)``; dual quaternions are 8-vectors, real part first.
+Conventions (docs/conventions.md): quaternions ``(w, x, y, z)``, unit, returned with ``w >= 0``;
+poses are ``(..., 4, 4)`` matrices ``T_a_b``; SE(3) tangents are ``[rotation (3), translation (3)]``
+with right perturbation ``T @ exp(delta)``; dual quaternions are 8-vectors, real part first.
 Every function broadcasts over leading batch dimensions and is safe under jit, vmap and grad.
 """
 
-from . import _dualquat as dualquat
-from . import _se3 as se3
-from . import _so3 as so3
+from . import _dualquat as dualquat, _se3 as se3, _so3 as so3
 
 __all__ = ["so3", "se3", "dualquat"]

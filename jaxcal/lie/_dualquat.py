@@ -9,8 +9,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Float
 
-from . import _se3 as se3
-from . import _so3 as so3
+from . import _se3 as se3, _so3 as so3
 
 
 def _split(dq: Array) -> tuple[Array, Array]:
@@ -50,7 +49,8 @@ def mul(a: Float[ArrayLike, "... 8"], b: Float[ArrayLike, "... 8"]) -> Float[Arr
 
 
 def conjugate(dq: Float[ArrayLike, "... 8"]) -> Float[Array, "... 8"]:
-    """Quaternion conjugate of both parts, ``q_r* + e q_d*``: the inverse of a unit dual quaternion."""
+    """Quaternion conjugate of both parts, ``q_r* + e q_d*``: the inverse of a unit dual
+    quaternion."""
     qr, qd = _split(dq)
     return jnp.concatenate([so3.conjugate(qr), so3.conjugate(qd)], -1)
 
@@ -62,7 +62,8 @@ def dual_conjugate(dq: Float[ArrayLike, "... 8"]) -> Float[Array, "... 8"]:
 
 
 def full_conjugate(dq: Float[ArrayLike, "... 8"]) -> Float[Array, "... 8"]:
-    """Both conjugates combined, ``q_r* - e q_d*`` (used to transform points as dual quaternions)."""
+    """Both conjugates combined, ``q_r* - e q_d*`` (used to transform points as dual
+    quaternions)."""
     qr, qd = _split(dq)
     return jnp.concatenate([so3.conjugate(qr), -so3.conjugate(qd)], -1)
 
@@ -111,17 +112,18 @@ def screw(dq: Float[ArrayLike, "... 8"]):
     t_safe = jnp.where(t_norm > 0, t_norm, 1.0)
     l_rot = v / s[..., None]
     l_pure = jnp.where((t_norm > 0)[..., None], t / t_safe[..., None], jnp.array([0.0, 0.0, 1.0]))
-    l = jnp.where(pure[..., None], l_pure, l_rot)
-    d = jnp.sum(t * l, -1)
+    l_axis = jnp.where(pure[..., None], l_pure, l_rot)
+    d = jnp.sum(t * l_axis, -1)
     half = 0.5 * theta
     sin_half = jnp.where(pure, 1.0, jnp.sin(half))
-    m = (qd[..., 1:] - 0.5 * d[..., None] * jnp.cos(half)[..., None] * l) / sin_half[..., None]
+    m = (qd[..., 1:] - 0.5 * d[..., None] * jnp.cos(half)[..., None] * l_axis) / sin_half[..., None]
     m = jnp.where(pure[..., None], 0.0, m)
-    return theta, d, l, m
+    return theta, d, l_axis, m
 
 
 def log(dq: Float[ArrayLike, "... 8"]) -> Float[Array, "... 6"]:
-    """Logarithm as the SE(3) twist ``[theta l, d l + theta m]`` (the same 6-vector as ``se3.log``)."""
+    """Logarithm as the SE(3) twist ``[theta l, d l + theta m]`` (the same 6-vector as
+    ``se3.log``)."""
     return se3.log(to_se3(dq))
 
 
@@ -130,14 +132,14 @@ def exp(xi: Float[ArrayLike, "... 6"]) -> Float[Array, "... 8"]:
     return from_se3(se3.exp(xi))
 
 
-def power(dq: Float[ArrayLike, "... 8"], s: Float[ArrayLike, "..."]) -> Float[Array, "... 8"]:
+def power(dq: Float[ArrayLike, "... 8"], s: Float[ArrayLike, " ..."]) -> Float[Array, "... 8"]:
     """``dq^s`` along its screw (same axis, angle and pitch scaled by ``s``)."""
     s = jnp.asarray(s)
     return exp(s[..., None] * log(dq))
 
 
 def sclerp(
-    a: Float[ArrayLike, "... 8"], b: Float[ArrayLike, "... 8"], s: Float[ArrayLike, "..."]
+    a: Float[ArrayLike, "... 8"], b: Float[ArrayLike, "... 8"], s: Float[ArrayLike, " ..."]
 ) -> Float[Array, "... 8"]:
     """Screw linear interpolation ``a (a^* b)^s``: ``s = 0`` gives ``a``, ``s = 1`` gives ``b``."""
     return canonical(mul(a, power(mul(conjugate(a), b), s)))

@@ -1,7 +1,7 @@
 """SE(3) on ``(..., 4, 4)`` homogeneous matrices with 6-vector tangents ``[rotation, translation]``.
 
-``T_a_b`` maps frame-b coordinates to frame a; ``compose(T_a_b, T_b_c) = T_a_c``. Perturbations are on
-the right, ``T ⊕ delta = T @ exp(delta)``. Lengths are in the caller's unit; angles in radians.
+``T_a_b`` maps frame-b coordinates to frame a; ``compose(T_a_b, T_b_c) = T_a_c``. Perturbations are
+on the right, ``T ⊕ delta = T @ exp(delta)``. Lengths are in the caller's unit; angles in radians.
 """
 
 from __future__ import annotations
@@ -113,7 +113,7 @@ def local(
 
 def distance(
     T0: Float[ArrayLike, "... 4 4"], T1: Float[ArrayLike, "... 4 4"]
-) -> tuple[Float[Array, "..."], Float[Array, "..."]]:
+) -> tuple[Float[Array, " ..."], Float[Array, " ..."]]:
     """Rotation angle (rad) of ``R0^T R1`` and Euclidean distance ``|t1 - t0|`` between poses."""
     R0, t0 = to_rt(T0)
     R1, t1 = to_rt(T1)

@@ -50,7 +50,8 @@ def vee(S: Float[ArrayLike, "... 3 3"]) -> Float[Array, "... 3"]:
 
 
 def mul(q1: Float[ArrayLike, "... 4"], q2: Float[ArrayLike, "... 4"]) -> Float[Array, "... 4"]:
-    """Hamilton product ``q1 ⊗ q2`` (rotation ``q2`` first, then ``q1``). No sign canonicalisation."""
+    """Hamilton product ``q1 ⊗ q2`` (rotation ``q2`` first, then ``q1``). No sign
+    canonicalisation."""
     q1, q2 = jnp.asarray(q1), jnp.asarray(q2)
     w1, x1, y1, z1 = q1[..., 0], q1[..., 1], q1[..., 2], q1[..., 3]
     w2, x2, y2, z2 = q2[..., 0], q2[..., 1], q2[..., 2], q2[..., 3]
@@ -77,8 +78,8 @@ def inverse(q: Float[ArrayLike, "... 4"]) -> Float[Array, "... 4"]:
 
 
 def canonical(q: Float[ArrayLike, "... 4"]) -> Float[Array, "... 4"]:
-    """Pick the representative with ``w >= 0`` of ``{q, -q}``; at exactly ``w = 0`` (180 degrees) the
-    first non-zero of ``x, y, z`` is made positive, so the choice is deterministic."""
+    """Pick the representative with ``w >= 0`` of ``{q, -q}``; at exactly ``w = 0`` (180 degrees)
+    the first non-zero of ``x, y, z`` is made positive, so the choice is deterministic."""
     q = jnp.asarray(q)
     # Sign of the first non-zero component, scanning w, x, y, z.
     sign = jnp.ones(q.shape[:-1], q.dtype)
@@ -139,7 +140,7 @@ def log(q: Float[ArrayLike, "... 4"]) -> Float[Array, "... 3"]:
     return k[..., None] * v
 
 
-def angle(q: Float[ArrayLike, "... 4"]) -> Float[Array, "..."]:
+def angle(q: Float[ArrayLike, "... 4"]) -> Float[Array, " ..."]:
     """Rotation angle in ``[0, pi]`` of a unit quaternion (stable at 0 and pi)."""
     q = canonical(q)
     n = jnp.linalg.norm(q[..., 1:], axis=-1)
@@ -184,7 +185,8 @@ def left_jacobian(omega: Float[ArrayLike, "... 3"]) -> Float[Array, "... 3 3"]:
 
 
 def left_jacobian_inverse(omega: Float[ArrayLike, "... 3"]) -> Float[Array, "... 3 3"]:
-    """``J_l^{-1} = I - [w]x/2 + D[w]x^2``, ``D = (1 - t sin t / (2(1 - cos t)))/t^2`` (|w| < 2 pi)."""
+    """``J_l^{-1} = I - [w]x/2 + D[w]x^2``, ``D = (1 - t sin t / (2(1 - cos t)))/t^2`` (|w| < 2
+    pi)."""
     omega = jnp.asarray(omega)
     theta_sq, theta, small = _safe_sq_norm(omega)
     t2 = theta_sq
@@ -227,8 +229,8 @@ def to_matrix(q: Float[ArrayLike, "... 4"]) -> Float[Array, "... 3 3"]:
 def from_matrix(R: Float[ArrayLike, "... 3 3"]) -> Float[Array, "... 4"]:
     """Rotation matrix to unit quaternion (``w >= 0``), robust for every angle including pi.
 
-    Shepperd's method: of the four algebraically equivalent extractions, use the one with the largest
-    pivot (computed for all four so the function stays branch-free under jit and vmap).
+    Shepperd's method: of the four algebraically equivalent extractions, use the one with the
+    largest pivot (computed for all four so the function stays branch-free under jit and vmap).
     """
     R = jnp.asarray(R)
     r00, r11, r22 = R[..., 0, 0], R[..., 1, 1], R[..., 2, 2]
@@ -273,7 +275,8 @@ def to_rotvec(q: Float[ArrayLike, "... 4"]) -> Float[Array, "... 3"]:
 
 
 def project(M: Float[ArrayLike, "... 3 3"]) -> Float[Array, "... 3 3"]:
-    """Nearest rotation in the Frobenius norm: ``U diag(1, 1, det(U V^T)) V^T`` (never a reflection)."""
+    """Nearest rotation in the Frobenius norm: ``U diag(1, 1, det(U V^T)) V^T`` (never a
+    reflection)."""
     # Horn's quaternion eigenproblem in plain jnp (no batched LAPACK: see jaxcal._linalg).
     return jnp.vectorize(_linalg.nearest_rotation, signature="(3,3)->(3,3)")(jnp.asarray(M))
 

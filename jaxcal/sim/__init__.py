@@ -35,8 +35,7 @@ from ._geometry import (
     plane_points,
     sphere_points,
 )
-from ._handeye import HandEyeProblem, add_pose_noise
-from ._handeye import hand_eye_problem
+from ._handeye import HandEyeProblem, add_pose_noise, hand_eye_problem
 from ._kinematics import (
     PlaneScene,
     joint_configurations,

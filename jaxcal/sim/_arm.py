@@ -11,8 +11,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from ..lie import _se3 as se3
-from ..lie import _so3 as so3
+from ..lie import _se3 as se3, _so3 as so3
 
 __all__ = [
     "SerialArm",
@@ -65,8 +64,9 @@ class SerialArm(eqx.Module):
 
     def with_errors(
         self, key: jax.Array, length_sigma: float = 1e-4, angle_sigma: float = 1e-4
-    ) -> "SerialArm":
-        """The same arm with Gaussian DH-parameter errors (the "real" robot behind a nominal model)."""
+    ) -> SerialArm:
+        """The same arm with Gaussian DH-parameter errors (the "real" robot behind a nominal
+        model)."""
         k1, k2 = jax.random.split(key)
         noise = jnp.concatenate(
             [
@@ -90,7 +90,8 @@ def ur5() -> SerialArm:
 
 
 def latin_hypercube(key: jax.Array, n: int, lower, upper) -> Float[Array, "n d"]:
-    """``n`` Latin-hypercube samples in the box ``[lower, upper]`` (one sample per stratum and axis)."""
+    """``n`` Latin-hypercube samples in the box ``[lower, upper]`` (one sample per stratum and
+    axis)."""
     lower, upper = jnp.asarray(lower, float), jnp.asarray(upper, float)
     d = lower.shape[-1]
     k_perm, k_u = jax.random.split(key)
@@ -104,7 +105,8 @@ def latin_hypercube(key: jax.Array, n: int, lower, upper) -> Float[Array, "n d"]
 def random_joint_configurations(
     key: jax.Array, arm: SerialArm, n: int, margin: float = 0.0, lhs: bool = False
 ):
-    """``n`` joint configurations inside the arm's limits (shrunk by ``margin`` rad), uniform or LHS."""
+    """``n`` joint configurations inside the arm's limits (shrunk by ``margin`` rad), uniform or
+    LHS."""
     lo, hi = arm.joint_lower + margin, arm.joint_upper - margin
     if lhs:
         return latin_hypercube(key, n, lo, hi)
@@ -114,8 +116,8 @@ def random_joint_configurations(
 def random_poses_in_box(
     key: jax.Array, n: int, center, half_extent, max_tilt: float, T_center_rotation=None
 ) -> Float[Array, "n 4 4"]:
-    """``n`` poses with positions uniform in the box ``center ± half_extent`` and orientations within
-    ``max_tilt`` rad (uniform axis) of ``T_center_rotation`` (identity by default)."""
+    """``n`` poses with positions uniform in the box ``center ± half_extent`` and orientations
+    within ``max_tilt`` rad (uniform axis) of ``T_center_rotation`` (identity by default)."""
     k_p, k_a, k_g = jax.random.split(key, 3)
     center, half_extent = jnp.asarray(center, float), jnp.asarray(half_extent, float)
     p = center + jax.random.uniform(k_p, (n, 3), minval=-1.0, maxval=1.0) * half_extent
@@ -129,9 +131,10 @@ def random_poses_in_box(
 def perturb_poses(
     key: jax.Array, T: Float[Array, "... 4 4"], rotation_sigma, translation_sigma
 ) -> Float[Array, "... 4 4"]:
-    """Measurement noise on SE(3): ``T @ exp([n_rot, 0]) + [0, n_t]`` with ``n_rot ~ N(0, sigma_r^2 I)``
-    (rad, in the pose's own frame) and translation noise ``N(0, diag(sigma_t^2))`` in the parent
-    frame. ``translation_sigma`` may be a 3-vector (anisotropic, e.g. a tracker's depth axis)."""
+    """Measurement noise on SE(3): ``T @ exp([n_rot, 0]) + [0, n_t]`` with ``n_rot ~ N(0, sigma_r^2
+    I)`` (rad, in the pose's own frame) and translation noise ``N(0, diag(sigma_t^2))`` in the
+    parent frame. ``translation_sigma`` may be a 3-vector (anisotropic, e.g. a tracker's depth
+    axis)."""
     k_r, k_t = jax.random.split(key)
     batch = T.shape[:-2]
     n_rot = jnp.asarray(rotation_sigma) * jax.random.normal(k_r, (*batch, 3))

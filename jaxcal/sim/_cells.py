@@ -2,10 +2,10 @@
 
 Sensor readings are the only noisy quantities (robot forward kinematics are exact), with the noise
 model the solvers' residuals assume: ``R_meas = R Exp(d_phi)``, ``t_meas = t + d_t``, ``d_phi`` and
-``d_t`` zero-mean Gaussian with standard deviation ``noise_rotation`` (rad) and ``noise_translation``
-(length) per component. Lengths are in ``unit`` (default millimetres); ``scale`` is the number of
-units in one metre. Every generator takes an explicit ``jax.random`` key and a ``batch`` shape of
-independent cells, and is jit/vmap friendly (sizes are static).
+``d_t`` zero-mean Gaussian with standard deviation ``noise_rotation`` (rad) and
+``noise_translation`` (length) per component. Lengths are in ``unit`` (default millimetres);
+``scale`` is the number of units in one metre. Every generator takes an explicit ``jax.random`` key
+and a ``batch`` shape of independent cells, and is jit/vmap friendly (sizes are static).
 """
 
 from __future__ import annotations
@@ -17,8 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float, Int
 
-from ..lie import _se3 as se3
-from ..lie import _so3 as so3
+from ..lie import _se3 as se3, _so3 as so3
 
 __all__ = [
     "RobotWorldCell",
@@ -54,8 +53,8 @@ def view_poses(
     """``T_sensor_object`` poses of an object in front of a sensor looking along its ``+z``.
 
     The object sits at ``0.7 .. 1.3 x standoff`` along the axis, up to ``0.2 x standoff`` off it,
-    facing the sensor (its ``z`` towards the sensor) tilted by up to ``max_tilt`` about a random axis
-    and spun freely about the viewing axis.
+    facing the sensor (its ``z`` towards the sensor) tilted by up to ``max_tilt`` about a random
+    axis and spun freely about the viewing axis.
     """
     k1, k2, k3, k4 = jax.random.split(key, 4)
     depth = jax.random.uniform(k1, (n,), minval=0.7 * standoff, maxval=1.3 * standoff)
@@ -91,10 +90,11 @@ def _batch(gen, key, batch):
 class RobotWorldCell(NamedTuple):
     """A robot, a camera and a calibration target ("world"), with ground truth.
 
-    ``eye_in_hand``: ``X = T_gripper_cam``, ``Y = T_base_world``; ``eye_to_hand``: ``X = T_base_cam``,
-    ``Y = T_gripper_world`` (target on the gripper). ``T_cam_world`` is what the camera measured
-    (noisy); ``T_cam_world_true`` the noise-free value. ``jc.robot_world_hand_eye(cell.T_base_gripper,
-    cell.T_cam_world, setup=cell.setup)`` estimates ``X`` and ``Y``.
+    ``eye_in_hand``: ``X = T_gripper_cam``, ``Y = T_base_world``; ``eye_to_hand``: ``X =
+    T_base_cam``, ``Y = T_gripper_world`` (target on the gripper). ``T_cam_world`` is what the
+    camera measured (noisy); ``T_cam_world_true`` the noise-free value.
+    ``jc.robot_world_hand_eye(cell.T_base_gripper, cell.T_cam_world, setup=cell.setup)`` estimates
+    ``X`` and ``Y``.
     """
 
     T_base_gripper: Float[Array, "... n 4 4"]
@@ -123,9 +123,10 @@ def robot_world_cell(
 ) -> RobotWorldCell:
     """Simulate ``n`` views of a calibration target by a robot-held (or fixed) camera.
 
-    The target is seen at ``standoff`` metres (times ``scale``), tilted up to ``max_tilt``; the robot
-    poses follow from the ground truth. ``X`` has a random rotation and a translation up to 0.1 m,
-    ``Y`` a random rotation and a translation up to 1 m. Defaults: 0.1 deg / 0.5 mm camera noise.
+    The target is seen at ``standoff`` metres (times ``scale``), tilted up to ``max_tilt``; the
+    robot poses follow from the ground truth. ``X`` has a random rotation and a translation up to
+    0.1 m, ``Y`` a random rotation and a translation up to 1 m. Defaults: 0.1 deg / 0.5 mm camera
+    noise.
     """
     if setup not in ("eye_in_hand", "eye_to_hand"):
         raise ValueError(f"setup must be 'eye_in_hand' or 'eye_to_hand', got {setup!r}")
@@ -153,8 +154,8 @@ class MultiRobotCell(NamedTuple):
 
     ``A = T_base1_flange1`` and ``C = T_base2_flange2`` (exact forward kinematics), ``B =
     T_sensor_marker`` measured (noisy; ``B_true`` noise-free). Truth: ``X = T_flange1_sensor``,
-    ``Y = T_base1_base2``, ``Z = T_flange2_marker``. ``group`` labels each measurement: 0 both robots
-    moved, 1 robot 1 held still (``A`` fixed), 2 robot 2 held still (``C`` fixed).
+    ``Y = T_base1_base2``, ``Z = T_flange2_marker``. ``group`` labels each measurement: 0 both
+    robots moved, 1 robot 1 held still (``A`` fixed), 2 robot 2 held still (``C`` fixed).
     """
 
     A: Float[Array, "... n 4 4"]

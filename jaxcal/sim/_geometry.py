@@ -2,9 +2,9 @@
 spheres, cylinders (partial arcs) and cube corners; a tracked-probe groove plate (Polaris-like
 noise); pivoting probes; and a flange-mounted single-point laser (ILD1700-like noise and range).
 
-Lengths in mm by convention of the defaults (every function takes the caller's unit). Randomness only
-through explicit ``jax.random`` keys; all functions return jax arrays (laser scans drop readings that
-are out of range, so they run eagerly).
+Lengths in mm by convention of the defaults (every function takes the caller's unit). Randomness
+only through explicit ``jax.random`` keys; all functions return jax arrays (laser scans drop
+readings that are out of range, so they run eagerly).
 """
 
 from __future__ import annotations
@@ -15,10 +15,9 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, Float
+from jaxtyping import Array
 
-from ..lie import _se3 as se3
-from ..lie import _so3 as so3
+from ..lie import _se3 as se3, _so3 as so3
 
 __all__ = [
     "line_points",
@@ -88,8 +87,8 @@ def sphere_points(
     axis=(0.0, 0.0, 1.0),
     noise: float = 0.0,
 ):
-    """``n`` points uniform on the spherical cap of half-angle ``cap_angle`` (pi: whole sphere) about
-    ``axis``; noise per coordinate."""
+    """``n`` points uniform on the spherical cap of half-angle ``cap_angle`` (pi: whole sphere)
+    about ``axis``; noise per coordinate."""
     k1, k2, k3 = jax.random.split(key, 3)
     z = jax.random.uniform(k1, (n,), minval=jnp.cos(cap_angle), maxval=1.0)
     phi = jax.random.uniform(k2, (n,), minval=0.0, maxval=2 * jnp.pi)
@@ -188,7 +187,10 @@ def groove_plate(
     px = se3.apply(T, jnp.stack([s, z, z], -1))
     py = se3.apply(T, jnp.stack([z, s, z], -1))
     o = T[:3, 3]
-    nz = lambda k, shp: _tracker_noise(k, shp, noise_rms, anisotropy)
+
+    def nz(k, shp):
+        return _tracker_noise(k, shp, noise_rms, anisotropy)
+
     return GrooveScene(px + nz(k1, px.shape), py + nz(k2, py.shape), o + nz(k3, (3,)), T)
 
 
@@ -228,10 +230,11 @@ def groove_probe_session(
     anisotropy=(1.0, 1.0, 1.0),
     max_tilt: float = 0.5,
 ) -> ProbeSession:
-    """Simulated tracker data for :func:`jaxcal.tool_frame_from_probe`: the probe (tip offset ``tip``
-    in its frame) is held at random tilts up to ``max_tilt`` rad with its tip on the grooves, and each
-    probe and marker pose gets tracker noise (translation 3-D RMS ``trans_noise_rms`` with per-axis
-    ``anisotropy`` in the camera frame, rotation ``rot_noise`` rad per axis)."""
+    """Simulated tracker data for :func:`jaxcal.tool_frame_from_probe`: the probe (tip offset
+    ``tip`` in its frame) is held at random tilts up to ``max_tilt`` rad with its tip on the
+    grooves, and each probe and marker pose gets tracker noise (translation 3-D RMS
+    ``trans_noise_rms`` with per-axis ``anisotropy`` in the camera frame, rotation ``rot_noise`` rad
+    per axis)."""
     ks = jax.random.split(key, 8)
     M = jnp.asarray(T_cam_marker, jnp.float64)
     T_cam_tool = M @ jnp.asarray(T_marker_tool, jnp.float64)
@@ -290,9 +293,9 @@ class LaserScan(NamedTuple):
 @jax.jit
 def laser_poses(key, aim_points, origin, direction, standoff=(55.0, 85.0), max_tilt: float = 0.4):
     """Flange poses that point the beam (``origin``, ``direction`` in the flange frame) at each of
-    ``aim_points`` (``(n, 3)``, base frame) from a stand-off uniform in ``standoff``, the beam tilted
-    from the base's -z axis by up to ``max_tilt`` rad about random horizontal axes, with random roll
-    about the beam."""
+    ``aim_points`` (``(n, 3)``, base frame) from a stand-off uniform in ``standoff``, the beam
+    tilted from the base's -z axis by up to ``max_tilt`` rad about random horizontal axes, with
+    random roll about the beam."""
     aim = jnp.asarray(aim_points, jnp.float64)
     n = aim.shape[0]
     k1, k2, k3 = jax.random.split(key, 3)
@@ -357,10 +360,10 @@ def laser_scan(
     measuring_range=ILD1700_RANGE,
     drop_out_of_range: bool = True,
 ) -> LaserScan:
-    """Laser readings for flange poses: ray ``T @ (origin + d direction)`` intersected with ``target``
-    (``("plane", n, h)``, ``("sphere", c, rho)`` or ``("cylinder", point, axis, R)``, base frame),
-    plus Gaussian noise ``noise``; readings outside ``measuring_range`` (or misses) are dropped, as
-    the ILD1700 reports them as errors without a distance."""
+    """Laser readings for flange poses: ray ``T @ (origin + d direction)`` intersected with
+    ``target`` (``("plane", n, h)``, ``("sphere", c, rho)`` or ``("cylinder", point, axis, R)``,
+    base frame), plus Gaussian noise ``noise``; readings outside ``measuring_range`` (or misses) are
+    dropped, as the ILD1700 reports them as errors without a distance."""
     T = jnp.asarray(T_base_flange, jnp.float64)
     u = _unit(direction)
     o = jnp.asarray(origin, jnp.float64)

@@ -15,17 +15,17 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from ..lie import _se3 as se3
-from ..lie import _so3 as so3
+from ..lie import _se3 as se3, _so3 as so3
 
 __all__ = ["HandEyeProblem", "hand_eye_problem", "add_pose_noise"]
 
 
 class HandEyeProblem(NamedTuple):
-    """Measured poses and the truth behind them (leading batch dimensions where ``shape`` was given).
+    """Measured poses and the truth behind them (leading batch dimensions where ``shape`` was
+    given).
 
-    ``T_base_gripper`` and ``T_cam_target`` are the measurements (noisy), ``*_true`` the exact poses;
-    ``X`` is ``T_gripper_cam`` (eye-in-hand) or ``T_base_cam`` (eye-to-hand) and ``Y`` is
+    ``T_base_gripper`` and ``T_cam_target`` are the measurements (noisy), ``*_true`` the exact
+    poses; ``X`` is ``T_gripper_cam`` (eye-in-hand) or ``T_base_cam`` (eye-to-hand) and ``Y`` is
     ``T_base_target`` or ``T_gripper_target``, so that ``G_i X C_i = Y`` with ``G = T_base_gripper``
     (eye-in-hand) or ``inv(T_base_gripper)`` (eye-to-hand), ``C = T_cam_target``.
     """
@@ -39,8 +39,8 @@ class HandEyeProblem(NamedTuple):
 
 
 def add_pose_noise(key, T, rotation_noise=0.0, translation_noise=0.0):
-    """``R <- R Exp(e_R)``, ``t <- t + e_t`` with ``e_R ~ N(0, rotation_noise^2 I)`` (rad, in the pose's
-    own frame) and ``e_t ~ N(0, translation_noise^2 I)``: the noise model of ``hand_eye``'s
+    """``R <- R Exp(e_R)``, ``t <- t + e_t`` with ``e_R ~ N(0, rotation_noise^2 I)`` (rad, in the
+    pose's own frame) and ``e_t ~ N(0, translation_noise^2 I)``: the noise model of ``hand_eye``'s
     maximum-likelihood form."""
     T = jnp.asarray(T)
     k_r, k_t = jax.random.split(key)
@@ -63,7 +63,8 @@ def _one(
     scale,
 ):
     kx, kxt, ky, kw, kj, kn, kg = jax.random.split(key, 7)
-    # Hand-eye transform: uniform rotation (180 degree mounts included), offset up to 0.1 m per axis.
+    # Hand-eye transform: uniform rotation (180 degree mounts included), offset up to 0.1 m per
+    # axis.
     X = se3.from_rt(
         so3.random_matrix(kx), jax.random.uniform(kxt, (3,), minval=-0.1, maxval=0.1) * scale
     )
@@ -109,7 +110,8 @@ def hand_eye_problem(
         n_poses: stations per problem.
         rotation_noise, translation_noise: sensor (``T_cam_target``) noise, per-axis standard
             deviations in rad and in length units (see :func:`add_pose_noise`).
-        setup: ``"eye_in_hand"`` (camera on the gripper, ``X = T_gripper_cam``, ``Y = T_base_target``)
+        setup: ``"eye_in_hand"`` (camera on the gripper, ``X = T_gripper_cam``, ``Y =
+        T_base_target``)
             or ``"eye_to_hand"`` (camera fixed, ``X = T_base_cam``, ``Y = T_gripper_target``).
         shape: leading batch shape (independent problems).
         robot_rotation_noise, robot_translation_noise: the same for ``T_base_gripper``.

@@ -86,8 +86,8 @@ def tracker_poses(
     rotation_sigma: float,
     translation_sigma: float,
 ) -> jax.Array:
-    """``(N, 4, 4)`` measured ``T_tracker_tool = T_tracker_base F(q) T_flange_tool`` with tracker noise
-    (rotation rad in the tool frame, translation in the tracker frame)."""
+    """``(N, 4, 4)`` measured ``T_tracker_tool = T_tracker_base F(q) T_flange_tool`` with tracker
+    noise (rotation rad in the tool frame, translation in the tracker frame)."""
     T = jnp.asarray(T_tracker_base) @ true_model.forward(q) @ jnp.asarray(T_flange_tool)
     return perturb_poses(key, T, rotation_sigma, translation_sigma)
 

@@ -1,17 +1,20 @@
-"""A 6-DOF Stewart-type parallel platform with an eye-in-hand camera, and its non-rigid error sources.
+"""A 6-DOF Stewart-type parallel platform with an eye-in-hand camera, and its non-rigid error
+sources.
 
 Setting of the PECNN paper (K. Zhou et al., Rev. Sci. Instrum. 94(6), 2023): a camera on the moving
-platform watches a fixed target; poses are drawn by Latin hypercube sampling; pose *changes* form the
-training pairs of a learned camera-motion to robot-motion map.
+platform watches a fixed target; poses are drawn by Latin hypercube sampling; pose *changes* form
+the training pairs of a learned camera-motion to robot-motion map.
 
-Frames: ``base`` (fixed, z up), ``platform`` (the moving top plate, the "flange"), ``cam`` (camera on
-the platform, ``X = T_platform_cam``), ``target`` (fixed in the base frame). Lengths in mm, angles rad.
+Frames: ``base`` (fixed, z up), ``platform`` (the moving top plate, the "flange"), ``cam`` (camera
+on the platform, ``X = T_platform_cam``), ``target`` (fixed in the base frame). Lengths in mm,
+angles rad.
 
 Error sources (all pose dependent, so no rigid ``X`` explains the data exactly):
 - joint position errors of the 12 spherical/universal joints and leg-length offsets plus a leg
   length scale (lead-screw pitch) error: the controller inverts the *nominal* kinematics, the real
   platform reaches the pose that the *actual* geometry gives for those leg lengths;
-- a systematic, pose-dependent camera error (depth scale error and a tilt that grows with the lateral
+- a systematic, pose-dependent camera error (depth scale error and a tilt that grows with the
+lateral
   offset of the target in the image) and random camera pose-estimation noise.
 """
 
@@ -36,7 +39,8 @@ __all__ = ["ParallelRobot", "ParallelDataset", "parallel_robot_dataset", "euler_
 
 
 def euler_xyz(angles: Float[Array, "... 3"]) -> Float[Array, "... 3 3"]:
-    """Fixed-axis roll-pitch-yaw rotation ``R = Rz(c) @ Ry(b) @ Rx(a)`` for ``angles = (a, b, c)`` rad."""
+    """Fixed-axis roll-pitch-yaw rotation ``R = Rz(c) @ Ry(b) @ Rx(a)`` for ``angles = (a, b, c)``
+    rad."""
     angles = jnp.asarray(angles)
     e = jnp.eye(3, dtype=angles.dtype)
     Rx = so3.exp_matrix(angles[..., 0:1] * e[0])
@@ -46,7 +50,8 @@ def euler_xyz(angles: Float[Array, "... 3"]) -> Float[Array, "... 3 3"]:
 
 
 def _hexagon(radius: float, half_sep_deg: float) -> np.ndarray:
-    # Three joint pairs 120 deg apart, each pair split by +-half_sep (the classic 6-6 Stewart layout).
+    # Three joint pairs 120 deg apart, each pair split by +-half_sep (the classic 6-6 Stewart
+    # layout).
     ang = np.deg2rad(
         np.array([k * 120.0 + s * half_sep_deg for k in range(3) for s in (-1.0, 1.0)])
     )
@@ -58,19 +63,20 @@ class ParallelRobot(eqx.Module):
     (platform frame); its length is ``|t + R p_i - b_i|`` for platform pose ``H = T_base_platform``.
 
     ``base_joints``/``platform_joints`` (6, 3) mm are the nominal geometry the controller uses;
-    ``base_joint_error``/``platform_joint_error`` (6, 3) mm, ``leg_offset`` (6,) mm and ``leg_scale``
-    (6,) (relative, on the stroke from the home length) are the actual deviations. ``home`` is the
-    nominal home pose; ``strokes`` = (x, y, z mm, roll, pitch, yaw rad) half-ranges around it.
+    ``base_joint_error``/``platform_joint_error`` (6, 3) mm, ``leg_offset`` (6,) mm and
+    ``leg_scale`` (6,) (relative, on the stroke from the home length) are the actual deviations.
+    ``home`` is the nominal home pose; ``strokes`` = (x, y, z mm, roll, pitch, yaw rad) half-ranges
+    around it.
     """
 
     base_joints: Float[Array, "6 3"]
     platform_joints: Float[Array, "6 3"]
     base_joint_error: Float[Array, "6 3"]
     platform_joint_error: Float[Array, "6 3"]
-    leg_offset: Float[Array, "6"]
-    leg_scale: Float[Array, "6"]
+    leg_offset: Float[Array, " 6"]
+    leg_scale: Float[Array, " 6"]
     home: Float[Array, "4 4"]
-    strokes: Float[Array, "6"]
+    strokes: Float[Array, " 6"]
 
     @classmethod
     def create(
@@ -84,7 +90,7 @@ class ParallelRobot(eqx.Module):
         leg_offset: float = 0.2,
         leg_scale: float = 1e-3,
         strokes=(50.0, 50.0, 75.0, np.deg2rad(14.0), np.deg2rad(7.0), np.deg2rad(5.0)),
-    ) -> "ParallelRobot":
+    ) -> ParallelRobot:
         """Nominal 6-6 geometry plus random errors (sd ``joint_error`` mm per joint coordinate,
         ``leg_offset`` mm, relative ``leg_scale``); ``key=None`` gives an error-free robot. Default
         strokes: +-50 mm in x and y, 150 mm total in z, +-14, +-7, +-5 deg."""
@@ -106,8 +112,9 @@ class ParallelRobot(eqx.Module):
         home = se3.from_rt(jnp.eye(3), jnp.array([0.0, 0.0, home_height]))
         return cls(b, p, db, dp, dl, ds, home, jnp.asarray(strokes, jnp.float64))
 
-    def scaled(self, factor: float) -> "ParallelRobot":
-        """The same robot with every geometric error multiplied by ``factor`` (0 gives an exact robot)."""
+    def scaled(self, factor: float) -> ParallelRobot:
+        """The same robot with every geometric error multiplied by ``factor`` (0 gives an exact
+        robot)."""
         return eqx.tree_at(
             lambda r: (r.base_joint_error, r.platform_joint_error, r.leg_offset, r.leg_scale),
             self,
@@ -138,15 +145,15 @@ class ParallelRobot(eqx.Module):
         return self._legs(H, self.base_joints, self.platform_joints)
 
     def forward(
-        self, lengths: Float[Array, "6"], init: Float[Array, "4 4"], steps: int = 8
+        self, lengths: Float[Array, " 6"], init: Float[Array, "4 4"], steps: int = 8
     ) -> Float[Array, "4 4"]:
-        """Forward kinematics of the *actual* geometry: the pose with these leg lengths, solved by the
-        foundation driver (Gauss-Newton on the right tangent, six legs for six unknowns, at most
+        """Forward kinematics of the *actual* geometry: the pose with these leg lengths, solved by
+        the foundation driver (Gauss-Newton on the right tangent, six legs for six unknowns, at most
         ``steps`` iterations: quadratic convergence from a start within a few mm)."""
 
         def resid(x, data):
-            robot, l = data
-            return robot.leg_lengths(x["H"].T, actual=True) - l
+            robot, lengths = data
+            return robot.leg_lengths(x["H"].T, actual=True) - lengths
 
         sol = least_squares(
             resid,
@@ -177,8 +184,8 @@ class ParallelDataset(NamedTuple):
     Poses ``(N, 4, 4)``: ``H_cmd`` the commanded (= controller-reported) ``T_base_platform``,
     ``H_true`` the reached one, ``C_true``/``C`` the true/measured ``T_cam_target``; ``X`` the true
     ``T_platform_cam``; ``T_base_target``; ``train_idx``/``test_idx`` the 9:1 pose split.
-    Pairs ``(M, 4, 4)`` in the eye-in-hand convention of docs/handeye.md (``A X = X B`` for a rigid world):
-    ``A = inv(H_cmd_i) @ H_cmd_j`` (robot motion the controller reports/commands),
+    Pairs ``(M, 4, 4)`` in the eye-in-hand convention of docs/handeye.md (``A X = X B`` for a rigid
+    world): ``A = inv(H_cmd_i) @ H_cmd_j`` (robot motion the controller reports/commands),
     ``B = C_i @ inv(C_j)`` (measured camera motion), ``A_true = inv(H_true_i) @ H_true_j``;
     ``pair_i``/``pair_j`` the pose indices. The network learns ``A = f(B)``.
     """
@@ -202,8 +209,8 @@ class ParallelDataset(NamedTuple):
 
 def _camera_systematic(C: Array, depth_scale: float, tilt: float) -> Array:
     """Pose-dependent camera bias (left perturbation in the camera frame): the measured depth is
-    scaled by ``1 + depth_scale`` with the lateral offset, and the attitude tilts by ``tilt`` rad per
-    unit of lateral offset over depth (a lens/intrinsics error of a monocular pose estimate)."""
+    scaled by ``1 + depth_scale`` with the lateral offset, and the attitude tilts by ``tilt`` rad
+    per unit of lateral offset over depth (a lens/intrinsics error of a monocular pose estimate)."""
     R, t = se3.to_rt(C)
     z = t[..., 2:3]
     lateral = t[..., :2] / z
@@ -232,13 +239,13 @@ def parallel_robot_dataset(
     target_distance: float = 300.0,
 ) -> ParallelDataset:
     """Simulate the PECNN experiment: LHS ``n_positions`` positions in a ``box`` (full widths, mm)
-    times LHS ``n_attitudes`` roll/pitch/yaw attitudes of full widths ``angles`` (rad) around the home
-    pose; split 9:1 (``test_fraction``) into training and test poses; each split's poses are paired with
-    a shuffled copy of themselves, giving as many pose-variation pairs as poses.
+    times LHS ``n_attitudes`` roll/pitch/yaw attitudes of full widths ``angles`` (rad) around the
+    home pose; split 9:1 (``test_fraction``) into training and test poses; each split's poses are
+    paired with a shuffled copy of themselves, giving as many pose-variation pairs as poses.
 
-    ``nonrigid_scale`` multiplies every non-rigid error (robot geometry errors and the systematic camera
-    error); at 0 the robot is exact and only the random camera noise ``camera_noise`` = (rad, mm) sd
-    per axis remains, so a rigid ``X`` explains the data up to noise. ``robot=None`` draws
+    ``nonrigid_scale`` multiplies every non-rigid error (robot geometry errors and the systematic
+    camera error); at 0 the robot is exact and only the random camera noise ``camera_noise`` = (rad,
+    mm) sd per axis remains, so a rigid ``X`` explains the data up to noise. ``robot=None`` draws
     ``ParallelRobot.create`` errors from ``key``.
     """
     n = n_positions * n_attitudes

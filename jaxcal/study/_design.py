@@ -1,7 +1,8 @@
 """Pose-set design: choose measurements that minimise the predicted calibration uncertainty.
 
 D-optimality (maximise ``log det M``, ``M = sum_k J_k^T J_k`` of whitened per-measurement Jacobians;
-docs/study.md, 'Pose-set design') is invariant to re-scaling the parameters, so rad and mm mix safely.
+docs/study.md, 'Pose-set design') is invariant to re-scaling the parameters, so rad and mm mix
+safely.
 """
 
 from __future__ import annotations
@@ -13,8 +14,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..lie import _se3 as se3
-from ..lie import _so3 as so3
+from ..lie import _se3 as se3, _so3 as so3
 
 
 class Selection(NamedTuple):
@@ -45,7 +45,8 @@ def select_poses(
     """Greedy D-optimal selection of ``k`` of ``N`` candidate measurements, then Fedorov exchange.
 
     Args:
-        candidate_jacobians: ``(N, m, p)`` whitened Jacobian block of each candidate measurement with
+        candidate_jacobians: ``(N, m, p)`` whitened Jacobian block of each candidate measurement
+        with
             respect to the ``p`` calibration parameters (e.g. :func:`hand_eye_pose_jacobians`).
         k: how many to choose (``p <= k * m`` for an identifiable set).
         ridge: ``ridge * I`` regularises the empty start (relative to the mean block information).
@@ -102,7 +103,8 @@ def refine_design(
     params0, jacobian_fn: Callable, lower, upper, *, maxiter: int = 50, ridge: float = 1e-9
 ):
     """Gradient-based refinement of continuous measurement parameters (e.g. joint angles ``(k, 6)``)
-    inside box limits, maximising ``log det sum_i J(params_i)^T J(params_i)`` with ``jaxopt.LBFGSB``.
+    inside box limits, maximising ``log det sum_i J(params_i)^T J(params_i)`` with
+    ``jaxopt.LBFGSB``.
 
     Args:
         params0: ``(k, d)`` starting parameters (e.g. from :func:`select_poses`).
@@ -148,9 +150,9 @@ def hand_eye_pose_jacobians(
     translation_sigma: float,
     setup: str = "eye_in_hand",
 ):
-    """``(N, 6, 12)`` whitened Jacobians of the maximum-likelihood hand-eye residual (one camera pose
-    per robot pose; unknowns X then Y, right perturbations) at nominal ``X = T_gripper_cam`` and
-    ``Y = T_base_target`` (eye-to-hand: ``T_base_cam`` and ``T_gripper_target``), for
+    """``(N, 6, 12)`` whitened Jacobians of the maximum-likelihood hand-eye residual (one camera
+    pose per robot pose; unknowns X then Y, right perturbations) at nominal ``X = T_gripper_cam``
+    and ``Y = T_base_target`` (eye-to-hand: ``T_base_cam`` and ``T_gripper_target``), for
     :func:`select_poses`. Noise: ``rotation_sigma`` rad and ``translation_sigma`` length units."""
     if setup not in ("eye_in_hand", "eye_to_hand"):
         raise ValueError(f"setup must be 'eye_in_hand' or 'eye_to_hand', got {setup!r}")

@@ -24,9 +24,9 @@ class Sweep(eqx.Module):
 
     Attributes (``L`` noise levels x ``T`` trials):
         noise_levels: ``(L,)`` the swept noise scale (whatever the problem generator takes).
-        tangent_error: ``(L, T, 6)`` right-tangent error ``log(X_true^-1 X_hat)``, [rot (rad), trans].
-        std: ``(L, T, 6)`` the solver's reported 1-sigma in the same coordinates (nan if none).
-        rotation_error: ``(L, T)`` rotation angle of ``R_true^T R_hat`` (rad).
+        tangent_error: ``(L, T, 6)`` right-tangent error ``log(X_true^-1 X_hat)``, [rot (rad),
+        trans]. std: ``(L, T, 6)`` the solver's reported 1-sigma in the same coordinates (nan if
+        none). rotation_error: ``(L, T)`` rotation angle of ``R_true^T R_hat`` (rad).
         translation_error: ``(L, T)`` ``|t_hat - t_true|`` (data's length unit).
         status: ``(L, T)`` status codes.
         name: the solver's name.
@@ -99,7 +99,8 @@ def _errors(X_hat, X_true):
 
 @functools.lru_cache(maxsize=32)
 def _compiled(problem, solve, extract):
-    """One jitted, vmapped trial function per (problem, solver, extract): repeated sweeps reuse it."""
+    """One jitted, vmapped trial function per (problem, solver, extract): repeated sweeps reuse
+    it."""
 
     def one(k, level):
         data, X_true = problem(k, level)

@@ -27,7 +27,8 @@ def sensitivity(solve: Callable, params, *, attr="X", mode: str = "rev"):
     """Jacobian of the calibrated transform's tangent ``[rot (rad), trans]`` (6,) w.r.t. ``params``.
 
     Args:
-        solve: ``params -> result`` with ``result.<attr>`` a 4x4 pose (e.g. ``lambda B: jc.solve_axxb(A, B)``;
+        solve: ``params -> result`` with ``result.<attr>`` a 4x4 pose (e.g. ``lambda B:
+        jc.solve_axxb(A, B)``;
             ``params`` may be the data, or noise / design parameters that generate it).
         params: pytree of arrays.
         attr: which transform of the result (``"X"``, ``"Y"``, ``"Z"``), or ``result -> (4, 4)``.
@@ -62,7 +63,8 @@ def _warn_if_discrete(solve: Callable, params) -> None:
     if rejected is not None and np.any(np.asarray(rejected) > 0):
         warnings.warn(
             f"sensitivity: the solve rejected {int(np.max(np.asarray(rejected)))} measurement(s) "
-            "(RANSAC, robust loss or motion screening); the gradient holds that discrete choice fixed "
+            "(RANSAC, robust loss or motion screening); the gradient holds that discrete "
+            "choice fixed "
             "and is not the derivative across a change of the inlier set",
             stacklevel=3,
         )

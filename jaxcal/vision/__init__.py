@@ -1,9 +1,9 @@
 """Camera and target observations: targets, detection (OpenCV, optional), a pinhole + Brown-Conrady
 camera in JAX, camera calibration, reprojection hand-eye and simulators (docs/vision.md)."""
 
-from ._camera_file import load_camera, save_camera
 from ._calibrate import CameraCalibration, calibrate_camera
 from ._camera import PARAM_NAMES, Camera
+from ._camera_file import load_camera, save_camera
 from ._data import RCTDataset, load_rct_charuco
 from ._detect import Observations, detect, load_images
 from ._handeye import ReprojectionHandEyeResult, reprojection_hand_eye, reprojection_robot_world

@@ -1,11 +1,11 @@
-"""Camera intrinsics from target observations (Zhang's method, then maximum likelihood on the driver)."""
+"""Camera intrinsics from target observations (Zhang's method, then maximum likelihood on the
+driver)."""
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float, Int
@@ -26,8 +26,8 @@ class CameraCalibration(_status.StatusResult):
         camera: the calibrated :class:`Camera`.
         T_cam_target: ``(N, 4, 4)`` target pose in every image.
         covariance: ``(9, 9)`` covariance of ``camera.params`` (:data:`PARAM_NAMES` order: px for
-            ``fx fy cx cy``, unitless distortion), the poses marginalised; fixed parameters have zero
-            rows. Scaled by the estimated pixel noise ``s^2`` (``noise_variance``).
+            ``fx fy cx cy``, unitless distortion), the poses marginalised; fixed parameters have
+            zero rows. Scaled by the estimated pixel noise ``s^2`` (``noise_variance``).
         std: ``(9,)`` square roots of its diagonal.
         rms_px: reprojection RMS per corner over all observed corners (OpenCV's definition).
         per_image_rms_px: ``(N,)`` the same per image; ``num_corners``: ``(N,)`` corners used.
@@ -55,7 +55,7 @@ class CameraCalibration(_status.StatusResult):
             f"{int(np.sum(self.num_corners))}   steps: {int(self.num_steps)}",
             f"reprojection rms: {float(self.rms_px):.4f} px",
         ]
-        for name, v, e in zip(PARAM_NAMES, p, s):
+        for name, v, e in zip(PARAM_NAMES, p, s, strict=False):
             tag = "  (fixed)" if name in self.fixed else ""
             lines.append(f"  {name:>2}: {v: .8g} ± {e:.3g}{tag}")
         return "\n".join(lines)
@@ -141,8 +141,8 @@ def calibrate_camera(
 
     Starts from Zhang's closed form (principal point at the image centre, focal lengths from the
     homographies; or ``camera0``), per-image poses by :func:`solve_pnp`, then minimises the pixel
-    reprojection error of every observed corner over the 9 camera parameters and the ``N`` poses with
-    :func:`jaxcal.least_squares` (the same objective as ``cv2.calibrateCamera``).
+    reprojection error of every observed corner over the 9 camera parameters and the ``N`` poses
+    with :func:`jaxcal.least_squares` (the same objective as ``cv2.calibrateCamera``).
 
     Args:
         pixels: ``(N, P, 2)`` detected corners (``Observations.pixels``); ``mask``: ``(N, P)`` bool.
@@ -201,9 +201,10 @@ def calibrate_camera(
 
 
 def masked_stats(sol, mask):
-    """``(fix, per_image_rms, rms)`` of a solve whose residuals are ``(N * P, 2)`` with masked corners
-    zeroed: ``fix`` rescales the driver's ``s^2 = |r|^2 / (m - p)`` (which counts the zeros) to the
-    observed residuals, ``|r|^2 / (2 n_observed - p)``; the RMS are per observed corner (OpenCV's)."""
+    """``(fix, per_image_rms, rms)`` of a solve whose residuals are ``(N * P, 2)`` with masked
+    corners zeroed: ``fix`` rescales the driver's ``s^2 = |r|^2 / (m - p)`` (which counts the zeros)
+    to the observed residuals, ``|r|^2 / (2 n_observed - p)``; the RMS are per observed corner
+    (OpenCV's)."""
     p = sol.covariance.shape[0]
     n_obs = jnp.sum(mask)
     fix = (2 * mask.size - p) / jnp.maximum(2 * n_obs - p, 1)

@@ -72,7 +72,7 @@ class Camera(eqx.Module):
         )
 
     @staticmethod
-    def from_params(params: Float[ArrayLike, "... 9"]) -> "Camera":
+    def from_params(params: Float[ArrayLike, "... 9"]) -> Camera:
         """Inverse of :attr:`params`."""
         p = jnp.asarray(params)
         return Camera(_k_from(p[..., :4]), p[..., 4:9])
@@ -109,7 +109,9 @@ class Camera(eqx.Module):
             return "Camera(<traced>)"
         if p.ndim > 1:
             return f"Camera(batch {p.shape[:-1]})"
-        return "Camera(" + ", ".join(f"{n}={v:.6g}" for n, v in zip(PARAM_NAMES, p)) + ")"
+        return (
+            "Camera(" + ", ".join(f"{n}={v:.6g}" for n, v in zip(PARAM_NAMES, p, strict=True)) + ")"
+        )
 
 
 def _k_from(f4):

@@ -1,4 +1,5 @@
-"""Reader for the real eye-to-hand ChArUco set (``shared/data/rct_charuco``, robot_cal_tools format)."""
+"""Reader for the real eye-to-hand ChArUco set (``shared/data/rct_charuco``, robot_cal_tools
+format)."""
 
 from __future__ import annotations
 
@@ -23,7 +24,8 @@ class RCTDataset(NamedTuple):
 
 
 def _flat_yaml(path: Path) -> dict[str, float]:
-    # The set's files are flat `key: number` maps (one nesting level for intrinsics); comments after #.
+    # The set's files are flat `key: number` maps (one nesting level for intrinsics); comments after
+    # #.
     out = {}
     for lineno, line in enumerate(path.read_text().splitlines(), 1):
         line = line.split("#", 1)[0].strip()

@@ -1,4 +1,5 @@
-"""Target detection with OpenCV's own detectors (optional dependency: ``pip install jaxcal[vision]``)."""
+"""Target detection with OpenCV's own detectors (optional dependency: ``pip install
+jaxcal[vision]``)."""
 
 from __future__ import annotations
 
@@ -33,7 +34,8 @@ class Observations(eqx.Module):
     """Detected target points, fixed shapes with a mask (every input image keeps its row).
 
     Attributes:
-        pixels: ``(N, P, 2)`` sub-pixel corners, ``(u, v)`` with the origin at the centre of the top-left
+        pixels: ``(N, P, 2)`` sub-pixel corners, ``(u, v)`` with the origin at the centre of the
+        top-left
             pixel (OpenCV); zeros where not detected.
         mask: ``(N, P)`` True where point ``j`` of the target was detected in image ``i``.
         image_size: ``(width, height)``.
@@ -55,10 +57,10 @@ class Observations(eqx.Module):
         P = self.mask.shape[-1]
         return "\n".join(
             f"{n}: {c}/{P}" + ("  (none)" if c == 0 else "")
-            for n, c in zip(self.names, self.counts)
+            for n, c in zip(self.names, self.counts, strict=False)
         )
 
-    def select(self, index) -> "Observations":
+    def select(self, index) -> Observations:
         """Subset of images (``index``: slice, ints or a boolean array)."""
         idx = np.arange(len(self.names))[index]
         return Observations(

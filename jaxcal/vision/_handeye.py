@@ -1,4 +1,5 @@
-"""Hand-eye calibration from pixels: maximum likelihood over the reprojection error of every corner."""
+"""Hand-eye calibration from pixels: maximum likelihood over the reprojection error of every
+corner."""
 
 from __future__ import annotations
 
@@ -11,8 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float, Int
 
-from .. import _checks
-from .. import _linalg as la
+from .. import _checks, _linalg as la
 from ..lie import _se3 as se3
 from ..solve import Pose, _status, least_squares
 from ._calibrate import check_observations, masked_stats
@@ -30,12 +30,13 @@ class ReprojectionHandEyeResult(_status.StatusResult):
     Attributes:
         X: ``(4, 4)`` ``T_gripper_cam`` (eye-in-hand) or ``T_base_cam`` (eye-to-hand).
         Y: ``(4, 4)`` the fixed target pose: ``T_base_target`` (eye-in-hand) or ``T_gripper_target``
-            (eye-to-hand), so that ``T_cam_target_i = inv(X) inv(G_i) Y`` with ``G_i = T_base_gripper_i``
-            (eye-in-hand) or its inverse (eye-to-hand).
+            (eye-to-hand), so that ``T_cam_target_i = inv(X) inv(G_i) Y`` with ``G_i =
+            T_base_gripper_i`` (eye-in-hand) or its inverse (eye-to-hand).
         camera: the camera (refined when ``refine_intrinsics``).
         covariance: ``(12, 12)``, or ``(21, 21)`` with intrinsics: right-perturbation tangents of
-            ``X`` then ``Y`` (``[rotation rad, translation]``, docs/conventions.md) then the 9 camera parameters
-            (:data:`PARAM_NAMES`; zero rows for fixed ones). Scaled by the estimated pixel noise.
+            ``X`` then ``Y`` (``[rotation rad, translation]``, docs/conventions.md) then the 9
+            camera parameters (:data:`PARAM_NAMES`; zero rows for fixed ones). Scaled by the
+            estimated pixel noise.
         std: square roots of its diagonal.
         rms_px: reprojection RMS per observed corner (px); ``per_image_rms_px`` ``(N,)``.
         num_corners: ``(N,)`` corners used per image.
@@ -64,7 +65,8 @@ class ReprojectionHandEyeResult(_status.StatusResult):
             codes, counts = np.unique(code, return_counts=True)
             lines = [f"reprojection hand-eye: batch of {code.size} problems"]
             return "\n".join(
-                lines + [f"  {n:6d} x {_status.message(c)}" for c, n in zip(codes, counts)]
+                lines
+                + [f"  {n:6d} x {_status.message(c)}" for c, n in zip(codes, counts, strict=False)]
             )
         u = f" {self.unit}" if self.unit else ""
         std = np.asarray(self.std)
@@ -74,11 +76,13 @@ class ReprojectionHandEyeResult(_status.StatusResult):
             else ("X = T_base_cam", "Y = T_gripper_target")
         )
         lines = [
-            f"reprojection hand-eye ({self.setup})   status: {self.status}   steps: {int(self.num_steps)}",
-            f"images: {len(np.asarray(self.num_corners))}   corners: {int(np.sum(self.num_corners))}"
+            f"reprojection hand-eye ({self.setup})   status: {self.status}   steps: "
+            f"{int(self.num_steps)}",
+            f"images: {len(np.asarray(self.num_corners))}   corners: "
+            f"{int(np.sum(self.num_corners))}"
             f"   reprojection rms: {float(self.rms_px):.4f} px",
         ]
-        for k, (name, T) in enumerate(zip(names, (self.X, self.Y))):
+        for k, (name, T) in enumerate(zip(names, (self.X, self.Y), strict=False)):
             q, t = (np.asarray(a) for a in se3.to_qt(T))
             s = std[6 * k : 6 * k + 6]
             lines += [
@@ -91,7 +95,10 @@ class ReprojectionHandEyeResult(_status.StatusResult):
         if self.refine_intrinsics:
             p = np.asarray(self.camera.params)
             lines.append("camera:")
-            lines += [f"  {n:>2}: {v: .8g} ± {e:.3g}" for n, v, e in zip(PARAM_NAMES, p, std[12:])]
+            lines += [
+                f"  {n:>2}: {v: .8g} ± {e:.3g}"
+                for n, v, e in zip(PARAM_NAMES, p, std[12:], strict=False)
+            ]
         return "\n".join(lines)
 
 
@@ -124,8 +131,8 @@ def _start(T_bg, pixels, mask, points, camera, setup, eager):
 
 @partial(jax.jit, static_argnums=3)
 def target_pose(X, T_base_gripper, T_cam_target, setup: str = "eye_in_hand"):
-    """``Y`` implied by ``X`` and the poses, ``G_i X C_i = Y``: chordal mean of the rotations, mean of
-    the translations (``(..., N, 4, 4)`` poses, any batch)."""
+    """``Y`` implied by ``X`` and the poses, ``G_i X C_i = Y``: chordal mean of the rotations, mean
+    of the translations (``(..., N, 4, 4)`` poses, any batch)."""
     G = T_base_gripper if setup == "eye_in_hand" else se3.inverse(T_base_gripper)
     Ys = G @ jnp.asarray(X)[..., None, :, :] @ T_cam_target
     R = jnp.vectorize(la.nearest_rotation, signature="(3,3)->(3,3)")(jnp.sum(Ys[..., :3, :3], -3))
@@ -155,7 +162,8 @@ def reprojection_hand_eye(
     :func:`jaxcal.least_squares` (maximum likelihood under i.i.d. pixel noise).
 
     This is also the robot-world form ``A_i X = Y B_i`` with ``B_i`` the (never computed) camera
-    poses: ``Y`` is the target (world) pose in the base (eye-in-hand) or gripper (eye-to-hand) frame.
+    poses: ``Y`` is the target (world) pose in the base (eye-in-hand) or gripper (eye-to-hand)
+    frame.
 
     Args:
         T_base_gripper: ``(N, 4, 4)`` robot poses (same length unit as ``points``).
@@ -172,14 +180,15 @@ def reprojection_hand_eye(
         max_steps: optimiser steps; unit: length unit for ``summary()``.
 
     Returns:
-        :class:`ReprojectionHandEyeResult`. Jit/vmap-able (then give or let it compute the start from
-        every image) and differentiable with respect to the data through the driver.
+        :class:`ReprojectionHandEyeResult`. Jit/vmap-able (then give or let it compute the start
+        from every image) and differentiable with respect to the data through the driver.
     """
     if setup not in SETUPS:
         raise ValueError(f"reprojection_hand_eye: setup must be one of {SETUPS}, got {setup!r}")
     if not isinstance(camera, Camera):
         raise TypeError(
-            f"reprojection_hand_eye: camera must be a jaxcal.vision.Camera, got {type(camera).__name__}"
+            f"reprojection_hand_eye: camera must be a jaxcal.vision.Camera, got "
+            f"{type(camera).__name__}"
         )
     bad = [f for f in fixed if f not in PARAM_NAMES]
     if bad:
@@ -262,7 +271,7 @@ def _finish(sol, base, free, scale, mask, setup, refine, unit, camera):
 def reprojection_robot_world(
     T_base_gripper, pixels, mask, points, camera, **kwargs
 ) -> ReprojectionHandEyeResult:
-    """The robot-world form ``T_base_gripper_i X = Y T_world_cam_i`` from pixels, the world being the
-    target: the same maximum-likelihood problem as :func:`reprojection_hand_eye` (``Y`` =
+    """The robot-world form ``T_base_gripper_i X = Y T_world_cam_i`` from pixels, the world being
+    the target: the same maximum-likelihood problem as :func:`reprojection_hand_eye` (``Y`` =
     ``T_base_world``, eye-in-hand), returned unchanged."""
     return reprojection_hand_eye(T_base_gripper, pixels, mask, points, camera, **kwargs)

@@ -27,9 +27,9 @@ def _normaliser(xy, w):
 def homography(
     src: Float[Array, "P 2"], dst: Float[Array, "P 2"], mask: Bool[Array, " P"] | None = None
 ):
-    """``H`` (3x3, ``H[2, 2] = 1``) with ``dst ~ H [src, 1]`` from the corners where ``mask`` is True
-    (at least 4, not 3 on a line), by the conditioned direct linear transform (Hartley & Zisserman,
-    Multiple View Geometry, Alg. 4.2). Jit/vmap safe; masked corners do not count."""
+    """``H`` (3x3, ``H[2, 2] = 1``) with ``dst ~ H [src, 1]`` from the corners where ``mask`` is
+    True (at least 4, not 3 on a line), by the conditioned direct linear transform (Hartley &
+    Zisserman, Multiple View Geometry, Alg. 4.2). Jit/vmap safe; masked corners do not count."""
     src = jnp.asarray(src)
     dst = jnp.asarray(dst, src.dtype)
     w = jnp.ones(src.shape[0], src.dtype) if mask is None else jnp.asarray(mask).astype(src.dtype)
@@ -54,8 +54,8 @@ def homography(
 
 def pose_from_homography(H: Float[Array, "3 3"]) -> Float[Array, "4 4"]:
     """``T_cam_target`` of a plane ``z = 0`` from its homography to normalised image coordinates
-    (Zhang 2000, sec. 3.1): ``H ~ [r1 r2 t]``, scale from the mean column norm, ``t_z > 0``, rotation
-    the nearest to ``[r1, r2, r1 x r2]``."""
+    (Zhang 2000, sec. 3.1): ``H ~ [r1 r2 t]``, scale from the mean column norm, ``t_z > 0``,
+    rotation the nearest to ``[r1, r2, r1 x r2]``."""
     lam = 2.0 / (jnp.linalg.norm(H[:, 0]) + jnp.linalg.norm(H[:, 1]))
     lam = jnp.where(H[2, 2] * lam < 0, -lam, lam)
     r1, r2, t = lam * H[:, 0], lam * H[:, 1], lam * H[:, 2]

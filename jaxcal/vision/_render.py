@@ -14,9 +14,9 @@ __all__ = ["board_image", "render_images"]
 
 
 def board_image(target: Target, pixels_per_unit: float, border: float = 1.0):
-    """Gray uint8 image of the printed target, ``pixels_per_unit`` image pixels per target length unit,
-    with a white ``border`` (in squares) all round; returns ``(image, origin)``: board coordinates
-    ``(x, y)`` sit at image column/row ``(x, y) * pixels_per_unit + origin - 0.5``."""
+    """Gray uint8 image of the printed target, ``pixels_per_unit`` image pixels per target length
+    unit, with a white ``border`` (in squares) all round; returns ``(image, origin)``: board
+    coordinates ``(x, y)`` sit at image column/row ``(x, y) * pixels_per_unit + origin - 0.5``."""
     cv2 = require_cv2()
     s = float(pixels_per_unit)
     sq = int(round(target.square * s))
@@ -80,10 +80,10 @@ def render_images(
     background: int = 128,
 ) -> np.ndarray:
     """Gray uint8 images ``(N, height, width)`` of ``target`` seen through ``camera`` (distortion
-    included) at the poses ``T_cam_target`` ``(N, 4, 4)``: each pixel's ray meets the board plane and
-    samples the printed board (``cv2.remap``), ``supersample`` x ``supersample`` samples averaged per
-    pixel, Gaussian blur of ``blur`` px, then Gaussian intensity noise ``noise`` (grey levels, from
-    ``key``). Pixel centres are integer coordinates (OpenCV)."""
+    included) at the poses ``T_cam_target`` ``(N, 4, 4)``: each pixel's ray meets the board plane
+    and samples the printed board (``cv2.remap``), ``supersample`` x ``supersample`` samples
+    averaged per pixel, Gaussian blur of ``blur`` px, then Gaussian intensity noise ``noise`` (grey
+    levels, from ``key``). Pixel centres are integer coordinates (OpenCV)."""
     cv2 = require_cv2()
     T_all = np.asarray(T_cam_target, np.float64).reshape(-1, 4, 4)
     w, h = (int(v) for v in image_size)

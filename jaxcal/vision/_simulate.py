@@ -92,8 +92,8 @@ def hand_eye_cell(
     max_angle: float = 0.6,
     target_distance: float = 0.5,
 ) -> VisionHandEyeProblem:
-    """Random hand-eye cell(s) observed through ``camera`` (default :func:`default_camera`) looking at
-    ``target`` (default the 7x5 ChArUco board of the shipped data): stations from
+    """Random hand-eye cell(s) observed through ``camera`` (default :func:`default_camera`) looking
+    at ``target`` (default the 7x5 ChArUco board of the shipped data): stations from
     :func:`jaxcal.sim.hand_eye_problem` with the board centred on its target origin, corners
     projected with ``noise_px`` Gaussian noise and masked outside the image."""
     camera = default_camera() if camera is None else camera
@@ -156,7 +156,8 @@ def _views_jit(key, n, distance, max_angle, centre):
 
 
 def _board_frame(centre):
-    """``T_old_new`` from the simulator's target frame (``z`` towards the camera) to a printed board's
-    (OpenCV: ``z`` into the board, so the camera sees its front) with the board centre on the origin."""
+    """``T_old_new`` from the simulator's target frame (``z`` towards the camera) to a printed
+    board's (OpenCV: ``z`` into the board, so the camera sees its front) with the board centre on
+    the origin."""
     F = jnp.diag(jnp.array([1.0, -1.0, -1.0]))
     return se3.from_rt(F, -F @ centre)

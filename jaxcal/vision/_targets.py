@@ -1,4 +1,5 @@
-"""Calibration targets: chessboard, ChArUco board and circle grid, with their 3-D point coordinates."""
+"""Calibration targets: chessboard, ChArUco board and circle grid, with their 3-D point
+coordinates."""
 
 from __future__ import annotations
 
@@ -43,7 +44,10 @@ class Target(eqx.Module):
             if self.kind == "charuco"
             else ""
         )
-        return f"Target({self.kind}, rows={self.rows}, cols={self.cols}, square={self.square}{extra}, P={self.num_points})"
+        return (
+            f"Target({self.kind}, rows={self.rows}, cols={self.cols}, "
+            f"square={self.square}{extra}, P={self.num_points})"
+        )
 
 
 def _check_grid(fn: str, rows, cols, square, min_size: int):
@@ -73,10 +77,10 @@ def chessboard(rows: int, cols: int, square: float) -> Target:
 def charuco(
     rows: int, cols: int, square: float, marker: float, dictionary: str = "DICT_6X6_250"
 ) -> Target:
-    """ChArUco board of ``rows x cols`` squares (``cv2.aruco.CharucoBoard((cols, rows), ...)``), ArUco
-    markers of side ``marker`` from ``dictionary`` (an ``cv2.aruco`` name). Points are the
-    ``(rows-1)*(cols-1)`` chessboard corners by ChArUco id: the board frame has its origin at the outer
-    corner of the board, ``x`` along the columns, so corner ``j`` sits at
+    """ChArUco board of ``rows x cols`` squares (``cv2.aruco.CharucoBoard((cols, rows), ...)``),
+    ArUco markers of side ``marker`` from ``dictionary`` (an ``cv2.aruco`` name). Points are the
+    ``(rows-1)*(cols-1)`` chessboard corners by ChArUco id: the board frame has its origin at the
+    outer corner of the board, ``x`` along the columns, so corner ``j`` sits at
     ``((j % (cols-1) + 1) * square, (j // (cols-1) + 1) * square, 0)``."""
     _check_grid("charuco", rows, cols, square, 2)
     if not np.isfinite(marker) or not 0 < marker < square:
@@ -94,8 +98,9 @@ def charuco(
 
 def circle_grid(rows: int, cols: int, spacing: float, asymmetric: bool = False) -> Target:
     """Grid of ``rows x cols`` circle centres, ``spacing`` apart (``cv2.findCirclesGrid`` with
-    ``patternSize = (cols, rows)``). Asymmetric grids (``CALIB_CB_ASYMMETRIC_GRID``) shift every other
-    row by half a period: centre ``(i, j)`` at ``((2 j + i % 2) * spacing, i * spacing, 0)``."""
+    ``patternSize = (cols, rows)``). Asymmetric grids (``CALIB_CB_ASYMMETRIC_GRID``) shift every
+    other row by half a period: centre ``(i, j)`` at ``((2 j + i % 2) * spacing, i * spacing,
+    0)``."""
     _check_grid("circle_grid", rows, cols, spacing, 2)
     i, j = np.meshgrid(np.arange(rows), np.arange(cols), indexing="ij")
     i, j = i.ravel(), j.ravel()
@@ -108,7 +113,8 @@ def circle_grid(rows: int, cols: int, spacing: float, asymmetric: bool = False) 
 
 def parse_target(spec: str) -> Target:
     """Target from a command-line spec: ``charuco:ROWSxCOLS:SQUARE:MARKER:DICT``,
-    ``chessboard:ROWSxCOLS:SQUARE``, ``circles:ROWSxCOLS:SPACING[:asymmetric]`` (lengths as given)."""
+    ``chessboard:ROWSxCOLS:SQUARE``, ``circles:ROWSxCOLS:SPACING[:asymmetric]`` (lengths as
+    given)."""
     parts = spec.split(":")
     kind = parts[0].lower()
     try:
@@ -123,6 +129,7 @@ def parse_target(spec: str) -> Target:
     except (IndexError, ValueError) as exc:
         raise ValueError(f"target spec {spec!r}: {exc}") from None
     raise ValueError(
-        f"target spec {spec!r}: expected charuco:ROWSxCOLS:SQUARE:MARKER:DICT, chessboard:ROWSxCOLS:SQUARE "
+        f"target spec {spec!r}: expected charuco:ROWSxCOLS:SQUARE:MARKER:DICT, "
+        f"chessboard:ROWSxCOLS:SQUARE "
         "or circles:ROWSxCOLS:SPACING[:asymmetric]"
     )
