@@ -8,7 +8,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from test_axxb_helpers import (
+from opencv_protocol import (
     CV_EPS_RVEC_NOISE,
     CV_EPS_TVEC_NOISE,
     cv_hand_eye,

@@ -1,4 +1,4 @@
-"""Shared helpers of the AX=XB tests (no tests here): OpenCV's own hand-eye test protocol rebuilt in
+"""Shared helpers of the AX=XB tests (a module, not a test file): OpenCV's own hand-eye test protocol rebuilt in
 numpy, a cv2.calibrateHandEye wrapper, and error metrics.
 
 The protocol follows OpenCV's modules/calib3d/test/test_calibration_hand_eye.cpp: rotation vectors
