@@ -34,9 +34,9 @@ def _hand_eye_problem(
 
 @pytest.fixture(scope="session")
 def hand_eye_problem_mm():
-    """``make(seed, n_poses, rotation_deg=0.1, translation_mm=0.5, setup="eye_in_hand")``: a simulated
-    hand-eye problem in millimetres with ground truth (``jc.sim.hand_eye_problem``), built once per
-    argument set and shared by the tests of a worker."""
+    """``make(seed, n_poses, rotation_deg=0.1, translation_mm=0.5, setup="eye_in_hand")``: a
+    simulated hand-eye problem in millimetres with ground truth (``jc.sim.hand_eye_problem``), built
+    once per argument set and shared by the tests of a worker."""
 
     def make(
         seed: int,

@@ -1,5 +1,5 @@
-"""Shared helpers of the AX=XB tests (a module, not a test file): OpenCV's own hand-eye test protocol rebuilt in
-numpy, a cv2.calibrateHandEye wrapper, and error metrics.
+"""Shared helpers of the AX=XB tests (a module, not a test file): OpenCV's own hand-eye test
+protocol rebuilt in numpy, a cv2.calibrateHandEye wrapper, and error metrics.
 
 The protocol follows OpenCV's modules/calib3d/test/test_calibration_hand_eye.cpp: rotation vectors
 ``theta * axis`` with ``axis`` uniform in ``[-1, 1]^3`` (not normalised) and ``theta`` uniform in a
