@@ -5,4 +5,11 @@ from ._axxb import hand_eye, solve_axxb
 from ._axyb import robot_world_hand_eye, solve_axyb
 from ._result import CalibrationResult
 
-__all__ = ["CalibrationResult", "solve_axxb", "hand_eye", "solve_axyb", "robot_world_hand_eye", "solve_axbycz"]
+__all__ = [
+    "CalibrationResult",
+    "solve_axxb",
+    "hand_eye",
+    "solve_axyb",
+    "robot_world_hand_eye",
+    "solve_axbycz",
+]

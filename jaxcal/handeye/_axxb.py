@@ -2,9 +2,10 @@
 outlier rejection, batched and differentiable.
 
 ``solve_axxb(A, B)`` works on motion pairs ``A_k X = X B_k``; ``hand_eye(T_base_gripper,
-T_cam_target)`` on absolute poses, building the motions as docs/handeye.md ('Frames and motions') defines and, for
-``method="lm"``, refining in the absolute-pose form ``G_i X C_i = Y`` (one residual per pose, the
-sensor-noise model; ``Y`` is the fixed target pose). See docs/handeye.md for the methods.
+T_cam_target)`` on absolute poses, building the motions as docs/handeye.md ('Frames and motions')
+defines and, for ``method="lm"``, refining in the absolute-pose form ``G_i X C_i = Y`` (one residual
+per pose, the sensor-noise model; ``Y`` is the fixed target pose). See docs/handeye.md for the
+methods.
 """
 
 from __future__ import annotations
@@ -19,11 +20,13 @@ import numpy as np
 
 from .. import _checks
 from ..solve import _robust, _status
-from . import _axxb_closed as cf
-from . import _axxb_motion as motion_form
-from . import _axxb_pose as pose_form
-from . import _axxb_ransac as ransac_
-from . import _motions as mo
+from . import (
+    _axxb_closed as cf,
+    _axxb_motion as motion_form,
+    _axxb_pose as pose_form,
+    _axxb_ransac as ransac_,
+    _motions as mo,
+)
 from ._result import CalibrationResult
 
 __all__ = ["solve_axxb", "hand_eye"]
@@ -34,7 +37,8 @@ MIN_AXIS_ANGLE = float(np.radians(2.0))
 
 
 class _Config(NamedTuple):
-    """Static options (one compilation each); the closed form and the setup are run-time arguments."""
+    """Static options (one compilation each); the closed form and the setup are run-time
+    arguments."""
 
     lm: bool
     linear_init: bool
@@ -59,7 +63,11 @@ def _status_code(diag_code, finite, rank, converged):
         jnp.where(
             diag_code != _status.OK,
             diag_code,
-            jnp.where(rank < 6, _status.RANK_DEFICIENT, jnp.where(converged, _status.OK, _status.MAX_STEPS)),
+            jnp.where(
+                rank < 6,
+                _status.RANK_DEFICIENT,
+                jnp.where(converged, _status.OK, _status.MAX_STEPS),
+            ),
         ),
     ).astype(jnp.int32)
 
@@ -75,8 +83,12 @@ def _hand_eye_one(T_bg, C, valid, noise, threshold, key, closed, eye_to_hand, an
         i, j = mo.pair_indices(n, cfg.pairs)
         motions = mo.from_poses(G, C, i, j)
     refine = partial(
-        pose_form.refine, noise=noise, noise_known=cfg.noise_known, robust=cfg.robust,
-        robust_threshold=cfg.robust_threshold, robust_scale=cfg.ransac,
+        pose_form.refine,
+        noise=noise,
+        noise_known=cfg.noise_known,
+        robust=cfg.robust,
+        robust_threshold=cfg.robust_threshold,
+        robust_scale=cfg.ransac,
     )
 
     def start(inliers):
@@ -91,13 +103,17 @@ def _hand_eye_one(T_bg, C, valid, noise, threshold, key, closed, eye_to_hand, an
 
     inliers = valid
     if cfg.ransac:
-        inliers = ransac_.from_poses(G, C, key, cfg.ransac_iterations, min_angle, min_axis_angle, thr)
+        inliers = ransac_.from_poses(
+            G, C, key, cfg.ransac_iterations, min_angle, min_axis_angle, thr
+        )
         X, Y, _, _ = start(inliers)
         if lm:
             refit = refine(G, C, X, Y, inliers.astype(G.dtype))
             X, Y = refit.X, refit.Y
         res = mo.pose_residuals(X, Y, G, C)
-        inliers = ransac_.reclassify(res, inliers.astype(G.dtype), thr, mo.length_scale(C[:, :3, 3]))
+        inliers = ransac_.reclassify(
+            res, inliers.astype(G.dtype), thr, mo.length_scale(C[:, :3, 3])
+        )
         if lm:
             _, _, rotating, diag = start(inliers)  # keeps the refined start; screens the rest
         else:
@@ -120,8 +136,12 @@ def _hand_eye_one(T_bg, C, valid, noise, threshold, key, closed, eye_to_hand, an
             wr2, wt2 = pose_form.noise_weights(noise, mask)
         else:
             res = mo.pose_residuals(X, Y, G, C)
-            wr2, wt2 = pose_form.residual_weights(res[:, :3], res[:, 3:], mask, cfg.ransac, mo.length_scale(C[:, :3, 3]))
-        _, _, rank, cond, s2, rms_r, rms_t = pose_form.statistics(X, Y, G, C, wr2, wt2, mask, cfg.noise_known)
+            wr2, wt2 = pose_form.residual_weights(
+                res[:, :3], res[:, 3:], mask, cfg.ransac, mo.length_scale(C[:, :3, 3])
+            )
+        _, _, rank, cond, s2, rms_r, rms_t = pose_form.statistics(
+            X, Y, G, C, wr2, wt2, mask, cfg.noise_known
+        )
         cov = jnp.full((6, 6), jnp.nan, G.dtype)
         std = jnp.full(6, jnp.nan, G.dtype)
         steps = jnp.array(0, jnp.int32)
@@ -130,25 +150,38 @@ def _hand_eye_one(T_bg, C, valid, noise, threshold, key, closed, eye_to_hand, an
         num_rejected = diag.num_motions - num_used  # valid (unpadded) pairs that were skipped
     finite = jnp.all(jnp.isfinite(X)) & jnp.all(jnp.isfinite(Y))
     result = CalibrationResult(
-        X=X, Y=None, Z=None, covariance=cov, std=std,
-        residual_rms_rotation=rms_r, residual_rms_translation=rms_t,
-        rank=rank, condition=cond, noise_variance=s2, num_steps=steps,
-        num_used=num_used.astype(jnp.int32), num_rejected=jnp.asarray(num_rejected).astype(jnp.int32),
-        inliers=inliers, status_code=_status_code(diag.code, finite, rank, converged),
+        X=X,
+        Y=None,
+        Z=None,
+        covariance=cov,
+        std=std,
+        residual_rms_rotation=rms_r,
+        residual_rms_translation=rms_t,
+        rank=rank,
+        condition=cond,
+        noise_variance=s2,
+        num_steps=steps,
+        num_used=num_used.astype(jnp.int32),
+        num_rejected=jnp.asarray(num_rejected).astype(jnp.int32),
+        inliers=inliers,
+        status_code=_status_code(diag.code, finite, rank, converged),
     )
     return result, diag
 
 
 def _axxb_one(A, B, valid, noise, threshold, key, closed, eye_to_hand, angles, cfg: _Config):
     del eye_to_hand  # motions are given
-    m = A.shape[0]
     min_angle, min_axis_angle = angles[0], angles[1]
     motions = mo.from_matrices(A, B)
     thr = threshold if cfg.threshold_given else None
     lm = cfg.lm
     refine = partial(
-        motion_form.refine, noise=noise, noise_known=cfg.noise_known, robust=cfg.robust,
-        robust_threshold=cfg.robust_threshold, robust_scale=cfg.ransac,
+        motion_form.refine,
+        noise=noise,
+        noise_known=cfg.noise_known,
+        robust=cfg.robust,
+        robust_threshold=cfg.robust_threshold,
+        robust_scale=cfg.ransac,
     )
 
     def closed_form(inliers):
@@ -157,12 +190,16 @@ def _axxb_one(A, B, valid, noise, threshold, key, closed, eye_to_hand, angles, c
 
     inliers = valid
     if cfg.ransac:
-        inliers = ransac_.from_motions(motions, key, cfg.ransac_iterations, min_angle, min_axis_angle, thr)
+        inliers = ransac_.from_motions(
+            motions, key, cfg.ransac_iterations, min_angle, min_axis_angle, thr
+        )
         X, _, _ = closed_form(inliers)
         if lm:
             X = refine(motions, X, inliers.astype(A.dtype))[0]
         res = mo.motion_residuals(X, motions)
-        inliers = ransac_.reclassify(res, inliers.astype(A.dtype), thr, mo.length_scale(motions.tA, motions.tB))
+        inliers = ransac_.reclassify(
+            res, inliers.astype(A.dtype), thr, mo.length_scale(motions.tA, motions.tB)
+        )
         if lm:
             _, rotating, diag = closed_form(inliers)
         else:
@@ -175,12 +212,16 @@ def _axxb_one(A, B, valid, noise, threshold, key, closed, eye_to_hand, angles, c
         X, wts, steps, converged, block_w = refine(motions, X, mask)
         if cfg.robust is not None:
             inliers = inliers & (block_w >= 0.1)
-        cov, std, rank, cond, s2, rms_r, rms_t = motion_form.statistics(X, motions, wts, mask, cfg.noise_known)
+        cov, std, rank, cond, s2, rms_r, rms_t = motion_form.statistics(
+            X, motions, wts, mask, cfg.noise_known
+        )
         num_used = jnp.sum(inliers)
         num_rejected = jnp.sum(valid) - num_used
     else:
         wts = motion_form.weights(X, motions, mask, noise, cfg.noise_known, cfg.ransac)
-        _, _, rank, cond, s2, rms_r, rms_t = motion_form.statistics(X, motions, wts, mask, cfg.noise_known)
+        _, _, rank, cond, s2, rms_r, rms_t = motion_form.statistics(
+            X, motions, wts, mask, cfg.noise_known
+        )
         cov = jnp.full((6, 6), jnp.nan, A.dtype)
         std = jnp.full(6, jnp.nan, A.dtype)
         steps = jnp.array(0, jnp.int32)
@@ -189,11 +230,21 @@ def _axxb_one(A, B, valid, noise, threshold, key, closed, eye_to_hand, angles, c
         num_rejected = jnp.sum(valid) - num_used
     finite = jnp.all(jnp.isfinite(X))
     result = CalibrationResult(
-        X=X, Y=None, Z=None, covariance=cov, std=std,
-        residual_rms_rotation=rms_r, residual_rms_translation=rms_t,
-        rank=rank, condition=cond, noise_variance=s2, num_steps=steps,
-        num_used=num_used.astype(jnp.int32), num_rejected=jnp.asarray(num_rejected).astype(jnp.int32),
-        inliers=inliers, status_code=_status_code(diag.code, finite, rank, converged),
+        X=X,
+        Y=None,
+        Z=None,
+        covariance=cov,
+        std=std,
+        residual_rms_rotation=rms_r,
+        residual_rms_translation=rms_t,
+        rank=rank,
+        condition=cond,
+        noise_variance=s2,
+        num_steps=steps,
+        num_used=num_used.astype(jnp.int32),
+        num_rejected=jnp.asarray(num_rejected).astype(jnp.int32),
+        inliers=inliers,
+        status_code=_status_code(diag.code, finite, rank, converged),
     )
     return result, diag
 
@@ -227,12 +278,28 @@ def _pair_of_positive(name, value):
         return jnp.asarray(value, jnp.float64).reshape(2)
     arr = np.asarray(value, dtype=np.float64).reshape(-1)
     if arr.shape != (2,) or not np.all(np.isfinite(arr)) or np.any(arr <= 0):
-        raise ValueError(f"{name} must be (rotation_rad, translation), two positive numbers, got {value!r}")
+        raise ValueError(
+            f"{name} must be (rotation_rad, translation), two positive numbers, got {value!r}"
+        )
     return arr
 
 
-def _config(method, init, setup, pairs, robust, robust_threshold, ransac, ransac_iterations,
-            threshold_given, min_angle, min_axis_angle, noise_known, unit, inits):
+def _config(
+    method,
+    init,
+    setup,
+    pairs,
+    robust,
+    robust_threshold,
+    ransac,
+    ransac_iterations,
+    threshold_given,
+    min_angle,
+    min_axis_angle,
+    noise_known,
+    unit,
+    inits,
+):
     """Validate the options; returns ``(static config, closed-form index, eye_to_hand)``."""
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
@@ -245,7 +312,9 @@ def _config(method, init, setup, pairs, robust, robust_threshold, ransac, ransac
     if robust is not None and robust not in _robust.ROBUST_LOSSES:
         raise ValueError(f"robust must be None or one of {_robust.ROBUST_LOSSES}, got {robust!r}")
     if robust is not None and method != "lm":
-        raise ValueError(f"robust={robust!r} needs method='lm' (closed forms have no loss); use ransac=True")
+        raise ValueError(
+            f"robust={robust!r} needs method='lm' (closed forms have no loss); use ransac=True"
+        )
     if int(ransac_iterations) < 1:
         raise ValueError(f"ransac_iterations must be positive, got {ransac_iterations}")
     if not (min_angle >= 0 and min_axis_angle >= 0):
@@ -253,9 +322,15 @@ def _config(method, init, setup, pairs, robust, robust_threshold, ransac, ransac
     lm = method == "lm"
     closed = init if lm else method
     cfg = _Config(
-        lm, closed == "linear", pairs, robust,
+        lm,
+        closed == "linear",
+        pairs,
+        robust,
         None if robust_threshold is None else float(robust_threshold),
-        bool(ransac), int(ransac_iterations), threshold_given, noise_known,
+        bool(ransac),
+        int(ransac_iterations),
+        threshold_given,
+        noise_known,
     )
     index = cf.METHODS.index(closed) if closed in cf.METHODS else 0
     return cfg, index, setup == "eye_to_hand"
@@ -287,14 +362,28 @@ def _pad(T, n_to):
     return np.concatenate([T, eye], axis=-3)
 
 
-def _run(fn, what, P, Q, names, min_count, noise, ransac_threshold, key, options, method, min_angles,
-         unit):
+def _run(
+    fn,
+    what,
+    P,
+    Q,
+    names,
+    min_count,
+    noise,
+    ransac_threshold,
+    key,
+    options,
+    method,
+    min_angles,
+    unit,
+):
     traced = _checks.is_traced(P, Q)
     P, corr_p = _checks.rigid_poses(names[0], P, min_count=min_count)
     Q, corr_q = _checks.rigid_poses(names[1], Q, min_count=min_count)
     if np.shape(P) != np.shape(Q):
         raise ValueError(
-            f"{names[0]} and {names[1]} must have the same shape, got {np.shape(P)} and {np.shape(Q)}"
+            f"{names[0]} and {names[1]} must have the same shape, got {np.shape(P)} and "
+            f"{np.shape(Q)}"
         )
     noise_arr = _pair_of_positive("noise", noise)
     thr_arr = _pair_of_positive("ransac_threshold", ransac_threshold)
@@ -308,17 +397,28 @@ def _run(fn, what, P, Q, names, min_count, noise, ransac_threshold, key, options
         P, Q = _pad(P, n_pad), _pad(Q, n_pad)
     valid = np.arange(n_pad) < n
     result, diag = fn(
-        P, Q, valid, ones if noise_arr is None else noise_arr, ones if thr_arr is None else thr_arr, key,
-        np.int32(index), np.bool_(eye_to_hand), np.asarray(min_angles, np.float64), cfg,
+        P,
+        Q,
+        valid,
+        ones if noise_arr is None else noise_arr,
+        ones if thr_arr is None else thr_arr,
+        key,
+        np.int32(index),
+        np.bool_(eye_to_hand),
+        np.asarray(min_angles, np.float64),
+        cfg,
     )
     inliers = result.inliers if traced else np.asarray(result.inliers)[..., :n]
-    result = dataclasses.replace(result, method=method, unit=str(unit), inliers=inliers,
-                                 input_correction=max(corr_p, corr_q))
+    result = dataclasses.replace(
+        result, method=method, unit=str(unit), inliers=inliers, input_correction=max(corr_p, corr_q)
+    )
     if not traced and P.ndim == 3:
         if int(diag.code) != _status.OK:
             raise ValueError(mo.degeneracy_message(diag, min_angles[0], min_angles[1], what))
         if int(result.status_code) == _status.NONFINITE:
-            raise ValueError(f"{what}: the solution is not finite: check the data for extreme values")
+            raise ValueError(
+                f"{what}: the solution is not finite: check the data for extreme values"
+            )
     return result
 
 
@@ -342,8 +442,9 @@ def solve_axxb(
     """Solve ``A_k X = X B_k`` for ``X`` from motion pairs.
 
     Args:
-        A, B: ``(..., M, 4, 4)`` motions (leading dimensions are a batch, solved in one compiled call).
-        method: ``"tsai"``, ``"park"``, ``"horaud"``, ``"andreff"``, ``"daniilidis"`` (closed forms,
+        A, B: ``(..., M, 4, 4)`` motions (leading dimensions are a batch, solved in one compiled
+        call). method: ``"tsai"``, ``"park"``, ``"horaud"``, ``"andreff"``, ``"daniilidis"`` (closed
+        forms,
             docs/handeye.md) or ``"lm"``: Gauss-Newton on SE(3) with the least-squares driver,
             one joint rotation + translation residual per motion, started from ``init``.
         init: closed form that starts ``"lm"``.
@@ -368,13 +469,39 @@ def solve_axxb(
         non-parallel axes, near-zero rotations only, or all axes parallel (inside ``jit``/``vmap``
         and for batches those become ``status``).
     """
-    options = _config(method, init, "eye_in_hand", "all", robust, robust_threshold, ransac, ransac_iterations,
-                      ransac_threshold is not None, min_angle, min_axis_angle, noise is not None,
-                      unit, cf.METHODS)
+    options = _config(
+        method,
+        init,
+        "eye_in_hand",
+        "all",
+        robust,
+        robust_threshold,
+        ransac,
+        ransac_iterations,
+        ransac_threshold is not None,
+        min_angle,
+        min_axis_angle,
+        noise is not None,
+        unit,
+        cf.METHODS,
+    )
     if ransac and np.shape(A)[-3:-2] and np.shape(A)[-3] < 2:
         raise ValueError("solve_axxb: ransac needs at least 2 motions")
-    return _run(_axxb_jit, "solve_axxb", A, B, ("A", "B"), 1, noise, ransac_threshold, key, options, method,
-                (float(min_angle), float(min_axis_angle)), unit)
+    return _run(
+        _axxb_jit,
+        "solve_axxb",
+        A,
+        B,
+        ("A", "B"),
+        1,
+        noise,
+        ransac_threshold,
+        key,
+        options,
+        method,
+        (float(min_angle), float(min_axis_angle)),
+        unit,
+    )
 
 
 def hand_eye(
@@ -410,11 +537,12 @@ def hand_eye(
         setup: ``"eye_in_hand"`` (camera on the gripper: ``X = T_gripper_cam``) or ``"eye_to_hand"``
             (camera fixed, target on the gripper: ``X = T_base_cam``).
         method: a closed form on the motion pairs (``"tsai"``, ``"park"``, ``"horaud"``,
-            ``"andreff"``, ``"daniilidis"``) or ``"lm"``: maximum likelihood in the absolute-pose form,
-            unknowns ``X`` and the fixed target pose, one residual per pose between measured and
-            predicted ``T_cam_target`` weighted by the sensor noise, started from ``init``.
+            ``"andreff"``, ``"daniilidis"``) or ``"lm"``: maximum likelihood in the absolute-pose
+            form, unknowns ``X`` and the fixed target pose, one residual per pose between measured
+            and predicted ``T_cam_target`` weighted by the sensor noise, started from ``init``.
         pairs: motions for the closed forms: ``"all"`` pairs ``i < j`` or ``"consecutive"``; pairs
-            rotating less than ``min_angle`` are skipped (counted in ``num_rejected`` for closed forms).
+            rotating less than ``min_angle`` are skipped (counted in ``num_rejected`` for closed
+            forms).
         init: start of ``"lm"``: ``"linear"`` (default: Andreff's rotation over all pairs in O(N) by
             its Kronecker factorisation, then both translations by linear least squares in the
             absolute-pose form; the data are screened on the N-1 motions from the first pose) or a
@@ -422,8 +550,9 @@ def hand_eye(
         noise: sensor noise ``(sigma_rot, sigma_trans)`` of ``T_cam_target`` (rad and length, per
             axis: ``R <- R Exp(e)``, ``t <- t + e``); ``None`` estimates it from the residuals and
             scales the covariance by ``s^2``.
-        robust, robust_threshold: ``"huber"``/``"cauchy"`` loss per pose (``"lm"``; runs on the driver).
-        ransac, ransac_threshold, ransac_iterations, key: outlier poses by minimal samples (3 poses,
+        robust, robust_threshold: ``"huber"``/``"cauchy"`` loss per pose (``"lm"``; runs on the
+        driver). ransac, ransac_threshold, ransac_iterations, key: outlier poses by minimal samples
+        (3 poses,
             2 motions with non-parallel axes), inlier test in rotation and translation, consensus
             refit; the mask is ``inliers``.
         unit: length unit for ``summary()``.
@@ -447,10 +576,14 @@ def hand_eye(
     """
     if pixels is not None:
         if T_cam_target is not None:
-            raise ValueError("hand_eye: give either T_cam_target (poses) or pixels (corners), not both")
+            raise ValueError(
+                "hand_eye: give either T_cam_target (poses) or pixels (corners), not both"
+            )
         if method != "lm" or ransac:
-            raise ValueError("hand_eye(pixels=...): the reprojection form is maximum likelihood "
-                             "(method='lm'); use robust= for outliers")
+            raise ValueError(
+                "hand_eye(pixels=...): the reprojection form is maximum likelihood "
+                "(method='lm'); use robust= for outliers"
+            )
         if points is None or camera is None:
             raise ValueError("hand_eye(pixels=...) needs points= (target points) and camera=")
         from ..vision import reprojection_hand_eye
@@ -458,13 +591,50 @@ def hand_eye(
         if mask is None:
             mask = np.isfinite(np.asarray(pixels)).all(-1)
         return reprojection_hand_eye(
-            T_base_gripper, pixels, mask, points, camera, setup=setup, refine_intrinsics=refine_intrinsics,
-            robust=robust, robust_threshold=robust_threshold, unit=unit, fixed=tuple(fixed),
+            T_base_gripper,
+            pixels,
+            mask,
+            points,
+            camera,
+            setup=setup,
+            refine_intrinsics=refine_intrinsics,
+            robust=robust,
+            robust_threshold=robust_threshold,
+            unit=unit,
+            fixed=tuple(fixed),
         )
     if T_cam_target is None:
-        raise ValueError("hand_eye: T_cam_target is required (or pixels=, points=, camera= for corners)")
-    options = _config(method, init, setup, pairs, robust, robust_threshold, ransac, ransac_iterations,
-                      ransac_threshold is not None, min_angle, min_axis_angle, noise is not None,
-                      unit, ("linear",) + cf.METHODS)
-    return _run(_hand_eye_jit, "hand_eye", T_base_gripper, T_cam_target, ("T_base_gripper", "T_cam_target"),
-                3, noise, ransac_threshold, key, options, method, (float(min_angle), float(min_axis_angle)), unit)
+        raise ValueError(
+            "hand_eye: T_cam_target is required (or pixels=, points=, camera= for corners)"
+        )
+    options = _config(
+        method,
+        init,
+        setup,
+        pairs,
+        robust,
+        robust_threshold,
+        ransac,
+        ransac_iterations,
+        ransac_threshold is not None,
+        min_angle,
+        min_axis_angle,
+        noise is not None,
+        unit,
+        ("linear",) + cf.METHODS,
+    )
+    return _run(
+        _hand_eye_jit,
+        "hand_eye",
+        T_base_gripper,
+        T_cam_target,
+        ("T_base_gripper", "T_cam_target"),
+        3,
+        noise,
+        ransac_threshold,
+        key,
+        options,
+        method,
+        (float(min_angle), float(min_axis_angle)),
+        unit,
+    )

@@ -1,16 +1,17 @@
-"""Closed-form AX = XB solvers (docs/handeye.md, 'Closed forms for AX = XB'), one problem at a time, jit/vmap/grad safe.
+"""Closed-form AX = XB solvers (docs/handeye.md, 'Closed forms for AX = XB'), one problem at a time,
+jit/vmap/grad safe.
 
 Every solver takes motions ``m`` (:class:`_motions.Motions`: quaternions and translations of
 ``A_k, B_k``) and weights ``w`` ``(M,)`` (0 drops a motion: the fixed-shape way of skipping tiny
 rotations or outliers under jit) and returns ``X`` ``(4, 4)``.
 
-Sign handling (docs/handeye.md, 'Pitfalls the implementation guards against'; OpenCV issue 24871): quaternions are taken
-with ``w >= 0``; near 180 degrees that canonical sign is arbitrary, so the quaternion methods (Tsai,
-Horaud, Daniilidis) and Park's rotation logs are aligned with a sign-free reference rotation, the
-Andreff null vector, which has no sign or branch to choose. Tsai's ``tan(theta_X / 2)``
-parametrisation is solved in the one of four pre-rotated frames (identity and the half-turns about
-x, y, z) where that reference turns least, so an X near 180 degrees is as well conditioned as any
-other.
+Sign handling (docs/handeye.md, 'Pitfalls the implementation guards against'; OpenCV issue 24871):
+quaternions are taken with ``w >= 0``; near 180 degrees that canonical sign is arbitrary, so the
+quaternion methods (Tsai, Horaud, Daniilidis) and Park's rotation logs are aligned with a sign-free
+reference rotation, the Andreff null vector, which has no sign or branch to choose. Tsai's
+``tan(theta_X / 2)`` parametrisation is solved in the one of four pre-rotated frames (identity and
+the half-turns about x, y, z) where that reference turns least, so an X near 180 degrees is as well
+conditioned as any other.
 """
 
 from __future__ import annotations
@@ -18,8 +19,8 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from ..lie import _so3 as so3
 from .. import _linalg as la
+from ..lie import _so3 as so3
 from . import _motions as mo
 from ._motions import Motions
 
@@ -34,8 +35,8 @@ def _pose(R, t):
 
 
 def translation(m: Motions, w, RX):
-    """Least squares ``(R_A - I) t_X = R_X t_B - t_A`` (docs/handeye.md, 'Translation'); the normal matrix
-    is ``sum w (R_A - I)^T (R_A - I) = sum w (2 I - R_A - R_A^T)``."""
+    """Least squares ``(R_A - I) t_X = R_X t_B - t_A`` (docs/handeye.md, 'Translation'); the normal
+    matrix is ``sum w (R_A - I)^T (R_A - I) = sum w (2 I - R_A - R_A^T)``."""
     RA = la.quat_to_matrix(m.qA)
     rhs = mo.mv(RX, m.tB) - m.tA
     Rsum = jnp.sum(w[:, None, None] * RA, 0)
@@ -50,12 +51,12 @@ def translation(m: Motions, w, RX):
 
 
 def andreff_rotation(m: Motions, w):
-    """Rotation from the null vector of the stacked ``I9 - R_A (x) R_B`` (row-major vec), rescaled by
-    ``sign(det) |det|^(-1/3)`` and projected onto SO(3) (docs/handeye.md, 'Andreff').
+    """Rotation from the null vector of the stacked ``I9 - R_A (x) R_B`` (row-major vec), rescaled
+    by ``sign(det) |det|^(-1/3)`` and projected onto SO(3) (docs/handeye.md, 'Andreff').
 
     For rotations ``(R_A (x) R_B)^T (R_A (x) R_B) = I``, so the Gram matrix of the stack is
-    ``2 sum(w) I - (S + S^T)`` with ``S = sum w R_A (x) R_B``: its null vector is the top eigenvector
-    of ``S + S^T``.
+    ``2 sum(w) I - (S + S^T)`` with ``S = sum w R_A (x) R_B``: its null vector is the top
+    eigenvector of ``S + S^T``.
     """
     RA = la.quat_to_matrix(m.qA).reshape(-1, 9)
     RB = la.quat_to_matrix(m.qB).reshape(-1, 9)
@@ -87,9 +88,9 @@ def andreff(m: Motions, w):
 
 
 def align_to(qA, qB, R_ref):
-    """Flip each ``q_B`` (4- or 8-vector, rotation quaternion first) whose sign disagrees with ``q_A``
-    under the reference: ``q_A . (q_ref q_B q_ref^*) < 0``, the sign test that ``A = X B X^-1``
-    implies when ``R_ref ~ R_X`` (scalar parts equal, vector parts related by ``R_X``)."""
+    """Flip each ``q_B`` (4- or 8-vector, rotation quaternion first) whose sign disagrees with
+    ``q_A`` under the reference: ``q_A . (q_ref q_B q_ref^*) < 0``, the sign test that ``A = X B
+    X^-1`` implies when ``R_ref ~ R_X`` (scalar parts equal, vector parts related by ``R_X``)."""
     dot = qA[:, 0] * qB[:, 0] + jnp.sum(qA[:, 1:4] * mo.mv(R_ref, qB[:, 1:4]), -1)
     return jnp.where((dot < 0.0)[:, None], -qB, qB)
 
@@ -105,11 +106,13 @@ _KLEIN = jnp.array([[1.0, 1.0, 1.0], [1.0, -1.0, -1.0], [-1.0, 1.0, -1.0], [-1.0
 
 
 def tsai_rotation(qA, qB, w, R_ref):
-    """Tsai-Lenz rotation from sign-consistent quaternions ``(M, 4)`` (docs/handeye.md, 'Tsai-Lenz').
+    """Tsai-Lenz rotation from sign-consistent quaternions ``(M, 4)`` (docs/handeye.md,
+    'Tsai-Lenz').
 
     ``P = 2 sin(theta/2) n`` (twice the vector part); solve ``[P_A' + P_B]x x = P_B - P_A'`` for
-    ``x = tan(theta_X'/2) n_X'`` by least squares in the pre-rotated frame ``R0`` where the reference
-    ``R_ref`` turns least (``P_A' = R0^T P_A``), then ``R_X = R0 R_X'``: ``tan`` never sees 180 degrees.
+    ``x = tan(theta_X'/2) n_X'`` by least squares in the pre-rotated frame ``R0`` where the
+    reference ``R_ref`` turns least (``P_A' = R0^T P_A``), then ``R_X = R0 R_X'``: ``tan`` never
+    sees 180 degrees.
     """
     PA, PB = 2.0 * qA[:, 1:], 2.0 * qB[:, 1:]
     d = _KLEIN[jnp.argmax(jnp.abs(so3.from_matrix(R_ref)))]
@@ -120,7 +123,9 @@ def tsai_rotation(qA, qB, w, R_ref):
     b = jnp.sum(w[:, None] * jnp.cross(PB - PAd, c), 0)
     x = la.pinv_solve(N, b)
     P = 2.0 * x / jnp.sqrt(1.0 + x @ x)
-    R = (1.0 - 0.5 * (P @ P)) * _EYE3 + 0.5 * (jnp.outer(P, P) + jnp.sqrt(jnp.maximum(4.0 - P @ P, 0.0)) * so3.hat(P))
+    R = (1.0 - 0.5 * (P @ P)) * _EYE3 + 0.5 * (
+        jnp.outer(P, P) + jnp.sqrt(jnp.maximum(4.0 - P @ P, 0.0)) * so3.hat(P)
+    )
     return d[:, None] * R
 
 
@@ -137,9 +142,9 @@ def tsai(m: Motions, w):
 
 def park_rotation(m: Motions, w, R_ref=None):
     """``R_X = polar(M^T)`` with ``M = sum w beta alpha^T``, ``alpha = Log R_A``, ``beta = Log R_B``
-    (docs/handeye.md, 'Park-Martin'), by SVD so a noisy ``det M < 0`` never gives a reflection. With ``R_ref``,
-    a ``beta`` pointing against ``R_ref^T alpha`` (possible only near 180 degrees) is moved to the
-    other branch of the logarithm, ``beta (1 - 2 pi / |beta|)``."""
+    (docs/handeye.md, 'Park-Martin'), by SVD so a noisy ``det M < 0`` never gives a reflection. With
+    ``R_ref``, a ``beta`` pointing against ``R_ref^T alpha`` (possible only near 180 degrees) is
+    moved to the other branch of the logarithm, ``beta (1 - 2 pi / |beta|)``."""
     alpha = so3.log(m.qA)
     beta = so3.log(m.qB)
     if R_ref is not None:
@@ -157,7 +162,8 @@ def park(m: Motions, w):
 
 
 def park_unaligned(m: Motions, w):
-    """Park without the sign reference (for minimal RANSAC samples, where it is not worth its cost)."""
+    """Park without the sign reference (for minimal RANSAC samples, where it is not worth its
+    cost)."""
     RX = park_rotation(m, w)
     return _pose(RX, translation(m, w, RX))
 
@@ -170,20 +176,33 @@ def park_unaligned(m: Motions, w):
 def _lmat(q):
     w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
     return jnp.stack(
-        [jnp.stack([w, -x, -y, -z], -1), jnp.stack([x, w, -z, y], -1),
-         jnp.stack([y, z, w, -x], -1), jnp.stack([z, -y, x, w], -1)], -2)
+        [
+            jnp.stack([w, -x, -y, -z], -1),
+            jnp.stack([x, w, -z, y], -1),
+            jnp.stack([y, z, w, -x], -1),
+            jnp.stack([z, -y, x, w], -1),
+        ],
+        -2,
+    )
 
 
 def _rmat(q):
     w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
     return jnp.stack(
-        [jnp.stack([w, -x, -y, -z], -1), jnp.stack([x, w, z, -y], -1),
-         jnp.stack([y, -z, w, x], -1), jnp.stack([z, y, -x, w], -1)], -2)
+        [
+            jnp.stack([w, -x, -y, -z], -1),
+            jnp.stack([x, w, z, -y], -1),
+            jnp.stack([y, -z, w, x], -1),
+            jnp.stack([z, y, -x, w], -1),
+        ],
+        -2,
+    )
 
 
 def horaud_rotation(qA, qB, w):
     """Unit ``q_X`` minimising ``sum w |q_A q_X - q_X q_B|^2``: the eigenvector of the smallest
-    eigenvalue of ``sum w (L(q_A) - R(q_B))^T (L(q_A) - R(q_B))`` (docs/handeye.md, 'Horaud-Dornaika')."""
+    eigenvalue of ``sum w (L(q_A) - R(q_B))^T (L(q_A) - R(q_B))`` (docs/handeye.md,
+    'Horaud-Dornaika')."""
     D = _lmat(qA) - _rmat(qB)
     N = jnp.einsum("m,mki,mkj->ij", w, D, D)
     _, evecs = la.eigh(N)
@@ -207,7 +226,8 @@ def _dual(q, t):
 
 
 def daniilidis_from_dual(dA, dB, w):
-    """Daniilidis' SVD solution from sign-consistent dual quaternions ``(M, 8)`` (docs/handeye.md, 'Daniilidis').
+    """Daniilidis' SVD solution from sign-consistent dual quaternions ``(M, 8)`` (docs/handeye.md,
+    'Daniilidis').
 
     Per motion the 6x8 block ``[[a-b, [a+b]x, 0, 0], [a'-b', [a'+b']x, a-b, [a+b]x]]`` acts on
     ``[q_X, q'_X]``; the two smallest right singular vectors ``v = [u; w]`` (from the 8x8 Gram
@@ -220,7 +240,9 @@ def daniilidis_from_dual(dA, dB, w):
     z31 = jnp.zeros_like(a[:, :, None])
     z33 = jnp.zeros_like(so3.hat(a))
     top = jnp.concatenate([(a - b)[:, :, None], so3.hat(a + b), z31, z33], -1)
-    bottom = jnp.concatenate([(ad - bd)[:, :, None], so3.hat(ad + bd), (a - b)[:, :, None], so3.hat(a + b)], -1)
+    bottom = jnp.concatenate(
+        [(ad - bd)[:, :, None], so3.hat(ad + bd), (a - b)[:, :, None], so3.hat(a + b)], -1
+    )
     S = jnp.concatenate([top, bottom], -2)  # (M, 6, 8)
     N = jnp.einsum("m,mki,mkj->ij", w, S, S)
     _, evecs = la.eigh(N)
@@ -254,7 +276,13 @@ def daniilidis(m: Motions, w):
     return daniilidis_from_dual(dA, align_to(dA, dB, andreff_rotation(m, w)), w)
 
 
-SOLVERS = {"tsai": tsai, "park": park, "horaud": horaud, "andreff": andreff, "daniilidis": daniilidis}
+SOLVERS = {
+    "tsai": tsai,
+    "park": park,
+    "horaud": horaud,
+    "andreff": andreff,
+    "daniilidis": daniilidis,
+}
 
 
 def solve(method, m: Motions, w):
@@ -264,5 +292,7 @@ def solve(method, m: Motions, w):
         try:
             return SOLVERS[method](m, w)
         except KeyError:
-            raise ValueError(f"closed-form method must be one of {METHODS}, got {method!r}") from None
+            raise ValueError(
+                f"closed-form method must be one of {METHODS}, got {method!r}"
+            ) from None
     return jax.lax.switch(method, [SOLVERS[k] for k in METHODS], m, w)

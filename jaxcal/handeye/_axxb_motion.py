@@ -1,9 +1,9 @@
 """AX = XB refinement on motion pairs with the least-squares driver.
 
-One joint 6-residual per motion, ``[Log(R_B^T R_X^T R_A R_X) / s_R, (R_A t_X + t_A - R_X t_B - t_X) / s_t]``
-(:func:`_motions.motion_residuals`), ``X`` updated on the right; the scales come from the caller or
-from the residuals (at the closed-form start, then again at the first optimum), so the rotation and
-translation rows are weighted by their own noise rather than by the length unit.
+One joint 6-residual per motion, ``[Log(R_B^T R_X^T R_A R_X) / s_R, (R_A t_X + t_A - R_X t_B - t_X)
+/ s_t]`` (:func:`_motions.motion_residuals`), ``X`` updated on the right; the scales come from the
+caller or from the residuals (at the closed-form start, then again at the first optimum), so the
+rotation and translation rows are weighted by their own noise rather than by the length unit.
 """
 
 from __future__ import annotations
@@ -12,16 +12,15 @@ import jax
 import jax.numpy as jnp
 
 from ..lie import _se3 as se3
-from ..solve import Pose, least_squares
-from ..solve import _status
-from . import _axxb_stats as stats
-from . import _motions as mo
+from ..solve import Pose, _status, least_squares
+from . import _axxb_stats as stats, _motions as mo
 
 NUM_PARAMS = 6
 
 
 def residual_fn(x, m):
-    """Residual function of the driver: ``x = {"X": Pose}``, ``args`` the :class:`_motions.Motions`."""
+    """Residual function of the driver: ``x = {"X": Pose}``, ``args`` the
+    :class:`_motions.Motions`."""
     return mo.motion_residuals(x["X"].T, m)
 
 
@@ -35,8 +34,18 @@ def weights(X, m, mask, noise, noise_known: bool, robust_scale: bool):
     return mo.block_weights(s_r, s_t, n, mask)
 
 
-def refine(m, X0, mask, noise, *, noise_known: bool, robust=None, robust_threshold=None,
-           robust_scale: bool = False, method: str = "lm"):
+def refine(
+    m,
+    X0,
+    mask,
+    noise,
+    *,
+    noise_known: bool,
+    robust=None,
+    robust_threshold=None,
+    robust_scale: bool = False,
+    method: str = "lm",
+):
     """One driver solve; returns ``(X, wts, steps, converged, robust_w)`` (``wts`` the final
     residual multipliers, robust weights included). Without known noise the
     driver estimates the rotation and translation noise at a first optimum (weighted by the data's
@@ -48,11 +57,23 @@ def refine(m, X0, mask, noise, *, noise_known: bool, robust=None, robust_thresho
         kw = dict(noise="known")
     else:
         w = mo.block_weights(jnp.asarray(1.0, scale.dtype), scale, n, mask)
-        kw = dict(noise="estimate", noise_groups=(0, 0, 0, 1, 1, 1),
-                  noise_floor=jnp.stack([jnp.asarray(1e-9, scale.dtype), 1e-9 * scale]),
-                  noise_scale="median" if (robust_scale or robust is not None) else "rms")
-    sol = least_squares(residual_fn, {"X": Pose(X0)}, m, method=method, weights=w, robust=robust, recentre=0,
-                        robust_threshold=robust_threshold, **kw)
+        kw = dict(
+            noise="estimate",
+            noise_groups=(0, 0, 0, 1, 1, 1),
+            noise_floor=jnp.stack([jnp.asarray(1e-9, scale.dtype), 1e-9 * scale]),
+            noise_scale="median" if (robust_scale or robust is not None) else "rms",
+        )
+    sol = least_squares(
+        residual_fn,
+        {"X": Pose(X0)},
+        m,
+        method=method,
+        weights=w,
+        robust=robust,
+        recentre=0,
+        robust_threshold=robust_threshold,
+        **kw,
+    )
     converged = sol.status_code != _status.MAX_STEPS
     rw = jax.lax.stop_gradient(sol.robust_weights)
     return sol.x["X"], sol.weights, sol.num_steps.astype(jnp.int32), converged, rw

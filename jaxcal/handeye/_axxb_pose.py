@@ -4,8 +4,8 @@ Unknowns ``X`` and the fixed ``Y`` (``T_base_target`` eye-in-hand, ``T_gripper_t
 with ``G_i X C_i = Y``; one 6-residual per pose compares the measured ``C_i = T_cam_target`` with
 the predicted ``inv(X) inv(G_i) Y`` (:func:`_motions.pose_residuals`), whitened by the sensor noise
 (given, or estimated per rotation/translation group by the driver). It runs on the one driver,
-``jaxcal.least_squares`` (optimistix), with the closed-form Jacobian of :func:`jacobian` steering the
-steps; ``X``'s covariance is the 6x6 block of the joint ``(X, Y)`` covariance.
+``jaxcal.least_squares`` (optimistix), with the closed-form Jacobian of :func:`jacobian` steering
+the steps; ``X``'s covariance is the 6x6 block of the joint ``(X, Y)`` covariance.
 """
 
 from __future__ import annotations
@@ -16,13 +16,8 @@ import jax
 import jax.numpy as jnp
 
 from .. import _linalg as la
-from ..lie import _se3 as se3
-from ..lie import _so3 as so3
-from ..solve import Pose, least_squares
-from ..solve import _status
-from . import _axxb_closed as cf
-from . import _axxb_stats as stats
-from . import _motions as mo
+from ..solve import Pose, _status, least_squares
+from . import _axxb_closed as cf, _axxb_stats as stats, _motions as mo
 
 NUM_PARAMS = 12
 # Rotation and translation residual components: one noise group each.
@@ -38,7 +33,6 @@ def _jl_inv_coefficient(theta_sq):
     return jnp.where(small, 1.0 / 12.0 + theta_sq / 720.0 + theta_sq**2 / 30240.0, exact)
 
 
-
 # Structure of arrays: a 3x3 matrix is a tuple of 3 rows of 3 arrays (one entry over all poses),
 # a 3-vector a tuple of 3 arrays. Under vmap every operation is then elementwise over contiguous
 # (batch, N) arrays; 3x3 stacks with a minor dimension of 3 vectorise poorly on CPU, and building
@@ -48,7 +42,9 @@ def _t(A):
 
 
 def _mm(A, B):
-    return tuple(tuple(sum(A[i][k] * B[k][j] for k in range(3)) for j in range(3)) for i in range(3))
+    return tuple(
+        tuple(sum(A[i][k] * B[k][j] for k in range(3)) for j in range(3)) for i in range(3)
+    )
 
 
 def _mv(A, v):
@@ -67,15 +63,25 @@ def _matrix(M):
 def _log(R):
     """Rotation vector of a rotation in structure-of-arrays form: Shepperd's quaternion (largest
     pivot, picked by selects rather than a gather), then ``2 atan2(|v|, w) v / |v|``."""
-    p = (1.0 + R[0][0] + R[1][1] + R[2][2], 1.0 + R[0][0] - R[1][1] - R[2][2],
-         1.0 - R[0][0] + R[1][1] - R[2][2], 1.0 - R[0][0] - R[1][1] + R[2][2])
+    p = (
+        1.0 + R[0][0] + R[1][1] + R[2][2],
+        1.0 + R[0][0] - R[1][1] - R[2][2],
+        1.0 - R[0][0] + R[1][1] - R[2][2],
+        1.0 - R[0][0] - R[1][1] + R[2][2],
+    )
     a, b, c = R[2][1] - R[1][2], R[0][2] - R[2][0], R[1][0] - R[0][1]
     d, e, f = R[0][1] + R[1][0], R[0][2] + R[2][0], R[1][2] + R[2][1]
     cand = ((p[0], a, b, c), (a, p[1], d, e), (b, d, p[2], f), (c, e, f, p[3]))
     pick1, pick3 = p[1] > p[0], p[3] > p[2]
     upper = jnp.where(pick3, p[3], p[2]) > jnp.where(pick1, p[1], p[0])
-    q = [jnp.where(upper, jnp.where(pick3, cand[3][k], cand[2][k]), jnp.where(pick1, cand[1][k], cand[0][k]))
-         for k in range(4)]
+    q = [
+        jnp.where(
+            upper,
+            jnp.where(pick3, cand[3][k], cand[2][k]),
+            jnp.where(pick1, cand[1][k], cand[0][k]),
+        )
+        for k in range(4)
+    ]
     sign = jnp.where(q[0] < 0, -1.0, 1.0) / jnp.sqrt(q[0] ** 2 + q[1] ** 2 + q[2] ** 2 + q[3] ** 2)
     w, x, y, z = (sign * qk for qk in q)
     n2 = x * x + y * y + z * z
@@ -91,8 +97,10 @@ def pack(G, C):
     """``(24, N)`` rows of the data the normal equations read: ``R_G`` (9, row-major), ``t_G``,
     ``R_C``, ``t_C``."""
     n = G.shape[0]
-    return jnp.concatenate([G[:, :3, :3].reshape(n, 9).T, G[:, :3, 3].T, C[:, :3, :3].reshape(n, 9).T,
-                            C[:, :3, 3].T], 0)
+    return jnp.concatenate(
+        [G[:, :3, :3].reshape(n, 9).T, G[:, :3, 3].T, C[:, :3, :3].reshape(n, 9).T, C[:, :3, 3].T],
+        0,
+    )
 
 
 def normal_equations(X, Y, D, w):
@@ -120,40 +128,54 @@ def normal_equations(X, Y, D, w):
     K = _hat(rR)
     KK = _mm(K, K)
     dk = _jl_inv_coefficient(rR[0] ** 2 + rR[1] ** 2 + rR[2] ** 2)
-    Jli = tuple(tuple((1.0 if i == j else 0.0) - 0.5 * K[i][j] + dk * KK[i][j] for j in range(3))
-                for i in range(3))
+    Jli = tuple(
+        tuple((1.0 if i == j else 0.0) - 0.5 * K[i][j] + dk * KK[i][j] for j in range(3))
+        for i in range(3)
+    )
     wr = tuple(w[:, i] for i in range(3))
     wt = tuple(w[:, 3 + i] for i in range(3))
     A = _mm(Jli, RPt)
     Bt = _hat(tP)
-    # Weighted blocks of each pose's Jacobian rows: a = Wr Jl^-1 R_P^T, l = Wr Jl^-1 (dy rotation,
+    # Weighted blocks of each pose's Jacobian rows: a = Wr Jl^-1 R_P^T, ly = Wr Jl^-1 (dy rotation,
     # sign folded below), b = -Wt [t_P]x, q = Wt R_P (dy translation, sign folded below).
     a = tuple(tuple(wr[i] * A[i][j] for j in range(3)) for i in range(3))
-    l = tuple(tuple(wr[i] * Jli[i][j] for j in range(3)) for i in range(3))
+    ly = tuple(tuple(wr[i] * Jli[i][j] for j in range(3)) for i in range(3))
     b = tuple(tuple(-wt[i] * Bt[i][j] for j in range(3)) for i in range(3))
     q = tuple(tuple(wt[i] * RP[i][j] for j in range(3)) for i in range(3))
     er = tuple(wr[i] * rR[i] for i in range(3))
     et = tuple(wt[i] * rt[i] for i in range(3))
 
     def gram(P, Q):  # sum over poses of P^T Q
-        return jnp.stack([jnp.stack([jnp.sum(sum(P[k][i] * Q[k][j] for k in range(3))) for j in range(3)])
-                          for i in range(3)])
+        return jnp.stack(
+            [
+                jnp.stack([jnp.sum(sum(P[k][i] * Q[k][j] for k in range(3))) for j in range(3)])
+                for i in range(3)
+            ]
+        )
 
     def tv(P, v):  # sum over poses of P^T v
         return jnp.stack([jnp.sum(sum(P[k][i] * v[k] for k in range(3))) for i in range(3)])
 
     H00 = gram(a, a) + gram(b, b)
     H01 = jnp.stack([jnp.stack([jnp.sum(b[j][i] * wt[j]) for j in range(3)]) for i in range(3)])
-    H02 = -gram(a, l)
+    H02 = -gram(a, ly)
     H03 = -gram(b, q)
     H11 = jnp.diag(jnp.stack([jnp.sum(wt[i] * wt[i]) for i in range(3)]))
     H13 = -jnp.stack([jnp.stack([jnp.sum(wt[i] * q[i][j]) for j in range(3)]) for i in range(3)])
-    H22 = gram(l, l)
+    H22 = gram(ly, ly)
     H33 = gram(q, q)
     Z = jnp.zeros((3, 3), X.dtype)
-    H = jnp.block([[H00, H01, H02, H03], [H01.T, H11, Z, H13], [H02.T, Z, H22, Z], [H03.T, H13.T, Z, H33]])
-    g = jnp.concatenate([tv(a, er) + tv(b, et), jnp.stack([jnp.sum(wt[i] * et[i]) for i in range(3)]),
-                         -tv(l, er), -tv(q, et)])
+    H = jnp.block(
+        [[H00, H01, H02, H03], [H01.T, H11, Z, H13], [H02.T, Z, H22, Z], [H03.T, H13.T, Z, H33]]
+    )
+    g = jnp.concatenate(
+        [
+            tv(a, er) + tv(b, et),
+            jnp.stack([jnp.sum(wt[i] * et[i]) for i in range(3)]),
+            -tv(ly, er),
+            -tv(q, et),
+        ]
+    )
     return jnp.stack(list(rR) + list(rt), -1), H, g
 
 
@@ -170,7 +192,8 @@ def normal_fn(x, args, w):
 
 
 def noise_weights(noise, mask):
-    """Squared weights ``(wr2, wt2)`` per pose from the sensor noise ``(sigma_rot, sigma_trans)``."""
+    """Squared weights ``(wr2, wt2)`` per pose from the sensor noise ``(sigma_rot,
+    sigma_trans)``."""
     m = mask.astype(noise.dtype)
     return m / noise[0] ** 2, m / noise[1] ** 2
 
@@ -184,21 +207,27 @@ def residual_weights(rR, rt, mask, robust: bool, length_scale):
 
 def block_weights(wr2, wt2):
     """``(N, 6)`` residual multipliers from the squared weights."""
-    return jnp.concatenate([jnp.broadcast_to(jnp.sqrt(wr2)[:, None], (wr2.shape[0], 3)),
-                            jnp.broadcast_to(jnp.sqrt(wt2)[:, None], (wt2.shape[0], 3))], -1)
+    return jnp.concatenate(
+        [
+            jnp.broadcast_to(jnp.sqrt(wr2)[:, None], (wr2.shape[0], 3)),
+            jnp.broadcast_to(jnp.sqrt(wt2)[:, None], (wt2.shape[0], 3)),
+        ],
+        -1,
+    )
 
 
 def linear_start(G, C, mask):
-    """``(X0, Y0)`` by linear algebra alone, in O(N): Andreff's rotation (docs/handeye.md, 'Andreff') over all
-    pairs ``i < j`` of the poses in ``mask``, then both translations by the linear least squares of
-    ``R_Gi t_X - t_Y = -R_Gi R_X t_Ci - t_Gi`` and ``R_Y`` the projection of ``sum R_Gi R_X R_Ci``.
+    """``(X0, Y0)`` by linear algebra alone, in O(N): Andreff's rotation (docs/handeye.md,
+    'Andreff') over all pairs ``i < j`` of the poses in ``mask``, then both translations by the
+    linear least squares of ``R_Gi t_X - t_Y = -R_Gi R_X t_Ci - t_Gi`` and ``R_Y`` the projection of
+    ``sum R_Gi R_X R_Ci``.
 
     The all-pairs Kronecker sum factorises: with ``A_ij = inv(G_i) G_j``, ``B_ij = C_i inv(C_j)``,
     ``R_A (x) R_B = K_i K_j^T`` with ``K_i = R_Gi^T (x) R_Ci``; the pairs ``j < i`` contribute the
-    transpose and ``i = j`` the identity, so ``S + S^T = K K^T - sum(m^2) I`` with ``K = sum m_i K_i``
-    and Andreff's null vector (the top eigenvector of ``S + S^T``) is the top eigenvector of
-    ``K K^T`` (by repeated squaring): no per-pair work at all. Sign-free (no quaternion or logarithm branch), exact without
-    noise.
+    transpose and ``i = j`` the identity, so ``S + S^T = K K^T - sum(m^2) I`` with ``K = sum m_i
+    K_i`` and Andreff's null vector (the top eigenvector of ``S + S^T``) is the top eigenvector of
+    ``K K^T`` (by repeated squaring): no per-pair work at all. Sign-free (no quaternion or logarithm
+    branch), exact without noise.
     """
     m = mask.astype(G.dtype)
     RG, tG = G[:, :3, :3], G[:, :3, 3]
@@ -232,8 +261,20 @@ class Refined(NamedTuple):
     stats: tuple  # (cov, std, rank, condition, s2, rms_rot, rms_trans), see statistics()
 
 
-def refine(G, C, X0, Y0, mask, noise, *, noise_known: bool, robust=None, robust_threshold=None,
-           robust_scale: bool = False, method: str = "lm") -> Refined:
+def refine(
+    G,
+    C,
+    X0,
+    Y0,
+    mask,
+    noise,
+    *,
+    noise_known: bool,
+    robust=None,
+    robust_threshold=None,
+    robust_scale: bool = False,
+    method: str = "lm",
+) -> Refined:
     """Refine ``(X0, Y0)`` on the poses in ``mask`` with the driver.
 
     Args:
@@ -250,13 +291,24 @@ def refine(G, C, X0, Y0, mask, noise, *, noise_known: bool, robust=None, robust_
         kw = dict(noise="known")
     else:
         w = block_weights(m, m / scale**2)
-        kw = dict(noise="estimate", noise_groups=NOISE_GROUPS,
-                  noise_floor=jnp.stack([jnp.asarray(1e-9, G.dtype), 1e-9 * scale]),
-                  noise_scale="median" if robust_scale else "rms")
+        kw = dict(
+            noise="estimate",
+            noise_groups=NOISE_GROUPS,
+            noise_floor=jnp.stack([jnp.asarray(1e-9, G.dtype), 1e-9 * scale]),
+            noise_scale="median" if robust_scale else "rms",
+        )
     sol = least_squares(
-        residual_fn, {"X": Pose(X0), "Y": Pose(Y0)}, (G, C, pack(G, C)), method=method,
-        normal_equations=normal_fn, recentre=0, noise_at="start",
-        weights=w, robust=robust, robust_threshold=robust_threshold, **kw,
+        residual_fn,
+        {"X": Pose(X0), "Y": Pose(Y0)},
+        (G, C, pack(G, C)),
+        method=method,
+        normal_equations=normal_fn,
+        recentre=0,
+        noise_at="start",
+        weights=w,
+        robust=robust,
+        robust_threshold=robust_threshold,
+        **kw,
     )
     X, Y = sol.x["X"], sol.x["Y"]
     # The unweighted residuals, recovered from the driver's weighted ones (no second evaluation).
@@ -267,8 +319,14 @@ def refine(G, C, X0, Y0, mask, noise, *, noise_known: bool, robust=None, robust_
     rank = jnp.maximum(sol.rank - 6, 0).astype(jnp.int32)
     cov = sol.covariance[:6, :6]
     st = (cov, sol.std[:6], rank, sol.condition, sol.noise_variance, rms_r, rms_t)
-    return Refined(X, Y, sol.num_steps.astype(jnp.int32), sol.status_code != _status.MAX_STEPS,
-                   jax.lax.stop_gradient(sol.robust_weights), st)
+    return Refined(
+        X,
+        Y,
+        sol.num_steps.astype(jnp.int32),
+        sol.status_code != _status.MAX_STEPS,
+        jax.lax.stop_gradient(sol.robust_weights),
+        st,
+    )
 
 
 def statistics(X, Y, G, C, wr2, wt2, mask, noise_known: bool):

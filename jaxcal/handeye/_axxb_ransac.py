@@ -15,8 +15,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from . import _axxb_closed as cf
-from . import _motions as mo
+from . import _axxb_closed as cf, _motions as mo
 
 K_SIGMA = 3.5
 

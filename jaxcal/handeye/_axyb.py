@@ -16,9 +16,7 @@ import numpy as np
 from .. import _checks
 from ..lie import _se3 as se3
 from ..solve import _status
-from . import _axxb_pose as pose_form
-from . import _axyb_closed as closed
-from . import _axyb_refine as rf
+from . import _axxb_pose as pose_form, _axyb_closed as closed, _axyb_refine as rf
 
 __all__ = ["solve_axyb", "robot_world_hand_eye"]
 
@@ -39,9 +37,9 @@ _SWAP = np.r_[6:12, 0:6]
 
 
 def axyb_normal_equations(x, data, w):
-    """Closed-form ``(r, H, g)`` of :func:`axyb_residual` for the driver: ``B_i ~ Y^-1 A_i X`` is the
-    hand-eye pose form ``C_i ~ X'^-1 G_i^-1 Y'`` with ``X' = Y``, ``G_i = A_i^-1``, ``Y' = X`` and the
-    residual's sign flipped (``H`` and ``g`` unchanged by it); ``data[2]`` is
+    """Closed-form ``(r, H, g)`` of :func:`axyb_residual` for the driver: ``B_i ~ Y^-1 A_i X`` is
+    the hand-eye pose form ``C_i ~ X'^-1 G_i^-1 Y'`` with ``X' = Y``, ``G_i = A_i^-1``, ``Y' = X``
+    and the residual's sign flipped (``H`` and ``g`` unchanged by it); ``data[2]`` is
     ``pose_form.pack(inv(A), B)``."""
     r, H, g = pose_form.normal_equations(x[1].T, x[0].T, data[2], w)
     return -r, H[_SWAP][:, _SWAP], g[_SWAP]
@@ -57,7 +55,13 @@ def _core(A, B, init_X, init_Y, noise, method, init, max_steps, unit):
     else:
         x0 = (init_X, init_Y)
     x, cov, std, rank, cond, s2, steps, code, r_raw = rf.fit(
-        axyb_residual, x0, data, noise, floor_t, max_steps, method == "lm",
+        axyb_residual,
+        x0,
+        data,
+        noise,
+        floor_t,
+        max_steps,
+        method == "lm",
         recentre=0 if init_X is None else 1,  # a closed-form start needs no re-centring solve
         normal_equations=axyb_normal_equations,
     )
@@ -82,12 +86,16 @@ def _solve(A, B, method, noise, init, max_steps, unit, what, names, unknowns=("X
     init_X = init_Y = None
     if isinstance(init, str):
         if init not in INITS:
-            raise ValueError(f"{what}: init must be one of {INITS} or a pair of 4x4 poses (X, Y), got {init!r}")
+            raise ValueError(
+                f"{what}: init must be one of {INITS} or a pair of 4x4 poses (X, Y), got {init!r}"
+            )
     else:
         try:
             init_X, init_Y = init
         except (TypeError, ValueError):
-            raise ValueError(f"{what}: init must be one of {INITS} or a pair of 4x4 poses (X, Y)") from None
+            raise ValueError(
+                f"{what}: init must be one of {INITS} or a pair of 4x4 poses (X, Y)"
+            ) from None
     eager = not _checks.is_traced(A, B, noise, init_X, init_Y)
     correction = 0.0
     if eager:
@@ -115,48 +123,55 @@ def _raise_for(res, what, names, unknowns):
     code = int(res.status_code)
     if code == _status.DEGENERATE:
         raise ValueError(
-            f"{what}: degenerate data: the motions of {names[0]} (and of {names[1]}) relative to the first "
-            "pose rotate about a single axis, or not at all, so X and Y are not determined. Record poses "
+            f"{what}: degenerate data: the motions of {names[0]} (and of {names[1]}) "
+            f"relative to the first "
+            "pose rotate about a single axis, or not at all, so X and Y are not "
+            "determined. Record poses "
             "whose relative rotations are about at least two different axes (large angles help)."
         )
     if code == _status.RANK_DEFICIENT:
         raise ValueError(
-            f"{what}: rank deficient: J^T J has rank {int(res.rank)} of 12; not determined by the data: "
-            f"{rf.undetermined_names(res.std, unknowns)}. Add poses with rotations about other axes."
+            f"{what}: rank deficient: J^T J has rank {int(res.rank)} of 12; not "
+            f"determined by the data: "
+            f"{rf.undetermined_names(res.std, unknowns)}. Add poses with rotations about "
+            f"other axes."
         )
     if code == _status.NONFINITE:
         raise ValueError(f"{what}: {_status.message(code)}")
 
 
-def solve_axyb(A, B, method: str = "lm", *, noise=None, init="shah", max_steps: int = 64, unit: str = ""):
+def solve_axyb(
+    A, B, method: str = "lm", *, noise=None, init="shah", max_steps: int = 64, unit: str = ""
+):
     """Solve ``A_i X = Y B_i`` for the rigid transforms ``X`` and ``Y``.
 
     Args:
         A, B: ``(..., N, 4, 4)`` poses, ``N >= 3``; leading dimensions are a batch of independent
             problems solved in one compiled call.
         method: ``"shah"`` (Shah 2013, Kronecker product + SVD, then translations by least squares),
-            ``"li"`` (Li, Wang, Wu 2010, joint Kronecker least squares -- depends on the length unit and
-            needs non-zero translations), or ``"lm"``: joint Levenberg-Marquardt over ``(X, Y)`` on
-            SE(3) x SE(3) from a closed-form start. The closed forms match OpenCV's
+            ``"li"`` (Li, Wang, Wu 2010, joint Kronecker least squares -- depends on the length unit
+            and needs non-zero translations), or ``"lm"``: joint Levenberg-Marquardt over ``(X, Y)``
+            on SE(3) x SE(3) from a closed-form start. The closed forms match OpenCV's
             ``calibrateRobotWorldHandEye`` (see :func:`robot_world_hand_eye` for its frame names).
-        noise: ``(sigma_rotation_rad, sigma_translation)``: the standard deviation per component of the
-            noise on ``B`` (``R Exp(d)``, ``t + d_t``). It weighs the residuals and makes the covariance
-            ``(J^T J)^-1``. Without it both are estimated from the residuals and the covariance is
-            ``s^2 (J^T J)^-1`` (``s^2`` near 1 then).
+        noise: ``(sigma_rotation_rad, sigma_translation)``: the standard deviation per component of
+        the
+            noise on ``B`` (``R Exp(d)``, ``t + d_t``). It weighs the residuals and makes the
+            covariance ``(J^T J)^-1``. Without it both are estimated from the residuals and the
+            covariance is ``s^2 (J^T J)^-1`` (``s^2`` near 1 then).
         init: start of ``"lm"``: ``"shah"``, ``"li"`` or a pair ``(X0, Y0)``.
         max_steps: optimiser steps per stage. ``unit``: length unit for reports.
 
     Returns:
-        :class:`CalibrationResult` with ``X``, ``Y`` and the ``12 x 12`` covariance ``[X, Y]`` of the
-        right-perturbation tangents ``[rotation, translation]``. The residual RMS compare the predicted
-        ``Y^-1 A_i X`` with ``B_i``.
+        :class:`CalibrationResult` with ``X``, ``Y`` and the ``12 x 12`` covariance ``[X, Y]`` of
+        the right-perturbation tangents ``[rotation, translation]``. The residual RMS compare the
+        predicted ``Y^-1 A_i X`` with ``B_i``.
 
     ``rank`` and ``condition`` are those of ``J^T J`` scaled to unit diagonal (independent of the
     length unit and of the rotation/translation weighting).
 
     The measurements need relative rotations (``A_0^-1 A_i``) about at least two different axes. An
-    eager call on one problem raises ``ValueError`` for degenerate, rank-deficient or non-finite data;
-    under ``jit``/``vmap`` and for batches the ``status`` says so instead.
+    eager call on one problem raises ``ValueError`` for degenerate, rank-deficient or non-finite
+    data; under ``jit``/``vmap`` and for batches the ``status`` says so instead.
 
     Differentiable with respect to ``A`` and ``B`` through the solution (implicit function theorem,
     ``jaxcal.least_squares``): the exact derivative of the estimate, with ``noise`` given or
@@ -179,19 +194,21 @@ def robot_world_hand_eye(
     """Robot-world / hand-eye calibration of a robot, a camera and a calibration target ("world").
 
     ``setup="eye_in_hand"`` (camera on the gripper, target fixed): returns ``X = T_gripper_cam`` and
-    ``Y = T_base_world`` with ``T_base_gripper_i X = Y T_world_cam_i``. ``"eye_to_hand"`` (camera fixed,
-    target on the gripper): ``inv(T_base_gripper)`` takes the place of ``T_base_gripper`` (docs/handeye.md),
-    so ``X = T_base_cam`` and ``Y = T_gripper_world``.
+    ``Y = T_base_world`` with ``T_base_gripper_i X = Y T_world_cam_i``. ``"eye_to_hand"`` (camera
+    fixed, target on the gripper): ``inv(T_base_gripper)`` takes the place of ``T_base_gripper``
+    (docs/handeye.md), so ``X = T_base_cam`` and ``Y = T_gripper_world``.
 
     ``T_cam_world`` is the target pose the camera measures (OpenCV's ``R_world2cam, t_world2cam``).
-    The equation is solved as ``T_gripper_base_i Y = X T_cam_world_i`` -- OpenCV's ``A X = Z B`` with
-    ``A = T_cam_world``, ``X = T_world_base``, ``Z = T_cam_gripper``, ``B = T_gripper_base`` up to
-    inversion -- so the LM residual compares predicted and measured ``T_cam_world`` and is the
+    The equation is solved as ``T_gripper_base_i Y = X T_cam_world_i`` -- OpenCV's ``A X = Z B``
+    with ``A = T_cam_world``, ``X = T_world_base``, ``Z = T_cam_gripper``, ``B = T_gripper_base`` up
+    to inversion -- so the LM residual compares predicted and measured ``T_cam_world`` and is the
     maximum-likelihood one for camera noise ``noise = (sigma_rotation_rad, sigma_translation)``.
     Other arguments as in :func:`solve_axyb`; the covariance is ``12 x 12``, ``X`` first.
     """
     if setup not in ("eye_in_hand", "eye_to_hand"):
-        raise ValueError(f"robot_world_hand_eye: setup must be 'eye_in_hand' or 'eye_to_hand', got {setup!r}")
+        raise ValueError(
+            f"robot_world_hand_eye: setup must be 'eye_in_hand' or 'eye_to_hand', got {setup!r}"
+        )
     names = ("T_base_gripper", "T_cam_world")
     correction = 0.0
     if not _checks.is_traced(T_base_gripper, T_cam_world):
@@ -204,7 +221,16 @@ def robot_world_hand_eye(
     if not isinstance(init, str):
         init = (init[1], init[0])
     r = _solve(
-        se3.inverse(G), T_cam_world, method, noise, init, max_steps, unit, "robot_world_hand_eye", names, ("Y", "X")
+        se3.inverse(G),
+        T_cam_world,
+        method,
+        noise,
+        init,
+        max_steps,
+        unit,
+        "robot_world_hand_eye",
+        names,
+        ("Y", "X"),
     )
     perm = np.r_[6:12, 0:6]
     r = dataclasses.replace(r, input_correction=correction)

@@ -3,10 +3,12 @@
 Both take optional per-measurement weights (``0`` drops a measurement), which the AXB=YCZ
 initialisation uses to solve the sub-problems hidden in data where one robot is held still.
 
-- Shah (2013), as in OpenCV ``CALIB_ROBOT_WORLD_HAND_EYE_SHAH``: ``vec_c(R_Y) = (R_B ⊗ R_A) vec_c(R_X)``,
-  so the top singular pair of ``K = sum_i R_B,i ⊗ R_A,i`` gives both rotations (docs/handeye.md, 'AX = YB');
-  translations by linear least squares on ``-R_A t_X + t_Y = t_A - R_Y t_B``.
-- Li, Wang, Wu (2010), Kronecker form as in OpenCV ``..._LI``: one 12N x 24 linear least squares over
+- Shah (2013), as in OpenCV ``CALIB_ROBOT_WORLD_HAND_EYE_SHAH``: ``vec_c(R_Y) = (R_B ⊗ R_A)
+vec_c(R_X)``,
+  so the top singular pair of ``K = sum_i R_B,i ⊗ R_A,i`` gives both rotations (docs/handeye.md, 'AX
+  = YB'); translations by linear least squares on ``-R_A t_X + t_Y = t_A - R_Y t_B``.
+- Li, Wang, Wu (2010), Kronecker form as in OpenCV ``..._LI``: one 12N x 24 linear least squares
+over
   ``[vec_r(R_X), vec_r(R_Y), t_X, t_Y]``; its rotation scale is set by the translation rows, so
   it depends on the length unit and fails when every translation is zero.
 """
@@ -16,8 +18,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from .. import _linalg as la
-from ..lie import _se3 as se3
-from ..lie import _so3 as so3
+from ..lie import _se3 as se3, _so3 as so3
 
 
 def normalize_rotation(M):
@@ -71,9 +72,15 @@ def li(A, B, w=None):
     dt = A.dtype
     sw = jnp.sqrt(_weights(w, n, dt))[:, None, None]
     eye = jnp.eye(3, dtype=dt)
-    # Rotation rows: vec_r(R_A R_X) - vec_r(R_Y R_B) = (R_A ⊗ I) vec_r(R_X) - (I ⊗ R_B^T) vec_r(R_Y).
+    # Rotation rows: vec_r(R_A R_X) - vec_r(R_Y R_B) = (R_A ⊗ I) vec_r(R_X) - (I ⊗ R_B^T)
+    # vec_r(R_Y).
     rot = jnp.concatenate(
-        [jnp.kron(R_A, eye[None]), -jnp.kron(eye[None], jnp.swapaxes(R_B, -1, -2)), jnp.zeros((n, 9, 6), dt)], -1
+        [
+            jnp.kron(R_A, eye[None]),
+            -jnp.kron(eye[None], jnp.swapaxes(R_B, -1, -2)),
+            jnp.zeros((n, 9, 6), dt),
+        ],
+        -1,
     )
     # Translation rows: R_Y t_B - R_A t_X + t_Y = t_A, with R_Y t_B = (I ⊗ t_B^T) vec_r(R_Y).
     trans = jnp.concatenate(

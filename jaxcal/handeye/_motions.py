@@ -1,9 +1,9 @@
 """Motion pairs for AX = XB: building them from absolute poses, screening them, residuals.
 
-Conventions (docs/handeye.md, 'Frames and motions'): eye-in-hand ``A_ij = inv(G_i) G_j``, ``B_ij = C_i inv(C_j)`` with
-``G = T_base_gripper``, ``C = T_cam_target`` and ``X = T_gripper_cam``; eye-to-hand uses ``inv(G)``
-in place of ``G`` and gives ``X = T_base_cam``. Everything here works on one problem (no batch
-dimension) and is jit/vmap/grad safe; the public functions vmap it.
+Conventions (docs/handeye.md, 'Frames and motions'): eye-in-hand ``A_ij = inv(G_i) G_j``, ``B_ij =
+C_i inv(C_j)`` with ``G = T_base_gripper``, ``C = T_cam_target`` and ``X = T_gripper_cam``;
+eye-to-hand uses ``inv(G)`` in place of ``G`` and gives ``X = T_base_cam``. Everything here works on
+one problem (no batch dimension) and is jit/vmap/grad safe; the public functions vmap it.
 """
 
 from __future__ import annotations
@@ -14,10 +14,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..lie import _se3 as se3
-from ..lie import _so3 as so3
-from ..solve import _status
 from .. import _linalg as la
+from ..lie import _se3 as se3, _so3 as so3
+from ..solve import _status
 
 SETUPS = ("eye_in_hand", "eye_to_hand")
 PAIRS = ("all", "consecutive")
@@ -46,7 +45,8 @@ def robot_poses(T_base_gripper, eye_to_hand):
 
 
 class Motions(NamedTuple):
-    """Motions ``A_k, B_k`` as unit quaternions (``w >= 0``) and translations: ``(M, 4)``, ``(M, 3)``.
+    """Motions ``A_k, B_k`` as unit quaternions (``w >= 0``) and translations: ``(M, 4)``, ``(M,
+    3)``.
 
     The closed forms and the motion residuals work on this form: quaternion products and logs are
     elementwise, so thousands of problems of hundreds of motions stay cheap under ``vmap``.
@@ -60,7 +60,12 @@ class Motions(NamedTuple):
 
 def from_matrices(A, B) -> Motions:
     """:class:`Motions` from ``(M, 4, 4)`` motion matrices."""
-    return Motions(so3.from_matrix(A[..., :3, :3]), A[..., :3, 3], so3.from_matrix(B[..., :3, :3]), B[..., :3, 3])
+    return Motions(
+        so3.from_matrix(A[..., :3, :3]),
+        A[..., :3, 3],
+        so3.from_matrix(B[..., :3, :3]),
+        B[..., :3, 3],
+    )
 
 
 def from_poses(G, C, i, j) -> Motions:
@@ -78,8 +83,8 @@ def from_poses(G, C, i, j) -> Motions:
 
 def star(G, C, mask):
     """Motions from the first pose in ``mask`` to every pose, ``(N,)`` of them, and which are valid
-    (in ``mask``, not the reference itself). They share the verdict of all pairs on parallel axes and
-    on near-zero rotations, at ``1/N`` of the cost: the cheap screening of the ML form."""
+    (in ``mask``, not the reference itself). They share the verdict of all pairs on parallel axes
+    and on near-zero rotations, at ``1/N`` of the cost: the cheap screening of the ML form."""
     n = G.shape[0]
     k = jnp.argmax(mask)
     idx = jnp.arange(n)
@@ -154,21 +159,26 @@ def degeneracy_message(diag: Diagnosis, min_angle: float, min_axis_angle: float,
     code = int(diag.code)
     if code == _status.TOO_FEW:
         return (
-            f"{what}: too few motions ({n}); AX=XB needs at least 2 motions (3 poses) whose rotation "
+            f"{what}: too few motions ({n}); AX=XB needs at least 2 motions (3 poses) "
+            f"whose rotation "
             "axes are not parallel: add poses that rotate the gripper about different axes"
         )
     if n_rot < 2:
         return (
             f"{what}: near-zero rotations only: {n_rot} of {n} motions rotate more than "
-            f"{np.degrees(min_angle):.3g} deg (largest {np.degrees(float(diag.max_angle)):.3g} deg); "
-            "translations alone do not determine X: add motions that rotate the gripper by 20 deg or "
+            f"{np.degrees(min_angle):.3g} deg (largest "
+            f"{np.degrees(float(diag.max_angle)):.3g} deg); "
+            "translations alone do not determine X: add motions that rotate the gripper "
+            "by 20 deg or "
             "more about at least two different axes"
         )
     axis = np.asarray(diag.main_axis)
     return (
-        f"{what}: all rotation axes are parallel (spread {np.degrees(float(diag.axis_spread)):.3g} deg "
+        f"{what}: all rotation axes are parallel (spread "
+        f"{np.degrees(float(diag.axis_spread)):.3g} deg "
         f"< min_axis_angle {np.degrees(min_axis_angle):.3g} deg; common axis "
-        f"[{axis[0]:.3f} {axis[1]:.3f} {axis[2]:.3f}] in the robot motion frame): the rotation about and "
+        f"[{axis[0]:.3f} {axis[1]:.3f} {axis[2]:.3f}] in the robot motion frame): the "
+        f"rotation about and "
         "the translation along that axis are not determined: add motions that rotate about a "
         "different axis (tilt the wrist 20 deg or more about an axis perpendicular to it)"
     )
@@ -195,8 +205,9 @@ def predicted_cam_target(X, Y, G):
 
 
 def pose_residuals(X, Y, G, C):
-    """Measured minus predicted ``T_cam_target``, ``[Log(R_pred^T R_meas), t_meas - t_pred]`` per pose,
-    shape ``(N, 6)``: the sensor-noise residual of the absolute-pose form ``G_i X C_i = Y``."""
+    """Measured minus predicted ``T_cam_target``, ``[Log(R_pred^T R_meas), t_meas - t_pred]`` per
+    pose, shape ``(N, 6)``: the sensor-noise residual of the absolute-pose form ``G_i X C_i =
+    Y``."""
     P = predicted_cam_target(X, Y, G)
     Rp, tp = P[:, :3, :3], P[:, :3, 3]
     rot = so3.log_matrix(jnp.swapaxes(Rp, -1, -2) @ C[:, :3, :3])
@@ -226,9 +237,9 @@ CHI3_MEDIAN = 1.5382
 
 
 def noise_scale(res, mask, robust: bool, dof_params: int = 0, length_scale=1.0):
-    """Per-component standard deviations ``(sigma_rot, sigma_trans)`` of ``(n, 6)`` residuals over the
-    measurements in ``mask``: RMS with ``dof_params / 2`` parameters charged to each half, or the
-    median of the block norms / 1.5382 when ``robust``. Floored at ``1e-9`` rad and
+    """Per-component standard deviations ``(sigma_rot, sigma_trans)`` of ``(n, 6)`` residuals over
+    the measurements in ``mask``: RMS with ``dof_params / 2`` parameters charged to each half, or
+    the median of the block norms / 1.5382 when ``robust``. Floored at ``1e-9`` rad and
     ``1e-9 * length_scale``: noise-free data then give finite weights and whitened residuals far
     below 1 (round-off, not noise), so convergence tests stay meaningful."""
     mask = mask.astype(res.dtype)

@@ -13,17 +13,19 @@ class CalibrationResult(Result):
     """Calibrated transforms with their uncertainty.
 
     Attributes:
-        X, Y, Z: ``(4, 4)`` estimates (``Y``/``Z`` are ``None`` where the problem has no such unknown).
-        covariance: ``(6k, 6k)`` covariance of the right-perturbation tangents, ``[rotation (rad),
-            translation (length)]`` per unknown in the order X, Y, Z (DESIGN.md). ``inf`` variance marks
-            directions the data do not determine.
+        X, Y, Z: ``(4, 4)`` estimates (``Y``/``Z`` are ``None`` where the problem has no such
+        unknown). covariance: ``(6k, 6k)`` covariance of the right-perturbation tangents,
+        ``[rotation (rad),
+            translation (length)]`` per unknown in the order X, Y, Z (DESIGN.md). ``inf`` variance
+            marks directions the data do not determine.
         std: square roots of the covariance diagonal.
         residual_rms_rotation: RMS rotation residual (rad) over the measurements used.
         residual_rms_translation: RMS translation residual (data's length unit).
         rank, condition: of the information matrix ``J^T J`` at the solution.
         noise_variance: ``s^2`` that scaled the covariance (1 when the caller gave the noise).
         num_steps: optimiser iterations (0 for closed forms).
-        num_used: measurements (motions or poses) used; ``num_rejected``: skipped as ill-conditioned or
+        num_used: measurements (motions or poses) used; ``num_rejected``: skipped as ill-conditioned
+        or
             rejected as outliers.
         inliers: boolean mask over the input measurements (all True without outlier rejection).
         status_code: integer (``jaxcal.solve.status``); ``status`` gives the message.
@@ -63,12 +65,14 @@ class CalibrationResult(Result):
         residual RMS, and the number of measurements used and rejected."""
         u = self.unit or "length units"
         std = np.asarray(self.std)
-        lines = [f"method: {self.method}   status: {self.status}",
-                 f"measurements used: {int(self.num_used)}   rejected: {int(self.num_rejected)}   "
-                 f"steps: {int(self.num_steps)}",
-                 f"residual RMS: rotation {np.degrees(float(self.residual_rms_rotation)):.4g} deg, "
-                 f"translation {float(self.residual_rms_translation):.4g} {u}",
-                 self.rank_line()]
+        lines = [
+            f"method: {self.method}   status: {self.status}",
+            f"measurements used: {int(self.num_used)}   rejected: {int(self.num_rejected)}   "
+            f"steps: {int(self.num_steps)}",
+            f"residual RMS: rotation {np.degrees(float(self.residual_rms_rotation)):.4g} deg, "
+            f"translation {float(self.residual_rms_translation):.4g} {u}",
+            self.rank_line(),
+        ]
         for k, (name, T) in enumerate(self.unknowns()):
             lines += pose_lines(f"{name} =", T, std[6 * k : 6 * k + 6], self.unit)
         if self.input_correction > 0:

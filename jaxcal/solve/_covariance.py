@@ -1,4 +1,5 @@
-"""``s^2 (J^T J)^-1`` with honest undetermined directions: the one covariance rule every solver reports."""
+"""``s^2 (J^T J)^-1`` with honest undetermined directions: the one covariance rule every solver
+reports."""
 
 from __future__ import annotations
 
@@ -11,7 +12,8 @@ RANK_TOL = 1e-9
 
 
 def covariance_from_information(info, s2, rank_tol: float = RANK_TOL):
-    """``(cov, std, rank, condition)`` of ``s2 * info^+`` for a symmetric ``(p, p)`` information matrix.
+    """``(cov, std, rank, condition)`` of ``s2 * info^+`` for a symmetric ``(p, p)`` information
+    matrix.
 
     The rank is judged on the unit-scaled information ``D^-1 info D^-1`` (``D = sqrt(diag(info))``),
     so that units (radians beside millimetres or metres) do not decide what counts as determined:

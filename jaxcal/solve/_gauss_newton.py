@@ -20,14 +20,13 @@ model expected to gain almost nothing fails to lower the cost (the round-off flo
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
-from jaxtyping import Array, Bool, Float, Int, PyTree
+from jaxtyping import Array, Bool, Int
 
 from .. import _linalg as la
 
@@ -40,6 +39,7 @@ def _normal_equations(fn, normal_fn, y, args):
         r = r.ravel()
         return r, H, g, 0.5 * jnp.sum(r * r)
     else:
+
         def residual(y):
             r, _ = fn(y, args)
             return r, r
@@ -120,8 +120,12 @@ class NormalGaussNewton(optx.AbstractLeastSquaresSolver):
         zero = jnp.zeros((), y.dtype)
         # The first step evaluates y0 and always accepts it (cost starts at inf).
         return _State(
-            y_eval=y, r=jnp.zeros(m, y.dtype), H=jnp.zeros((p, p), y.dtype), g=jnp.zeros(p, y.dtype),
-            cost=jnp.asarray(jnp.inf, y.dtype), predicted=jnp.asarray(jnp.inf, y.dtype),
+            y_eval=y,
+            r=jnp.zeros(m, y.dtype),
+            H=jnp.zeros((p, p), y.dtype),
+            g=jnp.zeros(p, y.dtype),
+            cost=jnp.asarray(jnp.inf, y.dtype),
+            predicted=jnp.asarray(jnp.inf, y.dtype),
             lam=jnp.asarray(self.lam0 if self.damping else 0.0, y.dtype) + zero,
             nu=jnp.asarray(2.0, y.dtype),
             terminate=jnp.array(False),
@@ -138,15 +142,21 @@ class NormalGaussNewton(optx.AbstractLeastSquaresSolver):
         actual = state.cost - cost
         # At the round-off floor (exact data) a step the model expected to gain almost nothing
         # fails to decrease the cost: the point held is as good as the arithmetic allows.
-        stalled = ~first & jnp.isfinite(cost) & (actual <= 0) & (state.predicted <= 1e-10 * state.cost)
+        stalled = (
+            ~first & jnp.isfinite(cost) & (actual <= 0) & (state.predicted <= 1e-10 * state.cost)
+        )
         if self.damping:
             rho = actual / jnp.maximum(state.predicted, 1e-300)
             accept = first | (jnp.isfinite(cost) & ((rho > 1e-4) | ((actual >= 0) & small)))
             # Nielsen's damping update (Madsen, Nielsen & Tingleff 2004, eq. 2.21).
             lam = jnp.where(
-                first, state.lam,
-                jnp.where(accept, state.lam * jnp.maximum(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3),
-                          state.lam * state.nu),
+                first,
+                state.lam,
+                jnp.where(
+                    accept,
+                    state.lam * jnp.maximum(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3),
+                    state.lam * state.nu,
+                ),
             )
             nu = jnp.where(accept, 2.0, 2.0 * state.nu)
         else:
@@ -166,7 +176,9 @@ class NormalGaussNewton(optx.AbstractLeastSquaresSolver):
         # solution Gauss-Newton's model is exact to second order, so the step is taken without the
         # evaluation that would only confirm it (one evaluation fewer per solve).
         # (Not while the damping is large: a heavily damped step is short because of the damping.)
-        tiny_step = tiny_step | (accept & (lam <= 1e-3) & (predicted <= self.rtol * cost + self.atol))
+        tiny_step = tiny_step | (
+            accept & (lam <= 1e-3) & (predicted <= self.rtol * cost + self.atol)
+        )
         # Stop after an accepted step whose predicted decrease was negligible (the point reached is
         # converged), when the data are fitted exactly, or when no decrease can be found any more.
         terminate = (
@@ -178,7 +190,14 @@ class NormalGaussNewton(optx.AbstractLeastSquaresSolver):
             | (lam > 1e16)
         )
         new_state = _State(
-            y_eval=y_acc + d, r=r, H=H, g=g, cost=cost, predicted=predicted, lam=lam, nu=nu,
+            y_eval=y_acc + d,
+            r=r,
+            H=H,
+            g=g,
+            cost=cost,
+            predicted=predicted,
+            lam=lam,
+            nu=nu,
             terminate=terminate,
             num_steps=state.num_steps + 1,
             num_accepted=state.num_accepted + accept.astype(state.num_accepted.dtype),

@@ -3,7 +3,8 @@
 optimistix's default ``lx.QR`` (and ``lx.Cholesky``, ``lx.SVD``) call LAPACK, whose batched CPU
 kernels in jaxlib 0.10 deadlock when two of them run at once on a two-thread pool (see
 :mod:`jaxcal._linalg`). Calibration problems have at most a few dozen unknowns, so a Householder QR
-written in elementwise arithmetic is as accurate as LAPACK's, as fast at these sizes, and never blocks.
+written in elementwise arithmetic is as accurate as LAPACK's, as fast at these sizes, and never
+blocks.
 """
 
 from __future__ import annotations
@@ -20,8 +21,8 @@ from .. import _linalg as la
 
 
 class DenseQR(lx.AbstractLinearSolver):
-    """Least-squares (``m >= n``) or minimum-norm (``m < n``) solution of ``A x = b`` for a small dense
-    operator, by Householder QR of the materialised matrix (of ``A^T`` when ``A`` is wide).
+    """Least-squares (``m >= n``) or minimum-norm (``m < n``) solution of ``A x = b`` for a small
+    dense operator, by Householder QR of the materialised matrix (of ``A^T`` when ``A`` is wide).
 
     Like ``lx.QR`` it is exact for full-rank operators; on a rank-deficient one (a pivot below
     ``1e-13`` of the largest) it returns a finite basic solution instead of NaN.
@@ -47,13 +48,21 @@ class DenseQR(lx.AbstractLinearSolver):
             x = la.apply_q(V, beta, jnp.zeros(V.shape[0], y.dtype).at[: y.shape[0]].set(y))
         else:
             x = la.solve_upper(R, la.apply_qt(V, beta, b)[: R.shape[0]])
-        unravel = ravel_pytree(jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), in_structure))[1]
+        unravel = ravel_pytree(
+            jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), in_structure)
+        )[1]
         return unravel(x), lx.RESULTS.successful, {}
 
     def transpose(self, state, options: dict[str, Any]):
         V, beta, R, wide, structures = state
         in_structure, out_structure = structures.value
-        return (V, beta, R, eqxi.Static(not wide.value), eqxi.Static((out_structure, in_structure))), options
+        return (
+            V,
+            beta,
+            R,
+            eqxi.Static(not wide.value),
+            eqxi.Static((out_structure, in_structure)),
+        ), options
 
     def conj(self, state, options: dict[str, Any]):
         return state, options

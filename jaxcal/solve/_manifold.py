@@ -35,7 +35,8 @@ def leaf_dims(x) -> list[int]:
 
 
 def leaf_names(x) -> list[str]:
-    """Readable names of the unknown leaves from their pytree paths (``X``, ``Y``, ``radius``...)."""
+    """Readable names of the unknown leaves from their pytree paths (``X``, ``Y``,
+    ``radius``...)."""
     paths = jax.tree_util.tree_flatten_with_path(x, is_leaf=_is_pose)[0]
     names = []
     for path, _ in paths:
@@ -72,5 +73,6 @@ def retract(x, delta: Float[Array, " p"]):
 
 def unwrap(x):
     """Replace every :class:`Pose` by its 4x4 matrix."""
-    return jax.tree_util.tree_map(lambda leaf: leaf.T if _is_pose(leaf) else leaf, x, is_leaf=_is_pose)
-
+    return jax.tree_util.tree_map(
+        lambda leaf: leaf.T if _is_pose(leaf) else leaf, x, is_leaf=_is_pose
+    )

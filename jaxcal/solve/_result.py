@@ -36,7 +36,9 @@ class Statistics(NamedTuple):
     status_code: Array
 
     @classmethod
-    def of(cls, sol, *, status_code=None, noise_variance=None, covariance=None, std=None) -> Statistics:
+    def of(
+        cls, sol, *, status_code=None, noise_variance=None, covariance=None, std=None
+    ) -> Statistics:
         """From a :class:`jaxcal.solve.Solution` (or any result), with the entries a caller has
         computed otherwise (a combined status, noise in the data's unit, a covariance in another
         chart) replaced."""
@@ -54,12 +56,14 @@ class Statistics(NamedTuple):
 class Result(_status.StatusResult):
     """Base of every result: an estimate (fields of the subclass) with the :class:`Statistics`.
 
-    Arrays may carry leading batch dimensions (a batched or vmapped solve); ``summary()`` then counts
-    the problems per status instead of printing each. In a notebook a result displays as its summary.
+    Arrays may carry leading batch dimensions (a batched or vmapped solve); ``summary()`` then
+    counts the problems per status instead of printing each. In a notebook a result displays as its
+    summary.
 
     Attributes (keyword-only in every subclass's constructor):
         covariance, std, rank, condition, noise_variance, num_steps, status_code: see
-            :class:`Statistics`; ``status`` is the message of ``status_code``, ``ok`` whether it is 0.
+            :class:`Statistics`; ``status`` is the message of ``status_code``, ``ok`` whether it is
+            0.
         unit: the data's length unit, for reports only (never used to convert).
     """
 
@@ -75,8 +79,15 @@ class Result(_status.StatusResult):
     @property
     def statistics(self) -> Statistics:
         """The common statistics by name."""
-        return Statistics(self.covariance, self.std, self.rank, self.condition, self.noise_variance,
-                          self.num_steps, self.status_code)
+        return Statistics(
+            self.covariance,
+            self.std,
+            self.rank,
+            self.condition,
+            self.noise_variance,
+            self.num_steps,
+            self.status_code,
+        )
 
     @property
     def batched(self) -> bool:
@@ -84,7 +95,8 @@ class Result(_status.StatusResult):
         return np.ndim(self.status_code) > 0
 
     def title(self) -> str:
-        """What the result is, for the first line of :meth:`summary` (subclasses name themselves)."""
+        """What the result is, for the first line of :meth:`summary` (subclasses name
+        themselves)."""
         return type(self).__name__
 
     def summary(self) -> str:
@@ -100,8 +112,10 @@ class Result(_status.StatusResult):
 
     def rank_line(self) -> str:
         """``rank(J^T J): r of p   condition: c``."""
-        return (f"rank(J^T J): {int(self.rank)} of {np.size(self.std)}   "
-                f"condition: {float(self.condition):.3g}")
+        return (
+            f"rank(J^T J): {int(self.rank)} of {np.size(self.std)}   "
+            f"condition: {float(self.condition):.3g}"
+        )
 
     def _repr_pretty_(self, printer, cycle: bool) -> None:  # IPython text display
         printer.text(f"{type(self).__name__}(...)" if cycle else self.summary())
@@ -115,24 +129,28 @@ def batch_summary(title: str, status_code) -> str:
     code = np.asarray(status_code)
     codes, counts = np.unique(code, return_counts=True)
     lines = [f"{title}: batch of {code.size} problems"]
-    lines += [f"  {n:6d} x {_status.message(c)}" for c, n in zip(codes, counts)]
+    lines += [f"  {n:6d} x {_status.message(c)}" for c, n in zip(codes, counts, strict=True)]
     return "\n".join(lines)
 
 
 def value_line(name: str, value, std=(), fmt: str = "{:.6g}", unit: str = "") -> str:
-    """``name (unit): v1 ± s1  v2 ± s2 ...`` (the ``±`` only where ``std`` has one entry per value)."""
+    """``name (unit): v1 ± s1  v2 ± s2 ...`` (the ``±`` only where ``std`` has one entry per
+    value)."""
     v = np.ravel(np.asarray(value))
     s = np.ravel(np.asarray(std))
     u = f" {unit}" if unit else ""
     if s.size == v.size:
-        return f"{name}{u}: " + "  ".join(f"{fmt.format(a)} ± {b:.3g}" for a, b in zip(v, s))
+        return f"{name}{u}: " + "  ".join(
+            f"{fmt.format(a)} ± {b:.3g}" for a, b in zip(v, s, strict=True)
+        )
     return f"{name}{u}: " + "  ".join(fmt.format(a) for a in v)
 
 
 def pose_lines(header: str, T, std, unit: str = "", matrix: bool = True) -> list[str]:
-    """``header`` (e.g. ``"X ="``), then a pose ``T`` (4, 4) with the 1-sigma ``std`` (6,) of its right-perturbation tangent
-    ``[rotation (rad), translation]``: the matrix, quaternion ``(w x y z)``, translation, and the
-    1-sigma in degrees and ``unit`` about and along the pose's own axes."""
+    """``header`` (e.g. ``"X ="``), then a pose ``T`` (4, 4) with the 1-sigma ``std`` (6,) of its
+    right-perturbation tangent ``[rotation (rad), translation]``: the matrix, quaternion ``(w x y
+    z)``, translation, and the 1-sigma in degrees and ``unit`` about and along the pose's own
+    axes."""
     from ..lie import _se3 as se3
 
     u = unit or "length units"
@@ -145,6 +163,8 @@ def pose_lines(header: str, T, std, unit: str = "", matrix: bool = True) -> list
         lines += ["  [" + " ".join(f"{v: .6f}" for v in row) + "]" for row in T]
     lines.append("  quaternion (w x y z): " + " ".join(f"{v: .6f}" for v in q))
     lines.append(f"  xyz ({u}): " + " ".join(f"{v: .6f}" for v in t))
-    lines.append("  1-sigma rotation (deg, own axes): " + " ".join(f"{v:.4g}" for v in np.degrees(s[:3])))
+    lines.append(
+        "  1-sigma rotation (deg, own axes): " + " ".join(f"{v:.4g}" for v in np.degrees(s[:3]))
+    )
     lines.append(f"  1-sigma translation ({u}, own axes): " + " ".join(f"{v:.4g}" for v in s[3:]))
     return lines

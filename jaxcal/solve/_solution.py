@@ -28,8 +28,8 @@ class Solution(Result):
             residuals were whitened by a known noise model).
         dof: residual degrees of freedom ``m - p`` (``m`` counts residuals with non-zero weight).
         num_steps: optimiser iterations over all stages (re-centring and IRLS included).
-        rank: numerical rank of ``J^T J``; ``condition``: its condition number (``inf`` if singular).
-        robust_weights: per-block IRLS weights (all ones without a robust loss).
+        rank: numerical rank of ``J^T J``; ``condition``: its condition number (``inf`` if
+        singular). robust_weights: per-block IRLS weights (all ones without a robust loss).
         weights: the residual multipliers of the final solve (caller's weights, whitening by the
             estimated group noise, robust weights), shape of the residuals.
         status_code: integer code (see ``jaxcal.solve.status``); ``status`` is its message.
@@ -51,7 +51,7 @@ class Solution(Result):
     def blocks(self):
         """``(name, kind, slice)`` of each unknown's tangent coordinates in ``covariance``."""
         out, offset = [], 0
-        for name, kind, dim in zip(self.names, self.kinds, self.dims):
+        for name, kind, dim in zip(self.names, self.kinds, self.dims, strict=True):
             out.append((name, kind, slice(offset, offset + dim)))
             offset += dim
         return out
@@ -62,10 +62,16 @@ class Solution(Result):
     def _summary_lines(self) -> list[str]:
         import jax
 
-        lines = [f"status: {self.status}", f"steps: {int(self.num_steps)}   residual rms: {float(self.rms):.4g}"
-                 f"   dof: {int(self.dof)}   s^2: {float(self.noise_variance):.4g}", self.rank_line()]
+        lines = [
+            f"status: {self.status}",
+            f"steps: {int(self.num_steps)}   residual rms: {float(self.rms):.4g}"
+            f"   dof: {int(self.dof)}   s^2: {float(self.noise_variance):.4g}",
+            self.rank_line(),
+        ]
         std = np.asarray(self.std)
-        for (name, kind, sl), value in zip(self.blocks(), jax.tree_util.tree_leaves(self.x)):
+        for (name, kind, sl), value in zip(
+            self.blocks(), jax.tree_util.tree_leaves(self.x), strict=True
+        ):
             if kind == "pose":
                 lines += pose_lines(f"{name}: pose", value, std[sl], self.unit, matrix=False)
             else:

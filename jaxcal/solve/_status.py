@@ -15,7 +15,9 @@ TOO_FEW = 5  # not enough measurements for the number of unknowns
 MESSAGES = {
     OK: "ok",
     MAX_STEPS: "not converged: maximum number of steps reached",
-    RANK_DEFICIENT: "rank deficient: some directions of the unknowns are not determined by the data",
+    RANK_DEFICIENT: (
+        "rank deficient: some directions of the unknowns are not determined by the data"
+    ),
     NONFINITE: "non-finite values (NaN or inf) in the data or the solution",
     DEGENERATE: "degenerate data: the measurements cannot determine the unknowns",
     TOO_FEW: "too few measurements for the number of unknowns",
@@ -27,11 +29,14 @@ def message(code) -> str | np.ndarray:
     code = np.asarray(code)
     if code.ndim == 0:
         return MESSAGES.get(int(code), f"unknown status {int(code)}")
-    return np.vectorize(lambda c: MESSAGES.get(int(c), f"unknown status {int(c)}"), otypes=[object])(code)
+    return np.vectorize(
+        lambda c: MESSAGES.get(int(c), f"unknown status {int(c)}"), otypes=[object]
+    )(code)
 
 
 class StatusResult(eqx.Module):
-    """Base of every result type: ``status`` (message) and ``ok`` from its integer ``status_code``."""
+    """Base of every result type: ``status`` (message) and ``ok`` from its integer
+    ``status_code``."""
 
     @property
     def status(self):
