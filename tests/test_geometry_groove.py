@@ -51,7 +51,6 @@ def test_odr_no_worse_than_svd(batch):
     assert errs["odr"][1] <= errs["svd"][1] * 1.02
 
 
-@pytest.mark.slow  # KNOWN FAILING since the one-driver change (3.5e-4 relative vs 1e-4): open
 def test_odr_gradient_matches_finite_differences(batch):
     px, py, o = (a[1] for a in batch)
     fn = lambda X: jc.groove_frame(X, py, o, method="odr").T[0, 3]

@@ -105,7 +105,6 @@ def test_axbycz_gradient_estimated_noise():
     _check(f, 1e-3)
 
 
-@pytest.mark.slow  # KNOWN FAILING (3.5e-4 relative vs 1e-4), as tests/test_geometry_groove.py: open
 def test_groove_odr_gradient():
     T = se3.from_rt(jc.lie.so3.exp_matrix(jnp.array([0.4, -1.1, 2.0])), jnp.array([40.0, -25.0, 950.0]))
     scene = jc.sim.groove_plate(KEY, T, n_per_groove=10, noise_rms=0.05)
