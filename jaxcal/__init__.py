@@ -26,8 +26,8 @@ def _enable_compilation_cache() -> None:
     base = _os.environ.get("XDG_CACHE_HOME") or _os.path.join(_os.path.expanduser("~"), ".cache")
     settings = {
         "jax_compilation_cache_dir": _os.path.join(base, "jaxcal"),
-        # Our solvers compile in a few seconds each; cache anything that took more than 0.1 s.
-        "jax_persistent_cache_min_compile_time_secs": "0.1",
+        # Cache every program, the small eager ones included (a CLI run compiles dozens of them).
+        "jax_persistent_cache_min_compile_time_secs": "0",
         "jax_persistent_cache_min_entry_size_bytes": "0",
     }
     jax = _sys.modules.get("jax")
