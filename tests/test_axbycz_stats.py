@@ -26,11 +26,20 @@ def _solve_trials(A, B, C):
 
 def errors(r, c):
     """Per trial: right tangents at the truth of X, Y, Z (18,)."""
-    return np.concatenate([np.asarray(se3.local(T_true, T)) for T, T_true in ((r.X, c.X), (r.Y, c.Y), (r.Z, c.Z))], -1)
+    return np.concatenate(
+        [np.asarray(se3.local(T_true, T)) for T, T_true in ((r.X, c.X), (r.Y, c.Y), (r.Z, c.Z))], -1
+    )
 
 
 def test_one_sigma_matches_empirical_spread():
-    c = jc.sim.multi_robot_cell(jax.random.PRNGKey(20), 20, n_fixed_a=8, n_fixed_c=8, noise_rotation=0.0, noise_translation=0.0)
+    c = jc.sim.multi_robot_cell(
+        jax.random.PRNGKey(20),
+        20,
+        n_fixed_a=8,
+        n_fixed_c=8,
+        noise_rotation=0.0,
+        noise_translation=0.0,
+    )
     keys = jax.random.split(jax.random.PRNGKey(21), TRIALS)
     B = jax.vmap(lambda k: jc.sim.sensor_noise(k, c.B_true, SIGMA_R, SIGMA_T))(keys)
     r = _solve_trials(c.A, B, c.C)

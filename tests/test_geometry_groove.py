@@ -12,7 +12,9 @@ from jaxcal.lie import se3
 
 KEY = jax.random.PRNGKey(9)
 TRIALS = 300
-T_CAM_TOOL = se3.from_rt(jc.lie.so3.exp_matrix(jnp.array([0.4, -1.1, 2.0])), jnp.array([40.0, -25.0, 950.0]))
+T_CAM_TOOL = se3.from_rt(
+    jc.lie.so3.exp_matrix(jnp.array([0.4, -1.1, 2.0])), jnp.array([40.0, -25.0, 950.0])
+)
 SIGMA = jc.sim.POLARIS_NOISE_RMS / np.sqrt(3)  # per coordinate
 
 
@@ -24,7 +26,10 @@ def _coverage(err, std):
 def batch():
     clean = jc.sim.groove_plate(KEY, T_CAM_TOOL, n_per_groove=20, length=40.0, noise_rms=0.0)
     ks = jax.random.split(jax.random.fold_in(KEY, 1), 3)
-    add = lambda k, a: jnp.concatenate([a[None], a + SIGMA * jax.random.normal(k, (TRIALS, *a.shape))])
+
+    def add(k, a):
+        return jnp.concatenate([a[None], a + SIGMA * jax.random.normal(k, (TRIALS, *a.shape))])
+
     return add(ks[0], clean.points_x), add(ks[1], clean.points_y), add(ks[2], clean.origin)
 
 
@@ -53,7 +58,10 @@ def test_odr_no_worse_than_svd(batch):
 
 def test_odr_gradient_matches_finite_differences(batch):
     px, py, o = (a[1] for a in batch)
-    fn = lambda X: jc.groove_frame(X, py, o, method="odr").T[0, 3]
+
+    def fn(X):
+        return jc.groove_frame(X, py, o, method="odr").T[0, 3]
+
     V = jax.random.normal(jax.random.fold_in(KEY, 7), px.shape)
     g = jax.grad(fn)(px)
     h = 1e-5
@@ -74,12 +82,19 @@ def test_groove_degenerate_inputs(batch):
 
 
 def test_probe_helper_recovers_marker_tool_exactly():
-    T_cam_marker = se3.from_rt(jc.lie.so3.exp_matrix(jnp.array([0.1, 0.3, -0.2])), jnp.array([-60.0, 10.0, 1000.0]))
-    T_marker_tool = se3.from_rt(jc.lie.so3.exp_matrix(jnp.array([0.2, -0.1, 0.5])), jnp.array([30.0, -20.0, 55.0]))
+    T_cam_marker = se3.from_rt(
+        jc.lie.so3.exp_matrix(jnp.array([0.1, 0.3, -0.2])), jnp.array([-60.0, 10.0, 1000.0])
+    )
+    T_marker_tool = se3.from_rt(
+        jc.lie.so3.exp_matrix(jnp.array([0.2, -0.1, 0.5])), jnp.array([30.0, -20.0, 55.0])
+    )
     tip_true = jnp.array([0.5, -1.0, 160.0])
-    s = jc.sim.groove_probe_session(KEY, T_cam_marker, T_marker_tool, tip_true, n_per_groove=20,
-                                    trans_noise_rms=0.0, n_marker=3)
-    f = jc.tool_frame_from_probe(s.T_cam_probe_x, s.T_cam_probe_y, s.T_cam_probe_origin, s.T_cam_marker, tip_true)
+    s = jc.sim.groove_probe_session(
+        KEY, T_cam_marker, T_marker_tool, tip_true, n_per_groove=20, trans_noise_rms=0.0, n_marker=3
+    )
+    f = jc.tool_frame_from_probe(
+        s.T_cam_probe_x, s.T_cam_probe_y, s.T_cam_probe_origin, s.T_cam_marker, tip_true
+    )
     np.testing.assert_allclose(f.T, T_marker_tool, atol=1e-9)
     assert "groove-odr" in f.summary()
 
@@ -96,8 +111,12 @@ def test_frame_does_not_depend_on_point_order_when_origin_is_given(batch):
         iy = orders[(k + 1) % 3]
         f = jc.groove_frame(px[ix], py[iy], o, method="odr")
         np.testing.assert_allclose(f.T, T_CAM_TOOL, atol=1e-9)
-    fs = jc.groove_frame(jnp.stack([px[ix] for ix in orders]), jnp.stack([py[ix] for ix in orders[::-1]]),
-                         jnp.stack([o] * 3), method="svd")
+    fs = jc.groove_frame(
+        jnp.stack([px[ix] for ix in orders]),
+        jnp.stack([py[ix] for ix in orders[::-1]]),
+        jnp.stack([o] * 3),
+        method="svd",
+    )
     np.testing.assert_allclose(fs.T, jnp.broadcast_to(T_CAM_TOOL, (3, 4, 4)), atol=1e-9)
     flipped = jc.groove_frame(px[::-1], py[::-1], None, method="odr")
     Rz180 = np.diag([-1.0, -1.0, 1.0])

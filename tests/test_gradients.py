@@ -38,7 +38,8 @@ def _compiled(f):
 
 def _check(f, h, *args):
     """``f(t, *args)`` a scalar of a solve on data perturbed by ``t``: compare its AD and FD slopes
-    (``args`` such as the perturbation direction are arguments, so one compilation serves several)."""
+    (``args`` such as the perturbation direction are arguments, so one compilation serves
+    several)."""
     f_jit, g_jit = _compiled(f)
     ad = float(g_jit(0.0, *args))
     fd = float((f_jit(h, *args) - f_jit(-h, *args)) / (2 * h))
@@ -54,8 +55,9 @@ E_TRANS = jnp.array([0.0, 0.0, 0.0, 0.6, 0.2, -0.7])
 
 @pytest.fixture(scope="module")
 def hand_eye_data():
-    p = jc.sim.hand_eye_problem(KEY, n_poses=10, rotation_noise=np.radians(0.2), translation_noise=0.5,
-                                scale=1000.0)
+    p = jc.sim.hand_eye_problem(
+        KEY, n_poses=10, rotation_noise=np.radians(0.2), translation_noise=0.5, scale=1000.0
+    )
     return p.T_base_gripper, p.T_cam_target
 
 
@@ -106,20 +108,25 @@ def test_axbycz_gradient_estimated_noise():
 
 
 def test_groove_odr_gradient():
-    T = se3.from_rt(jc.lie.so3.exp_matrix(jnp.array([0.4, -1.1, 2.0])), jnp.array([40.0, -25.0, 950.0]))
+    T = se3.from_rt(
+        jc.lie.so3.exp_matrix(jnp.array([0.4, -1.1, 2.0])), jnp.array([40.0, -25.0, 950.0])
+    )
     scene = jc.sim.groove_plate(KEY, T, n_per_groove=10, noise_rms=0.05)
     e = jnp.array([0.3, -0.2, 0.9])
 
     def f(t):
-        fr = jc.groove_frame(scene.points_x.at[4].add(t * e), scene.points_y, scene.origin, method="odr")
+        fr = jc.groove_frame(
+            scene.points_x.at[4].add(t * e), scene.points_y, scene.origin, method="odr"
+        )
         return fr.T[0, 0] + fr.T[1, 3]
 
     _check(f, 1e-4)
 
 
 def test_cylinder_lm_gradient():
-    P = jc.sim.cylinder_points(KEY, jnp.array([1.0, 2.0, 3.0]), jnp.array([0.2, 0.1, 1.0]), 25.0, n=40,
-                               arc=2.0, noise=0.02)
+    P = jc.sim.cylinder_points(
+        KEY, jnp.array([1.0, 2.0, 3.0]), jnp.array([0.2, 0.1, 1.0]), 25.0, n=40, arc=2.0, noise=0.02
+    )
     e = jnp.array([0.5, -0.4, 0.3])
 
     def f(t):

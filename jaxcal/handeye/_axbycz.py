@@ -1,13 +1,14 @@
 """Multi-robot cell calibration ``A_i X B_i = Y C_i Z`` (docs/handeye.md, 'AXB = YCZ').
 
 Two robots: a sensor on robot 1 sees a tool or marker on robot 2.
-``A_i = T_base1_flange1`` and ``C_i = T_base2_flange2`` (forward kinematics), ``B_i = T_sensor_marker``
-(the sensor's measurement); unknowns ``X = T_flange1_sensor``, ``Y = T_base1_base2``,
-``Z = T_flange2_marker``. Both sides are ``T_base1_marker``.
+``A_i = T_base1_flange1`` and ``C_i = T_base2_flange2`` (forward kinematics), ``B_i =
+T_sensor_marker`` (the sensor's measurement); unknowns ``X = T_flange1_sensor``, ``Y =
+T_base1_base2``, ``Z = T_flange2_marker``. Both sides are ``T_base1_marker``.
 
 Identifiability (what the data must contain; checked by :func:`solve_axbycz`):
 
-- **Both robots must move.** If ``A`` never changes, only ``Z`` and ``Y^-1 A X`` are determined (X and
+- **Both robots must move.** If ``A`` never changes, only ``Z`` and ``Y^-1 A X`` are determined (X
+and
   Y trade off along a 6-dof family); if ``C`` never changes, only ``X`` and ``Y C Z`` are. If ``C``
   and ``B`` never change, every measurement repeats one configuration and nothing is determined.
   These cases are refused with a ``ValueError`` naming the static robot (``status`` "degenerate"
@@ -15,10 +16,10 @@ Identifiability (what the data must contain; checked by :func:`solve_axbycz`):
 - Beyond that, each robot must rotate about at least two different axes. Checked numerically on
   exact data (30 measurements, ``J^T J`` rank at the truth): robot 1 rotating about one axis only
   leaves ``X``'s translation along that axis trading off against ``Y`` (rank 17); robot 1 only
-  translating leaves ``t_X`` and ``t_Y`` inseparable (rank 15); robot 2 about one axis leaves ``Z``'s
-  translation along it (rank 17). The rotations stay determined in all these cases. General data
-  where both robots move through rich orientations have full rank 18 (no gauge freedom). The check
-  is numerical: ``J^T J`` (scaled to unit diagonal) at the solution must have full rank; the
+  translating leaves ``t_X`` and ``t_Y`` inseparable (rank 15); robot 2 about one axis leaves
+  ``Z``'s translation along it (rank 17). The rotations stay determined in all these cases. General
+  data where both robots move through rich orientations have full rank 18 (no gauge freedom). The
+  check is numerical: ``J^T J`` (scaled to unit diagonal) at the solution must have full rank; the
   coordinates it cannot determine are named in the error (``inf`` in ``std``, status "rank
   deficient" under ``jit``).
 - The initialisations have their own minimum: the linear Kronecker form needs >= 10 measurements;
@@ -35,10 +36,7 @@ import jax.numpy as jnp
 from .. import _checks
 from ..lie import _se3 as se3
 from ..solve import _status
-from . import _axbycz_init as ini
-from . import _axyb as axyb
-from . import _axyb_closed as closed
-from . import _axyb_refine as rf
+from . import _axbycz_init as ini, _axyb as axyb, _axyb_closed as closed, _axyb_refine as rf
 
 __all__ = ["solve_axbycz"]
 
@@ -63,7 +61,7 @@ def _start(A, B, C, init, tol):
         return xg, ok_g
     xk = ini.kronecker(A, B, C)
     use_g = ok_g & (ini.cost(A, B, C, xg) <= ini.cost(A, B, C, xk))
-    return tuple(jnp.where(use_g, g, k) for g, k in zip(xg, xk)), jnp.array(True)
+    return tuple(jnp.where(use_g, g, k) for g, k in zip(xg, xk, strict=True)), jnp.array(True)
 
 
 def _two_step(A, B, C, noise, tol, max_steps):
@@ -72,8 +70,9 @@ def _two_step(A, B, C, noise, tol, max_steps):
     mask_a, ref_a, n_a = ini.held_still(A, tol)
     floor_t = rf.translation_floor(A, B, C)
     Ai = se3.inverse(A)
-    # C fixed: A_j^-1 V = X B_j (V = Y C_0 Z); A fixed: C_j Z = W B_j (W = Y^-1 A_0 X). Both keep the
-    # noisy B on the measured side, so each sub-problem's residual is its maximum-likelihood one.
+    # C fixed: A_j^-1 V = X B_j (V = Y C_0 Z); A fixed: C_j Z = W B_j (W = Y^-1 A_0 X). Both keep
+    # the noisy B on the measured side, so each sub-problem's residual is its maximum-likelihood
+    # one.
     sub1 = closed.shah(Ai, B, mask_c.astype(A.dtype))
     sub2 = closed.shah(C, B, mask_a.astype(A.dtype))
     (V, X), _ = _refined(axyb.axyb_residual, sub1, (Ai, B), noise, floor_t, max_steps, mask_c)
@@ -138,15 +137,18 @@ def solve_axbycz(
     determine them).
 
     Args:
-        A, B, C: ``(..., N, 4, 4)`` poses; leading dimensions are a batch solved in one compiled call.
+        A, B, C: ``(..., N, 4, 4)`` poses; leading dimensions are a batch solved in one compiled
+        call.
             ``B`` is the sensor measurement the residual compares with its prediction
             ``X^-1 A_i^-1 Y C_i Z``: rotation ``Log(R_B^T R_pred)`` and translation difference.
         method: ``"lm"``: joint least squares over ``(X, Y, Z)`` on SE(3)^3 from ``init``;
-            ``"two_step"``: the held-still groups solved as two separate AX=YB problems (each refined),
-            then ``Y`` -- the classic 2-step baseline; ``"kronecker"``: the linear closed form alone.
-        init: start of ``"lm"``: ``"auto"`` (the held-still groups when the data have them and they fit
-            better, else the Kronecker form), ``"groups"``, ``"kronecker"``, or a triple of 4x4 poses
-            ``(X0, Y0, Z0)``.
+            ``"two_step"``: the held-still groups solved as two separate AX=YB problems (each
+            refined), then ``Y`` -- the classic 2-step baseline; ``"kronecker"``: the linear closed
+            form alone.
+        init: start of ``"lm"``: ``"auto"`` (the held-still groups when the data have them and they
+        fit
+            better, else the Kronecker form), ``"groups"``, ``"kronecker"``, or a triple of 4x4
+            poses ``(X0, Y0, Z0)``.
         noise: ``(sigma_rotation_rad, sigma_translation)`` per component of the noise on ``B``;
             without it both are estimated from the residuals.
         still_tol: two poses count as the same robot pose (a robot held still) when their rotation
@@ -154,7 +156,8 @@ def solve_axbycz(
         max_steps: optimiser steps per stage. ``unit``: length unit for reports.
 
     Returns:
-        :class:`CalibrationResult` with ``X``, ``Y``, ``Z`` and the ``18 x 18`` covariance ``[X, Y, Z]``.
+        :class:`CalibrationResult` with ``X``, ``Y``, ``Z`` and the ``18 x 18`` covariance ``[X, Y,
+        Z]``.
 
     Eagerly on one problem, unidentifiable data (a robot that never moves, rank-deficient ``J^T J``)
     and data no initialisation can start from raise ``ValueError``; under ``jit``/``vmap`` and for
@@ -167,26 +170,31 @@ def solve_axbycz(
     init_xyz = None
     if isinstance(init, str):
         if init not in INITS:
-            raise ValueError(f"{what}: init must be one of {INITS} or a triple of 4x4 poses, got {init!r}")
+            raise ValueError(
+                f"{what}: init must be one of {INITS} or a triple of 4x4 poses, got {init!r}"
+            )
     else:
         try:
             init_xyz = tuple(init)
             if len(init_xyz) != 3:
                 raise ValueError
         except (TypeError, ValueError):
-            raise ValueError(f"{what}: init must be one of {INITS} or a triple of 4x4 poses (X, Y, Z)") from None
+            raise ValueError(
+                f"{what}: init must be one of {INITS} or a triple of 4x4 poses (X, Y, Z)"
+            ) from None
     eager = not _checks.is_traced(A, B, C, noise, init_xyz)
     correction = 0.0
     if eager:
         (A, B, C), n_lead, correction = rf.check_stack((("A", A), ("B", B), ("C", C)), min_count=3)
         n = A.shape[-3]
         if init_xyz is not None:
-            for name, T in zip(UNKNOWNS, init_xyz):
+            for name, T in zip(UNKNOWNS, init_xyz, strict=True):
                 _checks.check_poses(f"initial {name}", T)
         if method == "kronecker" or (init == "kronecker" and init_xyz is None and method == "lm"):
             if n < ini.MIN_KRONECKER:
                 raise ValueError(
-                    f"{what}: the Kronecker linear form needs at least {ini.MIN_KRONECKER} measurements, got {n}"
+                    f"{what}: the Kronecker linear form needs at least "
+                    f"{ini.MIN_KRONECKER} measurements, got {n}"
                 )
     else:
         A, B, C = (jnp.asarray(T) for T in (A, B, C))
@@ -211,30 +219,36 @@ def _raise_for(res, A, B, C, tol, method):
         still = {k: int(ini.held_still(T, tol)[2]) == n for k, T in (("A", A), ("B", B), ("C", C))}
         if still["C"] and still["B"]:
             why = (
-                "C and B never change (robot 2 never moves and the sensor always sees the same pose): every "
+                "C and B never change (robot 2 never moves and the sensor always sees "
+                "the same pose): every "
                 "measurement repeats one configuration, so X, Y and Z are not identifiable"
             )
         elif still["A"] and still["C"]:
             why = "A and C never change (neither robot moves): X, Y and Z are not identifiable"
         elif still["C"]:
             why = (
-                "C never changes (robot 2 never moves): only X and Y C Z are identifiable, Y and Z cannot "
+                "C never changes (robot 2 never moves): only X and Y C Z are "
+                "identifiable, Y and Z cannot "
                 "be separated"
             )
         else:
             why = (
-                "A never changes (robot 1 never moves): only Z and Y^-1 A X are identifiable, X and Y "
+                "A never changes (robot 1 never moves): only Z and Y^-1 A X are "
+                "identifiable, X and Y "
                 "cannot be separated"
             )
         raise ValueError(
-            f"{what}: degenerate data: {why}. Record measurements where both robots move, e.g. a group with "
-            "robot 1 held still and a group with robot 2 held still, each rotating about several axes."
+            f"{what}: degenerate data: {why}. Record measurements where both robots move, "
+            f"e.g. a group with "
+            "robot 1 held still and a group with robot 2 held still, each rotating about "
+            "several axes."
         )
     if code == _status.TOO_FEW:
         need = (
             "at least 3 measurements with A held fixed and 3 with C held fixed"
             if method == "two_step"
-            else f"at least {ini.MIN_KRONECKER} measurements for the Kronecker linear form, or groups of at "
+            else f"at least {ini.MIN_KRONECKER} measurements for the Kronecker linear form, or "
+            f"groups of at "
             "least 3 measurements with A held fixed and with C held fixed"
         )
         raise ValueError(
@@ -242,11 +256,11 @@ def _raise_for(res, A, B, C, tol, method):
         )
     if code == _status.RANK_DEFICIENT:
         raise ValueError(
-            f"{what}: rank deficient: J^T J has rank {int(res.rank)} of 18; not determined by the data: "
-            f"{rf.undetermined_names(res.std, UNKNOWNS)}. Add measurements where each robot rotates "
+            f"{what}: rank deficient: J^T J has rank {int(res.rank)} of 18; not "
+            f"determined by the data: "
+            f"{rf.undetermined_names(res.std, UNKNOWNS)}. Add measurements where each "
+            f"robot rotates "
             "about several axes."
         )
     if code == _status.NONFINITE:
         raise ValueError(f"{what}: {_status.message(code)}")
-
-

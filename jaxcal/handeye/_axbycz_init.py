@@ -1,4 +1,5 @@
-"""Initial estimates for ``A_i X B_i = Y C_i Z`` that need no user guess (docs/handeye.md, 'AXB = YCZ').
+"""Initial estimates for ``A_i X B_i = Y C_i Z`` that need no user guess (docs/handeye.md, 'AXB =
+YCZ').
 
 - ``groups``: data where robot 1 is held still (``A`` fixed) or robot 2 is (``C`` fixed) reduce to
   two AX=YB problems: with ``C_j = C_0``, ``A_j X = V B_j^-1`` (``V = Y C_0 Z``) gives ``X``; with
@@ -6,12 +7,13 @@
   ``Y = V Z^-1 C_0^-1``, whichever fits the data better (Yan et al.'s DK / Ma et al.'s Prob1 logic,
   here with Shah's closed form). Needs at least 3 measurements in each held-still group.
 - ``kronecker``: general data, sign-free. With ``K = R_Z^T ⊗ R_Y`` each measurement gives 9 linear
-  equations ``(R_B^T ⊗ R_A) vec_c(R_X) - (vec_c(R_C)^T ⊗ I_9) vec_c(K) = 0`` in 90 unknowns; the null
-  vector gives ``R_X`` and, after the Van Loan-Pitsianis rearrangement of ``K`` (rank one), ``R_Y`` and
-  ``R_Z``. Needs at least 10 measurements.
+  equations ``(R_B^T ⊗ R_A) vec_c(R_X) - (vec_c(R_C)^T ⊗ I_9) vec_c(K) = 0`` in 90 unknowns; the
+  null vector gives ``R_X`` and, after the Van Loan-Pitsianis rearrangement of ``K`` (rank one),
+  ``R_Y`` and ``R_Z``. Needs at least 10 measurements.
 
-Translations then follow linearly from ``R_A t_X - t_Y - R_Y R_C t_Z = R_Y t_C - t_A - R_A R_X t_B``.
-All functions handle one problem and are jit/vmap safe; held-still groups are found with masks.
+Translations then follow linearly from ``R_A t_X - t_Y - R_Y R_C t_Z = R_Y t_C - t_A - R_A R_X
+t_B``. All functions handle one problem and are jit/vmap safe; held-still groups are found with
+masks.
 """
 
 from __future__ import annotations
@@ -20,8 +22,7 @@ import jax.numpy as jnp
 
 from .. import _linalg as la
 from ..lie import _se3 as se3
-from . import _axyb_closed as closed
-from . import _axyb_refine as rf
+from . import _axyb_closed as closed, _axyb_refine as rf
 
 MIN_GROUP = 3
 MIN_KRONECKER = 10

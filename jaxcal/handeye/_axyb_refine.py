@@ -14,10 +14,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import _checks
-from .. import _linalg as la
-from ..lie import _se3 as se3
-from ..lie import _so3 as so3
+from .. import _checks, _linalg as la
+from ..lie import _se3 as se3, _so3 as so3
 from ..solve import _status
 from ..solve._covariance import covariance_from_information
 from ..solve._least_squares import least_squares
@@ -49,8 +47,8 @@ def rms_parts(r):
 
 def noise_weights(r, p, floor_t, mask=None):
     """Per-component weights ``1/sigma`` from residuals at an estimate (closed forms; dof-corrected,
-    floored at ``1e-7`` rad and ``floor_t`` so a perfect fit gives large finite weights, with a finite
-    gradient). ``mask`` (``(N,)``, 0 or 1): the rows that count."""
+    floored at ``1e-7`` rad and ``floor_t`` so a perfect fit gives large finite weights, with a
+    finite gradient). ``mask`` (``(N,)``, 0 or 1): the rows that count."""
     rows = jnp.ones(r.shape[0], r.dtype) if mask is None else jnp.asarray(mask, r.dtype)
     n = jnp.sum(rows)
     sq = jnp.where(rows[:, None] > 0, r * r, 0.0)
@@ -73,8 +71,17 @@ def translation_floor(*poses):
     return 1e-7 * jnp.maximum(scale, 1.0e-300) + 1e-300
 
 
-def refine(residual_fn, x0, data, noise, floor_t, max_steps, mask=None, recentre: int = 1,
-           normal_equations=None):
+def refine(
+    residual_fn,
+    x0,
+    data,
+    noise,
+    floor_t,
+    max_steps,
+    mask=None,
+    recentre: int = 1,
+    normal_equations=None,
+):
     """Joint refinement of the poses in the tuple ``x0`` on the driver (Levenberg-Marquardt);
     returns the driver's :class:`~jaxcal.solve.Solution`.
 
@@ -93,26 +100,47 @@ def refine(residual_fn, x0, data, noise, floor_t, max_steps, mask=None, recentre
         kw = dict(noise="known")
     else:
         # The first optimum, where the driver estimates the two sigmas, must already weigh rotation
-        # against translation about right: with a wrong ratio one group's noise leaks into the other's
-        # residuals there (translations weighted by the data's length scale, 1 rad ~ 3.6 m in the
-        # 1-sigma test's cell, inflated sigma_t by 5 %). The start's residuals (a closed form, close)
-        # give that ratio; a non-finite start falls back to the length scale.
+        # against translation about right: with a wrong ratio one group's noise leaks into the
+        # other's residuals there (translations weighted by the data's length scale, 1 rad ~ 3.6 m
+        # in the 1-sigma test's cell, inflated sigma_t by 5 %). The start's residuals (a closed
+        # form, close) give that ratio; a non-finite start falls back to the length scale.
         length = floor_t * 1e7
         w_len = jnp.concatenate([jnp.ones(3, x0[0].dtype), jnp.full(3, 1.0 / length)])
         w1 = noise_weights(residual_fn(xs, data), 6 * len(x0), floor_t, rows[:, 0])
         w1 = jnp.where(jnp.all(jnp.isfinite(w1)), w1, w_len)
         w = w1[None, :] * rows
         # The driver compares the floors with the sigmas of the *weighted* residuals: 1e-7 rad and
-        # floor_t in those units (floor_t itself there meant 1e-7 length^2, 1.3 mm in that cell, above
-        # its 0.5 mm noise: sigma_t came out 2.6x too large).
-        kw = dict(noise="estimate", noise_groups=NOISE_GROUPS,
-                  noise_floor=jnp.stack([1e-7 * w1[0], floor_t * w1[3]]))
-    return least_squares(residual_fn, xs, data, weights=w, method="lm", max_steps=max_steps,
-                         recentre=recentre, normal_equations=normal_equations, **kw)
+        # floor_t in those units (floor_t itself there meant 1e-7 length^2, 1.3 mm in that cell,
+        # above its 0.5 mm noise: sigma_t came out 2.6x too large).
+        kw = dict(
+            noise="estimate",
+            noise_groups=NOISE_GROUPS,
+            noise_floor=jnp.stack([1e-7 * w1[0], floor_t * w1[3]]),
+        )
+    return least_squares(
+        residual_fn,
+        xs,
+        data,
+        weights=w,
+        method="lm",
+        max_steps=max_steps,
+        recentre=recentre,
+        normal_equations=normal_equations,
+        **kw,
+    )
 
 
-def fit(residual_fn, x, data, noise, floor_t, max_steps, lm: bool, recentre: int = 1,
-        normal_equations=None):
+def fit(
+    residual_fn,
+    x,
+    data,
+    noise,
+    floor_t,
+    max_steps,
+    lm: bool,
+    recentre: int = 1,
+    normal_equations=None,
+):
     """Refine the start ``x`` (a tuple of poses) when ``lm``, else keep it, and linearise there.
 
     Returns ``(x, cov, std, rank, condition, s2, steps, code, residuals)``; rank and covariance by
@@ -121,10 +149,24 @@ def fit(residual_fn, x, data, noise, floor_t, max_steps, lm: bool, recentre: int
     """
     p = 6 * len(x)
     if lm:
-        sol = refine(residual_fn, x, data, noise, floor_t, max_steps, recentre=recentre,
-                     normal_equations=normal_equations)
+        sol = refine(
+            residual_fn,
+            x,
+            data,
+            noise,
+            floor_t,
+            max_steps,
+            recentre=recentre,
+            normal_equations=normal_equations,
+        )
         x = tuple(sol.x)
-        cov, std, rank, cond, s2 = sol.covariance, sol.std, sol.rank, sol.condition, sol.noise_variance
+        cov, std, rank, cond, s2 = (
+            sol.covariance,
+            sol.std,
+            sol.rank,
+            sol.condition,
+            sol.noise_variance,
+        )
         code, steps = sol.status_code, sol.num_steps
     else:
         r0 = residual_fn(tuple(Pose(T) for T in x), data)
@@ -227,9 +269,9 @@ def check_noise(noise):
 
 
 def check_stack(names_values, min_count):
-    """Validate equally long stacks of poses and snap them onto SE(3) (``_checks.rigid_poses``: 6-digit
-    or float32 rotations pass); return them as float64 arrays, the batch rank and the largest
-    correction applied."""
+    """Validate equally long stacks of poses and snap them onto SE(3) (``_checks.rigid_poses``:
+    6-digit or float32 rotations pass); return them as float64 arrays, the batch rank and the
+    largest correction applied."""
     arrays, correction = [], 0.0
     for name, value in names_values:
         fixed, corr = _checks.rigid_poses(name, value, min_count=min_count)
@@ -237,7 +279,9 @@ def check_stack(names_values, min_count):
         correction = max(correction, corr)
     shapes = {a.shape for a in arrays}
     if len(shapes) != 1:
-        desc = ", ".join(f"{n} {tuple(a.shape)}" for (n, _), a in zip(names_values, arrays))
+        desc = ", ".join(
+            f"{n} {tuple(a.shape)}" for (n, _), a in zip(names_values, arrays, strict=True)
+        )
         raise ValueError(f"pose stacks must have the same shape (..., N, 4, 4): got {desc}")
     return arrays, arrays[0].ndim - 3, correction
 
@@ -245,6 +289,18 @@ def check_stack(names_values, min_count):
 def undetermined_names(std, unknowns):
     """``"X rotation x, Y translation z"``: tangent coordinates with infinite variance."""
     std = np.asarray(std)
-    axes = ["rotation x", "rotation y", "rotation z", "translation x", "translation y", "translation z"]
-    out = [f"{u} {axes[k]}" for i, u in enumerate(unknowns) for k in range(6) if not np.isfinite(std[6 * i + k])]
+    axes = [
+        "rotation x",
+        "rotation y",
+        "rotation z",
+        "translation x",
+        "translation y",
+        "translation z",
+    ]
+    out = [
+        f"{u} {axes[k]}"
+        for i, u in enumerate(unknowns)
+        for k in range(6)
+        if not np.isfinite(std[6 * i + k])
+    ]
     return ", ".join(out)

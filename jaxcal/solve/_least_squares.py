@@ -48,7 +48,8 @@ def least_squares(
     *,
     method: str = "lm",
     jacobian: Callable[[Any, Any], tuple[jax.Array, jax.Array]] | None = None,
-    normal_equations: Callable[[Any, Any, jax.Array], tuple[jax.Array, jax.Array, jax.Array]] | None = None,
+    normal_equations: Callable[[Any, Any, jax.Array], tuple[jax.Array, jax.Array, jax.Array]]
+    | None = None,
     weights=None,
     noise: str = "estimate",
     noise_groups: tuple[int, ...] | None = None,
@@ -78,8 +79,8 @@ def least_squares(
         method: ``"lm"`` (Levenberg-Marquardt) or ``"gn"`` (Gauss-Newton).
         jacobian: optional ``(x, args) -> (r, J)``: the unweighted residual and its Jacobian,
             shape ``r.shape + (p,)``, in the tangent coordinates of the unknowns at ``x`` (a pose's
-            right perturbation ``[rotation, translation]``, in the order of ``x0``'s leaves). It only
-            steers the iterations and gives the covariance; check it against ``jax.jacfwd``.
+            right perturbation ``[rotation, translation]``, in the order of ``x0``'s leaves). It
+            only steers the iterations and gives the covariance; check it against ``jax.jacfwd``.
         normal_equations: optional ``(x, args, weights) -> (r, H, g)``: the unweighted residual and
             the weighted normal equations ``H = J^T W^2 J``, ``g = J^T W^2 r`` in the same tangent
             coordinates (``weights`` has the residual's shape). For residuals whose ``J^T J``
@@ -87,7 +88,8 @@ def least_squares(
             hand-eye pose residual); otherwise as ``jacobian``, which it replaces.
         weights: multiplies the residuals (broadcast to their shape), e.g. ``1/sigma`` per component
             or ``0`` for measurements left out (padding). Differentiable.
-        noise: ``"estimate"`` scales the covariance by ``s^2 = |r|^2/(m - p)``; ``"known"`` takes the
+        noise: ``"estimate"`` scales the covariance by ``s^2 = |r|^2/(m - p)``; ``"known"`` takes
+        the
             weighted residuals as whitened (unit variance), so ``s^2 = 1`` and ``cov = (J^T J)^-1``.
         noise_groups: with ``noise="estimate"`` and 2-D residuals, a group index per residual column
             (e.g. ``(0, 0, 0, 1, 1, 1)``); each group's noise standard deviation is estimated at a
@@ -97,14 +99,14 @@ def least_squares(
         noise_floor: per-group lower bound of those standard deviations (noise-free data then get
             finite weights).
         noise_at: ``"optimum"`` (above), or ``"start"``: estimate the group noise from the residuals
-            at ``x0`` instead, differentiably through ``x0`` (so pass a start computed from the data,
-            e.g. a closed form, and its gradient flows), and solve once: half the work when ``x0``
-            is already close (the estimate only sets the groups' relative weights; the reported
-            covariance is scaled by the final residuals either way).
+            at ``x0`` instead, differentiably through ``x0`` (so pass a start computed from the
+            data, e.g. a closed form, and its gradient flows), and solve once: half the work when
+            ``x0`` is already close (the estimate only sets the groups' relative weights; the
+            reported covariance is scaled by the final residuals either way).
         robust: ``None``, ``"huber"`` or ``"cauchy"``, by IRLS on residual blocks (``irls_steps``
-            reweightings). ``robust_threshold`` is in weighted-residual units per component; by default
-            the standard constant times a robust (median) scale of the residuals. The implicit
-            gradient treats the final IRLS weights as constants.
+            reweightings). ``robust_threshold`` is in weighted-residual units per component; by
+            default the standard constant times a robust (median) scale of the residuals. The
+            implicit gradient treats the final IRLS weights as constants.
         recentre: extra solves re-centred at the previous solution before the final one, for starts
             so far off that the chart at the start is poorly conditioned.
         max_steps: optimiser steps per solve. ``rtol``/``atol``: stop once a step's predicted cost
@@ -114,8 +116,8 @@ def least_squares(
         unit: length unit, used only by :meth:`Solution.summary`.
 
     Returns:
-        :class:`Solution`. Eagerly, bad input raises ``ValueError``; under ``jit``/``vmap`` problems are
-        reported in ``status_code`` instead.
+        :class:`Solution`. Eagerly, bad input raises ``ValueError``; under ``jit``/``vmap`` problems
+        are reported in ``status_code`` instead.
     """
     if jacobian is not None and normal_equations is not None:
         raise ValueError("give jacobian or normal_equations, not both")
@@ -132,11 +134,13 @@ def least_squares(
 
     names = tuple(_manifold.leaf_names(x0))
     dims = tuple(_manifold.leaf_dims(x0))
-    kinds = tuple("pose" if isinstance(leaf, _manifold.Pose) else "vector" for leaf in _manifold.leaves(x0))
+    kinds = tuple(
+        "pose" if isinstance(leaf, _manifold.Pose) else "vector" for leaf in _manifold.leaves(x0)
+    )
     p = sum(dims)
     eager = not _checks.is_traced(x0, args, weights)
     if eager:
-        for name, leaf in zip(names, _manifold.leaves(x0)):
+        for name, leaf in zip(names, _manifold.leaves(x0), strict=True):
             if isinstance(leaf, _manifold.Pose):
                 _checks.check_poses(f"initial guess {name}", leaf.T)
             else:
@@ -146,12 +150,15 @@ def least_squares(
 
     out_shape = jax.eval_shape(lambda x, a: jnp.asarray(residual_fn(x, a)), x0, args)
     if len(out_shape.shape) not in (1, 2):
-        raise ValueError(f"residual_fn must return shape (m,) or (n_blocks, d), got {out_shape.shape}")
+        raise ValueError(
+            f"residual_fn must return shape (m,) or (n_blocks, d), got {out_shape.shape}"
+        )
     if noise_groups is not None:
         noise_groups = tuple(int(g) for g in noise_groups)
         if len(out_shape.shape) != 2 or len(noise_groups) != out_shape.shape[1]:
             raise ValueError(
-                f"noise_groups needs one group per residual column, got {len(noise_groups)} groups for "
+                f"noise_groups needs one group per residual column, got "
+                f"{len(noise_groups)} groups for "
                 f"residuals of shape {out_shape.shape}"
             )
         if noise == "known":
@@ -159,12 +166,27 @@ def least_squares(
     m = int(np.prod(out_shape.shape))
     if eager and m < p:
         raise ValueError(f"{m} residuals cannot determine {p} unknowns: add measurements")
-    opts = _Options(method, noise, noise_groups, noise_scale, noise_at, robust, robust_threshold, irls_steps,
-                    recentre, max_steps, rtol, atol, rank_tol)
+    opts = _Options(
+        method,
+        noise,
+        noise_groups,
+        noise_scale,
+        noise_at,
+        robust,
+        robust_threshold,
+        irls_steps,
+        recentre,
+        max_steps,
+        rtol,
+        atol,
+        rank_tol,
+    )
     w = jnp.ones(out_shape.shape, out_shape.dtype) if weights is None else weights
     if jacobian is not None:
         normal_equations = _normal_from_jacobian(jacobian, m, p)
-    sol = _solve(residual_fn, normal_equations, x0, args, w, noise_floor, opts, names, dims, kinds, unit)
+    sol = _solve(
+        residual_fn, normal_equations, x0, args, w, noise_floor, opts, names, dims, kinds, unit
+    )
     if eager and int(sol.status_code) == _status.NONFINITE:
         raise ValueError(
             "least squares: residuals or solution not finite: check the data for NaN/inf and the "
@@ -207,8 +229,8 @@ def _tangent_jacobian(x_base, delta):
 
     For a pose it is the SE(3) right Jacobian ``Jr(d) = I - ad(d)/2 + ad(d)^2/6 + O(|d|^3)``
     (``ad(d) = [[phi^, 0], [rho^, phi^]]``), identity for vectors. The truncation only changes the
-    path: the stationary points (``J^T r = 0``) are those of the exact chart, and gradients come from
-    the residual itself.
+    path: the stationary points (``J^T r = 0``) are those of the exact chart, and gradients come
+    from the residual itself.
     """
     blocks, offset = [], 0
     for leaf in _manifold.leaves(x_base):
@@ -242,7 +264,8 @@ def _unknown_scale(x, p, dtype):
 
 
 def _group_sigmas(r, groups, n_groups, mask, p, median, floor):
-    """Per-group noise standard deviation of residuals ``r`` ``(n, d)`` over the rows in ``mask``."""
+    """Per-group noise standard deviation of residuals ``r`` ``(n, d)`` over the rows in
+    ``mask``."""
     g = jnp.asarray(groups)
     sig = []
     n_rows = jnp.maximum(jnp.sum(mask), 1.0)
@@ -265,14 +288,27 @@ def _group_sigmas(r, groups, n_groups, mask, p, median, floor):
 
 
 @eqx.filter_jit
-def _solve(residual_fn, normal, x0, args, weights, noise_floor, opts: _Options, names, dims, kinds,
-           unit) -> Solution:
-    (method, noise, noise_groups, noise_scale, noise_at, robust, robust_threshold, irls_steps, recentre,
-     max_steps, rtol, atol, rank_tol) = opts
+def _solve(
+    residual_fn, normal, x0, args, weights, noise_floor, opts: _Options, names, dims, kinds, unit
+) -> Solution:
+    (
+        method,
+        noise,
+        noise_groups,
+        noise_scale,
+        noise_at,
+        robust,
+        robust_threshold,
+        irls_steps,
+        recentre,
+        max_steps,
+        rtol,
+        atol,
+        rank_tol,
+    ) = opts
     p = sum(dims)
     out = jax.eval_shape(lambda x: jnp.asarray(residual_fn(x, args)), x0)
     r_shape = out.shape
-    m = int(np.prod(r_shape))
     n_blocks = r_shape[0]
     block_dim = 1 if len(r_shape) == 1 else r_shape[1]
     w0 = jnp.broadcast_to(jnp.asarray(weights, out.dtype), r_shape)
@@ -289,6 +325,7 @@ def _solve(residual_fn, normal, x0, args, weights, noise_floor, opts: _Options, 
         return weighted(_manifold.retract(base, delta), data, w_all).ravel()
 
     if normal is not None:
+
         def chart_normal(delta, chart_args):
             base, data, w_all = chart_args
             r, H, g = normal(_manifold.retract(base, delta), data, w_all)
@@ -297,8 +334,13 @@ def _solve(residual_fn, normal, x0, args, weights, noise_floor, opts: _Options, 
     else:
         chart_normal = None
 
-    solver = NormalGaussNewton(rtol=rtol, atol=atol, damping=(method == "lm"), normal_fn=chart_normal,
-                               xscale=_unknown_scale(jax.lax.stop_gradient(x0), p, out.dtype))
+    solver = NormalGaussNewton(
+        rtol=rtol,
+        atol=atol,
+        damping=(method == "lm"),
+        normal_fn=chart_normal,
+        xscale=_unknown_scale(jax.lax.stop_gradient(x0), p, out.dtype),
+    )
     adjoint = optx.ImplicitAdjoint(linear_solver=DenseQR())
     zeros = jnp.zeros(p, dtype=out.dtype)
 
@@ -306,8 +348,15 @@ def _solve(residual_fn, normal, x0, args, weights, noise_floor, opts: _Options, 
         """One optimistix solve in the chart at ``x_base`` (not differentiated: the optimum does not
         depend on the chart); returns the estimate and optimistix's solution."""
         x_base = jax.lax.stop_gradient(x_base)
-        sol = optx.least_squares(chart_fn, solver, zeros, (x_base, data, w_all), max_steps=max_steps,
-                                 throw=False, adjoint=adjoint)
+        sol = optx.least_squares(
+            chart_fn,
+            solver,
+            zeros,
+            (x_base, data, w_all),
+            max_steps=max_steps,
+            throw=False,
+            adjoint=adjoint,
+        )
         return _manifold.retract(x_base, sol.value), sol
 
     def robust_weights_at(x, w_all):
@@ -331,8 +380,15 @@ def _solve(residual_fn, normal, x0, args, weights, noise_floor, opts: _Options, 
     def whitened(x, w_g):
         del w_g
         r_w = weighted(x, args, w0).reshape(n_blocks, block_dim)
-        sig = _group_sigmas(r_w, noise_groups, max(noise_groups) + 1, row_live, p,
-                            noise_scale == "median" or robust is not None, noise_floor)
+        sig = _group_sigmas(
+            r_w,
+            noise_groups,
+            max(noise_groups) + 1,
+            row_live,
+            p,
+            noise_scale == "median" or robust is not None,
+            noise_floor,
+        )
         return w0 / sig[jnp.asarray(noise_groups)][None, :]
 
     def stage(k, carry):
@@ -342,8 +398,9 @@ def _solve(residual_fn, normal, x0, args, weights, noise_floor, opts: _Options, 
         if noise_groups is not None and not at_start:
             w_g = jax.lax.cond(k == n_pre, whitened, lambda x, w_g: w_g, x, w_g)
         if robust is not None:
-            bw = jax.lax.cond(k >= n_pre, robust_weights_at, lambda x, w_g: jnp.ones(n_blocks, out.dtype),
-                              x, w_g)
+            bw = jax.lax.cond(
+                k >= n_pre, robust_weights_at, lambda x, w_g: jnp.ones(n_blocks, out.dtype), x, w_g
+            )
         else:
             bw = jnp.ones(n_blocks, out.dtype)
         x_new, sol = run(x, args, w_g * jnp.sqrt(bw).reshape(row_shape))
@@ -362,13 +419,15 @@ def _solve(residual_fn, normal, x0, args, weights, noise_floor, opts: _Options, 
     block_w = jax.lax.stop_gradient(block_w)
     w_all = w_g * jnp.sqrt(block_w).reshape(row_shape)
 
-    # Covariance from the Jacobian at the estimate, in its own right tangents ([rotation, translation]: docs/conventions.md),
-    # evaluated afresh (not taken from the solver's state) so that it is differentiable too: the
-    # reported 1-sigma has a gradient (study.predicted_std_sensitivity).
+    # Covariance from the Jacobian at the estimate, in its own right tangents ([rotation,
+    # translation]: docs/conventions.md), evaluated afresh (not taken from the solver's state) so
+    # that it is differentiable too: the reported 1-sigma has a gradient
+    # (study.predicted_std_sensitivity).
     if normal is not None:
         r_u, info, _ = normal(x_hat, args, w_all)
         r = (r_u * w_all).ravel()
     else:
+
         def at_estimate(delta):
             return weighted(_manifold.retract(x_hat, delta), args, w_all).ravel()
 
@@ -384,12 +443,16 @@ def _solve(residual_fn, normal, x0, args, weights, noise_floor, opts: _Options, 
     cov, std, rank, condition = covariance_from_information(info, s2, rank_tol)
 
     finite = jnp.all(jnp.isfinite(r)) & jnp.all(
-        jnp.asarray([jnp.all(jnp.isfinite(jnp.asarray(leaf))) for leaf in jax.tree_util.tree_leaves(x_hat)])
+        jnp.asarray(
+            [jnp.all(jnp.isfinite(jnp.asarray(leaf))) for leaf in jax.tree_util.tree_leaves(x_hat)]
+        )
     )
     code = jnp.where(
         ~finite,
         _status.NONFINITE,
-        jnp.where(rank < p, _status.RANK_DEFICIENT, jnp.where(converged, _status.OK, _status.MAX_STEPS)),
+        jnp.where(
+            rank < p, _status.RANK_DEFICIENT, jnp.where(converged, _status.OK, _status.MAX_STEPS)
+        ),
     ).astype(jnp.int32)
 
     return Solution(
