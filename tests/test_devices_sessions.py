@@ -180,7 +180,6 @@ def test_loop_url() -> None:
     np.testing.assert_allclose(got[0].record.T[:3, :3] @ [0, 0, 1], [1, 0, 0], atol=1e-12)  # Ry(90): z -> x
 
 
-@pytest.mark.slow  # KNOWN FLAKY: failed once in a full `make test` (received run not contiguous with the log)
 def test_ild1700_receive_only_cable_falls_back_to_listening() -> None:
     """A sensor whose RX is not wired streams but never answers: the session warns, listens
     (info None) and delivers the simulator's readings; without a measuring range it says why."""

@@ -86,9 +86,26 @@ class PtySimulator:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._connected_at = 0.0
-        self.log: list[tuple[int, bytes]] = []  # (connection, intact frame) when keep_log is set
+        # (connection, intact frame) when keep_log is set. A frame reaches the client the moment it
+        # is written, so it is logged under a lock held across the write: a reader of `log` (which
+        # takes the lock) sees every frame a client can have received.
+        self._log: list[tuple[int, bytes]] = []
+        self._log_lock = threading.Lock()
         self.keep_log = False
         self._open_pty()
+
+    @property
+    def log(self) -> list[tuple[int, bytes]]:
+        """A snapshot of the logged ``(connection, intact frame)`` pairs, consistent with what has
+        reached the pty: a frame already written is in it (the simulator thread may otherwise be
+        between the write and the log entry when the client has already decoded the frame)."""
+        with self._log_lock:
+            return list(self._log)
+
+    @log.setter
+    def log(self, value: list[tuple[int, bytes]]) -> None:
+        with self._log_lock:
+            self._log = list(value)
 
     # -- pty management ----------------------------------------------------------------------
     def _open_pty(self) -> None:
@@ -153,22 +170,23 @@ class PtySimulator:
             g = self.noise()
             if g and self._write(g):
                 self.stats.garbage_bytes += len(g)
-        if faults and len(data) > 1 and self._chance(f.split):
-            cut = int(self.rng.integers(1, len(data)))
-            ok = self._write(data[:cut])
+        with self._log_lock:  # the write and its log entry are one step for readers of `log`
+            if faults and len(data) > 1 and self._chance(f.split):
+                cut = int(self.rng.integers(1, len(data)))
+                ok = self._write(data[:cut])
+                if ok:
+                    self.stats.splits += 1
+                    time.sleep(float(self.rng.uniform(0.001, 0.01)))
+                    ok = self._write(data[cut:], force=True)
+            else:
+                ok = self._write(data)
             if ok:
-                self.stats.splits += 1
-                time.sleep(float(self.rng.uniform(0.001, 0.01)))
-                ok = self._write(data[cut:], force=True)
-        else:
-            ok = self._write(data)
-        if ok:
-            self.stats.frames_sent += 1
-            self.stats.frames_corrupted += damaged
-            if self.keep_log and not damaged:
-                self.log.append((self.stats.connections, frame))
-        else:
-            self.stats.frames_unsent += 1
+                self.stats.frames_sent += 1
+                self.stats.frames_corrupted += damaged
+                if self.keep_log and not damaged:
+                    self._log.append((self.stats.connections, frame))
+            else:
+                self.stats.frames_unsent += 1
         return ok
 
     def _write(self, data: bytes, force: bool = False) -> bool:
