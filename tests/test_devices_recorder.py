@@ -131,3 +131,40 @@ def test_write_accepts_a_plain_mapping_and_rejects_other_types(tmp_path) -> None
     assert got[1]["t"] == 4.0 and got[1]["device"] == "robot" and got[1]["frame"] == 3
     assert got[2]["t"] == 5.0 and got[2]["device"] == "ild1700" and got[2]["frame"] == 9
     assert got[3]["t"] == 6.0 and abs(got[0]["t"] - time.time()) < 60
+
+
+def test_concurrent_syncs_keep_the_order(tmp_path, monkeypatch) -> None:
+    """A caller's sync() beside the background one (slow disk writes): lines stay in order, none lost."""
+    import random
+    import threading
+
+    from jaxcal.devices import _recorder
+
+    class SlowOS:
+        def __getattr__(self, name):
+            return getattr(os, name)
+
+        def write(self, fd, data):
+            time.sleep(random.random() * 0.002)  # the disk is slow; other threads run meanwhile
+            return os.write(fd, data)
+
+    monkeypatch.setattr(_recorder, "os", SlowOS())
+    for k in range(5):
+        path = tmp_path / f"r{k}.jsonl"
+        rec = Recorder(path, sync_interval_s=0.002)
+        done = threading.Event()
+
+        def writer(rec=rec, done=done):
+            for i in range(2000):
+                rec.write({"i": i})
+                if i % 50 == 0:
+                    time.sleep(0.0005)
+            done.set()
+
+        th = threading.Thread(target=writer)
+        th.start()
+        while not done.is_set():
+            rec.sync()
+        th.join()
+        rec.close()
+        assert [row["n"] for row in read_recording(path)] == list(range(2000))

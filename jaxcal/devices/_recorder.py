@@ -59,7 +59,10 @@ class Recorder:
         self.path = os.fspath(path)
         self.sync_interval_s = float(sync_interval_s)
         self._on_sync = on_sync
-        self._lock = threading.Lock()
+        self._lock = threading.Lock()  # the pending batch (short: write() never waits on the disk)
+        # One sync at a time: two concurrent syncs (the background thread and a caller's sync())
+        # could each take a batch and write the later one first, reordering the file.
+        self._sync_lock = threading.Lock()
         self._pending: list[bytes] = []
         self._error: BaseException | None = None
         self._n = 0
@@ -144,15 +147,16 @@ class Recorder:
 
     def sync(self) -> None:
         """Write the pending batch and fsync it now."""
-        with self._lock:
-            batch, self._pending = self._pending, []
-            n = self._n
-        if batch:
-            data = b"".join(batch)
-            while data:  # os.write may write less than asked
-                data = data[os.write(self._fd, data) :]
-            os.fsync(self._fd)
-        self.n_synced = n
+        with self._sync_lock:
+            with self._lock:
+                batch, self._pending = self._pending, []
+                n = self._n
+            if batch:
+                data = b"".join(batch)
+                while data:  # os.write may write less than asked
+                    data = data[os.write(self._fd, data) :]
+                os.fsync(self._fd)
+            self.n_synced = n
         if self._on_sync is not None and batch:
             self._on_sync(n)
 
