@@ -22,14 +22,10 @@ demo: $(VENV)/.stamp-base
 
 # What CI runs before the tests: ruff's lint rules and formatting (configured in pyproject.toml).
 LINT_PATHS := jaxcal tests bench examples
-# Temporary (issue 17): files under edit elsewhere, not yet formatted/fixed; empty this list
-# after `ruff format $(LINT_PATHS) && ruff check --fix $(LINT_PATHS)` has been run on them.
-LINT_PENDING := jaxcal/solve,jaxcal/handeye,jaxcal/geometry/_groove.py,jaxcal/devices,tests/test_axbycz_stats.py,tests/test_geometry_groove.py,tests/test_gradients.py,tests/test_devices_*.py
-LINT_EXCLUDE := $(if $(LINT_PENDING),--extend-exclude '$(LINT_PENDING)')
 
 lint: $(VENV)/.stamp-test
-	$(BIN)/ruff check $(LINT_EXCLUDE) $(LINT_PATHS)
-	$(BIN)/ruff format --check $(LINT_EXCLUDE) $(LINT_PATHS)
+	$(BIN)/ruff check $(LINT_PATHS)
+	$(BIN)/ruff format --check $(LINT_PATHS)
 
 # The suite CI runs (~10 min on 2 cores); the long statistical and gradient checks are `slow`.
 # Tests check answers, not speed: XLA's backend optimisation off compiles the solvers ~30 % faster.

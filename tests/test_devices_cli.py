@@ -25,8 +25,12 @@ def test_help_and_usage_errors(capsys) -> None:
 
 
 def start_simulator(device: str, *extra: str) -> tuple[subprocess.Popen, str]:
-    proc = subprocess.Popen([sys.executable, "-m", "jaxcal.devices", "simulate", device, "--duration", "20", *extra],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "jaxcal.devices", "simulate", device, "--duration", "20", *extra],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     path = proc.stdout.readline().strip()
     assert path, proc.stderr.read()
     return proc, path
@@ -48,7 +52,12 @@ def test_simulate_then_record(tmp_path, capsys) -> None:
     try:
         assert os.path.islink(path)
         out = tmp_path / "robot.jsonl"
-        assert record_command(["--device", "robot", "--port", path, "--out", str(out), "--duration", "1.2"]) == 0
+        assert (
+            record_command(
+                ["--device", "robot", "--port", path, "--out", str(out), "--duration", "1.2"]
+            )
+            == 0
+        )
         err = capsys.readouterr().err
         assert "samples" in err and "/s" in err and "bad checksums" in err
         rows = read_recording(out)
@@ -66,20 +75,55 @@ def test_record_polaris_by_module(tmp_path) -> None:
         rom = tmp_path / "tool.rom"
         rom.write_bytes(b"\x01" * 100)
         out = tmp_path / "cam.jsonl"
-        rc = subprocess.run([sys.executable, "-m", "jaxcal.devices", "record", "--device", "polaris", "--port", path,
-                             "--out", str(out), "--duration", "1.0", "--tool", str(rom), "--no-break", "--quiet"],
-                            capture_output=True, text=True, timeout=30)
+        rc = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "jaxcal.devices",
+                "record",
+                "--device",
+                "polaris",
+                "--port",
+                path,
+                "--out",
+                str(out),
+                "--duration",
+                "1.0",
+                "--tool",
+                str(rom),
+                "--no-break",
+                "--quiet",
+            ],
+            capture_output=True,
+            text=True,
+            timeout=30,
+        )
         assert rc.returncode == 0, rc.stderr
         rows = read_recording(out)
-        assert len(rows) > 20 and all(r["data"]["handles"]["0A"]["status"] in ("ok", "missing") for r in rows)
+        assert len(rows) > 20 and all(
+            r["data"]["handles"]["0A"]["status"] in ("ok", "missing") for r in rows
+        )
     finally:
         stop_simulator(proc)
 
 
 def test_record_reports_unreachable_port(tmp_path, capsys) -> None:
     t0 = time.monotonic()
-    rc = record_command(["--device", "ild1700", "--port", str(tmp_path / "nope"), "--out", str(tmp_path / "x.jsonl"),
-                         "--duration", "1", "--quiet", "--reconnect-timeout", "0.5"])
+    rc = record_command(
+        [
+            "--device",
+            "ild1700",
+            "--port",
+            str(tmp_path / "nope"),
+            "--out",
+            str(tmp_path / "x.jsonl"),
+            "--duration",
+            "1",
+            "--quiet",
+            "--reconnect-timeout",
+            "0.5",
+        ]
+    )
     assert rc == 1 and "jaxcal record" in capsys.readouterr().err
     assert time.monotonic() - t0 < 5
 
@@ -87,8 +131,25 @@ def test_record_reports_unreachable_port(tmp_path, capsys) -> None:
 def test_record_stops_cleanly_on_sigterm(tmp_path) -> None:
     proc, path = start_simulator("ild1700", "--rate", "500")
     out = tmp_path / "laser.jsonl"
-    rec = subprocess.Popen([sys.executable, "-m", "jaxcal.devices", "record", "--device", "ild1700", "--port", path,
-                            "--out", str(out), "--sample-rate", "500"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    rec = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "jaxcal.devices",
+            "record",
+            "--device",
+            "ild1700",
+            "--port",
+            path,
+            "--out",
+            str(out),
+            "--sample-rate",
+            "500",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         deadline = time.monotonic() + 20
         while time.monotonic() < deadline and (not out.exists() or out.stat().st_size < 2000):
@@ -110,7 +171,7 @@ def test_record_stops_cleanly_on_sigterm(tmp_path) -> None:
 
 
 def test_collect_command(tmp_path, capsys) -> None:
-    from jaxcal.devices import Recorder, encode_robot_pose
+    from jaxcal.devices import Recorder
     from jaxcal.devices._cli import collect_command
 
     assert collect_command(["--help"]) == 0
@@ -119,23 +180,57 @@ def test_collect_command(tmp_path, capsys) -> None:
     with Recorder(rec_path) as rec:
         for i in range(100):
             x = 500.0 if i < 50 else 500.0 + (i - 50)
-            rec.write(data={"seq": i, "time_ms": 10 * i, "xyzabc": [x, 0.0, 300.0, 0.0, 0.0, 180.0]},
-                      t=100.0 + 0.01 * i, device="robot", frame=i)
+            rec.write(
+                data={"seq": i, "time_ms": 10 * i, "xyzabc": [x, 0.0, 300.0, 0.0, 0.0, 180.0]},
+                t=100.0 + 0.01 * i,
+                device="robot",
+                frame=i,
+            )
         for k in range(30):
-            h = {"status": "ok", "quaternion": [1.0, 0.0, 0.0, 0.0], "translation": [0.0, 0.0, -1000.0 - k],
-                 "rms": 0.1, "port_status": 0x31, "frame": k}
-            rec.write(data={"frame": k, "system_status": 0, "handles": {"0A": h}}, t=100.0 + 0.033 * k,
-                      device="polaris", frame=k)
+            h = {
+                "status": "ok",
+                "quaternion": [1.0, 0.0, 0.0, 0.0],
+                "translation": [0.0, 0.0, -1000.0 - k],
+                "rms": 0.1,
+                "port_status": 0x31,
+                "frame": k,
+            }
+            rec.write(
+                data={"frame": k, "system_status": 0, "handles": {"0A": h}},
+                t=100.0 + 0.033 * k,
+                device="polaris",
+                frame=k,
+            )
     robot, cam = tmp_path / "robot.csv", tmp_path / "cam.json"
-    assert collect_command(["hand-eye", str(rec_path), "--robot", str(robot), "--tracker", str(cam),
-                            "--stations", "--min-station", "0.2"]) == 0
+    assert (
+        collect_command(
+            [
+                "hand-eye",
+                str(rec_path),
+                "--robot",
+                str(robot),
+                "--tracker",
+                str(cam),
+                "--stations",
+                "--min-station",
+                "0.2",
+            ]
+        )
+        == 0
+    )
     assert "wrote 1 pose pairs" in capsys.readouterr().err
     rows = np.loadtxt(robot, delimiter=",", skiprows=1, ndmin=2)
     np.testing.assert_allclose(rows[0, 1:4], [500.0, 0.0, 300.0])
     obj = json.loads(cam.read_text())
-    # The robot stands still from t=100.00 to 100.50 (samples 0..50), less 0.05 s settling at each end.
+    # The robot stands still from t=100.00 to 100.50 (samples 0..50), less 0.05 s settling at each
+    # end.
     inside = [k for k in range(30) if 100.05 <= 100.0 + 0.033 * k <= 100.45]
     expected_z = np.mean([-1000.0 - k for k in inside])
     assert len(inside) == 12 and obj["unit"] == "mm"
     np.testing.assert_allclose(obj["poses"][0][2][3], expected_z)
-    assert collect_command(["hand-eye", str(tmp_path / "missing.jsonl"), "--robot", "a.csv", "--tracker", "b.csv"]) == 1
+    assert (
+        collect_command(
+            ["hand-eye", str(tmp_path / "missing.jsonl"), "--robot", "a.csv", "--tracker", "b.csv"]
+        )
+        == 1
+    )

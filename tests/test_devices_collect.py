@@ -45,7 +45,9 @@ def test_interpolation_exact_on_constant_rate_motion() -> None:
     ok, T = interpolate_poses(t, trajectory(t), at, max_gap_s=0.02)
     assert ok.tolist() == [True, True, True, True, False, False]  # nothing outside the samples
     np.testing.assert_allclose(T, trajectory(at[ok]), atol=1e-12)
-    ok, T = interpolate_poses(t, trajectory(t), np.array([0.504, 0.506, 3.0]), method="nearest", max_gap_s=0.01)
+    ok, T = interpolate_poses(
+        t, trajectory(t), np.array([0.504, 0.506, 3.0]), method="nearest", max_gap_s=0.01
+    )
     assert ok.tolist() == [True, True, False]
     np.testing.assert_allclose(T, trajectory(np.array([0.50, 0.51])), atol=1e-12)
 
@@ -82,8 +84,14 @@ def test_file_formats(tmp_path) -> None:
 def test_recorded_robot_and_tracker_pair_to_scene_truth(tmp_path) -> None:
     scene = Scene(period_s=20.0)
     out = tmp_path / "cell.jsonl"
-    with RobotSimulator(rate_hz=250.0, scene=scene) as rsim, PolarisSimulator(scene=scene, occlusion_s=0.0) as psim:
-        with RobotPoseStream(rsim.path) as robot, PolarisTracker(psim.path, tools=[b"marker"], break_wait_s=0.0) as cam:
+    with (
+        RobotSimulator(rate_hz=250.0, scene=scene) as rsim,
+        PolarisSimulator(scene=scene, occlusion_s=0.0) as psim,
+    ):
+        with (
+            RobotPoseStream(rsim.path) as robot,
+            PolarisTracker(psim.path, tools=[b"marker"], break_wait_s=0.0) as cam,
+        ):
             with Recorder(out) as rec:
                 counts = record([robot, cam], rec, duration_s=1.5)
     assert counts["robot"] > 200 and counts["polaris"] > 50
@@ -91,13 +99,18 @@ def test_recorded_robot_and_tracker_pair_to_scene_truth(tmp_path) -> None:
         n = collect_hand_eye(out, tmp_path / "robot.csv", tmp_path / "tracker.csv", clock=clock)
         assert n > 50
         err_t, err_r = hand_eye_errors(scene, tmp_path, n)
-        print(f"\n[pairing, {clock} clock] {n} pairs, translation error median {np.median(err_t):.3f} mm, "
-              f"max {err_t.max():.3f} mm, rotation max {err_r.max():.4f} deg")
+        print(
+            f"\n[pairing, {clock} clock] {n} pairs, translation error median "
+            f"{np.median(err_t):.3f} mm, "
+            f"max {err_t.max():.3f} mm, rotation max {err_r.max():.4f} deg"
+        )
         # Host-time jitter (a few ms at < 60 mm/s; more when the machine is busy) bounds the
         # disagreement on the host clock, so that is checked statistically; the devices' own clocks
         # remove it. A wrong pairing would be off by centimetres.
         if clock == "host":
-            assert np.median(err_t) < 1.0 and np.percentile(err_t, 90) < 3.0 and np.median(err_r) < 0.2
+            assert (
+                np.median(err_t) < 1.0 and np.percentile(err_t, 90) < 3.0 and np.median(err_r) < 0.2
+            )
         else:
             assert np.median(err_t) < 0.2 and err_t.max() < 0.5 and err_r.max() < 0.1
 
@@ -119,12 +132,21 @@ def hand_eye_errors(scene, tmp_path, n):
 def test_recorded_robot_and_laser_hit_the_table(tmp_path) -> None:
     scene = Scene(period_s=20.0)
     out = tmp_path / "laser.jsonl"
-    with RobotSimulator(rate_hz=250.0, scene=scene) as rsim, ILD1700Simulator(rate_hz=500.0, scene=scene) as lsim:
+    with (
+        RobotSimulator(rate_hz=250.0, scene=scene) as rsim,
+        ILD1700Simulator(rate_hz=500.0, scene=scene) as lsim,
+    ):
         with RobotPoseStream(rsim.path) as robot, ILD1700(lsim.path, sample_rate_hz=500.0) as laser:
             with Recorder(out) as rec:
                 record([robot, laser], rec, duration_s=1.2)
-    n = collect_laser(out, tmp_path / "poses.csv", tmp_path / "points.csv", T_flange_laser=scene.T_flange_laser,
-                      offset_mm=scene.laser_offset_mm, clock="device")
+    n = collect_laser(
+        out,
+        tmp_path / "poses.csv",
+        tmp_path / "points.csv",
+        T_flange_laser=scene.T_flange_laser,
+        offset_mm=scene.laser_offset_mm,
+        clock="device",
+    )
     assert n > 300
     P = np.loadtxt(tmp_path / "points.csv", delimiter=",", skiprows=1)
     # Every laser point lies on the table z = 0, up to ILD quantisation (~3 um) and what remains of
@@ -151,7 +173,7 @@ def test_files_read_back_by_jaxcal_io(tmp_path) -> None:
         assert s.unit == "mm"
 
 
-def eye_to_hand_problem(n: int, seed: int = 3) -> "FakeProblem":
+def eye_to_hand_problem(n: int, seed: int = 3) -> FakeProblem:
     """The fields of a ``jaxcal.sim.hand_eye_problem(..., setup="eye_to_hand")``, in metres, built
     with numpy (compiling the JAX generator would take longer than this whole test)."""
     from jaxcal.devices import euler_to_matrix
@@ -165,8 +187,15 @@ def eye_to_hand_problem(n: int, seed: int = 3) -> "FakeProblem":
 
     X = pose([0.2, -0.1, 1.5], [170, -5, 100])  # T_base_cam
     Y = pose([0.01, 0.02, 0.09], [10, 20, 30])  # T_gripper_target
-    G = np.array([pose(rng.uniform([0.3, -0.3, 0.2], [0.7, 0.3, 0.6]), rng.uniform(-40, 40, 3) + [0, 0, 180])
-                  for _ in range(n)])
+    G = np.array(
+        [
+            pose(
+                rng.uniform([0.3, -0.3, 0.2], [0.7, 0.3, 0.6]),
+                rng.uniform(-40, 40, 3) + [0, 0, 180],
+            )
+            for _ in range(n)
+        ]
+    )
     C = np.linalg.inv(X) @ G @ Y
     return FakeProblem(G, C, X, Y, G, C)
 
@@ -185,8 +214,14 @@ def test_scene_from_hand_eye_problem_checks_setup() -> None:
     scene = Scene.from_hand_eye_problem(p, dwell_s=1.0, move_s=1.0)
     np.testing.assert_allclose(scene.stations[:, :3, 3], p.T_base_gripper_true[:, :3, 3] * 1000)
     t0 = 3 * 2.0 * 1000  # a multiple of the tour's period: the start of station 0
-    assert scene.station_at(t0 + 0.5) == 0 and scene.station_at(t0 + 1.5) is None and scene.station_at(t0 + 2.5) == 1
-    np.testing.assert_allclose(scene.T_cam_marker(t0 + 0.5)[:3, 3], p.T_cam_target_true[0, :3, 3] * 1000, atol=1e-9)
+    assert (
+        scene.station_at(t0 + 0.5) == 0
+        and scene.station_at(t0 + 1.5) is None
+        and scene.station_at(t0 + 2.5) == 1
+    )
+    np.testing.assert_allclose(
+        scene.T_cam_marker(t0 + 0.5)[:3, 3], p.T_cam_target_true[0, :3, 3] * 1000, atol=1e-9
+    )
     swapped = p._replace(Y=np.linalg.inv(p.Y))  # not an eye-to-hand problem any more
     with pytest.raises(ValueError, match="eye_to_hand"):
         Scene.from_hand_eye_problem(swapped)
@@ -195,12 +230,24 @@ def test_scene_from_hand_eye_problem_checks_setup() -> None:
 def test_station_tour_collects_one_pair_per_station(tmp_path) -> None:
     scene = Scene.from_hand_eye_problem(eye_to_hand_problem(5), dwell_s=0.35, move_s=0.15)
     out = tmp_path / "tour.jsonl"
-    with RobotSimulator(rate_hz=250.0, scene=scene) as rsim, PolarisSimulator(scene=scene, occlusion_s=0.0) as psim:
-        with RobotPoseStream(rsim.path) as robot, PolarisTracker(psim.path, tools=[b"marker"], break_wait_s=0.0) as cam:
+    with (
+        RobotSimulator(rate_hz=250.0, scene=scene) as rsim,
+        PolarisSimulator(scene=scene, occlusion_s=0.0) as psim,
+    ):
+        with (
+            RobotPoseStream(rsim.path) as robot,
+            PolarisTracker(psim.path, tools=[b"marker"], break_wait_s=0.0) as cam,
+        ):
             with Recorder(out) as rec:
                 record([robot, cam], rec, duration_s=2.7)
-    n = collect_hand_eye(out, tmp_path / "robot.csv", tmp_path / "tracker.csv", stations=True,
-                         min_station_s=0.15, clock="device")
+    n = collect_hand_eye(
+        out,
+        tmp_path / "robot.csv",
+        tmp_path / "tracker.csv",
+        stations=True,
+        min_station_s=0.15,
+        clock="device",
+    )
     assert 3 <= n <= 6  # 5 stations in 2.5 s; the first and last stays may be cut short
     A = np.loadtxt(tmp_path / "robot.csv", delimiter=",", skiprows=1, ndmin=2)
     B = np.loadtxt(tmp_path / "tracker.csv", delimiter=",", skiprows=1, ndmin=2)
@@ -210,7 +257,7 @@ def test_station_tour_collects_one_pair_per_station(tmp_path) -> None:
     # Each station is one of the problem's, and the tracker pose is the truth for it (to the wire's
     # resolution: 1e-4 mm and deg on the robot line, float32 in BX).
     G = scene.stations
-    for Ta, Tb in zip(TA, TB):
+    for Ta, Tb in zip(TA, TB, strict=False):
         k = int(np.argmin(np.linalg.norm(G[:, :3, 3] - Ta[:3, 3], axis=1)))
         np.testing.assert_allclose(Ta, G[k], atol=1e-3)
         np.testing.assert_allclose(Tb, scene.T_cam_base @ G[k] @ scene.T_flange_marker, atol=2e-3)

@@ -8,8 +8,7 @@ import struct
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
-from hypothesis import strategies as st
+from hypothesis import given, settings, strategies as st
 
 from jaxcal.devices import (
     ILD1700Decoder,
@@ -66,8 +65,14 @@ def test_ild1700_exact_values() -> None:
     # The approximation for the 50 mm model.
     (r,) = dec.feed(ild_word(8000))
     assert r.distance_mm == pytest.approx(0.0031158 * 8000 - 0.5, abs=1e-3)
-    names = {16370: "no_object", 16372: "too_close", 16374: "too_far", 16376: "cannot_evaluate",
-             16378: "laser_off", 16380: "trigger_too_fast"}
+    names = {
+        16370: "no_object",
+        16372: "too_close",
+        16374: "too_far",
+        16376: "cannot_evaluate",
+        16378: "laser_off",
+        16380: "trigger_too_fast",
+    }
     assert [r.error for r in dec.feed(b"".join(ild_word(c) for c in names))] == list(names.values())
     assert encode_ild1700(12345) == ild_word(12345)
 
@@ -157,7 +162,9 @@ def test_ndi_short_replies_and_tx_exact() -> None:
         "0000"
     )
     dec = NDIDecoder()
-    recs = dec.feed(b"OKAYA896\r" + b"RESETBE6F\r" + text_reply("ERROR0D") + text_reply(tx) + text_reply("0A"))
+    recs = dec.feed(
+        b"OKAYA896\r" + b"RESETBE6F\r" + text_reply("ERROR0D") + text_reply(tx) + text_reply("0A")
+    )
     okay, reset, err, frame, text = recs
     assert (okay.kind, reset.kind, err.kind, err.code) == ("okay", "reset", "error", 0x0D)
     assert isinstance(frame, NDIFrame) and frame.frame == 0xA0B1 and frame.system_status == 0
@@ -193,7 +200,9 @@ def bx_bytes(handles) -> bytes:
     for hid, status, q, t, rms, port, frame in handles:
         body += bytes([hid, {"ok": 1, "missing": 2, "disabled": 4}[status]])
         if status == "ok":
-            body += b"".join(struct.pack("<f", v) for v in (*q, *t, rms)) + struct.pack("<II", port, frame)
+            body += b"".join(struct.pack("<f", v) for v in (*q, *t, rms)) + struct.pack(
+                "<II", port, frame
+            )
         elif status == "missing":
             body += struct.pack("<II", port, frame)
     body += b"\x00\x00"
@@ -236,14 +245,28 @@ def ndi_stream(draw):
         elif kind == "tx":
             frame, want = text_reply(tx_text(hs)), ("tx", hs)
         else:
-            hs = [(h[0], h[1], [v * 1e-4 for v in h[2]], [v * 1e-2 for v in h[3]], h[4] * 1e-4, h[5], h[6])
-                  for h in hs]
+            hs = [
+                (
+                    h[0],
+                    h[1],
+                    [v * 1e-4 for v in h[2]],
+                    [v * 1e-2 for v in h[3]],
+                    h[4] * 1e-4,
+                    h[5],
+                    h[6],
+                )
+                for h in hs
+            ]
             frame, want = bx_bytes(hs), ("bx", hs)
         corrupt = draw(st.integers(0, 4)) == 0
         if corrupt:
             # Flip bits of a CRC byte (not 0x20: that only changes the case of a hex digit).
             mask = draw(st.integers(1, 255).filter(lambda m: m != 0x20))
-            i = len(frame) - draw(st.integers(1, 2)) if kind == "bx" else len(frame) - 1 - draw(st.integers(1, 4))
+            i = (
+                len(frame) - draw(st.integers(1, 2))
+                if kind == "bx"
+                else len(frame) - 1 - draw(st.integers(1, 4))
+            )
             frame = frame[:i] + bytes([frame[i] ^ mask]) + frame[i + 1 :]
         data += draw(st.binary(max_size=6)) + frame
         if not corrupt:
@@ -287,15 +310,18 @@ def test_ndi_recovers_every_intact_reply(case) -> None:
     data, expected, cuts = case
     recs = feed_all(NDIDecoder(), data, cuts)
     assert len(recs) == len(expected)
-    for rec, want in zip(recs, expected):
+    for rec, want in zip(recs, expected, strict=False):
         check_ndi(rec, want)
 
 
 def test_ndi_library_encoders_match_the_protocol() -> None:
     from jaxcal.devices import NDIHandle
 
-    hs = [(1, "ok", [5000, -5000, 5000, -5000], [12345, -10, 100000], 1234, 0x31, 7),
-          (2, "missing", [0] * 4, [0] * 3, 0, 0x20, 7), (3, "disabled", [0] * 4, [0] * 3, 0, 0, 0)]
+    hs = [
+        (1, "ok", [5000, -5000, 5000, -5000], [12345, -10, 100000], 1234, 0x31, 7),
+        (2, "missing", [0] * 4, [0] * 3, 0, 0x20, 7),
+        (3, "disabled", [0] * 4, [0] * 3, 0, 0, 0),
+    ]
     lib = {
         1: NDIHandle("ok", (0.5, -0.5, 0.5, -0.5), (123.45, -0.1, 1000.0), 0.1234, 0x31, 7),
         2: NDIHandle("missing", port_status=0x20, frame=7),
@@ -327,17 +353,29 @@ def test_robot_exact_line_and_kuka_convention() -> None:
     # KUKA: R = Rz(a) Ry(b) Rx(c), checked against scipy's intrinsic ZYX.
     Rotation = pytest.importorskip("scipy.spatial.transform").Rotation
     R = euler_to_matrix(30.0, -40.0, 120.0, "kuka")
-    np.testing.assert_allclose(R, Rotation.from_euler("ZYX", [30, -40, 120], degrees=True).as_matrix(), atol=1e-14)
+    np.testing.assert_allclose(
+        R, Rotation.from_euler("ZYX", [30, -40, 120], degrees=True).as_matrix(), atol=1e-14
+    )
     R = euler_to_matrix(30.0, -40.0, 120.0, "staubli")
-    np.testing.assert_allclose(R, Rotation.from_euler("XYZ", [30, -40, 120], degrees=True).as_matrix(), atol=1e-14)
+    np.testing.assert_allclose(
+        R, Rotation.from_euler("XYZ", [30, -40, 120], degrees=True).as_matrix(), atol=1e-14
+    )
     R = euler_to_matrix(30.0, -40.0, 120.0, "rotvec")
-    np.testing.assert_allclose(R, Rotation.from_rotvec(np.deg2rad([30, -40, 120])).as_matrix(), atol=1e-14)
-    assert encode_robot_pose(42, 123456, (100.5, -20.25, 300.0, 90.0, 0.0, 0.0), decimals=2) == robot_line(
-        "P,42,123456,100.50,-20.25,300.00,90.00,0.00,0.00")
+    np.testing.assert_allclose(
+        R, Rotation.from_rotvec(np.deg2rad([30, -40, 120])).as_matrix(), atol=1e-14
+    )
+    assert encode_robot_pose(
+        42, 123456, (100.5, -20.25, 300.0, 90.0, 0.0, 0.0), decimals=2
+    ) == robot_line("P,42,123456,100.50,-20.25,300.00,90.00,0.00,0.00")
 
 
 @FAST
-@given(st.floats(-179, 179), st.floats(-89, 89), st.floats(-179, 179), st.sampled_from(["kuka", "staubli"]))
+@given(
+    st.floats(-179, 179),
+    st.floats(-89, 89),
+    st.floats(-179, 179),
+    st.sampled_from(["kuka", "staubli"]),
+)
 def test_euler_round_trip(a: float, b: float, c: float, conv: str) -> None:
     R = euler_to_matrix(a, b, c, conv)
     np.testing.assert_allclose(euler_to_matrix(*matrix_to_euler(R, conv), conv), R, atol=1e-12)
@@ -362,7 +400,7 @@ def robot_stream(draw):
     data, expected = b"", []
     for _ in range(n):
         seq, ms = draw(st.integers(0, 10**9)), draw(st.integers(0, 10**12))
-        vals = [decimal_text(draw(st.integers(-10**7, 10**7))) for _ in range(6)]
+        vals = [decimal_text(draw(st.integers(-(10**7), 10**7))) for _ in range(6)]
         line = robot_line(f"P,{seq},{ms}," + ",".join(vals))
         corrupt = draw(st.integers(0, 4)) == 0
         if corrupt:

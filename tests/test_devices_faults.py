@@ -32,8 +32,10 @@ def deliver(decoder, stream: bytes, rng: np.random.Generator) -> list:
 
 
 def figures(name: str, sent: int, corrupted: int, recovered: int, counter: int) -> None:
-    print(f"\n[{name}] frames sent {sent}, damaged {corrupted}, intact {sent - corrupted}, "
-          f"recovered {recovered}, dropped as corrupt {counter}")
+    print(
+        f"\n[{name}] frames sent {sent}, damaged {corrupted}, intact {sent - corrupted}, "
+        f"recovered {recovered}, dropped as corrupt {counter}"
+    )
 
 
 def test_robot_stream_fault_injection() -> None:
@@ -65,8 +67,14 @@ def random_handles(rng: np.random.Generator, frame: int) -> dict[int, NDIHandle]
         if status == "ok":
             q = rng.normal(size=4)
             q = q / np.linalg.norm(q) * (1 if q[0] >= 0 else -1)
-            out[hid] = NDIHandle("ok", tuple(np.round(q, 4)), tuple(np.round(rng.uniform(-2000, 2000, 3), 2)),
-                                 float(np.round(rng.uniform(0, 1), 4)), 0x31, frame)
+            out[hid] = NDIHandle(
+                "ok",
+                tuple(np.round(q, 4)),
+                tuple(np.round(rng.uniform(-2000, 2000, 3), 2)),
+                float(np.round(rng.uniform(0, 1), 4)),
+                0x31,
+                frame,
+            )
         elif status == "missing":
             out[hid] = NDIHandle("missing", port_status=0x31, frame=frame)
         else:
@@ -93,8 +101,12 @@ def test_ndi_fault_injection() -> None:
     dec = NDIDecoder()
     got = deliver(dec, stream, rng)
     assert len(got) == len(intact)
-    for rec, (frame, source, handles) in zip(got, intact):
-        assert isinstance(rec, NDIFrame) and rec.source == source and list(rec.handles) == list(handles)
+    for rec, (_frame, source, handles) in zip(got, intact, strict=False):
+        assert (
+            isinstance(rec, NDIFrame)
+            and rec.source == source
+            and list(rec.handles) == list(handles)
+        )
         for hid, h in handles.items():
             r = rec.handles[hid]
             assert (r.status, r.port_status, r.frame) == (h.status, h.port_status, h.frame)
@@ -102,8 +114,12 @@ def test_ndi_fault_injection() -> None:
                 f = np.float32 if source == "bx" else float
                 # TX carries 4 decimals (q) and 2 (mm) exactly as generated; BX carries float32.
                 tol = 0 if source == "tx" else 1e-3
-                np.testing.assert_allclose(r.quaternion, [f(v) for v in h.quaternion], rtol=0, atol=tol or 1e-12)
-                np.testing.assert_allclose(r.translation, [f(v) for v in h.translation], rtol=0, atol=tol or 1e-9)
+                np.testing.assert_allclose(
+                    r.quaternion, [f(v) for v in h.quaternion], rtol=0, atol=tol or 1e-12
+                )
+                np.testing.assert_allclose(
+                    r.translation, [f(v) for v in h.translation], rtol=0, atol=tol or 1e-9
+                )
     assert dec.crc_errors >= damaged
     figures("ndi (tx+bx)", N, damaged, len(got), dec.crc_errors)
 
@@ -114,7 +130,9 @@ def test_ild1700_fault_injection() -> None:
     for _ in range(N):
         raw = int(rng.integers(0, 16384))
         word = encode_ild1700(raw)
-        if last_ok and rng.random() < P_NOISE:  # noise of low bytes only, never after a lone high byte
+        if (
+            last_ok and rng.random() < P_NOISE
+        ):  # noise of low bytes only, never after a lone high byte
             g = bytes(int(b) & 0x7F for b in rng.integers(0, 256, int(rng.integers(1, 8))))
             stream += g
             noise += len(g)

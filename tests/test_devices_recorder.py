@@ -1,4 +1,5 @@
-"""Recorder: round trip, periodic sync, resume after a torn line, and SIGKILL of a live recording."""
+"""Recorder: round trip, periodic sync, resume after a torn line, and SIGKILL of a live
+recording."""
 
 from __future__ import annotations
 
@@ -22,8 +23,13 @@ def test_round_trip_exact(tmp_path) -> None:
         rec.write(data={"a": [1, 2]}, t=13.0, device="robot", frame=7)
     rows = read_recording(path)
     assert rows == [
-        {"n": 0, "t": 12.5, "device": "ild1700", "frame": None,
-         "data": {"raw": 100, "distance_mm": 1.25, "error": None}},
+        {
+            "n": 0,
+            "t": 12.5,
+            "device": "ild1700",
+            "frame": None,
+            "data": {"raw": 100, "distance_mm": 1.25, "error": None},
+        },
         {"n": 1, "t": 13.0, "device": "robot", "frame": 7, "data": {"a": [1, 2]}},
     ]
     assert read_recording(path, device="robot") == rows[1:]
@@ -83,7 +89,9 @@ WRITER = textwrap.dedent(
 
 def test_sigkill_loses_nothing_synced(tmp_path) -> None:
     path = tmp_path / "killed.jsonl"
-    proc = subprocess.Popen([sys.executable, "-c", WRITER, str(path)], stdout=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-c", WRITER, str(path)], stdout=subprocess.PIPE, text=True
+    )
     synced = 0
     try:
         deadline = time.monotonic() + 30.0
@@ -103,7 +111,10 @@ def test_sigkill_loses_nothing_synced(tmp_path) -> None:
     rows = read_recording(path)  # every complete line parses; a torn last one is skipped
     assert len(rows) >= synced > 0
     assert [r["n"] for r in rows] == list(range(len(rows)))
-    assert all(r["data"] == {"i": r["n"], "pad": "x" * (r["n"] % 50)} and r["frame"] == r["n"] for r in rows)
+    assert all(
+        r["data"] == {"i": r["n"], "pad": "x" * (r["n"] % 50)} and r["frame"] == r["n"]
+        for r in rows
+    )
 
 
 def test_write_accepts_a_plain_mapping_and_rejects_other_types(tmp_path) -> None:
@@ -134,7 +145,8 @@ def test_write_accepts_a_plain_mapping_and_rejects_other_types(tmp_path) -> None
 
 
 def test_concurrent_syncs_keep_the_order(tmp_path, monkeypatch) -> None:
-    """A caller's sync() beside the background one (slow disk writes): lines stay in order, none lost."""
+    """A caller's sync() beside the background one (slow disk writes): lines stay in order, none
+    lost."""
     import random
     import threading
 

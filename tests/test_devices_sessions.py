@@ -10,7 +10,14 @@ import time
 import numpy as np
 import pytest
 
-from jaxcal.devices import DeviceError, ILD1700, NDIError, PolarisTracker, RobotPoseStream, encode_robot_pose
+from jaxcal.devices import (
+    ILD1700,
+    DeviceError,
+    NDIError,
+    PolarisTracker,
+    RobotPoseStream,
+    encode_robot_pose,
+)
 from jaxcal.devices.sim import Faults, ILD1700Simulator, PolarisSimulator, RobotSimulator
 
 FAULTS = dict(split=0.1, garbage=0.1, corrupt=0.1, stall=0.005, stall_s=0.2)
@@ -21,14 +28,21 @@ def contiguous_runs(received: list, logged: list) -> bool:
     n = len(received)
     if n == 0:
         return True
-    return any(logged[i : i + n] == received for i in range(len(logged) - n + 1) if logged[i] == received[0])
+    return any(
+        logged[i : i + n] == received
+        for i in range(len(logged) - n + 1)
+        if logged[i] == received[0]
+    )
 
 
 def report(name: str, sim, received: int, dropped: int) -> None:
     s = sim.stats
-    print(f"\n[{name}] frames sent {s.frames_sent}, corrupted by the simulator {s.frames_corrupted}, "
-          f"received intact {received}, dropped as corrupt {dropped}, garbage bytes {s.garbage_bytes}, "
-          f"splits {s.splits}, stalls {s.stalls}, disconnects {s.disconnects}")
+    print(
+        f"\n[{name}] frames sent {s.frames_sent}, corrupted by the simulator {s.frames_corrupted}, "
+        f"received intact {received}, dropped as corrupt {dropped}, garbage bytes "
+        f"{s.garbage_bytes}, "
+        f"splits {s.splits}, stalls {s.stalls}, disconnects {s.disconnects}"
+    )
 
 
 def until_reconnected(sess, after: int, timeout_s: float = 10.0) -> list:
@@ -74,7 +88,9 @@ def test_ild1700_faults_and_reconnect() -> None:
     with ILD1700Simulator(faults, rate_hz=1000.0, measuring_range_mm=100.0) as sim:
         sim.keep_log = True
         time.sleep(0.2)  # stale readings waiting in the pty
-        with ILD1700(sim.path, None, stall_timeout_s=1.0, reconnect_timeout_s=5.0) as sess:  # range from GET_INFO
+        with ILD1700(
+            sim.path, None, stall_timeout_s=1.0, reconnect_timeout_s=5.0
+        ) as sess:  # range from GET_INFO
             assert sess.info["measuring_range_mm"] == 100 and sess.info["serial_number"] == 1700123
             got = until_reconnected(sess, after=600)
         assert sess.reconnects == 1
@@ -84,7 +100,9 @@ def test_ild1700_faults_and_reconnect() -> None:
         assert len(raws) > 100 and contiguous_runs(raws, logged)
     for s in got:
         r = s.record
-        assert r.error is None and r.distance_mm == pytest.approx((r.raw * 1.02 / 16368 - 0.01) * 100.0, abs=1e-12)
+        assert r.error is None and r.distance_mm == pytest.approx(
+            (r.raw * 1.02 / 16368 - 0.01) * 100.0, abs=1e-12
+        )
     assert [s.frame for s in got] == list(range(len(got)))
     lone_highs = sim.stats.frames_corrupted
     report("ild1700", sim, len(got), lone_highs)
@@ -107,8 +125,14 @@ def test_polaris_startup_tracking_reconnect(tmp_path, mode: str) -> None:
     (tmp_path / "marker.rom").write_bytes(rom_a)
     faults = Faults(**FAULTS, disconnect_after_s=1.2, reconnect_delay_s=0.3, seed=3)
     with PolarisSimulator(faults, occlusion_period_s=0.7, occlusion_s=0.1) as sim:
-        sess = PolarisTracker(sim.path, tools=[tmp_path / "marker.rom", rom_b], mode=mode, break_wait_s=0.1,
-                              reply_timeout_s=0.5, reconnect_timeout_s=5.0)
+        sess = PolarisTracker(
+            sim.path,
+            tools=[tmp_path / "marker.rom", rom_b],
+            mode=mode,
+            break_wait_s=0.1,
+            reply_timeout_s=0.5,
+            reconnect_timeout_s=5.0,
+        )
         with sess:
             assert sorted(sess.tools.values()) == ["marker.rom", "rom"]
             got = until_reconnected(sess, after=40)
@@ -116,7 +140,17 @@ def test_polaris_startup_tracking_reconnect(tmp_path, mode: str) -> None:
         # Start-up order, and the ROMs as the tracker received them (64-byte chunks, zero padded).
         cmds = sim.commands
         first = [c for c in dict.fromkeys(cmds) if c not in ("APIREV", "PHF")]  # recovery steps
-        assert first[:9] == ["RESET", "COMM", "INIT", "PHRQ", "PVWR", "PHSR", "PINIT", "PENA", "TSTART"]
+        assert first[:9] == [
+            "RESET",
+            "COMM",
+            "INIT",
+            "PHRQ",
+            "PVWR",
+            "PHSR",
+            "PINIT",
+            "PENA",
+            "TSTART",
+        ]
         assert cmds[-1] == "TSTOP"
         pad = lambda b: b + b"\0" * (-len(b) % 64)  # noqa: E731
         assert sim.roms == {0: pad(rom_a), 1: pad(rom_b)}
@@ -126,7 +160,7 @@ def test_polaris_startup_tracking_reconnect(tmp_path, mode: str) -> None:
     run_of = [max(r for r, (t0, _) in enumerate(sim.runs) if t0 <= s.t) for s in got]
     assert run_of[0] == 0 and run_of[-1] == 1
     missing = ok = 0
-    for s, run in zip(got, run_of):
+    for s, run in zip(got, run_of, strict=False):
         truth = sim.frame_handles(s.frame, run=run)
         assert list(s.record.handles) == list(truth)
         for hid, h in s.record.handles.items():
@@ -140,7 +174,7 @@ def test_polaris_startup_tracking_reconnect(tmp_path, mode: str) -> None:
             np.testing.assert_allclose(h.translation, want.translation, atol=tol_t)
             np.testing.assert_allclose(h.quaternion, want.quaternion, atol=tol_q)
     for run in (0, 1):  # each frame once, in order
-        frames = [s.frame for s, r in zip(got, run_of) if r == run]
+        frames = [s.frame for s, r in zip(got, run_of, strict=False) if r == run]
         assert len(frames) > 20 and all(np.diff(frames) > 0)
     assert len(got) > 60 and ok > 60 and missing > 0
     report(f"polaris {mode}", sim, len(got), sess.decoder.crc_errors)
@@ -177,7 +211,9 @@ def test_loop_url() -> None:
             sess.link.write(encode_robot_pose(i, 10 * i, (1.0, 2.0, 3.0, 0.0, 90.0, 0.0)))
         got = list(sess.samples(max_samples=3, duration_s=5.0))
     assert [s.frame for s in got] == [0, 1, 2]
-    np.testing.assert_allclose(got[0].record.T[:3, :3] @ [0, 0, 1], [1, 0, 0], atol=1e-12)  # Ry(90): z -> x
+    np.testing.assert_allclose(
+        got[0].record.T[:3, :3] @ [0, 0, 1], [1, 0, 0], atol=1e-12
+    )  # Ry(90): z -> x
 
 
 def test_ild1700_receive_only_cable_falls_back_to_listening() -> None:

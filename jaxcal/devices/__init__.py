@@ -1,4 +1,5 @@
-"""Live data from calibration hardware: decoders, serial sessions, a crash-safe recorder, collectors.
+"""Live data from calibration hardware: decoders, serial sessions, a crash-safe recorder,
+collectors.
 
 Three layers, each usable alone:
 

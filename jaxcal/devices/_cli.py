@@ -7,10 +7,10 @@ import signal
 import sys
 import threading
 import time
-from typing import Callable
+from collections.abc import Callable
 
-from ._recorder import Recorder
 from ._record import record
+from ._recorder import Recorder
 from ._transport import DeviceError
 
 __all__ = ["simulate_command", "record_command", "collect_command"]
@@ -47,23 +47,64 @@ def simulate_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("device", choices=DEVICES)
     p.add_argument("--link", help="path of the symbolic link to create (default: a temporary one)")
-    p.add_argument("--duration", type=float, default=None, metavar="SECONDS", help="stop after this long")
-    p.add_argument("--rate", type=float, default=None, help="readings or poses per second (ild1700, robot)")
-    p.add_argument("--split", type=float, default=0.0, metavar="P", help="probability a frame is split")
-    p.add_argument("--garbage", type=float, default=0.0, metavar="P", help="probability of noise before a frame")
-    p.add_argument("--corrupt", type=float, default=0.0, metavar="P", help="probability of a bad checksum")
-    p.add_argument("--stall", type=float, default=0.0, metavar="P", help="probability of a stall before a frame")
+    p.add_argument(
+        "--duration", type=float, default=None, metavar="SECONDS", help="stop after this long"
+    )
+    p.add_argument(
+        "--rate", type=float, default=None, help="readings or poses per second (ild1700, robot)"
+    )
+    p.add_argument(
+        "--split", type=float, default=0.0, metavar="P", help="probability a frame is split"
+    )
+    p.add_argument(
+        "--garbage",
+        type=float,
+        default=0.0,
+        metavar="P",
+        help="probability of noise before a frame",
+    )
+    p.add_argument(
+        "--corrupt", type=float, default=0.0, metavar="P", help="probability of a bad checksum"
+    )
+    p.add_argument(
+        "--stall",
+        type=float,
+        default=0.0,
+        metavar="P",
+        help="probability of a stall before a frame",
+    )
     p.add_argument("--stall-seconds", type=float, default=0.3)
-    p.add_argument("--disconnect-after", type=float, default=None, metavar="SECONDS",
-                   help="pull the cable this long after each connection starts")
+    p.add_argument(
+        "--disconnect-after",
+        type=float,
+        default=None,
+        metavar="SECONDS",
+        help="pull the cable this long after each connection starts",
+    )
     p.add_argument("--disconnects", type=int, default=1, help="how many times to disconnect")
     p.add_argument("--seed", type=int, default=0, help="seed of the fault injection")
-    p.add_argument("--stations", type=int, default=0, metavar="N",
-                   help="tour N stations of a jaxcal.sim eye-to-hand problem (imports JAX) instead of a curve; "
-                        "run every simulator of one cell with the same --stations and --scene-seed")
-    p.add_argument("--scene-seed", type=int, default=0, metavar="K", help="jax.random key of the station problem")
-    p.add_argument("--dwell", type=float, default=2.0, metavar="SECONDS", help="time at each station")
-    p.add_argument("--move", type=float, default=1.0, metavar="SECONDS", help="time between stations")
+    p.add_argument(
+        "--stations",
+        type=int,
+        default=0,
+        metavar="N",
+        help="tour N stations of a jaxcal.sim eye-to-hand problem (imports JAX) instead of a "
+        "curve; "
+        "run every simulator of one cell with the same --stations and --scene-seed",
+    )
+    p.add_argument(
+        "--scene-seed",
+        type=int,
+        default=0,
+        metavar="K",
+        help="jax.random key of the station problem",
+    )
+    p.add_argument(
+        "--dwell", type=float, default=2.0, metavar="SECONDS", help="time at each station"
+    )
+    p.add_argument(
+        "--move", type=float, default=1.0, metavar="SECONDS", help="time between stations"
+    )
     return p
 
 
@@ -76,7 +117,9 @@ def _scene(args: argparse.Namespace):
 
     from ..sim import hand_eye_problem
 
-    problem = hand_eye_problem(jax.random.PRNGKey(args.scene_seed), args.stations, setup="eye_to_hand")
+    problem = hand_eye_problem(
+        jax.random.PRNGKey(args.scene_seed), args.stations, setup="eye_to_hand"
+    )
     return Scene.from_hand_eye_problem(problem, dwell_s=args.dwell, move_s=args.move)
 
 
@@ -87,9 +130,16 @@ def simulate_command(argv: list[str]) -> int:
         return args
     from .sim import Faults, ILD1700Simulator, PolarisSimulator, RobotSimulator
 
-    faults = Faults(split=args.split, garbage=args.garbage, corrupt=args.corrupt, stall=args.stall,
-                    stall_s=args.stall_seconds, disconnect_after_s=args.disconnect_after,
-                    max_disconnects=args.disconnects, seed=args.seed)
+    faults = Faults(
+        split=args.split,
+        garbage=args.garbage,
+        corrupt=args.corrupt,
+        stall=args.stall,
+        stall_s=args.stall_seconds,
+        disconnect_after_s=args.disconnect_after,
+        max_disconnects=args.disconnects,
+        seed=args.seed,
+    )
     scene = _scene(args)
     rate = {"rate_hz": args.rate} if args.rate else {}
     if args.device == "ild1700":
@@ -101,14 +151,20 @@ def simulate_command(argv: list[str]) -> int:
     restore = _on_stop_signals(sim._stop.set)
     try:
         print(sim.path, flush=True)
-        print(f"simulating {args.device} on {sim.path}; Ctrl-C to stop", file=sys.stderr, flush=True)
+        print(
+            f"simulating {args.device} on {sim.path}; Ctrl-C to stop", file=sys.stderr, flush=True
+        )
         sim.serve(args.duration)
     finally:
         sim.stop()
         restore()
         s = sim.stats
-        print(f"sent {s.frames_sent} frames ({s.frames_corrupted} corrupted), {s.disconnects} disconnects",
-              file=sys.stderr, flush=True)
+        print(
+            f"sent {s.frames_sent} frames ({s.frames_corrupted} corrupted), "
+            f"{s.disconnects} disconnects",
+            file=sys.stderr,
+            flush=True,
+        )
     return 0
 
 
@@ -118,19 +174,44 @@ def record_parser() -> argparse.ArgumentParser:
         description="Record a device to a JSON-lines file (crash-safe: synced every 0.5 s).",
     )
     p.add_argument("--device", choices=DEVICES, required=True)
-    p.add_argument("--port", required=True, help="serial URL: /dev/ttyUSB0, a pty path, loop://, socket://...")
+    p.add_argument(
+        "--port", required=True, help="serial URL: /dev/ttyUSB0, a pty path, loop://, socket://..."
+    )
     p.add_argument("--out", required=True, help="output .jsonl (appended to if it exists)")
     p.add_argument("--duration", type=float, default=None, metavar="SECONDS")
-    p.add_argument("--baud", type=int, default=None, help="baud rate (ild1700, robot: the line's; polaris: target)")
-    p.add_argument("--tool", action="append", default=[], metavar="ROM", help="polaris tool ROM file (repeat)")
+    p.add_argument(
+        "--baud",
+        type=int,
+        default=None,
+        help="baud rate (ild1700, robot: the line's; polaris: target)",
+    )
+    p.add_argument(
+        "--tool", action="append", default=[], metavar="ROM", help="polaris tool ROM file (repeat)"
+    )
     p.add_argument("--mode", choices=("bx", "tx"), default="bx", help="polaris reply format")
-    p.add_argument("--no-break", action="store_true", help="polaris: reset by command, not by a serial break")
-    p.add_argument("--measuring-range", type=float, default=50.0, metavar="MM", help="ild1700 range in mm")
-    p.add_argument("--sample-rate", type=float, default=None, metavar="HZ",
-                   help="ild1700 output rate, to back-date readings that arrive together")
-    p.add_argument("--convention", default="kuka", help="robot angle convention: kuka, staubli, rotvec")
-    p.add_argument("--reconnect-timeout", type=float, default=10.0, metavar="SECONDS",
-                   help="how long to wait for an unplugged device to come back")
+    p.add_argument(
+        "--no-break", action="store_true", help="polaris: reset by command, not by a serial break"
+    )
+    p.add_argument(
+        "--measuring-range", type=float, default=50.0, metavar="MM", help="ild1700 range in mm"
+    )
+    p.add_argument(
+        "--sample-rate",
+        type=float,
+        default=None,
+        metavar="HZ",
+        help="ild1700 output rate, to back-date readings that arrive together",
+    )
+    p.add_argument(
+        "--convention", default="kuka", help="robot angle convention: kuka, staubli, rotvec"
+    )
+    p.add_argument(
+        "--reconnect-timeout",
+        type=float,
+        default=10.0,
+        metavar="SECONDS",
+        help="how long to wait for an unplugged device to come back",
+    )
     p.add_argument("--quiet", action="store_true", help="no live counter")
     return p
 
@@ -147,12 +228,18 @@ def _open_session(args: argparse.Namespace):
         return ILD1700(args.port, args.measuring_range, sample_rate_hz=args.sample_rate, **baud)
     if args.device == "robot":
         return RobotPoseStream(args.port, convention=args.convention, **baud)
-    return PolarisTracker(args.port, tools=args.tool, mode=args.mode, break_wait_s=0.0 if args.no_break else 3.0,
-                          **baud)
+    return PolarisTracker(
+        args.port,
+        tools=args.tool,
+        mode=args.mode,
+        break_wait_s=0.0 if args.no_break else 3.0,
+        **baud,
+    )
 
 
 def record_command(argv: list[str]) -> int:
-    """``jaxcal record --device D --port URL --out FILE.jsonl [--duration S]``; returns the exit code."""
+    """``jaxcal record --device D --port URL --out FILE.jsonl [--duration S]``; returns the exit
+    code."""
     args = _run_parser(record_parser(), argv)
     if isinstance(args, int):
         return args
@@ -174,16 +261,23 @@ def record_command(argv: list[str]) -> int:
                 dec = session.decoder
                 dropped = getattr(dec, "dropped_bytes", 0)
                 bad = getattr(dec, "crc_errors", getattr(dec, "checksum_errors", 0))
-                sys.stderr.write(f"\r{args.device}: {n} samples  {rate:7.1f}/s  bad checksums {bad}  "
-                                 f"dropped bytes {dropped}  reconnects {session.reconnects}  "
-                                 f"synced {rec.n_synced - first}   ")
+                sys.stderr.write(
+                    f"\r{args.device}: {n} samples  {rate:7.1f}/s  bad checksums {bad}  "
+                    f"dropped bytes {dropped}  reconnects {session.reconnects}  "
+                    f"synced {rec.n_synced - first}   "
+                )
                 sys.stderr.flush()
 
-            counts = record([session], rec, duration_s=args.duration, stop=stop, on_progress=progress)
+            counts = record(
+                [session], rec, duration_s=args.duration, stop=stop, on_progress=progress
+            )
         if not args.quiet:
             sys.stderr.write("\n")
-        print(f"recorded {counts[args.device]} {args.device} samples to {args.out} "
-              f"in {time.monotonic() - t0:.1f} s", file=sys.stderr)
+        print(
+            f"recorded {counts[args.device]} {args.device} samples to {args.out} "
+            f"in {time.monotonic() - t0:.1f} s",
+            file=sys.stderr,
+        )
         return 0
     except (DeviceError, OSError) as e:
         print(f"\njaxcal record: {e}", file=sys.stderr)
@@ -195,30 +289,64 @@ def record_command(argv: list[str]) -> int:
 def collect_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="jaxcal collect",
-        description="Pair recorded streams by time and write pose/point files for jaxcal calibrate.",
+        description=(
+            "Pair recorded streams by time and write pose/point files for jaxcal calibrate."
+        ),
     )
     sub = p.add_subparsers(dest="what", required=True, metavar="hand-eye|laser")
     he = sub.add_parser("hand-eye", help="robot + tracker -> two pose files with matching rows")
-    he.add_argument("recordings", nargs="+", help=".jsonl recordings (one with both devices, or one each)")
-    he.add_argument("--robot", required=True, help="output pose file of T_base_flange (.csv or .json)")
-    he.add_argument("--tracker", required=True, help="output pose file of T_cam_tool (.csv or .json)")
-    he.add_argument("--handle", default=None, help="tracker port handle, hex (default: the only tracked one)")
-    he.add_argument("--stations", action="store_true", help="one averaged row per place the robot stood still")
+    he.add_argument(
+        "recordings", nargs="+", help=".jsonl recordings (one with both devices, or one each)"
+    )
+    he.add_argument(
+        "--robot", required=True, help="output pose file of T_base_flange (.csv or .json)"
+    )
+    he.add_argument(
+        "--tracker", required=True, help="output pose file of T_cam_tool (.csv or .json)"
+    )
+    he.add_argument(
+        "--handle", default=None, help="tracker port handle, hex (default: the only tracked one)"
+    )
+    he.add_argument(
+        "--stations", action="store_true", help="one averaged row per place the robot stood still"
+    )
     he.add_argument("--min-station", type=float, default=0.5, metavar="SECONDS")
-    he.add_argument("--frame-rate", type=float, default=60.0, metavar="HZ", help="tracker frame rate (--clock device)")
-    la = sub.add_parser("laser", help="robot + ILD1700 -> a pose file and a point file with matching rows")
+    he.add_argument(
+        "--frame-rate",
+        type=float,
+        default=60.0,
+        metavar="HZ",
+        help="tracker frame rate (--clock device)",
+    )
+    la = sub.add_parser(
+        "laser", help="robot + ILD1700 -> a pose file and a point file with matching rows"
+    )
     la.add_argument("recordings", nargs="+")
     la.add_argument("--poses", required=True, help="output pose file (T_base_flange per reading)")
     la.add_argument("--points", required=True, help="output point CSV (x,y,z in the laser frame)")
-    la.add_argument("--offset", type=float, default=0.0, metavar="MM",
-                    help="laser origin to the start of its measuring range")
+    la.add_argument(
+        "--offset",
+        type=float,
+        default=0.0,
+        metavar="MM",
+        help="laser origin to the start of its measuring range",
+    )
     for q in (he, la):
-        q.add_argument("--latency", type=float, default=0.0, metavar="SECONDS",
-                       help="how much later the second stream's samples arrive than the robot's")
+        q.add_argument(
+            "--latency",
+            type=float,
+            default=0.0,
+            metavar="SECONDS",
+            help="how much later the second stream's samples arrive than the robot's",
+        )
         q.add_argument("--method", choices=("interpolate", "nearest"), default="interpolate")
         q.add_argument("--max-gap", type=float, default=0.05, metavar="SECONDS")
-        q.add_argument("--clock", choices=("host", "device"), default="host",
-                       help="time base: host receive times, or the devices' own counters")
+        q.add_argument(
+            "--clock",
+            choices=("host", "device"),
+            default="host",
+            help="time base: host receive times, or the devices' own counters",
+        )
         q.add_argument("--convention", default="kuka", help="robot angle convention")
     return p
 
@@ -230,16 +358,30 @@ def collect_command(argv: list[str]) -> int:
         return args
     from ._collect import collect_hand_eye, collect_laser
 
-    common = dict(latency_s=args.latency, method=args.method, max_gap_s=args.max_gap, convention=args.convention,
-                  clock=args.clock)
+    common = dict(
+        latency_s=args.latency,
+        method=args.method,
+        max_gap_s=args.max_gap,
+        convention=args.convention,
+        clock=args.clock,
+    )
     try:
         if args.what == "hand-eye":
-            n = collect_hand_eye(args.recordings, args.robot, args.tracker, handle=args.handle,
-                                 stations=args.stations, min_station_s=args.min_station,
-                                 frame_rate_hz=args.frame_rate, **common)
+            n = collect_hand_eye(
+                args.recordings,
+                args.robot,
+                args.tracker,
+                handle=args.handle,
+                stations=args.stations,
+                min_station_s=args.min_station,
+                frame_rate_hz=args.frame_rate,
+                **common,
+            )
             print(f"wrote {n} pose pairs to {args.robot} and {args.tracker}", file=sys.stderr)
         else:
-            n = collect_laser(args.recordings, args.poses, args.points, offset_mm=args.offset, **common)
+            n = collect_laser(
+                args.recordings, args.poses, args.points, offset_mm=args.offset, **common
+            )
             print(f"wrote {n} pose/point pairs to {args.poses} and {args.points}", file=sys.stderr)
     except (OSError, ValueError, KeyError) as e:
         print(f"jaxcal collect: {e}", file=sys.stderr)

@@ -1,16 +1,16 @@
 """Collectors: pair recorded streams by host time and save them as jaxcal pose and point files.
 
-Pose files (docs/io.md): CSV with header ``t,x,y,z,qw,qx,qy,qz`` (t in seconds, lengths in the data's
-unit, quaternion w >= 0), or JSON ``{"unit": "mm", "poses": [4x4, ...], "t": [...]}``; point files:
-CSV ``x,y,z``. A CSV file gets a sidecar ``<file>.meta.json`` stating its unit and origin, since CSV
-has no place for it.
+Pose files (docs/io.md): CSV with header ``t,x,y,z,qw,qx,qy,qz`` (t in seconds, lengths in the
+data's unit, quaternion w >= 0), or JSON ``{"unit": "mm", "poses": [4x4, ...], "t": [...]}``; point
+files: CSV ``x,y,z``. A CSV file gets a sidecar ``<file>.meta.json`` stating its unit and origin,
+since CSV has no place for it.
 """
 
 from __future__ import annotations
 
 import json
 import os
-from typing import Iterable, Sequence
+from collections.abc import Iterable, Sequence
 
 import numpy as np
 
@@ -49,7 +49,9 @@ def _rows(sources: str | os.PathLike | Rows | Iterable) -> list[dict]:
     return out
 
 
-def device_clock(t_host: np.ndarray, ticks: np.ndarray, tick_s: float, *, window_s: float = 10.0) -> np.ndarray:
+def device_clock(
+    t_host: np.ndarray, ticks: np.ndarray, tick_s: float, *, window_s: float = 10.0
+) -> np.ndarray:
     """Times on the host clock (s) from a device's own counter, free of host-side delivery jitter.
 
     ``t = ticks * tick_s + offset``, with ``offset`` the smallest ``t_host - ticks * tick_s`` within
@@ -60,7 +62,7 @@ def device_clock(t_host: np.ndarray, ticks: np.ndarray, tick_s: float, *, window
     t_host, ticks = np.asarray(t_host, float), np.asarray(ticks, float)
     out = np.empty_like(t_host)
     starts = [0, *(np.flatnonzero(np.diff(ticks) < 0) + 1).tolist(), len(t_host)]
-    for a, b in zip(starts[:-1], starts[1:]):
+    for a, b in zip(starts[:-1], starts[1:], strict=True):
         th, o = t_host[a:b], t_host[a:b] - ticks[a:b] * tick_s
         m = np.empty_like(o)
         dq: list[int] = []  # indices with increasing offsets: a sliding-window minimum
@@ -96,7 +98,8 @@ def poses_from_recording(
     handle that is ever ``ok``), only frames where it was tracked.
     ``clock="host"``: host receive times. ``clock="device"``: the device's own clock mapped onto the
     host clock (:func:`device_clock`): the robot's millisecond stamps, or the tracker's frame number
-    at ``frame_rate_hz`` (set it to your camera's rate: 60 Hz for Polaris Spectra/Vega, 20 Hz Vicra).
+    at ``frame_rate_hz`` (set it to your camera's rate: 60 Hz for Polaris Spectra/Vega, 20 Hz
+    Vicra).
     """
     if clock not in ("host", "device"):
         raise ValueError("clock must be 'host' or 'device'")
@@ -106,7 +109,7 @@ def poses_from_recording(
         ticks = [r["data"]["time_ms"] if device == "robot" else r["frame"] for r in rows]
         tick_s = 1e-3 if device == "robot" else 1.0 / frame_rate_hz
         dev_t = device_clock(np.array([r["t"] for r in rows]), np.array(ticks, float), tick_s)
-        rows = [dict(r, t=float(t)) for r, t in zip(rows, dev_t)]
+        rows = [dict(r, t=float(t)) for r, t in zip(rows, dev_t, strict=True)]
     ts, Ts = [], []
     if device == "robot":
         for r in rows:
@@ -117,11 +120,17 @@ def poses_from_recording(
             ts.append(r["t"])
             Ts.append(T)
     elif device == "polaris":
-        key = None if handle is None else (f"{handle:02X}" if isinstance(handle, int) else handle.upper())
+        key = (
+            None
+            if handle is None
+            else (f"{handle:02X}" if isinstance(handle, int) else handle.upper())
+        )
         if key is None:
             seen = {h for r in rows for h, v in r["data"]["handles"].items() if v["status"] == "ok"}
             if len(seen) != 1:
-                raise ValueError(f"recording has tracked handles {sorted(seen)}: choose one with handle=")
+                raise ValueError(
+                    f"recording has tracked handles {sorted(seen)}: choose one with handle="
+                )
             key = seen.pop()
         qs, ps = [], []
         for r in rows:
@@ -141,7 +150,11 @@ def poses_from_recording(
 
 def distances_from_recording(sources, device: str = "ild1700") -> tuple[np.ndarray, np.ndarray]:
     """Host times (N,) in s and laser distances (N,) in mm (readings with an error are skipped)."""
-    rows = [r for r in _rows(sources) if r.get("device") == device and r["data"].get("distance_mm") is not None]
+    rows = [
+        r
+        for r in _rows(sources)
+        if r.get("device") == device and r["data"].get("distance_mm") is not None
+    ]
     t = np.array([r["t"] for r in rows], dtype=float)
     d = np.array([r["data"]["distance_mm"] for r in rows], dtype=float)
     order = np.argsort(t, kind="stable")
@@ -162,7 +175,12 @@ def _slerp(q0: np.ndarray, q1: np.ndarray, a: np.ndarray) -> np.ndarray:
 
 
 def interpolate_poses(
-    t: np.ndarray, T: np.ndarray, at: np.ndarray, *, method: str = "interpolate", max_gap_s: float = 0.05
+    t: np.ndarray,
+    T: np.ndarray,
+    at: np.ndarray,
+    *,
+    method: str = "interpolate",
+    max_gap_s: float = 0.05,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Poses of a stream ``(t (N,), T (N,4,4))`` at times ``at`` (M,).
 
@@ -178,8 +196,11 @@ def interpolate_poses(
     if method == "nearest":
         j = np.clip(np.searchsorted(t, at), 1, max(len(t) - 1, 1))
         left = np.maximum(j - 1, 0)
-        pick = np.where(np.abs(at - t[left]) <= np.abs(t[np.minimum(j, len(t) - 1)] - at), left,
-                        np.minimum(j, len(t) - 1))
+        pick = np.where(
+            np.abs(at - t[left]) <= np.abs(t[np.minimum(j, len(t) - 1)] - at),
+            left,
+            np.minimum(j, len(t) - 1),
+        )
         ok = np.abs(t[pick] - at) <= max_gap_s
         return ok, T[pick[ok]]
     j = np.searchsorted(t, at, side="right")  # t[j-1] <= at < t[j]
@@ -215,7 +236,9 @@ def pair_poses(
     times, T_base_flange (K,4,4), T_cam_tool (K,4,4)).
     """
     t_tracker = np.asarray(t_tracker, float)
-    ok, T_r = interpolate_poses(t_robot, T_robot, t_tracker - latency_s, method=method, max_gap_s=max_gap_s)
+    ok, T_r = interpolate_poses(
+        t_robot, T_robot, t_tracker - latency_s, method=method, max_gap_s=max_gap_s
+    )
     return t_tracker[ok], T_r, np.asarray(T_tracker, float)[ok]
 
 
@@ -232,7 +255,9 @@ def pair_pose_distance(
     """Pair each laser distance with the robot pose when it was measured (``latency_s`` as in
     :func:`pair_poses`). Returns (t (K,), T_base_flange (K,4,4), distance_mm (K,))."""
     t_laser = np.asarray(t_laser, float)
-    ok, T_r = interpolate_poses(t_robot, T_robot, t_laser - latency_s, method=method, max_gap_s=max_gap_s)
+    ok, T_r = interpolate_poses(
+        t_robot, T_robot, t_laser - latency_s, method=method, max_gap_s=max_gap_s
+    )
     return t_laser[ok], T_r, np.asarray(d_laser, float)[ok]
 
 
@@ -289,8 +314,14 @@ def _sidecar(path: str, meta: dict) -> None:
         json.dump(meta, f, indent=1)
 
 
-def save_poses(path: str | os.PathLike, T: np.ndarray, t: np.ndarray | None = None, *, unit: str = "mm",
-               source: str = "") -> None:
+def save_poses(
+    path: str | os.PathLike,
+    T: np.ndarray,
+    t: np.ndarray | None = None,
+    *,
+    unit: str = "mm",
+    source: str = "",
+) -> None:
     """Write poses (N,4,4) as a jaxcal pose file: ``.json`` -> the JSON format, else CSV
     ``[t,]x,y,z,qw,qx,qy,qz`` (quaternion w >= 0) with a ``.meta.json`` sidecar naming the unit."""
     path = os.fspath(path)
@@ -309,14 +340,30 @@ def save_poses(path: str | os.PathLike, T: np.ndarray, t: np.ndarray | None = No
         cols = np.concatenate([np.asarray(t, float)[:, None], cols], axis=1)
         header = "t," + header
     np.savetxt(path, cols, delimiter=",", header=header, comments="", fmt="%.17g")
-    _sidecar(path, {"unit": unit, "columns": header.split(","), "time": "s, host receive time (Unix epoch)"
-                    if t is not None else None, "source": source})
+    _sidecar(
+        path,
+        {
+            "unit": unit,
+            "columns": header.split(","),
+            "time": "s, host receive time (Unix epoch)" if t is not None else None,
+            "source": source,
+        },
+    )
 
 
-def save_points(path: str | os.PathLike, P: np.ndarray, *, unit: str = "mm", frame: str = "", source: str = "") -> None:
+def save_points(
+    path: str | os.PathLike, P: np.ndarray, *, unit: str = "mm", frame: str = "", source: str = ""
+) -> None:
     """Write points (N,3) as CSV ``x,y,z`` with a ``.meta.json`` sidecar (unit, frame)."""
     path = os.fspath(path)
-    np.savetxt(path, np.asarray(P, float).reshape(-1, 3), delimiter=",", header="x,y,z", comments="", fmt="%.17g")
+    np.savetxt(
+        path,
+        np.asarray(P, float).reshape(-1, 3),
+        delimiter=",",
+        header="x,y,z",
+        comments="",
+        fmt="%.17g",
+    )
     _sidecar(path, {"unit": unit, "columns": ["x", "y", "z"], "frame": frame, "source": source})
 
 
@@ -342,12 +389,14 @@ def collect_hand_eye(
 
     ``stations=False``: one row per tracker frame (robot pose interpolated, see :func:`pair_poses`).
     ``stations=True``: one row per place where the robot stood still for ``min_station_s``
-    (:func:`find_stations`), both poses averaged over it (:func:`average_pose`), its time the middle of
-    the stay; this is what a calibration wants, as timing errors no longer matter there.
+    (:func:`find_stations`), both poses averaged over it (:func:`average_pose`), its time the middle
+    of the stay; this is what a calibration wants, as timing errors no longer matter there.
     Returns the number of rows."""
     rows = _rows(sources)
     t_r, T_r = poses_from_recording(rows, "robot", convention=convention, clock=clock)
-    t_c, T_c = poses_from_recording(rows, "polaris", handle=handle, clock=clock, frame_rate_hz=frame_rate_hz)
+    t_c, T_c = poses_from_recording(
+        rows, "polaris", handle=handle, clock=clock, frame_rate_hz=frame_rate_hz
+    )
     if stations:
         t_c = t_c - latency_s
         ts, A_, B_ = [], [], []
@@ -360,7 +409,9 @@ def collect_hand_eye(
                 B_.append(average_pose(T_c[cam]))
         t, A, B = np.array(ts), np.array(A_).reshape(-1, 4, 4), np.array(B_).reshape(-1, 4, 4)
     else:
-        t, A, B = pair_poses(t_r, T_r, t_c, T_c, latency_s=latency_s, method=method, max_gap_s=max_gap_s)
+        t, A, B = pair_poses(
+            t_r, T_r, t_c, T_c, latency_s=latency_s, method=method, max_gap_s=max_gap_s
+        )
     save_poses(out_robot, A, t, source="robot pose stream, T_base_flange")
     save_poses(out_tracker, B, t, source="NDI tracker, T_cam_tool")
     return len(t)
@@ -381,14 +432,16 @@ def collect_laser(
 ) -> int:
     """Pair laser distances with robot poses and write the poses (T_base_flange per reading) and the
     measured points: in the laser frame ``(0, 0, offset_mm + d)`` (beam along +z, ``offset_mm`` from
-    the laser origin to the start of its measuring range), or, given ``T_flange_laser``, in the robot
-    base frame. ``clock`` applies to the robot stream (see :func:`poses_from_recording`; laser
+    the laser origin to the start of its measuring range), or, given ``T_flange_laser``, in the
+    robot base frame. ``clock`` applies to the robot stream (see :func:`poses_from_recording`; laser
     readings keep their host times, back-dated by the session when it knows the sample rate).
     Returns the number of pairs."""
     rows = _rows(sources)
     t_r, T_r = poses_from_recording(rows, "robot", convention=convention, clock=clock)
     t_l, d = distances_from_recording(rows)
-    t, T, d = pair_pose_distance(t_r, T_r, t_l, d, latency_s=latency_s, method=method, max_gap_s=max_gap_s)
+    t, T, d = pair_pose_distance(
+        t_r, T_r, t_l, d, latency_s=latency_s, method=method, max_gap_s=max_gap_s
+    )
     P = np.zeros((len(d), 4))
     P[:, 2] = offset_mm + d
     P[:, 3] = 1.0

@@ -61,7 +61,8 @@ def encode_ild1700(raw: int) -> bytes:
 
 
 def ild1700_command(word: int, payload: bytes = b"") -> bytes:
-    """A binary command: ``"+++\\r"`` (enter command mode), ``"ILD1"``, the big-endian command word."""
+    """A binary command: ``"+++\\r"`` (enter command mode), ``"ILD1"``, the big-endian command
+    word."""
     return b"+++\r" + b"ILD1" + struct.pack(">I", word) + payload
 
 
@@ -71,8 +72,8 @@ class ILD1700Reading:
 
     Attributes:
         raw: the 14-bit value as sent.
-        distance_mm: distance in mm from the sensor's measuring-range start, or None for an error code.
-        error: None, or one of ``no_object, too_close, too_far, cannot_evaluate, laser_off,
+        distance_mm: distance in mm from the sensor's measuring-range start, or None for an error
+        code. error: None, or one of ``no_object, too_close, too_far, cannot_evaluate, laser_off,
             trigger_too_fast`` (or ``invalid`` for an undocumented value above 16368).
     """
 
@@ -87,8 +88,8 @@ class ILD1700Reading:
 class ILD1700Decoder:
     """Incremental decoder of the measurement stream; never raises.
 
-    A high byte (bit 7 set) followed by a low byte (bit 7 clear) is one reading. A low byte without a
-    preceding high byte, or a high byte followed by another high byte, is dropped and counted in
+    A high byte (bit 7 set) followed by a low byte (bit 7 clear) is one reading. A low byte without
+    a preceding high byte, or a high byte followed by another high byte, is dropped and counted in
     ``dropped_bytes``: this is how the decoder resynchronises after start-up or a lost byte.
     """
 

@@ -12,7 +12,9 @@ from ._transport import DeviceError, Sample
 
 __all__ = ["ILD1700"]
 
-_MIN_STREAMED = 3  # valid readings seen while a command went unanswered that prove the sensor streams
+_MIN_STREAMED = (
+    3  # valid readings seen while a command went unanswered that prove the sensor streams
+)
 
 
 class _NoReply(DeviceError):
@@ -24,8 +26,9 @@ class _NoReply(DeviceError):
 
 
 def find_ild1700_reply(buf: bytes, word: int) -> tuple[bool, bytes, int] | None:
-    """Find the reply to command ``word`` in ``buf``: (ok, payload or error word, end index), or None
-    while incomplete. Replies echo ``"ILD1"`` and the command with 0x8000 (error: 0xC000) set."""
+    """Find the reply to command ``word`` in ``buf``: (ok, payload or error word, end index), or
+    None while incomplete. Replies echo ``"ILD1"`` and the command with 0x8000 (error: 0xC000)
+    set."""
     cmd = word >> 16
     for flag, ok in ((0x8000, True), (0xC000, False)):
         i = buf.find(b"ILD1" + struct.pack(">H", cmd | flag))
@@ -45,8 +48,8 @@ class ILD1700(Session):
     commands go unanswered but valid readings stream (a receive-only RS-422 cable: the sensor's RX
     is not wired), the session warns once and falls back to listening, with :attr:`info` ``None``
     (:attr:`listen_only` True; later reconnects listen straight away). The
-    GET_INFO payload is parsed as the simulator sends it (serial number, article number, range in mm,
-    4-character version); check that layout against your sensor's manual before relying on
+    GET_INFO payload is parsed as the simulator sends it (serial number, article number, range in
+    mm, 4-character version); check that layout against your sensor's manual before relying on
     :attr:`info`. Samples
     carry :class:`~jaxcal.devices.ILD1700Reading` records, ``frame`` a running count (the sensor
     has no counter) and ``t`` the host time the chunk containing the reading arrived.
@@ -80,7 +83,9 @@ class ILD1700(Session):
         self.sample_rate_hz = sample_rate_hz
         self._t_last = 0.0
         if measuring_range_mm is None and not configure:
-            raise ValueError("measuring_range_mm=None needs configure=True (it is read by GET_INFO)")
+            raise ValueError(
+                "measuring_range_mm=None needs configure=True (it is read by GET_INFO)"
+            )
         self._range_from_info = measuring_range_mm is None
         self._decoder = ILD1700Decoder(50.0 if measuring_range_mm is None else measuring_range_mm)
         self.configure = configure
@@ -109,26 +114,33 @@ class ILD1700(Session):
                     ok, payload, stop = found
                     if not ok:
                         (code,) = struct.unpack(">I", payload[:4].rjust(4, b"\0"))
-                        raise DeviceError(f"ILD1700 rejected command 0x{word:08X}: error 0x{code:X}")
+                        raise DeviceError(
+                            f"ILD1700 rejected command 0x{word:08X}: error 0x{code:X}"
+                        )
                     return payload, buf[stop:]
             seen = (seen + buf)[-65536:]
         raise _NoReply(f"ILD1700: no reply to command 0x{word:08X}", seen)
 
     def _fall_back_to_listening(self, error: _NoReply) -> bool:
-        """True (after a warning) when readings streamed while ``error``'s command went unanswered."""
+        """True (after a warning) when readings streamed while ``error``'s command went
+        unanswered."""
         probe = ILD1700Decoder(self._decoder.measuring_range_mm)
         readings = probe.feed(error.received)
         if len(readings) < _MIN_STREAMED:
             return False
         if self._range_from_info:
             raise ValueError(
-                "ILD1700: readings stream but commands go unanswered (receive-only cable?), so GET_INFO "
-                "cannot give the measuring range: pass measuring_range_mm")
+                "ILD1700: readings stream but commands go unanswered (receive-only "
+                "cable?), so GET_INFO "
+                "cannot give the measuring range: pass measuring_range_mm"
+            )
         warnings.warn(
             f"ILD1700 on {self.link.url}: "
             f"no reply to commands but {len(readings)} readings streamed; listening only (is the "
             "sensor's RX line wired?). info is None; pass configure=False to skip the commands.",
-            RuntimeWarning, stacklevel=4)
+            RuntimeWarning,
+            stacklevel=4,
+        )
         self.listen_only = True
         self.info = None
         return True
@@ -150,8 +162,12 @@ class ILD1700(Session):
         payload, _ = self.command(GET_INFO)
         if len(payload) >= 16:
             serial_no, article, mr, version = struct.unpack(">III4s", payload[:16])
-            self.info = {"serial_number": serial_no, "article": article, "measuring_range_mm": mr,
-                         "version": version.decode("ascii", "replace")}
+            self.info = {
+                "serial_number": serial_no,
+                "article": article,
+                "measuring_range_mm": mr,
+                "version": version.decode("ascii", "replace"),
+            }
             if self._range_from_info and mr > 0:
                 self._decoder.measuring_range_mm = float(mr)
         elif self._range_from_info:
@@ -170,7 +186,9 @@ class ILD1700(Session):
         dt = 0.0 if not self.sample_rate_hz else 1.0 / self.sample_rate_hz
         out = []
         for i, r in enumerate(recs):
-            ti = max(t - (len(recs) - 1 - i) * dt, self._t_last)  # never before the previous reading
+            ti = max(
+                t - (len(recs) - 1 - i) * dt, self._t_last
+            )  # never before the previous reading
             out.append(Sample(ti, self.device, self._count, r))
             self._count += 1
         if out:

@@ -9,7 +9,6 @@ from __future__ import annotations
 import dataclasses
 import re
 import struct
-from typing import Union
 
 __all__ = [
     "crc16",
@@ -94,8 +93,8 @@ class NDIHandle:
 
 @dataclasses.dataclass(frozen=True)
 class NDIFrame:
-    """A TX or BX tracking reply. ``frame`` is the first frame number carried by a handle (None if all
-    handles are disabled); ``handles`` maps the port handle id to its :class:`NDIHandle`."""
+    """A TX or BX tracking reply. ``frame`` is the first frame number carried by a handle (None if
+    all handles are disabled); ``handles`` maps the port handle id to its :class:`NDIHandle`."""
 
     frame: int | None
     handles: dict[int, NDIHandle]
@@ -114,8 +113,9 @@ class NDIFrame:
 
 @dataclasses.dataclass(frozen=True)
 class NDIReply:
-    """A short text reply. ``kind`` is ``okay``, ``error`` (``code`` the ERRORxx number), ``warning``,
-    ``reset`` or ``text`` (any other reply, e.g. to PHRQ or PHSR; ``text`` holds it without the CRC)."""
+    """A short text reply. ``kind`` is ``okay``, ``error`` (``code`` the ERRORxx number),
+    ``warning``, ``reset`` or ``text`` (any other reply, e.g. to PHRQ or PHSR; ``text`` holds it
+    without the CRC)."""
 
     kind: str
     code: int | None = None
@@ -125,11 +125,13 @@ class NDIReply:
         return {"kind": self.kind, "code": self.code, "text": self.text}
 
 
-NDIRecord = Union[NDIFrame, NDIReply]
+NDIRecord = NDIFrame | NDIReply
 
 # Where a reply can begin inside a damaged line: a short reply's word, or a TX reply's handle count
 # and first handle id followed by its data (or an empty TX reply).
-_REPLY_START = re.compile(rb"(?=OKAY|ERROR|RESET|WARNING|[0-9A-F]{4}(?:[+-]|MISSING|DISABLED)|00[0-9A-F]{8}\Z)")
+_REPLY_START = re.compile(
+    rb"(?=OKAY|ERROR|RESET|WARNING|[0-9A-F]{4}(?:[+-]|MISSING|DISABLED)|00[0-9A-F]{8}\Z)"
+)
 _SIGNED = re.compile(rb"[+-][0-9]+\Z")
 _HEX = re.compile(rb"[0-9A-Fa-f]+\Z")
 
@@ -377,4 +379,9 @@ def encode_bx(handles: dict[int, NDIHandle], system_status: int = 0) -> bytes:
             body += struct.pack("<II", h.port_status or 0, h.frame or 0)
     body += struct.pack("<H", system_status)
     header = _BX_START + struct.pack("<H", len(body))
-    return header + struct.pack("<H", crc16(header)) + bytes(body) + struct.pack("<H", crc16(bytes(body)))
+    return (
+        header
+        + struct.pack("<H", crc16(header))
+        + bytes(body)
+        + struct.pack("<H", crc16(bytes(body)))
+    )

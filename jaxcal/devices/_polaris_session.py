@@ -1,10 +1,11 @@
-"""NDI Polaris session: reset, baud change, tool loading, tracking by TX or BX polling, clean stop."""
+"""NDI Polaris session: reset, baud change, tool loading, tracking by TX or BX polling, clean
+stop."""
 
 from __future__ import annotations
 
 import os
 import time
-from typing import Sequence
+from collections.abc import Sequence
 
 from ._ndi import NDI_ERRORS, NDIDecoder, NDIFrame, NDIRecord, NDIReply
 from ._session import Session
@@ -13,8 +14,17 @@ from ._transport import DeviceError, Sample
 __all__ = ["PolarisTracker", "NDIError"]
 
 # baud -> the digit COMM expects (Combined API guide, COMM).
-_COMM_CODE = {9600: "0", 14400: "1", 19200: "2", 38400: "3", 57600: "4", 115200: "5", 921600: "6",
-              1228739: "7", 230400: "A"}
+_COMM_CODE = {
+    9600: "0",
+    14400: "1",
+    19200: "2",
+    38400: "3",
+    57600: "4",
+    115200: "5",
+    921600: "6",
+    1228739: "7",
+    230400: "A",
+}
 _RESET_BAUDS = (9600, 115200, 921600, 230400, 57600, 38400, 19200, 14400)
 
 
@@ -42,21 +52,23 @@ class NDIError(DeviceError):
 
     def __init__(self, command: str, code: int) -> None:
         self.code = code
-        super().__init__(f"NDI {command!r}: ERROR{code:02X} ({NDI_ERRORS.get(code, 'see the API guide')})")
+        super().__init__(
+            f"NDI {command!r}: ERROR{code:02X} ({NDI_ERRORS.get(code, 'see the API guide')})"
+        )
 
 
 class PolarisTracker(Session):
     """An NDI Polaris (Combined API) on a serial port.
 
-    Start-up: serial break and wait for ``RESET`` (a tracker at any baud rate returns to 9600); if no
-    reply comes, ``RESET 0`` is tried at the usual baud rates. Then ``COMM`` to ``baudrate``,
+    Start-up: serial break and wait for ``RESET`` (a tracker at any baud rate returns to 9600); if
+    no reply comes, ``RESET 0`` is tried at the usual baud rates. Then ``COMM`` to ``baudrate``,
     ``INIT``, per tool ``PHRQ`` and ``PVWR`` (the ROM file in 64-byte chunks), ``PINIT`` and
     ``PENA`` for the handles that ``PHSR`` reports, and ``TSTART``. Iterating polls ``BX 0001`` (or
     ``TX 0001``) and yields each new tracker frame once; :meth:`close` sends ``TSTOP``.
 
-    Samples carry :class:`~jaxcal.devices.NDIFrame` records (poses of the tools in the tracker frame,
-    mm), ``frame`` the tracker's frame number and ``t`` the host receive time. :attr:`tools` maps port
-    handles to the tool ROM names.
+    Samples carry :class:`~jaxcal.devices.NDIFrame` records (poses of the tools in the tracker
+    frame, mm), ``frame`` the tracker's frame number and ``t`` the host receive time. :attr:`tools`
+    maps port handles to the tool ROM names.
 
     Args:
         port: serial URL. tools: ROM files (paths or bytes). mode: ``"bx"`` or ``"tx"``.
@@ -97,7 +109,8 @@ class PolarisTracker(Session):
     def decoder(self) -> NDIDecoder:
         return self._decoder
 
-    # -- command / reply ----------------------------------------------------------------------------
+    # -- command / reply
+    # ----------------------------------------------------------------------------
     def _await(self, timeout_s: float) -> NDIRecord | None:
         end = time.monotonic() + timeout_s
         crc0 = self._decoder.crc_errors
@@ -109,7 +122,9 @@ class PolarisTracker(Session):
                 return None  # a damaged reply: ask again at once
         return None
 
-    def command(self, text: str, timeout_s: float | None = None, retries: int | None = None) -> NDIRecord:
+    def command(
+        self, text: str, timeout_s: float | None = None, retries: int | None = None
+    ) -> NDIRecord:
         """Send one command (no CRC form, ``NAME args``) and return its reply; ``ERRORxx`` raises
         :class:`NDIError`, silence or damaged replies are retried ``retries`` times."""
         for _ in range((self.retries if retries is None else retries) + 1):
@@ -137,7 +152,8 @@ class PolarisTracker(Session):
             raise DeviceError(f"NDI: {text!r} answered {rec!r}")
         return rec.text
 
-    # -- start-up -----------------------------------------------------------------------------------
+    # -- start-up
+    # -----------------------------------------------------------------------------------
     def _reset(self) -> None:
         last = self.link.baudrate  # where a tracker that lost only its host still listens
         self.link.set_baudrate(9600)
@@ -148,7 +164,9 @@ class PolarisTracker(Session):
             rec = self._await(self.break_wait_s)
             if isinstance(rec, NDIReply) and rec.kind == "reset":
                 return
-        bauds = [9600] + [last] * (last != 9600) + [b for b in _RESET_BAUDS if b not in (9600, last)]
+        bauds = (
+            [9600] + [last] * (last != 9600) + [b for b in _RESET_BAUDS if b not in (9600, last)]
+        )
         for baud in bauds:  # no break on this line (e.g. a pty): reset by command
             self.link.set_baudrate(baud)
             self.link.flush_input()
@@ -160,7 +178,9 @@ class PolarisTracker(Session):
             if isinstance(rec, NDIReply) and rec.kind == "reset":
                 return
             try:
-                self.command("APIREV ", timeout_s=0.25, retries=0)  # the RESET reply may have been lost
+                self.command(
+                    "APIREV ", timeout_s=0.25, retries=0
+                )  # the RESET reply may have been lost
                 return
             except DeviceError:
                 continue
@@ -194,8 +214,9 @@ class PolarisTracker(Session):
         self._last_frame = None
 
     def _comm(self) -> None:
-        """Switch both ends to ``target_baudrate``. If the OKAY is lost the tracker may have switched
-        already (a resent COMM at 9600 would go unheard), so probe at the new rate before retrying."""
+        """Switch both ends to ``target_baudrate``. If the OKAY is lost the tracker may have
+        switched already (a resent COMM at 9600 would go unheard), so probe at the new rate before
+        retrying."""
         for _ in range(self.retries + 1):
             self.link.set_baudrate(9600)
             try:
@@ -224,7 +245,8 @@ class PolarisTracker(Session):
     def _shutdown(self) -> None:
         self.command("TSTOP ")
 
-    # -- tracking -----------------------------------------------------------------------------------
+    # -- tracking
+    # -----------------------------------------------------------------------------------
     def _poll(self) -> list[Sample]:
         rec = self.command(f"{self.mode.upper()} 0001")
         t = time.time()

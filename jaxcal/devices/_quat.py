@@ -1,4 +1,5 @@
-"""Quaternion <-> rotation matrix in numpy (w, x, y, z; w >= 0), for code that must not import jax."""
+"""Quaternion <-> rotation matrix in numpy (w, x, y, z; w >= 0), for code that must not import
+jax."""
 
 from __future__ import annotations
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import threading
 import time
-from typing import Callable, Sequence
+from collections.abc import Callable, Sequence
 
 from ._recorder import Recorder
 from ._session import Session
@@ -42,13 +42,20 @@ def record(
             errors.append(e)
             stop.set()
 
-    threads = [threading.Thread(target=run, args=(s,), name=f"record-{s.device}", daemon=True) for s in sessions]
+    threads = [
+        threading.Thread(target=run, args=(s,), name=f"record-{s.device}", daemon=True)
+        for s in sessions
+    ]
     for th in threads:
         th.start()
     end = None if duration_s is None else time.monotonic() + duration_s
     try:
         while not stop.is_set() and (end is None or time.monotonic() < end):
-            stop.wait(min(progress_interval_s, max(0.0, end - time.monotonic())) if end else progress_interval_s)
+            stop.wait(
+                min(progress_interval_s, max(0.0, end - time.monotonic()))
+                if end
+                else progress_interval_s
+            )
             if on_progress is not None:
                 on_progress(dict(counts))
     finally:

@@ -6,8 +6,8 @@ import json
 import os
 import threading
 import time
-from collections.abc import Mapping
-from typing import Any, Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping
+from typing import Any
 
 from ._transport import Sample
 
@@ -40,8 +40,8 @@ class Recorder:
     "frame": device frame counter or null, "data": record}``. Lines are handed to the OS and
     ``fsync``-ed at least every ``sync_interval_s`` seconds (by a background thread, so a slow disk
     never stalls the reader) and on :meth:`close`; a killed process loses at most the batch not yet
-    synced. Reopening an existing file resumes it: a torn last line (a kill during a write) is cut off
-    and numbering continues.
+    synced. Reopening an existing file resumes it: a torn last line (a kill during a write) is cut
+    off and numbering continues.
 
     Args:
         path: the ``.jsonl`` file, created if missing.
@@ -118,9 +118,12 @@ class Recorder:
             raise ValueError("recorder is closed")
         if sample is not None:
             if data is not None:
-                raise TypeError("Recorder.write: give the sample positionally or data=..., not both")
+                raise TypeError(
+                    "Recorder.write: give the sample positionally or data=..., not both"
+                )
             if isinstance(sample, Sample) or all(
-                    hasattr(sample, a) for a in ("t", "device", "frame", "record")):
+                hasattr(sample, a) for a in ("t", "device", "frame", "record")
+            ):
                 t = sample.t if t is None else t
                 device = sample.device if device is None else device
                 frame = sample.frame if frame is None else frame
@@ -129,8 +132,10 @@ class Recorder:
                 data = sample
             else:
                 raise TypeError(
-                    f"Recorder.write: expected a Sample, a mapping (dict) or a record with to_json(), "
-                    f"got {type(sample).__name__}")
+                    f"Recorder.write: expected a Sample, a mapping (dict) or a record "
+                    f"with to_json(), "
+                    f"got {type(sample).__name__}"
+                )
         if hasattr(data, "to_json"):
             data = data.to_json()
         if isinstance(data, Mapping) and not isinstance(data, dict):
@@ -140,7 +145,12 @@ class Recorder:
         except (TypeError, ValueError) as exc:
             raise TypeError(f"Recorder.write: data cannot be written as JSON ({exc})") from None
         with self._lock:
-            obj = {"n": self._n, "t": time.time() if t is None else t, "device": device, "frame": frame}
+            obj = {
+                "n": self._n,
+                "t": time.time() if t is None else t,
+                "device": device,
+                "frame": frame,
+            }
             line = json.dumps(obj, separators=(",", ":"))[:-1] + ',"data":' + payload + "}\n"
             self._pending.append(line.encode())
             self._n += 1
@@ -179,7 +189,7 @@ class Recorder:
         finally:
             os.close(self._fd)
 
-    def __enter__(self) -> "Recorder":
+    def __enter__(self) -> Recorder:
         return self
 
     def __exit__(self, *exc: object) -> None:

@@ -12,7 +12,8 @@ __all__ = ["RobotPoseStream"]
 
 
 class RobotPoseStream(Session):
-    """Poses streamed by a robot controller (see ``examples/`` for the KUKA, Staubli and UR scripts).
+    """Poses streamed by a robot controller (see ``examples/`` for the KUKA, Staubli and UR
+    scripts).
 
     Samples carry :class:`~jaxcal.devices.RobotPose` records (``.T`` is ``T_base_flange`` in mm),
     ``frame`` the controller's line counter and ``t`` the host receive time.
@@ -24,7 +25,9 @@ class RobotPoseStream(Session):
 
     device = "robot"
 
-    def __init__(self, port: str, *, baudrate: int = 115200, convention: str = "kuka", **session_options) -> None:
+    def __init__(
+        self, port: str, *, baudrate: int = 115200, convention: str = "kuka", **session_options
+    ) -> None:
         super().__init__(port, baudrate=baudrate, **session_options)
         self._decoder = RobotStreamDecoder(convention)
 

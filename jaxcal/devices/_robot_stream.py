@@ -1,8 +1,9 @@
 """Robot pose stream: jaxcal's line protocol for robot controllers (KUKA, Staubli, UR scripts).
 
-One pose per line, ``$P,<seq>,<ms>,<x>,<y>,<z>,<a>,<b>,<c>*HH\\r\\n`` (NMEA-like): ``HH`` is the XOR of
-the bytes between ``$`` and ``*`` as two hex digits; ``seq`` a counter, ``ms`` the controller clock
-in milliseconds, x, y, z the flange position in the robot base frame in mm, a, b, c angles in degrees.
+One pose per line, ``$P,<seq>,<ms>,<x>,<y>,<z>,<a>,<b>,<c>*HH\\r\\n`` (NMEA-like): ``HH`` is the XOR
+of the bytes between ``$`` and ``*`` as two hex digits; ``seq`` a counter, ``ms`` the controller
+clock in milliseconds, x, y, z the flange position in the robot base frame in mm, a, b, c angles in
+degrees.
 """
 
 from __future__ import annotations
@@ -26,7 +27,8 @@ __all__ = [
 CONVENTIONS: dict[str, str] = {
     "kuka": "R = Rz(a) Ry(b) Rx(c)  (KUKA A, B, C; also ABB/Fanuc-style ZYX)",
     "staubli": "R = Rx(a) Ry(b) Rz(c)  (Staubli rx, ry, rz)",
-    "rotvec": "(a, b, c) = rotation axis times angle in degrees (UR rx, ry, rz converted to degrees)",
+    "rotvec": "(a, b, c) = rotation axis times angle in degrees (UR rx, ry, rz converted to "
+    "degrees)",
 }
 
 _LINE = re.compile(
@@ -136,7 +138,9 @@ def _xor(data: bytes) -> int:
     return reduce(lambda a, b: a ^ b, data, 0)
 
 
-def encode_robot_pose(seq: int, time_ms: int, xyzabc: tuple[float, ...], decimals: int = 4) -> bytes:
+def encode_robot_pose(
+    seq: int, time_ms: int, xyzabc: tuple[float, ...], decimals: int = 4
+) -> bytes:
     """Wire bytes of one pose line (what the controller scripts send)."""
     fields = ",".join(f"{v:.{decimals}f}" for v in xyzabc)
     payload = f"P,{seq},{time_ms},{fields}".encode("ascii")
@@ -146,9 +150,9 @@ def encode_robot_pose(seq: int, time_ms: int, xyzabc: tuple[float, ...], decimal
 class RobotStreamDecoder:
     """Incremental decoder of the pose stream; never raises.
 
-    Lines with a wrong checksum are dropped and counted in ``checksum_errors``; other bytes that form
-    no pose (noise, torn lines) are counted in ``dropped_bytes``. A ``$`` always starts a new line, so
-    a line torn by a lost byte costs only itself.
+    Lines with a wrong checksum are dropped and counted in ``checksum_errors``; other bytes that
+    form no pose (noise, torn lines) are counted in ``dropped_bytes``. A ``$`` always starts a new
+    line, so a line torn by a lost byte costs only itself.
     """
 
     def __init__(self, convention: str = "kuka") -> None:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import threading
 import time
-from typing import Iterator
+from collections.abc import Iterator
 
 import serial
 
@@ -18,8 +18,8 @@ class Session:
 
     On a read error (cable pulled), or when no record arrives for ``stall_timeout_s``, the session
     closes the port, reopens it (waiting up to ``reconnect_timeout_s`` for the device to reappear),
-    repeats the start-up and carries on; ``reconnects`` counts this. Samples already yielded are never
-    affected. With ``reconnect=False`` such errors propagate instead.
+    repeats the start-up and carries on; ``reconnects`` counts this. Samples already yielded are
+    never affected. With ``reconnect=False`` such errors propagate instead.
     """
 
     device = "device"
@@ -58,8 +58,9 @@ class Session:
     def decoder(self):  # pragma: no cover - overridden
         raise NotImplementedError
 
-    # -- lifecycle ----------------------------------------------------------------------------------
-    def open(self) -> "Session":
+    # -- lifecycle
+    # ----------------------------------------------------------------------------------
+    def open(self) -> Session:
         """Open the port and run the start-up; with ``reconnect``, a device that drops out during
         start-up is waited for like one lost later."""
         self._stop.clear()
@@ -91,15 +92,18 @@ class Session:
         """Make :meth:`samples` return soon (safe from another thread or a signal handler)."""
         self._stop.set()
 
-    def __enter__(self) -> "Session":
+    def __enter__(self) -> Session:
         return self.open()
 
     def __exit__(self, *exc: object) -> None:
         self.close()
 
     # -- samples -----------------------------------------------------------------------------------
-    def samples(self, duration_s: float | None = None, max_samples: int | None = None) -> Iterator[Sample]:
-        """Yield samples until :meth:`stop`/:meth:`close`, ``duration_s`` seconds or ``max_samples``."""
+    def samples(
+        self, duration_s: float | None = None, max_samples: int | None = None
+    ) -> Iterator[Sample]:
+        """Yield samples until :meth:`stop`/:meth:`close`, ``duration_s`` seconds or
+        ``max_samples``."""
         end = None if duration_s is None else time.monotonic() + duration_s
         n = 0
         while not self._stop.is_set() and (end is None or time.monotonic() < end):
@@ -146,6 +150,8 @@ class Session:
             except (OSError, serial.SerialException, DeviceError) as e:
                 if time.monotonic() > deadline or self._stop.is_set():
                     self.link.close()
-                    raise DeviceError(f"{self.device}: lost and not back within "
-                                      f"{self.reconnect_timeout_s} s ({error})") from e
+                    raise DeviceError(
+                        f"{self.device}: lost and not back within "
+                        f"{self.reconnect_timeout_s} s ({error})"
+                    ) from e
                 self._stop.wait(0.1)

@@ -5,15 +5,18 @@ from __future__ import annotations
 import functools
 import threading
 import time
-from typing import Callable, NamedTuple, TypeVar
+from collections.abc import Callable
+from typing import NamedTuple, TypeVar
 
 import serial
 
 try:  # termios errors (not OSError) come from tcflush/tcsetattr on a vanished port
-    from termios import error as _TermiosError
+    from termios import error as _termios_error
 except ImportError:  # pragma: no cover - Windows
-    class _TermiosError(Exception):  # type: ignore[no-redef]
+
+    class _termios_error(Exception):  # type: ignore[no-redef]
         pass
+
 
 __all__ = ["DeviceError", "Sample", "SerialLink"]
 
@@ -50,7 +53,7 @@ def _port_errors(fn: F) -> F:
     def wrapper(*args, **kwargs):
         try:
             return fn(*args, **kwargs)
-        except (_TermiosError, OSError) as e:
+        except (_termios_error, OSError) as e:
             raise serial.SerialException(f"{fn.__name__}: {e}") from e
 
     return wrapper  # type: ignore[return-value]
@@ -73,8 +76,9 @@ class SerialLink:
 
     @_port_errors
     def open(self) -> None:
-        self.port = serial.serial_for_url(self.url, baudrate=self.baudrate, timeout=self.timeout_s,
-                                          write_timeout=2.0)
+        self.port = serial.serial_for_url(
+            self.url, baudrate=self.baudrate, timeout=self.timeout_s, write_timeout=2.0
+        )
 
     def close(self) -> None:
         if self.port is not None:

@@ -5,7 +5,6 @@ from __future__ import annotations
 import struct
 import time
 
-
 from .._ild1700 import DAT_OUT_OFF, DAT_OUT_ON, GET_INFO, encode_ild1700, ild1700_raw_from_distance
 from ._pty import Faults, PtySimulator
 from ._scene import Scene
@@ -30,8 +29,8 @@ class ILD1700Simulator(PtySimulator):
 
     Faults: ``corrupt`` loses the low byte of a word; noise is only low bytes (bit 7 clear) and only
     after an intact word, since noise that forms a valid word is indistinguishable from a reading.
-    ``ignore_commands=True`` simulates a receive-only cable (the sensor's RX not wired): commands are
-    never seen and never answered, the stream just goes on.
+    ``ignore_commands=True`` simulates a receive-only cable (the sensor's RX not wired): commands
+    are never seen and never answered, the stream just goes on.
     """
 
     name = "ild1700"
@@ -111,8 +110,13 @@ class ILD1700Simulator(PtySimulator):
         elif word == DAT_OUT_ON:
             reply = ild1700_reply(cmd)
         elif word == GET_INFO:
-            payload = struct.pack(">III4s", self.serial_number, 2400000 + int(self.measuring_range_mm),
-                                  int(self.measuring_range_mm), b"V1.2")
+            payload = struct.pack(
+                ">III4s",
+                self.serial_number,
+                2400000 + int(self.measuring_range_mm),
+                int(self.measuring_range_mm),
+                b"V1.2",
+            )
             reply = ild1700_reply(cmd, payload)
         else:
             reply = ild1700_reply(cmd, error=ILD1700_ERROR_UNKNOWN_COMMAND)

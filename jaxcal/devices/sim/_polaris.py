@@ -15,10 +15,21 @@ from ._scene import Scene
 __all__ = ["PolarisSimulator", "COMM_BAUD"]
 
 # COMM baud-rate digit -> baud (Combined API guide, COMM).
-COMM_BAUD = {"0": 9600, "1": 14400, "2": 19200, "3": 38400, "4": 57600, "5": 115200, "6": 921600,
-             "7": 1228739, "A": 230400}
+COMM_BAUD = {
+    "0": 9600,
+    "1": 14400,
+    "2": 19200,
+    "3": 38400,
+    "4": 57600,
+    "5": 115200,
+    "6": 921600,
+    "7": 1228739,
+    "A": 230400,
+}
 
-_SPEEDS = {getattr(termios, f"B{b}"): b for b in (9600, 19200, 38400, 57600, 115200, 230400, 921600)}
+_SPEEDS = {
+    getattr(termios, f"B{b}"): b for b in (9600, 19200, 38400, 57600, 115200, 230400, 921600)
+}
 _PORT_OK = 0x31  # occupied, initialised, enabled
 _PORT_ANY = 0x01
 
@@ -53,7 +64,8 @@ class PolarisSimulator(PtySimulator):
         self.occlusion_s = occlusion_s
         self.check_baud = check_baud
         self.commands: list[str] = []  # every command understood, for tests and logs
-        # Per TSTART: (Unix time of frame 0, {handle: (state, tool index)}), for checking recordings.
+        # Per TSTART: (Unix time of frame 0, {handle: (state, tool index)}), for checking
+        # recordings.
         self.runs: list[tuple[float, dict[int, tuple[str, int]]]] = []
         super().__init__(faults, path)
 
@@ -103,7 +115,8 @@ class PolarisSimulator(PtySimulator):
             line, _, self._inbuf = self._inbuf.partition(b"\r")
             self._command(line.decode("ascii", "replace"))
 
-    # -- commands -----------------------------------------------------------------------------------
+    # -- commands
+    # -----------------------------------------------------------------------------------
     def _command(self, line: str) -> None:
         name, sep, args = line.partition(" ")
         if not sep and ":" in line:  # "NAME:args+CRC" form
@@ -171,7 +184,14 @@ class PolarisSimulator(PtySimulator):
         self._reply(b"OKAY")
 
     def _cmd_PHSR(self, args: str) -> None:
-        want = {"": None, "00": None, "01": "free", "02": "requested", "03": "initialised", "04": "enabled"}
+        want = {
+            "": None,
+            "00": None,
+            "01": "free",
+            "02": "requested",
+            "03": "initialised",
+            "04": "enabled",
+        }
         kind = want.get(args, None)
         hs = [h for h, v in self.handles.items() if kind is None or v["state"] == kind]
         self._reply(b"%02X" % len(hs) + b"".join(b"%02X%03X" % (h, _PORT_ANY) for h in hs))
@@ -208,7 +228,9 @@ class PolarisSimulator(PtySimulator):
             return self._reply(b"OKAY")
         self.tracking = True
         self._t_start = time.time()
-        self.runs.append((self._t_start, {h: (v["state"], v["index"]) for h, v in self.handles.items()}))
+        self.runs.append(
+            (self._t_start, {h: (v["state"], v["index"]) for h, v in self.handles.items()})
+        )
         self._reply(b"OKAY")
 
     def _cmd_TSTOP(self, args: str) -> None:
@@ -221,12 +243,16 @@ class PolarisSimulator(PtySimulator):
     def _cmd_BX(self, args: str) -> None:
         self._track(encode_bx)
 
-    # -- tracking ------------------------------------------------------------------------------------
+    # -- tracking
+    # ------------------------------------------------------------------------------------
     def frame_handles(self, frame: int, run: int | None = None) -> dict[int, NDIHandle]:
         """What the tracker reports for ``frame`` (frames count from TSTART at ``frame_rate_hz``) of
         tracking run ``run`` (an index into :attr:`runs`; default the current state)."""
         if run is None:
-            t0, handles = self._t_start, {h: (v["state"], v["index"]) for h, v in self.handles.items()}
+            t0, handles = (
+                self._t_start,
+                {h: (v["state"], v["index"]) for h, v in self.handles.items()},
+            )
         else:
             t0, handles = self.runs[run]
         t = t0 + frame / self.frame_rate_hz
@@ -249,7 +275,8 @@ class PolarisSimulator(PtySimulator):
         return out
 
     def frame_time(self, frame: int, run: int | None = None) -> float:
-        """Unix time at which ``frame`` of tracking run ``run`` (default the current) was measured."""
+        """Unix time at which ``frame`` of tracking run ``run`` (default the current) was
+        measured."""
         return (self._t_start if run is None else self.runs[run][0]) + frame / self.frame_rate_hz
 
     def _track(self, encode) -> None:

@@ -242,9 +242,11 @@ class PtySimulator:
                     self.on_input(data)
             self.tick(time.monotonic())
 
-    def start(self) -> "PtySimulator":
+    def start(self) -> PtySimulator:
         """Serve in a background thread."""
-        self._thread = threading.Thread(target=self.serve, name=f"jaxcal-sim-{self.name}", daemon=True)
+        self._thread = threading.Thread(
+            target=self.serve, name=f"jaxcal-sim-{self.name}", daemon=True
+        )
         self._thread.start()
         return self
 
@@ -260,7 +262,7 @@ class PtySimulator:
             shutil.rmtree(self._tmpdir, ignore_errors=True)
             self._tmpdir = None
 
-    def __enter__(self) -> "PtySimulator":
+    def __enter__(self) -> PtySimulator:
         return self.start()
 
     def __exit__(self, *exc: object) -> None:

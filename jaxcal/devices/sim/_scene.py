@@ -55,9 +55,15 @@ class Scene:
         dwell_s, move_s: time at each station and for each move between stations.
     """
 
-    T_flange_marker: np.ndarray = dataclasses.field(default_factory=lambda: _pose([12.0, -8.0, 95.0], [5, 10, -15]))
-    T_cam_base: np.ndarray = dataclasses.field(default_factory=lambda: _pose([-250.0, 120.0, -1800.0], [170, 5, 175]))
-    T_flange_laser: np.ndarray = dataclasses.field(default_factory=lambda: _pose([40.0, 0.0, 60.0], [0, 0, 0]))
+    T_flange_marker: np.ndarray = dataclasses.field(
+        default_factory=lambda: _pose([12.0, -8.0, 95.0], [5, 10, -15])
+    )
+    T_cam_base: np.ndarray = dataclasses.field(
+        default_factory=lambda: _pose([-250.0, 120.0, -1800.0], [170, 5, 175])
+    )
+    T_flange_laser: np.ndarray = dataclasses.field(
+        default_factory=lambda: _pose([40.0, 0.0, 60.0], [0, 0, 0])
+    )
     table_z_mm: float = 0.0
     laser_offset_mm: float = 65.0
     period_s: float = 40.0
@@ -66,25 +72,44 @@ class Scene:
     move_s: float = 1.0
 
     @classmethod
-    def from_hand_eye_problem(cls, problem, *, unit_scale: float = 1000.0, dwell_s: float = 1.0,
-                              move_s: float = 1.0, **kwargs) -> "Scene":
+    def from_hand_eye_problem(
+        cls,
+        problem,
+        *,
+        unit_scale: float = 1000.0,
+        dwell_s: float = 1.0,
+        move_s: float = 1.0,
+        **kwargs,
+    ) -> Scene:
         """A station tour from a ``jaxcal.sim.hand_eye_problem(..., setup="eye_to_hand")`` (one
         problem, no batch): the stations are its true ``T_base_gripper``, the camera is its ``X``
         (``T_base_cam``), the marker its ``Y`` (``T_gripper_target``). ``unit_scale`` converts the
         problem's lengths to mm (1000 for metres)."""
+
         def mm(T) -> np.ndarray:
             T = np.array(T, dtype=float)
             T[..., :3, 3] *= unit_scale
             return T
 
-        G, X, Y, C = (mm(a) for a in (problem.T_base_gripper_true, problem.X, problem.Y, problem.T_cam_target_true))
+        G, X, Y, C = (
+            mm(a)
+            for a in (problem.T_base_gripper_true, problem.X, problem.Y, problem.T_cam_target_true)
+        )
         if G.ndim != 3:
             raise ValueError("pass a single problem (no batch dimensions)")
         pred = np.linalg.inv(X) @ G @ Y
         if not np.allclose(pred, C, atol=1e-6 * max(1.0, unit_scale)):
-            raise ValueError("the problem must be eye_to_hand: T_cam_target = inv(X) T_base_gripper Y")
-        return cls(T_flange_marker=Y, T_cam_base=np.linalg.inv(X), stations=G, dwell_s=dwell_s, move_s=move_s,
-                   **kwargs)
+            raise ValueError(
+                "the problem must be eye_to_hand: T_cam_target = inv(X) T_base_gripper Y"
+            )
+        return cls(
+            T_flange_marker=Y,
+            T_cam_base=np.linalg.inv(X),
+            stations=G,
+            dwell_s=dwell_s,
+            move_s=move_s,
+            **kwargs,
+        )
 
     def station_at(self, t: float) -> int | None:
         """Index of the station the robot dwells at at Unix time ``t`` (None while moving)."""
@@ -105,7 +130,9 @@ class Scene:
         if u < self.dwell_s:
             return self.stations[k].copy()
         s = (u - self.dwell_s) / self.move_s
-        return _blend(self.stations[k], self.stations[(k + 1) % n], s * s * (3 - 2 * s))  # smooth start/stop
+        return _blend(
+            self.stations[k], self.stations[(k + 1) % n], s * s * (3 - 2 * s)
+        )  # smooth start/stop
 
     def flange_xyzabc(self, t: float) -> tuple[float, float, float, float, float, float]:
         """Robot pose at Unix time ``t``: x, y, z in mm, KUKA a, b, c in degrees."""
