@@ -60,7 +60,7 @@ def refine(
         kw = dict(
             noise="estimate",
             noise_groups=(0, 0, 0, 1, 1, 1),
-            noise_floor=jnp.stack([jnp.asarray(1e-9, scale.dtype), 1e-9 * scale]),
+            noise_floor=jnp.full(2, 1e-9, scale.dtype),  # weighted units: 1e-9 rad, 1e-9 * scale
             noise_scale="median" if (robust_scale or robust is not None) else "rms",
         )
     sol = least_squares(

@@ -294,7 +294,7 @@ def refine(
         kw = dict(
             noise="estimate",
             noise_groups=NOISE_GROUPS,
-            noise_floor=jnp.stack([jnp.asarray(1e-9, G.dtype), 1e-9 * scale]),
+            noise_floor=jnp.full(2, 1e-9, G.dtype),  # in weighted units: 1e-9 rad, 1e-9 * scale
             noise_scale="median" if robust_scale else "rms",
         )
     sol = least_squares(
