@@ -10,11 +10,13 @@ normal equations ``J^T J d = -J^T r`` built from the dense Jacobian (``jax.jacfw
 so a residual that carries a closed-form ``custom_jvp`` makes it cheap), solved by a column-scaled
 Cholesky factorisation in plain jnp (no batched LAPACK: see :mod:`jaxcal._linalg`).
 
-Convergence is declared when the model decrease predicted for the step just taken,
-``-g^T d - d^T H d / 2``, falls below ``rtol * cost + atol`` (``rtol = 1e-14``: Gauss-Newton
-converges quadratically near a solution, so this costs a step at most and leaves the point converged
-to round-off, which finite-difference checks of the implicit gradients need), or when a step the
-model expected to gain almost nothing fails to lower the cost (the round-off floor of exact data).
+Convergence is declared when the model decrease predicted for the step just taken, or for the next
+one (which is then taken without a confirming evaluation), ``-g^T d - d^T H d / 2``, falls below
+``rtol * cost + atol`` (``rtol = 1e-14``, so the point is converged to round-off, which
+finite-difference checks of the implicit gradients need; Gauss-Newton converges quadratically only
+for small residuals at the optimum, linearly otherwise, at a rate set by the residual curvature,
+which is small for calibration data), or when a step the model expected to gain almost nothing
+fails to lower the cost (the round-off floor of exact data).
 """
 
 from __future__ import annotations
