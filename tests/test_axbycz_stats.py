@@ -31,6 +31,9 @@ def errors(r, c):
     )
 
 
+# Slow (38-167 s): Monte-Carlo coverage (passes, ratios 0.93-1.08); tests/test_axbycz_solve.py
+# covers AXB=YCZ in the fast suite.
+@pytest.mark.slow
 def test_one_sigma_matches_empirical_spread():
     c = jc.sim.multi_robot_cell(
         jax.random.PRNGKey(20),

@@ -102,6 +102,9 @@ def test_robot_world_hand_eye_noise_free(setup):
     assert "X =" in text and "Y =" in text and "mm" in text
 
 
+# Slow (53 s): the 200-cell statistical comparison; the noise-free recovery and batch tests
+# cover AX=YB in the fast suite.
+@pytest.mark.slow
 def test_accuracy_against_opencv_over_200_cells():
     """Closed forms as accurate as OpenCV's (the same numbers in OpenCV's arrangement); the joint LM
     at least as accurate as both OpenCV methods, on average, for every error measure."""

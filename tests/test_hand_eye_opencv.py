@@ -149,6 +149,9 @@ def test_degenerate_motions_raise_clear_errors():
         jc.hand_eye(G, nan)
 
 
+# Slow (51 s): tests/test_gradients.py checks hand_eye's gradient against central FD in the
+# fast suite.
+@pytest.mark.slow
 def test_gradient_through_the_solution_matches_finite_differences():
     G, C, X = opencv_problem(6)
     C = np.asarray(jc.sim.add_pose_noise(jax.random.PRNGKey(1), C, 1e-3, 1e-3))
