@@ -65,3 +65,23 @@ def test_ransac_and_robust_recover_from_20_percent_outliers():
     assert not inliers[:, :N_BAD].any(), "an injected outlier was kept"
     assert inliers[:, N_BAD:].mean() > 0.9, "too many good stations rejected"
     assert np.all(np.asarray(ransac.num_rejected) >= N_BAD)
+
+
+def test_robust_loss_with_padded_poses_keeps_every_clean_pose():
+    # 20 poses are padded to a size bucket of 24 with masked identity poses: the robust scale must
+    # leave the padding out (it once took a NaN median there and rejected every pose).
+    p = jc.sim.hand_eye_problem(
+        jax.random.PRNGKey(2),
+        n_poses=20,
+        rotation_noise=np.radians(0.1),
+        translation_noise=0.5,
+        scale=1000.0,
+    )
+    G, C = np.asarray(p.T_base_gripper), np.asarray(p.T_cam_target)
+    plain = jc.hand_eye(G, C)
+    r = jc.hand_eye(G, C, robust="huber")
+    assert r.ok and int(r.num_used) == 20 and int(r.num_rejected) == 0
+    assert np.all(np.isfinite(np.asarray(r.std)))
+    # Clean data: within a fraction of the 1-sigma of the non-robust answer.
+    _, dt = se3.distance(r.X, plain.X)
+    assert float(dt) < 0.5 * float(np.max(np.asarray(plain.std)[3:]))

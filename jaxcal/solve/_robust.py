@@ -22,7 +22,8 @@ def robust_scale(block_norms: Float[Array, " n"], block_dim: int) -> Float[Array
     chi2_median_over_d = {1: 0.4549, 2: 0.6931, 3: 0.7888, 6: 0.8914}.get(
         block_dim, 1.0 - 2.0 / (9.0 * block_dim)
     )
-    med = jnp.median(block_norms**2) / block_dim
+    # NaN marks blocks that are not data (padding, masked measurements): left out of the median.
+    med = jnp.nanmedian(block_norms**2) / block_dim
     return jnp.sqrt(med / chi2_median_over_d)
 
 
