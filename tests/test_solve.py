@@ -220,3 +220,29 @@ def test_large_initial_rotation_converges():
     sol = jc.least_squares(point_residual, {"T": jc.Pose(T0)}, (POINTS, Q))
     np.testing.assert_allclose(sol.x["T"], T_TRUE, atol=1e-9)
     assert bool(so3.is_rotation(sol.x["T"][:3, :3], 1e-12))
+
+
+def test_closed_form_jacobian_option_matches_lstsq():
+    # jacobian=(x, args) -> (r, J) steers the steps; the optimum and covariance must be those of
+    # the residual itself: here a linear one, whose answer numpy's lstsq gives independently.
+    rng = np.random.default_rng(4)
+    A, b = rng.standard_normal((30, 4)), rng.standard_normal(30)
+
+    def residual(x, args):
+        A, b = args
+        return A @ x - b
+
+    def jacobian(x, args):
+        A, b = args
+        return A @ x - b, A
+
+    args = (jnp.asarray(A), jnp.asarray(b))
+    sol = jc.least_squares(residual, jnp.zeros(4), args, jacobian=jacobian)
+    ref = jc.least_squares(residual, jnp.zeros(4), args)
+    x_np = np.linalg.lstsq(A, b, rcond=None)[0]
+    np.testing.assert_allclose(np.asarray(sol.x), x_np, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(np.asarray(sol.covariance), np.asarray(ref.covariance), rtol=1e-9)
+    with pytest.raises(ValueError, match="not both"):
+        jc.least_squares(
+            residual, jnp.zeros(4), args, jacobian=jacobian, normal_equations=lambda x, a, w: None
+        )
