@@ -59,3 +59,26 @@ def test_axyb_normal_equations_match_jacfwd():
     np.testing.assert_allclose(np.asarray(r * w).ravel(), rw, atol=1e-12)
     np.testing.assert_allclose(H, J.T @ J, rtol=0, atol=1e-12 * float(jnp.abs(H).max()))
     np.testing.assert_allclose(g, J.T @ rw, rtol=0, atol=1e-12 * float(jnp.abs(g).max()))
+
+
+def test_whitened_normal_equations_match_jacfwd():
+    """Full (correlated) whitening matrices per pose, as the "full" and robot-noise models use."""
+    p = jc.sim.hand_eye_problem(
+        jax.random.PRNGKey(4), n_poses=7, rotation_noise=0.05, translation_noise=5.0, scale=1000.0
+    )
+    G, C = jnp.asarray(p.T_base_gripper), jnp.asarray(p.T_cam_target)
+    X = jnp.asarray(p.X) @ se3.exp(jnp.array([0.02, 0.03, -0.01, 2.0, 1.0, -3.0]))
+    Y = pf.linear_start(G, C, jnp.ones(7))[1]
+    rng = np.random.default_rng(2)
+    W = jnp.asarray(rng.normal(size=(7, 6, 6)) + 3.0 * np.eye(6))
+
+    def weighted(d):
+        x = {"X": jc.solve.Pose(X @ se3.exp(d[:6])), "Y": jc.solve.Pose(Y @ se3.exp(d[6:]))}
+        return jnp.einsum("nij,nj->ni", W, pf.residual_fn(x, (G, C, None))).ravel()
+
+    J = jax.jacfwd(weighted)(jnp.zeros(12))
+    rw = weighted(jnp.zeros(12))
+    r, H, g = pf.normal_equations(X, Y, pf.pack(G, C), W)
+    np.testing.assert_allclose(np.einsum("nij,nj->ni", W, r).ravel(), rw, atol=1e-12)
+    np.testing.assert_allclose(H, J.T @ J, rtol=0, atol=1e-12 * float(jnp.abs(H).max()))
+    np.testing.assert_allclose(g, J.T @ rw, rtol=0, atol=1e-12 * float(jnp.abs(g).max()))

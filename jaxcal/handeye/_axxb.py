@@ -49,6 +49,10 @@ class _Config(NamedTuple):
     ransac_iterations: int
     threshold_given: bool
     noise_known: bool
+    # The sensor noise model: "sigmas"/"covariance" (given) or a pose_form.NOISE_MODELS key
+    # (estimated); robot_known: robot-pose noise given (errors in variables, first order).
+    noise_kind: str = "isotropic"
+    robot_known: bool = False
 
 
 # --------------------------------------------------------------------------------------------
@@ -84,8 +88,10 @@ def _hand_eye_one(T_bg, C, valid, noise, threshold, key, closed, eye_to_hand, an
         motions = mo.from_poses(G, C, i, j)
     refine = partial(
         pose_form.refine,
-        noise=noise,
-        noise_known=cfg.noise_known,
+        noise=noise[0],
+        noise_kind=cfg.noise_kind,
+        robot_noise=noise[1] if cfg.robot_known else None,
+        eye_to_hand=eye_to_hand,
         robust=cfg.robust,
         robust_threshold=cfg.robust_threshold,
         robust_scale=cfg.ransac,
@@ -132,16 +138,29 @@ def _hand_eye_one(T_bg, C, valid, noise, threshold, key, closed, eye_to_hand, an
         num_used = jnp.sum(inliers)
         num_rejected = jnp.sum(valid) - num_used
     else:
-        if cfg.noise_known:
-            wr2, wt2 = pose_form.noise_weights(noise, mask)
-        else:
-            res = mo.pose_residuals(X, Y, G, C)
-            wr2, wt2 = pose_form.residual_weights(
-                res[:, :3], res[:, 3:], mask, cfg.ransac, mo.length_scale(C[:, :3, 3])
+        if cfg.noise_known or cfg.robot_known:
+            w, kw = pose_form.start_weights(
+                G,
+                C,
+                X,
+                Y,
+                mask,
+                noise[0],
+                noise[1],
+                eye_to_hand,
+                noise_kind=cfg.noise_kind,
+                robot_known=cfg.robot_known,
             )
-        _, _, rank, cond, s2, rms_r, rms_t = pose_form.statistics(
-            X, Y, G, C, wr2, wt2, mask, cfg.noise_known
-        )
+            known = kw["noise"] == "known"
+        else:  # a closed form's covariance, as if the noise were isotropic
+            res = mo.pose_residuals(X, Y, G, C)
+            w = pose_form.block_weights(
+                *pose_form.residual_weights(
+                    res[:, :3], res[:, 3:], mask, cfg.ransac, mo.length_scale(C[:, :3, 3])
+                )
+            )
+            known = False
+        _, _, rank, cond, s2, rms_r, rms_t = pose_form.statistics(X, Y, G, C, w, mask, known)
         cov = jnp.full((6, 6), jnp.nan, G.dtype)
         std = jnp.full(6, jnp.nan, G.dtype)
         steps = jnp.array(0, jnp.int32)
@@ -171,14 +190,16 @@ def _hand_eye_one(T_bg, C, valid, noise, threshold, key, closed, eye_to_hand, an
 
 def _axxb_one(A, B, valid, noise, threshold, key, closed, eye_to_hand, angles, cfg: _Config):
     del eye_to_hand  # motions are given
+    motion_noise = jnp.stack([noise[0][0], noise[0][3]])  # (sigma_rot, sigma_trans)
     min_angle, min_axis_angle = angles[0], angles[1]
     motions = mo.from_matrices(A, B)
     thr = threshold if cfg.threshold_given else None
     lm = cfg.lm
     refine = partial(
         motion_form.refine,
-        noise=noise,
+        noise=motion_noise,
         noise_known=cfg.noise_known,
+        noise_model=cfg.noise_kind,
         robust=cfg.robust,
         robust_threshold=cfg.robust_threshold,
         robust_scale=cfg.ransac,
@@ -218,7 +239,7 @@ def _axxb_one(A, B, valid, noise, threshold, key, closed, eye_to_hand, angles, c
         num_used = jnp.sum(inliers)
         num_rejected = jnp.sum(valid) - num_used
     else:
-        wts = motion_form.weights(X, motions, mask, noise, cfg.noise_known, cfg.ransac)
+        wts = motion_form.weights(X, motions, mask, motion_noise, cfg.noise_known, cfg.ransac)
         _, _, rank, cond, s2, rms_r, rms_t = motion_form.statistics(
             X, motions, wts, mask, cfg.noise_known
         )
@@ -362,6 +383,58 @@ def _pad(T, n_to):
     return np.concatenate([T, eye], axis=-3)
 
 
+NOISE_MODELS = ("auto", "isotropic", "per_axis", "full")
+# noise_model="auto": one rotation and one translation variance, split per axis where Bartlett's
+# test on the residuals rejects equal variances, and from AUTO_FULL poses on a full 6x6 covariance
+# where the test of uncorrelated axes rejects them (docs/handeye.md, 'Noise models').
+AUTO_FULL = 20
+
+
+def resolve_noise_model(noise_model: str, n: int) -> str:
+    """The estimated noise model for ``n`` poses (``"auto"`` resolved by its rule)."""
+    if noise_model not in NOISE_MODELS:
+        raise ValueError(f"noise_model must be one of {NOISE_MODELS}, got {noise_model!r}")
+    if noise_model != "auto":
+        return noise_model
+    return "auto_full" if n >= AUTO_FULL else "auto"
+
+
+def _noise_spec(noise, noise_model, n, n_pad, traced, allow_covariance):
+    """``(kind, camera noise)`` for the jitted core: ``("sigmas", (6,))`` standard deviations of
+    the camera-frame residual, ``("covariance", (n_pad, 6, 6))``, or an estimated model with a
+    placeholder."""
+    if noise is None:
+        return resolve_noise_model(noise_model, n), np.ones(6)
+    shape = np.shape(noise)
+    if shape not in ((2,), (6,), (6, 6), (n, 6, 6)):
+        raise ValueError(
+            "noise must be (sigma_rot, sigma_trans), 6 standard deviations (camera frame, "
+            f"[rotation, translation]), a (6, 6) or ({n}, 6, 6) covariance; got shape {shape}"
+        )
+    if len(shape) == 1:
+        arr = _pair_of_positive("noise", noise) if shape == (2,) else None
+        if arr is None:
+            arr = jnp.asarray(noise, jnp.float64) if traced else np.asarray(noise, np.float64)
+            if not traced and not (np.all(np.isfinite(arr)) and np.all(arr > 0)):
+                raise ValueError(f"noise standard deviations must be positive, got {noise!r}")
+        elif traced:
+            arr = jnp.repeat(arr, 3)
+        else:
+            arr = np.repeat(arr, 3)
+        return "sigmas", arr
+    if not allow_covariance:
+        raise ValueError("solve_axxb: noise must be (sigma_rot, sigma_trans) or 6 sigmas")
+    if traced:
+        return "covariance", jnp.broadcast_to(jnp.asarray(noise, jnp.float64), (n, 6, 6))
+    cov = np.broadcast_to(np.asarray(noise, np.float64), (n, 6, 6))
+    if not np.all(np.isfinite(cov)) or not np.allclose(cov, np.swapaxes(cov, -1, -2)):
+        raise ValueError("noise covariance must be finite and symmetric")
+    if np.any(np.linalg.eigvalsh(cov)[..., 0] <= 0):
+        raise ValueError("noise covariance must be positive definite")
+    pad = np.broadcast_to(np.eye(6), (n_pad - n, 6, 6))
+    return "covariance", np.concatenate([cov, pad], 0)
+
+
 def _run(
     fn,
     what,
@@ -376,6 +449,10 @@ def _run(
     method,
     min_angles,
     unit,
+    *,
+    noise_model="isotropic",
+    robot_noise=None,
+    allow_covariance=True,
 ):
     traced = _checks.is_traced(P, Q)
     P, corr_p = _checks.rigid_poses(names[0], P, min_count=min_count)
@@ -385,14 +462,16 @@ def _run(
             f"{names[0]} and {names[1]} must have the same shape, got {np.shape(P)} and "
             f"{np.shape(Q)}"
         )
-    noise_arr = _pair_of_positive("noise", noise)
     thr_arr = _pair_of_positive("ransac_threshold", ransac_threshold)
+    robot_arr = _pair_of_positive("robot_noise", robot_noise)
     key = _DEFAULT_KEY if key is None else key
     cfg, index, eye_to_hand = options
     # Plain numpy for every small argument: each eager jnp call would be a dispatch of its own.
     ones = np.ones(2)
     n = P.shape[-3]
     n_pad = n if (traced or cfg.ransac) else bucket_size(n, single=np.ndim(P) == 3)
+    kind, camera_noise = _noise_spec(noise, noise_model, n, n_pad, traced, allow_covariance)
+    cfg = cfg._replace(noise_kind=kind, robot_known=robot_arr is not None)
     if not traced:
         P, Q = _pad(P, n_pad), _pad(Q, n_pad)
     valid = np.arange(n_pad) < n
@@ -400,7 +479,7 @@ def _run(
         P,
         Q,
         valid,
-        ones if noise_arr is None else noise_arr,
+        (camera_noise, ones if robot_arr is None else robot_arr),
         ones if thr_arr is None else thr_arr,
         key,
         np.int32(index),
@@ -429,6 +508,7 @@ def solve_axxb(
     *,
     init: str = "park",
     noise=None,
+    noise_model: str = "auto",
     robust: str | None = None,
     robust_threshold: float | None = None,
     ransac: bool = False,
@@ -501,6 +581,8 @@ def solve_axxb(
         method,
         (float(min_angle), float(min_axis_angle)),
         unit,
+        noise_model=noise_model,
+        allow_covariance=False,
     )
 
 
@@ -513,6 +595,8 @@ def hand_eye(
     *,
     init: str = "linear",
     noise=None,
+    noise_model: str = "auto",
+    robot_noise=None,
     robust: str | None = None,
     robust_threshold: float | None = None,
     ransac: bool = False,
@@ -637,4 +721,6 @@ def hand_eye(
         method,
         (float(min_angle), float(min_axis_angle)),
         unit,
+        noise_model=noise_model,
+        robot_noise=robot_noise,
     )

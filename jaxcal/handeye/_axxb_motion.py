@@ -14,6 +14,7 @@ import jax.numpy as jnp
 from ..lie import _se3 as se3
 from ..solve import Pose, _status, least_squares
 from . import _axxb_stats as stats, _motions as mo
+from ._axxb_pose import NOISE_MODELS
 
 NUM_PARAMS = 6
 
@@ -44,6 +45,7 @@ def refine(
     robust=None,
     robust_threshold=None,
     robust_scale: bool = False,
+    noise_model: str = "isotropic",
     method: str = "lm",
 ):
     """One driver solve; returns ``(X, wts, steps, converged, robust_w)`` (``wts`` the final
@@ -52,6 +54,7 @@ def refine(
     length scale) and solves again whitened by them."""
     n = m.qA.shape[0]
     scale = mo.length_scale(m.tA, m.tB)
+    groups, adapt = NOISE_MODELS.get(noise_model, NOISE_MODELS["isotropic"])
     if noise_known:
         w = mo.block_weights(noise[0], noise[1], n, mask)
         kw = dict(noise="known")
@@ -59,8 +62,10 @@ def refine(
         w = mo.block_weights(jnp.asarray(1.0, scale.dtype), scale, n, mask)
         kw = dict(
             noise="estimate",
-            noise_groups=(0, 0, 0, 1, 1, 1),
-            noise_floor=jnp.full(2, 1e-9, scale.dtype),  # weighted units: 1e-9 rad, 1e-9 * scale
+            # Per component of the motion residual (B's frame), a 6x6 covariance, or isotropic.
+            noise_groups=groups,
+            noise_adapt=adapt,
+            noise_floor=jnp.full(6 if groups == "full" else max(groups) + 1, 1e-9, scale.dtype),
             noise_scale="median" if (robust_scale or robust is not None) else "rms",
         )
     sol = least_squares(
@@ -86,7 +91,11 @@ def statistics(X, m, wts, mask, noise_known: bool):
     all pairs of one pose set (each pose enters many pairs); ``hand_eye(method="lm")`` has the
     honest one.
     """
-    f = lambda d: (mo.motion_residuals(X @ se3.exp(d), m) * wts).ravel()  # noqa: E731
+
+    def f(d):
+        r = mo.motion_residuals(X @ se3.exp(d), m)
+        return (jnp.einsum("nij,nj->ni", wts, r) if wts.ndim == 3 else r * wts).ravel()
+
     z = jnp.zeros(NUM_PARAMS, X.dtype)
     J = jax.jacfwd(f)(z)
     rw = f(z)

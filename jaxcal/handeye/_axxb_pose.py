@@ -104,15 +104,25 @@ def pack(G, C):
 
 
 def normal_equations(X, Y, D, w):
-    """``(r, H, g)``: pose residuals ``(N, 6)`` and the weighted normal equations ``H = J^T W^2 J``
-    ``(12, 12)``, ``g = J^T W^2 r`` for the right perturbations ``X Exp(dx)``, ``Y Exp(dy)``.
+    """``(r, H, g)``: pose residuals ``(N, 6)`` and the weighted normal equations ``H = J^T W^T W
+    J`` ``(12, 12)``, ``g = J^T W^T W r`` for the right perturbations ``X Exp(dx)``, ``Y Exp(dy)``.
 
-    ``D`` is :func:`pack` ``(G, C)``, ``w`` ``(N, 6)`` the residual weights. With
-    ``P = inv(X) inv(G) Y`` the prediction and ``r = [Log(R_P^T R_C), t_C - t_P]``, each pose's
-    Jacobian is ``[[Jl^-1 R_P^T, 0, -Jl^-1, 0], [-[t_P]x, I, 0, -R_P]]`` (``Jl^-1`` the inverse
-    left Jacobian of SO(3) at the rotation residual); the 16 3x3 blocks of ``H`` are summed over
-    the poses from those blocks directly.
+    ``D`` is :func:`pack` ``(G, C)``; ``w`` the residual weights, ``(N, 6)`` per component or
+    ``(N, 6, 6)`` whitening matrices. With ``P = inv(X) inv(G) Y`` the prediction, the residual is
+    the measurement's error in the camera frame, ``r = [Log(R_C R_P^T), t_C - t_P]`` (``= [R_C
+    rho, t_C - t_P]`` with ``rho = Log(R_P^T R_C)``), and each pose's Jacobian is ``[[R_C Jl^-1
+    R_P^T, 0, -R_C Jl^-1, 0], [-[t_P]x, I, 0, -R_P]]`` (``Jl^-1`` the inverse left Jacobian of
+    SO(3) at ``rho``); the 16 3x3 blocks of ``H`` are summed over the poses from those blocks
+    directly.
     """
+    if w.ndim == 3:
+        return _normal_equations_whitened(X, Y, D, w)
+    return _normal_equations_diagonal(X, Y, D, w)
+
+
+def _pose_rows(X, Y, D):
+    """Per-pose quantities of the residual in structure-of-arrays form: ``(R_P, t_P, rc, rt, Jc)``
+    with ``rc = R_C rho`` the camera-frame rotation residual and ``Jc = R_C Jl^-1(rho)``."""
     RG = tuple(tuple(D[3 * i + j] for j in range(3)) for i in range(3))
     tG = (D[9], D[10], D[11])
     RC = tuple(tuple(D[12 + 3 * i + j] for j in range(3)) for i in range(3))
@@ -122,20 +132,60 @@ def normal_equations(X, Y, D, w):
     RP = _mm(_t(RX), _mm(RGt, RY))
     u = _mv(RGt, tuple(tY[i] - tG[i] for i in range(3)))
     tP = _mv(_t(RX), tuple(u[i] - tX[i] for i in range(3)))
-    RPt = _t(RP)
-    rR = _log(_mm(RPt, RC))
+    rho = _log(_mm(_t(RP), RC))
     rt = tuple(tC[i] - tP[i] for i in range(3))
-    K = _hat(rR)
+    K = _hat(rho)
     KK = _mm(K, K)
-    dk = _jl_inv_coefficient(rR[0] ** 2 + rR[1] ** 2 + rR[2] ** 2)
+    dk = _jl_inv_coefficient(rho[0] ** 2 + rho[1] ** 2 + rho[2] ** 2)
     Jli = tuple(
         tuple((1.0 if i == j else 0.0) - 0.5 * K[i][j] + dk * KK[i][j] for j in range(3))
         for i in range(3)
     )
+    return RP, tP, _mv(RC, rho), rt, _mm(RC, Jli)
+
+
+def _normal_equations_whitened(X, Y, D, W):
+    """:func:`normal_equations` with a whitening matrix ``W`` ``(N, 6, 6)`` per pose: the dense
+    weighted Jacobian rows ``W_i J_i`` (6 x 12 per pose, structure of arrays), then their Gram."""
+    RP, tP, rc, rt, Jc = _pose_rows(X, Y, D)
+    A = _mm(Jc, _t(RP))
+    Bt = _hat(tP)
+    one = jnp.ones_like(rt[0])
+    # Unweighted rows of each pose's Jacobian; None for an exact zero (skipped below).
+    rows = [list(A[i]) + [None] * 3 + [-Jc[i][j] for j in range(3)] + [None] * 3 for i in range(3)]
+    rows += [
+        [-Bt[i][j] for j in range(3)]
+        + [one if j == i else None for j in range(3)]
+        + [None] * 3
+        + [-RP[i][j] for j in range(3)]
+        for i in range(3)
+    ]
+    r = list(rc) + list(rt)
+    Jw = [
+        [
+            sum((W[:, k, j] * rows[j][c] for j in range(6) if rows[j][c] is not None), 0.0)
+            for c in range(NUM_PARAMS)
+        ]
+        for k in range(6)
+    ]
+    rw = [sum(W[:, k, j] * r[j] for j in range(6)) for k in range(6)]
+    H = [[None] * NUM_PARAMS for _ in range(NUM_PARAMS)]
+    for a in range(NUM_PARAMS):
+        for b in range(a, NUM_PARAMS):
+            H[a][b] = H[b][a] = jnp.sum(sum(Jw[k][a] * Jw[k][b] for k in range(6)))
+    g = jnp.stack([jnp.sum(sum(Jw[k][a] * rw[k] for k in range(6))) for a in range(NUM_PARAMS)])
+    return jnp.stack(r, -1), jnp.stack([jnp.stack(row) for row in H]), g
+
+
+def _normal_equations_diagonal(X, Y, D, w):
+    """:func:`normal_equations` with per-component weights ``w`` ``(N, 6)``."""
+    RP, tP, rR, rt, Jli = _pose_rows(X, Y, D)
+    RPt = _t(RP)
     wr = tuple(w[:, i] for i in range(3))
     wt = tuple(w[:, 3 + i] for i in range(3))
     A = _mm(Jli, RPt)
     Bt = _hat(tP)
+    # (rR, Jli: the camera-frame rotation residual and R_C Jl^-1.)
     # Weighted blocks of each pose's Jacobian rows: a = Wr Jl^-1 R_P^T, ly = Wr Jl^-1 (dy rotation,
     # sign folded below), b = -Wt [t_P]x, q = Wt R_P (dy translation, sign folded below).
     a = tuple(tuple(wr[i] * A[i][j] for j in range(3)) for i in range(3))
@@ -179,16 +229,39 @@ def normal_equations(X, Y, D, w):
     return jnp.stack(list(rR) + list(rt), -1), H, g
 
 
+def camera_residuals(X, Y, G, C):
+    """``(N, 6)`` pose residuals in the camera frame, ``[Log(R_C R_P^T), t_C - t_P]``: the
+    measurement error of ``T_cam_target`` as a left perturbation (what a camera's per-axis or full
+    noise model describes); :func:`_motions.pose_residuals` with its rotation part turned by
+    ``R_C``."""
+    r = mo.pose_residuals(X, Y, G, C)
+    return jnp.concatenate([mo.mv(C[:, :3, :3], r[:, :3]), r[:, 3:]], -1)
+
+
 def residual_fn(x, args):
     """Residual function of the driver: ``x = {"X": Pose, "Y": Pose}``, ``args = (G, C, D)``
     (``D = pack(G, C)``, read only by the normal equations)."""
     G, C, _ = args
-    return mo.pose_residuals(x["X"].T, x["Y"].T, G, C)
+    return camera_residuals(x["X"].T, x["Y"].T, G, C)
 
 
 def normal_fn(x, args, w):
     """Closed-form ``(r, H, g)`` for the driver (see :func:`normal_equations`)."""
     return normal_equations(x["X"].T, x["Y"].T, args[2], w)
+
+
+# Noise models of the sensor pose (camera frame, [rotation, translation]) as the driver's
+# (noise_groups, noise_adapt): the residual columns that share one estimated variance, or "full"
+# (a 6x6 covariance); "auto" starts isotropic and lets the data's tests split the variances per
+# axis ("auto_full": and correlate them), see least_squares(noise_adapt=).
+_ISOTROPIC = (0, 0, 0, 1, 1, 1)
+NOISE_MODELS = {
+    "isotropic": (_ISOTROPIC, None),
+    "per_axis": ((0, 1, 2, 3, 4, 5), None),
+    "full": ("full", None),
+    "auto": (_ISOTROPIC, "columns"),
+    "auto_full": (_ISOTROPIC, "full"),
+}
 
 
 def noise_weights(noise, mask):
@@ -214,6 +287,49 @@ def block_weights(wr2, wt2):
         ],
         -1,
     )
+
+
+def whitening(cov, mask):
+    """``(N, 6, 6)`` whitening matrices ``L_i^-1`` (``cov_i = L_i L_i^T``, Cholesky) of per-pose
+    residual covariances ``(N, 6, 6)``, zero for the poses outside ``mask``."""
+    eye = jnp.eye(6, dtype=cov.dtype)
+    L = jnp.linalg.cholesky(cov + 1e-300 * eye)
+    Li = jax.scipy.linalg.solve_triangular(L, jnp.broadcast_to(eye, cov.shape), lower=True)
+    return Li * mask.astype(cov.dtype)[:, None, None]
+
+
+def robot_covariances(X, Y, G, C, robot_noise, eye_to_hand):
+    """``(N, 6, 6)`` covariance that the robot's own pose noise adds to each camera-frame residual
+    (to first order): ``J_i S_G J_i^T`` with ``J_i`` the residual's derivative with respect to the
+    robot pose ``T_base_gripper Exp(e)`` (``G Exp(e)`` eye-in-hand, ``Exp(-e) G`` eye-to-hand where
+    ``G`` is its inverse) and ``S_G = diag(s_r^2 I, s_t^2 I)`` (isotropic, so a base-frame
+    translation noise is the same)."""
+    from ..lie import _se3 as se3
+
+    def one(Gi, Ci):
+        def r(e):
+            E = se3.exp(e)
+            Gp = jnp.where(eye_to_hand, se3.inverse(E) @ Gi, Gi @ E)
+            return camera_residuals(X, Y, Gp[None], Ci[None])[0]
+
+        return jax.jacfwd(r)(jnp.zeros(6, G.dtype))
+
+    J = jax.vmap(one)(G, C)
+    s = jnp.concatenate([jnp.full(3, robot_noise[0] ** 2), jnp.full(3, robot_noise[1] ** 2)])
+    return jnp.einsum("nik,k,njk->nij", J, s.astype(G.dtype), J)
+
+
+def _camera_part(r, mask, robot_cov, floor):
+    """Per-axis camera variances ``(6,)`` from residuals ``r`` ``(N, 6)`` with the robot's share
+    ``robot_cov`` ``(N, 6, 6)`` taken out (moments: ``E r_k^2 = s_k^2 + (J S_G J^T)_kk``; 2 of the
+    12 unknowns charged to each component), floored."""
+    m = mask.astype(r.dtype)
+    n = jnp.maximum(jnp.sum(m) - NUM_PARAMS / 6.0, 1.0)
+    total = jnp.sum(m[:, None] * r * r, 0) / n
+    robot = jnp.sum(m[:, None] * jnp.diagonal(robot_cov, axis1=-2, axis2=-1), 0) / jnp.maximum(
+        jnp.sum(m), 1.0
+    )
+    return jnp.maximum(total - robot, floor**2)
 
 
 def linear_start(G, C, mask):
@@ -261,6 +377,50 @@ class Refined(NamedTuple):
     stats: tuple  # (cov, std, rank, condition, s2, rms_rot, rms_trans), see statistics()
 
 
+def start_weights(
+    G, C, X0, Y0, mask, noise, robot_noise, eye_to_hand, *, noise_kind: str, robot_known: bool
+):
+    """Residual weights at the start and the driver's noise options, for the noise model.
+
+    ``noise_kind``: ``"sigmas"`` (``noise`` the 6 known standard deviations of the camera-frame
+    residual), ``"covariance"`` (``noise`` ``(N, 6, 6)`` known covariances), or a key of
+    :data:`NOISE_MODELS` (estimated). With ``robot_known``, ``robot_noise = (s_r, s_t)`` of the
+    robot poses enters each pose's covariance to first order (errors in variables marginalised:
+    ``S_i = S_C + J_i S_G J_i^T`` at the start), the camera's per-axis variances estimated from the
+    start residuals unless known, and the whitened problem solved once (``noise="estimate"`` then
+    only scales the covariance).
+    """
+    m = mask.astype(G.dtype)
+    scale = mo.length_scale(C[:, :3, 3])
+    floor = jnp.array([1e-9] * 3 + [1e-9] * 3, G.dtype) * jnp.array([1.0] * 3 + [scale] * 3)
+    if robot_known:
+        robot_cov = robot_covariances(X0, Y0, G, C, robot_noise, eye_to_hand)
+        if noise_kind == "covariance":
+            cam = noise
+        else:
+            var = (
+                noise**2
+                if noise_kind == "sigmas"
+                else _camera_part(camera_residuals(X0, Y0, G, C), mask, robot_cov, floor)
+            )
+            cam = jnp.broadcast_to(jnp.diag(var), robot_cov.shape)
+        known = noise_kind in ("sigmas", "covariance")
+        return whitening(cam + robot_cov, mask), dict(noise="known" if known else "estimate")
+    if noise_kind == "sigmas":
+        return m[:, None] / noise[None, :], dict(noise="known")
+    if noise_kind == "covariance":
+        return whitening(noise, mask), dict(noise="known")
+    w = block_weights(m, m / scale**2)
+    groups, adapt = NOISE_MODELS[noise_kind]
+    return w, dict(
+        noise="estimate",
+        noise_groups=groups,
+        noise_adapt=adapt,
+        # In weighted units: 1e-9 rad, 1e-9 * scale.
+        noise_floor=jnp.full(6 if groups == "full" else max(groups) + 1, 1e-9, G.dtype),
+    )
+
+
 def refine(
     G,
     C,
@@ -269,34 +429,36 @@ def refine(
     mask,
     noise,
     *,
-    noise_known: bool,
+    noise_kind: str = "isotropic",
     robust=None,
     robust_threshold=None,
     robust_scale: bool = False,
+    robot_noise=None,
+    eye_to_hand=False,
     method: str = "lm",
 ) -> Refined:
     """Refine ``(X0, Y0)`` on the poses in ``mask`` with the driver.
 
     Args:
-        noise: ``(sigma_rot, sigma_trans)`` of the sensor when ``noise_known``; else the driver
-            estimates one standard deviation for the rotation and one for the translation
-            components at a first optimum (weighted by the data's length scale) and solves again
-            whitened by them (``robust_scale``: from medians, for data with outliers).
+        noise, noise_kind, robot_noise: the noise model (:func:`start_weights`); estimated noise is
+            estimated at the start (``noise_at="start"``: the start is a closed form of the data,
+            so its gradient flows) with a median scale when ``robust_scale``.
         robust, robust_threshold: robust loss per pose (IRLS in the driver).
     """
-    scale = mo.length_scale(C[:, :3, 3])
-    m = mask.astype(G.dtype)
-    if noise_known:
-        w = block_weights(*noise_weights(noise, mask))
-        kw = dict(noise="known")
-    else:
-        w = block_weights(m, m / scale**2)
-        kw = dict(
-            noise="estimate",
-            noise_groups=NOISE_GROUPS,
-            noise_floor=jnp.full(2, 1e-9, G.dtype),  # in weighted units: 1e-9 rad, 1e-9 * scale
-            noise_scale="median" if robust_scale else "rms",
-        )
+    w, kw = start_weights(
+        G,
+        C,
+        X0,
+        Y0,
+        mask,
+        noise,
+        robot_noise,
+        eye_to_hand,
+        noise_kind=noise_kind,
+        robot_known=robot_noise is not None,
+    )
+    if "noise_groups" in kw:
+        kw["noise_scale"] = "median" if robust_scale else "rms"
     sol = least_squares(
         residual_fn,
         {"X": Pose(X0), "Y": Pose(Y0)},
@@ -311,9 +473,12 @@ def refine(
         **kw,
     )
     X, Y = sol.x["X"], sol.x["Y"]
-    # The unweighted residuals, recovered from the driver's weighted ones (no second evaluation).
-    live = sol.weights > 0
-    res = jnp.where(live, sol.residuals / jnp.where(live, sol.weights, 1.0), 0.0)
+    if sol.weights.ndim == 2:
+        # The unweighted residuals, recovered from the driver's weighted ones (no evaluation).
+        live = sol.weights > 0
+        res = jnp.where(live, sol.residuals / jnp.where(live, sol.weights, 1.0), 0.0)
+    else:
+        res = mo.pose_residuals(X, Y, G, C)
     rms_r, rms_t = stats.rms_rotation_translation(res, mask)
     # X's covariance: its block of the joint one (the marginal, Y integrated out).
     rank = jnp.maximum(sol.rank - 6, 0).astype(jnp.int32)
@@ -329,13 +494,13 @@ def refine(
     )
 
 
-def statistics(X, Y, G, C, wr2, wt2, mask, noise_known: bool):
+def statistics(X, Y, G, C, w, mask, noise_known: bool):
     """``(cov, std, rank, condition, s2, rms_rot, rms_trans)`` of ``X`` at a given ``(X, Y)`` (for
-    closed forms): the 6x6 marginal of ``s^2 (J^T J)^-1`` with the squared weights ``wr2``, ``wt2``,
-    ``s^2 = 1`` (known noise) or ``|r_w|^2 / (6 n - 12)``, and the residual RMS over ``mask``."""
-    w = block_weights(wr2, wt2)
+    closed forms): the 6x6 marginal of ``s^2 (J^T W^T W J)^-1`` with the residual weights ``w``
+    (``(N, 6)`` or ``(N, 6, 6)``), ``s^2 = 1`` (known noise) or ``|W r|^2 / (6 n - 12)``, and the
+    residual RMS over ``mask``."""
     r, H, _ = normal_equations(X, Y, pack(G, C), w)
-    rw = (r * w).ravel()
+    rw = (jnp.einsum("nij,nj->ni", w, r) if w.ndim == 3 else r * w).ravel()
     dof = jnp.maximum(6.0 * jnp.sum(mask) - NUM_PARAMS, 1.0)
     s2 = jnp.array(1.0, H.dtype) if noise_known else jnp.sum(rw * rw) / dof
     cov, std, rank, cond = stats.covariance(stats.marginal_information(H, 6), s2)

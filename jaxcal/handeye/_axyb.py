@@ -26,10 +26,12 @@ _CLOSED = {"shah": closed.shah, "li": closed.li}
 
 
 def axyb_residual(x, data):
-    """Predicted minus measured ``B_i = Y^-1 A_i X`` (``(N, 6)``, unweighted)."""
+    """Predicted minus measured ``B_i = Y^-1 A_i X`` (``(N, 6)``, unweighted), the rotation part in
+    the sensor's frame (``R_B Log(R_B^T R_pred) = Log(R_pred R_B^T)``, as the pose form's)."""
     A, B = data[0], data[1]
     X, Y = x[0].T, x[1].T
-    return rf.pose_residual(se3.inverse(Y) @ A @ X, B)
+    r = rf.pose_residual(se3.inverse(Y) @ A @ X, B)
+    return jnp.concatenate([jnp.einsum("nij,nj->ni", B[:, :3, :3], r[:, :3]), r[:, 3:]], -1)
 
 
 # x = (X, Y) in the driver's order; the hand-eye pose form orders its unknowns the other way round.

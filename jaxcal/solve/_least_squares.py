@@ -52,7 +52,8 @@ def least_squares(
     | None = None,
     weights=None,
     noise: str = "estimate",
-    noise_groups: tuple[int, ...] | None = None,
+    noise_groups: tuple[int, ...] | str | None = None,
+    noise_adapt: str | None = None,
     noise_floor=0.0,
     noise_scale: str = "rms",
     noise_at: str = "optimum",
@@ -87,7 +88,10 @@ def least_squares(
             assembles from per-measurement blocks far cheaper than from the dense Jacobian (the
             hand-eye pose residual); otherwise as ``jacobian``, which it replaces.
         weights: multiplies the residuals (broadcast to their shape), e.g. ``1/sigma`` per component
-            or ``0`` for measurements left out (padding). Differentiable.
+            or ``0`` for measurements left out (padding); or, for residuals ``(n_blocks, d)``,
+            ``(n_blocks, d, d)`` whitening matrices ``W_k`` (weighted block ``W_k r_k``, e.g. the
+            inverse Cholesky factor of a measurement's covariance; zero for a block left out).
+            Differentiable.
         noise: ``"estimate"`` scales the covariance by ``s^2 = |r|^2/(m - p)``; ``"known"`` takes
         the
             weighted residuals as whitened (unit variance), so ``s^2 = 1`` and ``cov = (J^T J)^-1``.
@@ -96,8 +100,17 @@ def least_squares(
             first optimum (RMS with the unknowns charged to the groups in proportion, or
             ``noise_scale="median"``: the median block norm of the group / its chi median, robust to
             outliers; 3-column groups), and the final solve weighs each group by its inverse.
+            ``noise_groups="full"``: a full ``d x d`` covariance of the weighted residual blocks is
+            estimated instead (correlated noise, e.g. a camera pose much less certain along its
+            optical axis), and the blocks are whitened by its inverse Cholesky factor.
+        noise_adapt: with ``noise_groups`` a tuple, let the data refine the grouping where they show
+            it is wrong: ``"columns"`` gives a group's columns variances of their own where
+            Bartlett's test rejects equal variances (p < 0.01), ``"full"`` also whitens by the full
+            ``d x d`` covariance where the likelihood-ratio test rejects uncorrelated columns
+            (p < 0.01). Estimating more variances costs efficiency when they are equal; the tests
+            keep the grouping then. Not with a robust loss or ``noise_scale="median"``.
         noise_floor: per-group lower bound of those standard deviations (noise-free data then get
-            finite weights).
+            finite weights; with ``"full"``, a floor on every component's standard deviation).
         noise_at: ``"optimum"`` (above), or ``"start"``: estimate the group noise from the residuals
             at ``x0`` instead, differentiably through ``x0`` (so pass a start computed from the
             data, e.g. a closed form, and its gradient flows), and solve once: half the work when
@@ -153,7 +166,19 @@ def least_squares(
         raise ValueError(
             f"residual_fn must return shape (m,) or (n_blocks, d), got {out_shape.shape}"
         )
-    if noise_groups is not None:
+    if noise_adapt not in (None, "columns", "full"):
+        raise ValueError(f"noise_adapt must be None, 'columns' or 'full', got {noise_adapt!r}")
+    if noise_adapt is not None and not isinstance(noise_groups, tuple | list):
+        raise ValueError("noise_adapt refines noise_groups: give them as a tuple of group indices")
+    if isinstance(noise_groups, str):
+        if noise_groups != "full" or len(out_shape.shape) != 2:
+            raise ValueError(
+                "noise_groups must be a group index per residual column or 'full' (2-D residuals), "
+                f"got {noise_groups!r} for residuals of shape {out_shape.shape}"
+            )
+        if noise == "known":
+            raise ValueError("noise_groups re-estimates the noise: it needs noise='estimate'")
+    elif noise_groups is not None:
         noise_groups = tuple(int(g) for g in noise_groups)
         if len(out_shape.shape) != 2 or len(noise_groups) != out_shape.shape[1]:
             raise ValueError(
@@ -170,6 +195,7 @@ def least_squares(
         method,
         noise,
         noise_groups,
+        noise_adapt if (robust is None and noise_scale == "rms") else None,
         noise_scale,
         noise_at,
         robust,
@@ -182,6 +208,12 @@ def least_squares(
         rank_tol,
     )
     w = jnp.ones(out_shape.shape, out_shape.dtype) if weights is None else weights
+    if _is_matrix_weights(w, out_shape.shape):
+        if tuple(jnp.shape(w)) != out_shape.shape + out_shape.shape[-1:]:
+            raise ValueError(
+                f"whitening weights must have shape {out_shape.shape + out_shape.shape[-1:]}, "
+                f"got {jnp.shape(w)}"
+            )
     if jacobian is not None:
         normal_equations = _normal_from_jacobian(jacobian, m, p)
     sol = _solve(
@@ -204,14 +236,41 @@ class _normal_from_jacobian(eqx.Module):
 
     def __call__(self, x, args, w):
         r, J = self.jacobian(x, args)
+        if w.ndim == 3:  # whitening matrices per residual block
+            Jw = jnp.einsum("nij,njp->nip", w, J).reshape(self.m, self.p)
+            return r, Jw.T @ Jw, Jw.T @ jnp.einsum("nij,nj->ni", w, r).ravel()
         Jw = (J * w[..., None]).reshape(self.m, self.p)
         return r, Jw.T @ Jw, Jw.T @ (r * w).ravel()
+
+
+def _is_matrix_weights(w, r_shape) -> bool:
+    """Whether ``w`` holds a whitening matrix per residual block (``(n_blocks, d, d)``)."""
+    return len(r_shape) == 2 and jnp.ndim(w) == 3
+
+
+def _full_whitening(r, mask, p, robust: bool, floor):
+    """``(d, d)`` inverse Cholesky factor of the covariance of residual blocks ``r`` ``(n, d)`` over
+    the rows in ``mask``, with the unknowns charged to the components (``n - p / d`` rows' worth).
+    ``robust``: rows beyond 3 median-scaled standard deviations are left out of the estimate."""
+    n, d = r.shape
+    m = mask.astype(r.dtype)
+    if robust:
+        u = jnp.sqrt(jnp.sum(r * r, -1))
+        scale = _robust.robust_scale(jnp.where(m > 0, u, jnp.nan), d)
+        m = m * (u <= 3.0 * jnp.sqrt(d) * jnp.maximum(scale, 1e-300))
+    dof = jnp.maximum(jnp.sum(m) - p / d, 1.0)
+    S = jnp.einsum("n,ni,nj->ij", m, r, r) / dof
+    fl = jnp.broadcast_to(jnp.asarray(floor, r.dtype), (d,))
+    S = S + jnp.diag(fl * fl) + 1e-300 * jnp.eye(d, dtype=r.dtype)
+    L = jnp.linalg.cholesky(S)
+    return jax.scipy.linalg.solve_triangular(L, jnp.eye(d, dtype=r.dtype), lower=True)
 
 
 class _Options(NamedTuple):
     method: str
     noise: str
-    noise_groups: tuple[int, ...] | None
+    noise_groups: tuple[int, ...] | str | None
+    noise_adapt: str | None
     noise_scale: str
     noise_at: str
     robust: str | None
@@ -287,6 +346,50 @@ def _group_sigmas(r, groups, n_groups, mask, p, median, floor):
     return jnp.maximum(sig, jnp.broadcast_to(jnp.asarray(floor, r.dtype), sig.shape))
 
 
+def _chi2_critical(k: int, z: float = 2.3263) -> float:
+    """Upper ``p = 0.01`` point of chi-square with ``k`` degrees of freedom (Wilson-Hilferty)."""
+    a = 2.0 / (9.0 * k)
+    return k * (1.0 - a + z * np.sqrt(a)) ** 3
+
+
+def _adapted(r, mask, p, groups, group_sig, floor, inv, adapt: str):
+    """Inverse noise scales ``(d,)`` (or a ``(d, d)`` whitening matrix, ``adapt="full"``) refined
+    from the grouped ones ``inv`` where the residuals ``r`` ``(n, d)`` reject the grouping.
+
+    Bartlett's test of equal variances within each group: ``M = nu (k ln mean(s^2) - sum ln s_j^2)
+    / (1 + (k + 1) / (3 k nu))``, chi-square with ``k - 1`` dof; for ``"full"`` the likelihood-ratio
+    test of a diagonal covariance, ``-(nu - (2 d + 5) / 6) ln det(corr)``, chi-square with ``d (d -
+    1) / 2`` dof (Bartlett's correction). ``nu = n - p / d`` per column.
+    """
+    n, d = r.shape
+    m = mask.astype(r.dtype)
+    nu = jnp.maximum(jnp.sum(m) - p / d, 1.0)
+    fl = jnp.broadcast_to(jnp.asarray(floor, r.dtype), group_sig.shape)[jnp.asarray(groups)]
+    col_var = jnp.maximum(jnp.sum(m[:, None] * r * r, 0) / nu, fl * fl)
+    g = np.asarray(groups)
+    out = inv
+    for k in range(int(g.max()) + 1):
+        cols = np.flatnonzero(g == k)
+        if cols.size < 2:
+            continue
+        v = col_var[cols]
+        kk = cols.size
+        stat = nu * (kk * jnp.log(jnp.mean(v)) - jnp.sum(jnp.log(v)))
+        stat = stat / (1.0 + (kk + 1) / (3.0 * kk * nu))
+        split = stat > _chi2_critical(kk - 1)
+        out = out.at[cols].set(jnp.where(split, 1.0 / jnp.sqrt(v), inv[cols]))
+    if adapt != "full":
+        return out
+    S = jnp.einsum("n,ni,nj->ij", m, r, r) / nu + jnp.diag(fl * fl)
+    dg = jnp.sqrt(jnp.diagonal(S))
+    _, logdet = jnp.linalg.slogdet(S / dg[:, None] / dg[None, :])
+    stat = -(nu - (2 * d + 5) / 6.0) * logdet
+    full = stat > _chi2_critical(d * (d - 1) // 2)
+    L = jnp.linalg.cholesky(S)
+    Wf = jax.scipy.linalg.solve_triangular(L, jnp.eye(d, dtype=r.dtype), lower=True)
+    return jnp.where(full, Wf, jnp.diag(out))
+
+
 @eqx.filter_jit
 def _solve(
     residual_fn, normal, x0, args, weights, noise_floor, opts: _Options, names, dims, kinds, unit
@@ -295,6 +398,7 @@ def _solve(
         method,
         noise,
         noise_groups,
+        noise_adapt,
         noise_scale,
         noise_at,
         robust,
@@ -311,14 +415,23 @@ def _solve(
     r_shape = out.shape
     n_blocks = r_shape[0]
     block_dim = 1 if len(r_shape) == 1 else r_shape[1]
-    w0 = jnp.broadcast_to(jnp.asarray(weights, out.dtype), r_shape)
-    # Rows that carry weight: padding and masked-out measurements do not count as data.
-    live = (w0 != 0).astype(out.dtype)
+    matrix_w = _is_matrix_weights(weights, r_shape) or "full" in (noise_groups, noise_adapt)
+    if matrix_w:
+        w0 = jnp.asarray(weights, out.dtype)
+        if w0.ndim != 3:  # per-component weights as diagonal whitening matrices
+            w0 = jnp.broadcast_to(w0, r_shape)[:, :, None] * jnp.eye(block_dim, dtype=out.dtype)
+        row_live = (jnp.max(jnp.abs(w0), (-2, -1)) > 0).astype(out.dtype)
+        live = jnp.broadcast_to(row_live[:, None], r_shape)
+    else:
+        w0 = jnp.broadcast_to(jnp.asarray(weights, out.dtype), r_shape)
+        # Rows that carry weight: padding and masked-out measurements do not count as data.
+        live = (w0 != 0).astype(out.dtype)
+        row_live = (jnp.max(live.reshape(n_blocks, block_dim), -1) > 0).astype(out.dtype)
     m_eff = jnp.sum(live)
-    row_live = (jnp.max(live.reshape(n_blocks, block_dim), -1) > 0).astype(out.dtype)
 
     def weighted(x, data, w_all):
-        return jnp.asarray(residual_fn(x, data)) * w_all
+        r = jnp.asarray(residual_fn(x, data))
+        return jnp.einsum("nij,nj->ni", w_all, r) if matrix_w else r * w_all
 
     def chart_fn(delta, chart_args):
         base, data, w_all = chart_args
@@ -330,7 +443,8 @@ def _solve(
             base, data, w_all = chart_args
             r, H, g = normal(_manifold.retract(base, delta), data, w_all)
             T = _tangent_jacobian(base, delta)
-            return (r * w_all).ravel(), T.T @ H @ T, T.T @ g
+            r_w = jnp.einsum("nij,nj->ni", w_all, r) if matrix_w else r * w_all
+            return r_w.ravel(), T.T @ H @ T, T.T @ g
     else:
         chart_normal = None
 
@@ -375,21 +489,30 @@ def _solve(
     at_start = noise_groups is not None and noise_at == "start"
     n_pre = recentre + (1 if noise_groups is not None and not at_start else 0)
     n_stages = n_pre + (irls_steps if robust is not None else 0) + 1
-    row_shape = (n_blocks,) + (1,) * (len(r_shape) - 1)
+    row_shape = (n_blocks,) + (1,) * (jnp.ndim(w0) - 1)
+    robust_noise = noise_scale == "median" or robust is not None
 
     def whitened(x, w_g):
         del w_g
         r_w = weighted(x, args, w0).reshape(n_blocks, block_dim)
+        if noise_groups == "full":
+            Wf = _full_whitening(r_w, row_live, p, robust_noise, noise_floor)
+            return jnp.einsum("ij,njk->nik", Wf, w0)
         sig = _group_sigmas(
             r_w,
             noise_groups,
             max(noise_groups) + 1,
             row_live,
             p,
-            noise_scale == "median" or robust is not None,
+            robust_noise,
             noise_floor,
         )
-        return w0 / sig[jnp.asarray(noise_groups)][None, :]
+        inv = 1.0 / sig[jnp.asarray(noise_groups)]
+        if noise_adapt is not None:
+            inv = _adapted(r_w, row_live, p, noise_groups, sig, noise_floor, inv, noise_adapt)
+        if inv.ndim == 2:  # a full whitening matrix
+            return jnp.einsum("ij,njk->nik", inv, w0)
+        return inv[None, :, None] * w0 if matrix_w else w0 * inv[None, :]
 
     def stage(k, carry):
         x, w_g, _, steps, _ = carry
@@ -425,7 +548,7 @@ def _solve(
     # (study.predicted_std_sensitivity).
     if normal is not None:
         r_u, info, _ = normal(x_hat, args, w_all)
-        r = (r_u * w_all).ravel()
+        r = (jnp.einsum("nij,nj->ni", w_all, r_u) if matrix_w else r_u * w_all).ravel()
     else:
 
         def at_estimate(delta):
