@@ -16,10 +16,12 @@ same definition as ``handeye._motions.pose_residuals``). To first order ``r_i = 
 J_G xi`` with ``d = [dX, dY]`` the right tangents of ``X exp(dX)``, ``Y exp(dY)``, so the residual
 has covariance ``S_i = J_C S_C J_C^T + J_G S_G J_G^T`` and the Fisher information of ``(X, Y)`` is
 ``F = sum_i J_i^T S_i^-1 J_i`` (all Jacobians by ``jax.jacfwd`` on the manifold, at the truth).
-This is exact for the noise model above, not only a linearisation: it equals the Schur complement
-of the information of ``(X, Y, G_1..G_N)`` with the true robot poses as nuisance unknowns. The
-bound on ``X`` is the 6x6 block ``[rx, ry, rz, tx, ty, tz]`` of ``F^-1`` (``Y`` marginalised),
-in the right tangent of ``X`` that ``jaxcal`` covariances use (docs/conventions.md).
+This marginalised form is algebraically the Schur complement of the information of ``(X, Y,
+G_1..G_N)`` with the true robot poses as nuisance unknowns (the errors-in-variables bound); both
+are the Fisher information of the Gaussian tangent-space noise above up to terms of relative order
+``sigma^2`` (the curvature of SO(3)), i.e. exact at these noise levels. The bound on ``X`` is the
+6x6 block ``[rx, ry, rz, tx, ty, tz]`` of ``F^-1`` (``Y`` marginalised), in the right tangent of
+``X`` that ``jaxcal`` covariances use (docs/conventions.md).
 """
 
 from __future__ import annotations
