@@ -387,7 +387,7 @@ NOISE_MODELS = ("auto", "isotropic", "per_axis", "full")
 # noise_model="auto": one rotation and one translation variance, split per axis where Bartlett's
 # test on the residuals rejects equal variances, and from AUTO_FULL poses on a full 6x6 covariance
 # where the test of uncorrelated axes rejects them (docs/handeye.md, 'Noise models').
-AUTO_FULL = 20
+AUTO_FULL = 50
 
 
 def resolve_noise_model(noise_model: str, n: int) -> str:
