@@ -529,7 +529,9 @@ def solve_axxb(
             one joint rotation + translation residual per motion, started from ``init``.
         init: closed form that starts ``"lm"``.
         noise: ``(sigma_rot, sigma_trans)``, standard deviations of the motion residual components
-            (rad, length); ``None`` estimates them from the residuals.
+            (rad, length), or 6 of them; ``None`` estimates them from the residuals by
+            ``noise_model`` (``"auto"``, ``"isotropic"``, ``"per_axis"``, ``"full"``: as
+            :func:`hand_eye`'s, on the motion residual's components).
         robust, robust_threshold: ``"huber"`` or ``"cauchy"`` loss on each motion's 6-residual
             (``"lm"`` only); the threshold is in whitened units (default from a median scale).
         ransac: reject outlier motions by minimal samples of 2 motions with non-parallel axes, then
@@ -631,9 +633,18 @@ def hand_eye(
             its Kronecker factorisation, then both translations by linear least squares in the
             absolute-pose form; the data are screened on the N-1 motions from the first pose) or a
             closed-form name (run on ``pairs``).
-        noise: sensor noise ``(sigma_rot, sigma_trans)`` of ``T_cam_target`` (rad and length, per
-            axis: ``R <- R Exp(e)``, ``t <- t + e``); ``None`` estimates it from the residuals and
-            scales the covariance by ``s^2``.
+        noise: known sensor noise of ``T_cam_target`` in the camera frame (``R <- Exp(e_R) R``,
+            ``t <- t + e_t``; rad and length): ``(sigma_rot, sigma_trans)``, 6 standard deviations
+            ``[rotation, translation]``, or a ``(6, 6)`` / ``(N, 6, 6)`` covariance (e.g. per pose
+            from PnP). ``None`` estimates it by ``noise_model`` and scales the covariance by
+            ``s^2``.
+        noise_model: the estimated noise (``method="lm"``): ``"auto"`` (default: isotropic unless
+            Bartlett's test on the residuals rejects equal per-axis variances, then per axis; from
+            50 poses on also a full 6x6 covariance where the components are correlated),
+            ``"isotropic"``, ``"per_axis"``, ``"full"`` (docs/handeye.md, 'Noise models').
+        robot_noise: ``(sigma_rot, sigma_trans)`` of ``T_base_gripper`` (``R Exp(e)``, ``t + e``):
+            the robot poses' noise enters each pose's covariance to first order (errors in
+            variables, marginalised), the camera's per-axis noise estimated unless ``noise``.
         robust, robust_threshold: ``"huber"``/``"cauchy"`` loss per pose (``"lm"``; runs on the
         driver). ransac, ransac_threshold, ransac_iterations, key: outlier poses by minimal samples
         (3 poses,

@@ -1,0 +1,154 @@
+"""Noise models of the driver and of hand_eye: full/whitened weights against closed-form
+generalised least squares, the per-axis and robot-noise models against the isotropic one on data
+with that noise (simulated ground truth), and the boundary's errors."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxcal as jc
+from jaxcal.lie import se3, so3
+
+
+def _linear_problem(seed, n=150):
+    """``y_k = A_k x + e_k`` in blocks of 2 with correlated, unequal noise."""
+    rng = np.random.default_rng(seed)
+    A = rng.normal(size=(n, 2, 3))
+    x = np.array([1.0, -2.0, 0.5])
+    S = np.array([[4.0, 1.5], [1.5, 1.0]]) * 1e-4
+    y = np.einsum("ndp,p->nd", A, x) + rng.multivariate_normal(np.zeros(2), S, size=n)
+    return A, y, S
+
+
+def _residual(x, a):
+    return a[1] - jnp.einsum("ndp,p->nd", a[0], x)
+
+
+def _gls(A, y, S):
+    L = np.linalg.inv(np.linalg.cholesky(S))
+    Aw = np.einsum("ij,njp->nip", L, A).reshape(-1, A.shape[-1])
+    yw = np.einsum("ij,nj->ni", L, y).ravel()
+    x = np.linalg.lstsq(Aw, yw, rcond=None)[0]
+    return x, np.linalg.inv(Aw.T @ Aw)
+
+
+def test_whitening_weights_are_generalised_least_squares():
+    A, y, S = _linear_problem(0)
+    x_ref, cov_ref = _gls(A, y, S)
+    W = np.broadcast_to(np.linalg.inv(np.linalg.cholesky(S)), (len(A), 2, 2))
+    sol = jc.least_squares(_residual, jnp.zeros(3), (A, y), weights=W, noise="known")
+    np.testing.assert_allclose(sol.x, x_ref, atol=1e-10)
+    np.testing.assert_allclose(sol.covariance, cov_ref, rtol=1e-8)
+
+
+def test_full_noise_estimate_is_gls_with_the_residual_covariance():
+    """``noise_groups="full"``: ordinary least squares first, the 2x2 covariance of its residuals
+    (``n - p/d`` rows' worth), then GLS whitened by it; the covariance scaled by ``s^2``."""
+    A, y, _ = _linear_problem(1)
+    n, d, p = A.shape
+    x_ols = np.linalg.lstsq(A.reshape(-1, p), y.ravel(), rcond=None)[0]
+    r = y - np.einsum("ndp,p->nd", A, x_ols)
+    S_hat = r.T @ r / (n - p / d)
+    x_ref, cov_ref = _gls(A, y, S_hat)
+    sol = jc.least_squares(_residual, jnp.zeros(3), (A, y), noise_groups="full")
+    np.testing.assert_allclose(sol.x, x_ref, atol=1e-9)
+    s2 = float(sol.noise_variance)
+    np.testing.assert_allclose(sol.covariance, s2 * cov_ref, rtol=1e-6)
+
+
+def test_noise_adapt_splits_only_groups_the_data_reject():
+    """Columns 0, 1 grouped: their variances differ 4x (Bartlett rejects), so ``noise_adapt``
+    gives the per-column answer; with equal variances it keeps the grouped one."""
+    A, y, S = _linear_problem(2)
+    y_eq = np.einsum("ndp,p->nd", A, [1.0, -2.0, 0.5]) + 0.01 * np.random.default_rng(3).normal(
+        size=y.shape
+    )
+
+    def solve(data, groups, adapt=None):
+        return jc.least_squares(
+            _residual, jnp.zeros(3), data, noise_groups=groups, noise_adapt=adapt
+        ).x
+
+    np.testing.assert_allclose(solve((A, y), (0, 0), "columns"), solve((A, y), (0, 1)), atol=1e-12)
+    np.testing.assert_allclose(
+        solve((A, y_eq), (0, 0), "columns"), solve((A, y_eq), (0, 0)), atol=1e-12
+    )
+    # Correlated columns: "full" switches to the full covariance.
+    np.testing.assert_allclose(solve((A, y), (0, 0), "full"), solve((A, y), "full"), atol=1e-12)
+
+
+def test_hand_eye_known_noise_forms_agree(hand_eye_problem_mm):
+    """The same known noise as (sigma_rot, sigma_trans), 6 sigmas, a (6, 6) and an (N, 6, 6)
+    covariance: one answer (per-component weights vs whitening matrices)."""
+    p = hand_eye_problem_mm(11, 12)
+    sig = np.array([np.radians(0.1)] * 3 + [0.5] * 3)
+    r2 = jc.hand_eye(p.T_base_gripper, p.T_cam_target, noise=(sig[0], sig[3]))
+    r6 = jc.hand_eye(p.T_base_gripper, p.T_cam_target, noise=sig)
+    rc = jc.hand_eye(p.T_base_gripper, p.T_cam_target, noise=np.diag(sig**2))
+    rn = jc.hand_eye(p.T_base_gripper, p.T_cam_target, noise=np.tile(np.diag(sig**2), (12, 1, 1)))
+    for r in (r6, rc, rn):
+        np.testing.assert_allclose(r.X, r2.X, atol=1e-9)
+        np.testing.assert_allclose(r.covariance, r2.covariance, rtol=1e-7, atol=1e-14)
+
+
+@pytest.fixture(scope="module")
+def cells():
+    """64 eye-in-hand cells x 12 poses (exact poses and truth)."""
+    p = jc.sim.hand_eye_problem(jax.random.PRNGKey(21), 12, shape=(64,), scale=1000.0)
+    return p.T_base_gripper_true, p.T_cam_target_true, np.asarray(p.X)
+
+
+def _noisy(key, G, C, camera_t, robot):
+    """Camera noise ``0.05 deg`` and ``camera_t`` (x, y, z: camera frame) mm; robot pose noise
+    ``robot = (rad, mm)``."""
+    k = jax.random.split(key, 4)
+    e_r = np.radians(0.05) * jax.random.normal(k[0], C.shape[:-2] + (3,))
+    e_t = jax.random.normal(k[1], C.shape[:-2] + (3,)) * jnp.asarray(camera_t)
+    C = se3.from_rt(C[..., :3, :3] @ so3.exp_matrix(e_r), C[..., :3, 3] + e_t)
+    g_r = robot[0] * jax.random.normal(k[2], G.shape[:-2] + (3,))
+    g_t = robot[1] * jax.random.normal(k[3], G.shape[:-2] + (3,))
+    G = se3.from_rt(G[..., :3, :3] @ so3.exp_matrix(g_r), G[..., :3, 3] + g_t)
+    return np.asarray(G), np.asarray(C)
+
+
+def _mse(r, X):
+    return float(np.mean(np.sum((np.asarray(r.X)[..., :3, 3] - X[..., :3, 3]) ** 2, -1)))
+
+
+def test_per_axis_noise_model_beats_isotropic_on_a_depth_noisy_camera(cells):
+    """Translation noise 5x larger along the optical axis, exact robot."""
+    G, C = _noisy(jax.random.PRNGKey(22), cells[0], cells[1], [0.2, 0.2, 1.0], (0.0, 0.0))
+    iso = _mse(jc.hand_eye(G, C, noise_model="isotropic"), cells[2])
+    per_axis = _mse(jc.hand_eye(G, C, noise_model="per_axis"), cells[2])
+    auto = _mse(jc.hand_eye(G, C), cells[2])
+    assert per_axis < 0.9 * iso, (iso, per_axis)
+    assert auto < 0.9 * iso, (iso, auto)
+
+
+def test_robot_noise_model_beats_ignoring_it(cells):
+    """Robot rotation noise 0.002 rad (through the lever arm the largest error), isotropic
+    camera."""
+    G, C = _noisy(jax.random.PRNGKey(23), cells[0], cells[1], [0.1, 0.1, 0.1], (0.002, 0.1))
+    iso = _mse(jc.hand_eye(G, C, noise_model="isotropic"), cells[2])
+    robot = _mse(jc.hand_eye(G, C, robot_noise=(0.002, 0.1)), cells[2])
+    assert robot < 0.9 * iso, (iso, robot)
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        (dict(noise=(0.1, 0.2, 0.3)), "noise must be"),
+        (dict(noise=[1e-3] * 5 + [-1.0]), "positive"),
+        (dict(noise=-np.eye(6)), "positive definite"),
+        (dict(noise=np.triu(np.ones((6, 6)))), "symmetric"),
+        (dict(noise_model="diagonal"), "noise_model must be"),
+        (dict(robot_noise=(0.001, -0.1)), "robot_noise"),
+    ],
+)
+def test_bad_noise_options_raise(hand_eye_problem_mm, kwargs, match):
+    p = hand_eye_problem_mm(11, 12)
+    with pytest.raises(ValueError, match=match):
+        jc.hand_eye(p.T_base_gripper, p.T_cam_target, **kwargs)
