@@ -13,9 +13,11 @@ eye-to-hand alike:
   (rotation and translation, all six dof);
 - 1-sigma coverage of the reported covariance 0.60-0.76 per dof.
 
-These are ``slow`` (``make test-slow``) and are expected to fail until ``hand_eye`` models the
-anisotropic and robot-side noise (issue 14, part 1); the failure messages carry the measured
-numbers. A control (isotropic camera-only noise, the noise ``hand_eye`` models today, given as
+These are ``slow`` (``make test-slow``): the acceptance of ``hand_eye``'s models of anisotropic
+and robot-side noise (issue 14, part 1), written against the targets before those landed; the
+failure messages carry the measured numbers. The lm-to-baseline ratio of medians over 200 cells
+moves by a few hundredths from one seed to the next, so a default within ~0.03 of 0.9 may pass on
+one sample and fail on another. A control (isotropic camera-only noise, the noise ``hand_eye`` models today, given as
 ``noise=``) shows that the harness puts a correct model at the bound. The fast test checks the
 harness's statistics on draws from known covariances.
 
