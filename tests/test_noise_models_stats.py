@@ -17,9 +17,9 @@ These are ``slow`` (``make test-slow``): the acceptance of ``hand_eye``'s models
 and robot-side noise (issue 14, part 1), written against the targets before those landed; the
 failure messages carry the measured numbers. The lm-to-baseline ratio of medians over 200 cells
 moves by a few hundredths from one seed to the next, so a default within ~0.03 of 0.9 may pass on
-one sample and fail on another. A control (isotropic camera-only noise, the noise ``hand_eye`` models today, given as
-``noise=``) shows that the harness puts a correct model at the bound. The fast test checks the
-harness's statistics on draws from known covariances.
+one sample and fail on another. A control (isotropic camera-only noise, given to ``hand_eye`` as
+``noise=``, a model that is exactly right) shows that the harness puts a correct model at the
+bound. The fast test checks the harness's statistics on draws from known covariances.
 
 Rotation is held to the bound (the efficiency ratio), not to 0.9x the best baseline: here the
 closed forms' rotations are already close to the bound (errors drawn from the cells' own bounds
