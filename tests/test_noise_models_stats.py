@@ -23,7 +23,7 @@ bound. The fast test checks the harness's statistics on draws from known covaria
 
 Rotation is held to the bound (the efficiency ratio), not to 0.9x the best baseline: here the
 closed forms' rotations are already close to the bound (errors drawn from the cells' own bounds
-have a median rotation of about 0.95x the best baseline's), so no unbiased estimator could meet a
+have a median rotation of 0.95-1.01x the best baseline's), so no unbiased estimator could meet a
 0.9x rotation target; ``test_translation_target_is_attainable`` checks that the translation target
 is within the bound's reach on these data, and the failure messages print both ratios.
 """
