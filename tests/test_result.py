@@ -10,6 +10,7 @@ import pytest
 
 import jaxcal as jc
 from jaxcal.kinematics import KinematicCalibration, KinematicHandEye
+from jaxcal.vision import CameraCalibration, ReprojectionHandEyeResult
 
 RESULTS = [
     jc.Solution,
@@ -23,6 +24,8 @@ RESULTS = [
     jc.LaserFit,
     KinematicCalibration,
     KinematicHandEye,
+    CameraCalibration,
+    ReprojectionHandEyeResult,
 ]
 COMMON = (
     "covariance",

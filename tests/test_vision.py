@@ -176,6 +176,8 @@ def test_calibrate_camera_covariance_with_noise(poses):
     np.testing.assert_allclose(np.sqrt(float(c.noise_variance)), 0.3, rtol=0.15)
     rms, _, _, _ = _opencv_calibrate(pixels, mask, (1600, 1200))
     assert float(c.rms_px) <= rms + 1e-6
+    p = 9 + 6 * N_IMG  # intrinsics and every image's pose
+    assert c.statistics.rank == p and f"rank(J^T J): {p} of {p}" in c.summary()
 
 
 def test_calibrate_camera_bad_input(poses):

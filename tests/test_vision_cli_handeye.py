@@ -93,7 +93,7 @@ def test_rendered_images_recover_X_within_3_sigma(rendered, tmp_path, capsys):
     text = capsys.readouterr()
     assert (
         "X = T_gripper_cam" in text.out
-        and "1-sigma translation mm" in text.out
+        and "1-sigma translation (mm, own axes)" in text.out
         and "fx:" in text.out
     )
     assert f"{N}.png: no detection (not used)" in text.err and "warning" not in text.err

@@ -57,6 +57,7 @@ def test_noise_free_recovers_X_Y(exact_cells, setup):
     np.testing.assert_allclose(np.asarray(r.Y), np.asarray(cell.Y), atol=1e-8)
     assert float(r.rms_px) < 1e-8 and r.covariance.shape == (12, 12)
     assert ("T_base_cam" if setup == "eye_to_hand" else "T_gripper_cam") in r.summary()
+    assert "rank(J^T J): 12 of 12" in r.summary() and np.isfinite(float(r.condition))
 
 
 def test_noise_free_recovers_intrinsics_with_refine(exact_cells):
@@ -80,6 +81,7 @@ def test_noise_free_recovers_intrinsics_with_refine(exact_cells):
     )
     assert rel.max() < 1e-8, rel
     assert r.covariance.shape == (21, 21) and "k3" in r.summary()
+    assert "rank(J^T J): 21 of 21" in r.summary()
 
 
 def _pnp_opencv(pixels, mask):

@@ -110,12 +110,11 @@ class Result(_status.StatusResult):
         """Lines of the summary of one problem; the default lists the statistics only."""
         return [f"{self.title()}: {self.status}   steps: {int(self.num_steps)}", self.rank_line()]
 
-    def rank_line(self) -> str:
-        """``rank(J^T J): r of p   condition: c``."""
-        return (
-            f"rank(J^T J): {int(self.rank)} of {np.size(self.std)}   "
-            f"condition: {float(self.condition):.3g}"
-        )
+    def rank_line(self, p: int | None = None) -> str:
+        """``rank(J^T J): r of p   condition: c``; ``p`` defaults to the size of ``std`` (give it
+        where ``std`` covers part of the unknowns)."""
+        p = np.size(self.std) if p is None else p
+        return f"rank(J^T J): {int(self.rank)} of {p}   condition: {float(self.condition):.3g}"
 
     def _repr_pretty_(self, printer, cycle: bool) -> None:  # IPython text display
         printer.text(f"{type(self).__name__}(...)" if cycle else self.summary())

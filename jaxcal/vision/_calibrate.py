@@ -12,14 +12,15 @@ from jaxtyping import Array, Float, Int
 
 from .. import _checks
 from ..lie import _se3 as se3
-from ..solve import _status, least_squares
+from ..solve import least_squares
+from ..solve._result import Result, Statistics
 from ._camera import PARAM_NAMES, Camera, project_params
 from ._pnp import homographies, solve_pnp
 
 __all__ = ["CameraCalibration", "calibrate_camera", "check_observations"]
 
 
-class CameraCalibration(_status.StatusResult):
+class CameraCalibration(Result):
     """Result of :func:`calibrate_camera`.
 
     Attributes:
@@ -32,33 +33,38 @@ class CameraCalibration(_status.StatusResult):
         rms_px: reprojection RMS per corner over all observed corners (OpenCV's definition).
         per_image_rms_px: ``(N,)`` the same per image; ``num_corners``: ``(N,)`` corners used.
         noise_variance: ``s^2 = |r|^2 / (2 n_corners - p)`` per pixel coordinate.
-        num_steps, status_code: of the solve.
+        rank, condition: of the information of the whole solve (free intrinsics and the ``N``
+            poses); num_steps, status_code: of the solve (:class:`jaxcal.solve.Result`).
+        fixed: names of the parameters held at their start.
     """
 
     camera: Camera
     T_cam_target: Float[Array, "N 4 4"]
-    covariance: Float[Array, "9 9"]
-    std: Float[Array, " 9"]
     rms_px: Float[Array, ""]
     per_image_rms_px: Float[Array, " N"]
     num_corners: Int[Array, " N"]
-    noise_variance: Float[Array, ""]
-    num_steps: Int[Array, ""]
-    status_code: Int[Array, ""]
     fixed: tuple[str, ...] = eqx.field(static=True, default=())
 
-    def summary(self) -> str:
-        p = np.asarray(self.camera.params)
-        s = np.asarray(self.std)
-        lines = [
-            f"status: {self.status}   images: {len(np.asarray(self.num_corners))}   corners: "
+    def title(self) -> str:
+        return "camera calibration"
+
+    def _summary_lines(self) -> list[str]:
+        n_img = len(np.asarray(self.num_corners))
+        return [
+            f"status: {self.status}   images: {n_img}   corners: "
             f"{int(np.sum(self.num_corners))}   steps: {int(self.num_steps)}",
             f"reprojection rms: {float(self.rms_px):.4f} px",
+            *param_lines(self.camera.params, self.std, self.fixed),
+            self.rank_line(9 - len(self.fixed) + 6 * n_img),
         ]
-        for name, v, e in zip(PARAM_NAMES, p, s, strict=False):
-            tag = "  (fixed)" if name in self.fixed else ""
-            lines.append(f"  {name:>2}: {v: .8g} ± {e:.3g}{tag}")
-        return "\n".join(lines)
+
+
+def param_lines(params, std, fixed=()) -> list[str]:
+    """``  fx:  value ± 1-sigma`` per camera parameter, ``(fixed)`` after the held ones."""
+    return [
+        f"  {name:>2}: {v: .8g} ± {e:.3g}" + ("  (fixed)" if name in fixed else "")
+        for name, v, e in zip(PARAM_NAMES, np.asarray(params), np.asarray(std), strict=True)
+    ]
 
 
 def check_observations(fn: str, pixels, mask, points, min_per_image: int = 0):
@@ -223,13 +229,14 @@ def _finish(sol, base, free, scale, T0, mask, n_img, fixed):
     return CameraCalibration(
         camera=Camera.from_params(params),
         T_cam_target=T,
-        covariance=cov,
-        std=jnp.sqrt(jnp.diag(cov)),
         rms_px=rms,
         per_image_rms_px=per,
         num_corners=jnp.sum(mask, -1),
-        noise_variance=sol.noise_variance * fix,
-        num_steps=sol.num_steps,
-        status_code=sol.status_code,
         fixed=fixed,
+        **Statistics.of(
+            sol,
+            covariance=cov,
+            std=jnp.sqrt(jnp.diag(cov)),
+            noise_variance=sol.noise_variance * fix,
+        )._asdict(),
     )

@@ -14,8 +14,9 @@ from jaxtyping import Array, Float, Int
 
 from .. import _checks, _linalg as la
 from ..lie import _se3 as se3
-from ..solve import Pose, _status, least_squares
-from ._calibrate import check_observations, masked_stats
+from ..solve import Pose, least_squares
+from ..solve._result import Result, Statistics, pose_lines
+from ._calibrate import check_observations, masked_stats, param_lines
 from ._camera import PARAM_NAMES, Camera, project_params
 from ._pnp import solve_pnp
 
@@ -24,7 +25,7 @@ __all__ = ["ReprojectionHandEyeResult", "reprojection_hand_eye", "reprojection_r
 SETUPS = ("eye_in_hand", "eye_to_hand")
 
 
-class ReprojectionHandEyeResult(_status.StatusResult):
+class ReprojectionHandEyeResult(Result):
     """Result of :func:`reprojection_hand_eye` (leading batch dimensions when vmapped).
 
     Attributes:
@@ -40,66 +41,46 @@ class ReprojectionHandEyeResult(_status.StatusResult):
         std: square roots of its diagonal.
         rms_px: reprojection RMS per observed corner (px); ``per_image_rms_px`` ``(N,)``.
         num_corners: ``(N,)`` corners used per image.
-        noise_variance: ``s^2`` per pixel coordinate; rank, num_steps, status_code: of the solve.
+        noise_variance: ``s^2`` per pixel coordinate; rank, condition (of the solve's ``J^T J``,
+            fixed parameters left out), num_steps, status_code: :class:`jaxcal.solve.Result`.
+        fixed: camera parameters held with ``refine_intrinsics``.
     """
 
     X: Float[Array, "4 4"]
     Y: Float[Array, "4 4"]
     camera: Camera
-    covariance: Float[Array, "p p"]
-    std: Float[Array, " p"]
     rms_px: Float[Array, ""]
     per_image_rms_px: Float[Array, " N"]
     num_corners: Int[Array, " N"]
-    noise_variance: Float[Array, ""]
-    rank: Int[Array, ""]
-    num_steps: Int[Array, ""]
-    status_code: Int[Array, ""]
     setup: str = eqx.field(static=True, default="eye_in_hand")
     refine_intrinsics: bool = eqx.field(static=True, default=False)
-    unit: str = eqx.field(static=True, default="")
+    fixed: tuple[str, ...] = eqx.field(static=True, default=())
 
-    def summary(self) -> str:
-        code = np.asarray(self.status_code)
-        if code.ndim > 0:
-            codes, counts = np.unique(code, return_counts=True)
-            lines = [f"reprojection hand-eye: batch of {code.size} problems"]
-            return "\n".join(
-                lines
-                + [f"  {n:6d} x {_status.message(c)}" for c, n in zip(codes, counts, strict=False)]
-            )
-        u = f" {self.unit}" if self.unit else ""
+    def title(self) -> str:
+        return "reprojection hand-eye"
+
+    def _summary_lines(self) -> list[str]:
         std = np.asarray(self.std)
         names = (
-            ("X = T_gripper_cam", "Y = T_base_target")
+            ("X = T_gripper_cam:", "Y = T_base_target:")
             if self.setup == "eye_in_hand"
-            else ("X = T_base_cam", "Y = T_gripper_target")
+            else ("X = T_base_cam:", "Y = T_gripper_target:")
         )
         lines = [
-            f"reprojection hand-eye ({self.setup})   status: {self.status}   steps: "
-            f"{int(self.num_steps)}",
+            f"{self.title()} ({self.setup})   status: {self.status}   steps: {int(self.num_steps)}",
             f"images: {len(np.asarray(self.num_corners))}   corners: "
             f"{int(np.sum(self.num_corners))}"
             f"   reprojection rms: {float(self.rms_px):.4f} px",
         ]
-        for k, (name, T) in enumerate(zip(names, (self.X, self.Y), strict=False)):
-            q, t = (np.asarray(a) for a in se3.to_qt(T))
-            s = std[6 * k : 6 * k + 6]
-            lines += [
-                f"{name}:",
-                "  quaternion (w, x, y, z): " + "  ".join(f"{v: .6f}" for v in q),
-                f"  translation{u}: " + "  ".join(f"{v: .6f}" for v in t),
-                "  1-sigma rotation (deg): " + "  ".join(f"{v:.3g}" for v in np.degrees(s[:3])),
-                f"  1-sigma translation{u}: " + "  ".join(f"{v:.3g}" for v in s[3:]),
-            ]
+        for k, (name, T) in enumerate(zip(names, (self.X, self.Y), strict=True)):
+            lines += pose_lines(name, T, std[6 * k : 6 * k + 6], self.unit, matrix=False)
+        n_free = 12
         if self.refine_intrinsics:
-            p = np.asarray(self.camera.params)
             lines.append("camera:")
-            lines += [
-                f"  {n:>2}: {v: .8g} ± {e:.3g}"
-                for n, v, e in zip(PARAM_NAMES, p, std[12:], strict=False)
-            ]
-        return "\n".join(lines)
+            lines += param_lines(self.camera.params, std[12:], self.fixed)
+            n_free += 9 - len(self.fixed)
+        lines.append(self.rank_line(n_free))
+        return lines
 
 
 def _residual(x, args):
@@ -236,10 +217,13 @@ def reprojection_hand_eye(
         recentre=0,
         unit=unit,
     )
-    return _finish(sol, base, free, scale, mask, setup, bool(refine_intrinsics), unit, camera)
+    refine = bool(refine_intrinsics)
+    return _finish(
+        sol, base, free, scale, mask, setup, refine, tuple(fixed) if refine else (), camera
+    )
 
 
-def _finish(sol, base, free, scale, mask, setup, refine, unit, camera):
+def _finish(sol, base, free, scale, mask, setup, refine, fixed, camera):
     fix, per, rms = masked_stats(sol, mask)
     cov = sol.covariance * fix
     if refine:
@@ -253,18 +237,19 @@ def _finish(sol, base, free, scale, mask, setup, refine, unit, camera):
         X=sol.x["X"],
         Y=sol.x["Y"],
         camera=camera,
-        covariance=cov,
-        std=jnp.sqrt(jnp.diagonal(cov)),
         rms_px=rms,
         per_image_rms_px=per,
         num_corners=jnp.sum(mask, -1),
-        noise_variance=sol.noise_variance * fix,
-        rank=sol.rank,
-        num_steps=sol.num_steps,
-        status_code=sol.status_code,
         setup=setup,
         refine_intrinsics=refine,
-        unit=unit,
+        fixed=fixed,
+        unit=sol.unit,
+        **Statistics.of(
+            sol,
+            covariance=cov,
+            std=jnp.sqrt(jnp.diagonal(cov)),
+            noise_variance=sol.noise_variance * fix,
+        )._asdict(),
     )
 
 
