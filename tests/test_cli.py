@@ -142,3 +142,33 @@ def test_calibrate_plane_and_cylinder_from_point_files(tmp_path):
     assert proc.returncode == 0, proc.stderr[-2000:]
     doc = json.loads(out.read_text())
     assert abs(doc["radius"] - 12.0) < 0.01 and abs(abs(doc["axis"][2]) - 1.0) < 1e-4
+
+
+def _floats(line: str) -> np.ndarray:
+    return np.array([float(v) for v in line.rsplit(":", 1)[1].split()])
+
+
+@pytest.mark.slow
+def test_demo_prints_calibrations_with_uncertainty(tmp_path):
+    # the command `make demo` runs (~50 s): simulated cell against its truth, then the ETH set
+    from jaxcal.cli._demo import _ethz_dir
+
+    if _ethz_dir() is None:
+        pytest.skip("ETH data set (../shared/data/ethz-asl) not here")
+    plot = tmp_path / "demo.png"
+    proc = run("demo", "--plot", str(plot), timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    out = proc.stdout
+    lm = next(line.split() for line in out.splitlines() if line.startswith("lm "))
+    rot_err, trans_err, s_rot, s_t = (float(v) for v in lm[1:5])
+    assert 0 < s_rot < 0.1 and 0 < s_t < 1.0, lm  # 1-sigma (deg, mm) at 0.1 deg / 0.5 mm noise
+    assert rot_err < 4 * s_rot and trans_err < 4 * s_t, lm  # errors from the simulated truth
+    assert out.count("method: lm   status: ok") == 2  # simulated and real (robust) solves
+    sim_std, real_std = (
+        _floats(line) for line in out.splitlines() if line.strip().startswith("1-sigma translation")
+    )
+    assert np.all((sim_std > 0) & (sim_std < 1.0)), sim_std  # mm
+    assert "ETH ASL robot arm" in out and "well-spread stations used" in out
+    assert np.all((real_std > 0) & (real_std < 0.01)), real_std  # m
+    assert plot.read_bytes()[:4] == b"\x89PNG"
+    assert (tmp_path / "demo_ethz.png").read_bytes()[:4] == b"\x89PNG"
