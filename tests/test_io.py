@@ -1,26 +1,16 @@
 """Pose/point files, data-set readers and stream alignment."""
 
 import json
-import os
-from pathlib import Path
 
 import jax
 import numpy as np
 import pytest
+from shared_data import shared_data
 
 import jaxcal as jc
 from jaxcal.lie import se3, so3
 
-# The published data sets ship in shared/ beside the checkout (as in CI); JAXCAL_DATA may point
-# elsewhere.
-DATA = next(
-    (
-        p / "shared" / "data" / "ethz-asl"
-        for p in Path(__file__).resolve().parents
-        if (p / "shared" / "data" / "ethz-asl").is_dir()
-    ),
-    Path(os.environ.get("JAXCAL_DATA", "/nonexistent")) / "ethz-asl",
-)
+DATA = shared_data("ethz-asl")
 
 
 @pytest.fixture(scope="module")

@@ -1,28 +1,18 @@
 """jaxcal.vision: targets, camera projection (vs OpenCV), camera calibration (vs OpenCV)."""
 
-import os
-from pathlib import Path
-
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from shared_data import needs, shared_data
 
 from jaxcal import vision
 from jaxcal.lie import se3
 
 cv2 = pytest.importorskip("cv2")
 
-# The real set ships in shared/ beside the checkout (as in CI); JAXCAL_DATA may point elsewhere.
-DATA = next(
-    (
-        p / "shared" / "data" / "rct_charuco"
-        for p in Path(__file__).resolve().parents
-        if (p / "shared" / "data" / "rct_charuco").is_dir()
-    ),
-    Path(os.environ.get("JAXCAL_DATA", "/nonexistent")) / "rct_charuco",
-)
-needs_data = pytest.mark.skipif(not DATA.is_dir(), reason=f"real ChArUco set not found ({DATA})")
+DATA = shared_data("rct_charuco")
+needs_data = needs(DATA, "real ChArUco set")
 
 TGT = vision.charuco(7, 5, 0.036195, 0.018256, "DICT_6X6_250")
 CAM = vision.default_camera()

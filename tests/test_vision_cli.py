@@ -1,23 +1,15 @@
 """`jaxcal calibrate camera` and camera files."""
 
 import json
-import os
-from pathlib import Path
 
 import numpy as np
 import pytest
+from shared_data import needs, shared_data
 
 from jaxcal import vision
 from jaxcal.cli._main import main
 
-DATA = next(
-    (
-        p / "shared" / "data" / "rct_charuco"
-        for p in Path(__file__).resolve().parents
-        if (p / "shared" / "data" / "rct_charuco").is_dir()
-    ),
-    Path(os.environ.get("JAXCAL_DATA", "/nonexistent")) / "rct_charuco",
-)
+DATA = shared_data("rct_charuco")
 CAM = vision.default_camera()
 
 
@@ -52,7 +44,7 @@ def test_opencv_filestorage_and_rct_intrinsics(tmp_path):
         vision.load_camera(bad)
 
 
-@pytest.mark.skipif(not DATA.is_dir(), reason=f"real ChArUco set not found ({DATA})")
+@needs(DATA, "real ChArUco set")
 def test_calibrate_camera_cli_real_set(tmp_path, capsys):
     out = tmp_path / "r.json"
     rc = main(

@@ -2,13 +2,12 @@
 bad input."""
 
 import json
-import os
-from pathlib import Path
 
 import jax
 import matplotlib
 import numpy as np
 import pytest
+from shared_data import needs, shared_data, without_module
 
 from jaxcal import io, vision
 from jaxcal.cli._main import main
@@ -16,14 +15,7 @@ from jaxcal.lie import se3
 
 cv2 = pytest.importorskip("cv2")
 
-DATA = next(
-    (
-        p / "shared" / "data" / "rct_charuco"
-        for p in Path(__file__).resolve().parents
-        if (p / "shared" / "data" / "rct_charuco").is_dir()
-    ),
-    Path(os.environ.get("JAXCAL_DATA", "/nonexistent")) / "rct_charuco",
-)
+DATA = shared_data("rct_charuco")
 SPEC = "charuco:7x5:36.195:18.256:DICT_6X6_250"  # mm, as the pose files below
 TGT_M = vision.charuco(7, 5, 0.036195, 0.018256)  # the simulator's, in metres
 # tests/test_vision_render.py's half-resolution camera: cheap to render, markers still ~4 px per bit
@@ -114,7 +106,7 @@ def test_rendered_images_recover_X_within_3_sigma(rendered, tmp_path, capsys):
     assert std[20] == 0.0 and png.stat().st_size > 10_000
 
 
-@pytest.mark.skipif(not DATA.is_dir(), reason=f"real ChArUco set not found ({DATA})")
+@needs(DATA, "real ChArUco set")
 def test_real_set_eye_to_hand_refining_intrinsics(tmp_path, capsys):
     ds = vision.load_rct_charuco(DATA)
     T = ds.T_base_wrist.copy()
@@ -208,15 +200,6 @@ def test_unit_mismatch_warning():
 
 
 def test_missing_opencv_is_a_clear_error(rendered, monkeypatch, capsys):
-    import builtins
-
-    real_import = builtins.__import__
-
-    def no_cv2(name, *args, **kwargs):
-        if name == "cv2":
-            raise ImportError("No module named 'cv2'")
-        return real_import(name, *args, **kwargs)
-
-    monkeypatch.setattr(builtins, "__import__", no_cv2)
+    without_module(monkeypatch, "cv2")
     assert main(_args(rendered[0])) == 1
     assert "pip install jaxcal[vision]" in capsys.readouterr().err

@@ -2,13 +2,13 @@
 coverage."""
 
 import importlib.util
-import os
 from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from shared_data import needs, shared_data
 
 import jaxcal as jc
 from jaxcal import vision
@@ -176,15 +176,8 @@ def test_masked_corners_and_bad_input(exact_cells):
 
 
 # --- the real eye-to-hand ChArUco set ----------------------------------------------------------
-DATA = next(
-    (
-        p / "shared" / "data" / "rct_charuco"
-        for p in Path(__file__).resolve().parents
-        if (p / "shared" / "data" / "rct_charuco").is_dir()
-    ),
-    Path(os.environ.get("JAXCAL_DATA", "/nonexistent")) / "rct_charuco",
-)
-needs_data = pytest.mark.skipif(not DATA.is_dir(), reason=f"real ChArUco set not found ({DATA})")
+DATA = shared_data("rct_charuco")
+needs_data = needs(DATA, "real ChArUco set")
 
 
 def _bench():

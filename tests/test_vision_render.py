@@ -3,6 +3,7 @@
 import jax
 import numpy as np
 import pytest
+from shared_data import without_module
 
 from jaxcal import vision
 from jaxcal.lie import se3
@@ -51,16 +52,7 @@ def test_detect_errors(monkeypatch):
         vision.detect([np.zeros((10, 10), np.uint8)], "charuco")
     with pytest.raises(ValueError, match="not a directory"):
         vision.detect("/nonexistent/images", TGT)
-    import builtins
-
-    real_import = builtins.__import__
-
-    def no_cv2(name, *args, **kwargs):
-        if name == "cv2":
-            raise ImportError("No module named 'cv2'")
-        return real_import(name, *args, **kwargs)
-
-    monkeypatch.setattr(builtins, "__import__", no_cv2)
+    without_module(monkeypatch, "cv2")
     with pytest.raises(ImportError, match=r"pip install jaxcal\[vision\]"):
         vision.detect([np.zeros((10, 10), np.uint8)], TGT)
     # the array core needs no OpenCV
