@@ -47,7 +47,7 @@ def axyb_normal_equations(x, data, w):
     return -r, H[_SWAP][:, _SWAP], g[_SWAP]
 
 
-def _core(A, B, init_X, init_Y, noise, method, init, max_steps, unit):
+def _core(A, B, init_X, init_Y, noise, method, init, max_steps, unit, noise_model):
     data = (A, B, pose_form.pack(se3.inverse(A), B))
     floor_t = rf.translation_floor(A, B)
     if method != "lm":
@@ -66,6 +66,7 @@ def _core(A, B, init_X, init_Y, noise, method, init, max_steps, unit):
         method == "lm",
         recentre=0 if init_X is None else 1,  # a closed-form start needs no re-centring solve
         normal_equations=axyb_normal_equations,
+        noise_model=noise_model,
     )
     spread = jnp.minimum(rf.axis_spread(A), rf.axis_spread(B))
     code = jnp.where(spread < rf.AXIS_SPREAD_TOL, _status.DEGENERATE, code)
@@ -74,15 +75,17 @@ def _core(A, B, init_X, init_Y, noise, method, init, max_steps, unit):
 
 
 @eqx.filter_jit
-def _run(arrays, noise, method, init, max_steps, unit, n_lead):
+def _run(arrays, noise, method, init, max_steps, unit, n_lead, noise_model):
     def one(A, B, *init_xy):
         ix, iy = init_xy if init_xy else (None, None)
-        return _core(A, B, ix, iy, noise, method, init, max_steps, unit)
+        return _core(A, B, ix, iy, noise, method, init, max_steps, unit, noise_model)
 
     return rf.batched(one, arrays, n_lead)
 
 
-def _solve(A, B, method, noise, init, max_steps, unit, what, names, unknowns=("X", "Y")):
+def _solve(
+    A, B, method, noise, init, max_steps, unit, what, names, unknowns=("X", "Y"), noise_model="auto"
+):
     if method not in METHODS:
         raise ValueError(f"{what}: method must be one of {METHODS}, got {method!r}")
     init_X = init_Y = None
@@ -114,7 +117,10 @@ def _solve(A, B, method, noise, init, max_steps, unit, what, names, unknowns=("X
         init_X = jnp.broadcast_to(jnp.asarray(init_X, A.dtype), (*lead, 4, 4))
         init_Y = jnp.broadcast_to(jnp.asarray(init_Y, A.dtype), (*lead, 4, 4))
     arrays = (A, B) if init_X is None else (A, B, init_X, init_Y)
-    res = _run(arrays, noise, method, init if init_X is None else "", max_steps, unit, n_lead)
+    model = rf.noise_model_option(noise_model, A.shape[-3])
+    res = _run(
+        arrays, noise, method, init if init_X is None else "", max_steps, unit, n_lead, model
+    )
     res = dataclasses.replace(res, input_correction=correction)
     if eager and n_lead == 0:
         _raise_for(res, what, names, unknowns)
@@ -143,7 +149,15 @@ def _raise_for(res, what, names, unknowns):
 
 
 def solve_axyb(
-    A, B, method: str = "lm", *, noise=None, init="shah", max_steps: int = 64, unit: str = ""
+    A,
+    B,
+    method: str = "lm",
+    *,
+    noise=None,
+    noise_model: str = "auto",
+    init="shah",
+    max_steps: int = 64,
+    unit: str = "",
 ):
     """Solve ``A_i X = Y B_i`` for the rigid transforms ``X`` and ``Y``.
 
@@ -160,6 +174,8 @@ def solve_axyb(
             noise on ``B`` (``R Exp(d)``, ``t + d_t``). It weighs the residuals and makes the
             covariance ``(J^T J)^-1``. Without it both are estimated from the residuals and the
             covariance is ``s^2 (J^T J)^-1`` (``s^2`` near 1 then).
+        noise_model: estimated noise of ``B`` (camera frame): ``"auto"``, ``"isotropic"``,
+            ``"per_axis"`` or ``"full"``, as :func:`jaxcal.hand_eye`'s.
         init: start of ``"lm"``: ``"shah"``, ``"li"`` or a pair ``(X0, Y0)``.
         max_steps: optimiser steps per stage. ``unit``: length unit for reports.
 
@@ -179,7 +195,19 @@ def solve_axyb(
     ``jaxcal.least_squares``): the exact derivative of the estimate, with ``noise`` given or
     estimated (the driver differentiates through the noise estimate too).
     """
-    return _solve(A, B, method, noise, init, max_steps, unit, "solve_axyb", ("A", "B"))
+    return _solve(
+        A,
+        B,
+        method,
+        noise,
+        init,
+        max_steps,
+        unit,
+        "solve_axyb",
+        ("A", "B"),
+        ("X", "Y"),
+        noise_model,
+    )
 
 
 def robot_world_hand_eye(
@@ -189,6 +217,7 @@ def robot_world_hand_eye(
     setup: str = "eye_in_hand",
     method: str = "lm",
     noise=None,
+    noise_model: str = "auto",
     init="shah",
     max_steps: int = 64,
     unit: str = "",
@@ -233,6 +262,7 @@ def robot_world_hand_eye(
         "robot_world_hand_eye",
         names,
         ("Y", "X"),
+        noise_model,
     )
     perm = np.r_[6:12, 0:6]
     r = dataclasses.replace(r, input_correction=correction)

@@ -20,6 +20,7 @@ from ..solve import _status
 from ..solve._covariance import covariance_from_information
 from ..solve._least_squares import least_squares
 from ..solve._manifold import Pose
+from ._axxb_pose import NOISE_MODELS
 from ._result import CalibrationResult
 
 RANK_TOL = 1e-9
@@ -65,6 +66,13 @@ def known_weights(noise, dtype):
     return jnp.concatenate([jnp.full(3, 1.0 / noise[0]), jnp.full(3, 1.0 / noise[1])])
 
 
+def noise_model_option(noise_model: str, n: int) -> str:
+    """The estimated noise model of ``n`` poses (``noise_model="auto"`` by hand_eye's rule)."""
+    from ._axxb import resolve_noise_model
+
+    return resolve_noise_model(noise_model, n)
+
+
 def translation_floor(*poses):
     """A length far below any meaningful residual: ``1e-7`` times the data's translation scale."""
     scale = sum(jnp.sqrt(jnp.mean(jnp.sum(T[..., :3, 3] ** 2, -1))) for T in poses)
@@ -81,6 +89,7 @@ def refine(
     mask=None,
     recentre: int = 1,
     normal_equations=None,
+    noise_model: str = "isotropic",
 ):
     """Joint refinement of the poses in the tuple ``x0`` on the driver (Levenberg-Marquardt);
     returns the driver's :class:`~jaxcal.solve.Solution`.
@@ -112,10 +121,13 @@ def refine(
         # The driver compares the floors with the sigmas of the *weighted* residuals: 1e-7 rad and
         # floor_t in those units (floor_t itself there meant 1e-7 length^2, 1.3 mm in that cell,
         # above its 0.5 mm noise: sigma_t came out 2.6x too large).
+        groups, adapt = NOISE_MODELS[noise_model]
+        floor = jnp.stack([1e-7 * w1[0]] * 3 + [floor_t * w1[3]] * 3)
         kw = dict(
             noise="estimate",
-            noise_groups=NOISE_GROUPS,
-            noise_floor=jnp.stack([1e-7 * w1[0], floor_t * w1[3]]),
+            noise_groups=groups,
+            noise_adapt=adapt,
+            noise_floor=floor[::3] if groups == NOISE_GROUPS else floor,
         )
     return least_squares(
         residual_fn,
@@ -140,6 +152,7 @@ def fit(
     lm: bool,
     recentre: int = 1,
     normal_equations=None,
+    noise_model: str = "isotropic",
 ):
     """Refine the start ``x`` (a tuple of poses) when ``lm``, else keep it, and linearise there.
 
@@ -158,6 +171,7 @@ def fit(
             max_steps,
             recentre=recentre,
             normal_equations=normal_equations,
+            noise_model=noise_model,
         )
         x = tuple(sol.x)
         cov, std, rank, cond, s2 = (
