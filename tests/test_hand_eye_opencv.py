@@ -112,12 +112,13 @@ def test_lm_at_least_as_accurate_as_the_best_closed_form_over_200_noisy_problems
 
 
 def test_lm_one_sigma_matches_the_empirical_spread():
+    # the shape of the test above (200 x 10 poses): its compiled lm and simulator programs serve
     prob = jc.sim.hand_eye_problem(
         jax.random.PRNGKey(8),
-        n_poses=15,
+        n_poses=10,
         rotation_noise=0.001,
         translation_noise=0.002,
-        shape=(300,),
+        shape=(200,),
     )
     r = jc.hand_eye(prob.T_base_gripper, prob.T_cam_target, method="lm")
     ok = np.asarray(r.status_code) == 0
