@@ -21,7 +21,9 @@ def ur5e():
     return kinematics.robot("ur5e", unit="mm")
 
 
-def _cell(m, key, only=None, n=50):
+# 49 stations: below the 50 from which hand_eye's auto noise model adds the full-covariance
+# candidate, a program twice as long to compile
+def _cell(m, key, only=None, n=49):
     kq, ke, kn = jax.random.split(key, 3)
     q = jc.sim.joint_configurations(kq, m, n)
     true, _ = jc.sim.robot_with_errors(ke, m, 1.0, 0.1 * DEG, only=only)
