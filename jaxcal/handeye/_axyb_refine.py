@@ -17,13 +17,12 @@ import numpy as np
 from .. import _checks, _linalg as la
 from ..lie import _se3 as se3, _so3 as so3
 from ..solve import _status
-from ..solve._covariance import covariance_from_information
+from ..solve._covariance import RANK_TOL, covariance_from_information
 from ..solve._least_squares import least_squares
 from ..solve._manifold import Pose
 from ._axxb_pose import NOISE_MODELS
 from ._result import CalibrationResult
 
-RANK_TOL = 1e-9
 # Relative spread (second over first singular value of the stacked relative-rotation vectors)
 # below which all motions count as being about one axis.
 AXIS_SPREAD_TOL = 1e-6

@@ -8,7 +8,7 @@ import jax.numpy as jnp
 
 from .. import _linalg as la
 
-RANK_TOL = 1e-9
+RANK_TOL = 1e-12
 
 
 def covariance_from_information(info, s2, rank_tol: float = RANK_TOL):

@@ -30,7 +30,7 @@ import optimistix as optx
 from .. import _checks
 from ..lie import _so3 as so3
 from . import _manifold, _robust, _status
-from ._covariance import covariance_from_information
+from ._covariance import RANK_TOL, covariance_from_information
 from ._gauss_newton import NormalGaussNewton
 from ._linear_solver import DenseQR
 from ._solution import Solution
@@ -64,7 +64,7 @@ def least_squares(
     max_steps: int = 64,
     rtol: float = 1e-14,
     atol: float = 1e-30,
-    rank_tol: float = 1e-9,
+    rank_tol: float = RANK_TOL,
     unit: str = "",
 ) -> Solution:
     """Minimise ``0.5 * sum(w * r(x, args))**2`` over a pytree ``x`` of poses and vectors.
@@ -125,7 +125,9 @@ def least_squares(
         max_steps: optimiser steps per solve. ``rtol``/``atol``: stop once a step's predicted cost
             decrease is below ``rtol * cost + atol``.
         rank_tol: eigenvalues of the unit-scaled ``J^T J`` below ``rank_tol * max`` count as
-            undetermined.
+            undetermined (default 1e-12: a numerical statement, ~3 orders above the round-off of
+            forming ``J^T J``; a direction that the data pin down only loosely, e.g. through a
+            sensor part 1000x less precise than the rest, keeps its large but finite variance).
         unit: length unit, used only by :meth:`Solution.summary`.
 
     Returns:
