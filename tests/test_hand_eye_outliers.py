@@ -39,8 +39,9 @@ def _errors(X, X_true):
     return float(np.mean(np.asarray(angle))), float(np.mean(np.asarray(dist)))
 
 
-@jax.jit
 def _solves(G, C, C_bad):
+    # Batched calls of hand_eye's own compiled cores (one outer jit of all four would be one large
+    # program to compile, shared with nothing else).
     return (
         jc.hand_eye(G, C, method="lm"),
         jc.hand_eye(G, C_bad, method="lm"),
