@@ -31,11 +31,16 @@ lint: $(VENV)/.stamp-test
 # Tests check answers, not speed: XLA's backend optimisation off compiles the solvers ~30 % faster.
 TEST_XLA_FLAGS := --xla_backend_optimization_level=0
 
+# No persistent compilation cache in the test workers: a fresh machine's cache cannot pay back, and
+# XLA:CPU's executable serialisation aborted a long-lived worker (hundreds of programs in) in
+# jax's put_executable_and_time, twice. The CLI tests' subprocesses keep a cache of their own.
+TEST_ENV := JAXCAL_NO_CACHE=1
+
 test: $(VENV)/.stamp-test
-	XLA_FLAGS="$(TEST_XLA_FLAGS) $$XLA_FLAGS" $(BIN)/python -m pytest -q -p no:cacheprovider -n 2 --dist loadfile -m "not slow"
+	$(TEST_ENV) XLA_FLAGS="$(TEST_XLA_FLAGS) $$XLA_FLAGS" $(BIN)/python -m pytest -q -p no:cacheprovider -n 2 --dist loadfile -m "not slow"
 
 test-slow: $(VENV)/.stamp-test
-	XLA_FLAGS="$(TEST_XLA_FLAGS) $$XLA_FLAGS" $(BIN)/python -m pytest -q -p no:cacheprovider -n 2 --dist loadfile -m slow
+	$(TEST_ENV) XLA_FLAGS="$(TEST_XLA_FLAGS) $$XLA_FLAGS" $(BIN)/python -m pytest -q -p no:cacheprovider -n 2 --dist loadfile -m slow
 
 bench: $(VENV)/.stamp-test
 	$(BIN)/python -m bench

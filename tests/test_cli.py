@@ -1,9 +1,12 @@
 """The `jaxcal` command end to end (subprocess), on generated files with known ground truth."""
 
+import atexit
 import json
 import os
+import shutil
 import subprocess
 import sys
+import tempfile
 
 import jax
 import numpy as np
@@ -15,10 +18,18 @@ from jaxcal.lie import se3
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
+# The CLI subprocesses share one compilation cache of their own (the test workers run without one,
+# see the Makefile): each later run loads what the first compiled, as a user's second run does.
+_CACHE = tempfile.mkdtemp(prefix="jaxcal-test-cli-cache-")
+atexit.register(shutil.rmtree, _CACHE, True)
+_ENV = {k: v for k, v in os.environ.items() if k != "JAXCAL_NO_CACHE"} | {"XDG_CACHE_HOME": _CACHE}
+
+
 def run(*args, timeout=300):
     return subprocess.run(
         [sys.executable, "-m", "jaxcal", *args],
         cwd=ROOT,
+        env=_ENV,
         capture_output=True,
         text=True,
         timeout=timeout,
