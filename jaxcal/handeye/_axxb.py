@@ -61,19 +61,34 @@ class _Config(NamedTuple):
 
 
 def _status_code(diag_code, finite, rank, converged):
+    # WEAK (nearly parallel axes) is an answer: it says so unless the solve did not converge; its
+    # covariance carries the weak direction (finite but large, or infinite where rank < 6).
+    weak = diag_code == _status.WEAK
     return jnp.where(
         ~finite,
         _status.NONFINITE,
         jnp.where(
-            diag_code != _status.OK,
+            (diag_code != _status.OK) & ~weak,
             diag_code,
             jnp.where(
-                rank < 6,
-                _status.RANK_DEFICIENT,
-                jnp.where(converged, _status.OK, _status.MAX_STEPS),
+                weak,
+                jnp.where(converged, _status.WEAK, _status.MAX_STEPS),
+                jnp.where(
+                    rank < 6,
+                    _status.RANK_DEFICIENT,
+                    jnp.where(converged, _status.OK, _status.MAX_STEPS),
+                ),
             ),
         ),
     ).astype(jnp.int32)
+
+
+def _weak_start(G, C, star, rotating, X_ref, inliers):
+    """``(X0, Y0)`` for weak motions: Daniilidis' closed form on the N-1 motions from the first pose
+    (signs aligned by the rotation of ``X_ref``), the target pose averaged."""
+    dA, dB = cf.dual(star.qA, star.tA), cf.dual(star.qB, star.tB)
+    X = cf.daniilidis_from_dual(dA, cf.align_to(dA, dB, X_ref[:3, :3]), rotating.astype(G.dtype))
+    return X, mo.target_pose(X, G, C, inliers.astype(G.dtype))
 
 
 def _hand_eye_one(T_bg, C, valid, noise, threshold, key, closed, eye_to_hand, angles, cfg: _Config):
@@ -102,7 +117,17 @@ def _hand_eye_one(T_bg, C, valid, noise, threshold, key, closed, eye_to_hand, an
         if linear:
             star, valid = mo.star(G, C, inliers)
             rotating, diag = mo.diagnose(star, valid, min_angle, min_axis_angle)
-            return (*pose_form.linear_start(G, C, inliers), rotating, diag)
+            X0, Y0 = pose_form.linear_start(G, C, inliers)
+            # Nearly parallel axes leave Andreff's rotation about the common axis to the noise, and
+            # the noise estimated at such a start is too large for rotations: Daniilidis' dual
+            # quaternions also use the translations (a real branch for one problem; under vmap
+            # both run, ~10 % of a batched solve).
+            X0, Y0 = jax.lax.cond(
+                diag.code == _status.WEAK,
+                lambda: _weak_start(G, C, star, rotating, X0, inliers),
+                lambda: (X0, Y0),
+            )
+            return X0, Y0, rotating, diag
         rotating, diag = mo.diagnose(motions, inliers[i] & inliers[j], min_angle, min_axis_angle)
         X = cf.solve(closed, motions, rotating.astype(G.dtype))
         return X, mo.target_pose(X, G, C, inliers.astype(G.dtype)), rotating, diag
@@ -453,6 +478,7 @@ def _run(
     noise_model="isotropic",
     robot_noise=None,
     allow_covariance=True,
+    strict=False,
 ):
     traced = _checks.is_traced(P, Q)
     P, corr_p = _checks.rigid_poses(names[0], P, min_count=min_count)
@@ -492,8 +518,23 @@ def _run(
         result, method=method, unit=str(unit), inliers=inliers, input_correction=max(corr_p, corr_q)
     )
     if not traced and P.ndim == 3:
-        if int(diag.code) != _status.OK:
-            raise ValueError(mo.degeneracy_message(diag, min_angles[0], min_angles[1], what))
+        code = int(diag.code)
+        if code == _status.WEAK and not strict and cfg.lm:
+            if not np.all(np.isfinite(np.asarray(result.std)[:3])):
+                raise ValueError(
+                    mo.degeneracy_message(diag, min_angles[0], min_angles[1], what)
+                    + "; not even the rotation of X is determined by these data"
+                )
+        elif code != _status.OK:
+            hint = ""
+            if code == _status.WEAK:
+                hint = (
+                    "; method='lm' without strict=True answers such data, with the weak "
+                    "direction's uncertainty in its covariance"
+                    if not cfg.lm
+                    else "; strict=False answers, with the weak direction's uncertainty"
+                )
+            raise ValueError(mo.degeneracy_message(diag, min_angles[0], min_angles[1], what) + hint)
         if int(result.status_code) == _status.NONFINITE:
             raise ValueError(
                 f"{what}: the solution is not finite: check the data for extreme values"
@@ -517,6 +558,7 @@ def solve_axxb(
     key=None,
     min_angle: float = MIN_ANGLE,
     min_axis_angle: float = MIN_AXIS_ANGLE,
+    strict: bool = False,
     unit: str = "",
 ) -> CalibrationResult:
     """Solve ``A_k X = X B_k`` for ``X`` from motion pairs.
@@ -538,7 +580,11 @@ def solve_axxb(
             refit; ``ransac_threshold=(rotation_rad, translation)`` sets the inlier test (default:
             3.5 sigma from medians); ``key`` seeds the samples (default ``PRNGKey(0)``).
         min_angle: motions rotating less (rad) are left out of the closed forms (counted in
-            ``num_rejected``); ``min_axis_angle``: smallest spread of the rotation axes accepted.
+            ``num_rejected``); ``min_axis_angle``: below this spread of the rotation axes the
+            motions are *weak*: the translation of ``X`` along their common axis is poorly
+            determined (the rest is not). ``"lm"`` answers with status ``WEAK`` (its message names
+            the direction and its 1-sigma; the covariance is large or infinite there); closed forms
+            and ``strict=True`` refuse such data.
         unit: length unit for ``summary()``.
 
     Returns:
@@ -547,9 +593,10 @@ def solve_axxb(
         independent; for all pairs of one pose set prefer :func:`hand_eye`.
 
     Raises:
-        ValueError: bad input; eagerly for a single problem also fewer than 2 motions with
-        non-parallel axes, near-zero rotations only, or all axes parallel (inside ``jit``/``vmap``
-        and for batches those become ``status``).
+        ValueError: bad input; eagerly for a single problem also fewer than 2 motions, near-zero
+        rotations only, nearly parallel axes where not even the rotation of ``X`` is determined, or
+        (closed forms, ``strict=True``) nearly parallel axes at all (inside ``jit``/``vmap`` and for
+        batches those become ``status``).
     """
     options = _config(
         method,
@@ -585,6 +632,7 @@ def solve_axxb(
         unit,
         noise_model=noise_model,
         allow_covariance=False,
+        strict=strict,
     )
 
 
@@ -607,6 +655,7 @@ def hand_eye(
     key=None,
     min_angle: float = MIN_ANGLE,
     min_axis_angle: float = MIN_AXIS_ANGLE,
+    strict: bool = False,
     unit: str = "",
     pixels=None,
     mask=None,
@@ -734,4 +783,5 @@ def hand_eye(
         unit,
         noise_model=noise_model,
         robot_noise=robot_noise,
+        strict=strict,
     )

@@ -219,7 +219,7 @@ def horaud(m: Motions, w):
 # --------------------------------------------------------------------------------------------
 
 
-def _dual(q, t):
+def dual(q, t):
     """Dual quaternions ``[q, q' = 1/2 (0, t) q]``."""
     qd = 0.5 * so3.mul(jnp.concatenate([jnp.zeros_like(t[:, :1]), t], -1), q)
     return jnp.concatenate([q, qd], -1)
@@ -272,7 +272,7 @@ def daniilidis_from_dual(dA, dB, w):
 
 
 def daniilidis(m: Motions, w):
-    dA, dB = _dual(m.qA, m.tA), _dual(m.qB, m.tB)
+    dA, dB = dual(m.qA, m.tA), dual(m.qB, m.tB)
     return daniilidis_from_dual(dA, align_to(dA, dB, andreff_rotation(m, w)), w)
 
 

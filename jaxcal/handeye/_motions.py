@@ -115,7 +115,7 @@ class Diagnosis(NamedTuple):
     max_angle: jax.Array  # largest motion angle (rad)
     axis_spread: jax.Array  # effective angle between the rotation axes (rad), see axis_spread()
     main_axis: jax.Array  # dominant rotation axis (unit, in the A frame)
-    code: jax.Array  # jaxcal.solve.status code: OK, TOO_FEW or DEGENERATE
+    code: jax.Array  # jaxcal.solve.status code: OK, WEAK, TOO_FEW or DEGENERATE
 
 
 def axis_spread(axes, weights):
@@ -132,8 +132,10 @@ def axis_spread(axes, weights):
 def diagnose(m: Motions, valid, min_angle, min_axis_angle) -> tuple[jax.Array, Diagnosis]:
     """Screen motions: returns ``(rotating, diagnosis)`` where ``rotating`` marks the valid motions
     whose rotation exceeds ``min_angle``; the closed forms use only those. The status is
-    ``TOO_FEW`` with fewer than 2 valid motions and ``DEGENERATE`` when fewer than 2 rotate or all
-    their axes are parallel within ``min_axis_angle``."""
+    ``TOO_FEW`` with fewer than 2 valid motions, ``DEGENERATE`` when fewer than 2 rotate (the
+    rotation of X is not determined) and ``WEAK`` when all their axes are parallel within
+    ``min_axis_angle`` (the translation along the common axis is poorly determined, the rest is
+    not: the ML form answers with a covariance that shows it)."""
     q = m.qA
     v = q[:, 1:]
     s = jnp.linalg.norm(v, axis=-1)
@@ -147,7 +149,11 @@ def diagnose(m: Motions, valid, min_angle, min_axis_angle) -> tuple[jax.Array, D
     code = jnp.where(
         n_valid < 2,
         _status.TOO_FEW,
-        jnp.where((n_rot < 2) | (spread < min_axis_angle), _status.DEGENERATE, _status.OK),
+        jnp.where(
+            n_rot < 2,
+            _status.DEGENERATE,
+            jnp.where(spread < min_axis_angle, _status.WEAK, _status.OK),
+        ),
     ).astype(jnp.int32)
     diag = Diagnosis(n_valid, n_rot, jnp.max(jnp.where(valid, angle, 0.0)), spread, main, code)
     return rotating, diag

@@ -6,7 +6,27 @@ import equinox as eqx
 import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
+from ..solve import _status
 from ..solve._result import Result, pose_lines
+
+
+def weak_message(cov_t, unit: str) -> str:
+    """Status message of a weakly determined ``X`` from its ``(3, 3)`` translation covariance
+    (``X``'s own axes): the worst-determined direction and its 1-sigma."""
+    u = unit or "length units"
+    hint = "; add motions that rotate about other axes"
+    cov_t = np.asarray(cov_t, np.float64)
+    if not np.all(np.isfinite(cov_t)):
+        return (
+            "weakly determined: a translation direction of X (along the motions' common rotation "
+            "axis) is not determined at all (1-sigma inf)" + hint
+        )
+    evals, evecs = np.linalg.eigh(0.5 * (cov_t + cov_t.T))
+    v = evecs[:, -1] * np.sign(evecs[np.argmax(np.abs(evecs[:, -1])), -1])
+    return (
+        f"weakly determined: translation of X along [{v[0]:.3f} {v[1]:.3f} {v[2]:.3f}] "
+        f"(X's own axes) 1-sigma {np.sqrt(max(evals[-1], 0.0)):.3g} {u}" + hint
+    )
 
 
 class CalibrationResult(Result):
@@ -45,6 +65,15 @@ class CalibrationResult(Result):
     inliers: Bool[Array, " n"]
     method: str = eqx.field(static=True, default="")
     input_correction: float = eqx.field(static=True, default=0.0)
+
+    @property
+    def status(self):
+        """As :attr:`Result.status`; a single weakly determined answer (nearly parallel rotation
+        axes) names its weak direction and that direction's 1-sigma."""
+        code = np.asarray(self.status_code)
+        if code.ndim == 0 and int(code) == _status.WEAK:
+            return weak_message(np.asarray(self.covariance)[3:6, 3:6], self.unit)
+        return super().status
 
     def unknowns(self) -> list[tuple[str, Array]]:
         """``[(name, T)]`` of the solved unknowns, in covariance order."""

@@ -11,6 +11,7 @@ RANK_DEFICIENT = 2  # some parameter directions are not determined by the data
 NONFINITE = 3  # NaN or infinity in the data or the solution
 DEGENERATE = 4  # the data cannot determine the unknowns (problem-specific check)
 TOO_FEW = 5  # not enough measurements for the number of unknowns
+WEAK = 6  # an answer, but some directions are only weakly determined (see the covariance)
 
 MESSAGES = {
     OK: "ok",
@@ -21,6 +22,7 @@ MESSAGES = {
     NONFINITE: "non-finite values (NaN or inf) in the data or the solution",
     DEGENERATE: "degenerate data: the measurements cannot determine the unknowns",
     TOO_FEW: "too few measurements for the number of unknowns",
+    WEAK: "weakly determined: some directions of the unknowns are poorly determined by the data",
 }
 
 
