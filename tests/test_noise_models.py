@@ -118,6 +118,27 @@ def _mse(r, X):
     return float(np.mean(np.sum((np.asarray(r.X)[..., :3, 3] - X[..., :3, 3]) ** 2, -1)))
 
 
+def test_auto_noise_model_finds_depth_noise_in_one_problem(hand_eye_problem_mm):
+    """Fast sibling of the two statistical comparisons below: on one 24-pose problem whose camera
+    translation noise is 5x larger along the optical axis, the default (auto) model's answer is
+    the one weighted by the true per-axis sigmas (to a fraction of its 1-sigma), not the
+    isotropic one."""
+    p = hand_eye_problem_mm(31, 24)
+    sig = np.array([np.radians(0.05)] * 3 + [0.2, 0.2, 1.0])
+    G, C = _noisy(
+        jax.random.PRNGKey(32), p.T_base_gripper_true, p.T_cam_target_true, sig[3:], (0, 0)
+    )
+    auto, known = jc.hand_eye(G, C), jc.hand_eye(G, C, noise=sig)
+    iso = jc.hand_eye(G, C, noise=(sig[0], float(np.sqrt(np.mean(sig[3:] ** 2)))))
+    std = np.asarray(known.std)
+    d_auto = np.abs(np.asarray(se3.local(known.X, auto.X))) / std
+    d_iso = np.abs(np.asarray(se3.local(known.X, iso.X))) / std
+    assert d_auto.max() < 0.3 * d_iso.max(), (d_auto, d_iso)
+    e = np.abs(np.asarray(se3.local(p.X, auto.X))) / np.asarray(auto.std)
+    assert e.max() < 4, e
+
+
+@pytest.mark.slow
 def test_per_axis_noise_model_beats_isotropic_on_a_depth_noisy_camera(cells):
     """Translation noise 5x larger along the optical axis, exact robot."""
     G, C = _noisy(jax.random.PRNGKey(22), cells[0], cells[1], [0.2, 0.2, 1.0], (0.0, 0.0))
@@ -128,6 +149,7 @@ def test_per_axis_noise_model_beats_isotropic_on_a_depth_noisy_camera(cells):
     assert auto < 0.9 * iso, (iso, auto)
 
 
+@pytest.mark.slow
 def test_robot_noise_model_beats_ignoring_it(cells):
     """Robot rotation noise 0.002 rad (through the lever arm the largest error), isotropic
     camera."""
