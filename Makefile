@@ -31,9 +31,9 @@ lint: $(VENV)/.stamp-test
 # Tests check answers, not speed: XLA's backend optimisation off compiles the solvers ~30 % faster.
 TEST_XLA_FLAGS := --xla_backend_optimization_level=0
 
-# No persistent compilation cache in the test workers: a fresh machine's cache cannot pay back, and
-# XLA:CPU's executable serialisation aborted a long-lived worker (hundreds of programs in) in
-# jax's put_executable_and_time, twice. The CLI tests' subprocesses keep a cache of their own.
+# No persistent compilation cache in the test workers: a fresh machine's cache cannot pay back (the
+# CLI tests' subprocesses keep a cache of their own). Long-lived workers once died inside XLA
+# (cache write, compile) at Linux's memory-map limit: tests/conftest.py bounds that.
 TEST_ENV := JAXCAL_NO_CACHE=1
 
 test: $(VENV)/.stamp-test
