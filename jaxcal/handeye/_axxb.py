@@ -86,8 +86,7 @@ def _status_code(diag_code, finite, rank, converged):
 def _weak_start(G, C, star, rotating, X_ref, inliers):
     """``(X0, Y0)`` for weak motions: Daniilidis' closed form on the N-1 motions from the first pose
     (signs aligned by the rotation of ``X_ref``), the target pose averaged."""
-    dA, dB = cf.dual(star.qA, star.tA), cf.dual(star.qB, star.tB)
-    X = cf.daniilidis_from_dual(dA, cf.align_to(dA, dB, X_ref[:3, :3]), rotating.astype(G.dtype))
+    X = cf.daniilidis(star, rotating.astype(G.dtype), X_ref[:3, :3])
     return X, mo.target_pose(X, G, C, inliers.astype(G.dtype))
 
 
@@ -121,7 +120,7 @@ def _hand_eye_one(T_bg, C, valid, noise, threshold, key, closed, eye_to_hand, an
             # Nearly parallel axes leave Andreff's rotation about the common axis to the noise, and
             # the noise estimated at such a start is too large for rotations: Daniilidis' dual
             # quaternions also use the translations (a real branch for one problem; under vmap
-            # both run, ~10 % of a batched solve).
+            # both run: 185.5 -> 190.8 us per problem batched, 1000 x 20).
             X0, Y0 = jax.lax.cond(
                 diag.code == _status.WEAK,
                 lambda: _weak_start(G, C, star, rotating, X0, inliers),
@@ -519,22 +518,24 @@ def _run(
     )
     if not traced and P.ndim == 3:
         code = int(diag.code)
-        if code == _status.WEAK and not strict and cfg.lm:
-            if not np.all(np.isfinite(np.asarray(result.std)[:3])):
-                raise ValueError(
-                    mo.degeneracy_message(diag, min_angles[0], min_angles[1], what)
-                    + "; not even the rotation of X is determined by these data"
-                )
-        elif code != _status.OK:
+
+        def message():
+            return mo.degeneracy_message(diag, min_angles[0], min_angles[1], what)
+
+        # Weak motions are answered by the ML form, whose covariance shows what is weak.
+        answered = code == _status.WEAK and cfg.lm and not strict
+        if code != _status.OK and not answered:
             hint = ""
             if code == _status.WEAK:
                 hint = (
-                    "; method='lm' without strict=True answers such data, with the weak "
+                    "; strict=False answers, with the weak direction's uncertainty"
+                    if cfg.lm
+                    else "; method='lm' without strict=True answers such data, with the weak "
                     "direction's uncertainty in its covariance"
-                    if not cfg.lm
-                    else "; strict=False answers, with the weak direction's uncertainty"
                 )
-            raise ValueError(mo.degeneracy_message(diag, min_angles[0], min_angles[1], what) + hint)
+            raise ValueError(message() + hint)
+        if answered and not np.all(np.isfinite(np.asarray(result.std)[:3])):
+            raise ValueError(message() + "; not even the rotation of X is determined by these data")
         if int(result.status_code) == _status.NONFINITE:
             raise ValueError(
                 f"{what}: the solution is not finite: check the data for extreme values"

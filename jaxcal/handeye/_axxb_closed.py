@@ -219,7 +219,7 @@ def horaud(m: Motions, w):
 # --------------------------------------------------------------------------------------------
 
 
-def dual(q, t):
+def _dual(q, t):
     """Dual quaternions ``[q, q' = 1/2 (0, t) q]``."""
     qd = 0.5 * so3.mul(jnp.concatenate([jnp.zeros_like(t[:, :1]), t], -1), q)
     return jnp.concatenate([q, qd], -1)
@@ -271,9 +271,12 @@ def daniilidis_from_dual(dA, dB, w):
     return _pose(la.quat_to_matrix(q), t)
 
 
-def daniilidis(m: Motions, w):
-    dA, dB = dual(m.qA, m.tA), dual(m.qB, m.tB)
-    return daniilidis_from_dual(dA, align_to(dA, dB, andreff_rotation(m, w)), w)
+def daniilidis(m: Motions, w, R_ref=None):
+    """Daniilidis on motions; the quaternion signs are aligned by ``R_ref`` (default: Andreff's
+    rotation of the same motions)."""
+    dA, dB = _dual(m.qA, m.tA), _dual(m.qB, m.tB)
+    R_ref = andreff_rotation(m, w) if R_ref is None else R_ref
+    return daniilidis_from_dual(dA, align_to(dA, dB, R_ref), w)
 
 
 SOLVERS = {
