@@ -41,7 +41,14 @@ def add_calibrate_parsers(sub) -> None:
     )
     he.add_argument("--setup", choices=("eye-in-hand", "eye-to-hand"), default="eye-in-hand")
     he.add_argument("--method", choices=_METHODS_AXXB, default="lm")
-    he.add_argument("--robust", choices=("huber", "cauchy"), default=None)
+    he.add_argument(
+        "--robust",
+        choices=("auto", "huber", "cauchy", "none"),
+        default="auto",
+        help="loss per pose (method lm): auto (default) re-solves with Cauchy only where a pose's "
+        "residual is beyond the chi-square cutoff and lists those poses; none: plain least squares "
+        "(with --images: per corner, auto meaning none)",
+    )
     he.add_argument("--ransac", action="store_true", help="reject outlier poses by RANSAC")
     he.add_argument(
         "--noise",
@@ -155,6 +162,9 @@ def result_json(result, unit: str, extra: dict | None = None) -> dict:
     doc["method"] = result.method
     doc["num_used"] = int(result.num_used)
     doc["num_rejected"] = int(result.num_rejected)
+    outliers = getattr(result, "outliers", None)
+    if outliers is not None and np.ndim(outliers) == 1:
+        doc["outliers"] = [int(i) for i in np.flatnonzero(np.asarray(outliers))]
     doc.update(extra or {})
     return doc
 
@@ -180,7 +190,7 @@ def run_hand_eye(args) -> int:
         C,
         setup=setup,
         method=args.method,
-        robust=args.robust,
+        robust=None if args.robust == "none" else args.robust,
         ransac=args.ransac,
         noise=noise,
         unit=unit,

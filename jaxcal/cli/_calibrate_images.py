@@ -192,7 +192,7 @@ def run_hand_eye_images(args) -> int:
         setup=setup,
         refine_intrinsics=args.refine_intrinsics,
         fixed=fixed,
-        robust=args.robust,
+        robust=None if args.robust in ("auto", "none") else args.robust,
         unit=unit,
     )
     per = np.full(n_img, np.nan)

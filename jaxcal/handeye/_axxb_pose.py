@@ -375,6 +375,8 @@ class Refined(NamedTuple):
     converged: jax.Array
     robust_weights: jax.Array
     stats: tuple  # (cov, std, rank, condition, s2, rms_rot, rms_trans), see statistics()
+    whitened: jax.Array  # (N, 6) the driver's weighted residuals at the estimate
+    raw: jax.Array  # (N, 6) the unweighted ones ([rotation (rad), translation])
 
 
 def start_weights(
@@ -479,7 +481,9 @@ def refine(
         res = jnp.where(live, sol.residuals / jnp.where(live, sol.weights, 1.0), 0.0)
     else:
         res = mo.pose_residuals(X, Y, G, C)
-    rms_r, rms_t = stats.rms_rotation_translation(res, mask)
+    # Over the measurements used: a robust loss's rejected ones (weight < 0.1) left out.
+    used = mask if robust is None else mask * (jax.lax.stop_gradient(sol.robust_weights) >= 0.1)
+    rms_r, rms_t = stats.rms_rotation_translation(res, used)
     # X's covariance: its block of the joint one (the marginal, Y integrated out).
     rank = jnp.maximum(sol.rank - 6, 0).astype(jnp.int32)
     cov = sol.covariance[:6, :6]
@@ -491,6 +495,8 @@ def refine(
         sol.status_code != _status.MAX_STEPS,
         jax.lax.stop_gradient(sol.robust_weights),
         st,
+        sol.residuals,
+        res,
     )
 
 

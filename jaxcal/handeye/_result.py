@@ -48,6 +48,11 @@ class CalibrationResult(Result):
         or
             rejected as outliers.
         inliers: boolean mask over the input measurements (all True without outlier rejection).
+        outliers: boolean mask over the input measurements that the answer down-weights: a robust
+            loss's final IRLS weight below 0.5 (``robust="auto"`` re-solved, ``"huber"``,
+            ``"cauchy"``) or left out by RANSAC; under ``jit``/``vmap``/``grad`` with
+            ``robust="auto"`` the poses beyond the chi-square cutoff at the (unchanged) non-robust
+            answer. ``None`` where the problem does not report it (AX = YB, AXB = YCZ).
         status_code: integer (``jaxcal.solve.status``); ``status`` gives the message.
         method: the method that produced the estimate; unit: length unit for reports.
         input_correction: the largest Frobenius-norm change made to an input pose when snapping it
@@ -63,6 +68,7 @@ class CalibrationResult(Result):
     num_used: Int[Array, ""]
     num_rejected: Int[Array, ""]
     inliers: Bool[Array, " n"]
+    outliers: Bool[Array, " n"] | None = None
     method: str = eqx.field(static=True, default="")
     input_correction: float = eqx.field(static=True, default=0.0)
 
@@ -89,6 +95,32 @@ class CalibrationResult(Result):
     def title(self) -> str:
         return self.method or "calibration"
 
+    def summary(self) -> str:
+        text = super().summary()
+        if self.batched and self.outliers is not None:
+            line = self.outliers_line()
+            text += ("\n" + line) if line else ""
+        return text
+
+    def outliers_line(self) -> str:
+        """``outliers: k of n poses down-weighted (#i, #j, ...)`` (0-based indices, as
+        ``np.flatnonzero(r.outliers)``), or ``""`` when there are none (or the result does not
+        report them). For a batch: how many problems have down-weighted poses."""
+        if self.outliers is None:
+            return ""
+        out = np.asarray(self.outliers, bool)
+        if not out.any():
+            return ""
+        if out.ndim > 1:
+            per = out.reshape(-1, out.shape[-1]).any(-1)
+            return (
+                f"  outliers: {int(per.sum())} of {per.size} problems with down-weighted poses "
+                f"({int(out.sum())} poses)"
+            )
+        idx = np.flatnonzero(out)
+        shown = ", ".join(f"#{i}" for i in idx[:12]) + (", ..." if idx.size > 12 else "")
+        return f"outliers: {idx.size} of {out.size} poses down-weighted ({shown})"
+
     def _summary_lines(self) -> list[str]:
         """Each transform (matrix, quaternion, xyz) with 1-sigma in degrees and the length unit,
         residual RMS, and the number of measurements used and rejected."""
@@ -102,6 +134,9 @@ class CalibrationResult(Result):
             f"translation {float(self.residual_rms_translation):.4g} {u}",
             self.rank_line(),
         ]
+        line = self.outliers_line()
+        if line:
+            lines.insert(2, line)
         for k, (name, T) in enumerate(self.unknowns()):
             lines += pose_lines(f"{name} =", T, std[6 * k : 6 * k + 6], self.unit)
         if self.input_correction > 0:

@@ -102,7 +102,9 @@ def least_squares(
             outliers; 3-column groups), and the final solve weighs each group by its inverse.
             ``noise_groups="full"``: a full ``d x d`` covariance of the weighted residual blocks is
             estimated instead (correlated noise, e.g. a camera pose much less certain along its
-            optical axis), and the blocks are whitened by its inverse Cholesky factor.
+            optical axis), and the blocks are whitened by its inverse Cholesky factor. With a
+            ``robust`` loss the estimate (median scale) is repeated at every IRLS stage after the
+            first, so it comes from the robust estimate, not from a start pulled by outliers.
         noise_adapt: with ``noise_groups`` a tuple, let the data refine the grouping where they show
             it is wrong: ``"columns"`` gives a group's columns variances of their own where
             Bartlett's test rejects equal variances (p < 0.01), ``"full"`` also whitens by the full
@@ -520,8 +522,17 @@ def _solve(
         x, w_g, _, steps, _ = carry
         # The stage index is not batched (a fori_loop counter), so these conditionals stay real
         # branches under vmap: the noise is estimated once, the robust weights only when used.
-        if noise_groups is not None and not at_start:
-            w_g = jax.lax.cond(k == n_pre, whitened, lambda x, w_g: w_g, x, w_g)
+        if noise_groups is not None and (robust is not None or not at_start):
+            # Estimated once where the weights start (not at the start: at the first optimum);
+            # with a robust loss again at every IRLS stage after that, from the median scale at
+            # the robust estimate so far: a start or first optimum pulled by outliers misjudges
+            # the groups' ratio (20 % boards read flipped: Cauchy 0.39 deg against 0.10 deg with
+            # the true noise).
+            if robust is None:
+                refresh = k == n_pre
+            else:
+                refresh = k > n_pre if at_start else k >= n_pre
+            w_g = jax.lax.cond(refresh, whitened, lambda x, w_g: w_g, x, w_g)
         if robust is not None:
             bw = jax.lax.cond(
                 k >= n_pre, robust_weights_at, lambda x, w_g: jnp.ones(n_blocks, out.dtype), x, w_g
