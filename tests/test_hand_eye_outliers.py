@@ -1,5 +1,6 @@
-"""AX=XB with 20 % gross outliers (issue 3): RANSAC and the robust losses recover X within 2x the
-error of the same solve on the outlier-free data, and RANSAC's inlier mask finds the outliers."""
+"""AX=XB with 20 % gross outliers (issue 3): RANSAC, the robust losses and the default
+(``robust="auto"``) recover X within 2x the error of the same solve on the outlier-free data, and
+RANSAC's inlier mask (the default's ``outliers``) finds the outliers."""
 
 from __future__ import annotations
 
@@ -43,22 +44,23 @@ def _solves(G, C, C_bad):
     # Batched calls of hand_eye's own compiled cores (one outer jit of all four would be one large
     # program to compile, shared with nothing else).
     return (
-        jc.hand_eye(G, C, method="lm"),
-        jc.hand_eye(G, C_bad, method="lm"),
+        jc.hand_eye(G, C, method="lm", robust=None),
+        jc.hand_eye(G, C_bad, method="lm", robust=None),
         jc.hand_eye(G, C_bad, method="lm", ransac=True),
         jc.hand_eye(G, C_bad, method="lm", robust="cauchy"),
+        jc.hand_eye(G, C_bad, method="lm"),  # the default, robust="auto"
     )
 
 
 def test_ransac_and_robust_recover_from_20_percent_outliers():
     prob, C_bad = _data()
-    clean, plain, ransac, cauchy = _solves(prob.T_base_gripper, prob.T_cam_target, C_bad)
+    clean, plain, ransac, cauchy, auto = _solves(prob.T_base_gripper, prob.T_cam_target, C_bad)
     e_clean = _errors(clean.X, prob.X)
     e_plain = _errors(plain.X, prob.X)
     # The outliers matter: the plain least-squares answer is far worse than the clean one ...
     assert e_plain[0] > 5 * e_clean[0] and e_plain[1] > 5 * e_clean[1], (e_plain, e_clean)
-    # ... and both outlier treatments bring it back within 2x of the outlier-free error.
-    for name, r in (("ransac", ransac), ("cauchy", cauchy)):
+    # ... and the outlier treatments bring it back within 2x of the outlier-free error.
+    for name, r in (("ransac", ransac), ("cauchy", cauchy), ("auto", auto)):
         e = _errors(r.X, prob.X)
         assert e[0] < 2 * e_clean[0] and e[1] < 2 * e_clean[1], (name, e, e_clean)
     inliers = np.asarray(ransac.inliers)
@@ -66,6 +68,9 @@ def test_ransac_and_robust_recover_from_20_percent_outliers():
     assert not inliers[:, :N_BAD].any(), "an injected outlier was kept"
     assert inliers[:, N_BAD:].mean() > 0.9, "too many good stations rejected"
     assert np.all(np.asarray(ransac.num_rejected) >= N_BAD)
+    # The default finds the same stations and says so.
+    out = np.asarray(auto.outliers)
+    assert out[:, :N_BAD].all() and out[:, N_BAD:].mean() < 0.05
 
 
 def test_robust_loss_with_padded_poses_keeps_every_clean_pose():

@@ -79,3 +79,82 @@ def test_options():
         jc.hand_eye(G, C, robust="tukey")
     with pytest.raises(ValueError, match="robust must be None or one of"):
         jc.solve_axxb(G, C, robust="auto-ish")
+
+
+# --------------------------------------------------------------------------------------------
+# Statistical acceptance (make test-slow): 200 cells x 20 poses, 0.1 deg / 0.5 mm camera noise
+# --------------------------------------------------------------------------------------------
+
+N_CELLS = 200
+
+
+@pytest.fixture(scope="module")
+def cells():
+    prob = od.cells(11, N_CELLS, N_POSES)
+    G, C = np.asarray(prob.T_base_gripper), np.asarray(prob.T_cam_target)
+    bad = od.bad_stations(12, N_CELLS, N_POSES)
+    data = {
+        "clean": C,
+        "flip": od.flipped(C, bad),
+        "flip_inplane": od.flipped(C, bad, "inplane"),
+        "student_t": od.student_t(13, C, bad),
+    }
+    return prob, G, bad, data
+
+
+def _median_errors(r, prob):
+    er, et = od.errors(r.X, prob.X)
+    return float(np.median(er)), float(np.median(et))
+
+
+@pytest.mark.slow
+def test_statistics_over_200_cells(cells):
+    prob, G, bad, data = cells
+    clean_auto = jc.hand_eye(G, data["clean"])
+    clean_plain = jc.hand_eye(G, data["clean"], robust=None)
+    e_clean = _median_errors(clean_auto, prob)
+    e_plain = _median_errors(clean_plain, prob)
+    # Clean data: within 2 % of the non-robust answer (in fact identical for ~98 % of the cells).
+    assert abs(e_clean[0] / e_plain[0] - 1) < 0.02 and abs(e_clean[1] / e_plain[1] - 1) < 0.02
+    assert np.asarray(clean_auto.outliers).mean() < 0.002
+    for kind in ("flip", "flip_inplane", "student_t"):
+        auto = jc.hand_eye(G, data[kind])
+        plain = jc.hand_eye(G, data[kind], robust=None)
+        e_auto, e_bad = _median_errors(auto, prob), _median_errors(plain, prob)
+        assert e_bad[0] > 2 * e_clean[0] and e_bad[1] > 2 * e_clean[1], (kind, e_bad)
+        assert e_auto[0] < 2 * e_clean[0] and e_auto[1] < 2 * e_clean[1], (kind, e_auto, e_clean)
+        out = np.asarray(auto.outliers)
+        assert out[bad].mean() > 0.9, (kind, out[bad].mean())  # found
+        assert out[~bad].mean() < 0.01, (kind, out[~bad].mean())  # few good poses taken
+
+
+@pytest.mark.slow
+def test_traced_default_keeps_the_non_robust_answer_and_marks_the_suspects(cells):
+    prob, G, bad, data = cells
+    G1, C1 = G[0], data["flip"][0]
+    traced = jax.jit(lambda g, c: jc.hand_eye(g, c))(G1, C1)
+    plain = jc.hand_eye(G1, C1, robust=None)
+    np.testing.assert_allclose(np.asarray(traced.X), np.asarray(plain.X), atol=1e-9)
+    np.testing.assert_array_equal(np.asarray(traced.outliers), bad[0])
+
+
+@pytest.mark.slow
+def test_solve_axxb_default_on_motions(cells):
+    prob, G, bad, data = cells
+    k = 1
+    C = np.asarray(prob.T_cam_target)[k]
+    Gk = G[k]
+    # 10 disjoint motions (0-1, 2-3, ...); two of them see a flipped board.
+    i, j = np.arange(0, N_POSES, 2), np.arange(1, N_POSES, 2)
+    A = np.linalg.inv(Gk[i]) @ Gk[j]
+    C_bad = C.copy()
+    C_bad[[4, 10]] = od.flipped(C[[4, 10]], np.ones(2, bool))
+    B = C_bad[i] @ np.linalg.inv(C_bad[j])
+    auto = jc.solve_axxb(A, B)
+    plain = jc.solve_axxb(A, B, robust=None)
+    clean = jc.solve_axxb(A, C[i] @ np.linalg.inv(C[j]), robust=None)
+    e_auto, e_plain = od.errors(auto.X, prob.X[k]), od.errors(plain.X, prob.X[k])
+    e_clean = od.errors(clean.X, prob.X[k])
+    assert e_plain[0] > 5 * e_clean[0], (e_plain, e_clean)
+    assert e_auto[0] < 3 * e_clean[0] and e_auto[1] < 3 * e_clean[1], (e_auto, e_clean)
+    np.testing.assert_array_equal(np.flatnonzero(np.asarray(auto.outliers)), [2, 5])
