@@ -95,12 +95,9 @@ class CalibrationResult(Result):
     def title(self) -> str:
         return self.method or "calibration"
 
-    def summary(self) -> str:
-        text = super().summary()
-        if self.batched and self.outliers is not None:
-            line = self.outliers_line()
-            text += ("\n" + line) if line else ""
-        return text
+    def _batch_lines(self) -> list[str]:
+        line = self.outliers_line()
+        return [line] if line else []
 
     def outliers_line(self) -> str:
         """``outliers: k of n poses down-weighted (#i, #j, ...)`` (0-based indices, as

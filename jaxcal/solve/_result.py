@@ -103,8 +103,12 @@ class Result(_status.StatusResult):
         """Readable table: the estimate with 1-sigma (rotations in degrees, lengths in ``unit``) and
         the statistics; for a batch, the number of problems per status."""
         if self.batched:
-            return batch_summary(self.title(), self.status_code)
+            return "\n".join([batch_summary(self.title(), self.status_code)] + self._batch_lines())
         return "\n".join(self._summary_lines())
+
+    def _batch_lines(self) -> list[str]:
+        """Extra lines of a batch's summary (after the counts per status); none by default."""
+        return []
 
     def _summary_lines(self) -> list[str]:
         """Lines of the summary of one problem; the default lists the statistics only."""
