@@ -28,8 +28,10 @@ lint: $(VENV)/.stamp-test
 	$(BIN)/ruff format --check $(LINT_PATHS)
 
 # The suite CI runs (14.7 min from a fresh clone on 2 cores); long statistical checks are `slow`.
-# Tests check answers, not speed: XLA's backend optimisation off compiles the solvers ~30 % faster.
-TEST_XLA_FLAGS := --xla_backend_optimization_level=0
+# Tests check answers, not speed: XLA's backend optimisation and its new CPU fusion emitters off
+# compile every program (batches too) ~2x faster (one hand_eye: 11.9 s default, 8.9 s at level 0,
+# 5.4 s with both off; jaxcal/_compile.py does the same for single problems only).
+TEST_XLA_FLAGS := --xla_backend_optimization_level=0 --xla_cpu_use_fusion_emitters=false
 
 # No persistent compilation cache in the test workers: a fresh machine's cache cannot pay back (the
 # CLI tests' subprocesses keep a cache of their own). Long-lived workers once died inside XLA

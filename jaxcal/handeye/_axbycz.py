@@ -33,7 +33,7 @@ import dataclasses
 import equinox as eqx
 import jax.numpy as jnp
 
-from .. import _checks
+from .. import _checks, _compile
 from ..lie import _se3 as se3
 from ..solve import _status
 from . import _axbycz_init as ini, _axyb as axyb, _axyb_closed as closed, _axyb_refine as rf
@@ -113,12 +113,17 @@ def _core(A, B, C, init_xyz, noise, method, init, tol, max_steps, unit):
     return rf.result(x, cov, std, r_raw, rank, cond, s2, steps, code, method, unit)
 
 
-@eqx.filter_jit
 def _run(arrays, noise, method, init, tol, max_steps, unit, n_lead):
     def one(A, B, C, *init_xyz):
         return _core(A, B, C, init_xyz or None, noise, method, init, tol, max_steps, unit)
 
     return rf.batched(one, arrays, n_lead)
+
+
+# One problem or a few compile with XLA's quick options (jaxcal/_compile.py).
+_run = _compile.jit_by_size(
+    _run, lambda arrays, *rest: _compile.batch_size(arrays[0].shape, rest[6]), jit=eqx.filter_jit
+)
 
 
 def solve_axbycz(

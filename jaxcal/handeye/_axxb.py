@@ -18,7 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import _checks
+from .. import _checks, _compile
 from ..solve import _robust, _status
 from . import (
     _axxb_closed as cf,
@@ -368,14 +368,16 @@ def _axxb_one(A, B, valid, noise, threshold, key, closed, eye_to_hand, angles, c
 def _batched(one):
     """jit once per configuration; vmap over however many leading batch dimensions there are."""
 
-    @partial(jax.jit, static_argnames="cfg")
     def run(P, Q, valid, noise, threshold, key, closed, eye_to_hand, angles, cfg):
         f = partial(one, cfg=cfg)
         for _ in range(P.ndim - 3):
             f = jax.vmap(f, in_axes=(0, 0, None, None, None, None, None, None, None))
         return f(P, Q, valid, noise, threshold, key, closed, eye_to_hand, angles)
 
-    return run
+    # One problem or a few (a first call is compile time): XLA's quick-compiling options.
+    return _compile.jit_by_size(
+        run, lambda P, *_: _compile.batch_size(P.shape, P.ndim - 3), static_argnames="cfg"
+    )
 
 
 _hand_eye_jit = _batched(_hand_eye_one)
@@ -710,7 +712,7 @@ def solve_axxb(
             :func:`hand_eye`'s, on the motion residual's components).
         robust, robust_threshold: loss on each motion's 6-residual (``"lm"`` only): ``"auto"``
             (default) as :func:`hand_eye`'s, per motion (solved without a loss; re-solved with the
-            Cauchy loss only where a motion's standardized residual is beyond the 99.9 % point of
+            Cauchy loss only where a motion's standardized residual is beyond the 99.999 % point of
             chi-square with 6 dof, ``r.outliers`` the motions left with weight < 0.5; traced:
             the non-robust answer, ``r.outliers`` the motions beyond the cutoff), ``"huber"``,
             ``"cauchy"`` or ``None``; the threshold is in whitened units (default from a median
@@ -834,9 +836,10 @@ def hand_eye(
             the robot poses' noise enters each pose's covariance to first order (errors in
             variables, marginalised), the camera's per-axis noise estimated unless ``noise``.
         robust: loss per pose (``"lm"``; IRLS on the driver). ``"auto"`` (default): solve without
-            a loss, then screen each pose: its residual in the driver's whitened units, the
-            rotation and the translation part each divided by their robust (median) scale, squared
-            norm against :data:`AUTO_CUTOFF` = 22.46, the 99.9 % point of chi-square with 6 dof
+            a loss, then screen each pose: its residual in the target frame (whitened, with per-pose
+            covariances), each component centred on its median and scaled by its robust scale,
+            then by the mean and SD of the poses that test keeps; squared norm against
+            :data:`AUTO_CUTOFF` = 33.1, the 99.999 % point of chi-square with 6 dof
             (residuals below 1e-7 rad and 1e-7 times the data's length scale never count). With
             no pose beyond it the non-robust answer is returned unchanged; otherwise the problem
             (in a batch: only the flagged problems) is solved again with the Cauchy loss, as

@@ -13,7 +13,7 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
-from .. import _checks
+from .. import _checks, _compile
 from ..lie import _se3 as se3
 from ..solve import _status
 from . import _axxb_pose as pose_form, _axyb_closed as closed, _axyb_refine as rf
@@ -74,13 +74,18 @@ def _core(A, B, init_X, init_Y, noise, method, init, max_steps, unit, noise_mode
     return rf.result(x, cov, std, r_raw, rank, cond, s2, steps, code, method, unit)
 
 
-@eqx.filter_jit
 def _run(arrays, noise, method, init, max_steps, unit, n_lead, noise_model):
     def one(A, B, *init_xy):
         ix, iy = init_xy if init_xy else (None, None)
         return _core(A, B, ix, iy, noise, method, init, max_steps, unit, noise_model)
 
     return rf.batched(one, arrays, n_lead)
+
+
+# One problem or a few compile with XLA's quick options (jaxcal/_compile.py).
+_run = _compile.jit_by_size(
+    _run, lambda arrays, *rest: _compile.batch_size(arrays[0].shape, rest[5]), jit=eqx.filter_jit
+)
 
 
 def _solve(
