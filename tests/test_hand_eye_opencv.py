@@ -82,6 +82,9 @@ def test_eye_to_hand_returns_base_cam():
     np.testing.assert_allclose(r.X, T_base_cam, atol=1e-9)
 
 
+# Slow (~40 s of compiles): the fast test_axxb_closed.py runs the same comparison (lm against all
+# five closed forms over 200 noisy problems of OpenCV's protocol, and OpenCV's tolerances).
+@pytest.mark.slow
 def test_lm_at_least_as_accurate_as_the_best_closed_form_over_200_noisy_problems():
     prob = jc.sim.hand_eye_problem(
         jax.random.PRNGKey(7),
@@ -112,7 +115,6 @@ def test_lm_at_least_as_accurate_as_the_best_closed_form_over_200_noisy_problems
 
 
 def test_lm_one_sigma_matches_the_empirical_spread():
-    # the shape of the test above (200 x 10 poses): its compiled lm and simulator programs serve
     prob = jc.sim.hand_eye_problem(
         jax.random.PRNGKey(8),
         n_poses=10,

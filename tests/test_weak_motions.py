@@ -103,6 +103,9 @@ def test_exactly_parallel_axes_give_an_infinite_sigma_along_the_axis():
     assert not np.all(np.isfinite(std[3:]))
 
 
+# Slow (~26 s: a batched lm and a batched closed-form program): the fast
+# test_weak_motions_answered_with_their_weak_direction checks the weak answer against the truth.
+@pytest.mark.slow
 def test_weak_direction_no_worse_than_the_best_closed_form():
     # One batched call per method over the same cells (batches answer with a status, no raise).
     G, C, X = _weak_cells(3, N_CELLS, 0.7)
