@@ -83,6 +83,23 @@ def test_lm_at_least_as_accurate_as_the_best_closed_form(noisy, solved):
     assert rv.max() < min(CV_EPS_RVEC_NOISE.values()) and tv.max() < CV_EPS_TVEC_NOISE
 
 
+def test_lm_one_sigma_matches_the_empirical_spread():
+    # 200 problems x 10 poses: the shape of the batches above, so their compiled lm program serves.
+    prob = jc.sim.hand_eye_problem(
+        jax.random.PRNGKey(8),
+        n_poses=N_POSES,
+        rotation_noise=0.001,
+        translation_noise=0.002,
+        shape=(N_PROBLEMS,),
+    )
+    r = jc.hand_eye(prob.T_base_gripper, prob.T_cam_target, method="lm")
+    ok = np.asarray(r.status_code) == 0
+    assert ok.mean() > 0.95, np.unique(np.asarray(r.status), return_counts=True)
+    e = np.asarray(jax.vmap(jc.lie.se3.local)(prob.X, r.X))[ok]
+    ratio = np.sqrt((np.asarray(r.std)[ok] ** 2).mean(0)) / e.std(0)
+    assert np.all((ratio > 0.8) & (ratio < 1.25)), ratio
+
+
 @pytest.mark.parametrize("method", ALL)
 def test_opencv_issue_24871_poses(method):
     G, C, X_true = issue_24871()

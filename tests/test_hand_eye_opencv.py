@@ -114,22 +114,6 @@ def test_lm_at_least_as_accurate_as_the_best_closed_form_over_200_noisy_problems
     assert errs["lm"].mean() <= np.mean(cv)
 
 
-def test_lm_one_sigma_matches_the_empirical_spread():
-    prob = jc.sim.hand_eye_problem(
-        jax.random.PRNGKey(8),
-        n_poses=10,
-        rotation_noise=0.001,
-        translation_noise=0.002,
-        shape=(200,),
-    )
-    r = jc.hand_eye(prob.T_base_gripper, prob.T_cam_target, method="lm")
-    ok = np.asarray(r.status_code) == 0
-    assert ok.mean() > 0.95, np.unique(np.asarray(r.status), return_counts=True)
-    e = np.asarray(jax.vmap(se3.local)(prob.X, r.X))[ok]
-    ratio = np.sqrt((np.asarray(r.std)[ok] ** 2).mean(0)) / e.std(0)
-    assert np.all((ratio > 0.8) & (ratio < 1.25)), ratio
-
-
 def test_degenerate_motions_raise_clear_errors():
     G, C, X = opencv_problem(5)
     # All rotations about one axis (planar robot): translation along it is undetermined.
