@@ -317,7 +317,7 @@ def _axxb_one(A, B, valid, noise, threshold, key, closed, eye_to_hand, angles, c
     mask = inliers.astype(A.dtype)
 
     if lm:
-        X, wts, steps, converged, block_w, whitened = refine(motions, X, mask)
+        X, wts, steps, converged, block_w = refine(motions, X, mask)
         if cfg.robust is not None:
             outliers = valid & (~inliers | (block_w < OUTLIER_WEIGHT))
             inliers = inliers & (block_w >= 0.1)

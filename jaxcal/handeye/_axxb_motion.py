@@ -48,10 +48,10 @@ def refine(
     noise_model: str = "isotropic",
     method: str = "lm",
 ):
-    """One driver solve; returns ``(X, wts, steps, converged, robust_w, whitened)`` (``wts`` the
-    final residual multipliers, robust weights included; ``whitened`` the weighted residuals).
-    Without known noise the driver estimates the rotation and translation noise at a first optimum
-    (weighted by the data's length scale) and solves again whitened by them."""
+    """One driver solve; returns ``(X, wts, steps, converged, robust_w)`` (``wts`` the final
+    residual multipliers, robust weights included). Without known noise the
+    driver estimates the rotation and translation noise at a first optimum (weighted by the data's
+    length scale) and solves again whitened by them."""
     n = m.qA.shape[0]
     scale = mo.length_scale(m.tA, m.tB)
     groups, adapt = NOISE_MODELS.get(noise_model, NOISE_MODELS["isotropic"])
@@ -81,8 +81,7 @@ def refine(
     )
     converged = sol.status_code != _status.MAX_STEPS
     rw = jax.lax.stop_gradient(sol.robust_weights)
-    steps = sol.num_steps.astype(jnp.int32)
-    return sol.x["X"], sol.weights, steps, converged, rw, sol.residuals
+    return sol.x["X"], sol.weights, sol.num_steps.astype(jnp.int32), converged, rw
 
 
 def statistics(X, m, wts, mask, noise_known: bool):
