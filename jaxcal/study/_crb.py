@@ -36,6 +36,8 @@ from jaxtyping import Array, ArrayLike, Float
 
 from ..lie import _se3 as se3, _so3 as so3
 from ..sim import hand_eye_problem
+from ..solve._least_squares import least_squares
+from ..solve._manifold import Pose
 
 __all__ = [
     "HandEyeCells",
@@ -346,8 +348,8 @@ def crb_weighted_fit(
     steps: int = 8,
 ) -> tuple[Float[Array, "4 4"], Float[Array, "4 4"]]:
     """Generalised least squares ``min sum_i r_i^T S_i^-1 r_i`` over ``(X, Y)`` by Gauss–Newton from
-    ``(X0, Y0)`` (``steps`` fixed steps, Jacobian by ``jax.jacfwd``; right perturbations);
-    ``Y0=None`` starts ``Y`` at the chordal mean of ``G_i X0 C_i``.
+    ``(X0, Y0)`` on :func:`jaxcal.solve.least_squares` (at most ``steps`` steps; right
+    perturbations); ``Y0=None`` starts ``Y`` at the chordal mean of ``G_i X0 C_i``.
 
     With ``S_i`` the true residual covariances (:attr:`HandEyeCRB.residual_covariance`) this is an
     oracle: the maximum-likelihood estimate for known noise of both sensors, whose covariance
@@ -366,22 +368,23 @@ def crb_weighted_fit(
         T = G @ X0 @ C
         Y0 = se3.from_rt(so3.project(jnp.mean(T[:, :3, :3], 0)), jnp.mean(T[:, :3, 3], 0))
 
-    def whitened(d, X, Y):
-        pad = jnp.concatenate([d, jnp.zeros(12)])
-        r = jax.vmap(lambda T, Cm: _residual(pad, X, Y, T, Cm, e2h))(Tbg, C)
-        return jnp.einsum("nji,nj->ni", L, r).reshape(-1)  # L^T r
+    def residual(x, data):
+        G_, C_ = data
+        zero = jnp.zeros(24, X0.dtype)
+        return jax.vmap(lambda T, Cm: _residual(zero, x["X"].T, x["Y"].T, T, Cm, e2h))(G_, C_)
 
-    def step(_, XY):
-        X, Y = XY
-        z = jnp.zeros(12)
-        r = whitened(z, X, Y)
-        J = jax.jacfwd(whitened)(z, X, Y)
-        H = J.T @ J
-        s = 1.0 / jnp.sqrt(jnp.diagonal(H))
-        dx = -s * jnp.linalg.solve(s[:, None] * H * s[None, :], s * (J.T @ r))
-        return X @ se3.exp(dx[:6]), Y @ se3.exp(dx[6:])
-
-    return jax.lax.fori_loop(0, steps, step, (X0, jnp.asarray(Y0)))
+    # Whitened blocks L^T r_i (so |L^T r|^2 = r^T S^-1 r); the weights are known: no noise scale.
+    sol = least_squares(
+        residual,
+        {"X": Pose(X0), "Y": Pose(jnp.asarray(Y0))},
+        (Tbg, C),
+        method="gn",
+        weights=jnp.swapaxes(L, -1, -2),
+        noise="known",
+        recentre=0,
+        max_steps=steps,
+    )
+    return sol.x["X"], sol.x["Y"]
 
 
 def tangent_errors(
