@@ -34,12 +34,22 @@ def batch_size(shape: tuple[int, ...], n_lead: int) -> int:
     return math.prod(shape[:n_lead])
 
 
-def jit_by_size(fun: Callable, n_problems: Callable[..., int], *, jit=jax.jit, **jit_kwargs):
+def jit_by_size(
+    fun: Callable,
+    n_problems: Callable[..., int],
+    *,
+    small: Callable | None = None,
+    jit=jax.jit,
+    **jit_kwargs,
+):
     """``fun`` jitted twice (``jit`` = ``jax.jit`` or ``equinox.filter_jit``, with ``jit_kwargs``):
     calls for at most :data:`SMALL_BATCH` problems (``n_problems(*args, **kwargs)``) run the
-    program compiled with :data:`FAST_COMPILE` on CPU, larger batches the default one."""
+    program compiled with :data:`FAST_COMPILE` on CPU, larger batches the default one.
+
+    ``small``: the function compiled for those small calls instead of ``fun`` (same signature and
+    results; e.g. in forms that compile quicker and run slower batched)."""
     default = jit(fun, **jit_kwargs)
-    fast = jit(fun, compiler_options=FAST_COMPILE, **jit_kwargs)
+    fast = jit(fun if small is None else small, compiler_options=FAST_COMPILE, **jit_kwargs)
 
     @functools.wraps(fun)
     def call(*args, **kwargs):

@@ -39,6 +39,18 @@ def test_few_problems_compile_quickly_batches_and_traced_calls_do_not():
     assert calls == [True, True, False, False]
 
 
+@pytest.mark.skipif(jax.default_backend() != "cpu", reason="the quick options are for XLA:CPU")
+def test_small_calls_run_the_small_form():
+    # small=: the function compiled for a few problems (e.g. forms that compile quicker).
+    f = _compile.jit_by_size(
+        lambda x: x + 1.0, lambda x: _compile.batch_size(x.shape, x.ndim - 1), small=lambda x: -x
+    )
+    np.testing.assert_array_equal(f(np.ones(3)), -np.ones(3))
+    big = np.ones((_compile.SMALL_BATCH + 1, 3))
+    np.testing.assert_array_equal(f(big), big + 1.0)
+    np.testing.assert_array_equal(jax.jit(f)(jnp.ones(3)), 2.0 * np.ones(3))  # traced: default
+
+
 def test_real_jit_runs_both_ways_and_nested():
     # jax refuses compiler_options on a nested jit: the traced call must take the default program.
     f = _compile.jit_by_size(lambda x: jnp.sin(x) * 2.0, lambda x: x.shape[0])

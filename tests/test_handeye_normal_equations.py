@@ -11,10 +11,10 @@ from jaxcal.handeye import _axxb_pose as pf
 from jaxcal.lie import se3
 
 
-@pytest.mark.parametrize(
-    "rotation_noise", [1e-3, 0.4]
-)  # small and large rotation residuals (Jl^-1)
-def test_normal_equations_match_jacfwd(rotation_noise):
+# Small and large rotation residuals (Jl^-1); both forms (compact: the single-problem program's).
+@pytest.mark.parametrize("compact", [False, True])
+@pytest.mark.parametrize("rotation_noise", [1e-3, 0.4])
+def test_normal_equations_match_jacfwd(rotation_noise, compact):
     p = jc.sim.hand_eye_problem(
         jax.random.PRNGKey(3),
         n_poses=7,
@@ -33,7 +33,7 @@ def test_normal_equations_match_jacfwd(rotation_noise):
 
     J = jax.jacfwd(weighted)(jnp.zeros(12))
     rw = weighted(jnp.zeros(12))
-    r, H, g = pf.normal_equations(X, Y, pf.pack(G, C), w)
+    r, H, g = pf.normal_equations(X, Y, pf.pack(G, C), w, compact=compact)
     np.testing.assert_allclose(np.asarray(r * w).ravel(), rw, atol=1e-12)
     np.testing.assert_allclose(H, J.T @ J, rtol=0, atol=1e-12 * float(jnp.abs(H).max()))
     np.testing.assert_allclose(g, J.T @ rw, rtol=0, atol=1e-12 * float(jnp.abs(g).max()))
@@ -61,7 +61,8 @@ def test_axyb_normal_equations_match_jacfwd():
     np.testing.assert_allclose(g, J.T @ rw, rtol=0, atol=1e-12 * float(jnp.abs(g).max()))
 
 
-def test_whitened_normal_equations_match_jacfwd():
+@pytest.mark.parametrize("compact", [False, True])
+def test_whitened_normal_equations_match_jacfwd(compact):
     """Full (correlated) whitening matrices per pose, as the "full" and robot-noise models use."""
     p = jc.sim.hand_eye_problem(
         jax.random.PRNGKey(4), n_poses=7, rotation_noise=0.05, translation_noise=5.0, scale=1000.0
@@ -78,7 +79,7 @@ def test_whitened_normal_equations_match_jacfwd():
 
     J = jax.jacfwd(weighted)(jnp.zeros(12))
     rw = weighted(jnp.zeros(12))
-    r, H, g = pf.normal_equations(X, Y, pf.pack(G, C), W)
+    r, H, g = pf.normal_equations(X, Y, pf.pack(G, C), W, compact=compact)
     np.testing.assert_allclose(np.einsum("nij,nj->ni", W, r).ravel(), rw, atol=1e-12)
     np.testing.assert_allclose(H, J.T @ J, rtol=0, atol=1e-12 * float(jnp.abs(H).max()))
     np.testing.assert_allclose(g, J.T @ rw, rtol=0, atol=1e-12 * float(jnp.abs(g).max()))

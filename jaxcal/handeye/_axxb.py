@@ -67,6 +67,11 @@ class _Config(NamedTuple):
     # (estimated); robot_known: robot-pose noise given (errors in variables, first order).
     noise_kind: str = "isotropic"
     robot_known: bool = False
+    # Set by the single-problem program only (_batched): forms that compile quicker, run slower.
+    compact: bool = False
+
+    def compact_(self) -> _Config:
+        return self._replace(compact=True)
 
 
 # --------------------------------------------------------------------------------------------
@@ -160,6 +165,7 @@ def _hand_eye_one(T_bg, C, valid, noise, threshold, key, closed, eye_to_hand, an
         robust=cfg.robust,
         robust_threshold=cfg.robust_threshold,
         robust_scale=cfg.ransac,
+        compact=cfg.compact,
     )
 
     def start(inliers):
@@ -374,9 +380,16 @@ def _batched(one):
             f = jax.vmap(f, in_axes=(0, 0, None, None, None, None, None, None, None))
         return f(P, Q, valid, noise, threshold, key, closed, eye_to_hand, angles)
 
-    # One problem or a few (a first call is compile time): XLA's quick-compiling options.
+    def run_small(P, Q, valid, noise, threshold, key, closed, eye_to_hand, angles, cfg):
+        return run(P, Q, valid, noise, threshold, key, closed, eye_to_hand, angles, cfg.compact_())
+
+    # One problem or a few (a first call is compile time): XLA's quick-compiling options and the
+    # compact forms.
     return _compile.jit_by_size(
-        run, lambda P, *_: _compile.batch_size(P.shape, P.ndim - 3), static_argnames="cfg"
+        run,
+        lambda P, *_: _compile.batch_size(P.shape, P.ndim - 3),
+        small=run_small,
+        static_argnames="cfg",
     )
 
 

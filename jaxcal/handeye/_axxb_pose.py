@@ -103,7 +103,7 @@ def pack(G, C):
     )
 
 
-def normal_equations(X, Y, D, w):
+def normal_equations(X, Y, D, w, compact: bool = False):
     """``(r, H, g)``: pose residuals ``(N, 6)`` and the weighted normal equations ``H = J^T W^T W
     J`` ``(12, 12)``, ``g = J^T W^T W r`` for the right perturbations ``X Exp(dx)``, ``Y Exp(dy)``.
 
@@ -113,11 +113,12 @@ def normal_equations(X, Y, D, w):
     rho, t_C - t_P]`` with ``rho = Log(R_P^T R_C)``), and each pose's Jacobian is ``[[R_C Jl^-1
     R_P^T, 0, -R_C Jl^-1, 0], [-[t_P]x, I, 0, -R_P]]`` (``Jl^-1`` the inverse left Jacobian of
     SO(3) at ``rho``); the 16 3x3 blocks of ``H`` are summed over the poses from those blocks
-    directly.
+    directly. ``compact``: fewer, larger operations that compile quicker and run slower batched
+    (:func:`_normal_equations_compact`), for single problems.
     """
     if w.ndim == 3:
-        return _normal_equations_whitened(X, Y, D, w)
-    return _normal_equations_diagonal(X, Y, D, w)
+        return _normal_equations_whitened(X, Y, D, w, compact)
+    return (_normal_equations_compact if compact else _normal_equations_diagonal)(X, Y, D, w)
 
 
 def _pose_rows(X, Y, D):
@@ -144,7 +145,16 @@ def _pose_rows(X, Y, D):
     return RP, tP, _mv(RC, rho), rt, _mm(RC, Jli)
 
 
-def _normal_equations_whitened(X, Y, D, W):
+def _gram(Jw, rw):
+    """``H = sum_poses Jw^T Jw`` and ``g = sum_poses Jw^T rw`` from the weighted rows ``Jw``
+    (``6 x 12`` nested list of ``(N,)`` arrays) and residuals ``rw`` (6 of ``(N,)``), stacked to
+    ``(6, 12, N)`` (poses minor): two reductions instead of 156."""
+    J = jnp.stack([jnp.stack(row) for row in Jw])
+    H = jnp.sum(jnp.sum(J[:, :, None, :] * J[:, None, :, :], axis=-1), axis=0)
+    return H, jnp.sum(jnp.sum(J * jnp.stack(rw)[:, None, :], axis=-1), axis=0)
+
+
+def _normal_equations_whitened(X, Y, D, W, compact=False):
     """:func:`normal_equations` with a whitening matrix ``W`` ``(N, 6, 6)`` per pose: the dense
     weighted Jacobian rows ``W_i J_i`` (6 x 12 per pose, structure of arrays), then their Gram."""
     RP, tP, rc, rt, Jc = _pose_rows(X, Y, D)
@@ -169,6 +179,9 @@ def _normal_equations_whitened(X, Y, D, W):
         for k in range(6)
     ]
     rw = [sum(W[:, k, j] * r[j] for j in range(6)) for k in range(6)]
+    if compact:  # see _normal_equations_compact
+        H, g = _gram(Jw, rw)
+        return jnp.stack(r, -1), H, g
     H = [[None] * NUM_PARAMS for _ in range(NUM_PARAMS)]
     for a in range(NUM_PARAMS):
         for b in range(a, NUM_PARAMS):
@@ -229,6 +242,55 @@ def _normal_equations_diagonal(X, Y, D, w):
     return jnp.stack(list(rR) + list(rt), -1), H, g
 
 
+def _normal_equations_compact(X, Y, D, w):
+    """:func:`_normal_equations_diagonal` in fewer, larger operations: each of the 4 x 4 blocks of
+    ``H`` is one reduction over the nonzero 3 x 3 blocks of the weighted rows. About 20 % quicker
+    to compile (one 20-pose ``hand_eye``: 4.0 -> 3.3 s) and 1.5x slower to run batched (6.6 ->
+    10.4 us per problem and evaluation, 1000 x 20): the form for single problems."""
+    RP, tP, rR, rt, Jli = _pose_rows(X, Y, D)
+    A = _mm(Jli, _t(RP))
+    Bt = _hat(tP)
+    wr, wt = w[:, :3].T, w[:, 3:].T  # (3, N)
+    # Weighted blocks of each pose's Jacobian rows, stacked (3, 3, N) with the poses minor:
+    # a = Wr Jl^-1 R_P^T (dx rotation), ly = Wr Jl^-1 (dy rotation, sign folded below),
+    # b = -Wt [t_P]x (dx rotation), q = Wt R_P (dy translation, sign folded below); the dx
+    # translation block of the translation rows is Wt itself.
+    a = wr[:, None] * jnp.stack([jnp.stack(row) for row in A])
+    ly = wr[:, None] * jnp.stack([jnp.stack(row) for row in Jli])
+    b = -wt[:, None] * jnp.stack([jnp.stack(row) for row in Bt])
+    q = wt[:, None] * jnp.stack([jnp.stack(row) for row in RP])
+    er, et = wr * jnp.stack(rR), wt * jnp.stack(rt)
+
+    def gram(P, Q):  # sum over poses and rows of P^T Q
+        return jnp.sum(jnp.sum(P[:, :, None, :] * Q[:, None, :, :], axis=-1), axis=0)
+
+    def tv(P, v):  # sum over poses and rows of P^T v
+        return jnp.sum(jnp.sum(P * v[:, None, :], axis=-1), axis=0)
+
+    ab = jnp.concatenate([a, b])  # all rows of the dx rotation columns
+    H00 = gram(ab, ab)
+    H01 = jnp.sum(b * wt[:, None, :], axis=2).T
+    H02 = -gram(a, ly)
+    H03 = -gram(b, q)
+    H11 = jnp.diag(jnp.sum(wt * wt, axis=1))
+    H13 = -jnp.sum(wt[:, None, :] * q, axis=2)
+    H22 = gram(ly, ly)
+    H33 = gram(q, q)
+    Z = jnp.zeros((3, 3), X.dtype)
+    H = jnp.block(
+        [[H00, H01, H02, H03], [H01.T, H11, Z, H13], [H02.T, Z, H22, Z], [H03.T, H13.T, Z, H33]]
+    )
+    g = jnp.concatenate(
+        [
+            tv(ab, jnp.concatenate([er, et])),
+            jnp.sum(wt * et, axis=1),
+            -tv(ly, er),
+            -tv(q, et),
+        ]
+    )
+    return jnp.stack(list(rR) + list(rt), -1), H, g
+
+
 def camera_residuals(X, Y, G, C):
     """``(N, 6)`` pose residuals in the camera frame, ``[Log(R_C R_P^T), t_C - t_P]``: the
     measurement error of ``T_cam_target`` as a left perturbation (what a camera's per-axis or full
@@ -248,6 +310,11 @@ def residual_fn(x, args):
 def normal_fn(x, args, w):
     """Closed-form ``(r, H, g)`` for the driver (see :func:`normal_equations`)."""
     return normal_equations(x["X"].T, x["Y"].T, args[2], w)
+
+
+def normal_fn_compact(x, args, w):
+    """:func:`normal_fn` in the compact form (single problems: quicker to compile)."""
+    return normal_equations(x["X"].T, x["Y"].T, args[2], w, compact=True)
 
 
 # Noise models of the sensor pose (camera frame, [rotation, translation]) as the driver's
@@ -438,6 +505,7 @@ def refine(
     robot_noise=None,
     eye_to_hand=False,
     method: str = "lm",
+    compact: bool = False,
 ) -> Refined:
     """Refine ``(X0, Y0)`` on the poses in ``mask`` with the driver.
 
@@ -446,6 +514,7 @@ def refine(
             estimated at the start (``noise_at="start"``: the start is a closed form of the data,
             so its gradient flows) with a median scale when ``robust_scale``.
         robust, robust_threshold: robust loss per pose (IRLS in the driver).
+        compact: the normal equations' compact form (:func:`normal_equations`).
     """
     w, kw = start_weights(
         G,
@@ -466,7 +535,7 @@ def refine(
         {"X": Pose(X0), "Y": Pose(Y0)},
         (G, C, pack(G, C)),
         method=method,
-        normal_equations=normal_fn,
+        normal_equations=normal_fn_compact if compact else normal_fn,
         recentre=0,
         noise_at="start",
         weights=w,
