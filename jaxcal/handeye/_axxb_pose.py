@@ -117,7 +117,9 @@ def normal_equations(X, Y, D, w, compact: bool = False):
     (:func:`_normal_equations_compact`), for single problems.
     """
     if w.ndim == 3:
-        return _normal_equations_whitened(X, Y, D, w, compact)
+        return (_normal_equations_whitened_compact if compact else _normal_equations_whitened)(
+            X, Y, D, w
+        )
     return (_normal_equations_compact if compact else _normal_equations_diagonal)(X, Y, D, w)
 
 
@@ -145,16 +147,66 @@ def _pose_rows(X, Y, D):
     return RP, tP, _mv(RC, rho), rt, _mm(RC, Jli)
 
 
-def _gram(Jw, rw):
-    """``H = sum_poses Jw^T Jw`` and ``g = sum_poses Jw^T rw`` from the weighted rows ``Jw``
-    (``6 x 12`` nested list of ``(N,)`` arrays) and residuals ``rw`` (6 of ``(N,)``), stacked to
-    ``(6, 12, N)`` (poses minor): two reductions instead of 156."""
-    J = jnp.stack([jnp.stack(row) for row in Jw])
-    H = jnp.sum(jnp.sum(J[:, :, None, :] * J[:, None, :, :], axis=-1), axis=0)
-    return H, jnp.sum(jnp.sum(J * jnp.stack(rw)[:, None, :], axis=-1), axis=0)
+# The compact forms (single problems): 3x3 matrices as (3, 3, N) stacks and 3-vectors as (3, N),
+# the poses minor; each product is one broadcast multiply-reduce instead of 27 scalar products.
+def _smm(A, B):
+    return jnp.sum(A[:, :, None] * B[None, :, :], axis=1)
 
 
-def _normal_equations_whitened(X, Y, D, W, compact=False):
+def _smv(A, v):
+    return jnp.sum(A * v[None], axis=1)
+
+
+def _shat(v):
+    z = jnp.zeros_like(v[0])
+    return jnp.stack(
+        [jnp.stack([z, -v[2], v[1]]), jnp.stack([v[2], z, -v[0]]), jnp.stack([-v[1], v[0], z])]
+    )
+
+
+def _pose_rows_compact(X, Y, D):
+    """:func:`_pose_rows` in stacked form: ``(R_P, t_P, rc, rt, Jc)`` as ``(3, 3, N)`` and
+    ``(3, N)`` arrays."""
+    n = D.shape[-1]
+    RG, tG = D[:9].reshape(3, 3, n), D[9:12]
+    RC, tC = D[12:21].reshape(3, 3, n), D[21:24]
+    RXt = X[:3, :3].T[:, :, None]
+    RGt = jnp.swapaxes(RG, 0, 1)
+    RP = _smm(RXt, _smm(RGt, Y[:3, :3][:, :, None]))
+    tP = _smv(RXt, _smv(RGt, Y[:3, 3][:, None] - tG) - X[:3, 3][:, None])
+    rel = _smm(jnp.swapaxes(RP, 0, 1), RC)
+    rho = jnp.stack(_log(tuple(tuple(rel[i, j] for j in range(3)) for i in range(3))))
+    K = _shat(rho)
+    dk = _jl_inv_coefficient(jnp.sum(rho * rho, 0))
+    Jli = jnp.eye(3, dtype=rho.dtype)[:, :, None] - 0.5 * K + dk * _smm(K, K)
+    return RP, tP, _smv(RC, rho), tC - tP, _smm(RC, Jli)
+
+
+def _jacobian_compact(RP, tP, Jc):
+    """``(6, 12, N)``: each pose's unweighted Jacobian ``[[R_C Jl^-1 R_P^T, 0, -R_C Jl^-1, 0],
+    [-[t_P]x, I, 0, -R_P]]`` from the stacked :func:`_pose_rows_compact`."""
+    Z = jnp.zeros_like(RP)
+    eye = jnp.broadcast_to(jnp.eye(3, dtype=RP.dtype)[:, :, None], RP.shape)
+    rot = jnp.concatenate([_smm(Jc, jnp.swapaxes(RP, 0, 1)), Z, -Jc, Z], axis=1)
+    trans = jnp.concatenate([-_shat(tP), eye, Z, -RP], axis=1)
+    return jnp.concatenate([rot, trans], axis=0)
+
+
+def _normal_equations_whitened_compact(X, Y, D, W):
+    """:func:`_normal_equations_whitened` in the compact form: ``W_i J_i`` as one ``(6, 12, N)``
+    contraction, then its Gram."""
+    RP, tP, rc, rt, Jc = _pose_rows_compact(X, Y, D)
+    J = _jacobian_compact(RP, tP, Jc)
+    r = jnp.concatenate([rc, rt])  # (6, N)
+    Wt = jnp.transpose(W, (1, 2, 0))  # (6, 6, N)
+    Jw = jnp.sum(Wt[:, :, None, :] * J[None], axis=1)
+    rw = jnp.sum(Wt * r[None], axis=1)
+    H = jnp.sum(jnp.sum(Jw[:, :, None, :] * Jw[:, None, :, :], axis=-1), axis=0)
+    g = jnp.sum(jnp.sum(Jw * rw[:, None, :], axis=-1), axis=0)
+    return r.T, H, g
+
+
+def _normal_equations_whitened(X, Y, D, W):
     """:func:`normal_equations` with a whitening matrix ``W`` ``(N, 6, 6)`` per pose: the dense
     weighted Jacobian rows ``W_i J_i`` (6 x 12 per pose, structure of arrays), then their Gram."""
     RP, tP, rc, rt, Jc = _pose_rows(X, Y, D)
@@ -179,9 +231,6 @@ def _normal_equations_whitened(X, Y, D, W, compact=False):
         for k in range(6)
     ]
     rw = [sum(W[:, k, j] * r[j] for j in range(6)) for k in range(6)]
-    if compact:  # see _normal_equations_compact
-        H, g = _gram(Jw, rw)
-        return jnp.stack(r, -1), H, g
     H = [[None] * NUM_PARAMS for _ in range(NUM_PARAMS)]
     for a in range(NUM_PARAMS):
         for b in range(a, NUM_PARAMS):
@@ -243,23 +292,21 @@ def _normal_equations_diagonal(X, Y, D, w):
 
 
 def _normal_equations_compact(X, Y, D, w):
-    """:func:`_normal_equations_diagonal` in fewer, larger operations: each of the 4 x 4 blocks of
-    ``H`` is one reduction over the nonzero 3 x 3 blocks of the weighted rows. About 20 % quicker
-    to compile (one 20-pose ``hand_eye``: 4.0 -> 3.3 s) and 1.5x slower to run batched (6.6 ->
-    10.4 us per problem and evaluation, 1000 x 20): the form for single problems."""
-    RP, tP, rR, rt, Jli = _pose_rows(X, Y, D)
-    A = _mm(Jli, _t(RP))
-    Bt = _hat(tP)
+    """:func:`_normal_equations_diagonal` in the compact form (:func:`_pose_rows_compact`): each
+    of the 4 x 4 blocks of ``H`` is one reduction over the nonzero 3 x 3 blocks of the weighted
+    rows. Quicker to compile (one 20-pose ``hand_eye``: XLA 4.6 -> 3.3 s) and 1.5x slower to run
+    batched (6.6 -> 10.4 us per problem and evaluation, 1000 x 20): the form for single
+    problems."""
+    RP, tP, rR, rt, Jli = _pose_rows_compact(X, Y, D)
     wr, wt = w[:, :3].T, w[:, 3:].T  # (3, N)
-    # Weighted blocks of each pose's Jacobian rows, stacked (3, 3, N) with the poses minor:
-    # a = Wr Jl^-1 R_P^T (dx rotation), ly = Wr Jl^-1 (dy rotation, sign folded below),
-    # b = -Wt [t_P]x (dx rotation), q = Wt R_P (dy translation, sign folded below); the dx
-    # translation block of the translation rows is Wt itself.
-    a = wr[:, None] * jnp.stack([jnp.stack(row) for row in A])
-    ly = wr[:, None] * jnp.stack([jnp.stack(row) for row in Jli])
-    b = -wt[:, None] * jnp.stack([jnp.stack(row) for row in Bt])
-    q = wt[:, None] * jnp.stack([jnp.stack(row) for row in RP])
-    er, et = wr * jnp.stack(rR), wt * jnp.stack(rt)
+    # Weighted blocks of each pose's Jacobian rows: a = Wr Jl^-1 R_P^T (dx rotation), ly = Wr Jl^-1
+    # (dy rotation, sign folded below), b = -Wt [t_P]x (dx rotation), q = Wt R_P (dy translation,
+    # sign folded below); the dx translation block of the translation rows is Wt itself.
+    a = wr[:, None] * _smm(Jli, jnp.swapaxes(RP, 0, 1))
+    ly = wr[:, None] * Jli
+    b = -wt[:, None] * _shat(tP)
+    q = wt[:, None] * RP
+    er, et = wr * rR, wt * rt
 
     def gram(P, Q):  # sum over poses and rows of P^T Q
         return jnp.sum(jnp.sum(P[:, :, None, :] * Q[:, None, :, :], axis=-1), axis=0)
@@ -288,7 +335,7 @@ def _normal_equations_compact(X, Y, D, w):
             -tv(q, et),
         ]
     )
-    return jnp.stack(list(rR) + list(rt), -1), H, g
+    return jnp.concatenate([rR, rt]).T, H, g
 
 
 def camera_residuals(X, Y, G, C):
