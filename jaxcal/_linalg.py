@@ -226,8 +226,13 @@ def nearest_rotation(M):
     a reflection: the unit quaternion of the largest eigenvalue of Horn's ``N``
     (:func:`horn_matrix`), equivalent to ``U diag(1, 1, det(U V^T)) V^T`` of the SVD. A rank-1
     ``M``, which fixes no rotation, leaves the answer anywhere in the family that fits it."""
-    _, V = eigh(horn_matrix(M))
-    return quat_to_matrix(V[:, -1])
+    # N + s I with s = sqrt(3) |M|_F >= sigma_1 + sigma_2 + sigma_3 >= |every eigenvalue of N| is
+    # positive semi-definite with the same top eigenvector: found by squaring, a loop of one 4x4
+    # product in the compiled program (Jacobi's sweeps compiled ~400 operations per call site).
+    # For M near a rotation the eigenvalues are ~(6, 2, 2, 2): ratio 1/3.
+    N = horn_matrix(M)
+    s = jnp.sqrt(3.0 * jnp.sum(M * M))
+    return quat_to_matrix(top_eigenvector(N + s * jnp.eye(4, dtype=N.dtype)))
 
 
 def quat_to_matrix(q):
