@@ -104,7 +104,10 @@ def test_axbycz_gradient_estimated_noise():
         r = jc.solve_axbycz(cell.A, _perturb(cell.B, 5, E_TRANS, t), cell.C)
         return r.Z[2, 3]
 
-    _check(f, 1e-3)
+    # h = 1e-2 (10 um): Z moves only ~2e-6 per 1e-3, where the solver's stopping tolerance leaves
+    # ~1e-8 of jitter (measured: the central difference is 0.0020569 at h = 1e-2 and 3e-3, the
+    # gradient 0.0020569; 0.0020519 at 1e-3, 0.00201 at 1e-4).
+    _check(f, 1e-2)
 
 
 def test_groove_odr_gradient():
