@@ -55,9 +55,9 @@ def _cv2_park(G, C):
     return X
 
 
-def _fresh_process(code: str, cache_dir: str | None) -> float:
-    """Wall time of ``python -c code`` in a new process (the persistent cache off, or in a
-    folder)."""
+def _fresh_process(code: str, cache_dir: str | None, *args: str) -> tuple[float, list[float]]:
+    """Wall time of ``python -c code *args`` in a new process (the persistent cache off, or in a
+    folder), and the numbers the code prints on its last line (its own timings)."""
     env = dict(os.environ)
     if cache_dir is None:
         env["JAXCAL_NO_CACHE"] = "1"
@@ -65,21 +65,32 @@ def _fresh_process(code: str, cache_dir: str | None) -> float:
         env.pop("JAXCAL_NO_CACHE", None)
         env["XDG_CACHE_HOME"] = cache_dir
     t = time.perf_counter()
-    subprocess.run([sys.executable, "-c", code], check=True, env=env, capture_output=True)
-    return time.perf_counter() - t
+    out = subprocess.run(
+        [sys.executable, "-c", code, *args], check=True, env=env, capture_output=True, text=True
+    )
+    wall = time.perf_counter() - t
+    return wall, [float(v) for v in out.stdout.strip().splitlines()[-1].split()]
 
 
+# A user's first call: data from a file (as a user has it), timed from inside the process: the
+# import of jaxcal, then the first hand_eye call itself (validation, trace, compile, solve).
 FIRST_HAND_EYE = """
+import sys, time
+t0 = time.perf_counter()
 import jax, numpy as np, jaxcal as jc
-p = jc.sim.hand_eye_problem(jax.random.PRNGKey(1), n_poses=20, rotation_noise=0.002,
-                            translation_noise=0.5, scale=1000.0)
-G, C = np.asarray(p.T_base_gripper), np.asarray(p.T_cam_target)
-jax.block_until_ready(jc.hand_eye(G, C).X)
+t1 = time.perf_counter()
+d = np.load(sys.argv[1])
+t2 = time.perf_counter()
+jax.block_until_ready(jc.hand_eye(d["G"], d["C"]).X)
+print(t1 - t0, time.perf_counter() - t2)
 """
 FIRST_AXBYCZ = """
+import sys, time
 import jax, numpy as np, jaxcal as jc
-c = jc.sim.multi_robot_cell(jax.random.PRNGKey(1), 30)
-jax.block_until_ready(jc.solve_axbycz(np.asarray(c.A), np.asarray(c.B), np.asarray(c.C)).X)
+d = np.load(sys.argv[1])
+t = time.perf_counter()
+jax.block_until_ready(jc.solve_axbycz(d["A"], d["B"], d["C"]).X)
+print(time.perf_counter() - t)
 """
 
 
@@ -119,8 +130,10 @@ def main(argv=None):
         )
     )
 
-    jc.hand_eye(G[0], C[0])  # compile the single-problem program
     k_call = min(n, 100)
+    # Compile the single-problem programs first: the plain solve, and the robust re-solve that
+    # robust="auto" runs for the ~1 % of clean problems whose screen flags a pose.
+    [jc.hand_eye(G[k], C[k]).X for k in range(k_call)]
     t_call, _ = _timed(lambda: [jc.hand_eye(G[k], C[k]).X for k in range(k_call)])
     rows.append(("hand_eye lm, one call per problem", t_call / k_call, park, None))
 
@@ -183,13 +196,19 @@ def main(argv=None):
 
     if not args.skip_processes:
         with tempfile.TemporaryDirectory() as cache:
-            cold = _fresh_process(FIRST_HAND_EYE, None)
-            _fresh_process(FIRST_HAND_EYE, cache)
-            warm = _fresh_process(FIRST_HAND_EYE, cache)
-            cold_c = _fresh_process(FIRST_AXBYCZ, None)
+            data = os.path.join(cache, "data.npz")
+            np.savez(data, G=G[1], C=C[1])
+            cells3 = jc.sim.multi_robot_cell(jax.random.PRNGKey(1), 30)
+            data3 = os.path.join(cache, "cell.npz")
+            np.savez(data3, A=cells3.A, B=cells3.B, C=cells3.C)
+            _, (imp, cold) = _fresh_process(FIRST_HAND_EYE, None, data)
+            _fresh_process(FIRST_HAND_EYE, cache, data)
+            _, (_, warm) = _fresh_process(FIRST_HAND_EYE, cache, data)
+            _, (cold_c,) = _fresh_process(FIRST_AXBYCZ, None, data3)
             print(
-                f"first hand_eye call in a fresh process: {cold:.1f} s cold, {warm:.1f} s with the "
-                f"persistent cache; first solve_axbycz: {cold_c:.1f} s cold (import included)"
+                f"first hand_eye call in a fresh process (20 poses from a file): {cold:.1f} s cold,"
+                f" {warm:.1f} s with the persistent cache (import jaxcal before it: {imp:.1f} s); "
+                f"first solve_axbycz (30 stations): {cold_c:.1f} s cold"
             )
             with tempfile.TemporaryDirectory() as d:
                 rp, cp = os.path.join(d, "robot.csv"), os.path.join(d, "cam.csv")

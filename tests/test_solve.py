@@ -246,3 +246,21 @@ def test_closed_form_jacobian_option_matches_lstsq():
         jc.least_squares(
             residual, jnp.zeros(4), args, jacobian=jacobian, normal_equations=lambda x, a, w: None
         )
+
+
+def test_rank_counting_median_equals_numpys_nanmedian():
+    """solve._robust.nanmedian (rank counting, the outlier screen's median) against numpy's sorted
+    nanmedian: odd and even counts, ties, NaN left out, an all-NaN column (NaN), and the sorting
+    path beyond RANK_MEDIAN_MAX."""
+    from jaxcal.solve import _robust
+
+    rng = np.random.default_rng(0)
+    f = jax.jit(_robust.nanmedian)
+    for n in (1, 2, 7, 20, _robust.RANK_MEDIAN_MAX + 5):
+        x = rng.normal(size=(n, 4))
+        x[:, 1] = np.round(x[:, 1])  # ties
+        x[rng.random(n) < 0.3, 2] = np.nan
+        x[:, 3] = np.nan
+        with np.errstate(all="ignore"), pytest.warns(RuntimeWarning):
+            expected = np.nanmedian(x, axis=0)
+        np.testing.assert_array_equal(np.asarray(f(jnp.asarray(x))), expected)

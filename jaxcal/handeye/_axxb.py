@@ -114,8 +114,8 @@ def _screen(z, raw, mask, length_scale):
     z, raw = jax.lax.stop_gradient(z), jax.lax.stop_gradient(raw)
     live = mask > 0
     zl = jnp.where(live[:, None], z, jnp.nan)
-    c0 = jnp.nanmedian(zl, axis=0)
-    s0 = 1.4826 * jnp.nanmedian(jnp.abs(zl - c0), axis=0)
+    c0 = _robust.nanmedian(zl)
+    s0 = 1.4826 * _robust.nanmedian(jnp.abs(zl - c0))
 
     def d2(c, s):
         return jnp.sum(((z - c) / jnp.maximum(s, 1e-300)) ** 2, -1)

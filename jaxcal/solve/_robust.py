@@ -12,6 +12,41 @@ ROBUST_LOSSES = ("huber", "cauchy")
 DEFAULT_SCALE = {"huber": 1.345, "cauchy": 2.3849}
 
 
+# Up to this many values a median is taken by counting ranks (n^2 comparisons, elementwise and
+# vectorised); beyond it by sorting.
+RANK_MEDIAN_MAX = 64
+
+
+def nanmedian(x: Array) -> Array:
+    """``jnp.nanmedian(x, axis=0)`` of ``x`` ``(n, ...)``: the median over the first axis of the
+    values that are not NaN (the mean of the two middle ones for an even count; NaN where none
+    is).
+
+    For ``n <= RANK_MEDIAN_MAX`` it counts each value's rank among the others instead of sorting:
+    XLA:CPU sorts through a comparator call per comparison, which under ``vmap`` over a thousand
+    hand-eye problems cost ~20 us per problem for two 20-value medians of 6 columns (the default
+    outlier screen); the counts are plain vectorised arithmetic.
+    """
+    x = jnp.asarray(x)
+    n = x.shape[0]
+    if n > RANK_MEDIAN_MAX:
+        return jnp.nanmedian(x, axis=0)
+    ok = ~jnp.isnan(x)
+    xs = jnp.where(ok, x, 0.0)
+    # less[i] / leq[i]: how many valid values are below / at most value i (i ranges over axis 0).
+    below = (xs[None] < xs[:, None]) & ok[None]
+    atmost = (xs[None] <= xs[:, None]) & ok[None]
+    less, leq = jnp.sum(below, 1), jnp.sum(atmost, 1)
+    m = jnp.sum(ok, 0)
+
+    def order_statistic(r):  # the value of 0-based rank r among the valid ones
+        hit = ok & (less <= r) & (r < leq)
+        return jnp.max(jnp.where(hit, xs, -jnp.inf), 0)
+
+    lo, hi = order_statistic((m - 1) // 2), order_statistic(m // 2)
+    return jnp.where(m > 0, 0.5 * (lo + hi), jnp.nan)
+
+
 def robust_scale(block_norms: Float[Array, " n"], block_dim: int) -> Float[Array, ""]:
     """Robust per-component residual scale: ``1.4826 * median(|r|)`` read off block norms.
 
