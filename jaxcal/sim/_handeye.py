@@ -10,6 +10,8 @@ Lengths are metres times ``scale`` (``scale=1000`` gives millimetres).
 
 from __future__ import annotations
 
+import functools
+import math
 from typing import NamedTuple
 
 import jax
@@ -125,21 +127,30 @@ def hand_eye_problem(
         raise ValueError(f"setup must be 'eye_in_hand' or 'eye_to_hand', got {setup!r}")
     if int(n_poses) < 1:
         raise ValueError(f"n_poses must be positive, got {n_poses}")
-    fn = lambda k: _one(  # noqa: E731
-        k,
-        int(n_poses),
+    shape = tuple(int(s) for s in shape)
+    floats = (
         rotation_noise,
         translation_noise,
-        setup,
         robot_rotation_noise,
         robot_translation_noise,
         max_angle,
         target_distance,
         scale,
     )
-    shape = tuple(shape)
+    return _problems(key, floats, int(n_poses), setup, shape)
+
+
+@functools.partial(jax.jit, static_argnums=(2, 3, 4))
+def _problems(key, floats, n_poses, setup, shape):
+    # One compiled program per (n_poses, setup, shape), the noise levels and lengths traced: run
+    # op by op, a first call compiled ~200 small programs (5 s) and every new size as many again.
+    rn, tn, rrn, rtn, max_angle, distance, scale = floats
+
+    def fn(k):
+        return _one(k, n_poses, rn, tn, setup, rrn, rtn, max_angle, distance, scale)
+
     if not shape:
         return fn(key)
-    keys = jax.random.split(key, int(jnp.prod(jnp.array(shape))))
+    keys = jax.random.split(key, math.prod(shape))
     out = jax.vmap(fn)(keys)
     return jax.tree_util.tree_map(lambda a: a.reshape(shape + a.shape[1:]), out)
