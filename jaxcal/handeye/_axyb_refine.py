@@ -127,6 +127,9 @@ def refine(
             noise_groups=groups,
             noise_adapt=adapt,
             noise_floor=floor[::3] if groups == NOISE_GROUPS else floor,
+            # A closed-form start (no re-centring) is close: the noise from its residuals, one
+            # solve (as hand_eye); a far start estimates it at a first optimum.
+            noise_at="start" if recentre == 0 else "optimum",
         )
     return least_squares(
         residual_fn,
