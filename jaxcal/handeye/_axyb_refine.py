@@ -94,8 +94,9 @@ def refine(
     returns the driver's :class:`~jaxcal.solve.Solution`.
 
     With ``noise = (sigma_R, sigma_t)`` the residuals are whitened by it and the covariance is
-    ``(J^T J)^-1``. Without, the driver estimates the two sigmas at a first optimum (weighted by
-    the sigmas of the start's own residuals, :func:`noise_weights`) and solves again whitened by
+    ``(J^T J)^-1``. Without, the driver estimates the two sigmas (weighted by the sigmas of the
+    start's own residuals, :func:`noise_weights`): from the start itself when ``recentre=0`` (a
+    closed-form start, close: one solve), else at a first optimum, then solves again whitened by
     them; the covariance is ``s^2 (J^T J)^-1``. ``mask`` (``(N,)``, 0 or 1) drops measurements.
     ``recentre``: extra solves before those (the driver's option; 0 for starts already close, e.g.
     closed forms). ``normal_equations``: the residual's closed-form ``(r, H, g)`` (driver option).
