@@ -24,16 +24,18 @@ def test_normal_equations_match_jacfwd(rotation_noise, compact):
     )
     G, C = jnp.asarray(p.T_base_gripper), jnp.asarray(p.T_cam_target)
     X = jnp.asarray(p.X) @ se3.exp(jnp.array([0.05, -0.02, 0.03, 3.0, -2.0, 1.0]))
-    Y = pf.linear_start(G, C, jnp.ones(7))[1]
+    Y = jax.jit(pf.linear_start)(G, C, jnp.ones(7))[1]
     w = jnp.asarray(np.random.default_rng(0).uniform(0.1, 2.0, (7, 6)))
 
     def weighted(d):
         x = {"X": jc.solve.Pose(X @ se3.exp(d[:6])), "Y": jc.solve.Pose(Y @ se3.exp(d[6:]))}
         return (pf.residual_fn(x, (G, C, None)) * w).ravel()
 
-    J = jax.jacfwd(weighted)(jnp.zeros(12))
-    rw = weighted(jnp.zeros(12))
-    r, H, g = pf.normal_equations(X, Y, pf.pack(G, C), w, compact=compact)
+    # Jitted: op by op these structure-of-arrays forms compile ~1,500 tiny programs (15 s).
+    J = jax.jit(jax.jacfwd(weighted))(jnp.zeros(12))
+    rw = jax.jit(weighted)(jnp.zeros(12))
+    ne = jax.jit(pf.normal_equations, static_argnames="compact")
+    r, H, g = ne(X, Y, pf.pack(G, C), w, compact=compact)
     np.testing.assert_allclose(np.asarray(r * w).ravel(), rw, atol=1e-12)
     np.testing.assert_allclose(H, J.T @ J, rtol=0, atol=1e-12 * float(jnp.abs(H).max()))
     np.testing.assert_allclose(g, J.T @ rw, rtol=0, atol=1e-12 * float(jnp.abs(g).max()))
@@ -53,9 +55,10 @@ def test_axyb_normal_equations_match_jacfwd():
         x = (jc.solve.Pose(X @ se3.exp(d[:6])), jc.solve.Pose(Y @ se3.exp(d[6:])))
         return (_axyb.axyb_residual(x, data) * w).ravel()
 
-    J = jax.jacfwd(weighted)(jnp.zeros(12))
-    rw = weighted(jnp.zeros(12))
-    r, H, g = _axyb.axyb_normal_equations((jc.solve.Pose(X), jc.solve.Pose(Y)), data, w)
+    J = jax.jit(jax.jacfwd(weighted))(jnp.zeros(12))
+    rw = jax.jit(weighted)(jnp.zeros(12))
+    x = (jc.solve.Pose(X), jc.solve.Pose(Y))
+    r, H, g = jax.jit(_axyb.axyb_normal_equations)(x, data, w)
     np.testing.assert_allclose(np.asarray(r * w).ravel(), rw, atol=1e-12)
     np.testing.assert_allclose(H, J.T @ J, rtol=0, atol=1e-12 * float(jnp.abs(H).max()))
     np.testing.assert_allclose(g, J.T @ rw, rtol=0, atol=1e-12 * float(jnp.abs(g).max()))
@@ -69,7 +72,7 @@ def test_whitened_normal_equations_match_jacfwd(compact):
     )
     G, C = jnp.asarray(p.T_base_gripper), jnp.asarray(p.T_cam_target)
     X = jnp.asarray(p.X) @ se3.exp(jnp.array([0.02, 0.03, -0.01, 2.0, 1.0, -3.0]))
-    Y = pf.linear_start(G, C, jnp.ones(7))[1]
+    Y = jax.jit(pf.linear_start)(G, C, jnp.ones(7))[1]
     rng = np.random.default_rng(2)
     W = jnp.asarray(rng.normal(size=(7, 6, 6)) + 3.0 * np.eye(6))
 
@@ -77,9 +80,10 @@ def test_whitened_normal_equations_match_jacfwd(compact):
         x = {"X": jc.solve.Pose(X @ se3.exp(d[:6])), "Y": jc.solve.Pose(Y @ se3.exp(d[6:]))}
         return jnp.einsum("nij,nj->ni", W, pf.residual_fn(x, (G, C, None))).ravel()
 
-    J = jax.jacfwd(weighted)(jnp.zeros(12))
-    rw = weighted(jnp.zeros(12))
-    r, H, g = pf.normal_equations(X, Y, pf.pack(G, C), W, compact=compact)
+    J = jax.jit(jax.jacfwd(weighted))(jnp.zeros(12))
+    rw = jax.jit(weighted)(jnp.zeros(12))
+    ne = jax.jit(pf.normal_equations, static_argnames="compact")
+    r, H, g = ne(X, Y, pf.pack(G, C), W, compact=compact)
     np.testing.assert_allclose(np.einsum("nij,nj->ni", W, r).ravel(), rw, atol=1e-12)
     np.testing.assert_allclose(H, J.T @ J, rtol=0, atol=1e-12 * float(jnp.abs(H).max()))
     np.testing.assert_allclose(g, J.T @ rw, rtol=0, atol=1e-12 * float(jnp.abs(g).max()))
