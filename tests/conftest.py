@@ -1,6 +1,6 @@
 """Shared fixtures of the suite.
 
-Layout: ``make test`` runs everything not marked ``slow`` (CI; 10-12 min on 2 cores); the long
+Layout: ``make test`` runs everything not marked ``slow`` (CI; about 9-10 min on 2 cores); the long
 statistical (Monte-Carlo coverage) and finite-difference gradient versions of the same checks are
 ``@pytest.mark.slow`` and run by ``make test-slow``. Files run whole on one worker
 (``--dist loadfile``), so module-scoped fixtures share compiled programs within a file (the
