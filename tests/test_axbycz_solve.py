@@ -51,8 +51,9 @@ def test_noise_free_recovery_designed_experiment(method):
 
 
 def test_noise_free_recovery_general_data_kronecker_start():
-    """No robot ever held still: the sign-free Kronecker form starts the refinement."""
-    c = cell(1, n=30, n_fixed_a=0, n_fixed_c=0)
+    """No robot ever held still: the sign-free Kronecker form starts the refinement (36
+    measurements, the designed experiment's count: the same compiled program)."""
+    c = cell(1, n=36, n_fixed_a=0, n_fixed_c=0)
     assert_recovers(jc.solve_axbycz(c.A, c.B, c.C, unit="mm"), c)
 
 

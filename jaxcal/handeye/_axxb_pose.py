@@ -239,6 +239,15 @@ def _normal_equations_whitened(X, Y, D, W):
     return jnp.stack(r, -1), jnp.stack([jnp.stack(row) for row in H]), g
 
 
+def _blocks(H00, H01, H02, H03, H11, H13, H22, H33):
+    """The ``12 x 12`` ``H`` of ``[dx_rot, dx_trans, dy_rot, dy_trans]`` from its nonzero 3 x 3
+    blocks (``dx_trans``-``dy_rot`` and ``dy_rot``-``dy_trans`` are zero for this residual)."""
+    Z = jnp.zeros_like(H00)
+    return jnp.block(
+        [[H00, H01, H02, H03], [H01.T, H11, Z, H13], [H02.T, Z, H22, Z], [H03.T, H13.T, Z, H33]]
+    )
+
+
 def _normal_equations_diagonal(X, Y, D, w):
     """:func:`normal_equations` with per-component weights ``w`` ``(N, 6)``."""
     RP, tP, rR, rt, Jli = _pose_rows(X, Y, D)
@@ -276,10 +285,7 @@ def _normal_equations_diagonal(X, Y, D, w):
     H13 = -jnp.stack([jnp.stack([jnp.sum(wt[i] * q[i][j]) for j in range(3)]) for i in range(3)])
     H22 = gram(ly, ly)
     H33 = gram(q, q)
-    Z = jnp.zeros((3, 3), X.dtype)
-    H = jnp.block(
-        [[H00, H01, H02, H03], [H01.T, H11, Z, H13], [H02.T, Z, H22, Z], [H03.T, H13.T, Z, H33]]
-    )
+    H = _blocks(H00, H01, H02, H03, H11, H13, H22, H33)
     g = jnp.concatenate(
         [
             tv(a, er) + tv(b, et),
@@ -323,10 +329,7 @@ def _normal_equations_compact(X, Y, D, w):
     H13 = -jnp.sum(wt[:, None, :] * q, axis=2)
     H22 = gram(ly, ly)
     H33 = gram(q, q)
-    Z = jnp.zeros((3, 3), X.dtype)
-    H = jnp.block(
-        [[H00, H01, H02, H03], [H01.T, H11, Z, H13], [H02.T, Z, H22, Z], [H03.T, H13.T, Z, H33]]
-    )
+    H = _blocks(H00, H01, H02, H03, H11, H13, H22, H33)
     g = jnp.concatenate(
         [
             tv(ab, jnp.concatenate([er, et])),
