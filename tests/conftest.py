@@ -1,11 +1,11 @@
 """Shared fixtures of the suite.
 
-Layout: ``make test`` runs everything not marked ``slow`` (CI; about 9-10 min on 2 cores); the long
-statistical (Monte-Carlo coverage) and finite-difference gradient versions of the same checks are
-``@pytest.mark.slow`` and run by ``make test-slow``. Files run whole on one worker
-(``--dist loadfile``), so module-scoped fixtures share compiled programs within a file (the
-workers run without JAX's persistent cache, see the Makefile; compiled programs are dropped
-between files when the process's memory maps grow, see below).
+Layout: ``make test`` runs everything not marked ``slow`` (CI; 10.5-12.5 min from a fresh clone
+on 2 cores); the long statistical (Monte-Carlo coverage) and finite-difference gradient versions
+of the same checks are ``@pytest.mark.slow`` and run by ``make test-slow``. Files run whole on
+one worker (``--dist loadfile``), so module-scoped fixtures share compiled programs within a
+file (the workers run without JAX's persistent cache, see the Makefile; compiled programs are
+dropped between files when the process's memory maps grow, see below).
 """
 
 from __future__ import annotations
