@@ -19,6 +19,8 @@ from collections.abc import Callable
 
 import jax
 
+from . import _program_store
+
 # XLA debug options for programs solving at most SMALL_BATCH problems (CPU backend).
 FAST_COMPILE = {"xla_backend_optimization_level": 0, "xla_cpu_use_fusion_emitters": False}
 SMALL_BATCH = 16
@@ -40,6 +42,7 @@ def jit_by_size(
     *,
     small: Callable | None = None,
     jit=jax.jit,
+    name: str | None = None,
     **jit_kwargs,
 ):
     """``fun`` jitted twice (``jit`` = ``jax.jit`` or ``equinox.filter_jit``, with ``jit_kwargs``):
@@ -47,15 +50,26 @@ def jit_by_size(
     program compiled with :data:`FAST_COMPILE` on CPU, larger batches the default one.
 
     ``small``: the function compiled for those small calls instead of ``fun`` (same signature and
-    results; e.g. in forms that compile quicker and run slower batched)."""
+    results; e.g. in forms that compile quicker and run slower batched).
+
+    ``name`` (unique to this program, with ``jit=jax.jit``): the small calls' compiled programs
+    are also kept on disk (:mod:`jaxcal._program_store`), so a new process neither traces nor
+    compiles them again."""
     default = jit(fun, **jit_kwargs)
     fast = jit(fun if small is None else small, compiler_options=FAST_COMPILE, **jit_kwargs)
+    stored = None
+    if name is not None and jit is jax.jit:
+        static = jit_kwargs.get("static_argnames", ())
+        static = (static,) if isinstance(static, str) else tuple(static)
+        stored = _program_store.StoredProgram(fast, name, static)
 
     @functools.wraps(fun)
     def call(*args, **kwargs):
         # Traced (inside the caller's jit/vmap/grad): inlined into their program, their options.
         traced = any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves(args))
         if not traced and _on_cpu() and n_problems(*args, **kwargs) <= SMALL_BATCH:
+            if stored is not None and _program_store.directory() is not None:
+                return stored(*args, **kwargs)
             return fast(*args, **kwargs)
         return default(*args, **kwargs)
 

@@ -390,6 +390,7 @@ def _batched(one):
         lambda P, *_: _compile.batch_size(P.shape, P.ndim - 3),
         small=run_small,
         static_argnames="cfg",
+        name=f"{one.__module__}.{one.__qualname__}",
     )
 
 

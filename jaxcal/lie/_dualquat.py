@@ -6,6 +6,9 @@ dual quaternions equals the product of the poses they represent (Daniilidis 1999
 
 from __future__ import annotations
 
+from functools import partial
+
+import jax
 import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Float
 
@@ -21,12 +24,14 @@ def _pure(v: Array) -> Array:
     return jnp.concatenate([jnp.zeros_like(v[..., :1]), v], -1)
 
 
+@jax.jit
 def from_se3(T: Float[ArrayLike, "... 4 4"]) -> Float[Array, "... 8"]:
     """Pose to unit dual quaternion (real part with ``w >= 0``)."""
     q, t = se3.to_qt(T)
     return jnp.concatenate([q, 0.5 * so3.mul(_pure(t), q)], -1)
 
 
+@jax.jit
 def to_se3(dq: Float[ArrayLike, "... 8"]) -> Float[Array, "... 4 4"]:
     """Unit dual quaternion to pose: ``R = R(q_r)``, ``t = vec(2 q_d ⊗ q_r*)``."""
     qr, qd = _split(dq)
@@ -34,6 +39,7 @@ def to_se3(dq: Float[ArrayLike, "... 8"]) -> Float[Array, "... 4 4"]:
     return se3.from_qt(qr, t)
 
 
+@jax.jit
 def from_qt(q: Float[ArrayLike, "... 4"], t: Float[ArrayLike, "... 3"]) -> Float[Array, "... 8"]:
     """Dual quaternion from rotation quaternion and translation."""
     q = jnp.asarray(q)
@@ -41,6 +47,7 @@ def from_qt(q: Float[ArrayLike, "... 4"], t: Float[ArrayLike, "... 3"]) -> Float
     return jnp.concatenate([q, 0.5 * so3.mul(_pure(t), q)], -1)
 
 
+@jax.jit
 def mul(a: Float[ArrayLike, "... 8"], b: Float[ArrayLike, "... 8"]) -> Float[Array, "... 8"]:
     """Dual-quaternion product ``(a_r + e a_d)(b_r + e b_d) = a_r b_r + e (a_r b_d + a_d b_r)``."""
     ar, ad = _split(a)
@@ -48,6 +55,7 @@ def mul(a: Float[ArrayLike, "... 8"], b: Float[ArrayLike, "... 8"]) -> Float[Arr
     return jnp.concatenate([so3.mul(ar, br), so3.mul(ar, bd) + so3.mul(ad, br)], -1)
 
 
+@jax.jit
 def conjugate(dq: Float[ArrayLike, "... 8"]) -> Float[Array, "... 8"]:
     """Quaternion conjugate of both parts, ``q_r* + e q_d*``: the inverse of a unit dual
     quaternion."""
@@ -55,12 +63,14 @@ def conjugate(dq: Float[ArrayLike, "... 8"]) -> Float[Array, "... 8"]:
     return jnp.concatenate([so3.conjugate(qr), so3.conjugate(qd)], -1)
 
 
+@jax.jit
 def dual_conjugate(dq: Float[ArrayLike, "... 8"]) -> Float[Array, "... 8"]:
     """Dual-number conjugate ``q_r - e q_d``."""
     qr, qd = _split(dq)
     return jnp.concatenate([qr, -qd], -1)
 
 
+@jax.jit
 def full_conjugate(dq: Float[ArrayLike, "... 8"]) -> Float[Array, "... 8"]:
     """Both conjugates combined, ``q_r* - e q_d*`` (used to transform points as dual
     quaternions)."""
@@ -68,15 +78,18 @@ def full_conjugate(dq: Float[ArrayLike, "... 8"]) -> Float[Array, "... 8"]:
     return jnp.concatenate([so3.conjugate(qr), -so3.conjugate(qd)], -1)
 
 
+@jax.jit
 def inverse(dq: Float[ArrayLike, "... 8"]) -> Float[Array, "... 8"]:
     """Inverse of a unit dual quaternion (its quaternion conjugate)."""
     return conjugate(dq)
 
 
+@partial(jax.jit, static_argnames=("shape", "dtype"))
 def identity(shape: tuple[int, ...] = (), dtype=jnp.float64) -> Float[Array, "... 8"]:
     return jnp.broadcast_to(jnp.array([1.0, 0, 0, 0, 0, 0, 0, 0], dtype=dtype), (*shape, 8))
 
 
+@jax.jit
 def normalize(dq: Float[ArrayLike, "... 8"]) -> Float[Array, "... 8"]:
     """Nearest unit dual quaternion: ``|q_r| = 1``, ``q_r . q_d = 0``, and ``w_r >= 0``."""
     qr, qd = _split(dq)
@@ -87,12 +100,14 @@ def normalize(dq: Float[ArrayLike, "... 8"]) -> Float[Array, "... 8"]:
     return jnp.concatenate([sign * qr, sign * qd], -1)
 
 
+@jax.jit
 def canonical(dq: Float[ArrayLike, "... 8"]) -> Float[Array, "... 8"]:
     """Representative with ``w_r >= 0`` of ``{dq, -dq}``."""
     dq = jnp.asarray(dq)
     return jnp.where(dq[..., :1] < 0.0, -dq, dq)
 
 
+@jax.jit
 def screw(dq: Float[ArrayLike, "... 8"]):
     """Screw parameters ``(theta, d, l, m)`` of a unit dual quaternion (Daniilidis 1999, eq. 7).
 
@@ -121,23 +136,27 @@ def screw(dq: Float[ArrayLike, "... 8"]):
     return theta, d, l_axis, m
 
 
+@jax.jit
 def log(dq: Float[ArrayLike, "... 8"]) -> Float[Array, "... 6"]:
     """Logarithm as the SE(3) twist ``[theta l, d l + theta m]`` (the same 6-vector as
     ``se3.log``)."""
     return se3.log(to_se3(dq))
 
 
+@jax.jit
 def exp(xi: Float[ArrayLike, "... 6"]) -> Float[Array, "... 8"]:
     """Exponential of an SE(3) twist ``[rotation, translation]`` as a unit dual quaternion."""
     return from_se3(se3.exp(xi))
 
 
+@jax.jit
 def power(dq: Float[ArrayLike, "... 8"], s: Float[ArrayLike, " ..."]) -> Float[Array, "... 8"]:
     """``dq^s`` along its screw (same axis, angle and pitch scaled by ``s``)."""
     s = jnp.asarray(s)
     return exp(s[..., None] * log(dq))
 
 
+@jax.jit
 def sclerp(
     a: Float[ArrayLike, "... 8"], b: Float[ArrayLike, "... 8"], s: Float[ArrayLike, " ..."]
 ) -> Float[Array, "... 8"]:
@@ -145,6 +164,7 @@ def sclerp(
     return canonical(mul(a, power(mul(conjugate(a), b), s)))
 
 
+@jax.jit
 def transform_point(
     dq: Float[ArrayLike, "... 8"], p: Float[ArrayLike, "... 3"]
 ) -> Float[Array, "... 3"]:

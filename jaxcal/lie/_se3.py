@@ -6,6 +6,8 @@ on the right, ``T ⊕ delta = T @ exp(delta)``. Lengths are in the caller's unit
 
 from __future__ import annotations
 
+from functools import partial
+
 import jax
 import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Float
@@ -13,6 +15,7 @@ from jaxtyping import Array, ArrayLike, Float
 from . import _so3 as so3
 
 
+@jax.jit
 def from_rt(
     R: Float[ArrayLike, "... 3 3"], t: Float[ArrayLike, "... 3"]
 ) -> Float[Array, "... 4 4"]:
@@ -26,28 +29,33 @@ def from_rt(
     return jnp.concatenate([top, bottom], -2)
 
 
+@jax.jit
 def to_rt(T: Float[ArrayLike, "... 4 4"]) -> tuple[Float[Array, "... 3 3"], Float[Array, "... 3"]]:
     """Split a pose into ``(R, t)``."""
     T = jnp.asarray(T)
     return T[..., :3, :3], T[..., :3, 3]
 
 
+@jax.jit
 def from_qt(q: Float[ArrayLike, "... 4"], t: Float[ArrayLike, "... 3"]) -> Float[Array, "... 4 4"]:
     """Pose from quaternion ``(w, x, y, z)`` and translation."""
     return from_rt(so3.to_matrix(q), t)
 
 
+@jax.jit
 def to_qt(T: Float[ArrayLike, "... 4 4"]) -> tuple[Float[Array, "... 4"], Float[Array, "... 3"]]:
     """Split a pose into ``(quaternion (w >= 0), translation)``."""
     R, t = to_rt(T)
     return so3.from_matrix(R), t
 
 
+@partial(jax.jit, static_argnames=("shape", "dtype"))
 def identity(shape: tuple[int, ...] = (), dtype=jnp.float64) -> Float[Array, "... 4 4"]:
     """Identity pose(s) with batch ``shape``."""
     return jnp.broadcast_to(jnp.eye(4, dtype=dtype), (*shape, 4, 4))
 
 
+@jax.jit
 def compose(
     T_a_b: Float[ArrayLike, "... 4 4"], T_b_c: Float[ArrayLike, "... 4 4"]
 ) -> Float[Array, "... 4 4"]:
@@ -55,6 +63,7 @@ def compose(
     return jnp.asarray(T_a_b) @ jnp.asarray(T_b_c)
 
 
+@jax.jit
 def inverse(T: Float[ArrayLike, "... 4 4"]) -> Float[Array, "... 4 4"]:
     """Closed-form inverse ``[R^T, -R^T t]`` (exact, unlike a general matrix inverse)."""
     R, t = to_rt(T)
@@ -62,12 +71,14 @@ def inverse(T: Float[ArrayLike, "... 4 4"]) -> Float[Array, "... 4 4"]:
     return from_rt(Rt, -jnp.einsum("...ij,...j->...i", Rt, t))
 
 
+@jax.jit
 def apply(T: Float[ArrayLike, "... 4 4"], p: Float[ArrayLike, "... 3"]) -> Float[Array, "... 3"]:
     """Transform points: ``R p + t`` (broadcast over leading dimensions)."""
     R, t = to_rt(T)
     return jnp.einsum("...ij,...j->...i", R, jnp.asarray(p)) + t
 
 
+@jax.jit
 def exp(xi: Float[ArrayLike, "... 6"]) -> Float[Array, "... 4 4"]:
     """Tangent ``[phi, rho]`` to pose ``[Exp(phi), J_l(phi) rho]``."""
     xi = jnp.asarray(xi)
@@ -77,6 +88,7 @@ def exp(xi: Float[ArrayLike, "... 6"]) -> Float[Array, "... 4 4"]:
     return from_rt(R, t)
 
 
+@jax.jit
 def log(T: Float[ArrayLike, "... 4 4"]) -> Float[Array, "... 6"]:
     """Pose to tangent ``[phi, J_l(phi)^{-1} t]``, rotation angle in ``[0, pi]``."""
     R, t = to_rt(T)
@@ -85,6 +97,7 @@ def log(T: Float[ArrayLike, "... 4 4"]) -> Float[Array, "... 6"]:
     return jnp.concatenate([phi, rho], -1)
 
 
+@jax.jit
 def adjoint(T: Float[ArrayLike, "... 4 4"]) -> Float[Array, "... 6 6"]:
     """Adjoint for the ``[rotation, translation]`` ordering: ``T exp(d) = exp(Ad_T d) T``.
 
@@ -97,6 +110,7 @@ def adjoint(T: Float[ArrayLike, "... 4 4"]) -> Float[Array, "... 6 6"]:
     return jnp.concatenate([top, bottom], -2)
 
 
+@jax.jit
 def retract(
     T: Float[ArrayLike, "... 4 4"], delta: Float[ArrayLike, "... 6"]
 ) -> Float[Array, "... 4 4"]:
@@ -104,6 +118,7 @@ def retract(
     return jnp.asarray(T) @ exp(delta)
 
 
+@jax.jit
 def local(
     T0: Float[ArrayLike, "... 4 4"], T1: Float[ArrayLike, "... 4 4"]
 ) -> Float[Array, "... 6"]:
@@ -111,6 +126,7 @@ def local(
     return log(inverse(T0) @ jnp.asarray(T1))
 
 
+@jax.jit
 def distance(
     T0: Float[ArrayLike, "... 4 4"], T1: Float[ArrayLike, "... 4 4"]
 ) -> tuple[Float[Array, " ..."], Float[Array, " ..."]]:
@@ -121,6 +137,7 @@ def distance(
     return ang, jnp.linalg.norm(t1 - t0, axis=-1)
 
 
+@partial(jax.jit, static_argnames=("shape", "max_angle", "dtype"))
 def random(
     key: jax.Array,
     shape: tuple[int, ...] = (),
@@ -142,6 +159,7 @@ def random(
     return from_rt(R, t)
 
 
+@jax.jit
 def is_pose(T, tol: float = 1e-6):
     """Boolean array: ``T`` is a valid rigid transform (rotation block orthonormal, bottom row
     ``[0, 0, 0, 1]``) within ``tol``."""

@@ -7,6 +7,8 @@ Quaternions returned by this module have ``w >= 0`` (``q`` and ``-q`` are the sa
 
 from __future__ import annotations
 
+from functools import partial
+
 import jax
 import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Float
@@ -26,6 +28,7 @@ def _safe_sq_norm(v: Array) -> tuple[Array, Array, Array]:
     return theta_sq, theta, small
 
 
+@jax.jit
 def hat(omega: Float[ArrayLike, "... 3"]) -> Float[Array, "... 3 3"]:
     """Skew matrix ``[omega]x`` with ``[omega]x v = omega x v``."""
     omega = jnp.asarray(omega)
@@ -36,6 +39,7 @@ def hat(omega: Float[ArrayLike, "... 3"]) -> Float[Array, "... 3 3"]:
     )
 
 
+@jax.jit
 def vee(S: Float[ArrayLike, "... 3 3"]) -> Float[Array, "... 3"]:
     """Inverse of :func:`hat` (antisymmetric part of ``S``)."""
     S = jnp.asarray(S)
@@ -49,6 +53,7 @@ def vee(S: Float[ArrayLike, "... 3 3"]) -> Float[Array, "... 3"]:
 # --------------------------------------------------------------------------------------------
 
 
+@jax.jit
 def mul(q1: Float[ArrayLike, "... 4"], q2: Float[ArrayLike, "... 4"]) -> Float[Array, "... 4"]:
     """Hamilton product ``q1 ⊗ q2`` (rotation ``q2`` first, then ``q1``). No sign
     canonicalisation."""
@@ -66,17 +71,20 @@ def mul(q1: Float[ArrayLike, "... 4"], q2: Float[ArrayLike, "... 4"]) -> Float[A
     )
 
 
+@jax.jit
 def conjugate(q: Float[ArrayLike, "... 4"]) -> Float[Array, "... 4"]:
     """Quaternion conjugate ``(w, -x, -y, -z)``."""
     q = jnp.asarray(q)
     return q * jnp.array([1.0, -1.0, -1.0, -1.0], dtype=q.dtype)
 
 
+@jax.jit
 def inverse(q: Float[ArrayLike, "... 4"]) -> Float[Array, "... 4"]:
     """Inverse of a unit quaternion (its conjugate)."""
     return conjugate(q)
 
 
+@jax.jit
 def canonical(q: Float[ArrayLike, "... 4"]) -> Float[Array, "... 4"]:
     """Pick the representative with ``w >= 0`` of ``{q, -q}``; at exactly ``w = 0`` (180 degrees)
     the first non-zero of ``x, y, z`` is made positive, so the choice is deterministic."""
@@ -91,17 +99,20 @@ def canonical(q: Float[ArrayLike, "... 4"]) -> Float[Array, "... 4"]:
     return q * sign[..., None]
 
 
+@jax.jit
 def normalize(q: Float[ArrayLike, "... 4"]) -> Float[Array, "... 4"]:
     """Scale to unit norm and canonicalise to ``w >= 0``."""
     q = jnp.asarray(q)
     return canonical(q / jnp.linalg.norm(q, axis=-1, keepdims=True))
 
 
+@partial(jax.jit, static_argnames=("shape", "dtype"))
 def identity(shape: tuple[int, ...] = (), dtype=jnp.float64) -> Float[Array, "... 4"]:
     """Identity quaternion(s) ``(1, 0, 0, 0)`` with batch ``shape``."""
     return jnp.broadcast_to(jnp.array([1.0, 0.0, 0.0, 0.0], dtype=dtype), (*shape, 4))
 
 
+@jax.jit
 def rotate(q: Float[ArrayLike, "... 4"], v: Float[ArrayLike, "... 3"]) -> Float[Array, "... 3"]:
     """Rotate vectors ``v`` by unit quaternion ``q`` (``R(q) @ v``)."""
     q, v = jnp.asarray(q), jnp.asarray(v)
@@ -115,6 +126,7 @@ def rotate(q: Float[ArrayLike, "... 4"], v: Float[ArrayLike, "... 3"]) -> Float[
 # --------------------------------------------------------------------------------------------
 
 
+@jax.jit
 def exp(omega: Float[ArrayLike, "... 3"]) -> Float[Array, "... 4"]:
     """Rotation vector (axis * angle, rad) to unit quaternion. Returned as computed (``w >= 0`` for
     angles up to pi; larger angles give ``w < 0``, the same rotation)."""
@@ -127,6 +139,7 @@ def exp(omega: Float[ArrayLike, "... 3"]) -> Float[Array, "... 4"]:
     return jnp.concatenate([c[..., None], s[..., None] * omega], -1)
 
 
+@jax.jit
 def log(q: Float[ArrayLike, "... 4"]) -> Float[Array, "... 3"]:
     """Unit quaternion to rotation vector with angle in ``[0, pi]`` (either sign of ``q``)."""
     q = canonical(q)
@@ -140,6 +153,7 @@ def log(q: Float[ArrayLike, "... 4"]) -> Float[Array, "... 3"]:
     return k[..., None] * v
 
 
+@jax.jit
 def angle(q: Float[ArrayLike, "... 4"]) -> Float[Array, " ..."]:
     """Rotation angle in ``[0, pi]`` of a unit quaternion (stable at 0 and pi)."""
     q = canonical(q)
@@ -159,6 +173,7 @@ def _exp_coefficients(theta_sq: Array, theta: Array, small: Array) -> tuple[Arra
     return a, b, c
 
 
+@jax.jit
 def exp_matrix(omega: Float[ArrayLike, "... 3"]) -> Float[Array, "... 3 3"]:
     """Rotation vector to rotation matrix (Rodrigues), ``R = I + A[w]x + B[w]x^2``."""
     omega = jnp.asarray(omega)
@@ -169,11 +184,13 @@ def exp_matrix(omega: Float[ArrayLike, "... 3"]) -> Float[Array, "... 3 3"]:
     return eye + a[..., None, None] * K + b[..., None, None] * (K @ K)
 
 
+@jax.jit
 def log_matrix(R: Float[ArrayLike, "... 3 3"]) -> Float[Array, "... 3"]:
     """Rotation matrix to rotation vector, through the quaternion (well conditioned at 0 and pi)."""
     return log(from_matrix(R))
 
 
+@jax.jit
 def left_jacobian(omega: Float[ArrayLike, "... 3"]) -> Float[Array, "... 3 3"]:
     """Left Jacobian ``J_l = I + B[w]x + C[w]x^2`` of SO(3) (also the SE(3) ``V`` matrix)."""
     omega = jnp.asarray(omega)
@@ -184,6 +201,7 @@ def left_jacobian(omega: Float[ArrayLike, "... 3"]) -> Float[Array, "... 3 3"]:
     return eye + b[..., None, None] * K + c[..., None, None] * (K @ K)
 
 
+@jax.jit
 def left_jacobian_inverse(omega: Float[ArrayLike, "... 3"]) -> Float[Array, "... 3 3"]:
     """``J_l^{-1} = I - [w]x/2 + D[w]x^2``, ``D = (1 - t sin t / (2(1 - cos t)))/t^2`` (|w| < 2
     pi)."""
@@ -202,11 +220,13 @@ def left_jacobian_inverse(omega: Float[ArrayLike, "... 3"]) -> Float[Array, "...
     return eye - 0.5 * K + d[..., None, None] * (K @ K)
 
 
+@jax.jit
 def right_jacobian(omega: Float[ArrayLike, "... 3"]) -> Float[Array, "... 3 3"]:
     """Right Jacobian ``J_r(w) = J_l(-w)``: ``Exp(w + d) ~ Exp(w) Exp(J_r d)``."""
     return left_jacobian(-jnp.asarray(omega))
 
 
+@jax.jit
 def right_jacobian_inverse(omega: Float[ArrayLike, "... 3"]) -> Float[Array, "... 3 3"]:
     """Inverse of :func:`right_jacobian`."""
     return left_jacobian_inverse(-jnp.asarray(omega))
@@ -217,6 +237,7 @@ def right_jacobian_inverse(omega: Float[ArrayLike, "... 3"]) -> Float[Array, "..
 # --------------------------------------------------------------------------------------------
 
 
+@jax.jit
 def to_matrix(q: Float[ArrayLike, "... 4"]) -> Float[Array, "... 3 3"]:
     """Unit quaternion to rotation matrix, ``R = I + 2w[v]x + 2[v]x^2``."""
     q = jnp.asarray(q)
@@ -226,6 +247,7 @@ def to_matrix(q: Float[ArrayLike, "... 4"]) -> Float[Array, "... 3 3"]:
     return eye + 2.0 * w[..., None, None] * K + 2.0 * (K @ K)
 
 
+@jax.jit
 def from_matrix(R: Float[ArrayLike, "... 3 3"]) -> Float[Array, "... 4"]:
     """Rotation matrix to unit quaternion (``w >= 0``), robust for every angle including pi.
 
@@ -264,16 +286,19 @@ def from_matrix(R: Float[ArrayLike, "... 3 3"]) -> Float[Array, "... 4"]:
     return normalize(q)
 
 
+@jax.jit
 def from_rotvec(omega: Float[ArrayLike, "... 3"]) -> Float[Array, "... 4"]:
     """Rotation vector to canonical quaternion (``w >= 0``)."""
     return canonical(exp(omega))
 
 
+@jax.jit
 def to_rotvec(q: Float[ArrayLike, "... 4"]) -> Float[Array, "... 3"]:
     """Quaternion to rotation vector (alias of :func:`log`)."""
     return log(q)
 
 
+@jax.jit
 def project(M: Float[ArrayLike, "... 3 3"]) -> Float[Array, "... 3 3"]:
     """Nearest rotation in the Frobenius norm: ``U diag(1, 1, det(U V^T)) V^T`` (never a
     reflection)."""
@@ -281,6 +306,7 @@ def project(M: Float[ArrayLike, "... 3 3"]) -> Float[Array, "... 3 3"]:
     return jnp.vectorize(_linalg.nearest_rotation, signature="(3,3)->(3,3)")(jnp.asarray(M))
 
 
+@jax.jit
 def average(
     q: Float[ArrayLike, "... n 4"], weights: Float[ArrayLike, "... n"] | None = None
 ) -> Float[Array, "... 4"]:
@@ -295,12 +321,14 @@ def average(
     return canonical(vecs[..., :, -1])
 
 
+@partial(jax.jit, static_argnames=("shape", "dtype"))
 def random(key: jax.Array, shape: tuple[int, ...] = (), dtype=jnp.float64) -> Float[Array, "... 4"]:
     """Uniformly distributed random unit quaternions (``w >= 0``) of batch ``shape``."""
     g = jax.random.normal(key, (*shape, 4), dtype=dtype)
     return normalize(g)
 
 
+@partial(jax.jit, static_argnames=("shape", "dtype"))
 def random_matrix(
     key: jax.Array, shape: tuple[int, ...] = (), dtype=jnp.float64
 ) -> Float[Array, "... 3 3"]:
@@ -308,6 +336,7 @@ def random_matrix(
     return to_matrix(random(key, shape, dtype))
 
 
+@jax.jit
 def is_rotation(R, tol: float = 1e-6):
     """Boolean array: ``R`` is orthonormal with determinant +1 within ``tol``."""
     R = jnp.asarray(R)
