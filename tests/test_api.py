@@ -33,6 +33,14 @@ def test_type_checking_block_mirrors_the_lazy_api():
     assert len(api.__all__) == len(set(api.__all__))
 
 
+def test_lazy_homes_serve_the_api_objects():
+    import importlib
+
+    assert set(jc._HOME) | (jc._SUBPACKAGES - {"cli", "devices"}) == set(api.__all__)
+    for name, home in jc._HOME.items():
+        assert getattr(importlib.import_module(f"jaxcal.{home}"), name) is getattr(api, name)
+
+
 def test_every_declared_name_resolves():
     for name in _type_checking_names():
         assert getattr(jc, name) is not None, name
