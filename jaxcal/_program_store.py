@@ -68,9 +68,21 @@ def _environment_digest() -> str:
         os.environ.get("XLA_FLAGS", ""),
         device.platform,
         getattr(device, "device_kind", ""),
+        _cpu_features(),  # a cache shared between machines (a network home) must not mix ISAs
     ):
         digest.update(repr(part).encode())
     return digest.hexdigest()
+
+
+def _cpu_features() -> str:
+    import platform
+
+    try:
+        with open("/proc/cpuinfo") as fh:
+            flags = next((line for line in fh if line.startswith(("flags", "Features"))), "")
+    except OSError:  # not Linux
+        flags = ""
+    return platform.machine() + platform.processor() + flags
 
 
 def _abstract(leaf) -> tuple:

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from .. import _linalg as la
 from ..lie import _so3 as so3
@@ -26,7 +27,7 @@ from ._motions import Motions
 
 METHODS = ("tsai", "park", "horaud", "andreff", "daniilidis")
 
-_EYE3 = jnp.eye(3)
+_EYE3 = np.eye(3)  # numpy: no JAX computation at import
 
 
 def _pose(R, t):
@@ -102,7 +103,7 @@ def align_to(qA, qB, R_ref):
 # Pre-rotations R0 = diag(d): identity and the half-turns about x, y and z (the Klein four-group),
 # with quaternions 1, i, j, k. The scalar part of R0^T R_X's quaternion is the matching component of
 # R_X's, and one of the four has |.| >= 1/2: in that frame R_X' turns by at most 120 degrees.
-_KLEIN = jnp.array([[1.0, 1.0, 1.0], [1.0, -1.0, -1.0], [-1.0, 1.0, -1.0], [-1.0, -1.0, 1.0]])
+_KLEIN = np.array([[1.0, 1.0, 1.0], [1.0, -1.0, -1.0], [-1.0, 1.0, -1.0], [-1.0, -1.0, 1.0]])
 
 
 def tsai_rotation(qA, qB, w, R_ref):
@@ -115,7 +116,7 @@ def tsai_rotation(qA, qB, w, R_ref):
     sees 180 degrees.
     """
     PA, PB = 2.0 * qA[:, 1:], 2.0 * qB[:, 1:]
-    d = _KLEIN[jnp.argmax(jnp.abs(so3.from_matrix(R_ref)))]
+    d = jnp.asarray(_KLEIN)[jnp.argmax(jnp.abs(so3.from_matrix(R_ref)))]
     PAd = PA * d  # R0^T P_A for R0 = diag(d)
     c = PAd + PB
     # [c]x^T [c]x = |c|^2 I - c c^T and [c]x^T r = r x c.
