@@ -304,10 +304,11 @@ def lstsq(M, b, rel_tol: float = 1e-12):
 
 
 def svd_top(K):
-    """Top singular triple ``(u, s, v)`` of a small ``(m, n)`` ``K`` (from the eigenvectors of ``K^T
-    K``)."""
-    evals, V = eigh(K.T @ K)
-    v = V[:, -1]
+    """Top singular triple ``(u, s, v)`` of a small ``(m, n)`` ``K``: ``v`` the top eigenvector of
+    ``K^T K`` by :func:`top_eigenvector` (the Kronecker matrices of Shah's and Wu's closed forms are
+    close to rank one, so their top singular value stands well apart; a full Jacobi eigen-solve of
+    the 9x9 cost 2.5x as much batched). Signs are arbitrary, ``u`` and ``v`` consistent."""
+    v = top_eigenvector(K.T @ K)
     u = K @ v
     s = jnp.sqrt(jnp.sum(u * u))
     return u / jnp.maximum(s, 1e-300), s, v
@@ -484,13 +485,12 @@ def cho_solve_looped(L, b):
     return jax.lax.fori_loop(0, n, backward, jnp.zeros_like(b))
 
 
-def lstsq_cholesky(M, b, ridge: float = 1e-13):
-    """Least-squares ``x`` of ``M x = b`` (``(m, n)``, ``m >= n``, ``b`` a vector) on the
-    column-scaled normal equations with :func:`cholesky_looped` (a compiled program of constant size
-    and ``O(n^3)`` work, where :func:`lstsq`'s Jacobi eigen-solver loops over every pair of
-    columns). A rounding-level ridge keeps a rank-deficient ``M`` finite."""
-    scale = jnp.sqrt(jnp.sum(M * M, axis=0))
+def normal_cholesky_solve(N, g, ridge: float = 1e-13):
+    """``x`` of the normal equations ``N x = g`` (``N = M^T M``, ``g = M^T b``), scaled to unit
+    diagonal and solved with :func:`cholesky_looped` (a compiled program of constant size and
+    ``O(n^3)`` work, where :func:`lstsq`'s Jacobi eigen-solver loops over every pair of columns). A
+    rounding-level ridge keeps a rank-deficient ``N`` finite."""
+    scale = jnp.sqrt(jnp.diagonal(N))
     scale = jnp.where(scale > 0, scale, 1.0)
-    Ms = M / scale
-    N = Ms.T @ Ms + ridge * jnp.eye(M.shape[1], dtype=M.dtype)
-    return cho_solve_looped(cholesky_looped(N), Ms.T @ b) / scale
+    Ns = N / (scale[:, None] * scale[None, :]) + ridge * jnp.eye(N.shape[0], dtype=N.dtype)
+    return cho_solve_looped(cholesky_looped(Ns), g / scale) / scale

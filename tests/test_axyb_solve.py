@@ -239,3 +239,34 @@ def test_gradient_through_the_solution():
     _directional_check(f, cell.T_cam_world_true, jax.random.PRNGKey(9))
     g = lambda C: jc.robot_world_hand_eye(G, C, noise=noise).Y[1, 2]  # noqa: E731
     _directional_check(g, cell.T_cam_world, jax.random.PRNGKey(10))
+
+
+def test_li_normal_equations_match_the_dense_least_squares():
+    # Li's 12N x 24 system written out in numpy (independent of the Kronecker-sum assembly), solved
+    # by numpy's SVD least squares; the rotations projected the same way (nearest rotation with
+    # det's sign), on noisy weighted data where the solution depends on every row.
+    from jaxcal.handeye import _axyb_closed as closed
+
+    A, B, _, _ = exact_problem(jax.random.PRNGKey(41), n=12)
+    rng = np.random.default_rng(0)
+    A = np.asarray(A) @ np.asarray(se3.exp(jnp.asarray(rng.normal(0, 2e-3, (12, 6)))))
+    B = np.asarray(B)
+    w = rng.uniform(0.2, 1.0, 12)
+    rows, rhs = [], []
+    for Ai, Bi, wi in zip(A, B, w, strict=True):
+        RA, tA, RB, tB = Ai[:3, :3], Ai[:3, 3], Bi[:3, :3], Bi[:3, 3]
+        rot = np.hstack([np.kron(RA, np.eye(3)), -np.kron(np.eye(3), RB.T), np.zeros((9, 6))])
+        tr = np.hstack([np.zeros((3, 9)), np.kron(np.eye(3), tB[None]), -RA, np.eye(3)])
+        rows += [np.sqrt(wi) * rot, np.sqrt(wi) * tr]
+        rhs += [np.zeros(9), np.sqrt(wi) * tA]
+    x = np.linalg.lstsq(np.vstack(rows), np.concatenate(rhs), rcond=None)[0]
+
+    def nearest(M):
+        U, _, Vt = np.linalg.svd(np.sign(np.linalg.det(M)) * M)
+        return U @ np.diag([1, 1, np.linalg.det(U @ Vt)]) @ Vt
+
+    X, Y = (np.asarray(T) for T in closed.li(jnp.asarray(A), jnp.asarray(B), jnp.asarray(w)))
+    np.testing.assert_allclose(X[:3, :3], nearest(x[:9].reshape(3, 3)), atol=1e-10)
+    np.testing.assert_allclose(Y[:3, :3], nearest(x[9:18].reshape(3, 3)), atol=1e-10)
+    np.testing.assert_allclose(X[:3, 3], x[18:21], atol=1e-9)
+    np.testing.assert_allclose(Y[:3, 3], x[21:24], atol=1e-9)

@@ -65,36 +65,45 @@ def shah(A, B, w=None):
 
 
 def li(A, B, w=None):
-    """Li et al.'s joint Kronecker linear least squares: ``(X, Y)`` with ``A_i X = Y B_i``."""
+    """Li et al.'s joint Kronecker linear least squares: ``(X, Y)`` with ``A_i X = Y B_i``.
+
+    Unknowns ``[vec_r(R_X), vec_r(R_Y), t_X, t_Y]`` (24). Per measurement the rows are
+    ``[R_A ⊗ I, -(I ⊗ R_B^T), 0, 0] x = 0`` (rotation, ``vec_r(R_A R_X) = vec_r(R_Y R_B)``) and
+    ``[0, I ⊗ t_B^T, -R_A, I] x = t_A`` (translation, ``R_A t_X + t_A = R_Y t_B + t_Y``). Their
+    normal equations are assembled from the Kronecker identities (``(P ⊗ Q)^T (R ⊗ S) = P^T R ⊗
+    Q^T S``, rotations orthonormal) as sums over the measurements, never as the ``12 N x 24``
+    matrix (its product was 2/3 of the cost batched)."""
     R_A, t_A = se3.to_rt(A)
     R_B, t_B = se3.to_rt(B)
-    n = A.shape[0]
     dt = A.dtype
-    sw = jnp.sqrt(_weights(w, n, dt))[:, None, None]
-    eye = jnp.eye(3, dtype=dt)
-    # Rotation rows: vec_r(R_A R_X) - vec_r(R_Y R_B) = (R_A ⊗ I) vec_r(R_X) - (I ⊗ R_B^T)
-    # vec_r(R_Y).
-    rot = jnp.concatenate(
+    w = _weights(w, A.shape[0], dt)
+    W = jnp.sum(w)
+    I3, I9 = jnp.eye(3, dtype=dt), jnp.eye(9, dtype=dt)
+    # (R_A ⊗ I)^T (I ⊗ R_B^T) = R_A^T ⊗ R_B^T: [3a + c, 3b + d] = R_A[b, a] R_B[d, c].
+    S = jnp.einsum("n,nba,ndc->acbd", w, R_A, R_B).reshape(9, 9)
+    tBtB = jnp.einsum("n,nc,nd->cd", w, t_B, t_B)
+    # (I ⊗ t_B^T)^T R_A = (I ⊗ t_B) R_A: [3a + c, e] = t_B[c] R_A[a, e].
+    YtX = jnp.einsum("n,nc,nae->ace", w, t_B, R_A).reshape(9, 3)
+    YtY = jnp.kron(I3, jnp.einsum("n,nc->c", w, t_B)[:, None])
+    RAt = jnp.einsum("n,nba->ab", w, R_A)  # sum of w R_A^T
+    Z93 = jnp.zeros((9, 3), dt)
+    N = jnp.block(
         [
-            jnp.kron(R_A, eye[None]),
-            -jnp.kron(eye[None], jnp.swapaxes(R_B, -1, -2)),
-            jnp.zeros((n, 9, 6), dt),
-        ],
-        -1,
+            [W * I9, -S, Z93, Z93],
+            [-S.T, W * I9 + jnp.kron(I3, tBtB), -YtX, YtY],
+            [Z93.T, -YtX.T, W * I3, -RAt],
+            [Z93.T, YtY.T, -RAt.T, W * I3],
+        ]
     )
-    # Translation rows: R_Y t_B - R_A t_X + t_Y = t_A, with R_Y t_B = (I ⊗ t_B^T) vec_r(R_Y).
-    trans = jnp.concatenate(
+    g = jnp.concatenate(
         [
-            jnp.zeros((n, 3, 9), dt),
-            jnp.kron(eye[None], t_B[:, None, :]),
-            -R_A,
-            jnp.broadcast_to(eye, (n, 3, 3)),
-        ],
-        -1,
+            jnp.zeros(9, dt),
+            jnp.einsum("n,na,nc->ac", w, t_A, t_B).reshape(9),  # (I ⊗ t_B) t_A
+            -jnp.einsum("n,nba,nb->a", w, R_A, t_A),  # -R_A^T t_A
+            jnp.einsum("n,na->a", w, t_A),
+        ]
     )
-    M = (jnp.concatenate([rot, trans], -2) * sw).reshape(12 * n, 24)
-    rhs = (jnp.concatenate([jnp.zeros((n, 9), dt), t_A], -1)[..., None] * sw).reshape(12 * n)
-    x = la.lstsq_cholesky(M, rhs)  # 24 unknowns: Cholesky, not a 24x24 Jacobi eigen-solve
+    x = la.normal_cholesky_solve(N, g)  # 24 unknowns: Cholesky, not a 24x24 Jacobi eigen-solve
     R_X = normalize_rotation(x[:9].reshape(3, 3))
     R_Y = normalize_rotation(x[9:18].reshape(3, 3))
     return se3.from_rt(R_X, x[18:21]), se3.from_rt(R_Y, x[21:24])
