@@ -73,4 +73,5 @@ def jit_by_size(
             return fast(*args, **kwargs)
         return default(*args, **kwargs)
 
+    call.fast, call.default = fast, default  # the two jitted programs (tests read their caches)
     return call

@@ -91,3 +91,20 @@ def test_robust_loss_with_padded_poses_keeps_every_clean_pose():
     # Clean data: within a fraction of the 1-sigma of the non-robust answer.
     _, dt = se3.distance(r.X, plain.X)
     assert float(dt) < 0.5 * float(np.max(np.asarray(plain.std)[3:]))
+
+
+def test_a_new_robust_threshold_reuses_the_compiled_program(monkeypatch):
+    # The threshold is a run-time value: a second one must not compile again (issue 19), and it
+    # must reach the solve (a Cauchy threshold of 50 sigma barely down-weights the bad poses).
+    from jaxcal import _program_store
+    from jaxcal.handeye import _axxb
+
+    monkeypatch.setattr(_program_store, "directory", lambda: None)  # the jitted path itself
+    prob, C_bad = _data()
+    G, C, X_true = prob.T_base_gripper[0], C_bad[0], prob.X[0]
+    loose = jc.hand_eye(G, C, robust="cauchy", robust_threshold=50.0)
+    compiled = _axxb._hand_eye_jit.fast._cache_size()
+    tight = jc.hand_eye(G, C, robust="cauchy", robust_threshold=2.0)
+    assert _axxb._hand_eye_jit.fast._cache_size() == compiled
+    assert _errors(tight.X, X_true)[1] < 0.5 * _errors(loose.X, X_true)[1]
+    assert set(np.flatnonzero(np.asarray(tight.outliers))) >= set(range(N_BAD))

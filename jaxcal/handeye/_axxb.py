@@ -58,7 +58,7 @@ class _Config(NamedTuple):
     linear_init: bool
     pairs: str
     robust: str | None
-    robust_threshold: float | None
+    robust_threshold_given: bool  # its value is a run-time argument (limits[2])
     ransac: bool
     ransac_iterations: int
     threshold_given: bool
@@ -146,10 +146,11 @@ def _weak_start(G, C, star, rotating, X_ref, inliers):
     return X, mo.target_pose(X, G, C, inliers.astype(G.dtype))
 
 
-def _hand_eye_one(T_bg, C, valid, noise, threshold, key, closed, eye_to_hand, angles, cfg: _Config):
+def _hand_eye_one(T_bg, C, valid, noise, threshold, key, closed, eye_to_hand, limits, cfg: _Config):
+    # limits: (min_angle, min_axis_angle, robust_threshold), run-time so new values never recompile.
     G = mo.robot_poses(T_bg, eye_to_hand)
     n = G.shape[0]
-    min_angle, min_axis_angle = angles[0], angles[1]
+    min_angle, min_axis_angle = limits[0], limits[1]
     thr = threshold if cfg.threshold_given else None
     lm = cfg.lm
     linear = lm and cfg.linear_init
@@ -163,7 +164,7 @@ def _hand_eye_one(T_bg, C, valid, noise, threshold, key, closed, eye_to_hand, an
         robot_noise=noise[1] if cfg.robot_known else None,
         eye_to_hand=eye_to_hand,
         robust=cfg.robust,
-        robust_threshold=cfg.robust_threshold,
+        robust_threshold=limits[2] if cfg.robust_threshold_given else None,
         robust_scale=cfg.ransac,
         compact=cfg.compact,
     )
@@ -281,10 +282,10 @@ def _hand_eye_one(T_bg, C, valid, noise, threshold, key, closed, eye_to_hand, an
     return result, diag
 
 
-def _axxb_one(A, B, valid, noise, threshold, key, closed, eye_to_hand, angles, cfg: _Config):
+def _axxb_one(A, B, valid, noise, threshold, key, closed, eye_to_hand, limits, cfg: _Config):
     del eye_to_hand  # motions are given
     motion_noise = jnp.stack([noise[0][0], noise[0][3]])  # (sigma_rot, sigma_trans)
-    min_angle, min_axis_angle = angles[0], angles[1]
+    min_angle, min_axis_angle = limits[0], limits[1]
     motions = mo.from_matrices(A, B)
     thr = threshold if cfg.threshold_given else None
     lm = cfg.lm
@@ -294,7 +295,7 @@ def _axxb_one(A, B, valid, noise, threshold, key, closed, eye_to_hand, angles, c
         noise_known=cfg.noise_known,
         noise_model=cfg.noise_kind,
         robust=cfg.robust,
-        robust_threshold=cfg.robust_threshold,
+        robust_threshold=limits[2] if cfg.robust_threshold_given else None,
         robust_scale=cfg.ransac,
     )
 
@@ -374,14 +375,14 @@ def _axxb_one(A, B, valid, noise, threshold, key, closed, eye_to_hand, angles, c
 def _batched(one):
     """jit once per configuration; vmap over however many leading batch dimensions there are."""
 
-    def run(P, Q, valid, noise, threshold, key, closed, eye_to_hand, angles, cfg):
+    def run(P, Q, valid, noise, threshold, key, closed, eye_to_hand, limits, cfg):
         f = partial(one, cfg=cfg)
         for _ in range(P.ndim - 3):
             f = jax.vmap(f, in_axes=(0, 0, None, None, None, None, None, None, None))
-        return f(P, Q, valid, noise, threshold, key, closed, eye_to_hand, angles)
+        return f(P, Q, valid, noise, threshold, key, closed, eye_to_hand, limits)
 
-    def run_small(P, Q, valid, noise, threshold, key, closed, eye_to_hand, angles, cfg):
-        return run(P, Q, valid, noise, threshold, key, closed, eye_to_hand, angles, cfg.compact_())
+    def run_small(P, Q, valid, noise, threshold, key, closed, eye_to_hand, limits, cfg):
+        return run(P, Q, valid, noise, threshold, key, closed, eye_to_hand, limits, cfg.compact_())
 
     # One problem or a few (a first call is compile time): XLA's quick-compiling options and the
     # compact forms.
@@ -432,7 +433,8 @@ def _config(
     unit,
     inits,
 ):
-    """Validate the options; returns ``(static config, closed-form index, eye_to_hand)``."""
+    """Validate the options; returns ``(static config, closed-form index, eye_to_hand, robust
+    threshold)`` (the threshold a run-time value, NaN when not given)."""
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
     if init not in inits:
@@ -460,14 +462,15 @@ def _config(
         closed == "linear",
         pairs,
         robust,
-        None if robust_threshold is None else float(robust_threshold),
+        robust_threshold is not None,
         bool(ransac),
         int(ransac_iterations),
         threshold_given,
         noise_known,
     )
     index = cf.METHODS.index(closed) if closed in cf.METHODS else 0
-    return cfg, index, setup == "eye_to_hand"
+    value = np.nan if robust_threshold is None else float(robust_threshold)
+    return cfg, index, setup == "eye_to_hand", value
 
 
 _DEFAULT_KEY = np.zeros(2, np.uint32)  # jax.random.PRNGKey(0), without an eager dispatch per call
@@ -579,7 +582,7 @@ def _run(
     thr_arr = _pair_of_positive("ransac_threshold", ransac_threshold)
     robot_arr = _pair_of_positive("robot_noise", robot_noise)
     key = _DEFAULT_KEY if key is None else key
-    cfg, index, eye_to_hand = options
+    cfg, index, eye_to_hand, robust_threshold = options
     # Plain numpy for every small argument: each eager jnp call would be a dispatch of its own.
     ones = np.ones(2)
     n = P.shape[-3]
@@ -600,7 +603,7 @@ def _run(
         key,
         np.int32(index),
         np.bool_(eye_to_hand),
-        np.asarray(min_angles, np.float64),
+        np.asarray([*min_angles, robust_threshold], np.float64),
     )
     result, diag = fn(P, Q, *rest, cfg)
     if auto and not traced:
