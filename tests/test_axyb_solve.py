@@ -270,3 +270,17 @@ def test_li_normal_equations_match_the_dense_least_squares():
     np.testing.assert_allclose(Y[:3, :3], nearest(x[9:18].reshape(3, 3)), atol=1e-10)
     np.testing.assert_allclose(X[:3, 3], x[18:21], atol=1e-9)
     np.testing.assert_allclose(Y[:3, 3], x[21:24], atol=1e-9)
+
+
+def test_unit_label_compiles_nothing_new():
+    # The unit is a label for reports (issue 19): set outside the compiled program.
+    from jaxcal.handeye import _axyb
+
+    A, B, X, Y = exact_problem(jax.random.PRNGKey(0))
+    r_mm = jc.solve_axyb(A, B, method="lm", unit="mm")
+    programs = _axyb._run.fast._cached._cache_size()  # equinox.filter_jit over a jax.jit
+    r_m = jc.solve_axyb(A, B, method="lm", unit="metre")
+    assert _axyb._run.fast._cached._cache_size() == programs
+    assert (r_mm.unit, r_m.unit) == ("mm", "metre")
+    np.testing.assert_array_equal(np.asarray(r_mm.X), np.asarray(r_m.X))
+    assert np.abs(np.asarray(r_m.X) - np.asarray(X)).max() < 1e-6

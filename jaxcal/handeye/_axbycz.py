@@ -32,6 +32,7 @@ import dataclasses
 
 import equinox as eqx
 import jax.numpy as jnp
+import numpy as np
 
 from .. import _checks, _compile
 from ..lie import _se3 as se3
@@ -89,7 +90,7 @@ def _refined(residual_fn, x0, data, noise, floor_t, max_steps, mask):
     return tuple(sol.x), sol.num_steps
 
 
-def _core(A, B, C, init_xyz, noise, method, init, tol, max_steps, unit):
+def _core(A, B, C, init_xyz, noise, method, init, tol, max_steps):
     n = A.shape[0]
     data = (A, B, C)
     floor_t = rf.translation_floor(A, B, C)
@@ -110,19 +111,20 @@ def _core(A, B, C, init_xyz, noise, method, init, tol, max_steps, unit):
     code = jnp.where(usable, code, _status.TOO_FEW)
     code = jnp.where(static, _status.DEGENERATE, code)
     code = rf.finite_code(code, A, B, C, *x)
-    return rf.result(x, cov, std, r_raw, rank, cond, s2, steps, code, method, unit)
+    return rf.result(x, cov, std, r_raw, rank, cond, s2, steps, code, method, unit="")
 
 
-def _run(arrays, noise, method, init, tol, max_steps, unit, n_lead):
+def _run(arrays, noise, method, init, tol, max_steps, n_lead):
+    # tol a run-time array and the unit label set outside: neither compiles a new program.
     def one(A, B, C, *init_xyz):
-        return _core(A, B, C, init_xyz or None, noise, method, init, tol, max_steps, unit)
+        return _core(A, B, C, init_xyz or None, noise, method, init, tol, max_steps)
 
     return rf.batched(one, arrays, n_lead)
 
 
 # One problem or a few compile with XLA's quick options (jaxcal/_compile.py).
 _run = _compile.jit_by_size(
-    _run, lambda arrays, *rest: _compile.batch_size(arrays[0].shape, rest[6]), jit=eqx.filter_jit
+    _run, lambda arrays, *rest: _compile.batch_size(arrays[0].shape, rest[5]), jit=eqx.filter_jit
 )
 
 
@@ -209,8 +211,9 @@ def solve_axbycz(
     if init_xyz is not None and method == "lm":
         lead = A.shape[:-3]
         arrays += tuple(jnp.broadcast_to(jnp.asarray(T, A.dtype), (*lead, 4, 4)) for T in init_xyz)
-    res = _run(arrays, noise, method, init, float(still_tol), max_steps, unit, n_lead)
-    res = dataclasses.replace(res, input_correction=correction)
+    tol = np.asarray(float(still_tol), np.float64)
+    res = _run(arrays, noise, method, init, tol, max_steps, n_lead)
+    res = dataclasses.replace(res, unit=unit, input_correction=correction)
     if eager and n_lead == 0:
         _raise_for(res, A, B, C, float(still_tol), method)
     return res

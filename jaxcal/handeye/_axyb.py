@@ -47,7 +47,7 @@ def axyb_normal_equations(x, data, w):
     return -r, H[_SWAP][:, _SWAP], g[_SWAP]
 
 
-def _core(A, B, init_X, init_Y, noise, method, init, max_steps, unit, noise_model):
+def _core(A, B, init_X, init_Y, noise, method, init, max_steps, noise_model):
     data = (A, B, pose_form.pack(se3.inverse(A), B))
     floor_t = rf.translation_floor(A, B)
     if method != "lm":
@@ -71,20 +71,21 @@ def _core(A, B, init_X, init_Y, noise, method, init, max_steps, unit, noise_mode
     spread = jnp.minimum(rf.axis_spread(A), rf.axis_spread(B))
     code = jnp.where(spread < rf.AXIS_SPREAD_TOL, _status.DEGENERATE, code)
     code = rf.finite_code(code, A, B, *x)
-    return rf.result(x, cov, std, r_raw, rank, cond, s2, steps, code, method, unit)
+    return rf.result(x, cov, std, r_raw, rank, cond, s2, steps, code, method, unit="")
 
 
-def _run(arrays, noise, method, init, max_steps, unit, n_lead, noise_model):
+def _run(arrays, noise, method, init, max_steps, n_lead, noise_model):
+    # The unit label is set outside: a new one compiles nothing.
     def one(A, B, *init_xy):
         ix, iy = init_xy if init_xy else (None, None)
-        return _core(A, B, ix, iy, noise, method, init, max_steps, unit, noise_model)
+        return _core(A, B, ix, iy, noise, method, init, max_steps, noise_model)
 
     return rf.batched(one, arrays, n_lead)
 
 
 # One problem or a few compile with XLA's quick options (jaxcal/_compile.py).
 _run = _compile.jit_by_size(
-    _run, lambda arrays, *rest: _compile.batch_size(arrays[0].shape, rest[5]), jit=eqx.filter_jit
+    _run, lambda arrays, *rest: _compile.batch_size(arrays[0].shape, rest[4]), jit=eqx.filter_jit
 )
 
 
@@ -123,10 +124,8 @@ def _solve(
         init_Y = jnp.broadcast_to(jnp.asarray(init_Y, A.dtype), (*lead, 4, 4))
     arrays = (A, B) if init_X is None else (A, B, init_X, init_Y)
     model = rf.noise_model_option(noise_model, A.shape[-3])
-    res = _run(
-        arrays, noise, method, init if init_X is None else "", max_steps, unit, n_lead, model
-    )
-    res = dataclasses.replace(res, input_correction=correction)
+    res = _run(arrays, noise, method, init if init_X is None else "", max_steps, n_lead, model)
+    res = dataclasses.replace(res, unit=unit, input_correction=correction)
     if eager and n_lead == 0:
         _raise_for(res, what, names, unknowns)
     return res
