@@ -20,12 +20,22 @@ if "jax" in _sys.modules:  # JAX came first: flip the flag in place.
     _sys.modules["jax"].config.update("jax_enable_x64", True)
 
 
-def _enable_compilation_cache() -> None:
+def _cache_dir() -> str | None:
+    """jaxcal's cache folder, ``$XDG_CACHE_HOME/jaxcal`` (default ``~/.cache/jaxcal``), or None
+    when ``JAXCAL_NO_CACHE`` turns caching off: JAX's compiled programs and
+    :mod:`jaxcal._program_store`'s live there."""
     if _os.environ.get("JAXCAL_NO_CACHE", "") not in ("", "0"):
-        return
+        return None
     base = _os.environ.get("XDG_CACHE_HOME") or _os.path.join(_os.path.expanduser("~"), ".cache")
+    return _os.path.join(base, "jaxcal")
+
+
+def _enable_compilation_cache() -> None:
+    cache = _cache_dir()
+    if cache is None:
+        return
     settings = {
-        "jax_compilation_cache_dir": _os.path.join(base, "jaxcal"),
+        "jax_compilation_cache_dir": cache,
         # Cache every program, the small eager ones included (a CLI run compiles dozens of them).
         "jax_persistent_cache_min_compile_time_secs": "0",
         "jax_persistent_cache_min_entry_size_bytes": "0",

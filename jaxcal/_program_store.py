@@ -40,11 +40,12 @@ class _Leaf:
 
 @functools.cache
 def directory() -> Path | None:
-    """Where the programs are kept, or None when caching is off (``JAXCAL_NO_CACHE``)."""
-    if os.environ.get("JAXCAL_NO_CACHE", "") not in ("", "0"):
-        return None
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return Path(base) / "jaxcal" / "programs"
+    """Where the programs are kept (``programs`` in jaxcal's cache folder, beside JAX's cache), or
+    None when caching is off (``JAXCAL_NO_CACHE``)."""
+    from . import _cache_dir
+
+    cache = _cache_dir()
+    return None if cache is None else Path(cache) / "programs"
 
 
 @functools.cache
