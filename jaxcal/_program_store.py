@@ -30,7 +30,30 @@ from typing import Any
 
 import jax
 
-_FORMAT = 1  # bump when what a file holds changes
+_FORMAT = 2  # bump when what a file holds changes (2: files from JAX-cache hits, see below)
+
+
+class _CacheHits:
+    """How many executables JAX has served from its own persistent cache in this process (a
+    ``jax.monitoring`` listener, registered on first use). An executable JAX *loaded* from that
+    cache serializes again without its compiled kernels: stored, it fails in the next process
+    ("Function pad_bitcast_fusion not found", measured with jax 0.10.2). Only programs compiled
+    in this process are stored."""
+
+    count = 0
+    _listening = False
+
+    @classmethod
+    def now(cls) -> int:
+        if not cls._listening:
+            cls._listening = True
+            jax.monitoring.register_event_listener(cls._on_event)
+        return cls.count
+
+    @classmethod
+    def _on_event(cls, event: str, **_) -> None:
+        if event == "/jax/compilation_cache/cache_hits":
+            cls.count += 1
 
 
 class _Leaf:
@@ -139,8 +162,9 @@ class StoredProgram:
                 )
             except Exception:  # absent, truncated, from another version: compile instead
                 pass
+        hits = _CacheHits.now()
         compiled = self._jitted.lower(*args, **kwargs).compile()
-        if path is not None:
+        if path is not None and _CacheHits.now() == hits:
             try:
                 blob, in_tree, out_tree = serialize_executable.serialize(compiled)
                 doc = pickle.dumps(

@@ -76,3 +76,45 @@ def test_off_with_the_environment_variable(monkeypatch):
         assert str(_program_store.directory()) == "/some/where/jaxcal/programs"
     finally:
         _program_store.directory.cache_clear()
+
+
+_PROGRAM = """
+import numpy as np, jax, jax.numpy as jnp
+import jaxcal  # turns on JAX's persistent cache in $XDG_CACHE_HOME/jaxcal
+from jaxcal import _program_store
+
+def f(x, cfg):
+    return jnp.cumsum(jnp.sin(x) * cfg + jnp.arange(x.shape[0]))
+
+p = _program_store.StoredProgram(jax.jit(f, static_argnames="cfg"), "test.cumsum", ("cfg",))
+x = np.linspace(0.0, 1.0, 50)
+print(float(np.abs(np.asarray(p(x, cfg=2.0)) - np.cumsum(np.sin(x) * 2.0 + np.arange(50))).max()))
+"""
+
+
+def test_programs_served_by_jax_cache_are_not_stored(tmp_path):
+    # An executable JAX loaded from its persistent cache re-serializes without its kernels; stored,
+    # the next process failed ("Function pad_bitcast_fusion not found"). Three processes: compile
+    # and store; store gone, JAX's cache serves the compile (nothing must be stored); run again.
+    import os
+    import shutil
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k != "JAXCAL_NO_CACHE"}
+    env["XDG_CACHE_HOME"] = str(tmp_path)
+    programs = tmp_path / "jaxcal" / "programs"
+
+    def run():
+        out = subprocess.run(
+            [sys.executable, "-c", _PROGRAM], env=env, capture_output=True, text=True, timeout=300
+        )
+        assert out.returncode == 0, out.stderr[-2000:]
+        assert float(out.stdout.split()[-1]) < 1e-9
+
+    run()
+    assert len(list(programs.glob("*.program"))) == 1
+    shutil.rmtree(programs)
+    run()
+    assert not list(programs.glob("*.program"))
+    run()
