@@ -199,11 +199,11 @@ def top_eigenvector(S, squarings: int = 16):
 
 
 def det3(M):
-    """Determinant of a 3x3 matrix (cofactor expansion)."""
+    """Determinant of ``(..., 3, 3)`` matrices (cofactor expansion)."""
     return (
-        M[0, 0] * (M[1, 1] * M[2, 2] - M[1, 2] * M[2, 1])
-        - M[0, 1] * (M[1, 0] * M[2, 2] - M[1, 2] * M[2, 0])
-        + M[0, 2] * (M[1, 0] * M[2, 1] - M[1, 1] * M[2, 0])
+        M[..., 0, 0] * (M[..., 1, 1] * M[..., 2, 2] - M[..., 1, 2] * M[..., 2, 1])
+        - M[..., 0, 1] * (M[..., 1, 0] * M[..., 2, 2] - M[..., 1, 2] * M[..., 2, 0])
+        + M[..., 0, 2] * (M[..., 1, 0] * M[..., 2, 1] - M[..., 1, 1] * M[..., 2, 0])
     )
 
 
@@ -265,15 +265,47 @@ def sym_solve(H, b, rel_tol: float = 1e-12):
 
 
 def cholesky(A):
-    """Lower Cholesky factor of a symmetric positive definite ``(n, n)`` matrix (column by
-    column)."""
+    """Lower Cholesky factor of symmetric positive definite ``(..., n, n)`` matrices (column by
+    column; leading dimensions batch without LAPACK)."""
     n = A.shape[-1]
     L = jnp.zeros_like(A)
     for j in range(n):
-        d = jnp.sqrt(A[j, j] - jnp.sum(L[j, :j] ** 2))
-        col = (A[j + 1 :, j] - jnp.sum(L[j + 1 :, :j] * L[j, :j], -1)) / d
-        L = L.at[j, j].set(d).at[j + 1 :, j].set(col)
+        d = jnp.sqrt(A[..., j, j] - jnp.sum(L[..., j, :j] ** 2, -1))
+        col = (A[..., j + 1 :, j] - jnp.sum(L[..., j + 1 :, :j] * L[..., j, None, :j], -1)) / d[
+            ..., None
+        ]
+        L = L.at[..., j, j].set(d).at[..., j + 1 :, j].set(col)
     return L
+
+
+def inverse_lower(L):
+    """``L^-1`` of lower triangular ``(..., n, n)`` matrices by forward substitution (no LAPACK)."""
+    n = L.shape[-1]
+    eye = jnp.eye(n, dtype=L.dtype)
+    X = jnp.zeros_like(L)
+    for i in range(n):
+        acc = jnp.einsum("...k,...kj->...j", L[..., i, :i], X[..., :i, :])
+        X = X.at[..., i, :].set((eye[i] - acc) / L[..., i, i, None])
+    return X
+
+
+def whitening_matrix(S):
+    """``L^-1`` with ``S = L L^T`` (``(..., n, n)`` symmetric positive definite): ``|L^-1 r|^2 =
+    r^T S^-1 r``."""
+    return inverse_lower(cholesky(S))
+
+
+def spd_inverse(S):
+    """``S^-1`` of symmetric positive definite ``(..., n, n)`` matrices, through the Cholesky
+    factor (``S^-1 = L^-T L^-1``)."""
+    Li = whitening_matrix(S)
+    return jnp.einsum("...ki,...kj->...ij", Li, Li)
+
+
+def logdet_spd(S):
+    """``log det S`` of symmetric positive definite ``(..., n, n)`` matrices (``2 sum log
+    diag(L)``; NaN where ``S`` is not positive definite)."""
+    return 2.0 * jnp.sum(jnp.log(jnp.diagonal(cholesky(S), axis1=-2, axis2=-1)), -1)
 
 
 def cho_solve(L, b):

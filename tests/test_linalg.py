@@ -79,11 +79,51 @@ def test_batched_solver_programs_contain_no_lapack_call():
     )
     programs = {
         "hand_eye lm": lambda G, C: jc.hand_eye(G, C, method="lm"),
+        # the noise models that whiten by 6x6 covariances (robot_noise: one per pose, as a known
+        # noise=(N, 6, 6) gives)
+        "hand_eye full": lambda G, C: jc.hand_eye(G, C, noise_model="full"),
+        "hand_eye robot_noise": lambda G, C: jc.hand_eye(G, C, robot_noise=(1e-3, 0.1)),
         "solve_axyb lm": lambda G, C: jc.solve_axyb(C, jc.lie.se3.inverse(G), method="lm"),
     }
     for name, fn in programs.items():
-        text = jax.jit(fn).lower(prob.T_base_gripper, prob.T_cam_target).as_text()
-        assert "lapack" not in text.lower(), name
+        found = _lapack_calls(fn, (prob.T_base_gripper, prob.T_cam_target))
+        assert not found, (name, found)
+    # "auto" tests for correlated components from 50 poses on (a likelihood-ratio test, whitening)
+    big = jc.sim.hand_eye_problem(
+        jax.random.PRNGKey(1), n_poses=50, rotation_noise=1e-3, translation_noise=1e-3, shape=(2,)
+    )
+    assert not _lapack_calls(jc.hand_eye, (big.T_base_gripper, big.T_cam_target))
+
+
+def test_study_noise_harness_is_free_of_lapack():
+    """The issue-14 harness runs vmapped over hundreds of cells: simulation, bound, oracle fit."""
+    cam = jc.study.camera_noise_covariance(1e-3, 0.3, 3.0)
+    robot = jc.study.robot_noise_covariance(5e-4, 0.3)
+
+    def harness(key):
+        cells = jc.study.hand_eye_cells(key, 3, n_poses=6, camera_cov=cam, robot_cov=robot)
+        crb = jc.study.cells_crb(cells)
+        fit = jax.vmap(jc.study.crb_weighted_fit, in_axes=(0, 0, 0, 0, 0))
+        return crb.covariance, fit(
+            cells.X, cells.Y, cells.T_base_gripper, cells.T_cam_target, crb.residual_covariance
+        )
+
+    assert not _lapack_calls(harness, (jax.random.PRNGKey(0),))
+
+
+def test_batched_cholesky_inverse_and_logdet_match_numpy():
+    rng = np.random.default_rng(3)
+    A = rng.normal(size=(4, 2, 6, 6))
+    S = A @ np.swapaxes(A, -1, -2) + 0.1 * np.eye(6)
+    np.testing.assert_allclose(np.asarray(la.cholesky(S)), np.linalg.cholesky(S), atol=1e-13)
+    inv = np.linalg.inv(S)
+    np.testing.assert_allclose(np.asarray(la.spd_inverse(S)), inv, atol=1e-12 * np.abs(inv).max())
+    np.testing.assert_allclose(np.asarray(la.logdet_spd(S)), np.linalg.slogdet(S)[1], atol=1e-12)
+    W = np.asarray(la.whitening_matrix(S))
+    np.testing.assert_allclose(np.triu(W, 1), 0.0)  # lower triangular
+    np.testing.assert_allclose(np.swapaxes(W, -1, -2) @ W, inv, atol=1e-12 * np.abs(inv).max())
+    M = rng.normal(size=(5, 3, 3))
+    np.testing.assert_allclose(np.asarray(la.det3(M)), np.linalg.det(M), atol=1e-13)
 
 
 # -- every public vmapped program of the geometry fits and the simulators

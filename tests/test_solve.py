@@ -264,3 +264,25 @@ def test_rank_counting_median_equals_numpys_nanmedian():
         with np.errstate(all="ignore"), pytest.warns(RuntimeWarning):
             expected = np.nanmedian(x, axis=0)
         np.testing.assert_array_equal(np.asarray(f(jnp.asarray(x))), expected)
+
+
+def test_float_options_and_unit_compile_nothing_new():
+    # rtol/atol/rank_tol/robust_threshold are run-time arrays and the unit a label set outside the
+    # program (issue 19): changing them reuses the compiled solve, and the new values take effect.
+    from jaxcal.solve import _least_squares
+
+    Q = measure(jax.random.PRNGKey(11))
+    Q_out = Q + jnp.where((jnp.arange(N_POINTS) % 5 == 0)[:, None], 0.5, 0.0)
+    first = solve_points(Q_out, robust="huber", robust_threshold=0.05, rank_tol=1e-12)
+    programs = _least_squares._solve._cached._cache_size()
+    other = solve_points(
+        Q_out, robust="huber", robust_threshold=0.005, rank_tol=0.5, rtol=1e-10, unit="m"
+    )
+    assert _least_squares._solve._cached._cache_size() == programs
+    assert other.unit == "m" and first.unit == ""
+    # rank_tol 0.5 of the unit-scaled information counts weak directions as undetermined
+    assert int(first.rank) == 6 and int(other.rank) < 6
+    # a threshold below the noise (0.01 per component) down-weights clean blocks too
+    assert np.sum(np.asarray(other.robust_weights) < 1) > np.sum(
+        np.asarray(first.robust_weights) < 1
+    )

@@ -409,9 +409,8 @@ def block_weights(wr2, wt2):
 def whitening(cov, mask):
     """``(N, 6, 6)`` whitening matrices ``L_i^-1`` (``cov_i = L_i L_i^T``, Cholesky) of per-pose
     residual covariances ``(N, 6, 6)``, zero for the poses outside ``mask``."""
-    eye = jnp.eye(6, dtype=cov.dtype)
-    L = jnp.linalg.cholesky(cov + 1e-300 * eye)
-    Li = jax.scipy.linalg.solve_triangular(L, jnp.broadcast_to(eye, cov.shape), lower=True)
+    # Plain-jnp Cholesky: a batched LAPACK call here can deadlock on a small CPU (README).
+    Li = la.whitening_matrix(cov + 1e-300 * jnp.eye(6, dtype=cov.dtype))
     return Li * mask.astype(cov.dtype)[:, None, None]
 
 

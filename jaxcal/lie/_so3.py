@@ -342,4 +342,4 @@ def is_rotation(R, tol: float = 1e-6):
     R = jnp.asarray(R)
     eye = jnp.eye(3, dtype=R.dtype)
     err = jnp.max(jnp.abs(jnp.swapaxes(R, -1, -2) @ R - eye), axis=(-2, -1))
-    return (err < tol) & (jnp.abs(jnp.linalg.det(R) - 1.0) < tol)
+    return (err < tol) & (jnp.abs(_linalg.det3(R) - 1.0) < tol)

@@ -18,6 +18,7 @@ shares live here and nowhere else:
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
@@ -27,7 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
 
-from .. import _checks
+from .. import _checks, _linalg as la
 from ..lie import _so3 as so3
 from . import _manifold, _robust, _status
 from ._covariance import RANK_TOL, covariance_from_information
@@ -203,13 +204,15 @@ def least_squares(
         noise_scale,
         noise_at,
         robust,
-        robust_threshold,
+        robust_threshold is not None,
         irls_steps,
         recentre,
         max_steps,
-        rtol,
-        atol,
-        rank_tol,
+    )
+    # The float thresholds are run-time values: a new tolerance compiles nothing new.
+    tols = _Tolerances(
+        *(jnp.asarray(v, out_shape.dtype) for v in (rtol, atol, rank_tol)),
+        jnp.asarray(0.0 if robust_threshold is None else robust_threshold, out_shape.dtype),
     )
     w = jnp.ones(out_shape.shape, out_shape.dtype) if weights is None else weights
     if _is_matrix_weights(w, out_shape.shape):
@@ -221,8 +224,10 @@ def least_squares(
     if jacobian is not None:
         normal_equations = _normal_from_jacobian(jacobian, m, p)
     sol = _solve(
-        residual_fn, normal_equations, x0, args, w, noise_floor, opts, names, dims, kinds, unit
+        residual_fn, normal_equations, x0, args, w, noise_floor, tols, opts, names, dims, kinds
     )
+    if unit:  # a label for summary(), set outside the compiled program
+        sol = dataclasses.replace(sol, unit=unit)
     if eager and int(sol.status_code) == _status.NONFINITE:
         raise ValueError(
             "least squares: residuals or solution not finite: check the data for NaN/inf and the "
@@ -266,8 +271,7 @@ def _full_whitening(r, mask, p, robust: bool, floor):
     S = jnp.einsum("n,ni,nj->ij", m, r, r) / dof
     fl = jnp.broadcast_to(jnp.asarray(floor, r.dtype), (d,))
     S = S + jnp.diag(fl * fl) + 1e-300 * jnp.eye(d, dtype=r.dtype)
-    L = jnp.linalg.cholesky(S)
-    return jax.scipy.linalg.solve_triangular(L, jnp.eye(d, dtype=r.dtype), lower=True)
+    return la.whitening_matrix(S)  # plain jnp: no batched LAPACK under vmap
 
 
 class _Options(NamedTuple):
@@ -278,13 +282,19 @@ class _Options(NamedTuple):
     noise_scale: str
     noise_at: str
     robust: str | None
-    robust_threshold: float | None
+    robust_threshold_given: bool
     irls_steps: int
     recentre: int
     max_steps: int
-    rtol: float
-    atol: float
-    rank_tol: float
+
+
+class _Tolerances(NamedTuple):
+    """The driver's float thresholds, passed as arrays (not compiled into the program)."""
+
+    rtol: jax.Array
+    atol: jax.Array
+    rank_tol: jax.Array
+    robust_threshold: jax.Array  # read only when _Options.robust_threshold_given
 
 
 def _tangent_jacobian(x_base, delta):
@@ -386,17 +396,26 @@ def _adapted(r, mask, p, groups, group_sig, floor, inv, adapt: str):
         return out
     S = jnp.einsum("n,ni,nj->ij", m, r, r) / nu + jnp.diag(fl * fl)
     dg = jnp.sqrt(jnp.diagonal(S))
-    _, logdet = jnp.linalg.slogdet(S / dg[:, None] / dg[None, :])
+    logdet = la.logdet_spd(S / dg[:, None] / dg[None, :])
     stat = -(nu - (2 * d + 5) / 6.0) * logdet
     full = stat > _chi2_critical(d * (d - 1) // 2)
-    L = jnp.linalg.cholesky(S)
-    Wf = jax.scipy.linalg.solve_triangular(L, jnp.eye(d, dtype=r.dtype), lower=True)
+    Wf = la.whitening_matrix(S)
     return jnp.where(full, Wf, jnp.diag(out))
 
 
 @eqx.filter_jit
 def _solve(
-    residual_fn, normal, x0, args, weights, noise_floor, opts: _Options, names, dims, kinds, unit
+    residual_fn,
+    normal,
+    x0,
+    args,
+    weights,
+    noise_floor,
+    tols: _Tolerances,
+    opts: _Options,
+    names,
+    dims,
+    kinds,
 ) -> Solution:
     (
         method,
@@ -406,14 +425,12 @@ def _solve(
         noise_scale,
         noise_at,
         robust,
-        robust_threshold,
+        robust_threshold_given,
         irls_steps,
         recentre,
         max_steps,
-        rtol,
-        atol,
-        rank_tol,
     ) = opts
+    rtol, atol, rank_tol, robust_threshold = tols
     p = sum(dims)
     out = jax.eval_shape(lambda x: jnp.asarray(residual_fn(x, args)), x0)
     r_shape = out.shape
@@ -480,7 +497,7 @@ def _solve(
     def robust_weights_at(x, w_all):
         r = jax.lax.stop_gradient(weighted(x, args, w_all)).reshape(n_blocks, block_dim)
         u = jnp.linalg.norm(r, axis=-1)
-        if robust_threshold is None:
+        if not robust_threshold_given:
             scale = _robust.robust_scale(jnp.where(row_live > 0, u, jnp.nan), block_dim)
             thr = _robust.DEFAULT_SCALE[robust] * scale * jnp.sqrt(block_dim)
         else:
@@ -610,7 +627,6 @@ def _solve(
         names=names,
         dims=dims,
         kinds=kinds,
-        unit=unit,
     )
 
 

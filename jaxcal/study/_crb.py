@@ -34,6 +34,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
+from .. import _linalg as la
 from ..lie import _se3 as se3, _so3 as so3
 from ..sim import hand_eye_problem
 from ..solve._least_squares import least_squares
@@ -99,7 +100,7 @@ def _gaussian(key: Array, cov: Float[Array, "... 6 6"], shape: tuple[int, ...]) 
     # Cholesky of a PSD matrix with zero rows: shift by a tiny ridge relative to its scale; an
     # all-zero covariance (an exact sensor) gives L = 0.
     scale = jnp.max(jnp.abs(cov), axis=(-2, -1), keepdims=True)
-    L = jnp.linalg.cholesky(cov + 1e-30 * jnp.where(scale > 0, scale, 1.0) * jnp.eye(6))
+    L = la.cholesky(cov + 1e-30 * jnp.where(scale > 0, scale, 1.0) * jnp.eye(6))
     L = jnp.where(scale > 0, L, 0.0)
     z = jax.random.normal(key, (*shape, 6), jnp.float64)
     return jnp.einsum("...ij,...j->...i", L, z)
@@ -322,12 +323,12 @@ def hand_eye_crb(
     if robot_cov is not None:
         SG = jnp.broadcast_to(jnp.asarray(robot_cov, jnp.float64), (n, 6, 6))
         S = S + JG @ SG @ jnp.swapaxes(JG, -1, -2)
-    W = jnp.linalg.inv(S)
+    W = la.spd_inverse(S)  # plain jnp: these run vmapped over cells (no batched LAPACK)
     F = jnp.einsum("nri,nrs,nsj->ij", J, W, J)
     F = 0.5 * (F + F.T)
     # Scale to unit diagonal before inverting: radians beside millimetres.
     d = 1.0 / jnp.sqrt(jnp.diagonal(F))
-    cov = d[:, None] * jnp.linalg.inv(d[:, None] * F * d[None, :]) * d[None, :]
+    cov = d[:, None] * la.spd_inverse(d[:, None] * F * d[None, :]) * d[None, :]
     cov = 0.5 * (cov + cov.T)
     cX = cov[:6, :6]
     return HandEyeCRB(cX, jnp.sqrt(jnp.diagonal(cX)), F, cov, S)
@@ -361,7 +362,7 @@ def crb_weighted_fit(
     """
     e2h = _eye_to_hand(setup)
     Tbg, C = jnp.asarray(T_base_gripper), jnp.asarray(T_cam_target)
-    L = jnp.linalg.cholesky(jnp.linalg.inv(jnp.asarray(residual_cov)))  # S^-1 = L L^T
+    W = la.whitening_matrix(jnp.asarray(residual_cov))  # W^T W = S^-1
     X0 = jnp.asarray(X0)
     if Y0 is None:
         G = jnp.where(e2h, se3.inverse(Tbg), Tbg)
@@ -373,13 +374,13 @@ def crb_weighted_fit(
         zero = jnp.zeros(24, X0.dtype)
         return jax.vmap(lambda T, Cm: _residual(zero, x["X"].T, x["Y"].T, T, Cm, e2h))(G_, C_)
 
-    # Whitened blocks L^T r_i (so |L^T r|^2 = r^T S^-1 r); the weights are known: no noise scale.
+    # Whitened blocks W r_i (so |W r|^2 = r^T S^-1 r); the weights are known: no noise scale.
     sol = least_squares(
         residual,
         {"X": Pose(X0), "Y": Pose(jnp.asarray(Y0))},
         (Tbg, C),
         method="gn",
-        weights=jnp.swapaxes(L, -1, -2),
+        weights=W,
         noise="known",
         recentre=0,
         max_steps=steps,

@@ -14,6 +14,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .. import _linalg as la
 from ..lie import _se3 as se3, _so3 as so3
 
 
@@ -27,14 +28,15 @@ class Selection(NamedTuple):
 
 
 def _logdet(M):
-    sign, val = jnp.linalg.slogdet(M)
-    return jnp.where(sign > 0, val, -jnp.inf)
+    # M is symmetric positive semi-definite here; Cholesky in plain jnp (no batched LAPACK).
+    val = la.logdet_spd(M)
+    return jnp.where(jnp.isfinite(val), val, -jnp.inf)
 
 
 @jax.jit
 def _gains(M, blocks):
     # log det(M + J^T J) - log det M = log det(I + J M^-1 J^T) (matrix determinant lemma).
-    Minv = jnp.linalg.inv(M)
+    Minv = la.spd_inverse(M)
     S = jnp.eye(blocks.shape[1]) + jnp.einsum("nip,pq,njq->nij", blocks, Minv, blocks)
     return jax.vmap(_logdet)(S)
 
