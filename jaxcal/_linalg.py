@@ -299,7 +299,7 @@ def spd_inverse(S):
     """``S^-1`` of symmetric positive definite ``(..., n, n)`` matrices, through the Cholesky
     factor (``S^-1 = L^-T L^-1``)."""
     Li = whitening_matrix(S)
-    return jnp.einsum("...ki,...kj->...ij", Li, Li)
+    return jnp.sum(Li[..., :, :, None] * Li[..., :, None, :], -3)  # broadcast, not tiny dots
 
 
 def logdet_spd(S):

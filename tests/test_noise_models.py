@@ -174,3 +174,47 @@ def test_bad_noise_options_raise(hand_eye_problem_mm, kwargs, match):
     p = hand_eye_problem_mm(11, 12)
     with pytest.raises(ValueError, match=match):
         jc.hand_eye(p.T_base_gripper, p.T_cam_target, **kwargs)
+
+
+def test_robot_noise_estimate_recovers_the_simulated_variances():
+    """The robot's rotation noise, estimated jointly with the camera's per-axis variances (Fisher
+    scoring on the residuals' covariances ``diag(c) + s_r^2 J_i^R J_i^R^T``), on residuals drawn
+    from the true model (camera 0.05 deg, 0.3/0.3/0.9 mm; robot 0.0005 rad, 0.3 mm) at an
+    eye-to-hand cell's poses; 1500 poses, so the estimate is within a few percent."""
+    from jaxcal.handeye import _axxb_pose as pose_form, _motions as mo
+
+    n = 1500
+    cells = jc.study.hand_eye_cells(
+        jax.random.PRNGKey(5),
+        1,
+        setup="eye_to_hand",
+        n_poses=n,
+        camera_cov=np.eye(6),
+        robot_cov=np.eye(6),
+    )
+    G = mo.robot_poses(jnp.asarray(cells.T_base_gripper_true[0]), True)
+    C = jnp.asarray(cells.T_cam_target_true[0])
+    J = pose_form.robot_jacobians(jnp.asarray(cells.X[0]), jnp.asarray(cells.Y[0]), G, C, True)
+    c_true = np.array([np.radians(0.05) ** 2] * 3 + [0.09, 0.09, 0.81])
+    s_true = np.array([5e-4, 0.3])
+    S = np.diag(c_true) + np.asarray(pose_form.robot_covariances(None, None, G, C, s_true, True, J))
+    z = np.random.default_rng(6).normal(size=(n, 6))
+    r = np.einsum("nij,nj->ni", np.linalg.cholesky(S), z)
+    c, s = jax.jit(pose_form.estimated_robot_noise)(jnp.asarray(r), J, jnp.ones(n))
+    assert abs(float(s[0]) / s_true[0] - 1) < 0.1, s
+    # The robot's isotropic translation noise is the same in the camera frame at every pose:
+    # it is counted in the camera's translation variances.
+    np.testing.assert_allclose(np.asarray(c)[3:], c_true[3:] + s_true[1] ** 2, rtol=0.12)
+    np.testing.assert_allclose(np.asarray(c)[:3], c_true[:3], rtol=0.15)
+
+
+def test_auto_noise_model_rule():
+    from jaxcal.handeye._axxb import AUTO_ROBOT, resolve_noise_model
+
+    assert resolve_noise_model("auto", AUTO_ROBOT, robot_side=True) == "robot"
+    assert resolve_noise_model("auto", AUTO_ROBOT - 1, robot_side=True) == "auto"
+    assert resolve_noise_model("auto", 25, robot_side=False) == "auto"
+    assert resolve_noise_model("auto", 60, robot_side=None) == "auto_full"
+    A = jc.lie.se3.exp(jnp.asarray(np.random.default_rng(0).normal(size=(6, 6))))
+    with pytest.raises(ValueError, match="needs the robot poses"):
+        jc.solve_axxb(A, A, noise_model="robot")

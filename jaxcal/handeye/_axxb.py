@@ -222,7 +222,7 @@ def _hand_eye_one(T_bg, C, valid, noise, threshold, key, closed, eye_to_hand, li
             outliers = valid & ~inliers
         else:  # robust="auto"'s screen (the caller clears it for robust=None)
             # Per-pose covariances (given, or the robot's share): screened whitened.
-            if cfg.noise_kind == "covariance" or cfg.robot_known:
+            if cfg.noise_kind in ("covariance", "robot") or cfg.robot_known:
                 z = fit.whitened
             else:
                 z = _target_frame_residuals(X, Y, G, C)
@@ -499,28 +499,43 @@ def _pad(T, n_to):
     return np.concatenate([T, eye], axis=-3)
 
 
-NOISE_MODELS = ("auto", "isotropic", "per_axis", "full")
+NOISE_MODELS = ("auto", "isotropic", "per_axis", "full", "robot")
 # noise_model="auto": one rotation and one translation variance, split per axis where Bartlett's
 # test on the residuals rejects equal variances, and from AUTO_FULL poses on a full 6x6 covariance
-# where the test of uncorrelated axes rejects them (docs/handeye.md, 'Noise models').
+# where the test of uncorrelated axes rejects them (docs/handeye.md, 'Noise models'). hand_eye
+# eye-to-hand from AUTO_ROBOT poses on: "robot" (the robot poses' noise estimated too). There the
+# robot's noise reaches the camera frame through the moving camera-to-gripper transform, so no
+# constant camera covariance absorbs it (200 simulated cells, 0.0005 rad / 0.3 mm robot noise:
+# median X error 0.915x -> 0.86x the best closed form with the robot's share modelled);
+# eye-in-hand it enters through the constant X and per-axis camera variances absorb most of it.
 AUTO_FULL = 50
+AUTO_ROBOT = 12
 
 
-def resolve_noise_model(noise_model: str, n: int) -> str:
-    """The estimated noise model for ``n`` poses (``"auto"`` resolved by its rule)."""
+def resolve_noise_model(noise_model: str, n: int, robot_side: bool | None = None) -> str:
+    """The estimated noise model for ``n`` poses (``"auto"`` resolved by its rule).
+    ``robot_side``: whether the robot is eye-to-hand's (True) or eye-in-hand's (False) in
+    hand_eye's pose form; ``None`` where the solver has no robot-noise model (motions, AX=YB)."""
     if noise_model not in NOISE_MODELS:
         raise ValueError(f"noise_model must be one of {NOISE_MODELS}, got {noise_model!r}")
+    if noise_model == "robot" and robot_side is None:
+        raise ValueError(
+            "noise_model='robot' needs the robot poses (jaxcal.hand_eye); this solver has "
+            "'auto', 'isotropic', 'per_axis' and 'full'"
+        )
     if noise_model != "auto":
         return noise_model
+    if robot_side and n >= AUTO_ROBOT:
+        return "robot"
     return "auto_full" if n >= AUTO_FULL else "auto"
 
 
-def _noise_spec(noise, noise_model, n, n_pad, traced, allow_covariance):
+def _noise_spec(noise, noise_model, n, n_pad, traced, allow_covariance, robot_side=None):
     """``(kind, camera noise)`` for the jitted core: ``("sigmas", (6,))`` standard deviations of
     the camera-frame residual, ``("covariance", (n_pad, 6, 6))``, or an estimated model with a
     placeholder."""
     if noise is None:
-        return resolve_noise_model(noise_model, n), np.ones(6)
+        return resolve_noise_model(noise_model, n, robot_side), np.ones(6)
     shape = np.shape(noise)
     if shape not in ((2,), (6,), (6, 6), (n, 6, 6)):
         raise ValueError(
@@ -587,7 +602,11 @@ def _run(
     ones = np.ones(2)
     n = P.shape[-3]
     n_pad = n if (traced or cfg.ransac) else bucket_size(n, single=np.ndim(P) == 3)
-    kind, camera_noise = _noise_spec(noise, noise_model, n, n_pad, traced, allow_covariance)
+    # hand_eye's pose form (the one that allows covariances) models the robot poses' noise too.
+    robot_side = bool(eye_to_hand) if allow_covariance else None
+    kind, camera_noise = _noise_spec(
+        noise, noise_model, n, n_pad, traced, allow_covariance, robot_side
+    )
     # robust="auto" runs the robust=None program first (the same compiled one).
     auto = cfg.robust == "auto"
     cfg = cfg._replace(
@@ -847,8 +866,11 @@ def hand_eye(
             ``s^2``.
         noise_model: the estimated noise (``method="lm"``): ``"auto"`` (default: isotropic unless
             Bartlett's test on the residuals rejects equal per-axis variances, then per axis; from
-            50 poses on also a full 6x6 covariance where the components are correlated),
-            ``"isotropic"``, ``"per_axis"``, ``"full"`` (docs/handeye.md, 'Noise models').
+            50 poses on also a full 6x6 covariance where the components are correlated;
+            eye-to-hand from 12 poses on ``"robot"``), ``"isotropic"``, ``"per_axis"``,
+            ``"full"``, ``"robot"`` (the camera's per-axis variances and the robot poses' rotation
+            noise estimated jointly, each pose whitened by its own covariance; docs/handeye.md,
+            'Noise models').
         robot_noise: ``(sigma_rot, sigma_trans)`` of ``T_base_gripper`` (``R Exp(e)``, ``t + e``):
             the robot poses' noise enters each pose's covariance to first order (errors in
             variables, marginalised), the camera's per-axis noise estimated unless ``noise``.

@@ -414,12 +414,10 @@ def whitening(cov, mask):
     return Li * mask.astype(cov.dtype)[:, None, None]
 
 
-def robot_covariances(X, Y, G, C, robot_noise, eye_to_hand):
-    """``(N, 6, 6)`` covariance that the robot's own pose noise adds to each camera-frame residual
-    (to first order): ``J_i S_G J_i^T`` with ``J_i`` the residual's derivative with respect to the
-    robot pose ``T_base_gripper Exp(e)`` (``G Exp(e)`` eye-in-hand, ``Exp(-e) G`` eye-to-hand where
-    ``G`` is its inverse) and ``S_G = diag(s_r^2 I, s_t^2 I)`` (isotropic, so a base-frame
-    translation noise is the same)."""
+def robot_jacobians(X, Y, G, C, eye_to_hand):
+    """``(N, 6, 6)`` derivatives of the camera-frame residuals with respect to the robot pose
+    ``T_base_gripper Exp(e)`` (``G Exp(e)`` eye-in-hand, ``Exp(-e) G`` eye-to-hand where ``G`` is
+    its inverse), ``e = [rotation, translation]``."""
     from ..lie import _se3 as se3
 
     def one(Gi, Ci):
@@ -430,9 +428,77 @@ def robot_covariances(X, Y, G, C, robot_noise, eye_to_hand):
 
         return jax.jacfwd(r)(jnp.zeros(6, G.dtype))
 
-    J = jax.vmap(one)(G, C)
+    return jax.vmap(one)(G, C)
+
+
+def robot_covariances(X, Y, G, C, robot_noise, eye_to_hand, J=None):
+    """``(N, 6, 6)`` covariance that the robot's own pose noise adds to each camera-frame residual
+    (to first order): ``J_i S_G J_i^T`` with ``J_i`` from :func:`robot_jacobians` (or given) and
+    ``S_G = diag(s_r^2 I, s_t^2 I)`` (isotropic, so a base-frame translation noise is the same)."""
+    J = robot_jacobians(X, Y, G, C, eye_to_hand) if J is None else J
     s = jnp.concatenate([jnp.full(3, robot_noise[0] ** 2), jnp.full(3, robot_noise[1] ** 2)])
     return jnp.einsum("nik,k,njk->nij", J, s.astype(G.dtype), J)
+
+
+def estimated_robot_noise(r, J, mask, iterations: int = 3):
+    """``(c, (s_r, 0))``: the camera's per-axis variances ``c`` ``(6,)`` and the robot poses'
+    rotation noise ``s_r``, from residuals ``r`` ``(N, 6)`` with robot Jacobians ``J`` ``(N, 6,
+    6)``: the residual covariances are ``S_i = diag(c) + s_r^2 A_i`` (``A_i = J_i^R J_i^R^T``, the
+    rotation columns), linear in the 7 variances. The robot's isotropic translation noise reaches
+    the camera frame as ``R e_t``, the same isotropic variance at every pose, so it is part of
+    ``c`` (it cannot be told apart, and only the sum weighs). Started by the method of moments on
+    the diagonals (each component's equations scaled by its mean square), then ``iterations``
+    Fisher-scoring steps of the Gaussian likelihood (every entry of ``r_i r_i^T`` counts: the
+    rotation-translation correlation that a robot rotation leaves through the lever arms is what
+    tells it from the camera's noise). Variances clamped (``c`` at 1e-3 of its component's mean
+    square, ``s_r^2`` at 0), ridged Cholesky solves: differentiable."""
+    m = mask.astype(r.dtype)
+    n = jnp.maximum(jnp.sum(m), 1.0)
+    sq = r * r
+    v = jnp.maximum(jnp.sum(m[:, None] * sq, 0) / n, 1e-300)  # (6,) scale of each component
+    eye6, eye7 = jnp.eye(6, dtype=r.dtype), jnp.eye(7, dtype=r.dtype)
+    A = jnp.sum(J[:, :, None, :3] * J[:, None, :, :3], -1)
+    # Method of moments on the diagonals, in units of each component's mean square.
+    a = jnp.diagonal(A, axis1=-2, axis2=-1) / v * m[:, None]
+    y = (sq / v) * m[:, None]
+    na = jnp.sqrt(jnp.sum(a * a)) + 1e-300
+    a = a / na
+    N = jnp.zeros((7, 7), r.dtype).at[:6, :6].set(n * eye6)
+    N = N.at[:6, 6].set(jnp.sum(a, 0)).at[6, :6].set(jnp.sum(a, 0)).at[6, 6].set(jnp.sum(a * a))
+    g = jnp.concatenate([jnp.sum(y, 0), jnp.sum(a * y)[None]])
+    th = la.spd_solve(N + 1e-9 * jnp.trace(N) * eye7, g)
+    c = jnp.maximum(th[:6], 1e-3) * v
+    s_r2 = jnp.maximum(th[6] / na, 0.0)
+    # Fisher scoring in variables of size ~1: c / v and s_r2 * ka (ka: A's mean diagonal / v).
+    ka = jnp.maximum(
+        jnp.sum(m[:, None] * jnp.diagonal(A, axis1=-2, axis2=-1) / v) / (6 * n), 1e-300
+    )
+    k = jnp.concatenate([v, (1.0 / ka)[None]])
+
+    def mm(P, Q):  # (N, 6, 6) products as broadcast sums: tiny batched dots are slow on CPU
+        return jnp.sum(P[:, :, :, None] * Q[:, None, :, :], 2)
+
+    for _ in range(iterations):
+        P = la.spd_inverse(c[None, :, None] * eye6 + s_r2 * A)
+        u = jnp.sum(P * r[:, None, :], -1)
+        PA = mm(P, A)
+        # score_j = 1/2 sum_i (r^T P D_j P r - tr(P D_j)); Fisher F_jl = 1/2 sum_i tr(P D_j P D_l)
+        # (P, A symmetric: tr(P A) = sum(P * A), (P A P)_kk = sum_j (P A)_kj P_kj).
+        s_c = 0.5 * jnp.sum(m[:, None] * (u * u - jnp.diagonal(P, axis1=-2, axis2=-1)), 0)
+        s_a = 0.5 * jnp.sum(m[:, None, None] * (u[:, :, None] * u[:, None, :] - P) * A)
+        F_cc = 0.5 * jnp.sum(m[:, None, None] * P * P, 0)
+        F_ca = 0.5 * jnp.sum(m[:, None] * jnp.sum(PA * P, -1), 0)
+        F_aa = 0.5 * jnp.sum(m[:, None, None] * PA * jnp.swapaxes(PA, -1, -2))
+        F = jnp.zeros((7, 7), r.dtype).at[:6, :6].set(F_cc)
+        F = F.at[:6, 6].set(F_ca).at[6, :6].set(F_ca).at[6, 6].set(F_aa)
+        Fz = k[:, None] * F * k[None, :]
+        step = k * la.spd_solve(Fz + 1e-9 * jnp.trace(Fz) * eye7, k * jnp.append(s_c, s_a))
+        c = jnp.maximum(c + step[:6], 1e-3 * v)
+        s_r2 = jnp.maximum(s_r2 + step[6], 0.0)
+    # A variance clamped to 0 stays exactly 0: a 1e-300 floor would make every product with it
+    # subnormal, and subnormal arithmetic is slow on x86.
+    s_r = jnp.where(s_r2 > 0, jnp.sqrt(jnp.where(s_r2 > 0, s_r2, 1.0)), 0.0)
+    return c, jnp.stack([s_r, jnp.zeros_like(s_r)])
 
 
 def _camera_part(r, mask, robot_cov, floor):
@@ -502,7 +568,9 @@ def start_weights(
 
     ``noise_kind``: ``"sigmas"`` (``noise`` the 6 known standard deviations of the camera-frame
     residual), ``"covariance"`` (``noise`` ``(N, 6, 6)`` known covariances), or a key of
-    :data:`NOISE_MODELS` (estimated). With ``robot_known``, ``robot_noise = (s_r, s_t)`` of the
+    :data:`NOISE_MODELS` (estimated), or ``"robot"``: the robot's ``(s_r, s_t)`` estimated too
+    (:func:`estimated_robot_noise`) and used as a known one. With ``robot_known``, ``robot_noise =
+    (s_r, s_t)`` of the
     robot poses enters each pose's covariance to first order (errors in variables marginalised:
     ``S_i = S_C + J_i S_G J_i^T`` at the start), the camera's per-axis variances estimated from the
     start residuals unless known, and the whitened problem solved once (``noise="estimate"`` then
@@ -511,10 +579,15 @@ def start_weights(
     m = mask.astype(G.dtype)
     scale = mo.length_scale(C[:, :3, 3])
     floor = jnp.array([1e-9] * 3 + [1e-9] * 3, G.dtype) * jnp.array([1.0] * 3 + [scale] * 3)
-    if robot_known:
-        robot_cov = robot_covariances(X0, Y0, G, C, robot_noise, eye_to_hand)
+    if robot_known or noise_kind == "robot":
+        J = robot_jacobians(X0, Y0, G, C, eye_to_hand)
+        if not robot_known:  # both estimated from the start's residuals, jointly
+            var, robot_noise = estimated_robot_noise(camera_residuals(X0, Y0, G, C), J, mask)
+        robot_cov = robot_covariances(X0, Y0, G, C, robot_noise, eye_to_hand, J)
         if noise_kind == "covariance":
             cam = noise
+        elif not robot_known:
+            cam = jnp.broadcast_to(jnp.diag(jnp.maximum(var, floor**2)), robot_cov.shape)
         else:
             var = (
                 noise**2
