@@ -440,6 +440,14 @@ def robot_covariances(X, Y, G, C, robot_noise, eye_to_hand, J=None):
     return jnp.einsum("nik,k,njk->nij", J, s.astype(G.dtype), J)
 
 
+# The camera's estimated variance of a component is kept above this fraction of the component's
+# mean square: with 25 poses the likelihood's optimum sometimes gives the robot's lever-arm share
+# all of a component, and the camera variance at 0 weights that component by the robot share
+# alone, far too much at poses where it is small (6 % of 200 simulated cells, errors 4-30x
+# their bound).
+C_FLOOR = 0.25
+
+
 def estimated_robot_noise(r, J, mask, iterations: int = 3):
     """``(c, (s_r, 0))``: the camera's per-axis variances ``c`` ``(6,)`` and the robot poses'
     rotation noise ``s_r``, from residuals ``r`` ``(N, 6)`` with robot Jacobians ``J`` ``(N, 6,
@@ -467,7 +475,7 @@ def estimated_robot_noise(r, J, mask, iterations: int = 3):
     N = N.at[:6, 6].set(jnp.sum(a, 0)).at[6, :6].set(jnp.sum(a, 0)).at[6, 6].set(jnp.sum(a * a))
     g = jnp.concatenate([jnp.sum(y, 0), jnp.sum(a * y)[None]])
     th = la.spd_solve(N + 1e-9 * jnp.trace(N) * eye7, g)
-    c = jnp.maximum(th[:6], 1e-3) * v
+    c = jnp.maximum(th[:6], C_FLOOR) * v
     s_r2 = jnp.maximum(th[6] / na, 0.0)
     # Fisher scoring in variables of size ~1: c / v and s_r2 * ka (ka: A's mean diagonal / v).
     ka = jnp.maximum(
@@ -493,7 +501,7 @@ def estimated_robot_noise(r, J, mask, iterations: int = 3):
         F = F.at[:6, 6].set(F_ca).at[6, :6].set(F_ca).at[6, 6].set(F_aa)
         Fz = k[:, None] * F * k[None, :]
         step = k * la.spd_solve(Fz + 1e-9 * jnp.trace(Fz) * eye7, k * jnp.append(s_c, s_a))
-        c = jnp.maximum(c + step[:6], 1e-3 * v)
+        c = jnp.maximum(c + step[:6], C_FLOOR * v)
         s_r2 = jnp.maximum(s_r2 + step[6], 0.0)
     # A variance clamped to 0 stays exactly 0: a 1e-300 floor would make every product with it
     # subnormal, and subnormal arithmetic is slow on x86.
