@@ -185,13 +185,20 @@ def fit(
             sol.noise_variance,
         )
         code, steps = sol.status_code, sol.num_steps
+        if sol.weights.ndim == 2:
+            # The unweighted residuals from the driver's weighted ones (per-component weights):
+            # no second evaluation of the residual.
+            live = sol.weights > 0
+            residuals = jnp.where(live, sol.residuals / jnp.where(live, sol.weights, 1.0), 0.0)
+        else:  # whitening matrices (noise_model "full")
+            residuals = residual_fn(tuple(Pose(T) for T in x), data)
     else:
         r0 = residual_fn(tuple(Pose(T) for T in x), data)
         w = known_weights(noise, x[0].dtype) if noise is not None else noise_weights(r0, p, floor_t)
         cov, std, rank, cond, s2 = linearised(residual_fn, x, data, w, noise is not None)
         code = jnp.where(rank < p, _status.RANK_DEFICIENT, _status.OK)
         steps = 0
-    residuals = residual_fn(tuple(Pose(T) for T in x), data)
+        residuals = r0
     return x, cov, std, rank, cond, s2, steps, code, residuals
 
 
