@@ -458,8 +458,8 @@ def estimated_robot_noise(r, J, mask, iterations: int = 3):
     the diagonals (each component's equations scaled by its mean square), then ``iterations``
     Fisher-scoring steps of the Gaussian likelihood (every entry of ``r_i r_i^T`` counts: the
     rotation-translation correlation that a robot rotation leaves through the lever arms is what
-    tells it from the camera's noise). Variances clamped (``c`` at 1e-3 of its component's mean
-    square, ``s_r^2`` at 0), ridged Cholesky solves: differentiable."""
+    tells it from the camera's noise). Variances clamped (``c`` at :data:`C_FLOOR` of its
+    component's mean square, ``s_r^2`` at 0), ridged Cholesky solves: differentiable."""
     m = mask.astype(r.dtype)
     n = jnp.maximum(jnp.sum(m), 1.0)
     sq = r * r
