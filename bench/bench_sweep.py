@@ -101,6 +101,12 @@ def main(n_problems: int = N_PROBLEMS, n_loop: int = 300) -> None:
     sp_rate = n_scipy / (time.perf_counter() - t0)
 
     jax_err = np.median(np.asarray(sweep.translation_error))
+    # The loops' medians are over their own (smaller) samples: jaxcal on the same problems too.
+    Gs = np.stack([np.asarray(d[0][0]) for d in data[:n_scipy]])
+    Cs = np.stack([np.asarray(d[0][1]) for d in data[:n_scipy]])
+    Xs = np.stack([np.asarray(d[1]) for d in data[:n_scipy]])
+    same = np.linalg.norm(np.asarray(solve_lm((Gs, Cs)).X)[:, :3, 3] - Xs[:, :3, 3], axis=-1)
+    cv_same = np.median(cv_err[:n_scipy])
     print(
         f"{n_problems} eye-in-hand problems x {N_POSES} poses, noise 0.1 deg / 0.5 mm, "
         f"{jax.local_device_count()} device(s)"
@@ -114,6 +120,10 @@ def main(n_problems: int = N_PROBLEMS, n_loop: int = 300) -> None:
     print(
         f"{'scipy least_squares lm, loop':<34} {sp_rate:12.1f} {sp_rate / cv_rate:13.2f} "
         f"{np.median(sp_err):22.4f}"
+    )
+    print(
+        f"(median error on scipy's {n_scipy} problems: jaxcal {np.median(same):.4f}, cv2 PARK "
+        f"{cv_same:.4f}, scipy {np.median(sp_err):.4f} mm)"
     )
     print(
         f"(compile + first 1024-problem sweep: {compile_s:.1f} s; loops timed on {n_loop} "
