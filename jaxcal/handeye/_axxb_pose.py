@@ -17,6 +17,7 @@ import jax.numpy as jnp
 
 from .. import _linalg as la
 from ..solve import Pose, _status, least_squares
+from ..solve._least_squares import unweighted_residuals
 from . import _axxb_closed as cf, _axxb_stats as stats, _motions as mo
 
 NUM_PARAMS = 12
@@ -483,13 +484,10 @@ def estimated_robot_noise(r, J, mask, iterations: int = 3):
     )
     k = jnp.concatenate([v, (1.0 / ka)[None]])
 
-    def mm(P, Q):  # (N, 6, 6) products as broadcast sums: tiny batched dots are slow on CPU
-        return jnp.sum(P[:, :, :, None] * Q[:, None, :, :], 2)
-
     for _ in range(iterations):
         P = la.spd_inverse(c[None, :, None] * eye6 + s_r2 * A)
         u = jnp.sum(P * r[:, None, :], -1)
-        PA = mm(P, A)
+        PA = mo.mm(P, A)  # unrolled: tiny batched dots are slow on CPU
         # score_j = 1/2 sum_i (r^T P D_j P r - tr(P D_j)); Fisher F_jl = 1/2 sum_i tr(P D_j P D_l)
         # (P, A symmetric: tr(P A) = sum(P * A), (P A P)_kk = sum_j (P A)_kj P_kj).
         s_c = 0.5 * jnp.sum(m[:, None] * (u * u - jnp.diagonal(P, axis1=-2, axis2=-1)), 0)
@@ -674,11 +672,8 @@ def refine(
         **kw,
     )
     X, Y = sol.x["X"], sol.x["Y"]
-    if sol.weights.ndim == 2:
-        # The unweighted residuals, recovered from the driver's weighted ones (no evaluation).
-        live = sol.weights > 0
-        res = jnp.where(live, sol.residuals / jnp.where(live, sol.weights, 1.0), 0.0)
-    else:
+    res = unweighted_residuals(sol)
+    if res is None:  # whitening matrices
         res = mo.pose_residuals(X, Y, G, C)
     # Over the measurements used: a robust loss's rejected ones (weight < 0.1) left out.
     used = mask if robust is None else mask * (jax.lax.stop_gradient(sol.robust_weights) >= 0.1)

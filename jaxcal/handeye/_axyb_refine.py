@@ -18,7 +18,7 @@ from .. import _checks, _linalg as la
 from ..lie import _se3 as se3, _so3 as so3
 from ..solve import _status
 from ..solve._covariance import RANK_TOL, covariance_from_information
-from ..solve._least_squares import least_squares
+from ..solve._least_squares import least_squares, unweighted_residuals
 from ..solve._manifold import Pose
 from ._axxb_pose import NOISE_MODELS
 from ._result import CalibrationResult
@@ -185,12 +185,8 @@ def fit(
             sol.noise_variance,
         )
         code, steps = sol.status_code, sol.num_steps
-        if sol.weights.ndim == 2:
-            # The unweighted residuals from the driver's weighted ones (per-component weights):
-            # no second evaluation of the residual.
-            live = sol.weights > 0
-            residuals = jnp.where(live, sol.residuals / jnp.where(live, sol.weights, 1.0), 0.0)
-        else:  # whitening matrices (noise_model "full")
+        residuals = unweighted_residuals(sol)  # no second evaluation of the residual
+        if residuals is None:  # whitening matrices (noise_model "full")
             residuals = residual_fn(tuple(Pose(T) for T in x), data)
     else:
         r0 = residual_fn(tuple(Pose(T) for T in x), data)

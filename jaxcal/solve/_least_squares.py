@@ -630,6 +630,16 @@ def _solve(
     )
 
 
+def unweighted_residuals(sol: Solution):
+    """The residuals at the estimate before weighting, recovered from ``sol.residuals`` and
+    ``sol.weights`` without evaluating the residual again (0 where a weight is 0), or ``None`` when
+    the weights are whitening matrices (evaluate the residual then)."""
+    if jnp.ndim(sol.weights) != jnp.ndim(sol.residuals):
+        return None
+    live = sol.weights > 0
+    return jnp.where(live, sol.residuals / jnp.where(live, sol.weights, 1.0), 0.0)
+
+
 def raise_for_status(sol: Solution, what: str = "solve") -> Solution:
     """Eager helper: raise ``ValueError`` with the status message unless the solve is ok."""
     code = np.asarray(sol.status_code)
