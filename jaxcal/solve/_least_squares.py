@@ -210,9 +210,13 @@ def least_squares(
         max_steps,
     )
     # The float thresholds are run-time values: a new tolerance compiles nothing new.
+    # numpy for plain numbers: equinox traces numpy arrays too, and an eager jnp.asarray would be
+    # a device dispatch of its own per call.
     tols = _Tolerances(
-        *(jnp.asarray(v, out_shape.dtype) for v in (rtol, atol, rank_tol)),
-        jnp.asarray(0.0 if robust_threshold is None else robust_threshold, out_shape.dtype),
+        *(
+            v if isinstance(v, jax.Array) else np.asarray(v, out_shape.dtype)
+            for v in (rtol, atol, rank_tol, 0.0 if robust_threshold is None else robust_threshold)
+        )
     )
     w = jnp.ones(out_shape.shape, out_shape.dtype) if weights is None else weights
     if _is_matrix_weights(w, out_shape.shape):
@@ -289,7 +293,8 @@ class _Options(NamedTuple):
 
 
 class _Tolerances(NamedTuple):
-    """The driver's float thresholds, passed as arrays (not compiled into the program)."""
+    """The driver's float thresholds, passed as (numpy or jax) arrays, not compiled into the
+    program."""
 
     rtol: jax.Array
     atol: jax.Array
