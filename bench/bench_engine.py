@@ -5,7 +5,8 @@ the baseline, called once per problem in a Python loop on the same simulated pro
 20 stations, camera noise 0.1 deg / 0.5 mm, lengths in mm). Ratios are per problem against
 ``cv2.calibrateHandEye(PARK)`` / ``cv2.calibrateRobotWorldHandEye(SHAH)`` measured in this run.
 
-- batched ``hand_eye(method="lm")`` with covariance, and one call per problem;
+- batched ``hand_eye(method="lm")`` with covariance (as called, and inside the user's ``jit``), and
+  one call per problem;
 - first call in a fresh process (``hand_eye``, ``solve_axbycz``), cold and with the persistent
   compilation cache warm; a second ``jaxcal calibrate hand-eye`` on the same files (wall time);
 - 40 data sets of different sizes: total time (size buckets reuse compiled programs);
@@ -30,6 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import jaxcal as jc
+from jaxcal import _compile
 from jaxcal.lie import se3
 
 SIGMA_ROT, SIGMA_T = np.radians(0.1), 0.5
@@ -116,19 +118,22 @@ def main(argv=None):
     err_cv = np.median(np.asarray(se3.distance(jnp.asarray(X_cv), prob.X[:k_cv])[1]))
     rows.append(("cv2 PARK, one call per problem", park, None, err_cv))
 
-    batched = jax.jit(lambda G, C: jc.hand_eye(G, C, method="lm"))
-    t_compile, _ = _timed(batched, G, C)
-    t_batch, r = _timed(batched, G, C, repeat=3)
-    err = np.median(np.asarray(se3.distance(r.X, prob.X)[1]))
-    ok = float(np.mean(np.asarray(r.ok)))
-    rows.append(
-        (
-            f"hand_eye lm batched (+cov; compile {t_compile:.1f} s; ok {ok:.3f})",
-            t_batch / n,
-            park,
-            err,
+    # The batched call as a user makes it (validation in numpy, the batch split over the cores,
+    # robust="auto"'s re-solve of the problems its screen flags), and inside the user's own jit
+    # (inlined into their program: one thread of XLA's, no re-solve).
+    eager = lambda G, C: jc.hand_eye(G, C, method="lm")  # noqa: E731
+    user_jit = jax.jit(eager)
+    for label, f in (
+        ("hand_eye lm batched", eager),
+        ("hand_eye lm batched in the user's jit", user_jit),
+    ):
+        t_compile, _ = _timed(f, G, C)
+        t_batch, r = _timed(f, G, C, repeat=3)
+        err = np.median(np.asarray(se3.distance(r.X, prob.X)[1]))
+        ok = float(np.mean(np.asarray(r.ok)))
+        rows.append(
+            (f"{label} (+cov; first {t_compile:.1f} s; ok {ok:.3f})", t_batch / n, park, err)
         )
-    )
 
     k_call = min(n, 100)
     # Compile the single-problem programs first: the plain solve, and the robust re-solve that
@@ -186,7 +191,8 @@ def main(argv=None):
 
     print(
         f"one-driver engine ({jax.devices()[0].platform}, {os.cpu_count()} cpus), "
-        f"{n} eye-in-hand problems x 20 stations, 0.1 deg / 0.5 mm"
+        f"{n} eye-in-hand problems x 20 stations, 0.1 deg / 0.5 mm, "
+        f"{_compile.workers()} thread(s) for a batch"
     )
     print(f"{'what':62} {'ms/problem':>11} {'vs baseline':>12} {'median X mm':>12}")
     for name, t, base, e in rows:

@@ -13,6 +13,7 @@ from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
 import jaxcal as jc
+from jaxcal import _compile
 
 N_PROBLEMS = 10_000
 N_POSES = 20
@@ -58,10 +59,10 @@ def _cv2_park(G, C):
 
 def main(n_problems: int = N_PROBLEMS, n_loop: int = 300) -> None:
     key = jax.random.PRNGKey(0)
-    # Compile once on a small sweep, then time the full one (compile reported separately).
+    # The whole sweep cold (compile included, as a user's first sweep), then again warm.
     t0 = time.perf_counter()
-    jc.study.monte_carlo(problem, [1.0], 1024, key, solve_lm, chunk_size=1024)
-    compile_s = time.perf_counter() - t0
+    jc.study.monte_carlo(problem, [1.0], n_problems, key, solve_lm, chunk_size=1024)
+    cold_s = time.perf_counter() - t0
     t0 = time.perf_counter()
     sweep = jc.study.monte_carlo(
         problem, [1.0], n_problems, jax.random.PRNGKey(1), solve_lm, chunk_size=1024
@@ -126,8 +127,8 @@ def main(n_problems: int = N_PROBLEMS, n_loop: int = 300) -> None:
         f"{cv_same:.4f}, scipy {np.median(sp_err):.4f} mm)"
     )
     print(
-        f"(compile + first 1024-problem sweep: {compile_s:.1f} s; loops timed on {n_loop} "
-        f"and {n_scipy} problems)"
+        f"(the first {n_problems}-problem sweep, compile included: {cold_s:.1f} s; "
+        f"{_compile.workers()} thread(s); loops timed on {n_loop} and {n_scipy} problems)"
     )
 
 

@@ -6,24 +6,42 @@ once (seconds), so there the compile time is what a user waits for. XLA's CPU ba
 optimisation level 0 and without its newer fusion emitters compiles the hand-eye program about
 twice as fast for the same per-call time (measured, 2-core CPU, one 20-pose ``hand_eye``: first
 call 11.9 s -> 5.8 s, later calls 1.7 -> 2.1 ms); a batch of thousands of problems keeps XLA's
-defaults, whose faster kernels pay back there. The options apply to jaxcal's own programs only,
-never to the user's other JAX code, and only on the CPU backend; under the user's ``jit``/``vmap``
-jaxcal's program is inlined into theirs and compiled with their options.
+defaults, whose faster kernels pay back there.
+
+A large batch on CPU is split into as many equal chunks as there are usable cores, each run by the
+same compiled program on a thread of its own (XLA releases the GIL while it runs). The programs are
+a long chain of small batched operations, which XLA's own intra-op threads parallelise poorly:
+measured, 2-core CPU, 1000 hand-eye problems x 20 poses, one call 137-172 ms, two 500-problem
+chunks on two threads 62-68 ms. Those programs compile without Eigen's multi-threaded matrix
+products (the threads already use the cores) and with XLA's older loop emitters (compile 11.2 ->
+8.9 s, the same run time).
+
+The options apply to jaxcal's own programs only, never to the user's other JAX code, and only on
+the CPU backend; under the user's ``jit``/``vmap`` jaxcal's program is inlined into theirs and
+compiled with their options.
 """
 
 from __future__ import annotations
 
+import concurrent.futures
 import functools
 import math
+import os
 from collections.abc import Callable
 
 import jax
+import jax.numpy as jnp
+import numpy as np
 
 from . import _program_store
 
 # XLA debug options for programs solving at most SMALL_BATCH problems (CPU backend).
 FAST_COMPILE = {"xla_backend_optimization_level": 0, "xla_cpu_use_fusion_emitters": False}
 SMALL_BATCH = 16
+# ... and for larger batches on CPU (see the module docstring).
+BATCH_OPTIONS = {"xla_cpu_multi_thread_eigen": False, "xla_cpu_use_fusion_emitters": False}
+# A thread's share of a split batch is at least this many problems.
+MIN_CHUNK = 32
 
 
 @functools.cache
@@ -36,6 +54,17 @@ def batch_size(shape: tuple[int, ...], n_lead: int) -> int:
     return math.prod(shape[:n_lead])
 
 
+def workers() -> int:
+    """Threads a large batch is split over: ``JAXCAL_THREADS`` if set, else the usable cores."""
+    env = os.environ.get("JAXCAL_THREADS")
+    if env:
+        return max(1, int(env))
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
 def jit_by_size(
     fun: Callable,
     n_problems: Callable[..., int],
@@ -43,35 +72,99 @@ def jit_by_size(
     small: Callable | None = None,
     jit=jax.jit,
     name: str | None = None,
+    batch_args: tuple[int, ...] = (),
     **jit_kwargs,
 ):
     """``fun`` jitted twice (``jit`` = ``jax.jit`` or ``equinox.filter_jit``, with ``jit_kwargs``):
     calls for at most :data:`SMALL_BATCH` problems (``n_problems(*args, **kwargs)``) run the
-    program compiled with :data:`FAST_COMPILE` on CPU, larger batches the default one.
+    program compiled with :data:`FAST_COMPILE` on CPU, larger batches the one compiled with
+    :data:`BATCH_OPTIONS` (XLA's defaults off CPU).
 
     ``small``: the function compiled for those small calls instead of ``fun`` (same signature and
     results; e.g. in forms that compile quicker and run slower batched).
+
+    ``batch_args``: the positional arguments whose array leaves all carry the problems on their
+    leading axis (and every array in ``fun``'s result does too): a large batch on CPU is then split
+    along that axis over :func:`workers` threads, at least :data:`MIN_CHUNK` problems each, and the
+    results are joined.
 
     ``name`` (unique to this program, with ``jit=jax.jit``): the small calls' compiled programs
     are also kept on disk (:mod:`jaxcal._program_store`), so a new process neither traces nor
     compiles them again."""
     default = jit(fun, **jit_kwargs)
+    batch = jit(fun, compiler_options=BATCH_OPTIONS, **jit_kwargs)
     fast = jit(fun if small is None else small, compiler_options=FAST_COMPILE, **jit_kwargs)
     stored = None
     if name is not None and jit is jax.jit:
         static = jit_kwargs.get("static_argnames", ())
         static = (static,) if isinstance(static, str) else tuple(static)
         stored = _program_store.StoredProgram(fast, name, static)
+    compiled: set = set()  # signatures of the chunks already compiled (the first runs alone)
 
     @functools.wraps(fun)
     def call(*args, **kwargs):
         # Traced (inside the caller's jit/vmap/grad): inlined into their program, their options.
         traced = any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves(args))
-        if not traced and _on_cpu() and n_problems(*args, **kwargs) <= SMALL_BATCH:
+        if traced or not _on_cpu():
+            return default(*args, **kwargs)
+        n = n_problems(*args, **kwargs)
+        if n <= SMALL_BATCH:
             if stored is not None and _program_store.directory() is not None:
                 return stored(*args, **kwargs)
             return fast(*args, **kwargs)
-        return default(*args, **kwargs)
+        if batch_args:
+            lead = np.shape(jax.tree_util.tree_leaves(args[batch_args[0]])[0])[0]
+            k = min(workers(), n // MIN_CHUNK, lead)
+            if k > 1:
+                return _split_call(batch, args, kwargs, batch_args, lead, k, compiled)
+        return batch(*args, **kwargs)
 
-    call.fast, call.default = fast, default  # the two jitted programs (tests read their caches)
+    call.fast, call.default, call.batch = fast, default, batch  # (tests read their caches)
     return call
+
+
+def _signature(args, kwargs):
+    """What decides the compiled program of a call: the argument structure, the shapes and dtypes
+    of its arrays and the values of everything else."""
+    leaves, tree = jax.tree_util.tree_flatten((args, kwargs))
+    parts = [
+        (np.shape(x), str(x.dtype)) if hasattr(x, "dtype") and hasattr(x, "shape") else repr(x)
+        for x in leaves
+    ]
+    return str(tree), tuple(parts)
+
+
+def _split_call(program, args, kwargs, batch_args, lead, k, compiled):
+    """``program(*args, **kwargs)`` as ``k`` equal chunks of the leading axis of ``batch_args``
+    (the last problem repeated to fill the last chunk), run on ``k`` threads and joined."""
+    size = -(-lead // k)
+    rows = np.minimum(np.arange(k * size), lead - 1).reshape(k, size)
+
+    def chunk(i):
+        part = list(args)
+        for a in batch_args:
+            part[a] = jax.tree_util.tree_map(lambda x: np.asarray(x)[rows[i]], args[a])
+        return tuple(part)
+
+    chunks = [chunk(i) for i in range(k)]
+    sig = _signature(chunks[0], kwargs)
+    outs = [None] * k
+    first = 0
+    if sig not in compiled:  # compile once, on this thread, before the others start
+        outs[0] = jax.block_until_ready(program(*chunks[0], **kwargs))
+        compiled.add(sig)
+        first = 1
+    with concurrent.futures.ThreadPoolExecutor(k - first) as pool:
+        futures = {
+            i: pool.submit(lambda c: jax.block_until_ready(program(*c, **kwargs)), chunks[i])
+            for i in range(first, k)
+        }
+        for i, f in futures.items():
+            outs[i] = f.result()
+
+    def join(*xs):
+        if not hasattr(xs[0], "shape") or np.ndim(xs[0]) == 0:
+            return xs[0]
+        return jnp.asarray(np.concatenate([np.asarray(x) for x in xs], 0)[:lead])
+
+    return jax.tree_util.tree_map(join, *outs)

@@ -58,3 +58,52 @@ def test_real_jit_runs_both_ways_and_nested():
     np.testing.assert_allclose(f(x), np.sin(x) * 2.0, rtol=1e-15)
     np.testing.assert_allclose(jax.jit(f)(x), np.sin(x) * 2.0, rtol=1e-15)
     np.testing.assert_allclose(jax.grad(lambda y: f(y).sum())(x), 2.0 * np.cos(x), rtol=1e-14)
+
+
+@pytest.mark.skipif(jax.default_backend() != "cpu", reason="the split is for XLA:CPU")
+def test_a_large_batch_is_split_over_threads_and_joined_in_order(monkeypatch):
+    monkeypatch.setenv("JAXCAL_THREADS", "3")
+    shapes = []
+
+    def fun(x, scale, offset):
+        shapes.append(x.shape)  # traced once per compiled chunk shape
+        return {"y": x * scale + offset, "s": jnp.sum(x, -1)}, x[..., 0] > 0.5
+
+    f = _compile.jit_by_size(fun, lambda x, *_: x.shape[0], batch_args=(0,))
+    x = np.random.default_rng(0).uniform(size=(101, 4))  # 3 chunks of 34, the last one padded
+    (out, flag) = f(x, 2.0, np.arange(4.0))
+    np.testing.assert_array_equal(out["y"], x * 2.0 + np.arange(4.0))
+    np.testing.assert_array_equal(out["s"], x.sum(-1))
+    np.testing.assert_array_equal(flag, x[:, 0] > 0.5)
+    assert out["y"].shape == (101, 4) and isinstance(out["y"], jax.Array)
+    assert shapes == [(34, 4)]  # one compile for the three chunks
+    f(x + 1.0, 2.0, np.arange(4.0))
+    assert shapes == [(34, 4)]  # the same shape again: nothing new
+    # Fewer than MIN_CHUNK problems per thread: not split.
+    f(x[: 2 * _compile.MIN_CHUNK - 1], 1.0, np.zeros(4))
+    assert shapes[-1] == (2 * _compile.MIN_CHUNK - 1, 4)
+
+
+@pytest.mark.skipif(jax.default_backend() != "cpu", reason="the split is for XLA:CPU")
+def test_hand_eye_batch_split_over_threads_matches_one_problem_at_a_time(monkeypatch):
+    import jaxcal as jc
+
+    monkeypatch.setenv("JAXCAL_THREADS", "2")
+    monkeypatch.setattr(_compile, "MIN_CHUNK", 8)
+    p = jc.sim.hand_eye_problem(
+        jax.random.PRNGKey(5),
+        10,
+        rotation_noise=0.002,
+        translation_noise=0.5,
+        scale=1000.0,
+        shape=(_compile.SMALL_BATCH + 3,),
+    )
+    G, C = np.asarray(p.T_base_gripper), np.asarray(p.T_cam_target)
+    batch = jc.hand_eye(G, C)  # 19 problems: two chunks of 10, the last padded
+    assert batch.X.shape == (19, 4, 4) and batch.covariance.shape == (19, 6, 6)
+    for k in (0, 9, 10, 18):  # both sides of the chunk boundary and the last problem
+        one = jc.hand_eye(G[k], C[k])
+        np.testing.assert_allclose(batch.X[k], one.X, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(batch.std[k], one.std, rtol=1e-6)
+        assert int(batch.status_code[k]) == int(one.status_code)
+        np.testing.assert_array_equal(batch.inliers[k], one.inliers)

@@ -124,7 +124,10 @@ def _run(arrays, noise, method, init, tol, max_steps, n_lead):
 
 # One problem or a few compile with XLA's quick options (jaxcal/_compile.py).
 _run = _compile.jit_by_size(
-    _run, lambda arrays, *rest: _compile.batch_size(arrays[0].shape, rest[5]), jit=eqx.filter_jit
+    _run,
+    lambda arrays, *rest: _compile.batch_size(arrays[0].shape, rest[5]),
+    jit=eqx.filter_jit,
+    batch_args=(0,),
 )
 
 

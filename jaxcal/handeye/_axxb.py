@@ -391,6 +391,7 @@ def _batched(one):
         lambda P, *_: _compile.batch_size(P.shape, P.ndim - 3),
         small=run_small,
         static_argnames="cfg",
+        batch_args=(0, 1),
         name=f"{one.__module__}.{one.__qualname__}",
     )
 

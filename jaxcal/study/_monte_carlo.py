@@ -3,6 +3,7 @@ chunked to bound memory and sharded across all local devices."""
 
 from __future__ import annotations
 
+import concurrent.futures
 import functools
 import sys
 import time
@@ -15,6 +16,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from jaxtyping import Array, Float, Int
 
+from .. import _compile
 from ..lie import _se3 as se3
 from ..solve import _status
 
@@ -108,7 +110,8 @@ def _compiled(problem, solve, extract):
         e, ang, dist = _errors(X, X_true)
         return e, std, ang, dist, code
 
-    return jax.jit(jax.vmap(one, in_axes=(0, None)))
+    options = _compile.BATCH_OPTIONS if _compile._on_cpu() else None
+    return jax.jit(jax.vmap(one, in_axes=(0, None)), compiler_options=options)
 
 
 def _mesh():
@@ -138,7 +141,9 @@ def monte_carlo(
         solver: ``data -> result`` (``result.X``, ``result.covariance``, ``result.status_code``, as
             every jaxcal calibration returns), or a dict ``name -> solver`` to compare several.
         chunk_size: trials per compiled call (bounds memory); each chunk is sharded over all local
-            devices along the trial axis (CPU devices, GPUs: unchanged code).
+            devices along the trial axis (GPUs, several CPU devices: unchanged code). On one CPU
+            device the chunks run concurrently, one per core (``JAXCAL_THREADS`` sets how many),
+            and a sweep of fewer than that many chunks is cut into that many.
         extract: ``result -> (X, std (6,), status)`` for custom result types.
         progress: print a progress line to stderr (default: when stderr is a terminal).
 
@@ -156,31 +161,44 @@ def monte_carlo(
     mesh, n_dev = _mesh()
     sharding = NamedSharding(mesh, PartitionSpec("trials"))
     chunk = max(n_dev, (min(chunk_size, n_trials) + n_dev - 1) // n_dev * n_dev)
+    # One CPU device: the chunks run concurrently on the cores instead, one thread each (see
+    # jaxcal/_compile.py: XLA's own threads parallelise these programs poorly).
+    threads = _compile.workers() if (n_dev == 1 and _compile._on_cpu()) else 1
+    if threads > 1:
+        chunk = max(1, min(chunk, -(-n_trials // threads)))
 
     compiled = {name: _compiled(problem, s, extract) for name, s in solvers.items()}
-    out = {name: [[] for _ in range(5)] for name in solvers}
     total = len(levels) * len(solvers) * ((n_trials + chunk - 1) // chunk)
-    done, t0 = 0, time.perf_counter()
-    for li, level in enumerate(levels):
-        keys = jax.random.split(jax.random.fold_in(key, li), n_trials)
-        for name, fn in compiled.items():
-            parts = [[] for _ in range(5)]
-            for start in range(0, n_trials, chunk):
-                k = keys[start : start + chunk]
-                n = k.shape[0]
-                if n < chunk:  # pad so every call has the compiled shape; padding is dropped below
-                    k = jnp.concatenate([k, jnp.broadcast_to(k[-1:], (chunk - n, *k.shape[1:]))])
-                k = jax.device_put(k, sharding)
-                res = jax.device_get(fn(k, jnp.asarray(level)))
+    progress_state = {"done": 0, "t0": time.perf_counter()}
+
+    def run(fn, keys, start, level):
+        k = keys[start : start + chunk]
+        n = k.shape[0]
+        if n < chunk:  # pad so every call has the compiled shape; padding is dropped below
+            k = jnp.concatenate([k, jnp.broadcast_to(k[-1:], (chunk - n, *k.shape[1:]))])
+        k = jax.device_put(k, sharding)
+        res = jax.device_get(fn(k, jnp.asarray(level)))
+        if progress:
+            progress_state["done"] += 1
+            done = progress_state["done"]
+            rate = done / max(time.perf_counter() - progress_state["t0"], 1e-9)
+            sys.stderr.write(f"\rmonte_carlo: {done}/{total} chunks  ({rate:.2f} chunks/s)")
+            sys.stderr.flush()
+        return [np.asarray(r)[:n] for r in res]
+
+    out = {name: [[] for _ in range(5)] for name in solvers}
+    with concurrent.futures.ThreadPoolExecutor(threads) as pool:
+        for li, level in enumerate(levels):
+            keys = jax.random.split(jax.random.fold_in(key, li), n_trials)
+            for name, fn in compiled.items():
+                starts = range(0, n_trials, chunk)
+                # The first chunk of the first level compiles the program, alone (not once per
+                # thread); the rest run concurrently.
+                first = [run(fn, keys, 0, level)] if li == 0 else []
+                rest = [pool.submit(run, fn, keys, st, level) for st in starts[len(first) :]]
+                parts = first + [f.result() for f in rest]
                 for j in range(5):
-                    parts[j].append(np.asarray(res[j])[:n])
-                done += 1
-                if progress:
-                    rate = done / max(time.perf_counter() - t0, 1e-9)
-                    sys.stderr.write(f"\rmonte_carlo: {done}/{total} chunks  ({rate:.2f} chunks/s)")
-                    sys.stderr.flush()
-            for j in range(5):
-                out[name][j].append(np.concatenate(parts[j]))
+                    out[name][j].append(np.concatenate([part[j] for part in parts]))
     if progress:
         sys.stderr.write("\n")
     sweeps = {
