@@ -71,6 +71,24 @@ def test_hand_eye_gradient_estimated_noise(hand_eye_data, e, h, what):
     _check(_hand_eye_scalar, h, e, *hand_eye_data)
 
 
+@pytest.fixture(scope="module")
+def eye_to_hand_data():
+    # 12 poses eye-to-hand: the default noise model is "robot" (the camera's variances and the
+    # robot's rotation noise estimated together by the driver's variance components).
+    cells = jc.study.hand_eye_cells(KEY, 1, setup="eye_to_hand", n_poses=12)
+    return jnp.asarray(cells.T_base_gripper[0]), jnp.asarray(cells.T_cam_target[0])
+
+
+def _eye_to_hand_scalar(t, e, G, C):
+    r = jc.hand_eye(_perturb(G, 5, e, t), C, setup="eye_to_hand")
+    return r.X[0, 3] + 100.0 * r.X[1, 2]
+
+
+def test_hand_eye_gradient_eye_to_hand_robot_noise_model(eye_to_hand_data):
+    # A robot pose moved: it enters the residuals and the robot-noise components' Jacobians.
+    _check(_eye_to_hand_scalar, 1e-5, E_ROT, *eye_to_hand_data)
+
+
 @pytest.mark.slow
 def test_solve_axxb_gradient_estimated_noise(hand_eye_data):
     G, C = hand_eye_data

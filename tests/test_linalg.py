@@ -83,6 +83,8 @@ def test_batched_solver_programs_contain_no_lapack_call():
         # noise=(N, 6, 6) gives)
         "hand_eye full": lambda G, C: jc.hand_eye(G, C, noise_model="full"),
         "hand_eye robot_noise": lambda G, C: jc.hand_eye(G, C, robot_noise=(1e-3, 0.1)),
+        # the driver's variance components (noise_model="robot", eye-to-hand's default)
+        "hand_eye robot": lambda G, C: jc.hand_eye(G, C, noise_model="robot"),
         "solve_axyb lm": lambda G, C: jc.solve_axyb(C, jc.lie.se3.inverse(G), method="lm"),
     }
     for name, fn in programs.items():

@@ -177,11 +177,13 @@ def test_bad_noise_options_raise(hand_eye_problem_mm, kwargs, match):
 
 
 def test_robot_noise_estimate_recovers_the_simulated_variances():
-    """The robot's rotation noise, estimated jointly with the camera's per-axis variances (Fisher
-    scoring on the residuals' covariances ``diag(c) + s_r^2 J_i^R J_i^R^T``), on residuals drawn
-    from the true model (camera 0.05 deg, 0.3/0.3/0.9 mm; robot 0.0005 rad, 0.3 mm) at an
-    eye-to-hand cell's poses; 1500 poses, so the estimate is within a few percent."""
+    """The robot's rotation noise, estimated jointly with the camera's per-axis variances by the
+    driver's variance components (Fisher scoring on the residuals' covariances ``diag(c) + s_r^2
+    J_i^R J_i^R^T``, as ``noise_model="robot"`` sets them up), on residuals drawn from the true
+    model (camera 0.05 deg, 0.3/0.3/0.9 mm; robot 0.0005 rad, 0.3 mm) at an eye-to-hand cell's
+    poses; 1500 poses, so the estimate is within a few percent."""
     from jaxcal.handeye import _axxb_pose as pose_form, _motions as mo
+    from jaxcal.solve import _variance_components as vc
 
     n = 1500
     cells = jc.study.hand_eye_cells(
@@ -200,8 +202,9 @@ def test_robot_noise_estimate_recovers_the_simulated_variances():
     S = np.diag(c_true) + np.asarray(pose_form.robot_covariances(None, None, G, C, s_true, True, J))
     z = np.random.default_rng(6).normal(size=(n, 6))
     r = np.einsum("nij,nj->ni", np.linalg.cholesky(S), z)
-    c, s = jax.jit(pose_form.estimated_robot_noise)(jnp.asarray(r), J, jnp.ones(n))
-    assert abs(float(s[0]) / s_true[0] - 1) < 0.1, s
+    A = jnp.einsum("nia,nja->nij", J[..., :3], J[..., :3])[:, None]
+    c, t = jax.jit(vc.estimate, static_argnums=2)(jnp.asarray(r), jnp.ones(n), tuple(range(6)), A)
+    assert abs(np.sqrt(float(t[0])) / s_true[0] - 1) < 0.1, t
     # The robot's isotropic translation noise is the same in the camera frame at every pose:
     # it is counted in the camera's translation variances.
     np.testing.assert_allclose(np.asarray(c)[3:], c_true[3:] + s_true[1] ** 2, rtol=0.12)

@@ -286,3 +286,68 @@ def test_float_options_and_unit_compile_nothing_new():
     assert np.sum(np.asarray(other.robust_weights) < 1) > np.sum(
         np.asarray(first.robust_weights) < 1
     )
+
+
+def _component_problem(n, seed=0):
+    """Blocks ``y_i = x + e_i`` (``x`` in R^3) with ``Cov(e_i) = diag(s) + t a_i a_i^T``: a shared
+    per-column noise and one whose direction ``a_i`` differs per block (as a robot pose's noise
+    through each pose's lever arm)."""
+    rng = np.random.default_rng(seed)
+    s, t = np.array([0.04, 0.01, 0.09]), 0.5
+    a = rng.normal(size=(n, 3)) * rng.uniform(0.2, 2.0, size=(n, 1))
+    D = (a[:, :, None] * a[:, None, :])[:, None]
+    S = np.diag(s) + t * D[:, 0]
+    e = np.einsum("nij,nj->ni", np.linalg.cholesky(S), rng.normal(size=(n, 3)))
+    x = np.array([1.0, -2.0, 0.5])
+    return x + e, D, S
+
+
+def test_noise_components_weigh_each_block_by_its_own_covariance():
+    """With the variance components estimated (noise_components), the estimate is the GLS one with
+    the true covariances to 0.15 of its 1-sigma (800 blocks), and so is the reported 1-sigma; the
+    per-column estimate alone is visibly less efficient (its 1-sigma is larger)."""
+    y, D, S = _component_problem(800)
+    Si = np.linalg.inv(S)
+    info = Si.sum(0)
+    x_gls = np.linalg.solve(info, np.einsum("nij,nj->i", Si, y))
+    std_gls = np.sqrt(np.diag(np.linalg.inv(info)))
+
+    def fit(**kw):
+        return jc.least_squares(
+            lambda x, d: d - x, jnp.zeros(3), jnp.asarray(y), noise_groups=(0, 1, 2), **kw
+        )
+
+    sol = fit(noise_components=jnp.asarray(D))  # no relative floor: the components dominate
+    assert np.all(np.abs(np.asarray(sol.x) - x_gls) < 0.15 * std_gls)
+    np.testing.assert_allclose(np.asarray(sol.std), std_gls, rtol=0.05)
+    plain = fit()
+    assert np.all(np.asarray(plain.std) > 1.05 * std_gls)
+    # Differentiable, noise estimate included: central differences of the same call.
+    k, e = 17, np.array([0.3, -0.2, 0.5])
+
+    def f(h):
+        yk = jnp.asarray(y).at[k].add(h * jnp.asarray(e))
+        r = jc.least_squares(
+            lambda x, d: d - x,
+            jnp.zeros(3),
+            yk,
+            noise_groups=(0, 1, 2),
+            noise_components=jnp.asarray(D),
+            noise_at="start",
+        )
+        return r.x[0] + r.x[2]
+
+    ad = float(jax.grad(f)(0.0))
+    fd = float((f(1e-4) - f(-1e-4)) / 2e-4)
+    assert abs(ad - fd) <= 1e-4 * abs(fd) and abs(fd) > 1e-6
+
+
+def test_noise_components_bad_options_raise():
+    y, D, _ = _component_problem(10)
+    f = lambda x, d: d - x  # noqa: E731
+    with pytest.raises(ValueError, match="needs noise_groups"):
+        jc.least_squares(f, jnp.zeros(3), jnp.asarray(y), noise_components=jnp.asarray(D))
+    with pytest.raises(ValueError, match="noise_components must have shape"):
+        jc.least_squares(
+            f, jnp.zeros(3), jnp.asarray(y), noise_groups=(0, 1, 2), noise_components=D[:5]
+        )

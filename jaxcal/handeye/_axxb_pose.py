@@ -441,72 +441,6 @@ def robot_covariances(X, Y, G, C, robot_noise, eye_to_hand, J=None):
     return jnp.einsum("nik,k,njk->nij", J, s.astype(G.dtype), J)
 
 
-# The camera's estimated variance of a component is kept above this fraction of the component's
-# mean square: with 25 poses the likelihood's optimum sometimes gives the robot's lever-arm share
-# all of a component, and the camera variance at 0 weights that component by the robot share
-# alone, far too much at poses where it is small (6 % of 200 simulated cells, errors 4-30x
-# their bound).
-C_FLOOR = 0.25
-
-
-def estimated_robot_noise(r, J, mask, iterations: int = 3):
-    """``(c, (s_r, 0))``: the camera's per-axis variances ``c`` ``(6,)`` and the robot poses'
-    rotation noise ``s_r``, from residuals ``r`` ``(N, 6)`` with robot Jacobians ``J`` ``(N, 6,
-    6)``: the residual covariances are ``S_i = diag(c) + s_r^2 A_i`` (``A_i = J_i^R J_i^R^T``, the
-    rotation columns), linear in the 7 variances. The robot's isotropic translation noise reaches
-    the camera frame as ``R e_t``, the same isotropic variance at every pose, so it is part of
-    ``c`` (it cannot be told apart, and only the sum weighs). Started by the method of moments on
-    the diagonals (each component's equations scaled by its mean square), then ``iterations``
-    Fisher-scoring steps of the Gaussian likelihood (every entry of ``r_i r_i^T`` counts: the
-    rotation-translation correlation that a robot rotation leaves through the lever arms is what
-    tells it from the camera's noise). Variances clamped (``c`` at :data:`C_FLOOR` of its
-    component's mean square, ``s_r^2`` at 0), ridged Cholesky solves: differentiable."""
-    m = mask.astype(r.dtype)
-    n = jnp.maximum(jnp.sum(m), 1.0)
-    sq = r * r
-    v = jnp.maximum(jnp.sum(m[:, None] * sq, 0) / n, 1e-300)  # (6,) scale of each component
-    eye6, eye7 = jnp.eye(6, dtype=r.dtype), jnp.eye(7, dtype=r.dtype)
-    A = jnp.sum(J[:, :, None, :3] * J[:, None, :, :3], -1)
-    # Method of moments on the diagonals, in units of each component's mean square.
-    a = jnp.diagonal(A, axis1=-2, axis2=-1) / v * m[:, None]
-    y = (sq / v) * m[:, None]
-    na = jnp.sqrt(jnp.sum(a * a)) + 1e-300
-    a = a / na
-    N = jnp.zeros((7, 7), r.dtype).at[:6, :6].set(n * eye6)
-    N = N.at[:6, 6].set(jnp.sum(a, 0)).at[6, :6].set(jnp.sum(a, 0)).at[6, 6].set(jnp.sum(a * a))
-    g = jnp.concatenate([jnp.sum(y, 0), jnp.sum(a * y)[None]])
-    th = la.spd_solve(N + 1e-9 * jnp.trace(N) * eye7, g)
-    c = jnp.maximum(th[:6], C_FLOOR) * v
-    s_r2 = jnp.maximum(th[6] / na, 0.0)
-    # Fisher scoring in variables of size ~1: c / v and s_r2 * ka (ka: A's mean diagonal / v).
-    ka = jnp.maximum(
-        jnp.sum(m[:, None] * jnp.diagonal(A, axis1=-2, axis2=-1) / v) / (6 * n), 1e-300
-    )
-    k = jnp.concatenate([v, (1.0 / ka)[None]])
-
-    for _ in range(iterations):
-        P = la.spd_inverse(c[None, :, None] * eye6 + s_r2 * A)
-        u = jnp.sum(P * r[:, None, :], -1)
-        PA = mo.mm(P, A)  # unrolled: tiny batched dots are slow on CPU
-        # score_j = 1/2 sum_i (r^T P D_j P r - tr(P D_j)); Fisher F_jl = 1/2 sum_i tr(P D_j P D_l)
-        # (P, A symmetric: tr(P A) = sum(P * A), (P A P)_kk = sum_j (P A)_kj P_kj).
-        s_c = 0.5 * jnp.sum(m[:, None] * (u * u - jnp.diagonal(P, axis1=-2, axis2=-1)), 0)
-        s_a = 0.5 * jnp.sum(m[:, None, None] * (u[:, :, None] * u[:, None, :] - P) * A)
-        F_cc = 0.5 * jnp.sum(m[:, None, None] * P * P, 0)
-        F_ca = 0.5 * jnp.sum(m[:, None] * jnp.sum(PA * P, -1), 0)
-        F_aa = 0.5 * jnp.sum(m[:, None, None] * PA * jnp.swapaxes(PA, -1, -2))
-        F = jnp.zeros((7, 7), r.dtype).at[:6, :6].set(F_cc)
-        F = F.at[:6, 6].set(F_ca).at[6, :6].set(F_ca).at[6, 6].set(F_aa)
-        Fz = k[:, None] * F * k[None, :]
-        step = k * la.spd_solve(Fz + 1e-9 * jnp.trace(Fz) * eye7, k * jnp.append(s_c, s_a))
-        c = jnp.maximum(c + step[:6], C_FLOOR * v)
-        s_r2 = jnp.maximum(s_r2 + step[6], 0.0)
-    # A variance clamped to 0 stays exactly 0: a 1e-300 floor would make every product with it
-    # subnormal, and subnormal arithmetic is slow on x86.
-    s_r = jnp.where(s_r2 > 0, jnp.sqrt(jnp.where(s_r2 > 0, s_r2, 1.0)), 0.0)
-    return c, jnp.stack([s_r, jnp.zeros_like(s_r)])
-
-
 def _camera_part(r, mask, robot_cov, floor):
     """Per-axis camera variances ``(6,)`` from residuals ``r`` ``(N, 6)`` with the robot's share
     ``robot_cov`` ``(N, 6, 6)`` taken out (moments: ``E r_k^2 = s_k^2 + (J S_G J^T)_kk``; 2 of the
@@ -567,6 +501,14 @@ class Refined(NamedTuple):
     raw: jax.Array  # (N, 6) the unweighted ones ([rotation (rad), translation])
 
 
+# The camera's estimated variance of a component is kept above this fraction of the component's
+# mean square: with 25 poses the likelihood's optimum sometimes gives the robot's lever-arm share
+# all of a component, and the camera variance at 0 weights that component by the robot share
+# alone, far too much at poses where it is small (6 % of 200 simulated cells, errors 4-30x
+# their bound with a 1e-3 floor; none with this one).
+C_FLOOR = 0.25
+
+
 def start_weights(
     G, C, X0, Y0, mask, noise, robot_noise, eye_to_hand, *, noise_kind: str, robot_known: bool
 ):
@@ -574,10 +516,10 @@ def start_weights(
 
     ``noise_kind``: ``"sigmas"`` (``noise`` the 6 known standard deviations of the camera-frame
     residual), ``"covariance"`` (``noise`` ``(N, 6, 6)`` known covariances), or a key of
-    :data:`NOISE_MODELS` (estimated), or ``"robot"``: the robot's ``(s_r, s_t)`` estimated too
-    (:func:`estimated_robot_noise`) and used as a known one. With ``robot_known``, ``robot_noise =
-    (s_r, s_t)`` of the
-    robot poses enters each pose's covariance to first order (errors in variables marginalised:
+    :data:`NOISE_MODELS` (estimated), or ``"robot"``: the camera's per-axis variances and the
+    robot's rotation noise estimated together at the start (the driver's ``noise_components``).
+    With ``robot_known``, ``robot_noise = (s_r, s_t)`` of the robot poses enters each pose's
+    covariance to first order (errors in variables marginalised:
     ``S_i = S_C + J_i S_G J_i^T`` at the start), the camera's per-axis variances estimated from the
     start residuals unless known, and the whitened problem solved once (``noise="estimate"`` then
     only scales the covariance).
@@ -585,15 +527,25 @@ def start_weights(
     m = mask.astype(G.dtype)
     scale = mo.length_scale(C[:, :3, 3])
     floor = jnp.array([1e-9] * 3 + [1e-9] * 3, G.dtype) * jnp.array([1.0] * 3 + [scale] * 3)
-    if robot_known or noise_kind == "robot":
+    if noise_kind == "robot" and not robot_known:
+        # The camera's per-axis variances and the robot's rotation noise, estimated together by
+        # the driver (noise_components): S_i = diag(c) + s_r^2 J_i^R J_i^R^T. The robot's
+        # isotropic translation noise reaches the camera frame as R e_t, the same variance at
+        # every pose: it is part of c (it cannot be told apart, and only the sum weighs).
+        J_rot = robot_jacobians(X0, Y0, G, C, eye_to_hand)[..., :3]
+        A = jnp.sum(J_rot[:, :, None, :] * J_rot[:, None, :, :], -1)
+        return jnp.broadcast_to(m[:, None], (m.shape[0], 6)), dict(
+            noise="estimate",
+            noise_groups=(0, 1, 2, 3, 4, 5),
+            noise_components=A[:, None],
+            noise_relative_floor=C_FLOOR,
+            noise_floor=floor,
+        )
+    if robot_known:
         J = robot_jacobians(X0, Y0, G, C, eye_to_hand)
-        if not robot_known:  # both estimated from the start's residuals, jointly
-            var, robot_noise = estimated_robot_noise(camera_residuals(X0, Y0, G, C), J, mask)
         robot_cov = robot_covariances(X0, Y0, G, C, robot_noise, eye_to_hand, J)
         if noise_kind == "covariance":
             cam = noise
-        elif not robot_known:
-            cam = jnp.broadcast_to(jnp.diag(jnp.maximum(var, floor**2)), robot_cov.shape)
         else:
             var = (
                 noise**2

@@ -30,7 +30,7 @@ import optimistix as optx
 
 from .. import _checks, _linalg as la
 from ..lie import _so3 as so3
-from . import _manifold, _robust, _status
+from . import _manifold, _robust, _status, _variance_components
 from ._covariance import RANK_TOL, covariance_from_information
 from ._gauss_newton import NormalGaussNewton
 from ._linear_solver import DenseQR
@@ -54,6 +54,8 @@ def least_squares(
     weights=None,
     noise: str = "estimate",
     noise_groups: tuple[int, ...] | str | None = None,
+    noise_components=None,
+    noise_relative_floor=0.0,
     noise_adapt: str | None = None,
     noise_floor=0.0,
     noise_scale: str = "rms",
@@ -106,6 +108,18 @@ def least_squares(
             optical axis), and the blocks are whitened by its inverse Cholesky factor. With a
             ``robust`` loss the estimate (median scale) is repeated at every IRLS stage after the
             first, so it comes from the robust estimate, not from a start pulled by outliers.
+        noise_components: with ``noise_groups`` a tuple, ``(n_blocks, K, d, d)`` covariance
+            components ``D_ik`` of the weighted residual blocks whose variances are estimated
+            with the groups': block ``i``'s covariance is ``diag(s_g) + sum_k t_k D_ik``, e.g. the
+            noise of an input pose carried into each block by its own Jacobian (``J_i J_i^T``).
+            Maximum likelihood (moment start, then Fisher scoring:
+            :mod:`jaxcal.solve._variance_components`), and the blocks are whitened by their own
+            covariances. Estimated once (at ``noise_at``), also with a robust loss;
+            ``noise_scale`` does not apply. Differentiable.
+        noise_relative_floor: with ``noise_components``, each group's variance is kept above this
+            fraction of its columns' mean square (and ``noise_floor``): with few blocks the
+            likelihood can hand a component a whole column, leaving that column weighted by the
+            component alone.
         noise_adapt: with ``noise_groups`` a tuple, let the data refine the grouping where they show
             it is wrong: ``"columns"`` gives a group's columns variances of their own where
             Bartlett's test rejects equal variances (p < 0.01), ``"full"`` also whitens by the full
@@ -175,6 +189,8 @@ def least_squares(
         raise ValueError(f"noise_adapt must be None, 'columns' or 'full', got {noise_adapt!r}")
     if noise_adapt is not None and not isinstance(noise_groups, tuple | list):
         raise ValueError("noise_adapt refines noise_groups: give them as a tuple of group indices")
+    if noise_components is not None and not isinstance(noise_groups, tuple | list):
+        raise ValueError("noise_components needs noise_groups: a group index per residual column")
     if isinstance(noise_groups, str):
         if noise_groups != "full" or len(out_shape.shape) != 2:
             raise ValueError(
@@ -185,6 +201,16 @@ def least_squares(
             raise ValueError("noise_groups re-estimates the noise: it needs noise='estimate'")
     elif noise_groups is not None:
         noise_groups = tuple(int(g) for g in noise_groups)
+        if noise_components is not None:
+            want = (out_shape.shape[0], None) + out_shape.shape[1:] * 2
+            got = tuple(jnp.shape(noise_components))
+            if len(got) != 4 or got[0] != want[0] or got[2:] != want[2:]:
+                raise ValueError(
+                    f"noise_components must have shape (n_blocks, K, d, d) = "
+                    f"({want[0]}, K, {want[2]}, {want[3]}), got {got}"
+                )
+            if noise_adapt is not None:
+                raise ValueError("noise_components and noise_adapt are separate noise models")
         if len(out_shape.shape) != 2 or len(noise_groups) != out_shape.shape[1]:
             raise ValueError(
                 f"noise_groups needs one group per residual column, got "
@@ -210,11 +236,9 @@ def least_squares(
         max_steps,
     )
     # The float thresholds are run-time values: a new tolerance compiles nothing new.
-    # numpy for plain numbers: equinox traces numpy arrays too, and an eager jnp.asarray would be
-    # a device dispatch of its own per call.
     tols = _Tolerances(
         *(
-            v if isinstance(v, jax.Array) else np.asarray(v, out_shape.dtype)
+            _run_time(v, out_shape.dtype)
             for v in (rtol, atol, rank_tol, 0.0 if robust_threshold is None else robust_threshold)
         )
     )
@@ -228,7 +252,20 @@ def least_squares(
     if jacobian is not None:
         normal_equations = _normal_from_jacobian(jacobian, m, p)
     sol = _solve(
-        residual_fn, normal_equations, x0, args, w, noise_floor, tols, opts, names, dims, kinds
+        residual_fn,
+        normal_equations,
+        x0,
+        args,
+        w,
+        noise_floor,
+        None
+        if noise_components is None
+        else (noise_components, _run_time(noise_relative_floor, out_shape.dtype)),
+        tols,
+        opts,
+        names,
+        dims,
+        kinds,
     )
     if unit:  # a label for summary(), set outside the compiled program
         sol = dataclasses.replace(sol, unit=unit)
@@ -238,6 +275,12 @@ def least_squares(
             "residual function at the initial guess"
         )
     return sol
+
+
+def _run_time(value, dtype):
+    """A float option as an array (traced by equinox, so a new value compiles nothing); numpy for
+    plain numbers: an eager ``jnp.asarray`` would be a device dispatch of its own per call."""
+    return value if isinstance(value, jax.Array) else np.asarray(value, dtype)
 
 
 class _normal_from_jacobian(eqx.Module):
@@ -416,6 +459,7 @@ def _solve(
     args,
     weights,
     noise_floor,
+    noise_components,
     tols: _Tolerances,
     opts: _Options,
     names,
@@ -441,7 +485,10 @@ def _solve(
     r_shape = out.shape
     n_blocks = r_shape[0]
     block_dim = 1 if len(r_shape) == 1 else r_shape[1]
-    matrix_w = _is_matrix_weights(weights, r_shape) or "full" in (noise_groups, noise_adapt)
+    components = noise_components is not None
+    matrix_w = (
+        _is_matrix_weights(weights, r_shape) or "full" in (noise_groups, noise_adapt) or components
+    )
     if matrix_w:
         w0 = jnp.asarray(weights, out.dtype)
         if w0.ndim != 3:  # per-component weights as diagonal whitening matrices
@@ -521,6 +568,13 @@ def _solve(
     def whitened(x, w_g):
         del w_g
         r_w = weighted(x, args, w0).reshape(n_blocks, block_dim)
+        if components:
+            D, rel_floor = noise_components
+            s, t = _variance_components.estimate(r_w, row_live, noise_groups, D, rel_floor)
+            fl = jnp.broadcast_to(jnp.asarray(noise_floor, r_w.dtype), s.shape)
+            S = _variance_components.covariances(jnp.maximum(s, fl * fl), t, noise_groups, D)
+            Wi = la.whitening_matrix(S) * row_live[:, None, None]
+            return jnp.einsum("nij,njk->nik", Wi, w0)
         if noise_groups == "full":
             Wf = _full_whitening(r_w, row_live, p, robust_noise, noise_floor)
             return jnp.einsum("ij,njk->nik", Wf, w0)
@@ -544,13 +598,15 @@ def _solve(
         x, w_g, _, steps, _ = carry
         # The stage index is not batched (a fori_loop counter), so these conditionals stay real
         # branches under vmap: the noise is estimated once, the robust weights only when used.
-        if noise_groups is not None and (robust is not None or not at_start):
+        # (Variance components are estimated once, also with a robust loss.)
+        reestimate = robust is not None and not components
+        if noise_groups is not None and (reestimate or not at_start):
             # Estimated once where the weights start (not at the start: at the first optimum);
             # with a robust loss again at every IRLS stage after that, from the median scale at
             # the robust estimate so far: a start or first optimum pulled by outliers misjudges
             # the groups' ratio (20 % boards read flipped: Cauchy 0.39 deg against 0.10 deg with
             # the true noise).
-            if robust is None:
+            if not reestimate:
                 refresh = k == n_pre
             else:
                 refresh = k > n_pre if at_start else k >= n_pre
