@@ -198,6 +198,12 @@ def top_eigenvector(S, squarings: int = 16):
     return v / jnp.maximum(jnp.sqrt(jnp.sum(v * v)), 1e-300)
 
 
+def mm(a, b):
+    """``a @ b`` over leading batch axes as an unrolled elementwise sum over the inner index: tiny
+    batched matrix products (3x3 to 6x6) are slow on CPU under ``vmap`` as dots."""
+    return sum(a[..., :, k, None] * b[..., None, k, :] for k in range(a.shape[-1]))
+
+
 def det3(M):
     """Determinant of ``(..., 3, 3)`` matrices (cofactor expansion)."""
     return (

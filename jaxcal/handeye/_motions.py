@@ -91,10 +91,7 @@ def star(G, C, mask):
     return from_poses(G, C, jnp.full(n, k), idx), mask.astype(bool) & (idx != k)
 
 
-def mm(a, b):
-    """``a @ b`` for stacks of 3x3 (or 3xk) matrices as an unrolled elementwise sum (batched 3x3
-    matrix products are slow on CPU under ``vmap``)."""
-    return sum(a[..., :, k, None] * b[..., None, k, :] for k in range(a.shape[-1]))
+mm = la.mm  # a @ b for stacks of small matrices, unrolled (jaxcal._linalg.mm)
 
 
 def mv(a, v):

@@ -28,12 +28,6 @@ STEP_FLOOR = 0.1
 SCORING_STEPS = 3
 
 
-def _mm(A, B):
-    """``A @ B`` over leading batch axes as a broadcast product and sum: tiny batched dots are slow
-    on CPU."""
-    return jnp.sum(A[..., :, :, None] * B[..., None, :, :], -2)
-
-
 def estimate(
     r: Float[Array, "n d"],
     mask: Float[Array, " n"],
@@ -83,7 +77,7 @@ def estimate(
         S = (s @ E.T)[None, :, None] * eye_d + jnp.einsum("k,nkij->nij", t, D)
         P = la.spd_inverse(S)
         u = jnp.sum(P * r[:, None, :], -1)
-        PD = _mm(P[:, None], D)  # (n, K, d, d)
+        PD = la.mm(P[:, None], D)  # (n, K, d, d)
         # score = 1/2 sum_i (u^T D u - tr(P D)); Fisher F_ab = 1/2 sum_i tr(P D_a P D_b), with
         # D = e_j e_j^T for a column: (P D_k P)_jj = sum_l (P D_k)_jl P_jl (P symmetric).
         s_col = 0.5 * jnp.sum(m[:, None] * (u * u - jnp.diagonal(P, axis1=-2, axis2=-1)), 0)
