@@ -119,7 +119,7 @@ def jit_by_size(
                 return _split_call(batch, args, kwargs, batch_args, lead, k, compiled)
         return batch(*args, **kwargs)
 
-    call.fast, call.default, call.batch = fast, default, batch  # (tests read their caches)
+    call.fast, call.default, call.batch, call.stored = fast, default, batch, stored  # (for tests)
     return call
 
 

@@ -278,9 +278,9 @@ def test_unit_label_compiles_nothing_new():
 
     A, B, X, Y = exact_problem(jax.random.PRNGKey(0))
     r_mm = jc.solve_axyb(A, B, method="lm", unit="mm")
-    programs = _axyb._run.fast._cached._cache_size()  # equinox.filter_jit over a jax.jit
+    programs = _axyb._run.fast._cache_size()
     r_m = jc.solve_axyb(A, B, method="lm", unit="metre")
-    assert _axyb._run.fast._cached._cache_size() == programs
+    assert _axyb._run.fast._cache_size() == programs
     assert (r_mm.unit, r_m.unit) == ("mm", "metre")
     np.testing.assert_array_equal(np.asarray(r_mm.X), np.asarray(r_m.X))
     assert np.abs(np.asarray(r_m.X) - np.asarray(X)).max() < 1e-6

@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import dataclasses
 
-import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
@@ -126,8 +125,9 @@ def _run(arrays, noise, method, init, tol, max_steps, n_lead):
 _run = _compile.jit_by_size(
     _run,
     lambda arrays, *rest: _compile.batch_size(arrays[0].shape, rest[5]),
-    jit=eqx.filter_jit,
+    static_argnames=("method", "init", "max_steps", "n_lead"),
     batch_args=(0,),
+    name="jaxcal.handeye._axbycz._run",
 )
 
 

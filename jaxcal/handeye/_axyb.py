@@ -87,8 +87,9 @@ def _run(arrays, noise, method, init, max_steps, n_lead, noise_model):
 _run = _compile.jit_by_size(
     _run,
     lambda arrays, *rest: _compile.batch_size(arrays[0].shape, rest[4]),
-    jit=eqx.filter_jit,
+    static_argnames=("method", "init", "max_steps", "n_lead", "noise_model"),
     batch_args=(0,),
+    name="jaxcal.handeye._axyb._run",
 )
 
 
