@@ -19,6 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import _checks, _compile
+from .._branch import cond_any
 from ..solve import _robust, _status
 from . import (
     _axxb_closed as cf,
@@ -177,12 +178,21 @@ def _hand_eye_one(T_bg, C, valid, noise, threshold, key, closed, eye_to_hand, li
             X0, Y0 = pose_form.linear_start(G, C, inliers)
             # Nearly parallel axes leave Andreff's rotation about the common axis to the noise, and
             # the noise estimated at such a start is too large for rotations: Daniilidis' dual
-            # quaternions also use the translations (a real branch for one problem; under vmap
-            # both run: 185.5 -> 190.8 us per problem batched, 1000 x 20).
-            X0, Y0 = jax.lax.cond(
+            # quaternions also use the translations. A branch also batched: as lax.cond, a batch
+            # would pay for it in every problem (38 of 141 us per problem, one core, 1000 x 20).
+            X0, Y0 = cond_any(
                 diag.code == _status.WEAK,
-                lambda: _weak_start(G, C, star, rotating, X0, inliers),
-                lambda: (X0, Y0),
+                lambda G, C, star, rotating, X0, Y0, inliers: _weak_start(
+                    G, C, star, rotating, X0, inliers
+                ),
+                lambda G, C, star, rotating, X0, Y0, inliers: (X0, Y0),
+                G,
+                C,
+                star,
+                rotating,
+                X0,
+                Y0,
+                inliers,
             )
             return X0, Y0, rotating, diag
         rotating, diag = mo.diagnose(motions, inliers[i] & inliers[j], min_angle, min_axis_angle)

@@ -1,0 +1,77 @@
+"""A conditional that stays a branch under ``vmap``.
+
+``jax.lax.cond`` with a batched predicate becomes a ``select``: both branches run for every
+problem of the batch. Where one branch is an expensive fallback that few problems need (the
+hand-eye start on weak motions), the whole batch then pays for it. :func:`cond_any` runs the
+fallback over the batch only when some problem in it takes it, and then selects per problem, as
+``lax.cond`` would.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import jax
+import jax.numpy as jnp
+
+
+def cond_any(pred, true_fn: Callable, false_fn: Callable, *operands):
+    """``jax.lax.cond(pred, true_fn, false_fn, *operands)``; under ``vmap`` (also nested, also the
+    caller's own), ``true_fn`` runs on the batch only if any ``pred`` in it is true. Differentiable
+    (forward and reverse mode: the derivative is ``lax.cond``'s, both branches selected)."""
+
+    # The predicate travels as a float (0 or 1): a boolean input of a custom_jvp function has no
+    # transpose in reverse mode.
+    def plain(p, ops):
+        return jax.lax.cond(p > 0.5, true_fn, false_fn, *ops)
+
+    @jax.custom_batching.custom_vmap
+    def branch(p, ops):
+        return plain(p, ops)
+
+    @branch.def_vmap
+    def _batched(axis_size, in_batched, p, ops):
+        p_b, ops_b = in_batched
+        p = p if p_b else jnp.broadcast_to(p, (axis_size,))
+        ops = jax.tree_util.tree_map(
+            lambda x, b: x if b else jnp.broadcast_to(x, (axis_size, *jnp.shape(x))), ops, ops_b
+        )
+        false_out = jax.vmap(lambda o: false_fn(*o))(ops)
+
+        def mixed():
+            true_out = jax.vmap(lambda o: true_fn(*o))(ops)
+            on = p > 0.5
+            pick = lambda t, f: jnp.where(on.reshape(on.shape + (1,) * (t.ndim - 1)), t, f)  # noqa: E731
+            return jax.tree_util.tree_map(pick, true_out, false_out)
+
+        out = jax.lax.cond(jnp.any(p > 0.5), mixed, lambda: false_out)
+        return out, jax.tree_util.tree_map(lambda _: True, out)
+
+    # custom_vmap has no autodiff of its own. The derivative is the one lax.cond has under vmap,
+    # written out: both branches, each fed held (stop_gradient) copies of the inputs where it is
+    # not taken, the outputs selected, so a branch's inf/NaN derivative where it is not taken
+    # cannot leak (jax issue 1052). (lax.cond itself cannot be used here: batched after its JVP,
+    # it would hold the tangents, which reverse mode cannot transpose.)
+    @jax.custom_jvp
+    def differentiable(p, ops):
+        return branch(p, ops)
+
+    @differentiable.defjvp
+    def _jvp(primals, tangents):
+        (p, ops), (_, dots) = primals, tangents  # the predicate's tangent is not used
+        on = p > 0.5
+
+        def taken(fn, flag):
+            def run(o):
+                held = jax.tree_util.tree_map(
+                    lambda x: jnp.where(flag, x, jax.lax.stop_gradient(x)), o
+                )
+                return fn(*held)
+
+            return jax.jvp(run, (ops,), (dots,))
+
+        (t, t_dot), (f, f_dot) = taken(true_fn, on), taken(false_fn, ~on)
+        pick = lambda a, b: jax.tree_util.tree_map(lambda x, y: jnp.where(on, x, y), a, b)  # noqa: E731
+        return pick(t, f), pick(t_dot, f_dot)
+
+    return differentiable(jnp.asarray(pred).astype(jnp.result_type(float)), operands)
