@@ -19,6 +19,18 @@ def cond_any(pred, true_fn: Callable, false_fn: Callable, *operands):
     """``jax.lax.cond(pred, true_fn, false_fn, *operands)``; under ``vmap`` (also nested, also the
     caller's own), ``true_fn`` runs on the batch only if any ``pred`` in it is true. Differentiable
     (forward and reverse mode: the derivative is ``lax.cond``'s, both branches selected)."""
+    # Values the branches close over (say an array made under the caller's jit) become operands:
+    # custom_vmap and custom_jvp functions must not close over traced values.
+    true_c, true_consts = jax.closure_convert(true_fn, *operands)
+    false_c, false_consts = jax.closure_convert(false_fn, *operands)
+    n_ops, n_true = len(operands), len(true_consts)
+    operands = (*operands, *true_consts, *false_consts)
+
+    def true_fn(*ops):
+        return true_c(*ops[:n_ops], *ops[n_ops : n_ops + n_true])
+
+    def false_fn(*ops):
+        return false_c(*ops[:n_ops], *ops[n_ops + n_true :])
 
     # The predicate travels as a float (0 or 1): a boolean input of a custom_jvp function has no
     # transpose in reverse mode.
@@ -56,22 +68,35 @@ def cond_any(pred, true_fn: Callable, false_fn: Callable, *operands):
     def differentiable(p, ops):
         return branch(p, ops)
 
-    @differentiable.defjvp
     def _jvp(primals, tangents):
         (p, ops), (_, dots) = primals, tangents  # the predicate's tangent is not used
         on = p > 0.5
+        leaves, tree = jax.tree_util.tree_flatten(ops)
+        dleaves = jax.tree_util.tree_leaves(
+            dots, is_leaf=lambda x: isinstance(x, jax.custom_derivatives.SymbolicZero)
+        )
+        # Only the operands with a tangent are differentiated: one held by stop_gradient (say a
+        # matrix only decided on) may feed code that has no derivative (an adaptive while loop).
+        live = [
+            not isinstance(d, jax.custom_derivatives.SymbolicZero)
+            and jnp.issubdtype(jnp.result_type(x), jnp.inexact)
+            for x, d in zip(leaves, dleaves, strict=True)
+        ]
 
         def taken(fn, flag):
-            def run(o):
-                held = jax.tree_util.tree_map(
-                    lambda x: jnp.where(flag, x, jax.lax.stop_gradient(x)), o
-                )
-                return fn(*held)
+            def run(*moving):
+                it = iter(moving)
+                full = [next(it) if m else x for x, m in zip(leaves, live, strict=True)]
+                held = [jnp.where(flag, x, jax.lax.stop_gradient(x)) for x in full]
+                return fn(*jax.tree_util.tree_unflatten(tree, held))
 
-            return jax.jvp(run, (ops,), (dots,))
+            moving = [x for x, m in zip(leaves, live, strict=True) if m]
+            dmoving = [d for d, m in zip(dleaves, live, strict=True) if m]
+            return jax.jvp(run, moving, dmoving)
 
         (t, t_dot), (f, f_dot) = taken(true_fn, on), taken(false_fn, ~on)
         pick = lambda a, b: jax.tree_util.tree_map(lambda x, y: jnp.where(on, x, y), a, b)  # noqa: E731
         return pick(t, f), pick(t_dot, f_dot)
 
+    differentiable.defjvp(_jvp, symbolic_zeros=True)
     return differentiable(jnp.asarray(pred).astype(jnp.result_type(float)), operands)

@@ -80,3 +80,34 @@ def test_derivatives_under_jit():
     np.testing.assert_allclose(
         jax.jit(jax.grad(lambda x: _ours(x, Y)["a"]))(X[1]), 1 / np.sqrt(1.5)
     )
+
+
+def test_a_held_operand_may_feed_code_without_a_derivative():
+    # A while loop (no reverse mode) on an operand held by stop_gradient, the other one moving.
+    def halve_until_small(m, x):
+        small = jax.lax.while_loop(lambda v: v > 1.0, lambda v: v / 2.0, m)
+        return small * x
+
+    def f(x):
+        m = jax.lax.stop_gradient(x * 10.0)
+        return jnp.sum(
+            jax.vmap(lambda m, x: cond_any(x > 1.0, halve_until_small, lambda m, x: x, m, x))(m, x)
+        )
+
+    x = jnp.array([0.5, 1.5, 3.0])
+    expected = [1.0, 15.0 / 16.0, 30.0 / 32.0]  # d/dx of x, small(15) * x, small(30) * x
+    np.testing.assert_allclose(jax.grad(f)(x), expected)
+
+
+def test_branches_may_close_over_traced_values():
+    @jax.jit
+    def f(x, scale):
+        offset = jnp.eye(2)[0] * scale  # made inside the jit: traced
+        return jax.vmap(lambda x: cond_any(x[0] > 1.0, lambda x: x + offset, lambda x: x - offset, x))(
+            x
+        )
+
+    out = f(jnp.array([[0.0, 0.0], [2.0, 2.0]]), 3.0)
+    np.testing.assert_array_equal(out, [[-3.0, 0.0], [5.0, 2.0]])
+    g = jax.grad(lambda s: jnp.sum(f(jnp.array([[0.0, 0.0], [2.0, 2.0]]), s)))(3.0)
+    assert float(g) == 0.0  # -1 + 1

@@ -7,6 +7,7 @@ import jax
 import jax.numpy as jnp
 
 from .. import _linalg as la
+from .._branch import cond_any
 
 RANK_TOL = 1e-12
 
@@ -31,27 +32,34 @@ def covariance_from_information(info, s2, rank_tol: float = RANK_TOL):
     scaled = jnp.where(seen[:, None] & seen[None, :], scaled, 0.0)
     # Rank, condition and the projector onto the determined subspace carry no gradient. The common,
     # full-rank case is decided without an eigen-decomposition: the extreme eigenvalues of S and of
-    # S^-1 by repeated squaring (Rayleigh quotients of their top eigenvectors); only matrices that
-    # are (nearly) singular go through the Jacobi eigen-solver, which stops at once on the others
-    # (they enter it diagonal), so a batch of well-posed problems pays no sweep at all.
+    # S^-1 by repeated squaring (Rayleigh quotients of their top eigenvectors; 8 squarings put them
+    # within 0.1 %, enough for a condition number and a rank test at 1e-12); only matrices that
+    # are (nearly) singular go through the Jacobi eigen-solver, and a batch runs it only when one
+    # of its problems needs it (cond_any).
     fixed = jax.lax.stop_gradient(scaled)
     eye = jnp.eye(p, dtype=info.dtype)
     fixed_inv = la.cho_solve_looped(la.cholesky_looped(fixed + 1e-14 * eye), eye)
     lam_max = _top_eigenvalue(fixed)
     lam_min = 1.0 / jnp.maximum(_top_eigenvalue(fixed_inv), 1e-300)
     full = jnp.all(seen) & jnp.isfinite(lam_min) & (lam_min > rank_tol * lam_max)
-    suspect = jnp.where(full, jnp.diag(jnp.diagonal(fixed)), fixed)
-    evals, evecs = la.eigh(suspect, adaptive=True) if p <= 40 else jnp.linalg.eigh(suspect)
-    good = full | (evals > rank_tol * jnp.maximum(evals[-1], 1e-300))
-    rank = jnp.sum(good)
+
+    def deficient(fixed, seen, rank_tol):
+        evals, evecs = la.eigh(fixed, adaptive=True) if p <= 40 else jnp.linalg.eigh(fixed)
+        good = evals > rank_tol * jnp.maximum(evals[-1], 1e-300)
+        basis = jnp.where(good[None, :], evecs, 0.0)
+        undetermined = (jnp.sum(jnp.where(good, 0.0, evecs**2), axis=-1) > 1e-6) | ~seen
+        return jnp.sum(good), basis @ basis.T, undetermined
+
+    def determined(fixed, seen, rank_tol):
+        del fixed, rank_tol
+        return jnp.array(p), eye, jnp.zeros_like(seen)
+
+    rank, proj, undetermined = cond_any(~full, deficient, determined, fixed, seen, rank_tol)
     # The covariance is the inverse on the determined subspace, P (P S P + I - P)^-1 P with the
     # projector P held fixed, by Cholesky: smooth, so the reported 1-sigma is differentiable.
-    basis = jnp.where(good[None, :], evecs, 0.0)
-    proj = jnp.where(full, eye, basis @ basis.T)
     inner = proj @ scaled @ proj + (eye - proj)
     inv = la.cho_solve_looped(la.cholesky_looped(0.5 * (inner + inner.T)), eye)
     cov = s2 * (proj @ inv @ proj) / scale[:, None] / scale[None, :]
-    undetermined = ~full & ((jnp.sum(jnp.where(good, 0.0, evecs**2), axis=-1) > 1e-6) | ~seen)
     diag = jnp.where(undetermined, jnp.inf, jnp.diagonal(cov))
     cov = cov.at[jnp.diag_indices(p)].set(diag)
     condition = jnp.where(full, lam_max / jnp.maximum(lam_min, 1e-300), jnp.inf)
@@ -61,5 +69,5 @@ def covariance_from_information(info, s2, rank_tol: float = RANK_TOL):
 def _top_eigenvalue(S):
     """Largest eigenvalue of a symmetric positive semi-definite ``S`` (Rayleigh quotient of its top
     eigenvector by repeated squaring, :func:`jaxcal._linalg.top_eigenvector`)."""
-    v = la.top_eigenvector(S)
+    v = la.top_eigenvector(S, squarings=8)
     return v @ (S @ v)
