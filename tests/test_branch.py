@@ -103,9 +103,11 @@ def test_branches_may_close_over_traced_values():
     @jax.jit
     def f(x, scale):
         offset = jnp.eye(2)[0] * scale  # made inside the jit: traced
-        return jax.vmap(lambda x: cond_any(x[0] > 1.0, lambda x: x + offset, lambda x: x - offset, x))(
-            x
-        )
+
+        def one(x):
+            return cond_any(x[0] > 1.0, lambda x: x + offset, lambda x: x - offset, x)
+
+        return jax.vmap(one)(x)
 
     out = f(jnp.array([[0.0, 0.0], [2.0, 2.0]]), 3.0)
     np.testing.assert_array_equal(out, [[-3.0, 0.0], [5.0, 2.0]])
