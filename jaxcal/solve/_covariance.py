@@ -34,8 +34,7 @@ def covariance_from_information(info, s2, rank_tol: float = RANK_TOL):
     # full-rank case is decided without an eigen-decomposition: the extreme eigenvalues of S and of
     # S^-1 by repeated squaring (Rayleigh quotients of their top eigenvectors; 8 squarings put them
     # within 0.1 %, enough for a condition number and a rank test at 1e-12); only matrices that
-    # are (nearly) singular go through the Jacobi eigen-solver, and a batch runs it only when one
-    # of its problems needs it (cond_any).
+    # are (nearly) singular go through the Jacobi eigen-solver.
     fixed = jax.lax.stop_gradient(scaled)
     eye = jnp.eye(p, dtype=info.dtype)
     fixed_inv = la.cho_solve_looped(la.cholesky_looped(fixed + 1e-14 * eye), eye)
@@ -43,18 +42,21 @@ def covariance_from_information(info, s2, rank_tol: float = RANK_TOL):
     lam_min = 1.0 / jnp.maximum(_top_eigenvalue(fixed_inv), 1e-300)
     full = jnp.all(seen) & jnp.isfinite(lam_min) & (lam_min > rank_tol * lam_max)
 
-    def deficient(fixed, seen, rank_tol):
+    def deficient(fixed, seen, rank_tol, full):
+        # Batched after tracing (the driver is jitted inside the caller's vmap), both branches run
+        # for every problem: a full-rank one enters the adaptive sweep diagonal and leaves at once.
+        fixed = jnp.where(full, jnp.diag(jnp.diagonal(fixed)), fixed)
         evals, evecs = la.eigh(fixed, adaptive=True) if p <= 40 else jnp.linalg.eigh(fixed)
         good = evals > rank_tol * jnp.maximum(evals[-1], 1e-300)
         basis = jnp.where(good[None, :], evecs, 0.0)
         undetermined = (jnp.sum(jnp.where(good, 0.0, evecs**2), axis=-1) > 1e-6) | ~seen
         return jnp.sum(good), basis @ basis.T, undetermined
 
-    def determined(fixed, seen, rank_tol):
-        del fixed, rank_tol
-        return jnp.array(p), eye, jnp.zeros_like(seen)
+    def determined(fixed, seen, rank_tol, full):
+        del fixed, rank_tol, full
+        return jnp.array(p), jnp.eye(p, dtype=info.dtype), jnp.zeros_like(seen)
 
-    rank, proj, undetermined = cond_any(~full, deficient, determined, fixed, seen, rank_tol)
+    rank, proj, undetermined = cond_any(~full, deficient, determined, fixed, seen, rank_tol, full)
     # The covariance is the inverse on the determined subspace, P (P S P + I - P)^-1 P with the
     # projector P held fixed, by Cholesky: smooth, so the reported 1-sigma is differentiable.
     inner = proj @ scaled @ proj + (eye - proj)
