@@ -84,6 +84,9 @@ def test_a_large_batch_is_split_over_threads_and_joined_in_order(monkeypatch):
     assert shapes[-1] == (2 * _compile.MIN_CHUNK - 1, 4)
 
 
+# Slow (~20 s of compiles); the fast suite splits real hand-eye batches too (test_noise_models'
+# 64 cells on two cores) and checks them against the simulated truth.
+@pytest.mark.slow
 @pytest.mark.skipif(jax.default_backend() != "cpu", reason="the split is for XLA:CPU")
 def test_hand_eye_batch_split_over_threads_matches_one_problem_at_a_time(monkeypatch):
     import jaxcal as jc

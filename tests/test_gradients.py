@@ -84,6 +84,9 @@ def _eye_to_hand_scalar(t, e, G, C):
     return r.X[0, 3] + 100.0 * r.X[1, 2]
 
 
+# Slow (~40 s of compiles on one core); the driver's variance components have a fast central-
+# difference test of their own (tests/test_solve.py).
+@pytest.mark.slow
 def test_hand_eye_gradient_eye_to_hand_robot_noise_model(eye_to_hand_data):
     # A robot pose moved: it enters the residuals and the robot-noise components' Jacobians.
     _check(_eye_to_hand_scalar, 1e-5, E_ROT, *eye_to_hand_data)
