@@ -26,9 +26,10 @@ def _under_vmap(x) -> bool:
 
 
 def cond_any(pred, true_fn: Callable, false_fn: Callable, *operands):
-    """``jax.lax.cond(pred, true_fn, false_fn, *operands)``; under ``vmap`` (also nested, also the
-    caller's own), ``true_fn`` runs on the batch only if any ``pred`` in it is true. Differentiable
-    (forward and reverse mode: the derivative is ``lax.cond``'s, both branches selected).
+    """``jax.lax.cond(pred, true_fn, false_fn, *operands)``; where it is traced under ``vmap``
+    (also nested; hand_eye's own vmap of its core), ``true_fn`` runs on the batch only if any
+    ``pred`` in it is true. Differentiable (forward and reverse mode: the derivative is
+    ``lax.cond``'s, both branches selected).
 
     Outside ``vmap``, or where the batching comes only after tracing (a ``jit``-ed function
     vmapped later, a ``vmap`` of a gradient), it is ``lax.cond`` itself: the custom rules below run
