@@ -104,7 +104,13 @@ def jit_by_size(
     @functools.wraps(fun)
     def call(*args, **kwargs):
         # Traced (inside the caller's jit/vmap/grad): inlined into their program, their options.
-        traced = any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves(args))
+        leaves = jax.tree_util.tree_leaves(args)
+        traced = any(isinstance(x, jax.core.Tracer) for x in leaves)
+        if traced and any(_vmapped_in_jit(x) for x in leaves):
+            # The caller's vmap inside their jit (study.monte_carlo): traced in place, so the
+            # function sees the batch (jaxcal._branch.cond_any branches on it); a nested jit
+            # would hide it and be inlined into their program anyway.
+            return fun(*args, **kwargs)
         if traced or not _on_cpu():
             return default(*args, **kwargs)
         n = n_problems(*args, **kwargs)
@@ -121,6 +127,17 @@ def jit_by_size(
 
     call.fast, call.default, call.batch, call.stored = fast, default, batch, stored  # (for tests)
     return call
+
+
+def _vmapped_in_jit(x) -> bool:
+    """Whether ``x`` is traced by a ``vmap`` whose values are themselves traced (by a ``jit``)."""
+    from ._branch import _BatchTracer
+
+    return (
+        _BatchTracer is not None
+        and isinstance(x, _BatchTracer)
+        and isinstance(getattr(x, "val", None), jax.core.Tracer)
+    )
 
 
 def _signature(args, kwargs):

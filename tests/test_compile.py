@@ -110,3 +110,20 @@ def test_hand_eye_batch_split_over_threads_matches_one_problem_at_a_time(monkeyp
         np.testing.assert_allclose(batch.std[k], one.std, rtol=1e-6)
         assert int(batch.status_code[k]) == int(one.status_code)
         np.testing.assert_array_equal(batch.inliers[k], one.inliers)
+
+
+def test_the_callers_vmap_inside_their_jit_traces_the_function_in_place():
+    # study.monte_carlo's case: jit(vmap(solve one problem)); the function must see the batch.
+    calls = []
+    seen = []
+
+    def fun(x):
+        seen.append(type(x).__name__)
+        return 2.0 * x
+
+    f = _compile.jit_by_size(fun, lambda x: 1, jit=_recording_jit(calls))
+    out = jax.jit(jax.vmap(f))(jnp.arange(3.0))
+    np.testing.assert_array_equal(out, [0.0, 2.0, 4.0])
+    assert calls == [] and seen == ["BatchTracer"]
+    jax.vmap(f)(jnp.arange(3.0))  # an eager vmap keeps the compiled program
+    assert len(calls) == 1
