@@ -120,6 +120,7 @@ def test_programs_served_by_jax_cache_are_not_stored(tmp_path):
     run()
 
 
+@pytest.mark.slow  # ~10 s: compiles the robot-world program
 def test_robot_world_programs_are_stored(store_dir):
     """AX=YB keeps its single-problem programs on disk too (a second CLI run); AXB=YCZ's go the
     same way (the same jit_by_size with a name)."""

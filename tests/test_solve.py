@@ -322,7 +322,13 @@ def test_noise_components_weigh_each_block_by_its_own_covariance():
     np.testing.assert_allclose(np.asarray(sol.std), std_gls, rtol=0.05)
     plain = fit()
     assert np.all(np.asarray(plain.std) > 1.05 * std_gls)
-    # Differentiable, noise estimate included: central differences of the same call.
+
+
+# Slow (~15 s of compiles for the gradient program).
+@pytest.mark.slow
+def test_noise_components_gradient_matches_central_differences():
+    """Differentiable, noise estimate included: central differences of the same call."""
+    y, D, _ = _component_problem(800)
     k, e = 17, np.array([0.3, -0.2, 0.5])
 
     def f(h):
