@@ -34,6 +34,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import _program_store
+from ._branch import _BatchTracer
 
 # XLA debug options for programs solving at most SMALL_BATCH problems (CPU backend).
 FAST_COMPILE = {"xla_backend_optimization_level": 0, "xla_cpu_use_fusion_emitters": False}
@@ -131,8 +132,6 @@ def jit_by_size(
 
 def _vmapped_in_jit(x) -> bool:
     """Whether ``x`` is traced by a ``vmap`` whose values are themselves traced (by a ``jit``)."""
-    from ._branch import _BatchTracer
-
     return (
         _BatchTracer is not None
         and isinstance(x, _BatchTracer)
