@@ -71,30 +71,47 @@ def test_nearest_rotation_matches_svd_projection():
     np.testing.assert_allclose(R, ref, atol=1e-12)
 
 
+def _hand_eye_problem(n_poses, batch, seed=0):
+    prob = jc.sim.hand_eye_problem(
+        jax.random.PRNGKey(seed),
+        n_poses=n_poses,
+        rotation_noise=1e-3,
+        translation_noise=1e-3,
+        shape=(batch,),
+    )
+    return prob.T_base_gripper, prob.T_cam_target
+
+
 def test_batched_solver_programs_contain_no_lapack_call():
     """The deadlock needs batched LAPACK custom calls; the LM solver core and the AX=XB / AX=YB
     solvers must not emit any (their HLO is inspected, nothing is run)."""
-    prob = jc.sim.hand_eye_problem(
-        jax.random.PRNGKey(0), n_poses=8, rotation_noise=1e-3, translation_noise=1e-3, shape=(4,)
-    )
     programs = {
         "hand_eye lm": lambda G, C: jc.hand_eye(G, C, method="lm"),
-        # the noise models that whiten by 6x6 covariances (robot_noise: one per pose, as a known
-        # noise=(N, 6, 6) gives)
-        "hand_eye full": lambda G, C: jc.hand_eye(G, C, noise_model="full"),
-        "hand_eye robot_noise": lambda G, C: jc.hand_eye(G, C, robot_noise=(1e-3, 0.1)),
-        # the driver's variance components (noise_model="robot", eye-to-hand's default)
+        # the driver's variance components (noise_model="robot", eye-to-hand's default): per-pose
+        # 6x6 covariances and their whitening matrices
         "hand_eye robot": lambda G, C: jc.hand_eye(G, C, noise_model="robot"),
         "solve_axyb lm": lambda G, C: jc.solve_axyb(C, jc.lie.se3.inverse(G), method="lm"),
     }
+    data = _hand_eye_problem(8, 4)
     for name, fn in programs.items():
-        found = _lapack_calls(fn, (prob.T_base_gripper, prob.T_cam_target))
+        found = _lapack_calls(fn, data)
+        assert not found, (name, found)
+
+
+# Slow (~15 s of tracing): the other whitened noise models share la.whitening_matrix with "robot".
+@pytest.mark.slow
+def test_other_whitened_noise_models_contain_no_lapack_call():
+    programs = {
+        "hand_eye full": lambda G, C: jc.hand_eye(G, C, noise_model="full"),
+        # robot_noise given: one 6x6 covariance per pose, as a known noise=(N, 6, 6) gives
+        "hand_eye robot_noise": lambda G, C: jc.hand_eye(G, C, robot_noise=(1e-3, 0.1)),
+    }
+    data = _hand_eye_problem(8, 4)
+    for name, fn in programs.items():
+        found = _lapack_calls(fn, data)
         assert not found, (name, found)
     # "auto" tests for correlated components from 50 poses on (a likelihood-ratio test, whitening)
-    big = jc.sim.hand_eye_problem(
-        jax.random.PRNGKey(1), n_poses=50, rotation_noise=1e-3, translation_noise=1e-3, shape=(2,)
-    )
-    assert not _lapack_calls(jc.hand_eye, (big.T_base_gripper, big.T_cam_target))
+    assert not _lapack_calls(jc.hand_eye, _hand_eye_problem(50, 2, seed=1))
 
 
 def test_study_noise_harness_is_free_of_lapack():
