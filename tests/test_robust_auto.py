@@ -158,3 +158,21 @@ def test_solve_axxb_default_on_motions(cells):
     assert e_plain[0] > 5 * e_clean[0], (e_plain, e_clean)
     assert e_auto[0] < 3 * e_clean[0] and e_auto[1] < 3 * e_clean[1], (e_auto, e_clean)
     np.testing.assert_array_equal(np.flatnonzero(np.asarray(auto.outliers)), [2, 5])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("n_poses", [8, 20])
+def test_clean_problems_are_seldom_flagged_also_with_few_poses(n_poses):
+    # The screen studentizes each pose against the others (Student's t with the dof they have), so
+    # 6 scales estimated from few poses do not make clean problems look suspect: the plain
+    # standardized norm flagged 14 % of clean 8-pose problems and 1.5 % of 20-pose ones.
+    prob = jc.sim.hand_eye_problem(
+        jax.random.PRNGKey(n_poses),
+        n_poses=n_poses,
+        rotation_noise=np.radians(0.1),
+        translation_noise=0.5,
+        scale=1000.0,
+        shape=(500,),
+    )
+    flags = jax.jit(lambda G, C: jc.hand_eye(G, C).outliers)(prob.T_base_gripper, prob.T_cam_target)
+    assert np.asarray(flags).any(-1).mean() <= 0.004

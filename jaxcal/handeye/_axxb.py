@@ -34,14 +34,17 @@ __all__ = ["solve_axxb", "hand_eye"]
 
 METHODS = cf.METHODS + ("lm",)
 ROBUST = ("auto",) + _robust.ROBUST_LOSSES
-# robust="auto": a measurement whose standardized residual block (each of its 6 components
-# centred and scaled robustly, see _screen) has a squared norm beyond the 99.999 % point of
-# chi-square with 6 dof is suspect; a problem with any is solved again with this loss (IRLS).
+# robust="auto": a measurement whose residual block, studentized against the others (see _screen),
+# has a squared norm of normal scores beyond the 99.999 % point of chi-square with 6 dof is
+# suspect; a problem with any is solved again with this loss (IRLS).
 # Cauchy, not Huber: 20 % boards read flipped left Huber 0.45 deg off, Cauchy 0.10 (clean 0.08).
 AUTO_LOSS = "cauchy"
-# chi2.ppf(0.99999, 6): with 6 scales estimated from 20 poses the 99.9 % point (22.46) flags ~8 %
-# of clean problems (each then pays a robust solve), this one ~0.6 % (simulated).
+# chi2.ppf(0.99999, 6): about n * 1e-5 of clean n-pose problems flagged (each then pays a robust
+# solve): none of 4000 clean 8-, 12- or 20-pose problems, 0.03 % of 40-pose ones (simulated).
 AUTO_CUTOFF = 33.107
+# Degrees of freedom per residual component taken by the fit, besides the mean (hand-eye's 12
+# unknowns over 6 components, whose constant part Y absorbs; AX=XB's 6 unknowns and the mean).
+_FIT_DOF = 1.0
 # Below this residual (rad, and times the data's length scale) a measurement is never suspect: the
 # round-off of exact data, whose median scale can be arbitrarily small.
 AUTO_ABS_FLOOR = 1e-7
@@ -105,30 +108,52 @@ def _status_code(diag_code, finite, rank, converged):
 
 def _screen(z, raw, mask, length_scale):
     """``(N,)`` measurements beyond :data:`AUTO_CUTOFF`, from residual blocks ``z`` ``(N, 6)`` at
-    the non-robust answer: each component centred on its median and scaled by its robust scale
-    (``1.4826 median |z_k - c_k|``), then re-centred and re-scaled by the mean and standard
-    deviation of the measurements that first test leaves in (6 medians of 20 values scatter enough
-    to flag 3 % of clean problems; after this step 0.6 %, simulated), the squared norm of the
-    standardized block against chi-square with 6 dof. A measurement whose raw residual ``raw``
-    ``(N, 6)`` is below :data:`AUTO_ABS_FLOOR` (rad / times ``length_scale``) in both parts is
-    never suspect (round-off of exact data). Not differentiated (a discrete choice)."""
+    the non-robust answer.
+
+    First each component is centred on its median and scaled by its robust scale (``1.4826 median
+    |z_k - c_k|``); the measurements within the cutoff there are the reference set. Each
+    measurement is then studentized against the reference set without itself (leave-one-out, so an
+    outlier cannot inflate its own yardstick): per component ``t = (z - mean) / (sd sqrt(1 + 1/n))``
+    over the ``n`` others, Student's t with ``n - 1 - FIT_DOF`` degrees of freedom (the fitted
+    unknowns' share), turned into the normal score of the same tail probability. The squared norm
+    of the 6 scores is tested against chi-square with 6 dof: with 6 scales estimated from few
+    measurements the plain ``((z - mean) / sd)^2`` is far heavier-tailed than chi-square (it
+    flagged 14 % of clean 8-pose problems and 1.5 % of 20-pose ones; these scores ~0.1 %,
+    simulated). A measurement whose raw residual ``raw`` ``(N, 6)`` is below
+    :data:`AUTO_ABS_FLOOR` (rad / times ``length_scale``) in both parts is never suspect
+    (round-off of exact data). Not differentiated (a discrete choice)."""
     z, raw = jax.lax.stop_gradient(z), jax.lax.stop_gradient(raw)
     live = mask > 0
     zl = jnp.where(live[:, None], z, jnp.nan)
     c0 = _robust.nanmedian(zl)
     s0 = 1.4826 * _robust.nanmedian(jnp.abs(zl - c0))
-
-    def d2(c, s):
-        return jnp.sum(((z - c) / jnp.maximum(s, 1e-300)) ** 2, -1)
-
-    keep = (live & (d2(c0, s0) <= AUTO_CUTOFF)).astype(z.dtype)
-    n_keep = jnp.sum(keep)
-    c1 = jnp.sum(keep[:, None] * z, 0) / jnp.maximum(n_keep, 1.0)
-    s1 = jnp.sqrt(jnp.sum(keep[:, None] * (z - c1) ** 2, 0) / jnp.maximum(n_keep - 1.0, 1.0))
+    d2_robust = jnp.sum(((z - c0) / jnp.maximum(s0, 1e-300)) ** 2, -1)
+    keep = (live & (d2_robust <= AUTO_CUTOFF)).astype(z.dtype)[:, None]
+    # The reference set's sums, less each measurement's own share where it is in the set.
+    n_o = jnp.sum(keep) - keep
+    mean_o = (jnp.sum(keep * z, 0) - keep * z) / jnp.maximum(n_o, 1.0)
+    # Deviations about the full set's mean (numerically safer than raw second moments), shifted
+    # to the others' mean: sum_o (z - m_o)^2 = sum_o (z - m)^2 - n_o (m_o - m)^2.
+    mean = jnp.sum(keep * z, 0) / jnp.maximum(jnp.sum(keep), 1.0)
+    ss = jnp.sum(keep * (z - mean) ** 2, 0) - keep * (z - mean) ** 2
+    ss_o = jnp.maximum(ss - n_o * (mean_o - mean) ** 2, 0.0)
+    nu = n_o - 1.0 - _FIT_DOF
+    testable = nu >= 1.0
+    nu_s = jnp.where(testable, nu, 1.0)
+    sd = jnp.sqrt(ss_o / nu_s * (1.0 + 1.0 / jnp.maximum(n_o, 1.0)))
+    t2 = ((z - mean_o) / jnp.maximum(sd, 1e-300)) ** 2
+    # The normal score with Student's tail (Hill 1970, CACM Algorithm 396: w = (nu - 1/2) ln(1 +
+    # t^2/nu), z = sqrt(w) (1 + (w + 3) / (48 (nu - 1/2)^2))); z^2 within 0.2 % of the exact one
+    # for nu >= 8 and 2 % for nu >= 5 at tails down to 1e-8, without betainc's cost under vmap
+    # (280 us per 20-pose problem).
+    a = nu_s - 0.5
+    w = a * jnp.log1p(t2 / nu_s)
+    score2 = w * (1.0 + (w + 3.0) / (48.0 * a * a)) ** 2
+    d2 = jnp.sum(jnp.where(testable, score2, 0.0), -1)
     big = (jnp.linalg.norm(raw[:, :3], axis=-1) > AUTO_ABS_FLOOR) | (
         jnp.linalg.norm(raw[:, 3:], axis=-1) > AUTO_ABS_FLOOR * length_scale
     )
-    return live & big & (d2(c1, s1) > AUTO_CUTOFF)
+    return live & big & (d2 > AUTO_CUTOFF)
 
 
 def _target_frame_residuals(X, Y, G, C):
@@ -888,7 +913,8 @@ def hand_eye(
         robust: loss per pose (``"lm"``; IRLS on the driver). ``"auto"`` (default): solve without
             a loss, then screen each pose: its residual in the target frame (whitened, with per-pose
             covariances), each component centred on its median and scaled by its robust scale,
-            then by the mean and SD of the poses that test keeps; squared norm against
+            then studentized against the other poses that test keeps (Student's t as a normal
+            score); squared norm against
             :data:`AUTO_CUTOFF` = 33.1, the 99.999 % point of chi-square with 6 dof
             (residuals below 1e-7 rad and 1e-7 times the data's length scale never count). With
             no pose beyond it the non-robust answer is returned unchanged; otherwise the problem
