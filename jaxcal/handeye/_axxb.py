@@ -511,13 +511,18 @@ def _config(
 
 _DEFAULT_KEY = np.zeros(2, np.uint32)  # jax.random.PRNGKey(0), without an eager dispatch per call
 
-# Problem sizes are padded up to these (masked) so that a new number of poses seldom compiles anew.
-_BUCKETS = (4, 6, 8, 12, 16, 24, 32, 48, 64, 96, 128, 192, 256, 384, 512, 768, 1024)
-
+# Batches: the number of poses is padded up to these (masked) so that a new number of poses seldom
+# compiles anew. A batch's run time grows with the padded size, so the steps are at most 25 %
+# (4, 5, 6, 7 times powers of 2): the coarser 1.5x steps had 20 poses run as 24 (+17 % per call).
+_BUCKETS = tuple(sorted({k << j for k in (4, 5, 6, 7) for j in range(9)}))
 
 # One problem at a time the cost is the per-operation overhead, not the padded size: few, coarse
 # buckets, so that calibrating data sets of many sizes compiles two or three programs.
 _SINGLE_BUCKETS = (24, 64, 256, 1024)
+
+# A batch's subset of problems re-solved by robust="auto" is padded to one of these counts (each a
+# program of its own; few are ever needed).
+_SUBSET_BUCKETS = (4, 8, 16, 32, 64, 128, 256, 512, 1024)
 
 
 def bucket_size(n: int, single: bool = False) -> int:
@@ -732,7 +737,8 @@ def _auto_resolve(fn, P, Q, rest, cfg, result):
         return dataclasses.replace(result, outliers=none)
     idx = np.flatnonzero(flags.reshape(-1, flags.shape[-1]).any(-1))
     k = idx.size
-    take = np.concatenate([idx, np.full(bucket_size(k) - k, idx[0])])
+    size = next((b for b in _SUBSET_BUCKETS if b >= k), k)
+    take = np.concatenate([idx, np.full(size - k, idx[0])])
     flat = (-1,) + np.shape(P)[-3:]
     P_k, Q_k = np.asarray(P).reshape(flat)[take], np.asarray(Q).reshape(flat)[take]
     robust, _ = fn(P_k, Q_k, *rest, cfg)
