@@ -41,6 +41,19 @@ FAST_COMPILE = {"xla_backend_optimization_level": 0, "xla_cpu_use_fusion_emitter
 SMALL_BATCH = 16
 # ... and for larger batches on CPU (see the module docstring).
 BATCH_OPTIONS = {"xla_cpu_multi_thread_eigen": False, "xla_cpu_use_fusion_emitters": False}
+# ... and for study.monte_carlo's sweeps, which compile a program (simulation, solve, errors) to
+# run it once: LLVM at optimisation level 1 compiles the 10^4-problem hand-eye sweep in 12.5 s
+# instead of 19.9-23 s, and ran it as fast (0.74 against 0.84 s for 5000 problems; measured,
+# 2-core CPU). hand_eye's own batch program keeps the default level: it ran 13 % slower at 1.
+# (An optimisation level the user sets in XLA_FLAGS is kept.)
+SWEEP_OPTIONS = {
+    **BATCH_OPTIONS,
+    **(
+        {}
+        if "xla_backend_optimization_level" in os.environ.get("XLA_FLAGS", "")
+        else {"xla_backend_optimization_level": 1}
+    ),
+}
 # A thread's share of a split batch is at least this many problems.
 MIN_CHUNK = 32
 

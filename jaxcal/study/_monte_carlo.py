@@ -110,7 +110,7 @@ def _compiled(problem, solve, extract):
         e, ang, dist = _errors(X, X_true)
         return e, std, ang, dist, code
 
-    options = _compile.BATCH_OPTIONS if _compile._on_cpu() else None
+    options = _compile.SWEEP_OPTIONS if _compile._on_cpu() else None
     return jax.jit(jax.vmap(one, in_axes=(0, None)), compiler_options=options)
 
 
