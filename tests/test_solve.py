@@ -357,3 +357,34 @@ def test_noise_components_bad_options_raise():
         jc.least_squares(
             f, jnp.zeros(3), jnp.asarray(y), noise_groups=(0, 1, 2), noise_components=D[:5]
         )
+
+
+def test_covariance_rule_values_and_derivatives_match_the_matrix_inverse():
+    # The full-rank covariance reuses the inverse computed for the rank test; its derivatives
+    # (first and second order) must be those of s2 * inv(info).
+    from jaxcal.solve._covariance import covariance_from_information
+
+    rng = np.random.default_rng(4)
+    A = rng.normal(size=(6, 9)) * np.array([1.0, 1.0, 1.0, 100.0, 100.0, 100.0])[:, None]
+    info = jnp.asarray(A @ A.T)
+    M = jnp.asarray(rng.normal(size=(6, 6)))
+
+    def ours(S):
+        return jnp.sum(M * covariance_from_information(S, 2.0)[0])
+
+    def reference(S):
+        return jnp.sum(M * 2.0 * jnp.linalg.inv(S))
+
+    cov, std, rank, _ = covariance_from_information(info, 2.0)
+    np.testing.assert_allclose(np.asarray(cov), 2.0 * np.linalg.inv(np.asarray(info)), rtol=1e-9)
+    assert int(rank) == 6
+    g, g_ref = jax.grad(ours)(info), jax.grad(reference)(info)
+    np.testing.assert_allclose(np.asarray(g), np.asarray(g_ref), rtol=1e-8, atol=1e-14)
+    h, h_ref = jax.hessian(ours)(info), jax.hessian(reference)(info)
+    np.testing.assert_allclose(np.asarray(h), np.asarray(h_ref), rtol=1e-7, atol=1e-14)
+    # Rank deficient: the undetermined parameter's variance is infinite, the others finite.
+    B = np.asarray(info).copy()
+    B[:, 5] = B[5, :] = 0.0
+    _, std_def, rank_def, cond_def = covariance_from_information(jnp.asarray(B), 2.0)
+    assert int(rank_def) == 5 and np.isinf(float(std_def[5])) and np.isinf(float(cond_def))
+    assert np.all(np.isfinite(np.asarray(std_def[:5])))

@@ -37,10 +37,18 @@ def covariance_from_information(info, s2, rank_tol: float = RANK_TOL):
     # are (nearly) singular go through the Jacobi eigen-solver.
     fixed = jax.lax.stop_gradient(scaled)
     eye = jnp.eye(p, dtype=info.dtype)
-    fixed_inv = la.cho_solve_looped(la.cholesky_looped(fixed + 1e-14 * eye), eye)
+    # The inverse of the full-rank matrix, reused as the covariance's (no ridge: a singular matrix
+    # gives a non-finite factor, which the rank test below reads as deficient).
+    fixed_inv = la.cho_solve_looped(la.cholesky_looped(fixed), eye)
     lam_max = _top_eigenvalue(fixed)
     lam_min = 1.0 / jnp.maximum(_top_eigenvalue(fixed_inv), 1e-300)
-    full = jnp.all(seen) & jnp.isfinite(lam_min) & (lam_min > rank_tol * lam_max)
+    full = (
+        jnp.all(seen)
+        & jnp.all(jnp.isfinite(fixed_inv))
+        & jnp.isfinite(lam_min)
+        & (lam_min > rank_tol * lam_max)
+    )
+    fixed_inv = jnp.where(full, fixed_inv, eye)  # finite everywhere (both branches may run)
 
     def deficient(fixed, seen, rank_tol, full):
         # Batched after tracing (the driver is jitted inside the caller's vmap), both branches run
@@ -57,15 +65,41 @@ def covariance_from_information(info, s2, rank_tol: float = RANK_TOL):
         return jnp.array(p), jnp.eye(p, dtype=info.dtype), jnp.zeros_like(seen)
 
     rank, proj, undetermined = cond_any(~full, deficient, determined, fixed, seen, rank_tol, full)
-    # The covariance is the inverse on the determined subspace, P (P S P + I - P)^-1 P with the
-    # projector P held fixed, by Cholesky: smooth, so the reported 1-sigma is differentiable.
-    inner = proj @ scaled @ proj + (eye - proj)
-    inv = la.cho_solve_looped(la.cholesky_looped(0.5 * (inner + inner.T)), eye)
-    cov = s2 * (proj @ inv @ proj) / scale[:, None] / scale[None, :]
+
+    def projected(scaled, proj, fixed_inv):
+        # The inverse on the determined subspace, P (P S P + I - P)^-1 P with the projector P held
+        # fixed, by Cholesky: smooth, so the reported 1-sigma is differentiable.
+        del fixed_inv
+        inner = proj @ scaled @ proj + (eye - proj)
+        inv = la.cho_solve_looped(la.cholesky_looped(0.5 * (inner + inner.T)), eye)
+        return proj @ inv @ proj
+
+    def inverse(scaled, proj, fixed_inv):
+        del proj
+        return _inverse_of(scaled, fixed_inv)
+
+    inv = cond_any(~full, projected, inverse, scaled, proj, fixed_inv)
+    cov = s2 * inv / scale[:, None] / scale[None, :]
     diag = jnp.where(undetermined, jnp.inf, jnp.diagonal(cov))
     cov = cov.at[jnp.diag_indices(p)].set(diag)
     condition = jnp.where(full, lam_max / jnp.maximum(lam_min, 1e-300), jnp.inf)
     return cov, jnp.sqrt(diag), rank, condition
+
+
+@jax.custom_jvp
+def _inverse_of(S, S_inv):
+    """``S_inv``, the inverse of ``S`` computed already, differentiable as ``S^-1`` (to every
+    order: ``d(S^-1) = -S^-1 dS S^-1``, written with this function's own output)."""
+    del S
+    return S_inv
+
+
+@_inverse_of.defjvp
+def _inverse_of_jvp(primals, tangents):
+    S, S_inv = primals
+    dS, _ = tangents
+    out = _inverse_of(S, S_inv)
+    return out, -out @ dS @ out
 
 
 def _top_eigenvalue(S):
