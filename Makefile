@@ -33,10 +33,12 @@ lint: $(VENV)/.stamp-test
 # 5.4 s with both off; jaxcal/_compile.py does the same for single problems only).
 TEST_XLA_FLAGS := --xla_backend_optimization_level=0 --xla_cpu_use_fusion_emitters=false
 
-# No persistent compilation cache in the test workers: a fresh machine's cache cannot pay back (the
-# CLI tests' subprocesses keep a cache of their own). Long-lived workers once died inside XLA
-# (cache write, compile) at Linux's memory-map limit: tests/conftest.py bounds that.
-TEST_ENV := JAXCAL_NO_CACHE=1
+# The two test workers share one persistent compilation cache (JAX's, and jaxcal's store of
+# single-problem programs), in a fresh folder per run, removed afterwards: a program both workers
+# need compiles once (the suite, one run each on 2 cores: 552 s of tests without, 509 s with). A
+# cache from an earlier run is never read. Long-lived workers once died inside XLA (cache write,
+# compile) at Linux's memory-map limit: tests/conftest.py bounds that.
+TEST_ENV = cache=$$(mktemp -d) && trap 'rm -rf "$$cache"' EXIT && XDG_CACHE_HOME="$$cache"
 
 test: $(VENV)/.stamp-test
 	$(TEST_ENV) XLA_FLAGS="$(TEST_XLA_FLAGS) $$XLA_FLAGS" $(BIN)/python -m pytest -q -p no:cacheprovider -n 2 --dist loadfile -m "not slow"

@@ -4,8 +4,9 @@ Layout: ``make test`` runs everything not marked ``slow`` (CI; 7.7-9.8 min from 
 on 2 cores); the long statistical (Monte-Carlo coverage) and finite-difference gradient versions
 of the same checks are ``@pytest.mark.slow`` and run by ``make test-slow``. Files run whole on
 one worker (``--dist loadfile``), so module-scoped fixtures share compiled programs within a
-file (the workers run without JAX's persistent cache, see the Makefile; compiled programs are
-dropped between files when the process's memory maps grow, see below).
+file (the two workers share a persistent compilation cache made fresh for the run, see the
+Makefile; compiled programs are dropped between files when the process's memory maps grow, see
+below).
 """
 
 from __future__ import annotations
