@@ -119,6 +119,9 @@ def test_one_sigma_coverage_200_robots(name):
     assert 0.60 <= cov <= 0.76
 
 
+# Slow (~20 s, the kinematic Jacobians' own compile): study.select_poses' D-optimality has a fast
+# brute-force check of its own (tests/test_study.py).
+@pytest.mark.slow
 def test_d_optimal_configurations_beat_random(ur5e):
     cand = jc.sim.joint_configurations(jax.random.PRNGKey(12), ur5e, 120)
     J, names = kinematics.candidate_jacobians(ur5e, cand, sigma=(0.002 * DEG, 0.02))
