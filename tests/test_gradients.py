@@ -30,9 +30,10 @@ _COMPILED = {}
 
 
 def _compiled(f):
-    """One jitted value and gradient function per scalar function (shared by the tests using it)."""
+    """One jitted value-and-gradient program per scalar function (shared by the tests using it): the
+    central differences read its values, so a check compiles one program, not two."""
     if f not in _COMPILED:
-        _COMPILED[f] = (jax.jit(f), jax.jit(jax.grad(f)))
+        _COMPILED[f] = jax.jit(jax.value_and_grad(f))
     return _COMPILED[f]
 
 
@@ -40,9 +41,9 @@ def _check(f, h, *args):
     """``f(t, *args)`` a scalar of a solve on data perturbed by ``t``: compare its AD and FD slopes
     (``args`` such as the perturbation direction are arguments, so one compilation serves
     several)."""
-    f_jit, g_jit = _compiled(f)
-    ad = float(g_jit(0.0, *args))
-    fd = float((f_jit(h, *args) - f_jit(-h, *args)) / (2 * h))
+    value_and_grad = _compiled(f)
+    ad = float(value_and_grad(0.0, *args)[1])
+    fd = float((value_and_grad(h, *args)[0] - value_and_grad(-h, *args)[0]) / (2 * h))
     scale = max(abs(fd), abs(ad), 1e-12)
     assert abs(ad - fd) <= REL * scale + 1e-9, (ad, fd)
     assert abs(fd) > 1e-8, "the perturbation must move the answer (else the check proves nothing)"
