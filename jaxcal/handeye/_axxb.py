@@ -114,14 +114,14 @@ def _screen(z, raw, mask, length_scale):
     |z_k - c_k|``); the measurements within the cutoff there are the reference set. Each
     measurement is then studentized against the reference set without itself (leave-one-out, so an
     outlier cannot inflate its own yardstick): per component ``t = (z - mean) / (sd sqrt(1 + 1/n))``
-    over the ``n`` others, Student's t with ``n - 1 - FIT_DOF`` degrees of freedom (the fitted
-    unknowns' share), turned into the normal score of the same tail probability. The squared norm
-    of the 6 scores is tested against chi-square with 6 dof: with 6 scales estimated from few
+    over the ``n`` others, Student's t with ``n - 1 -`` :data:`_FIT_DOF` degrees of freedom (the
+    fitted unknowns' share), turned into the normal score of the same tail probability. The squared
+    norm of the 6 scores is tested against chi-square with 6 dof: with 6 scales estimated from few
     measurements the plain ``((z - mean) / sd)^2`` is far heavier-tailed than chi-square (it
-    flagged 14 % of clean 8-pose problems and 1.5 % of 20-pose ones; these scores ~0.1 %,
-    simulated). A measurement whose raw residual ``raw`` ``(N, 6)`` is below
-    :data:`AUTO_ABS_FLOOR` (rad / times ``length_scale``) in both parts is never suspect
-    (round-off of exact data). Not differentiated (a discrete choice)."""
+    flagged 14.8 % of clean 8-pose problems and 1.4 % of 20-pose ones; these scores none of 4000
+    at 8, 12 or 20 poses and 0.03 % at 40, simulated). A measurement whose raw residual ``raw``
+    ``(N, 6)`` is below :data:`AUTO_ABS_FLOOR` (rad / times ``length_scale``) in both parts is
+    never suspect (round-off of exact data). Not differentiated (a discrete choice)."""
     z, raw = jax.lax.stop_gradient(z), jax.lax.stop_gradient(raw)
     live = mask > 0
     zl = jnp.where(live[:, None], z, jnp.nan)
@@ -130,11 +130,12 @@ def _screen(z, raw, mask, length_scale):
     d2_robust = jnp.sum(((z - c0) / jnp.maximum(s0, 1e-300)) ** 2, -1)
     keep = (live & (d2_robust <= AUTO_CUTOFF)).astype(z.dtype)[:, None]
     # The reference set's sums, less each measurement's own share where it is in the set.
-    n_o = jnp.sum(keep) - keep
-    mean_o = (jnp.sum(keep * z, 0) - keep * z) / jnp.maximum(n_o, 1.0)
+    n_ref, sum_ref = jnp.sum(keep), jnp.sum(keep * z, 0)
+    n_o = n_ref - keep
+    mean_o = (sum_ref - keep * z) / jnp.maximum(n_o, 1.0)
     # Deviations about the full set's mean (numerically safer than raw second moments), shifted
     # to the others' mean: sum_o (z - m_o)^2 = sum_o (z - m)^2 - n_o (m_o - m)^2.
-    mean = jnp.sum(keep * z, 0) / jnp.maximum(jnp.sum(keep), 1.0)
+    mean = sum_ref / jnp.maximum(n_ref, 1.0)
     ss = jnp.sum(keep * (z - mean) ** 2, 0) - keep * (z - mean) ** 2
     ss_o = jnp.maximum(ss - n_o * (mean_o - mean) ** 2, 0.0)
     nu = n_o - 1.0 - _FIT_DOF
@@ -525,10 +526,15 @@ _SINGLE_BUCKETS = (24, 64, 256, 1024)
 _SUBSET_BUCKETS = (4, 8, 16, 32, 64, 128, 256, 512, 1024)
 
 
+def _next_bucket(n: int, buckets: tuple[int, ...]) -> int:
+    """The first of ``buckets`` (ascending) that holds ``n``; ``n`` itself beyond the last."""
+    return next((b for b in buckets if b >= n), n)
+
+
 def bucket_size(n: int, single: bool = False) -> int:
     """The padded size for ``n`` measurements: the next bucket (``n`` itself beyond the last);
     ``single``: for one problem (coarser buckets)."""
-    return next((b for b in (_SINGLE_BUCKETS if single else _BUCKETS) if b >= n), n)
+    return _next_bucket(n, _SINGLE_BUCKETS if single else _BUCKETS)
 
 
 def _pad(T, n_to):
@@ -737,8 +743,7 @@ def _auto_resolve(fn, P, Q, rest, cfg, result):
         return dataclasses.replace(result, outliers=none)
     idx = np.flatnonzero(flags.reshape(-1, flags.shape[-1]).any(-1))
     k = idx.size
-    size = next((b for b in _SUBSET_BUCKETS if b >= k), k)
-    take = np.concatenate([idx, np.full(size - k, idx[0])])
+    take = np.concatenate([idx, np.full(_next_bucket(k, _SUBSET_BUCKETS) - k, idx[0])])
     flat = (-1,) + np.shape(P)[-3:]
     P_k, Q_k = np.asarray(P).reshape(flat)[take], np.asarray(Q).reshape(flat)[take]
     robust, _ = fn(P_k, Q_k, *rest, cfg)
