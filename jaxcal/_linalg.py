@@ -357,15 +357,35 @@ def _smallest_right_singular_vector(M):
 
 
 # LAPACK one matrix at a time under vmap (a loop, so no batched kernel can block); custom_vmap has
-# no reverse-mode rule, hence the stop_gradient below.
+# no differentiation rule of its own: null_vector's custom_jvp below gives it one.
 _sequential_null_vector = jax.custom_batching.sequential_vmap(_smallest_right_singular_vector)
 
 
+@jax.custom_jvp
 def null_vector(M):
     """Unit right singular vector of the smallest singular value of ``(m, n)`` ``M``, for matrices
-    too large for Jacobi (``n`` ~ 90). No gradient flows through it: it serves closed-form
-    *starts*."""
-    return _sequential_null_vector(jax.lax.stop_gradient(M))
+    too large for Jacobi (``n`` ~ 90). Differentiable where that singular value is simple (the
+    sign LAPACK picks is locally constant): a start built on it carries its derivative into every
+    answer that depends on the start (e.g. through noise weights estimated there)."""
+    return _sequential_null_vector(M)
+
+
+@null_vector.defjvp
+def _null_vector_jvp(primals, tangents):
+    # Eigenvector perturbation of S = M^T M (S v = lam v, |v| = 1): (S - lam I) dv = -(I - v v^T)
+    # dS v with v^T dv = 0; adding c v v^T makes the matrix positive definite on the whole space
+    # without changing dv (Magnus 1985, Thm. 1).
+    (M,), (dM,) = primals, tangents
+    v = _sequential_null_vector(M)
+    S = M.T @ M
+    Sv = M.T @ (M @ v)
+    lam = v @ Sv
+    c = jnp.maximum(jnp.trace(S) / S.shape[0], 1e-300)
+    eye = jnp.eye(S.shape[0], dtype=S.dtype)
+    K = S - lam * eye + c * jnp.outer(v, v)
+    dS_v = dM.T @ (M @ v) + M.T @ (dM @ v)
+    rhs = dS_v - v * (v @ dS_v)
+    return v, -cho_solve_looped(cholesky_looped(K), rhs)
 
 
 def householder_qr(A):

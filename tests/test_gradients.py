@@ -119,17 +119,27 @@ def test_robot_world_gradient_estimated_noise():
 
 
 @pytest.mark.slow
-def test_axbycz_gradient_estimated_noise():
+@pytest.mark.parametrize(
+    "direction, h",
+    # h per direction: Z moves ~2.7 per radian of B_5's rotation and ~0.04 per unit of its
+    # translation, and the answer carries ~3e-8 of jitter from one run of the solves to the next
+    # (measured: the value of this scalar over 61 steps of t in [-3e-3, 3e-3] sits on two smooth
+    # curves 2.7e-8 apart); each h keeps that jitter and the curvature below 5e-5 of the slope.
+    [(E_ROT, 2e-4), (E_TRANS, 3e-2)],
+    ids=["rotation", "translation"],
+)
+def test_axbycz_gradient_estimated_noise(direction, h):
+    # The cell has no held-still groups, so the start is the Kronecker form: its null vector's
+    # derivative reaches the answer through the noise weights estimated at the start (the rotation
+    # direction; the translations do not enter the Kronecker system). Held constant, it was 21 %
+    # off (2.107 against 2.652).
     cell = jc.sim.multi_robot_cell(KEY, 16)
 
-    def f(t):
-        r = jc.solve_axbycz(cell.A, _perturb(cell.B, 5, E_TRANS, t), cell.C)
-        return r.Z[2, 3]
+    def f(t, e):
+        r = jc.solve_axbycz(cell.A, _perturb(cell.B, 5, e, t), cell.C)
+        return r.Z[2, 3] + r.X[0, 3]
 
-    # h = 1e-2 (10 um): Z moves only ~2e-6 per 1e-3, where the solver's stopping tolerance leaves
-    # ~1e-8 of jitter (measured: the central difference is 0.0020569 at h = 1e-2 and 3e-3, the
-    # gradient 0.0020569; 0.0020519 at 1e-3, 0.00201 at 1e-4).
-    _check(f, 1e-2)
+    _check(f, h, direction)
 
 
 def test_groove_odr_gradient():
