@@ -99,19 +99,59 @@ def _errors(X_hat, X_true):
     return e, ang, dist
 
 
+class _Programs:
+    """The two compiled programs of a sweep: ``make`` draws a chunk of problems, ``fit[name]``
+    solves them with one solver and scores the answers. Apart, they compile concurrently, and each
+    in less time than one program holding both (measured, 5000 hand-eye problems x 20 poses, one
+    CPU: 3.3 s and 7.4-7.9 s apart, 14.4 s together). The executables are kept per chunk shape, so
+    repeated sweeps reuse them."""
+
+    def __init__(self, problem, solvers, extract):
+        options = _compile.SWEEP_OPTIONS if _compile._on_cpu() else None
+
+        def fit_one(solve, data, X_true):
+            X, std, code = extract(solve(data))
+            e, ang, dist = _errors(X, X_true)
+            return e, std, ang, dist, code
+
+        self.make = jax.jit(jax.vmap(problem, in_axes=(0, None)), compiler_options=options)
+        self.fit = {
+            name: jax.jit(jax.vmap(functools.partial(fit_one, solve)), compiler_options=options)
+            for name, solve in solvers
+        }
+        self.compiled: dict = {}
+
+    def get(self, shape, dtype, level, sharding):
+        """``(make, {name: fit})`` compiled for chunks of keys of ``shape`` and ``dtype``: the
+        problem program is traced first, then compiles on a thread while the solvers are traced
+        and compiled."""
+        spec = (shape, dtype, sharding)
+        if spec not in self.compiled:
+            k = jax.ShapeDtypeStruct(shape, dtype, sharding=sharding)
+            lv = jax.ShapeDtypeStruct((), jnp.asarray(level).dtype, sharding=_replicated(sharding))
+            with concurrent.futures.ThreadPoolExecutor(len(self.fit) + 1) as pool:
+                lowered = self.make.lower(k, lv)
+                make = pool.submit(lowered.compile)
+                out = jax.tree_util.tree_map(
+                    lambda a: jax.ShapeDtypeStruct(a.shape, a.dtype, sharding=sharding),
+                    lowered.out_info,
+                )
+                fits = {name: pool.submit(fn.lower(*out).compile) for name, fn in self.fit.items()}
+                self.compiled[spec] = (
+                    make.result(),
+                    {name: f.result() for name, f in fits.items()},
+                )
+        return self.compiled[spec]
+
+
 @functools.lru_cache(maxsize=32)
-def _compiled(problem, solve, extract):
-    """One jitted, vmapped trial function per (problem, solver, extract): repeated sweeps reuse
-    it."""
+def _programs(problem, solvers, extract) -> _Programs:
+    """One :class:`_Programs` per (problem, solvers, extract): repeated sweeps reuse it."""
+    return _Programs(problem, solvers, extract)
 
-    def one(k, level):
-        data, X_true = problem(k, level)
-        X, std, code = extract(solve(data))
-        e, ang, dist = _errors(X, X_true)
-        return e, std, ang, dist, code
 
-    options = _compile.SWEEP_OPTIONS if _compile._on_cpu() else None
-    return jax.jit(jax.vmap(one, in_axes=(0, None)), compiler_options=options)
+def _replicated(sharding: NamedSharding) -> NamedSharding:
+    return NamedSharding(sharding.mesh, PartitionSpec())
 
 
 def _mesh():
@@ -167,38 +207,43 @@ def monte_carlo(
     if threads > 1:
         chunk = max(1, min(chunk, -(-n_trials // threads)))
 
-    compiled = {name: _compiled(problem, s, extract) for name, s in solvers.items()}
-    total = len(levels) * len(solvers) * ((n_trials + chunk - 1) // chunk)
+    programs = _programs(problem, tuple(solvers.items()), extract)
+    total = len(levels) * ((n_trials + chunk - 1) // chunk)
     progress_state = {"done": 0, "t0": time.perf_counter()}
 
-    def run(fn, keys, start, level):
+    def run(compiled, keys, start, level):
+        """Every solver's scores on the chunk of problems from ``keys[start:]``."""
+        make, fits = compiled
         k = keys[start : start + chunk]
         n = k.shape[0]
         if n < chunk:  # pad so every call has the compiled shape; padding is dropped below
             k = jnp.concatenate([k, jnp.broadcast_to(k[-1:], (chunk - n, *k.shape[1:]))])
-        k = jax.device_put(k, sharding)
-        res = jax.device_get(fn(k, jnp.asarray(level)))
+        level = jax.device_put(jnp.asarray(level), _replicated(sharding))
+        problems = make(jax.device_put(k, sharding), level)
+        # The executables were compiled for trial-sharded inputs (a no-op where already so).
+        problems = jax.device_put(problems, sharding)
+        res = {name: jax.device_get(fit(*problems)) for name, fit in fits.items()}
         if progress:
             progress_state["done"] += 1
             done = progress_state["done"]
             rate = done / max(time.perf_counter() - progress_state["t0"], 1e-9)
             sys.stderr.write(f"\rmonte_carlo: {done}/{total} chunks  ({rate:.2f} chunks/s)")
             sys.stderr.flush()
-        return [np.asarray(r)[:n] for r in res]
+        return {name: [np.asarray(r)[:n] for r in v] for name, v in res.items()}
 
     out = {name: [[] for _ in range(5)] for name in solvers}
     with concurrent.futures.ThreadPoolExecutor(threads) as pool:
         for li, level in enumerate(levels):
             keys = jax.random.split(jax.random.fold_in(key, li), n_trials)
-            for name, fn in compiled.items():
-                starts = range(0, n_trials, chunk)
-                # The first chunk of the first level compiles the program, alone (not once per
-                # thread); the rest run concurrently.
-                first = [run(fn, keys, 0, level)] if li == 0 else []
-                rest = [pool.submit(run, fn, keys, st, level) for st in starts[len(first) :]]
-                parts = first + [f.result() for f in rest]
+            # Compiled once, before any chunk runs (not once per thread).
+            compiled = programs.get((chunk, *keys.shape[1:]), keys.dtype, level, sharding)
+            parts = [
+                pool.submit(run, compiled, keys, st, level) for st in range(0, n_trials, chunk)
+            ]
+            parts = [f.result() for f in parts]
+            for name in solvers:
                 for j in range(5):
-                    out[name][j].append(np.concatenate([part[j] for part in parts]))
+                    out[name][j].append(np.concatenate([part[name][j] for part in parts]))
     if progress:
         sys.stderr.write("\n")
     sweeps = {
