@@ -22,6 +22,7 @@ fails to lower the cost (the round-off floor of exact data).
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import Any
 
 import equinox as eqx
 import jax
@@ -34,12 +35,12 @@ from .. import _linalg as la
 
 
 def _normal_equations(fn, normal_fn, y, args):
-    """``(r, H, g, cost)`` at ``y``: from ``normal_fn(y, args) -> (r, H, g)`` when given, else by
-    forward mode through ``fn``."""
+    """``(r, H, g, cost, kept)`` at ``y``: from ``normal_fn(y, args) -> (r, H, g[, kept])`` when
+    given, else by forward mode through ``fn`` (``kept`` is ``None`` then)."""
     if normal_fn is not None:
-        r, H, g = normal_fn(y, args)
+        r, H, g, *kept = normal_fn(y, args)
         r = r.ravel()
-        return r, H, g, 0.5 * jnp.sum(r * r)
+        return r, H, g, 0.5 * jnp.sum(r * r), (kept[0] if kept else None)
     else:
 
         def residual(y):
@@ -49,7 +50,7 @@ def _normal_equations(fn, normal_fn, y, args):
         J, r = jax.jacfwd(residual, has_aux=True)(y)
     r = r.ravel()
     J = J.reshape(r.shape[0], y.shape[0])
-    return r, J.T @ J, J.T @ r, 0.5 * jnp.sum(r * r)
+    return r, J.T @ J, J.T @ r, 0.5 * jnp.sum(r * r), None
 
 
 def damped_step(H, g, lam):
@@ -84,6 +85,7 @@ class _State(eqx.Module):
     terminate: Bool[Array, ""]
     num_steps: Int[Array, ""]
     num_accepted: Int[Array, ""]
+    kept: Any  # normal_fn's fourth output at the last accepted point (None without one)
 
 
 class NormalGaussNewton(optx.AbstractLeastSquaresSolver):
@@ -102,7 +104,9 @@ class NormalGaussNewton(optx.AbstractLeastSquaresSolver):
             within a few rejected steps (Nielsen's update multiplies it by 2, 4, 8, ...).
         normal_fn: optional ``(y, args) -> (r, H, g)`` with ``r`` the flat residual of ``fn`` and
             ``H = J^T J``, ``g = J^T r`` its normal equations (closed form); ``None`` differentiates
-            ``fn`` in forward mode.
+            ``fn`` in forward mode. A fourth output, if any, is kept from the last accepted point
+            in the final state (``state.kept``), beside its residual ``state.r``: the driver's
+            covariance reads them instead of evaluating the normal equations once more.
         xscale: optional ``(p,)`` typical size of each unknown; a step below ``1e-12`` of it ends
             the iteration.
     """
@@ -116,8 +120,13 @@ class NormalGaussNewton(optx.AbstractLeastSquaresSolver):
     xscale: Array | None = None
 
     def init(self, fn, y, args, options, f_struct, aux_struct, tags) -> _State:
-        del fn, args, options, aux_struct, tags
+        del fn, options, aux_struct, tags
         p = y.shape[0]
+        kept = None
+        if self.normal_fn is not None:
+            out = jax.eval_shape(self.normal_fn, y, args)
+            if len(out) > 3:
+                kept = jax.tree_util.tree_map(lambda a: jnp.zeros(a.shape, a.dtype), out[3])
         m = int(np.prod(f_struct.shape))
         zero = jnp.zeros((), y.dtype)
         # The first step evaluates y0 and always accepts it (cost starts at inf).
@@ -133,12 +142,13 @@ class NormalGaussNewton(optx.AbstractLeastSquaresSolver):
             terminate=jnp.array(False),
             num_steps=jnp.array(0),
             num_accepted=jnp.array(0),
+            kept=kept,
         )
 
     def step(self, fn, y, args, options, state: _State, tags):
         del options, tags
         # One evaluation per step (one copy of the residual and its Jacobian in the program).
-        r, H, g, cost = _normal_equations(fn, self.normal_fn, state.y_eval, args)
+        r, H, g, cost, kept = _normal_equations(fn, self.normal_fn, state.y_eval, args)
         first = state.num_steps == 0
         small = state.predicted <= self.rtol * cost + self.atol
         actual = state.cost - cost
@@ -167,6 +177,7 @@ class NormalGaussNewton(optx.AbstractLeastSquaresSolver):
         pick = lambda new, old: jnp.where(accept, new, old)  # noqa: E731
         y_acc = pick(state.y_eval, y)
         r, H, g, cost = pick(r, state.r), pick(H, state.H), pick(g, state.g), pick(cost, state.cost)
+        kept = jax.tree_util.tree_map(pick, kept, state.kept)
         d, predicted = damped_step(H, g, lam)
         # The next step is negligible against the unknowns' own size: converged (this is what ends
         # exact, noise-free fits, whose cost sits at round-off where relative decreases are noise).
@@ -203,6 +214,7 @@ class NormalGaussNewton(optx.AbstractLeastSquaresSolver):
             terminate=terminate,
             num_steps=state.num_steps + 1,
             num_accepted=state.num_accepted + accept.astype(state.num_accepted.dtype),
+            kept=kept,
         )
         # A negligible next step is still taken (no evaluation needed): the point returned is then
         # converged to round-off rather than short of it by that step.

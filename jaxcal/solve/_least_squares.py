@@ -451,6 +451,26 @@ def _adapted(r, mask, p, groups, group_sig, floor, inv, adapt: str):
     return jnp.where(full, Wf, jnp.diag(out))
 
 
+def _reused(value, fn, *inputs):
+    """``value``, which equals ``fn(*inputs)`` (computed already), with the derivatives of ``fn``
+    at ``inputs``: ``fn`` itself runs only where the result is differentiated."""
+    converted, consts = jax.closure_convert(fn, *inputs)
+
+    @jax.custom_jvp
+    def reuse(value, consts, inputs):
+        del consts, inputs
+        return value
+
+    @reuse.defjvp
+    def reuse_jvp(primals, tangents):
+        value, consts, inputs = primals
+        _, d_consts, d_inputs = tangents
+        _, d_value = jax.jvp(lambda c, i: converted(*i, *c), (consts, inputs), (d_consts, d_inputs))
+        return value, d_value
+
+    return reuse(value, consts, inputs)
+
+
 @eqx.filter_jit
 def _solve(
     residual_fn,
@@ -517,7 +537,8 @@ def _solve(
             r, H, g = normal(_manifold.retract(base, delta), data, w_all)
             T = _tangent_jacobian(base, delta)
             r_w = jnp.einsum("nij,nj->ni", w_all, r) if matrix_w else r * w_all
-            return r_w.ravel(), T.T @ H @ T, T.T @ g
+            # H itself (the information in the point's own tangent) is kept for the covariance.
+            return r_w.ravel(), T.T @ H @ T, T.T @ g, H
     else:
         chart_normal = None
 
@@ -595,7 +616,7 @@ def _solve(
         return inv[None, :, None] * w0 if matrix_w else w0 * inv[None, :]
 
     def stage(k, carry):
-        x, w_g, _, steps, _ = carry
+        x, w_g, _, steps, _, _ = carry
         # The stage index is not batched (a fori_loop counter), so these conditionals stay real
         # branches under vmap: the noise is estimated once, the robust weights only when used.
         # (Variance components are estimated once, also with a robust loss.)
@@ -619,27 +640,38 @@ def _solve(
             bw = jnp.ones(n_blocks, out.dtype)
         x_new, sol = run(x, args, w_g * jnp.sqrt(bw).reshape(row_shape))
         ok = sol.result == optx.RESULTS.successful
-        return x_new, w_g, bw, steps + sol.stats["num_steps"], ok
+        last = jax.lax.stop_gradient((sol.state.r, sol.state.kept))
+        return x_new, w_g, bw, steps + sol.stats["num_steps"], ok, last
 
     # With noise_at="start" the weights come from x0 itself, not stop-gradient'ed: its derivative
     # with respect to the data (through the caller's start) is part of the estimate's gradient.
     w_start = whitened(x0, w0) if at_start else w0
-    init = (x0, w_start, jnp.ones(n_blocks, out.dtype), jnp.array(0), jnp.array(True))
+    # The final solver state's residual and information (kept by the closed-form normal equations).
+    last0 = (
+        jnp.zeros(out.size, out.dtype),
+        jnp.zeros((p, p), out.dtype) if normal is not None else None,
+    )
+    init = (x0, w_start, jnp.ones(n_blocks, out.dtype), jnp.array(0), jnp.array(True), last0)
     if n_stages == 1:
         final = stage(0, init)
     else:
         final = jax.lax.fori_loop(0, n_stages, stage, init)
-    x_hat, w_g, block_w, total_steps, converged = final
+    x_hat, w_g, block_w, total_steps, converged, (r_last, info_last) = final
     block_w = jax.lax.stop_gradient(block_w)
     w_all = w_g * jnp.sqrt(block_w).reshape(row_shape)
 
     # Covariance from the Jacobian at the estimate, in its own right tangents ([rotation,
-    # translation]: docs/conventions.md), evaluated afresh (not taken from the solver's state) so
-    # that it is differentiable too: the reported 1-sigma has a gradient
-    # (study.predicted_std_sensitivity).
+    # translation]: docs/conventions.md), differentiable too: the reported 1-sigma has a gradient
+    # (study.predicted_std_sensitivity). With closed-form normal equations the solver's last
+    # accepted evaluation is reused (the point returned is at most one negligible step from it):
+    # they are evaluated again only for the derivative, when one is taken.
     if normal is not None:
-        r_u, info, _ = normal(x_hat, args, w_all)
-        r = (jnp.einsum("nij,nj->ni", w_all, r_u) if matrix_w else r_u * w_all).ravel()
+
+        def evaluate(x, data, w):
+            r_u, info, _ = normal(x, data, w)
+            return (jnp.einsum("nij,nj->ni", w, r_u) if matrix_w else r_u * w).ravel(), info
+
+        r, info = _reused((r_last, info_last), evaluate, x_hat, args, w_all)
     else:
 
         def at_estimate(delta):
