@@ -139,11 +139,13 @@ class StoredProgram:
         key = (treedef, tuple(_abstract(x) for x in leaves), static)
         program = self._programs.get(key)
         if program is None:
-            program = self._programs[key] = self._load_or_compile(key, args, kwargs)
+            program = self._programs[key] = self._load_or_compile(
+                key, args, kwargs, dynamic_args, dynamic
+            )
         # The compiled program takes the dynamic arguments only (jax.stages.Compiled).
         return program(*dynamic_args, **dynamic)
 
-    def _load_or_compile(self, key, args, kwargs):
+    def _load_or_compile(self, key, args, kwargs, dynamic_args, dynamic):
         from jax.experimental import serialize_executable
 
         directory_ = directory()
@@ -167,6 +169,11 @@ class StoredProgram:
         if path is not None and _CacheHits.now() == hits:
             try:
                 blob, in_tree, out_tree = serialize_executable.serialize(compiled)
+                # Stored only once it has run as loaded back: an executable JAX took from its
+                # in-memory cache, compiled earlier in this process from a persistent-cache hit
+                # (no hit counted here), serializes without its kernels too.
+                loaded = serialize_executable.deserialize_and_load(blob, in_tree, out_tree)
+                jax.block_until_ready(loaded(*dynamic_args, **dynamic))
                 doc = pickle.dumps(
                     (
                         blob,

@@ -27,8 +27,21 @@ class _NoLowering:
 
 @pytest.fixture
 def store_dir(tmp_path, monkeypatch):
+    """The program store in ``tmp_path``, JAX's persistent cache in an empty folder beside it and
+    no executable in memory: a new process' view. Otherwise an executable compiled earlier from a
+    persistent-cache hit (a developer's cache kept between runs, or the other test worker's
+    compile in the cache ``make test`` shares) would be served, and the store rightly refuses
+    those (they serialize without their kernels)."""
+    from jax._src import compilation_cache
+
     monkeypatch.setattr(_program_store, "directory", lambda: tmp_path)
-    return tmp_path
+    before = jax.config.jax_compilation_cache_dir
+    jax.config.update("jax_compilation_cache_dir", str(tmp_path / "jax"))
+    compilation_cache.reset_cache()
+    jax.clear_caches()
+    yield tmp_path
+    jax.config.update("jax_compilation_cache_dir", before)
+    compilation_cache.reset_cache()
 
 
 def test_second_caller_loads_the_program_instead_of_compiling(store_dir):
@@ -51,6 +64,25 @@ def test_second_caller_loads_the_program_instead_of_compiling(store_dir):
         second(x, (3.0,), y)
     with pytest.raises(AssertionError, match="traced"):
         second(np.arange(4.0), (2.0,), np.ones(4))
+
+
+def test_a_program_that_fails_as_loaded_back_is_not_stored(store_dir, monkeypatch):
+    # What an executable JAX served from its cache does once serialized ("Function ... not
+    # found" when run in the next process): the store runs the loaded-back program before keeping
+    # it, so the next process compiles instead of failing.
+    from jax.experimental import serialize_executable
+
+    def broken(*args, **kwargs):
+        def run(*a, **k):
+            raise RuntimeError("NOT_FOUND: Function reduce_sqrt_fusion not found")
+
+        return run
+
+    monkeypatch.setattr(serialize_executable, "deserialize_and_load", broken)
+    x, y = np.arange(3.0), np.ones(3)
+    out = _program_store.StoredProgram(_jitted, "test._scaled_sum", ("cfg",))(x, (2.0,), y)
+    np.testing.assert_array_equal(out["sum"], x * 2.0 + y)
+    assert not list(store_dir.glob("*.program"))
 
 
 def test_a_corrupt_file_is_recompiled_and_replaced(store_dir):

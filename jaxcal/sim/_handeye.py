@@ -10,13 +10,13 @@ Lengths are metres times ``scale`` (``scale=1000`` gives millimetres).
 
 from __future__ import annotations
 
-import functools
 import math
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 
+from .. import _compile
 from ..lie import _se3 as se3, _so3 as so3
 
 __all__ = ["HandEyeProblem", "hand_eye_problem", "add_pose_noise"]
@@ -140,7 +140,6 @@ def hand_eye_problem(
     return _problems(key, floats, int(n_poses), setup, shape)
 
 
-@functools.partial(jax.jit, static_argnums=(2, 3, 4))
 def _problems(key, floats, n_poses, setup, shape):
     # One compiled program per (n_poses, setup, shape), the noise levels and lengths traced: run
     # op by op, a first call compiled ~200 small programs (5 s) and every new size as many again.
@@ -154,3 +153,14 @@ def _problems(key, floats, n_poses, setup, shape):
     keys = jax.random.split(key, math.prod(shape))
     out = jax.vmap(fn)(keys)
     return jax.tree_util.tree_map(lambda a: a.reshape(shape + a.shape[1:]), out)
+
+
+# A few problems compile with XLA's quick options and are kept on disk (one problem: 2.7 -> 1.4 s
+# to compile, then none in a later process; measured, 2-core CPU): every first simulated
+# calibration, the demo's included, starts here.
+_problems = _compile.jit_by_size(
+    _problems,
+    lambda key, floats, n_poses, setup, shape: math.prod(shape),
+    static_argnames=("n_poses", "setup", "shape"),
+    name="jaxcal.sim._handeye._problems",
+)
