@@ -121,11 +121,12 @@ def test_robot_world_gradient_estimated_noise():
 @pytest.mark.slow
 @pytest.mark.parametrize(
     "direction, h",
-    # h per direction: Z moves ~2.7 per radian of B_5's rotation and ~0.04 per unit of its
-    # translation, and the answer carries ~3e-8 of jitter from one run of the solves to the next
-    # (measured: the value of this scalar over 61 steps of t in [-3e-3, 3e-3] sits on two smooth
-    # curves 2.7e-8 apart); each h keeps that jitter and the curvature below 5e-5 of the slope.
-    [(E_ROT, 2e-4), (E_TRANS, 3e-2)],
+    # h per direction, where the central difference is within 1e-5 of its limit (the rotation's
+    # curvature is the larger). With the driver's rtol 1e-14 the answer had jumped by 2.7e-8 at
+    # random t (the last steps' accept/reject decided by rounding) and this check failed at
+    # h = 1e-2 (2.3e-4); AX=YB's refine stops at 1e-12 now, and the jumps are gone (measured: a
+    # quadratic fits 61 values of t in [-3e-3, 3e-3] to 7e-12).
+    [(E_ROT, 1e-4), (E_TRANS, 1e-3)],
     ids=["rotation", "translation"],
 )
 def test_axbycz_gradient_estimated_noise(direction, h):
