@@ -619,11 +619,6 @@ def refine(
         recentre=0,
         noise_at="start",
         weights=w,
-        # From the linear start every problem then stops after 3 evaluations (with the driver's
-        # 1e-14, 166 of 1000 20-pose problems took a 4th, and a batch runs at its slowest
-        # problem's pace: 9 % of the batch's time); the answers moved by at most 1.5e-6 of their
-        # standard deviations.
-        rtol=1e-12,
         robust=robust,
         robust_threshold=robust_threshold,
         **kw,

@@ -141,10 +141,6 @@ def refine(
         max_steps=max_steps,
         recentre=recentre,
         normal_equations=normal_equations,
-        # Above the cost's own round-off (~m eps cost, m ~ 100 residuals): at the driver's 1e-14
-        # the last steps' accept/reject was decided by rounding, and solve_axbycz's answer sat on
-        # two smooth curves 2.7e-8 apart from one data set to the next (none at 1e-11 or 1e-12).
-        rtol=1e-12,
         **kw,
     )
 

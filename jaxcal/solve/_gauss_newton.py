@@ -12,8 +12,11 @@ Cholesky factorisation in plain jnp (no batched LAPACK: see :mod:`jaxcal._linalg
 
 Convergence is declared when the model decrease predicted for the step just taken, or for the next
 one (which is then taken without a confirming evaluation), ``-g^T d - d^T H d / 2``, falls below
-``rtol * cost + atol`` (``rtol = 1e-14``, so the point is converged to round-off, which
-finite-difference checks of the implicit gradients need; Gauss-Newton converges quadratically only
+``rtol * cost + atol`` (``rtol = 1e-12``: the remaining error is then ~1e-6 of the standard
+deviations or less, and the test stays above the cost's own round-off, ~``m eps cost``, where at
+1e-14 the last steps' accept/reject was decided by rounding and the answer jumped between
+neighbouring data sets, which finite-difference checks of the implicit gradients cannot take;
+Gauss-Newton converges quadratically only
 for small residuals at the optimum, linearly otherwise, at a rate set by the residual curvature,
 which is small for calibration data), or when a step the model expected to gain almost nothing
 fails to lower the cost (the round-off floor of exact data).
@@ -111,7 +114,7 @@ class NormalGaussNewton(optx.AbstractLeastSquaresSolver):
             the iteration.
     """
 
-    rtol: float = 1e-14
+    rtol: float = 1e-12
     atol: float = 1e-30
     damping: bool = eqx.field(static=True, default=False)
     lam0: float = 1e-7

@@ -65,7 +65,7 @@ def least_squares(
     irls_steps: int = 4,
     recentre: int = 1,
     max_steps: int = 64,
-    rtol: float = 1e-14,
+    rtol: float = 1e-12,
     atol: float = 1e-30,
     rank_tol: float = RANK_TOL,
     unit: str = "",
