@@ -160,8 +160,10 @@ def test_robot_world_programs_are_stored(store_dir):
     from jaxcal.handeye import _axyb
 
     cell = jc.sim.robot_world_cell(jax.random.PRNGKey(2), 8)
-    first = jc.robot_world_hand_eye(cell.T_base_gripper, cell.T_cam_world)
     stored = _axyb._run.stored
+    # An earlier test in this worker may hold the program in memory: then nothing is written.
+    stored._programs.clear()
+    first = jc.robot_world_hand_eye(cell.T_base_gripper, cell.T_cam_world)
     stored._programs.clear()  # a new process' view: nothing in memory, no tracing allowed
     jitted, stored._jitted = stored._jitted, _NoLowering()
     try:
