@@ -8,6 +8,11 @@ twice as fast for the same per-call time (measured, 2-core CPU, one 20-pose ``ha
 call 11.9 s -> 5.8 s, later calls 1.7 -> 2.1 ms); a batch of thousands of problems keeps XLA's
 defaults, whose faster kernels pay back there.
 
+A few problems (at most :data:`SMALL_BATCH`) run the single-problem program once each where the
+solver says how to split them (``one_problem``): a batch of 4 problems then costs no compile after
+one call (or a stored program from an earlier process), where it used to compile a program of its
+own for each batch shape, several seconds each, to save milliseconds of run time.
+
 A large batch on CPU is split into as many equal chunks as there are usable cores, each run by the
 same compiled program on a thread of its own (XLA releases the GIL while it runs). The programs are
 a long chain of small batched operations, which XLA's own intra-op threads parallelise poorly:
@@ -87,6 +92,7 @@ def jit_by_size(
     jit=jax.jit,
     name: str | None = None,
     batch_args: tuple[int, ...] = (),
+    one_problem: Callable | None = None,
     **jit_kwargs,
 ):
     """``fun`` jitted twice (``jit`` = ``jax.jit`` or ``equinox.filter_jit``, with ``jit_kwargs``):
@@ -101,6 +107,12 @@ def jit_by_size(
     leading axis (and every array in ``fun``'s result does too): a large batch on CPU is then split
     along that axis over :func:`workers` threads, at least :data:`MIN_CHUNK` problems each, and the
     results are joined.
+
+    ``one_problem(args, kwargs)``: ``None`` for a single problem, else ``(lead, calls)``: the
+    batch's leading shape and one ``(args, kwargs)`` per problem (in C order) for the single-problem
+    program. A small batch on CPU then runs that program once per problem, and the results are
+    stacked: every small batch shares the one program of a single call (and its copy on disk)
+    instead of compiling one per batch shape (seconds each) to save a few milliseconds of run time.
 
     ``name`` (unique to this program, with ``jit=jax.jit``): the small calls' compiled programs
     are also kept on disk (:mod:`jaxcal._program_store`), so a new process neither traces nor
@@ -129,9 +141,14 @@ def jit_by_size(
             return default(*args, **kwargs)
         n = n_problems(*args, **kwargs)
         if n <= SMALL_BATCH:
-            if stored is not None and _program_store.directory() is not None:
-                return stored(*args, **kwargs)
-            return fast(*args, **kwargs)
+            single = (
+                stored if stored is not None and _program_store.directory() is not None else fast
+            )
+            parts = None if one_problem is None else one_problem(args, kwargs)
+            if parts is None:
+                return single(*args, **kwargs)
+            lead, calls = parts
+            return _stacked([single(*a, **k) for a, k in calls], lead)
         if batch_args:
             lead = np.shape(jax.tree_util.tree_leaves(args[batch_args[0]])[0])[0]
             k = min(workers(), n // MIN_CHUNK, lead)
@@ -141,6 +158,16 @@ def jit_by_size(
 
     call.fast, call.default, call.batch, call.stored = fast, default, batch, stored  # (for tests)
     return call
+
+
+def _stacked(outs: list, lead: tuple[int, ...]):
+    """The single-problem results ``outs`` (C order) as one result with leading shape ``lead``."""
+
+    def stack(*xs):
+        a = np.stack([np.asarray(x) for x in xs])
+        return jnp.asarray(a.reshape(lead + a.shape[1:]))
+
+    return jax.tree_util.tree_map(stack, *outs)
 
 
 def _vmapped_in_jit(x) -> bool:

@@ -40,6 +40,43 @@ def test_few_problems_compile_quickly_batches_and_traced_calls_do_not():
 
 
 @pytest.mark.skipif(jax.default_backend() != "cpu", reason="the quick options are for XLA:CPU")
+def test_a_small_batch_runs_the_single_problem_program_per_problem():
+    # one_problem=: a batch of at most SMALL_BATCH problems runs the one-problem program once per
+    # problem (no program per batch shape), and the results are stacked in the batch's shape.
+    shapes = []
+
+    def jit(fun, compiler_options=None, **_):
+        def run(x, scale):
+            shapes.append((compiler_options == _compile.FAST_COMPILE, np.shape(x)))
+            return {"y": fun(x, scale), "n": jnp.sum(x)}
+
+        return run
+
+    def one_problem(args, kwargs):
+        x, scale = args
+        lead = np.shape(x)[:-1]
+        if not lead:
+            return None
+        flat = np.reshape(x, (-1, np.shape(x)[-1]))
+        return lead, [((row, scale), kwargs) for row in flat]
+
+    f = _compile.jit_by_size(
+        lambda x, scale: scale * x,
+        lambda x, scale: _compile.batch_size(x.shape, x.ndim - 1),
+        jit=jit,
+        one_problem=one_problem,
+    )
+    x = np.arange(2 * 3 * 4, dtype=float).reshape(2, 3, 4)
+    out = f(x, 2.0)
+    assert shapes == [(True, (4,))] * 6
+    np.testing.assert_array_equal(out["y"], 2.0 * x)
+    np.testing.assert_array_equal(out["n"], x.sum(-1))
+    shapes.clear()
+    f(np.ones((_compile.SMALL_BATCH + 1, 4)), 2.0)  # a large batch: one call, batched
+    assert shapes == [(False, (_compile.SMALL_BATCH + 1, 4))]
+
+
+@pytest.mark.skipif(jax.default_backend() != "cpu", reason="the quick options are for XLA:CPU")
 def test_small_calls_run_the_small_form():
     # small=: the function compiled for a few problems (e.g. forms that compile quicker).
     f = _compile.jit_by_size(

@@ -44,6 +44,20 @@ def test_clean_problems_keep_the_non_robust_answer_exactly(batch):
     assert not np.asarray(plain.outliers).any()  # robust=None reports nothing
 
 
+def test_a_small_batch_gives_each_problem_its_single_call_answer(batch):
+    # A batch of a few problems runs the single-problem program per problem (jaxcal/_compile.py):
+    # the same answers, bit for bit, as separate calls (robust="auto" on the bad one too).
+    prob, bad, auto, _ = batch
+    G = np.asarray(prob.T_base_gripper)
+    C_bad = np.asarray(prob.T_cam_target).copy()
+    C_bad[2] = od.flipped(C_bad[2:3], bad[2:3])[0]
+    for k in (0, 2):
+        one = jc.hand_eye(G[k], C_bad[k])
+        np.testing.assert_array_equal(np.asarray(one.X), np.asarray(auto.X)[k])
+        np.testing.assert_array_equal(np.asarray(one.covariance), np.asarray(auto.covariance)[k])
+        np.testing.assert_array_equal(np.asarray(one.outliers), np.asarray(auto.outliers)[k])
+
+
 def test_bad_poses_are_found_and_the_answer_recovers(batch):
     prob, bad, auto, plain = batch
     er_a, et_a = od.errors(auto.X, prob.X)

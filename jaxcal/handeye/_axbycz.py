@@ -127,6 +127,7 @@ _run = _compile.jit_by_size(
     lambda arrays, *rest: _compile.batch_size(arrays[0].shape, rest[5]),
     static_argnames=("method", "init", "max_steps", "n_lead"),
     batch_args=(0,),
+    one_problem=rf.one_problem(6),
     name="jaxcal.handeye._axbycz._run",
 )
 

@@ -428,8 +428,21 @@ def _batched(one):
         small=run_small,
         static_argnames="cfg",
         batch_args=(0, 1),
+        one_problem=_one_problem,
         name=f"{one.__module__}.{one.__qualname__}",
     )
+
+
+def _one_problem(args, kwargs):
+    """A small batch's problems one by one (``_compile.jit_by_size``): the poses ``P``, ``Q``
+    (``(*lead, n, 4, 4)``) per problem, everything else shared."""
+    P, Q, *rest = args
+    lead = np.shape(P)[:-3]
+    if not lead:
+        return None
+    P = np.reshape(P, (-1, *np.shape(P)[-3:]))
+    Q = np.reshape(Q, (-1, *np.shape(Q)[-3:]))
+    return lead, [((P[i], Q[i], *rest), kwargs) for i in range(len(P))]
 
 
 _hand_eye_jit = _batched(_hand_eye_one)
@@ -648,7 +661,9 @@ def _run(
     # Plain numpy for every small argument: each eager jnp call would be a dispatch of its own.
     ones = np.ones(2)
     n = P.shape[-3]
-    n_pad = n if (traced or cfg.ransac) else bucket_size(n, single=np.ndim(P) == 3)
+    # A small batch runs the single-problem program per problem (jaxcal/_compile.py): its buckets.
+    single = _compile.batch_size(np.shape(P), np.ndim(P) - 3) <= _compile.SMALL_BATCH
+    n_pad = n if (traced or cfg.ransac) else bucket_size(n, single=single)
     # hand_eye's pose form (the one that allows covariances) models the robot poses' noise too.
     robot_side = bool(eye_to_hand) if allow_covariance else None
     kind, camera_noise = _noise_spec(

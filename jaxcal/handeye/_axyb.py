@@ -89,6 +89,7 @@ _run = _compile.jit_by_size(
     lambda arrays, *rest: _compile.batch_size(arrays[0].shape, rest[4]),
     static_argnames=("method", "init", "max_steps", "n_lead", "noise_model"),
     batch_args=(0,),
+    one_problem=rf.one_problem(5),
     name="jaxcal.handeye._axyb._run",
 )
 

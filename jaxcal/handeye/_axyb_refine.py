@@ -275,6 +275,23 @@ def batched(fn, arrays, n_lead):
     return fn(*arrays)
 
 
+def one_problem(n_lead_at: int):
+    """``_compile.jit_by_size``'s ``one_problem`` for ``_run(arrays, ...)`` whose positional
+    argument ``n_lead_at`` is the batch rank: each array of ``arrays`` per problem, rank 0."""
+
+    def split(args, kwargs):
+        arrays, n_lead = args[0], args[n_lead_at]
+        if n_lead == 0:
+            return None
+        lead = np.shape(arrays[0])[:n_lead]
+        flat = [np.reshape(a, (-1, *np.shape(a)[n_lead:])) for a in arrays]
+        rest = list(args[1:])
+        rest[n_lead_at - 1] = 0
+        return lead, [((tuple(a[i] for a in flat), *rest), kwargs) for i in range(len(flat[0]))]
+
+    return split
+
+
 def check_noise(noise):
     if noise is None:
         return None
