@@ -58,8 +58,9 @@ def test_noise_free_recovery_general_data_kronecker_start():
 
 
 def test_noise_free_recovery_groups_only():
-    """Only the two held-still groups (the 2-step experiment), six measurements each."""
-    c = cell(2, n=0, n_fixed_a=6, n_fixed_c=6)
+    """Only the two held-still groups (the 2-step experiment), 18 measurements each (36: the
+    designed experiment's count, the same compiled program)."""
+    c = cell(2, n=0, n_fixed_a=18, n_fixed_c=18)
     assert_recovers(jc.solve_axbycz(c.A, c.B, c.C, unit="mm"), c)
 
 

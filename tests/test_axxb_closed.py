@@ -25,10 +25,13 @@ from jaxcal.lie import so3
 
 CLOSED = ("tsai", "park", "horaud", "andreff", "daniilidis")
 ALL = CLOSED + ("lm",)
-# Few shapes, so that few programs compile (the closed form is a run-time argument: one program
-# serves all five): batches of N_PROBLEMS x N_POSES, single problems of N_POSES, and motion sets of
-# shape CASES x N_MOTIONS.
-N_PROBLEMS, N_POSES = 200, 10
+# Few programs compile (the closed form is a run-time argument: one program serves all five):
+# batches of N_PROBLEMS <= 16 run the single-problem programs (jaxcal/_compile.py), the same as
+# single problems of N_POSES; motion sets of shape CASES x N_MOTIONS; the one-sigma check's batch of
+# SIGMA_PROBLEMS. (16 noisy problems: lm's mean errors are 0.55-0.6x the closed forms' in rotation,
+# 0.69-0.83x in translation, for seeds 2-4.)
+N_PROBLEMS, N_POSES = 16, 10
+SIGMA_PROBLEMS = 200
 CASES, N_MOTIONS = (2, 3), 10
 
 
@@ -60,8 +63,8 @@ def test_noise_free_agrees_with_truth_and_opencv(method, clean, solved):
     X = np.asarray(r.X)
     assert np.abs(X - X_true).max() < 1e-9
     if method != "lm":
-        X_cv = np.array([cv_hand_eye(g, c, method) for g, c in zip(G[:50], C[:50], strict=True)])
-        assert np.abs(X[:50] - X_cv).max() < 1e-9
+        X_cv = np.array([cv_hand_eye(g, c, method) for g, c in zip(G, C, strict=True)])
+        assert np.abs(X - X_cv).max() < 1e-9
 
 
 @pytest.mark.parametrize("method", CLOSED)
@@ -84,13 +87,12 @@ def test_lm_at_least_as_accurate_as_the_best_closed_form(noisy, solved):
 
 
 def test_lm_one_sigma_matches_the_empirical_spread():
-    # 200 problems x 10 poses: the shape of the batches above, so their compiled lm program serves.
     prob = jc.sim.hand_eye_problem(
         jax.random.PRNGKey(8),
         n_poses=N_POSES,
         rotation_noise=0.001,
         translation_noise=0.002,
-        shape=(N_PROBLEMS,),
+        shape=(SIGMA_PROBLEMS,),
     )
     r = jc.hand_eye(prob.T_base_gripper, prob.T_cam_target, method="lm")
     ok = np.asarray(r.status_code) == 0
