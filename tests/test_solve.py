@@ -378,9 +378,10 @@ def test_covariance_rule_values_and_derivatives_match_the_matrix_inverse():
     cov, std, rank, _ = covariance_from_information(info, 2.0)
     np.testing.assert_allclose(np.asarray(cov), 2.0 * np.linalg.inv(np.asarray(info)), rtol=1e-9)
     assert int(rank) == 6
-    g, g_ref = jax.grad(ours)(info), jax.grad(reference)(info)
+    # (jitted: eagerly, each of the derivative's operations would compile a program of its own)
+    g, g_ref = jax.jit(jax.grad(ours))(info), jax.grad(reference)(info)
     np.testing.assert_allclose(np.asarray(g), np.asarray(g_ref), rtol=1e-8, atol=1e-14)
-    h, h_ref = jax.hessian(ours)(info), jax.hessian(reference)(info)
+    h, h_ref = jax.jit(jax.hessian(ours))(info), jax.hessian(reference)(info)
     np.testing.assert_allclose(np.asarray(h), np.asarray(h_ref), rtol=1e-7, atol=1e-14)
     # Rank deficient: the undetermined parameter's variance is infinite, the others finite.
     B = np.asarray(info).copy()

@@ -106,9 +106,9 @@ print(json.dumps({"devices": jax.local_device_count(), "err": err}))
 
 def test_monte_carlo_shards_over_two_host_devices():
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    env = dict(
-        os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu"
-    )
+    # The suite's XLA flags kept (make test's quick-compiling ones), two host devices added.
+    flags = os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2"
+    env = dict(os.environ, XLA_FLAGS=flags.strip(), JAX_PLATFORMS="cpu")
     proc = subprocess.run(
         [sys.executable, "-c", SHARD_SCRIPT],
         cwd=root,
