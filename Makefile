@@ -9,12 +9,19 @@ $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 
+# pip byte-compiles the installed modules one by one; compileall does it on every core (a fresh
+# venv with the test extras: 45.6 s -> 30 s, 2 cores, wheels cached). The .pyc files matter: a
+# process that imports jax, scipy and cv2 without them starts in 6.7 s instead of 2.5 s.
+COMPILE_VENV = $(BIN)/python -m compileall -q -j 0 $(VENV)/lib > /dev/null || true
+
 $(VENV)/.stamp-base: pyproject.toml | $(BIN)/python
-	$(BIN)/python -m pip install --quiet -e .
+	$(BIN)/python -m pip install --quiet --no-compile -e .
+	$(COMPILE_VENV)
 	touch $@
 
 $(VENV)/.stamp-test: pyproject.toml | $(BIN)/python
-	$(BIN)/python -m pip install --quiet -e '.[test]'
+	$(BIN)/python -m pip install --quiet --no-compile -e '.[test]'
+	$(COMPILE_VENV)
 	touch $@ $(VENV)/.stamp-base
 
 demo: $(VENV)/.stamp-base
