@@ -178,6 +178,9 @@ def _fit_batch(X, Y, Tbg, C, S, eye_to_hand):
     return jax.vmap(fit)(Tbg, C)
 
 
+# Slow (1500 draws per setup, a program of their own): the fast tier checks the bound exactly
+# against hand_eye's covariance (test_bound_equals_hand_eye_covariance_...).
+@pytest.mark.slow
 @pytest.mark.parametrize("setup", SETUPS)
 def test_bound_matches_monte_carlo_of_maximum_likelihood(setup):
     """One pose set, 1500 noise draws at a tenth of issue 14's noise (anisotropic camera + robot),

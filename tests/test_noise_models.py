@@ -176,6 +176,9 @@ def test_bad_noise_options_raise(hand_eye_problem_mm, kwargs, match):
         jc.hand_eye(p.T_base_gripper, p.T_cam_target, **kwargs)
 
 
+# Slow (statistical, 1500 poses): the fast tier checks the driver's variance components on a small
+# problem (tests/test_solve.py).
+@pytest.mark.slow
 def test_robot_noise_estimate_recovers_the_simulated_variances():
     """The robot's rotation noise, estimated jointly with the camera's per-axis variances by the
     driver's variance components (Fisher scoring on the residuals' covariances ``diag(c) + s_r^2
