@@ -11,7 +11,9 @@ defaults, whose faster kernels pay back there.
 A few problems (at most :data:`SMALL_BATCH`) run the single-problem program once each where the
 solver says how to split them (``one_problem``): a batch of 4 problems then costs no compile after
 one call (or a stored program from an earlier process), where it used to compile a program of its
-own for each batch shape, several seconds each, to save milliseconds of run time.
+own for each batch shape, several seconds each, to save milliseconds of run time (measured, 2-core
+CPU, hand_eye on 20 poses: after one call, a batch of 4 took 0.17-0.21 s instead of 6.4-7.1 s; a
+compiled batch of 16 then runs in 16-17 ms instead of 7-12 ms: larger batches keep one program).
 
 A large batch on CPU is split into as many equal chunks as there are usable cores, each run by the
 same compiled program on a thread of its own (XLA releases the GIL while it runs). The programs are
