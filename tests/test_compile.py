@@ -164,3 +164,19 @@ def test_the_callers_vmap_inside_their_jit_traces_the_function_in_place():
     assert calls == [] and seen == ["BatchTracer"]
     jax.vmap(f)(jnp.arange(3.0))  # an eager vmap keeps the compiled program
     assert len(calls) == 1
+
+
+def test_a_small_simulated_batch_is_its_problems_one_by_one():
+    # sim.hand_eye_problem(shape=...) with at most SMALL_BATCH problems runs the one-problem
+    # program per key of jax.random.split(key, n): problem k is the single problem of key k.
+    import jaxcal as jc
+
+    key = jax.random.PRNGKey(3)
+    batch = jc.sim.hand_eye_problem(key, 6, rotation_noise=0.002, shape=(2, 3))
+    keys = jax.random.split(key, 6)
+    for k, (i, j) in ((0, (0, 0)), (5, (1, 2))):
+        one = jc.sim.hand_eye_problem(keys[k], 6, rotation_noise=0.002)
+        for a, b in zip(
+            jax.tree_util.tree_leaves(one), jax.tree_util.tree_leaves(batch), strict=True
+        ):
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b)[i, j])

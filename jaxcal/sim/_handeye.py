@@ -15,6 +15,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from .. import _compile
 from ..lie import _se3 as se3, _so3 as so3
@@ -162,5 +163,15 @@ _problems = _compile.jit_by_size(
     _problems,
     lambda key, floats, n_poses, setup, shape: math.prod(shape),
     static_argnames=("n_poses", "setup", "shape"),
+    one_problem=lambda args, kwargs: _one_problem(*args),
     name="jaxcal.sim._handeye._problems",
 )
+
+
+def _one_problem(key, floats, n_poses, setup, shape):
+    """A few problems one by one (``_compile.jit_by_size``): the batch's keys, each a problem."""
+    if not shape:
+        return None
+    keys = jax.random.split(key, math.prod(shape))
+    keys = np.asarray(keys) if keys.dtype == np.uint32 else list(keys)  # typed keys: unstacked
+    return shape, [((k, floats, n_poses, setup, ()), {}) for k in keys]
