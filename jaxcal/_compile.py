@@ -147,7 +147,7 @@ def jit_by_size(
                 stored if stored is not None and _program_store.directory() is not None else fast
             )
             parts = None if one_problem is None else one_problem(args, kwargs)
-            if parts is None:
+            if parts is None or not parts[1]:  # one problem, or an empty batch
                 return single(*args, **kwargs)
             lead, calls = parts
             return _stacked([single(*a, **k) for a, k in calls], lead)
