@@ -75,6 +75,20 @@ def batch_size(shape: tuple[int, ...], n_lead: int) -> int:
     return math.prod(shape[:n_lead])
 
 
+def runs_small(n_problems: int) -> bool:
+    """Whether an eager call for ``n_problems`` runs the small-call program (CPU, at most
+    :data:`SMALL_BATCH`): one problem at a time, where the solver says how (``one_problem``)."""
+    return n_problems <= SMALL_BATCH and _on_cpu()
+
+
+def problems_along(arrays, n_lead: int):
+    """``(lead, per_problem)``: the leading shape of ``arrays`` (their first ``n_lead`` axes) and,
+    problem by problem in C order, the tuple of each array's slice (a ``one_problem`` helper)."""
+    lead = np.shape(arrays[0])[:n_lead]
+    flat = [np.reshape(a, (-1, *np.shape(a)[n_lead:])) for a in arrays]
+    return lead, [tuple(a[i] for a in flat) for i in range(math.prod(lead))]
+
+
 def workers() -> int:
     """Threads a large batch is split over: ``JAXCAL_THREADS`` if set, else the usable cores."""
     env = os.environ.get("JAXCAL_THREADS")
@@ -142,7 +156,7 @@ def jit_by_size(
         if traced or not _on_cpu():
             return default(*args, **kwargs)
         n = n_problems(*args, **kwargs)
-        if n <= SMALL_BATCH:
+        if runs_small(n):
             single = (
                 stored if stored is not None and _program_store.directory() is not None else fast
             )

@@ -437,12 +437,10 @@ def _one_problem(args, kwargs):
     """A small batch's problems one by one (``_compile.jit_by_size``): the poses ``P``, ``Q``
     (``(*lead, n, 4, 4)``) per problem, everything else shared."""
     P, Q, *rest = args
-    lead = np.shape(P)[:-3]
-    if not lead:
+    if np.ndim(P) == 3:
         return None
-    P = np.reshape(P, (-1, *np.shape(P)[-3:]))
-    Q = np.reshape(Q, (-1, *np.shape(Q)[-3:]))
-    return lead, [((P[i], Q[i], *rest), kwargs) for i in range(len(P))]
+    lead, pairs = _compile.problems_along((P, Q), np.ndim(P) - 3)
+    return lead, [((p, q, *rest), kwargs) for p, q in pairs]
 
 
 _hand_eye_jit = _batched(_hand_eye_one)
@@ -662,7 +660,9 @@ def _run(
     ones = np.ones(2)
     n = P.shape[-3]
     # A small batch runs the single-problem program per problem (jaxcal/_compile.py): its buckets.
-    single = _compile.batch_size(np.shape(P), np.ndim(P) - 3) <= _compile.SMALL_BATCH
+    single = np.ndim(P) == 3 or _compile.runs_small(
+        _compile.batch_size(np.shape(P), np.ndim(P) - 3)
+    )
     n_pad = n if (traced or cfg.ransac) else bucket_size(n, single=single)
     # hand_eye's pose form (the one that allows covariances) models the robot poses' noise too.
     robot_side = bool(eye_to_hand) if allow_covariance else None

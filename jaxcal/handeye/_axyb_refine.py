@@ -14,7 +14,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import _checks, _linalg as la
+from .. import _checks, _compile, _linalg as la
 from ..lie import _se3 as se3, _so3 as so3
 from ..solve import _status
 from ..solve._covariance import RANK_TOL, covariance_from_information
@@ -283,11 +283,10 @@ def one_problem(n_lead_at: int):
         arrays, n_lead = args[0], args[n_lead_at]
         if n_lead == 0:
             return None
-        lead = np.shape(arrays[0])[:n_lead]
-        flat = [np.reshape(a, (-1, *np.shape(a)[n_lead:])) for a in arrays]
+        lead, per_problem = _compile.problems_along(arrays, n_lead)
         rest = list(args[1:])
         rest[n_lead_at - 1] = 0
-        return lead, [((tuple(a[i] for a in flat), *rest), kwargs) for i in range(len(flat[0]))]
+        return lead, [((one, *rest), kwargs) for one in per_problem]
 
     return split
 
