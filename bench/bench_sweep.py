@@ -1,6 +1,8 @@
 """Problems per second of a Monte-Carlo sweep: jaxcal (one vmapped, compiled call per chunk) vs a
 Python loop of cv2.calibrateHandEye (PARK) and of scipy.optimize.least_squares on the same
-maximum-likelihood residual. All baselines run in this process on the same problems."""
+maximum-likelihood residual. All baselines run in this process on the same problems. The first
+sweep's wall time, compile included, is the quick tier's (``study.monte_carlo(optimize=None)`` at
+this size); the throughput is the optimised tier's."""
 
 from __future__ import annotations
 
@@ -59,15 +61,19 @@ def _cv2_park(G, C):
 
 def main(n_problems: int = N_PROBLEMS, n_loop: int = 300) -> None:
     key = jax.random.PRNGKey(0)
-    # The whole sweep cold (compile included, as a user's first sweep), then again warm.
-    t0 = time.perf_counter()
-    jc.study.monte_carlo(problem, [1.0], n_problems, key, solve_lm, chunk_size=1024)
-    cold_s = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    sweep = jc.study.monte_carlo(
-        problem, [1.0], n_problems, jax.random.PRNGKey(1), solve_lm, chunk_size=1024
-    )
-    jax_s = time.perf_counter() - t0
+
+    def sweep_s(key, **kw):
+        t0 = time.perf_counter()
+        out = jc.study.monte_carlo(problem, [1.0], n_problems, key, solve_lm, chunk_size=1024, **kw)
+        return time.perf_counter() - t0, out
+
+    # The whole sweep cold (compile included, as a user's first sweep: the quick tier at this
+    # size), then again warm; then the optimised tier (its compile, from the same lowered module),
+    # and warm: the throughput.
+    cold_s, _ = sweep_s(key)
+    quick_s, _ = sweep_s(jax.random.PRNGKey(1))
+    upgrade_s, _ = sweep_s(jax.random.PRNGKey(1), optimize=True)
+    jax_s, sweep = sweep_s(jax.random.PRNGKey(1), optimize=True)
     jax_rate = n_problems / jax_s
 
     keys = jax.random.split(jax.random.PRNGKey(1), n_loop)
@@ -117,6 +123,10 @@ def main(n_problems: int = N_PROBLEMS, n_loop: int = 300) -> None:
         f"{'jaxcal hand_eye lm (vmapped)':<34} {jax_rate:12.1f} "
         f"{jax_rate / cv_rate:13.1f} {jax_err:22.4f}"
     )
+    quick_rate = n_problems / quick_s
+    print(
+        f"{'  (its quick tier, LLVM level 0)':<34} {quick_rate:12.1f} {quick_rate / cv_rate:13.1f}"
+    )
     print(f"{'cv2 PARK, Python loop':<34} {cv_rate:12.1f} {1.0:13.1f} {np.median(cv_err):22.4f}")
     print(
         f"{'scipy least_squares lm, loop':<34} {sp_rate:12.1f} {sp_rate / cv_rate:13.2f} "
@@ -127,7 +137,8 @@ def main(n_problems: int = N_PROBLEMS, n_loop: int = 300) -> None:
         f"{cv_same:.4f}, scipy {np.median(sp_err):.4f} mm)"
     )
     print(
-        f"(the first {n_problems}-problem sweep, compile included: {cold_s:.1f} s; "
+        f"(the first {n_problems}-problem sweep, compile included: {cold_s:.1f} s (quick tier); "
+        f"the optimised tier's first sweep, its compile included: {upgrade_s:.1f} s; "
         f"{_compile.workers()} thread(s); loops timed on {n_loop} and {n_scipy} problems)"
     )
 

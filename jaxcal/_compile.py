@@ -49,18 +49,25 @@ SMALL_BATCH = 16
 # ... and for larger batches on CPU (see the module docstring).
 BATCH_OPTIONS = {"xla_cpu_multi_thread_eigen": False, "xla_cpu_use_fusion_emitters": False}
 # ... and for study.monte_carlo's sweeps, which compile a program (simulation, solve, errors) to
-# run it once: LLVM at optimisation level 1 compiles the 10^4-problem hand-eye sweep in 12.5 s
-# instead of 19.9-23 s, and ran it as fast (0.74 against 0.84 s for 5000 problems; measured,
-# 2-core CPU). hand_eye's own batch program keeps the default level: it ran 13 % slower at 1.
-# (An optimisation level the user sets in XLA_FLAGS is kept.)
-SWEEP_OPTIONS = {
+# run it a known number of times: LLVM at optimisation level 1 compiles the 10^4-problem hand-eye
+# sweep in 12.5 s instead of 19.9-23 s, and ran it as fast (0.74 against 0.84 s for 5000 problems;
+# measured, 2-core CPU). hand_eye's own batch program keeps the default level: it ran 13 % slower
+# at 1. (An optimisation level the user sets in XLA_FLAGS is kept, for both tiers below.)
+_USER_LEVEL = "xla_backend_optimization_level" in os.environ.get("XLA_FLAGS", "")
+SWEEP_OPTIONS = {**BATCH_OPTIONS, **({} if _USER_LEVEL else {"xla_backend_optimization_level": 1})}
+# ... and the quick tier of a sweep's solver program: LLVM at level 0. The 20-pose hand-eye solver
+# compiles in 2.5 s instead of 5.1-5.6 s and runs 2.9x slower (200 against 69 us per problem,
+# 2-core CPU): the quicker whole for a sweep of fewer than about 2.6 s / 131 us = 20000 problems.
+QUICK_SWEEP_OPTIONS = {
     **BATCH_OPTIONS,
-    **(
-        {}
-        if "xla_backend_optimization_level" in os.environ.get("XLA_FLAGS", "")
-        else {"xla_backend_optimization_level": 1}
-    ),
+    **({} if _USER_LEVEL else {"xla_backend_optimization_level": 0}),
 }
+# A sweep of at most this many problems runs the quick tier (study.monte_carlo(optimize=None)) ...
+QUICK_SWEEP_PROBLEMS = 20_000
+# ... and so do later sweeps of the same programs until the quick tier has solved this many: by
+# then its slower run has cost about the optimised program's compile (ski rental: never more than
+# twice the better choice in hindsight).
+QUICK_SWEEP_TOTAL = 40_000
 # A thread's share of a split batch is at least this many problems.
 MIN_CHUNK = 32
 

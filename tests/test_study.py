@@ -92,6 +92,52 @@ def test_monte_carlo_compares_solvers_on_identical_problems():
     np.testing.assert_allclose(out["lm"].tangent_error, out["gn"].tangent_error, atol=1e-9)
 
 
+def test_monte_carlo_runs_a_quick_tier_then_compiles_the_optimised_one(monkeypatch):
+    from jaxcal import _compile
+    from jaxcal.study import _monte_carlo
+
+    monkeypatch.setattr(_compile, "QUICK_SWEEP_PROBLEMS", 100)
+    monkeypatch.setattr(_compile, "QUICK_SWEEP_TOTAL", 150)
+    programs = _monte_carlo._programs(registration_problem, (("", solve),), extract)
+
+    def run(n, **kw):
+        out = jc.study.monte_carlo(
+            registration_problem,
+            [0.002],
+            n,
+            jax.random.PRNGKey(9),
+            solve,
+            extract=extract,
+            chunk_size=16,
+            **kw,
+        )
+        return out, sorted(t for spec, t in programs.compiled if spec[0][0] == 16)
+
+    quick, tiers = run(48)
+    assert tiers == [0]
+    again, tiers = run(48)  # 96 problems through the quick tier: it runs again
+    assert tiers == [0]
+    np.testing.assert_array_equal(again.tangent_error, quick.tangent_error)
+    upgraded, tiers = run(64)  # 160 > 150: the optimised program, from the same lowered module
+    assert tiers == [0, 1]
+    # The same problems (the same key): the two programs agree to rounding.
+    np.testing.assert_allclose(upgraded.tangent_error[:, :48], quick.tangent_error, atol=1e-12)
+    np.testing.assert_allclose(upgraded.std[:, :48], quick.std, rtol=1e-9)
+    # Once compiled, the optimised program serves every sweep (the quick tier's count stays);
+    # optimize=False asks for the quick one.
+    count = lambda: {spec[0][0]: n for spec, n in programs.quick_problems.items()}[16]  # noqa: E731
+    assert count() == 96
+    _, tiers = run(32)
+    assert tiers == [0, 1] and count() == 96
+    forced, _ = run(48, optimize=False)
+    assert count() == 144
+    np.testing.assert_array_equal(forced.tangent_error, quick.tangent_error)
+    # A sweep larger than QUICK_SWEEP_PROBLEMS compiles the optimised program at once.
+    programs.compiled.clear(), programs.quick_problems.clear()
+    _, tiers = run(112)
+    assert tiers == [1]
+
+
 SHARD_SCRIPT = r"""
 import json, jax, numpy as np, sys
 sys.path.insert(0, "tests")

@@ -104,44 +104,78 @@ class _Programs:
     solves them with one solver and scores the answers. Apart, they compile concurrently, and each
     in less time than one program holding both (measured, 5000 hand-eye problems x 20 poses, one
     CPU: 3.3 s and 7.4-7.9 s apart, 14.4 s together). The executables are kept per chunk shape, so
-    repeated sweeps reuse them."""
+    repeated sweeps reuse them.
+
+    On CPU the solvers compile in two tiers: a quick program (LLVM level 0) for a sweep of at most
+    :data:`jaxcal._compile.QUICK_SWEEP_PROBLEMS` problems, and for later ones until it has solved
+    :data:`~jaxcal._compile.QUICK_SWEEP_TOTAL`; the optimised one (level 1) otherwise, from the
+    same lowered module (no second trace). For a sweep of a few thousand problems the compile is
+    most of the wall time, and level 0 halves it."""
 
     def __init__(self, problem, solvers, extract):
-        options = _compile.SWEEP_OPTIONS if _compile._on_cpu() else None
+        cpu = _compile._on_cpu()
 
         def fit_one(solve, data, X_true):
             X, std, code = extract(solve(data))
             e, ang, dist = _errors(X, X_true)
             return e, std, ang, dist, code
 
-        self.make = jax.jit(jax.vmap(problem, in_axes=(0, None)), compiler_options=options)
+        self.make = jax.jit(
+            jax.vmap(problem, in_axes=(0, None)),
+            compiler_options=_compile.SWEEP_OPTIONS if cpu else None,
+        )
         self.fit = {
-            name: jax.jit(jax.vmap(functools.partial(fit_one, solve)), compiler_options=options)
-            for name, solve in solvers
+            name: jax.jit(jax.vmap(functools.partial(fit_one, solve))) for name, solve in solvers
         }
-        self.compiled: dict = {}
+        self.tiers = (_compile.QUICK_SWEEP_OPTIONS, _compile.SWEEP_OPTIONS) if cpu else (None, None)
+        self.makes: dict = {}  # spec -> (compiled make, its output shapes)
+        self.lowered: dict = {}  # spec -> {name: lowered fit}
+        self.compiled: dict = {}  # (spec, tier) -> {name: compiled fit}
+        self.quick_problems: dict = {}  # spec -> problems solved by its quick tier so far
 
-    def get(self, shape, dtype, level, sharding):
-        """``(make, {name: fit})`` compiled for chunks of keys of ``shape`` and ``dtype``: the
+    def get(self, shape, dtype, level, sharding, n_problems: int, optimize: bool | None = None):
+        """``(make, {name: fit})`` compiled for chunks of keys of ``shape`` and ``dtype``, for a
+        sweep of ``n_problems`` (the tier: ``optimize``, or by the rule above when ``None``): the
         problem program is traced first, then compiles on a thread while the solvers are traced
-        and compiled."""
+        and compiled (concurrently)."""
         spec = (shape, dtype, sharding)
-        if spec not in self.compiled:
-            k = jax.ShapeDtypeStruct(shape, dtype, sharding=sharding)
-            lv = jax.ShapeDtypeStruct((), jnp.asarray(level).dtype, sharding=_replicated(sharding))
+        used = self.quick_problems.get(spec, 0)
+        if optimize is None:
+            optimize = (
+                (spec, 1) in self.compiled
+                or n_problems > _compile.QUICK_SWEEP_PROBLEMS
+                or used + n_problems > _compile.QUICK_SWEEP_TOTAL
+            )
+        tier = 1 if (optimize or self.tiers[0] is None) else 0
+        if (spec, tier) not in self.compiled:
             with concurrent.futures.ThreadPoolExecutor(len(self.fit) + 1) as pool:
-                lowered = self.make.lower(k, lv)
-                make = pool.submit(lowered.compile)
-                out = jax.tree_util.tree_map(
-                    lambda a: jax.ShapeDtypeStruct(a.shape, a.dtype, sharding=sharding),
-                    lowered.out_info,
-                )
-                fits = {name: pool.submit(fn.lower(*out).compile) for name, fn in self.fit.items()}
-                self.compiled[spec] = (
-                    make.result(),
-                    {name: f.result() for name, f in fits.items()},
-                )
-        return self.compiled[spec]
+                if spec not in self.makes:
+                    k = jax.ShapeDtypeStruct(shape, dtype, sharding=sharding)
+                    lv = jax.ShapeDtypeStruct(
+                        (), jnp.asarray(level).dtype, sharding=_replicated(sharding)
+                    )
+                    lowered = self.make.lower(k, lv)
+                    out = jax.tree_util.tree_map(
+                        lambda a: jax.ShapeDtypeStruct(a.shape, a.dtype, sharding=sharding),
+                        lowered.out_info,
+                    )
+                    # Everything is traced before anything compiles: tracing is Python, and a
+                    # compile beside it on a 2-core CPU slowed it by a third (2.7 -> 3.7 s).
+                    self.lowered[spec] = {name: fn.lower(*out) for name, fn in self.fit.items()}
+                    make = pool.submit(lowered.compile)
+                else:
+                    make = None
+                options = self.tiers[tier]
+                fits = {
+                    name: pool.submit(low.compile, options)
+                    for name, low in self.lowered[spec].items()
+                }
+                if make is not None:
+                    self.makes[spec] = make.result()
+                self.compiled[(spec, tier)] = {name: f.result() for name, f in fits.items()}
+        if tier == 0:
+            self.quick_problems[spec] = used + n_problems
+        return self.makes[spec], self.compiled[(spec, tier)]
 
 
 @functools.lru_cache(maxsize=32)
@@ -169,6 +203,7 @@ def monte_carlo(
     chunk_size: int = 1024,
     extract: Callable = _default_extract,
     progress: bool | None = None,
+    optimize: bool | None = None,
 ) -> Sweep | dict[str, Sweep]:
     """Solve ``n_trials`` noisy problems per noise level and collect errors against the truth.
 
@@ -186,6 +221,11 @@ def monte_carlo(
             and a sweep of fewer than that many chunks is cut into that many.
         extract: ``result -> (X, std (6,), status)`` for custom result types.
         progress: print a progress line to stderr (default: when stderr is a terminal).
+        optimize: on CPU, compile the solvers' optimised program (``True``: LLVM level 1, about
+            twice the compile time, 2-3x quicker per problem) or the quick one (``False``: level
+            0); ``None`` (default) picks the quick one for sweeps of at most 20000 problems
+            (``levels x n_trials``), while the quick one has solved at most 40000 in this process,
+            and the optimised one after that. The answers agree to rounding.
 
     Returns:
         A :class:`Sweep` (or a dict of them for a dict of solvers).
@@ -232,11 +272,19 @@ def monte_carlo(
         return {name: [np.asarray(r)[:n] for r in v] for name, v in res.items()}
 
     out = {name: [[] for _ in range(5)] for name in solvers}
+    # Compiled once, before any chunk runs (not once per thread), for the whole sweep's size.
+    keys_of = [jax.random.split(jax.random.fold_in(key, li), n_trials) for li in range(len(levels))]
+    compiled = programs.get(
+        (chunk, *keys_of[0].shape[1:]),
+        keys_of[0].dtype,
+        levels[0],
+        sharding,
+        len(levels) * n_trials,
+        optimize,
+    )
     with concurrent.futures.ThreadPoolExecutor(threads) as pool:
         for li, level in enumerate(levels):
-            keys = jax.random.split(jax.random.fold_in(key, li), n_trials)
-            # Compiled once, before any chunk runs (not once per thread).
-            compiled = programs.get((chunk, *keys.shape[1:]), keys.dtype, level, sharding)
+            keys = keys_of[li]
             parts = [
                 pool.submit(run, compiled, keys, st, level) for st in range(0, n_trials, chunk)
             ]
