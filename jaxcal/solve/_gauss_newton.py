@@ -112,6 +112,9 @@ class NormalGaussNewton(optx.AbstractLeastSquaresSolver):
             covariance reads them instead of evaluating the normal equations once more.
         xscale: optional ``(p,)`` typical size of each unknown; a step below ``1e-12`` of it ends
             the iteration.
+        kept_struct: the structure (``jax.ShapeDtypeStruct`` leaves) of ``normal_fn``'s fourth
+            output where the caller knows it; ``None`` reads it off ``normal_fn`` (a trace of the
+            normal equations for their shapes alone: the driver passes it).
     """
 
     rtol: float = 1e-12
@@ -121,15 +124,16 @@ class NormalGaussNewton(optx.AbstractLeastSquaresSolver):
     norm: Callable = optx.max_norm
     normal_fn: Callable | None = None
     xscale: Array | None = None
+    kept_struct: Any = eqx.field(static=True, default=None)
 
     def init(self, fn, y, args, options, f_struct, aux_struct, tags) -> _State:
         del fn, options, aux_struct, tags
         p = y.shape[0]
-        kept = None
-        if self.normal_fn is not None:
+        kept = self.kept_struct
+        if self.normal_fn is not None and kept is None:
             out = jax.eval_shape(self.normal_fn, y, args)
-            if len(out) > 3:
-                kept = jax.tree_util.tree_map(lambda a: jnp.zeros(a.shape, a.dtype), out[3])
+            kept = out[3] if len(out) > 3 else None
+        kept = jax.tree_util.tree_map(lambda a: jnp.zeros(a.shape, a.dtype), kept)
         m = int(np.prod(f_struct.shape))
         zero = jnp.zeros((), y.dtype)
         # The first step evaluates y0 and always accepts it (cost starts at inf).

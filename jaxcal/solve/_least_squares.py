@@ -548,6 +548,8 @@ def _solve(
         damping=(method == "lm"),
         normal_fn=chart_normal,
         xscale=_unknown_scale(jax.lax.stop_gradient(x0), p, out.dtype),
+        # chart_normal keeps the point's own (p, p) information.
+        kept_struct=None if normal is None else jax.ShapeDtypeStruct((p, p), out.dtype),
     )
     adjoint = optx.ImplicitAdjoint(linear_solver=DenseQR())
     zeros = jnp.zeros(p, dtype=out.dtype)
