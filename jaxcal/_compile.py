@@ -213,6 +213,25 @@ def _signature(args, kwargs):
     return str(tree), tuple(parts)
 
 
+# XLA:CPU reads a host array in place when its data are aligned to this many bytes; otherwise each
+# call copies it first (numpy's large arrays start 16 bytes past a page: a 1000 x 20-pose batch's
+# two halves cost 0.8 ms each to copy, 6 % of a hand_eye call, on a 2-core CPU).
+_HOST_ALIGN = 64
+
+
+def _take_aligned(x, rows):
+    """``np.asarray(x)[rows]`` in a fresh buffer whose data are :data:`_HOST_ALIGN`-aligned (a
+    private temporary, never written after the call reads it)."""
+    x = np.asarray(x)
+    shape = (len(rows),) + x.shape[1:]
+    size = math.prod(shape) * x.dtype.itemsize
+    raw = np.empty(size + _HOST_ALIGN, np.uint8)
+    start = (-raw.ctypes.data) % _HOST_ALIGN
+    out = raw[start : start + size].view(x.dtype).reshape(shape)
+    np.take(x, rows, axis=0, out=out)
+    return out
+
+
 def _split_call(program, args, kwargs, batch_args, lead, k, compiled):
     """``program(*args, **kwargs)`` as ``k`` equal chunks of the leading axis of ``batch_args``
     (the last problem repeated to fill the last chunk), run on ``k`` threads and joined."""
@@ -222,7 +241,7 @@ def _split_call(program, args, kwargs, batch_args, lead, k, compiled):
     def chunk(i):
         part = list(args)
         for a in batch_args:
-            part[a] = jax.tree_util.tree_map(lambda x: np.asarray(x)[rows[i]], args[a])
+            part[a] = jax.tree_util.tree_map(lambda x: _take_aligned(x, rows[i]), args[a])
         return tuple(part)
 
     chunks = [chunk(i) for i in range(k)]
