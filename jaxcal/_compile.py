@@ -43,8 +43,16 @@ import numpy as np
 from . import _program_store
 from ._branch import _BatchTracer
 
-# XLA debug options for programs solving at most SMALL_BATCH problems (CPU backend).
-FAST_COMPILE = {"xla_backend_optimization_level": 0, "xla_cpu_use_fusion_emitters": False}
+# XLA debug options for programs solving at most SMALL_BATCH problems (CPU backend). Their code
+# generation is not split into parts compiled in parallel: for the 20-pose hand_eye program the
+# split itself took 0.31-0.48 s and saved 0.1 s of generation (compile 2.6 against 2.9 s, means of
+# 4 alternating compiles with the profiler on, 2-core CPU); a 1024-problem sweep program's
+# generation takes twice as long unsplit, so the batch options keep XLA's default.
+FAST_COMPILE = {
+    "xla_backend_optimization_level": 0,
+    "xla_cpu_use_fusion_emitters": False,
+    "xla_cpu_parallel_codegen_split_count": 1,
+}
 SMALL_BATCH = 16
 # ... and for larger batches on CPU (see the module docstring).
 BATCH_OPTIONS = {"xla_cpu_multi_thread_eigen": False, "xla_cpu_use_fusion_emitters": False}
