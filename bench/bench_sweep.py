@@ -68,7 +68,7 @@ def main(n_problems: int = N_PROBLEMS, n_loop: int = 300) -> None:
         return time.perf_counter() - t0, out
 
     # The whole sweep cold (compile included, as a user's first sweep: the quick tier at this
-    # size), then again warm; then the optimised tier (its compile, from the same lowered module),
+    # size), then again warm; then the optimised tier (its own trace and compile),
     # and warm: the throughput.
     cold_s, _ = sweep_s(key)
     quick_s, _ = sweep_s(jax.random.PRNGKey(1))

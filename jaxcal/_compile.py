@@ -31,6 +31,8 @@ compiled with their options.
 from __future__ import annotations
 
 import concurrent.futures
+import contextlib
+import contextvars
 import functools
 import math
 import os
@@ -63,21 +65,42 @@ BATCH_OPTIONS = {"xla_cpu_multi_thread_eigen": False, "xla_cpu_use_fusion_emitte
 # at 1. (An optimisation level the user sets in XLA_FLAGS is kept, for both tiers below.)
 _USER_LEVEL = "xla_backend_optimization_level" in os.environ.get("XLA_FLAGS", "")
 SWEEP_OPTIONS = {**BATCH_OPTIONS, **({} if _USER_LEVEL else {"xla_backend_optimization_level": 1})}
-# ... and the quick tier of a sweep's solver program: LLVM at level 0. The 20-pose hand-eye solver
-# compiles in 2.5 s instead of 5.1-5.6 s and runs 2.9x slower (200 against 69 us per problem,
-# 2-core CPU): the quicker whole for a sweep of fewer than about 2.6 s / 131 us = 20000 problems.
+# ... and the quick tier of a sweep's solver program: LLVM at level 0, traced in the compact forms
+# (compact_forms below). The 20-pose hand-eye solver program then costs about 4.5 s to trace,
+# lower and compile instead of 8.6 s and runs 2.9x slower (200 against 69 us per problem, 2-core
+# CPU): the quicker whole for a sweep of fewer than about 4.1 s / 131 us = 30000 problems.
 QUICK_SWEEP_OPTIONS = {
     **BATCH_OPTIONS,
     **({} if _USER_LEVEL else {"xla_backend_optimization_level": 0}),
 }
 # A sweep of at most this many problems runs the quick tier (study.monte_carlo(optimize=None)) ...
-QUICK_SWEEP_PROBLEMS = 20_000
+QUICK_SWEEP_PROBLEMS = 30_000
 # ... and so do later sweeps of the same programs until the quick tier has solved this many: by
-# then its slower run has cost about the optimised program's compile (ski rental: never more than
-# twice the better choice in hindsight).
-QUICK_SWEEP_TOTAL = 40_000
+# then its slower run has cost about the optimised program's trace and compile (8.6 s / 131 us;
+# ski rental: never more than about twice the better choice in hindsight).
+QUICK_SWEEP_TOTAL = 60_000
 # A thread's share of a split batch is at least this many problems.
 MIN_CHUNK = 32
+
+
+# Whether functions traced in place under the caller's vmap-in-jit use their compact forms (see
+# compact_forms); a context variable, so it holds for the trace running in this thread only.
+_COMPACT_FORMS = contextvars.ContextVar("jaxcal_compact_forms", default=False)
+
+
+@contextlib.contextmanager
+def compact_forms():
+    """Within: solvers traced in place under the caller's ``vmap`` inside their ``jit`` (what
+    ``study.monte_carlo`` compiles) take the compact forms of their small programs, where they have
+    them (hand_eye's normal equations as a few stacked reductions). A sweep's quick tier (LLVM
+    level 0) is traced in them: the 1024-problem hand-eye program traced in 2.1-2.8 s against
+    2.8-3.9 s and compiled in 1.7-2.9 s against 3.0-3.7 s, and ran as fast at level 0 (0.19-0.20
+    against 0.17-0.22 s), but 40 % slower at level 1, where the full forms are traced."""
+    token = _COMPACT_FORMS.set(True)
+    try:
+        yield
+    finally:
+        _COMPACT_FORMS.reset(token)
 
 
 @functools.cache
@@ -166,8 +189,10 @@ def jit_by_size(
         if traced and any(_vmapped_in_jit(x) for x in leaves):
             # The caller's vmap inside their jit (study.monte_carlo): traced in place, so the
             # function sees the batch (jaxcal._branch.cond_any branches on it); a nested jit
-            # would hide it and be inlined into their program anyway.
-            return fun(*args, **kwargs)
+            # would hide it and be inlined into their program anyway. Inside compact_forms() (a
+            # sweep's quick tier) the compact forms of the small programs.
+            use = small if (small is not None and _COMPACT_FORMS.get()) else fun
+            return use(*args, **kwargs)
         if traced or not _on_cpu():
             return default(*args, **kwargs)
         n = n_problems(*args, **kwargs)

@@ -180,3 +180,25 @@ def test_a_small_simulated_batch_is_its_problems_one_by_one():
             jax.tree_util.tree_leaves(one), jax.tree_util.tree_leaves(batch), strict=True
         ):
             np.testing.assert_array_equal(np.asarray(a), np.asarray(b)[i, j])
+
+
+def test_compact_forms_trace_hand_eye_small_program_in_a_vmap_inside_jit(monkeypatch):
+    # study.monte_carlo's quick tier: inside compact_forms(), a solver traced in place under the
+    # caller's vmap-in-jit takes its compact forms (hand_eye's compact normal equations); outside,
+    # the full ones. Only traced here (the two forms' agreement: test_handeye_normal_equations).
+    import jaxcal as jc
+    from jaxcal.handeye import _axxb_pose as pf
+
+    seen = []
+    compact, full = pf.normal_fn_compact, pf.normal_fn
+    monkeypatch.setattr(pf, "normal_fn_compact", lambda *a: seen.append("compact") or compact(*a))
+    monkeypatch.setattr(pf, "normal_fn", lambda *a: seen.append("full") or full(*a))
+    prob = jc.sim.hand_eye_problem(jax.random.PRNGKey(2), n_poses=8, shape=(3,))
+    G, C = prob.T_base_gripper, prob.T_cam_target
+    jax.jit(jax.vmap(lambda G, C: jc.hand_eye(G, C).X)).trace(G, C)
+    assert set(seen) == {"full"}
+    seen.clear()
+    with _compile.compact_forms():
+        jax.jit(jax.vmap(lambda G, C: jc.hand_eye(G, C).X)).trace(G, C)
+    assert set(seen) == {"compact"}
+    assert not _compile._COMPACT_FORMS.get()  # reset on leaving

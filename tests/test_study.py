@@ -118,7 +118,7 @@ def test_monte_carlo_runs_a_quick_tier_then_compiles_the_optimised_one(monkeypat
     again, tiers = run(48)  # 96 problems through the quick tier: it runs again
     assert tiers == [0]
     np.testing.assert_array_equal(again.tangent_error, quick.tangent_error)
-    upgraded, tiers = run(64)  # 160 > 150: the optimised program, from the same lowered module
+    upgraded, tiers = run(64)  # 160 > 150: the optimised program
     assert tiers == [0, 1]
     # The same problems (the same key): the two programs agree to rounding.
     np.testing.assert_allclose(upgraded.tangent_error[:, :48], quick.tangent_error, atol=1e-12)

@@ -4,6 +4,7 @@ chunked to bound memory and sharded across all local devices."""
 from __future__ import annotations
 
 import concurrent.futures
+import contextlib
 import functools
 import sys
 import time
@@ -106,11 +107,12 @@ class _Programs:
     CPU: 3.3 s and 7.4-7.9 s apart, 14.4 s together). The executables are kept per chunk shape, so
     repeated sweeps reuse them.
 
-    On CPU the solvers compile in two tiers: a quick program (LLVM level 0) for a sweep of at most
+    On CPU the solvers compile in two tiers: a quick program (traced in the compact forms,
+    :func:`jaxcal._compile.compact_forms`, compiled at LLVM level 0) for a sweep of at most
     :data:`jaxcal._compile.QUICK_SWEEP_PROBLEMS` problems, and for later ones until it has solved
-    :data:`~jaxcal._compile.QUICK_SWEEP_TOTAL`; the optimised one (level 1) otherwise, from the
-    same lowered module (no second trace). For a sweep of a few thousand problems the compile is
-    most of the wall time, and level 0 halves it."""
+    :data:`~jaxcal._compile.QUICK_SWEEP_TOTAL`; the optimised one (the full forms, level 1)
+    otherwise. For a sweep of a few thousand problems the compile is most of the wall time, and
+    the quick tier halves it."""
 
     def __init__(self, problem, solvers, extract):
         cpu = _compile._on_cpu()
@@ -124,20 +126,22 @@ class _Programs:
             jax.vmap(problem, in_axes=(0, None)),
             compiler_options=_compile.SWEEP_OPTIONS if cpu else None,
         )
-        self.fit = {
-            name: jax.jit(jax.vmap(functools.partial(fit_one, solve))) for name, solve in solvers
-        }
+        # One jitted function per tier: the tiers trace different forms, and jax keeps one trace
+        # per function.
+        self.fit = [
+            {name: jax.jit(jax.vmap(functools.partial(fit_one, solve))) for name, solve in solvers}
+            for _ in range(2)
+        ]
         self.tiers = (_compile.QUICK_SWEEP_OPTIONS, _compile.SWEEP_OPTIONS) if cpu else (None, None)
         self.makes: dict = {}  # spec -> (compiled make, its output shapes)
-        self.lowered: dict = {}  # spec -> {name: lowered fit}
         self.compiled: dict = {}  # (spec, tier) -> {name: compiled fit}
         self.quick_problems: dict = {}  # spec -> problems solved by its quick tier so far
 
     def get(self, shape, dtype, level, sharding, n_problems: int, optimize: bool | None = None):
         """``(make, {name: fit})`` compiled for chunks of keys of ``shape`` and ``dtype``, for a
-        sweep of ``n_problems`` (the tier: ``optimize``, or by the rule above when ``None``): the
-        problem program is traced first, then compiles on a thread while the solvers are traced
-        and compiled (concurrently)."""
+        sweep of ``n_problems`` (the tier: ``optimize``, or by the rule above when ``None``).
+        Everything is traced first (tracing is Python, and a compile beside it on a 2-core CPU
+        slowed it by a third, 2.7 -> 3.7 s), then the programs compile concurrently."""
         spec = (shape, dtype, sharding)
         used = self.quick_problems.get(spec, 0)
         if optimize is None:
@@ -148,34 +152,35 @@ class _Programs:
             )
         tier = 1 if (optimize or self.tiers[0] is None) else 0
         if (spec, tier) not in self.compiled:
-            with concurrent.futures.ThreadPoolExecutor(len(self.fit) + 1) as pool:
+            with concurrent.futures.ThreadPoolExecutor(len(self.fit[tier]) + 1) as pool:
+                make = None
                 if spec not in self.makes:
                     k = jax.ShapeDtypeStruct(shape, dtype, sharding=sharding)
                     lv = jax.ShapeDtypeStruct(
                         (), jnp.asarray(level).dtype, sharding=_replicated(sharding)
                     )
-                    lowered = self.make.lower(k, lv)
+                    lowered_make = self.make.lower(k, lv)
                     out = jax.tree_util.tree_map(
                         lambda a: jax.ShapeDtypeStruct(a.shape, a.dtype, sharding=sharding),
-                        lowered.out_info,
+                        lowered_make.out_info,
                     )
-                    # Everything is traced before anything compiles: tracing is Python, and a
-                    # compile beside it on a 2-core CPU slowed it by a third (2.7 -> 3.7 s).
-                    self.lowered[spec] = {name: fn.lower(*out) for name, fn in self.fit.items()}
-                    make = pool.submit(lowered.compile)
                 else:
-                    make = None
-                options = self.tiers[tier]
+                    out = self.makes[spec][1]
+                quick = tier == 0 and self.tiers[0] is not None
+                with _compile.compact_forms() if quick else contextlib.nullcontext():
+                    lowered = {name: fn.lower(*out) for name, fn in self.fit[tier].items()}
+                if spec not in self.makes:
+                    make = pool.submit(lowered_make.compile)
                 fits = {
-                    name: pool.submit(low.compile, options)
-                    for name, low in self.lowered[spec].items()
+                    name: pool.submit(low.compile, self.tiers[tier])
+                    for name, low in lowered.items()
                 }
                 if make is not None:
-                    self.makes[spec] = make.result()
+                    self.makes[spec] = (make.result(), out)
                 self.compiled[(spec, tier)] = {name: f.result() for name, f in fits.items()}
         if tier == 0:
             self.quick_problems[spec] = used + n_problems
-        return self.makes[spec], self.compiled[(spec, tier)]
+        return self.makes[spec][0], self.compiled[(spec, tier)]
 
 
 @functools.lru_cache(maxsize=32)
@@ -221,11 +226,12 @@ def monte_carlo(
             and a sweep of fewer than that many chunks is cut into that many.
         extract: ``result -> (X, std (6,), status)`` for custom result types.
         progress: print a progress line to stderr (default: when stderr is a terminal).
-        optimize: on CPU, compile the solvers' optimised program (``True``: LLVM level 1, about
-            twice the compile time, 2-3x quicker per problem) or the quick one (``False``: level
-            0); ``None`` (default) picks the quick one for sweeps of at most 20000 problems
-            (``levels x n_trials``), while the quick one has solved at most 40000 in this process,
-            and the optimised one after that. The answers agree to rounding.
+        optimize: on CPU, compile the solvers' optimised program (``True``: traced in the full
+            forms, LLVM level 1; about twice the trace and compile time, 2-3x quicker per problem)
+            or the quick one (``False``: the compact forms, level 0); ``None`` (default) picks
+            the quick one for sweeps of at most 30000 problems (``levels x n_trials``), while the
+            quick one has solved at most 60000 in this process, and the optimised one after that.
+            The answers agree to rounding.
 
     Returns:
         A :class:`Sweep` (or a dict of them for a dict of solvers).
