@@ -109,6 +109,22 @@ def _cpu_features() -> str:
     return platform.machine() + platform.processor() + flags
 
 
+@functools.cache
+def _prepare_custom_calls() -> None:
+    """Set up what a loaded program may call outside its own code. jaxlib initialises its CPU
+    LAPACK kernels (SVD, eigh, ...) only while lowering a program that uses one; a program loaded
+    from disk is never lowered, and without this its first LAPACK call dereferenced an unset
+    function pointer (a segfault in a second process' solve_axbycz, jax 0.10.2)."""
+    try:
+        from jaxlib import lapack
+
+        lapack._lapack.initialize()
+    except Exception:  # another jaxlib layout: lower (not compile) a program that calls LAPACK
+        import numpy as np
+
+        jax.jit(jax.numpy.linalg.svd).lower(np.eye(2))
+
+
 def _abstract(leaf) -> tuple:
     aval = jax.api_util.shaped_abstractify(leaf)
     return (aval.shape, str(aval.dtype), aval.weak_type)
@@ -157,6 +173,7 @@ class StoredProgram:
             path = directory_ / f"{name[:40]}.program"
             try:
                 blob, in_skeleton, out_skeleton = pickle.loads(path.read_bytes())
+                _prepare_custom_calls()
                 return serialize_executable.deserialize_and_load(
                     blob,
                     jax.tree_util.tree_structure(in_skeleton),

@@ -152,6 +152,54 @@ def test_programs_served_by_jax_cache_are_not_stored(tmp_path):
     run()
 
 
+_LAPACK_PROGRAM = """
+import numpy as np, jax, jax.numpy as jnp
+import jaxcal
+from jaxcal import _program_store
+
+lowered = []
+jitted = jax.jit(lambda M, cfg: jnp.linalg.svd(M * cfg, compute_uv=False), static_argnames="cfg")
+class Counting:
+    def lower(self, *a, **k):
+        lowered.append(1)
+        return jitted.lower(*a, **k)
+p = _program_store.StoredProgram(jitted, "test.svd", ("cfg",))
+p._jitted = Counting()
+M = np.arange(9.0).reshape(3, 3) + np.eye(3)
+err = np.abs(np.asarray(p(M, cfg=2.0)) - np.linalg.svd(2.0 * M, compute_uv=False)).max()
+print(len(lowered), float(err))
+"""
+
+
+def test_a_program_calling_lapack_runs_when_loaded_by_a_new_process(tmp_path):
+    # jaxlib sets up its CPU LAPACK kernels while lowering a program that calls one; a program
+    # loaded from the store is never lowered, and its SVD segfaulted in the second process
+    # (solve_axbycz, a second run). Two processes: compile and store; load and run.
+    import os
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k != "JAXCAL_NO_CACHE"}
+    env["XDG_CACHE_HOME"] = str(tmp_path)
+
+    def run():
+        out = subprocess.run(
+            [sys.executable, "-c", _LAPACK_PROGRAM],
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
+        assert out.returncode == 0, (out.returncode, out.stderr[-2000:])
+        n_lowered, err = out.stdout.split()[-2:]
+        assert float(err) < 1e-12
+        return int(n_lowered)
+
+    assert run() == 1  # compiled (and stored)
+    assert len(list((tmp_path / "jaxcal" / "programs").glob("*.program"))) == 1
+    assert run() == 0  # loaded from the store, not lowered, and it ran
+
+
 @pytest.mark.slow  # ~10 s: compiles the robot-world program
 def test_robot_world_programs_are_stored(store_dir):
     """AX=YB keeps its single-problem programs on disk too (a second CLI run); AXB=YCZ's go the
