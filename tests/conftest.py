@@ -1,6 +1,6 @@
 """Shared fixtures of the suite.
 
-Layout: ``make test`` runs everything not marked ``slow`` (CI; 7.7-9.8 min from a fresh clone
+Layout: ``make test`` runs everything not marked ``slow`` (CI; 6.6-9.0 min from a fresh clone
 on 2 cores); the long statistical (Monte-Carlo coverage) and finite-difference gradient versions
 of the same checks are ``@pytest.mark.slow`` and run by ``make test-slow``. Files run whole on
 one worker (``--dist loadfile``), so module-scoped fixtures share compiled programs within a
