@@ -166,8 +166,8 @@ class _Programs:
                     )
                 else:
                     out = self.makes[spec][1]
-                quick = tier == 0 and self.tiers[0] is not None
-                with _compile.compact_forms() if quick else contextlib.nullcontext():
+                # (Tier 0 exists only on CPU, where the quick tier is defined.)
+                with _compile.compact_forms() if tier == 0 else contextlib.nullcontext():
                     lowered = {name: fn.lower(*out) for name, fn in self.fit[tier].items()}
                 if spec not in self.makes:
                     make = pool.submit(lowered_make.compile)
