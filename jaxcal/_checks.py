@@ -70,13 +70,13 @@ def _det3(R: np.ndarray) -> np.ndarray:
 
 def _orthonormality_defect(flat: np.ndarray) -> np.ndarray:
     """``max |R^T R - I|`` of each pose ``(n, 16)`` (row-major 4x4), from the 6 dot products of
-    the rotation's columns (an einsum over ``(n, 3, 3)`` stacks: 7.4 ms for 20000 poses; these
-    0.8 ms)."""
-    cols = [flat[:, [j, 4 + j, 8 + j]] for j in range(3)]
+    the rotation's columns, on strided column views (an einsum over ``(n, 3, 3)`` stacks: 7.4 ms
+    for 20000 poses; these 0.4 ms)."""
+    R = [[flat[:, 4 * k + i] for i in range(3)] for k in range(3)]  # strided views, no copies
     out = np.zeros(flat.shape[0])
     for i in range(3):
         for j in range(i, 3):
-            dot = np.einsum("nk,nk->n", cols[i], cols[j])
+            dot = R[0][i] * R[0][j] + R[1][i] * R[1][j] + R[2][i] * R[2][j]
             np.maximum(out, np.abs(dot - 1.0 if i == j else dot), out=out)
     return out
 
@@ -101,8 +101,11 @@ def _pose_defects(name: str, T, min_count: int | None, tol: float):
     # checks took 12 ms per array; 2 ms so).
     flat = arr.reshape(-1, 16)
     orth = _orthonormality_defect(flat).reshape(arr.shape[:-2])
-    det = _det3(flat[:, [0, 1, 2, 4, 5, 6, 8, 9, 10]].reshape(-1, 3, 3)).reshape(arr.shape[:-2])
-    bottom = np.abs(flat[:, 12:16] - np.array([0.0, 0.0, 0.0, 1.0])).max(axis=-1)
+    det = _det3(arr.reshape(-1, 4, 4)[:, :3, :3]).reshape(arr.shape[:-2])
+    # Column by column: numpy's max over a minor axis of 4 cost 1 ms for 20000 poses, these 0.1.
+    bottom = np.abs(flat[:, 15] - 1.0)
+    for k in range(12, 15):
+        np.maximum(bottom, np.abs(flat[:, k]), out=bottom)
     bottom = bottom.reshape(arr.shape[:-2])
     bad = (orth > tol) | (det <= 0) | (np.abs(det - 1.0) > tol) | (bottom > tol)
     if bad.any():

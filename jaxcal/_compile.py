@@ -39,7 +39,6 @@ import os
 from collections.abc import Callable
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from . import _program_store
@@ -221,9 +220,9 @@ def _stacked(outs: list, lead: tuple[int, ...]):
 
     def stack(*xs):
         a = np.stack([np.asarray(x) for x in xs])
-        return jnp.asarray(a.reshape(lead + a.shape[1:]))
+        return a.reshape(lead + a.shape[1:])
 
-    return jax.tree_util.tree_map(stack, *outs)
+    return _to_device(jax.tree_util.tree_map(stack, *outs))
 
 
 def _vmapped_in_jit(x) -> bool:
@@ -296,6 +295,17 @@ def _split_call(program, args, kwargs, batch_args, lead, k, compiled):
     def join(*xs):
         if not hasattr(xs[0], "shape") or np.ndim(xs[0]) == 0:
             return xs[0]
-        return jnp.asarray(np.concatenate([np.asarray(x) for x in xs], 0)[:lead])
+        return np.concatenate([np.asarray(x) for x in xs], 0)[:lead]
 
-    return jax.tree_util.tree_map(join, *outs)
+    # One transfer for all the joined arrays: a jnp.asarray per leaf cost 3.2 ms for hand_eye's
+    # 24 result arrays of 1000 problems, this 0.9 ms (2-core CPU).
+    return _to_device(jax.tree_util.tree_map(join, *outs))
+
+
+def _to_device(tree):
+    """``tree`` with its numpy array leaves put on the default device in one transfer."""
+    leaves, treedef = jax.tree_util.tree_flatten(tree)
+    where = [i for i, x in enumerate(leaves) if isinstance(x, np.ndarray)]
+    for i, x in zip(where, jax.device_put([leaves[i] for i in where]), strict=True):
+        leaves[i] = x
+    return jax.tree_util.tree_unflatten(treedef, leaves)
