@@ -200,6 +200,21 @@ def test_select_spread_poses():
         jc.io.select_spread_poses(T, 0)
 
 
+def test_select_spread_poses_on_a_grid_of_positions_never_repeats_a_pose():
+    # A common recording: a few orientations, each visited at several positions. Once every
+    # orientation is taken the farthest position wins; no pose is chosen twice (it once returned
+    # [0, 0, 0, 0, 0, 5, 10, 15]).
+    R = np.asarray(se3.random(jax.random.PRNGKey(4), (4,)))[:, :3, :3]
+    grid = np.array([[0, 0, 0], [100, 0, 0], [0, 100, 0], [0, 0, 100], [100, 100, 100]], float)
+    T = np.tile(np.eye(4), (20, 1, 1))
+    T[:, :3, :3] = np.repeat(R, 5, axis=0)
+    T[:, :3, 3] = np.tile(grid, (4, 1))
+    idx = jc.io.select_spread_poses(T, 8)
+    assert len(set(idx.tolist())) == 8
+    assert set((idx // 5).tolist()) == {0, 1, 2, 3}  # every orientation
+    assert len(set(jc.io.select_spread_poses(T, 20).tolist())) == 20
+
+
 def test_csv_sidecar_unit(tmp_path, poses):
     path = tmp_path / "robot.csv"
     jc.io.save_poses(path, poses)

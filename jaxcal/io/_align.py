@@ -177,7 +177,9 @@ def align_streams(
 
 
 def select_spread_poses(T, k: int, first: int = 0) -> np.ndarray:
-    """Indices of ``k`` poses spread out in orientation (greedy farthest-point on rotation angle).
+    """Indices of ``k`` distinct poses spread out in orientation (greedy farthest-point on rotation
+    angle); ties, such as a grid of positions at each of a few orientations, go to the pose
+    farthest in position from those chosen.
 
     Well-spread poses give large, non-parallel relative rotations, the data hand-eye needs.
     """
@@ -188,10 +190,23 @@ def select_spread_poses(T, k: int, first: int = 0) -> np.ndarray:
     if not 1 <= k <= n:
         raise ValueError(f"select_spread_poses: k must be in 1..{n}, got {k}")
     q = np.asarray(_quat_of(T[:, :3, :3]))
+    p = T[:, :3, 3]
+
+    def angle_to(i):
+        return 2.0 * np.arccos(np.clip(np.abs(q @ q[i]), 0.0, 1.0))
+
     chosen = [first]
-    dist = 2.0 * np.arccos(np.clip(np.abs(q @ q[first]), 0.0, 1.0))
+    dist, gap = angle_to(first), np.linalg.norm(p - p[first], axis=1)
+    taken = np.zeros(n, bool)
+    taken[first] = True
     for _ in range(k - 1):
-        nxt = int(np.argmax(dist))
+        # Among the poses not taken, those within 1e-6 rad of the farthest orientation tie; the
+        # farthest in position wins (a pose is never chosen twice).
+        d = np.where(taken, -np.inf, dist)
+        tied = ~taken & (d >= d.max() - 1e-6)
+        nxt = int(np.argmax(np.where(tied, gap, -np.inf)))
         chosen.append(nxt)
-        dist = np.minimum(dist, 2.0 * np.arccos(np.clip(np.abs(q @ q[nxt]), 0.0, 1.0)))
+        taken[nxt] = True
+        dist = np.minimum(dist, angle_to(nxt))
+        gap = np.minimum(gap, np.linalg.norm(p - p[nxt], axis=1))
     return np.asarray(chosen)
