@@ -99,6 +99,16 @@ def test_cylinder_degenerate_inputs():
         jc.fit_cylinder(P, "ransac")
 
 
+@pytest.mark.parametrize("method", ["quadric", "lm"])
+def test_nine_points_the_fewest_allowed_fit_exactly(method):
+    # Nine points fix the 10-coefficient quadric up to scale (its matrix is 9 x 10, once a shape
+    # error inside the quadric's SVD).
+    P = jc.sim.cylinder_points(KEY, POINT, AXIS, RADIUS, n=9, arc=1.5 * np.pi, length=40.0)
+    f = jc.fit_cylinder(P, method)
+    assert abs(float(f.radius) - RADIUS) < 1e-6
+    assert float(jnp.abs(f.axis @ AXIS)) > 1 - 1e-10
+
+
 # ------------------------------------------------------------------------------------ cube corner
 T_CORNER = se3.from_rt(
     jc.lie.so3.exp_matrix(jnp.array([0.7, -0.4, 1.3])), jnp.array([300.0, -150.0, 20.0])

@@ -113,6 +113,8 @@ def quadric_cylinder(points):
     sc = jnp.sqrt(jnp.mean(jnp.sum((points - m) ** 2, -1)))
     x, y, z = ((points - m) / sc).T
     D = jnp.stack([x * x, y * y, z * z, x * y, x * z, y * z, x, y, z, jnp.ones_like(x)], -1)
+    if D.shape[0] < D.shape[1]:  # 9 points (the fewest that fix a quadric): zero rows keep D^T D
+        D = jnp.concatenate([D, jnp.zeros((D.shape[1] - D.shape[0], D.shape[1]), D.dtype)])
     v = _smallest_right_singular_vector(D)
     Q = jnp.array(
         [[v[0], v[3] / 2, v[4] / 2], [v[3] / 2, v[1], v[5] / 2], [v[4] / 2, v[5] / 2, v[2]]]
