@@ -144,6 +144,22 @@ def test_sphere_degenerate_inputs():
         jc.fit_sphere(P[:3])
 
 
+def test_exactly_determined_fits_report_unknown_noise_as_infinite_sigma():
+    # No redundancy (a sphere through 4 points, a plane through 3): the fit is exact, and its
+    # noise cannot be estimated; every 1-sigma is infinite (it read ~1e-14 from round-off residuals
+    # over a dof clamped to 1). With a known sigma the covariance is finite again.
+    rng = np.random.default_rng(2)
+    d = rng.normal(size=(4, 3))
+    P = np.array([1.0, -2.0, 3.0]) + 5.0 * d / np.linalg.norm(d, axis=1, keepdims=True)
+    for fit in (jc.fit_sphere(P, "lm"), jc.fit_sphere(P, "kasa"), jc.fit_plane(P[:3])):
+        assert np.all(np.isfinite(np.asarray(fit.point if hasattr(fit, "point") else fit.center)))
+        assert np.all(np.isinf(np.asarray(fit.std))) and np.isinf(float(fit.noise_variance))
+        assert np.all(np.isinf(np.asarray(fit.covariance)))
+    s = jc.fit_sphere(P, "lm")
+    assert abs(float(s.radius) - 5.0) < 1e-9
+    assert np.all(np.isfinite(np.asarray(jc.fit_sphere(P, "lm", sigma=0.01).std)))
+
+
 # ------------------------------------------------------------------------------------------ pivot
 TIP, PIVOT = jnp.array([4.0, -3.0, 140.0]), jnp.array([20.0, 30.0, -900.0])
 

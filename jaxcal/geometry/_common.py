@@ -57,8 +57,11 @@ def chart_covariance(basis: Float[Array, "... 2 3"], cov2: Float[Array, "... 2 2
 
 def tilt_std_deg(cov) -> tuple[float, float]:
     """Principal 1-sigma (degrees, larger first) of a unit vector's chart, the leading ``2 x 2``
-    block of ``cov`` (one concrete problem)."""
-    ang = np.degrees(np.sqrt(np.linalg.eigvalsh(np.asarray(cov)[:2, :2]).clip(0)))
+    block of ``cov`` (one concrete problem); ``inf`` where that block is not finite."""
+    block = np.asarray(cov)[:2, :2]
+    if not np.all(np.isfinite(block)):
+        return float("inf"), float("inf")
+    ang = np.degrees(np.sqrt(np.linalg.eigvalsh(block).clip(0)))
     return float(ang[1]), float(ang[0])
 
 
@@ -74,11 +77,14 @@ def gauss_covariance(J: Float[Array, "m p"], s2, rank_tol: float = 1e-9):
 
 
 def noise_variance(r: Array, n_params: int, sigma) -> Array:
-    """``s^2``: the known ``sigma**2`` when given, else ``|r|^2 / (m - p)``."""
+    """``s^2``: the known ``sigma**2`` when given, else ``|r|^2 / (m - p)``; ``inf`` when
+    ``m <= p`` (an exactly determined fit has no residual to estimate the noise from)."""
     if sigma is not None:
         return jnp.asarray(sigma, dtype=r.dtype) ** 2
     m = r.size
-    return jnp.sum(r * r) / max(m - n_params, 1)
+    if m <= n_params:
+        return jnp.full((), jnp.inf, r.dtype)
+    return jnp.sum(r * r) / (m - n_params)
 
 
 def combine_status(*codes) -> Array:

@@ -79,7 +79,8 @@ def covariance_from_information(info, s2, rank_tol: float = RANK_TOL):
         return _inverse_of(scaled, fixed_inv)
 
     inv = cond_any(~full, projected, inverse, scaled, proj, fixed_inv)
-    cov = s2 * inv / scale[:, None] / scale[None, :]
+    # An unknown noise level (s2 = inf: no redundancy) leaves every entry unknown, not inf * 0.
+    cov = jnp.where(jnp.isinf(s2), jnp.inf, s2 * inv / scale[:, None] / scale[None, :])
     diag = jnp.where(undetermined, jnp.inf, jnp.diagonal(cov))
     cov = cov.at[jnp.diag_indices(p)].set(diag)
     condition = jnp.where(full, lam_max / jnp.maximum(lam_min, 1e-300), jnp.inf)

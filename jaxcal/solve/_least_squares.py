@@ -687,7 +687,9 @@ def _solve(
         s2 = jnp.array(1.0, dtype=r.dtype)
     else:
         # Robust weights count as data weights; a perfect fit gives s^2 = 0 and zero covariance.
-        s2 = jnp.sum(r * r) / jnp.maximum(dof, 1.0)
+        # Without redundancy (dof <= 0) the noise cannot be estimated: s^2 = inf, every variance
+        # infinite (not the ~1e-14 that round-off residuals over a clamped dof gave).
+        s2 = jnp.where(dof > 0, jnp.sum(r * r) / jnp.maximum(dof, 1.0), jnp.inf)
     cov, std, rank, condition = covariance_from_information(info, s2, rank_tol)
 
     finite = jnp.all(jnp.isfinite(r)) & jnp.all(
