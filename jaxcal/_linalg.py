@@ -10,6 +10,8 @@ on the batch, which never blocks, and for matrices of size 3 to 12 they are also
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 
@@ -253,11 +255,32 @@ def quat_to_matrix(q):
 
 
 def pinv_solve(N, b, rel_tol: float = 1e-12):
-    """``N^+ b`` for a symmetric positive semi-definite ``N`` (finite when ``N`` is singular)."""
+    """``N^+ b`` for a symmetric positive semi-definite ``N`` (finite when ``N`` is singular),
+    differentiable in ``N`` and ``b`` (:func:`pinv`)."""
+    return pinv(N, rel_tol) @ b
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(1,))
+def pinv(N, rel_tol: float = 1e-12):
+    """Pseudo-inverse of a symmetric positive semi-definite ``N`` over its eigenvalues above
+    ``rel_tol`` times the largest. Its derivative is the constant-rank rule for symmetric ``N``
+    (Golub & Pereyra 1973, eq. 4.12), written with this function itself so that every order is
+    finite: reverse mode through the Jacobi sweeps met 0 * inf once an off-diagonal entry had
+    underflowed, and gave NaN gradients through every closed form that solves with ``N^+``."""
     evals, evecs = eigh(N)
     good = evals > rel_tol * jnp.maximum(evals[-1], 1e-300)
     inv = jnp.where(good, 1.0 / jnp.where(good, evals, 1.0), 0.0)
-    return evecs @ (inv * (evecs.T @ b))
+    return (evecs * inv[None, :]) @ evecs.T
+
+
+@pinv.defjvp
+def _pinv_jvp(rel_tol, primals, tangents):
+    (N,), (dN,) = primals, tangents
+    Np = pinv(N, rel_tol)
+    dN = 0.5 * (dN + dN.T)
+    null = jnp.eye(N.shape[-1], dtype=N.dtype) - Np @ N  # projector off N's range
+    side = Np @ Np @ dN @ null
+    return Np, -Np @ dN @ Np + side + side.T
 
 
 def sym_solve(H, b, rel_tol: float = 1e-12):
@@ -470,7 +493,9 @@ def solve_upper_transpose(R, b, rel_tol: float = 1e-13):
 
 # -- derivative rules for the closed-form fits (geometry) ------------------------------------------
 # Differentiating through the Jacobi sweeps meets 0 * inf once the off-diagonal entries have
-# underflowed, so the fits that return a closed form (line, plane, quadric) use these instead.
+# underflowed, so every closed form whose answer is differentiated (the geometry fits, the hand-eye
+# closed forms, the starts that feed a solve's estimated noise weights: PnP, kinematic planes)
+# uses these instead, and pinv solves with its own rule.
 
 
 @jax.custom_jvp

@@ -93,6 +93,44 @@ def test_hand_eye_gradient_eye_to_hand_robot_noise_model(eye_to_hand_data):
     _check(_eye_to_hand_scalar, 1e-5, E_ROT, *eye_to_hand_data)
 
 
+def _closed_form_robot_side(t, e, G, C, method):
+    X = jc.hand_eye(_perturb(G, 5, e, t), C, method=method).X
+    return X[0, 3] + 100.0 * X[1, 2]
+
+
+# The robot side: the closed forms solve their translation (and Tsai his rotation) with N^+ b,
+# N built from the robot's rotations; reverse mode through its Jacobi sweeps once gave NaN here
+# (the sensor side, which enters only through b, was always right).
+@pytest.mark.parametrize(
+    "method",
+    ["park", "tsai", *(pytest.param(m, marks=pytest.mark.slow) for m in ("horaud", "andreff"))],
+)
+def test_closed_form_gradient_on_the_robot_side(hand_eye_data, method):
+    f = jax.tree_util.Partial(_closed_form_robot_side, method=method)
+    _compiled_f = _COMPILED.setdefault(method, jax.jit(jax.value_and_grad(f)))
+    G, C = hand_eye_data
+    for e in (E_ROT, E_TRANS):
+        ad = float(_compiled_f(0.0, e, G, C)[1])
+        h = 1e-5 if e is E_ROT else 1e-3
+        fd = float((_compiled_f(h, e, G, C)[0] - _compiled_f(-h, e, G, C)[0]) / (2 * h))
+        assert np.isfinite(ad) and abs(ad - fd) <= REL * max(abs(fd), 1e-12) + 1e-9, (ad, fd)
+        assert abs(fd) > 1e-8
+
+
+@pytest.mark.slow
+def test_solve_axxb_gradient_on_the_robot_side(hand_eye_data):
+    # Its default start (Park) feeds the optimistix solve, whose implicit gradient ignores the
+    # start, but a NaN in the start's own derivative used to reach the result (0 * NaN).
+    G, C = hand_eye_data
+    i, j = np.arange(9), np.arange(1, 10)
+
+    def f(t):
+        Gp = _perturb(G, 4, E_ROT + 0.01 * E_TRANS, t)
+        return jc.solve_axxb(se3.inverse(Gp[i]) @ Gp[j], C[i] @ se3.inverse(C[j])).X[0, 3]
+
+    _check(f, 1e-5)
+
+
 @pytest.mark.slow
 def test_solve_axxb_gradient_estimated_noise(hand_eye_data):
     G, C = hand_eye_data

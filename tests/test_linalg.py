@@ -61,6 +61,33 @@ def test_dense_qr_matches_lstsq_tall_wide_transposed_and_ill_conditioned():
     assert np.linalg.norm(A @ x - b) <= best * (1 + 1e-10)
 
 
+def test_pinv_solve_derivatives_match_central_differences_full_and_deficient_rank():
+    # N^+ b differentiated in N and b (constant rank): reverse mode through the Jacobi sweeps gave
+    # NaN for this ordinary positive-definite N (and so for every closed form solving with it).
+    rng = np.random.default_rng(5)
+    b = jnp.asarray(rng.normal(size=3))
+    full = jnp.array([[4.0, 1.0, 0.5], [1.0, 3.0, 0.2], [0.5, 0.2, 2.0]])
+    U = jnp.asarray(np.linalg.qr(rng.normal(size=(3, 3)))[0])
+    deficient = U[:, :2] @ jnp.diag(jnp.array([5.0, 2.0])) @ U[:, :2].T  # rank 2
+    for N, dN in ((full, rng.normal(size=(3, 3))), (deficient, None)):
+        if dN is None:  # a perturbation that keeps the rank: N -> (U + t dU) S (U + t dU)^T
+            dU = jnp.asarray(rng.normal(size=(3, 2)))
+            dN = dU @ jnp.diag(jnp.array([5.0, 2.0])) @ U[:, :2].T
+        dN = jnp.asarray(dN + dN.T)
+        db = jnp.asarray(rng.normal(size=3))
+        f = lambda t, N=N, dN=dN, db=db: la.pinv_solve(N + t * dN, b + t * db)  # noqa: E731
+        _, ad = jax.jvp(f, (0.0,), (1.0,))
+        h = 1e-6
+        fd = (f(h) - f(-h)) / (2 * h)
+        np.testing.assert_allclose(np.asarray(ad), np.asarray(fd), rtol=1e-6, atol=1e-8)
+        # Reverse mode: the gradient in N, contracted with dN, is the slope along dN (b fixed).
+        F = lambda M, db=db: jnp.sum(la.pinv_solve(M, b) * db)  # noqa: E731
+        g = jax.grad(F)(N)
+        assert np.all(np.isfinite(np.asarray(g)))
+        slope = (F(N + h * dN) - F(N - h * dN)) / (2 * h)
+        np.testing.assert_allclose(float(jnp.sum(g * dN)), float(slope), rtol=1e-6, atol=1e-8)
+
+
 def test_nearest_rotation_matches_svd_projection():
     rng = np.random.default_rng(1)
     M = rng.normal(size=(20, 3, 3))

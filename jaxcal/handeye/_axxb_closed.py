@@ -206,7 +206,7 @@ def horaud_rotation(qA, qB, w):
     'Horaud-Dornaika')."""
     D = _lmat(qA) - _rmat(qB)
     N = jnp.einsum("m,mki,mkj->ij", w, D, D)
-    _, evecs = la.eigh(N)
+    _, evecs = la.eigh_ad(N)
     return la.quat_to_matrix(so3.canonical(evecs[:, 0]))
 
 
@@ -246,18 +246,18 @@ def daniilidis_from_dual(dA, dB, w):
     )
     S = jnp.concatenate([top, bottom], -2)  # (M, 6, 8)
     N = jnp.einsum("m,mki,mkj->ij", w, S, S)
-    _, evecs = la.eigh(N)
+    _, evecs = la.eigh_ad(N)
     v1, v2 = evecs[:, 0], evecs[:, 1]
     u1, w1, u2, w2 = v1[:4], v1[4:], v2[:4], v2[4:]
     Q = jnp.array([[u1 @ w1, 0.5 * (u1 @ w2 + u2 @ w1)], [0.5 * (u1 @ w2 + u2 @ w1), u2 @ w2]])
     P = jnp.array([[u1 @ u1, u1 @ u2], [u1 @ u2, u2 @ u2]])
-    mu, V = la.eigh(Q)
+    mu, V = la.eigh_ad(Q)
     m1, m2 = jnp.minimum(mu[0], 0.0), jnp.maximum(mu[1], 0.0)
     y_plus = jnp.array([jnp.sqrt(m2), jnp.sqrt(-m1)])
     y_minus = y_plus * jnp.array([1.0, -1.0])
     # Q == 0 (or clamped to 0): every combination satisfies the constraint; take the largest |q|.
     flat = (m2 - m1) <= 1e-300
-    _, Pv = la.eigh(P)
+    _, Pv = la.eigh_ad(P)
     cands = [jnp.where(flat, Pv[:, 1], V @ y) for y in (y_plus, y_minus)]
     vals = jnp.array([c @ P @ c for c in cands])
     lam = jnp.where(vals[0] >= vals[1], cands[0], cands[1])

@@ -108,7 +108,7 @@ def _initial_planes(points: Array, onehot: Array):
     def one(ck, wk):
         d = points - ck
         S = (d * wk[:, None]).T @ d
-        _, V = la.eigh(S)
+        _, V = la.eigh_ad(S)
         return V[:, ::-1].T  # rows: normal (smallest), then two in-plane directions
 
     basis = jax.vmap(one)(c, w.T)

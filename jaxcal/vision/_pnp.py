@@ -41,7 +41,7 @@ def homography(
     r1 = jnp.concatenate([ah, zero, zero, zero, -b[:, :1] * ah], -1)
     r2 = jnp.concatenate([zero, zero, zero, ah, -b[:, 1:] * ah], -1)
     A = jnp.concatenate([r1 * w[:, None], r2 * w[:, None]], 0)
-    _, V = la.eigh(A.T @ A)
+    _, V = la.eigh_ad(A.T @ A)
     Hn = V[:, 0].reshape(3, 3)
     # inv(Td) in closed form (no LAPACK under vmap): undo the scale and the shift.
     s, c = Td[0, 0], -Td[:2, 2] / Td[0, 0]
