@@ -237,3 +237,72 @@ def test_rounded_and_float32_matrices_are_snapped_onto_se3(tmp_path, poses):
         jc.io.PoseFileError, match=r"bent.csv: line 6, column m00..m22: rotation block"
     ):
         jc.io.load_poses(_write(tmp_path, header + "\n" + "\n".join(rows) + "\n", "bent.csv"))
+
+
+def test_utf8_bom_and_non_utf8_files(tmp_path, poses):
+    """Excel's "CSV UTF-8" starts with a byte-order mark: every reader drops it (a headerless file
+    keeps its first row); a file in another encoding names the file and line."""
+    bom = "\ufeff"
+    src = tmp_path / "p.csv"
+    jc.io.save_poses(src, poses)
+    path = _write(tmp_path, bom + src.read_text(), "bom.csv")
+    np.testing.assert_allclose(jc.io.load_poses(path).T, poses, atol=1e-12)
+    doc = json.dumps({"unit": "mm", "poses": poses.tolist()})
+    assert len(jc.io.load_poses(_write(tmp_path, bom + doc, "bom.json"))) == len(poses)
+    pts = _write(tmp_path, bom + "1,2,3\n4,5,6\n", "pts.csv")
+    np.testing.assert_array_equal(jc.io.load_points(pts), [[1, 2, 3], [4, 5, 6]])
+    from jaxcal.cli._calibrate_kinematics import load_joints
+
+    np.testing.assert_array_equal(load_joints(pts), [[1, 2, 3], [4, 5, 6]])
+    latin1 = tmp_path / "latin1.csv"
+    latin1.write_bytes("x,y,z\n1,2,3\n°C,1,2\n".encode("latin-1"))
+    with pytest.raises(jc.io.PoseFileError, match=r"latin1.csv: line 3: not UTF-8 text"):
+        jc.io.load_points(latin1)
+
+
+def test_a_directory_is_not_a_file(tmp_path):
+    (tmp_path / "adir.csv").mkdir()
+    for load in (jc.io.load_poses, jc.io.load_points, jc.io.load_ethz):
+        with pytest.raises(jc.io.PoseFileError, match=r"adir.csv: is a directory"):
+            load(tmp_path / "adir.csv")
+
+
+def test_whitespace_lines_and_trailing_commas(tmp_path, poses):
+    src = tmp_path / "p.csv"
+    jc.io.save_poses(src, poses)
+    lines = src.read_text().splitlines()
+    ws = _write(tmp_path, "\n".join(lines[:5] + ["   ", "\t"] + lines[5:]) + "\n  \n", "ws.csv")
+    np.testing.assert_allclose(jc.io.load_poses(ws).T, poses, atol=1e-12)
+    for name, body in (("comma.csv", lines), ("comma_nohdr.csv", lines[1:])):
+        path = _write(tmp_path, "".join(f"{line},\n" for line in body), name)
+        np.testing.assert_allclose(jc.io.load_poses(path).T, poses, atol=1e-12)
+    short = _write(tmp_path, lines[0] + ",\n" + ",".join(lines[1].split(",")[:6]) + ",,\n")
+    with pytest.raises(jc.io.PoseFileError, match=r"line 2, column qz: not a number: ''"):
+        jc.io.load_poses(short)
+
+
+def test_json_unit_stamps_and_messages(tmp_path, poses):
+    def load(doc, name="j.json"):
+        return jc.io.load_poses(_write(tmp_path, json.dumps(doc), name))
+
+    assert load({"unit": None, "poses": poses.tolist()}).unit == ""
+    with pytest.raises(jc.io.PoseFileError, match=r'"unit" must be a string'):
+        load({"unit": 5, "poses": poses.tolist()})
+    t = np.arange(len(poses), dtype=float)
+    t[5] = np.nan
+    with pytest.raises(jc.io.PoseFileError, match=r"j.json: t\[5\]: not finite: nan"):
+        load({"unit": "mm", "poses": poses.tolist(), "t": t.tolist()})
+    with pytest.raises(jc.io.PoseFileError, match=r"'t' must be a flat list .* shape \(12, 1\)"):
+        load({"unit": "mm", "poses": poses.tolist(), "t": t[:, None].tolist()})
+    with pytest.raises(
+        jc.io.PoseFileError, match=r"j.json: poses\[0\]: rotation block is not orthonormal"
+    ):
+        load({"unit": "mm", "poses": [[[1.0] * 4] * 4]})
+
+
+def test_point_file_sidecar_unit(tmp_path):
+    path = _write(tmp_path, "x,y,z\n1,2,3\n", "pts.csv")
+    (tmp_path / "pts.csv.meta.json").write_text('{"unit": "mm"}')
+    assert jc.io.load_points(path, unit="mm").shape == (1, 3)
+    with pytest.raises(jc.io.PoseFileError, match="sidecar unit is 'mm', caller asked for 'm'"):
+        jc.io.load_points(path, unit="m")

@@ -8,7 +8,6 @@ Nothing here imports JAX at module level, so ``--help`` answers at once.
 from __future__ import annotations
 
 import argparse
-import csv
 import sys
 from pathlib import Path
 
@@ -88,15 +87,10 @@ def add_kinematics_parser(sub) -> None:
 def load_joints(path) -> np.ndarray:
     """Joint readings ``(N, n)`` from a CSV (header optional); errors name the file, line,
     column."""
+    from ..io._posefile import _csv_rows  # UTF-8 (BOM or not); blank lines and # comments out
+
     path = Path(path)
-    if not path.exists():
-        raise ValueError(f"{path}: no such file")
-    with path.open(newline="") as fh:
-        rows = [
-            (i + 1, r)
-            for i, r in enumerate(csv.reader(fh))
-            if r and not r[0].lstrip().startswith("#")
-        ]
+    rows = _csv_rows(path)
     if rows:
         try:
             float(rows[0][1][0])
@@ -169,7 +163,7 @@ def run_kinematics(args) -> int:
             meas = jc.io.load_poses(args.measurements, unit=args.unit or None).T
             sigma = None if noise is None else _pose_sigma(noise)
         else:
-            meas = jc.io.load_points(args.measurements)
+            meas = jc.io.load_points(args.measurements, unit=args.unit or None)
             if noise is not None and len(noise) != 1:
                 raise ValueError("--noise takes one LENGTH for point data")
             sigma = None if noise is None else noise[0]

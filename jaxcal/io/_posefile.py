@@ -3,8 +3,10 @@ name the file, line and column of a bad value."""
 
 from __future__ import annotations
 
+import codecs
 import csv
 import dataclasses
+import io
 import json
 import math
 from pathlib import Path
@@ -56,6 +58,41 @@ def _where(path, line, column=None) -> str:
     return f"{path}: line {line}{col}"
 
 
+def _read_text(path) -> str:
+    """The text of a UTF-8 file (a leading byte-order mark, as Excel's "CSV UTF-8" writes, is
+    dropped); a :class:`PoseFileError` naming the file when it is missing, a directory or not UTF-8
+    (with the line of the first bad byte)."""
+    path = Path(path)
+    if not path.exists():
+        raise PoseFileError(f"{path}: no such file")
+    if path.is_dir():
+        raise PoseFileError(f"{path}: is a directory, expected a file")
+    data = path.read_bytes()
+    if data.startswith(codecs.BOM_UTF8):
+        data = data[len(codecs.BOM_UTF8) :]
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line = data.count(b"\n", 0, exc.start) + 1
+        raise PoseFileError(
+            f"{_where(path, line)}: not UTF-8 text (byte 0x{data[exc.start]:02x}); save the file "
+            "as UTF-8"
+        ) from None
+
+
+def _csv_rows(path) -> list[tuple[int, list[str]]]:
+    """``[(line, cells)]`` of a CSV file (:func:`_read_text`), without blank or whitespace-only
+    lines and ``#`` comments; one empty field after a trailing comma is dropped."""
+    rows = []
+    for i, row in enumerate(csv.reader(io.StringIO(_read_text(path), newline=""))):
+        if not any(c.strip() for c in row) or row[0].lstrip().startswith("#"):
+            continue
+        if len(row) > 1 and not row[-1].strip():
+            row = row[:-1]
+        rows.append((i + 1, row))
+    return rows
+
+
 def _parse_float(path, line, col_name, text) -> float:
     try:
         value = float(text)
@@ -86,19 +123,20 @@ def poses_from_quaternions(q: np.ndarray, xyz: np.ndarray) -> np.ndarray:
     return T
 
 
-def _check_matrix(path, line, T: np.ndarray) -> np.ndarray:
+def _check_matrix(T: np.ndarray, where_rotation: str, where_bottom: str) -> np.ndarray:
     """The pose snapped onto SE(3) (nearest rotation, exact bottom row) when it is rigid within
-    ``_ORTHO_TOL``; else a :class:`PoseFileError` naming the file, line and columns."""
+    ``_ORTHO_TOL``; else a :class:`PoseFileError` starting with ``where_rotation`` (or
+    ``where_bottom``): the file, line and columns."""
     R = T[:3, :3]
     err = float(np.abs(R.T @ R - np.eye(3)).max())
     det = float(np.linalg.det(R))
     if err > _ORTHO_TOL or det <= 0 or abs(det - 1.0) > _ORTHO_TOL:
         raise PoseFileError(
-            f"{_where(path, line, 'm00..m22')}: rotation block is not orthonormal with det +1 "
+            f"{where_rotation}: rotation block is not orthonormal with det +1 "
             f"(|R^T R - I| = {err:.2e}, det = {det:.6f}; tolerance {_ORTHO_TOL:g})"
         )
     if np.abs(T[3] - [0, 0, 0, 1]).max() > _ORTHO_TOL:
-        raise PoseFileError(f"{_where(path, line, 'm30..m33')}: bottom row is not [0, 0, 0, 1]")
+        raise PoseFileError(f"{where_bottom}: bottom row is not [0, 0, 0, 1]")
     return _checks.nearest_rigid(T)
 
 
@@ -142,38 +180,49 @@ def load_poses(path, unit: str | None = None) -> PoseSeries:
         PoseFileError (a ``ValueError``): naming the file, line and column of the first bad value.
     """
     path = Path(path)
-    if not path.exists():
-        raise PoseFileError(f"{path}: no such file")
     if path.suffix.lower() == ".json":
         return _load_json(path, unit)
     return _load_csv(path, unit)
 
 
+def _unit_of(where, doc: dict) -> str:
+    """``doc["unit"]``: ``""`` when absent or null, else it must be a string."""
+    unit = doc.get("unit")
+    if unit is None:
+        return ""
+    if not isinstance(unit, str):
+        raise PoseFileError(f'{where}: "unit" must be a string such as "mm" or "m", got {unit!r}')
+    return unit
+
+
 def _sidecar_unit(path: Path) -> str:
     """Unit from ``<file>.meta.json`` written beside CSV files by the recorders' collectors."""
     meta = path.with_name(path.name + ".meta.json")
-    if not meta.exists():
+    if not meta.is_file():
         return ""
     try:
-        return str(json.loads(meta.read_text()).get("unit", ""))
-    except (json.JSONDecodeError, AttributeError):
+        doc = json.loads(_read_text(meta))
+    except json.JSONDecodeError:
         raise PoseFileError(f"{meta}: invalid JSON sidecar") from None
+    if not isinstance(doc, dict):
+        raise PoseFileError(f"{meta}: invalid JSON sidecar (expected an object)")
+    return _unit_of(meta, doc)
 
 
-def _load_csv(path: Path, unit: str | None) -> PoseSeries:
+def _csv_unit(path: Path, unit: str | None) -> str:
+    """The unit of a CSV file: its sidecar's, which must agree with the caller's ``unit``."""
     file_unit = _sidecar_unit(path)
     if unit is not None and file_unit and unit != file_unit:
         raise PoseFileError(
             f"{path}: sidecar unit is {file_unit!r}, caller asked for {unit!r} (no silent "
             f"conversion)"
         )
-    unit = unit or file_unit or None
-    with path.open(newline="") as fh:
-        rows = [
-            (i + 1, row)
-            for i, row in enumerate(csv.reader(fh))
-            if row and not row[0].lstrip().startswith("#")
-        ]
+    return unit or file_unit
+
+
+def _load_csv(path: Path, unit: str | None) -> PoseSeries:
+    unit = _csv_unit(path, unit)
+    rows = _csv_rows(path)
     if not rows:
         raise PoseFileError(f"{path}: no poses in file")
     first_line, first = rows[0]
@@ -215,7 +264,9 @@ def _load_csv(path: Path, unit: str | None) -> PoseSeries:
         else:
             T = np.array([values[c] for c in _MATRIX_COLUMNS]).reshape(4, 4)
             raw.append(T)
-            poses.append(_check_matrix(path, line, T))
+            poses.append(
+                _check_matrix(T, _where(path, line, "m00..m22"), _where(path, line, "m30..m33"))
+            )
         if has_t:
             stamps.append(values["t"])
     if not poses:
@@ -231,14 +282,14 @@ def _load_csv(path: Path, unit: str | None) -> PoseSeries:
 
 def _load_json(path: Path, unit: str | None) -> PoseSeries:
     try:
-        doc = json.loads(path.read_text())
+        doc = json.loads(_read_text(path))
     except json.JSONDecodeError as exc:
         raise PoseFileError(
             f"{_where(path, exc.lineno, exc.colno)}: invalid JSON: {exc.msg}"
         ) from None
     if not isinstance(doc, dict) or "poses" not in doc:
         raise PoseFileError(f"{path}: expected an object with a 'poses' list")
-    file_unit = str(doc.get("unit", ""))
+    file_unit = _unit_of(path, doc)
     if unit is not None and file_unit and unit != file_unit:
         raise PoseFileError(
             f"{path}: file unit is {file_unit!r}, caller asked for {unit!r} (no silent conversion)"
@@ -256,15 +307,23 @@ def _load_json(path: Path, unit: str | None) -> PoseSeries:
         if not np.all(np.isfinite(T)):
             raise PoseFileError(f"{path}: poses[{i}]: contains NaN or infinity")
         raw.append(T)
-        poses.append(_check_matrix(path, f"poses[{i}]", T))
+        poses.append(_check_matrix(T, f"{path}: poses[{i}]", f"{path}: poses[{i}]"))
     if not poses:
         raise PoseFileError(f"{path}: no poses in file")
     try:
         t = np.asarray(doc["t"], dtype=float) if "t" in doc else None
     except (TypeError, ValueError):
         raise PoseFileError(f"{path}: 't' must be a list of numbers (seconds)") from None
-    if t is not None and t.shape != (len(poses),):
-        raise PoseFileError(f"{path}: 't' has {t.size} stamps for {len(poses)} poses")
+    if t is not None and t.ndim != 1:
+        raise PoseFileError(
+            f"{path}: 't' must be a flat list of numbers (seconds), got a nested list of shape "
+            f"{t.shape}"
+        )
+    if t is not None and len(t) != len(poses):
+        raise PoseFileError(f"{path}: 't' has {len(t)} stamps for {len(poses)} poses")
+    if t is not None and not np.all(np.isfinite(t)):
+        i = int(np.flatnonzero(~np.isfinite(t))[0])
+        raise PoseFileError(f"{path}: t[{i}]: not finite: {float(t[i])!r}")
     T = np.stack(poses)
     return PoseSeries(T, t, file_unit or unit or "", str(path), _correction(raw, T))
 
@@ -298,17 +357,17 @@ def save_poses(path, T, t=None, unit: str = "", fmt: str | None = None) -> None:
             )
 
 
-def load_points(path) -> np.ndarray:
-    """Read points ``(N, 3)`` from a CSV file with columns ``x,y,z`` (header optional)."""
+def load_points(path, unit: str | None = None) -> np.ndarray:
+    """Read points ``(N, 3)`` from a CSV file with columns ``x,y,z`` (header optional).
+
+    Args:
+        unit: the length unit the caller expects; a sidecar ``<file>.meta.json`` (``{"unit":
+            "mm"}``, written by ``jaxcal collect``) must agree with it (nothing is converted
+            silently).
+    """
     path = Path(path)
-    if not path.exists():
-        raise PoseFileError(f"{path}: no such file")
-    with path.open(newline="") as fh:
-        rows = [
-            (i + 1, row)
-            for i, row in enumerate(csv.reader(fh))
-            if row and not row[0].lstrip().startswith("#")
-        ]
+    _csv_unit(path, unit)
+    rows = _csv_rows(path)
     if rows and _is_header(rows[0][1]):
         cols = [c.strip().lower() for c in rows[0][1]]
         if cols[:3] != ["x", "y", "z"]:

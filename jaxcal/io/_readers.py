@@ -11,6 +11,7 @@ from ._posefile import (
     PoseFileError,
     PoseSeries,
     _parse_float,
+    _read_text,
     _unit_quaternion,
     poses_from_quaternions,
 )
@@ -21,11 +22,9 @@ def load_ethz(path) -> PoseSeries:
     scalar-LAST Hamilton quaternions (Furrer et al. FSR 2017 data sets). Repeated stamps (the Vicon
     stream has some) keep their first sample so stamps are strictly increasing."""
     path = Path(path)
-    if not path.exists():
-        raise PoseFileError(f"{path}: no such file")
     stamps, quats, xyz = [], [], []
     names = ("t", "x", "y", "z", "qx", "qy", "qz", "qw")
-    for line, text in enumerate(path.read_text().splitlines(), start=1):
+    for line, text in enumerate(_read_text(path).splitlines(), start=1):
         if not text.strip() or text.lstrip().startswith("#"):
             continue
         cells = text.split(",")
@@ -74,10 +73,8 @@ def load_visp_yaml(path, unit: str = "m") -> PoseSeries:
     """ViSP pose files (``vpPoseVector`` YAML: ``data: [[tx], [ty], [tz], [tux], [tuy], [tuz]]``,
     translation then theta-u rotation vector); one file per pose or several ``data`` blocks."""
     path = Path(path)
-    if not path.exists():
-        raise PoseFileError(f"{path}: no such file")
     values = []
-    for line, text in enumerate(path.read_text().splitlines(), start=1):
+    for line, text in enumerate(_read_text(path).splitlines(), start=1):
         s = text.split("#", 1)[0].strip()
         if s.startswith("data:"):  # flow form on one line: data: [[tx], [ty], ...]
             s = s[len("data:") :].strip()

@@ -82,8 +82,10 @@ def load_camera(path) -> tuple[Camera, tuple[int, int] | None]:
     ``distortion_coefficients``), OpenCV ``FileStorage`` YAML/XML (``camera_matrix`` or ``K``,
     ``distortion_coefficients``/``dist_coeffs``/``D``), or the shipped set's ``intrinsics: {fx, fy,
     cx, cy}``. Returns ``(camera, (width, height) or None)``."""
+    from ..io._posefile import _read_text  # UTF-8 (a BOM dropped); errors name the file
+
     path = Path(path)
-    text = path.read_text()
+    text = _read_text(path)
     if text.lstrip().startswith("%YAML") or path.suffix.lower() == ".xml":
         from ._detect import require_cv2
 
