@@ -306,3 +306,13 @@ def test_point_file_sidecar_unit(tmp_path):
     assert jc.io.load_points(path, unit="mm").shape == (1, 3)
     with pytest.raises(jc.io.PoseFileError, match="sidecar unit is 'mm', caller asked for 'm'"):
         jc.io.load_points(path, unit="m")
+
+
+def test_stamps_checked_with_the_file_named(poses):
+    t = np.arange(len(poses), dtype=float)
+    for bad, pattern in ((np.nan, r"finite, t\[4\] = nan"), (3.0, r"t\[4\] = 3.0 follows t\[3\]")):
+        tb = t.copy()
+        tb[4] = bad
+        s = jc.io.PoseSeries(poses, tb, "mm", "robot.csv")
+        with pytest.raises(ValueError, match=r"robot.csv: time stamps must be .*" + pattern):
+            jc.io.interpolate_poses(s, [0.5])

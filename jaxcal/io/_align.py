@@ -53,10 +53,19 @@ def _as_series(name, s) -> PoseSeries:
         raise ValueError(
             f"{name}: expected a PoseSeries with time stamps (e.g. from jaxcal.io.load_ethz)"
         )
+    where = s.source or name  # the file, where the series came from one
     if len(s) < 3:
-        raise ValueError(f"{name}: need at least 3 poses to interpolate, got {len(s)}")
-    if np.any(np.diff(s.t) <= 0):
-        raise ValueError(f"{name}: time stamps must be strictly increasing")
+        raise ValueError(f"{where}: need at least 3 poses to interpolate, got {len(s)}")
+    t = np.asarray(s.t, dtype=float)
+    if not np.all(np.isfinite(t)):
+        i = int(np.flatnonzero(~np.isfinite(t))[0])
+        raise ValueError(f"{where}: time stamps must be finite, t[{i}] = {float(t[i])!r}")
+    if not np.all(np.diff(t) > 0):
+        i = int(np.flatnonzero(~(np.diff(t) > 0))[0])
+        raise ValueError(
+            f"{where}: time stamps must be strictly increasing, but t[{i + 1}] = "
+            f"{float(t[i + 1])!r} follows t[{i}] = {float(t[i])!r} (0-based pose index)"
+        )
     return s
 
 
