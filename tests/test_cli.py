@@ -101,6 +101,69 @@ def test_mismatched_files_and_missing_file_fail_clearly(cell, tmp_path):
     assert proc.returncode == 1 and "no such file" in proc.stderr
 
 
+def _main(capsys, *args):
+    """``jaxcal ARGS`` in this process (input errors stop before any solve): exit code, stderr."""
+    from jaxcal.cli._main import main
+
+    code = main(list(args))
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1, err  # one line, no traceback
+    return code, err
+
+
+def test_input_errors_are_one_line(capsys, tmp_path):
+    """Units that disagree (pose JSON, point sidecars), a directory for a file, bad option values
+    and stamps that repeat: exit 1 with one line naming the file or option."""
+    T = np.asarray(se3.random(jax.random.PRNGKey(0), (12,), translation_scale=0.5))
+    for name, unit in (("mm.json", "mm"), ("m.json", "m")):
+        (tmp_path / name).write_text(json.dumps({"unit": unit, "poses": T.tolist()}))
+    for name, unit in (("x.csv", "mm"), ("y.csv", "m")):
+        np.savetxt(tmp_path / name, np.eye(3), delimiter=",")
+        (tmp_path / f"{name}.meta.json").write_text(json.dumps({"unit": unit}))
+    jc.io.save_poses(tmp_path / "r.csv", T, t=np.r_[0.0, 1.0, 1.0, np.arange(3.0, 12.0)])
+    jc.io.save_poses(tmp_path / "c.csv", T, t=np.arange(12.0))
+    p = str(tmp_path)
+    cases = [
+        (
+            ["hand-eye", "--robot", f"{p}/mm.json", "--sensor", f"{p}/m.json"],
+            "pose files disagree on the length unit (",
+        ),
+        (["pivot", "--poses", f"{p}/m.json", "--unit", "mm"], "file unit is 'm', caller"),
+        (["plane", "--points", f"{p}/x.csv", "--unit", "m"], "sidecar unit is 'mm', caller"),
+        (
+            ["groove", "--points-x", f"{p}/x.csv", "--points-y", f"{p}/y.csv"],
+            "point files disagree on the length unit",
+        ),
+        (["plane", "--points", p], "is a directory"),
+        (
+            ["hand-eye", "--robot", f"{p}/r.csv", "--sensor", f"{p}/c.csv", "--noise", "0", "0"],
+            "--noise ROT_DEG TRANS: both 1-sigma must be positive (deg, length unit), got 0 0",
+        ),
+        (
+            ["hand-eye", "--robot", f"{p}/r.csv", "--sensor", f"{p}/c.csv", "--align"],
+            "r.csv: time stamps must be strictly increasing, but t[2] = 1.0 follows t[1] = 1.0",
+        ),
+    ]
+    for args, message in cases:
+        code, err = _main(capsys, "calibrate", *args)
+        assert code == 1 and err.startswith("jaxcal calibrate: error: ") and message in err, err
+    code, err = _main(capsys, "sweep", "--levels", "0")
+    assert code == 1 and "--levels must be at least 1, got 0" in err
+
+
+def test_pivot_takes_the_files_unit_and_json_to_a_directory_fails(tmp_path):
+    T = np.asarray(
+        jc.sim.pivot_poses(jax.random.PRNGKey(1), [0.0, 0.0, 0.15], [0.1, 0.05, 0.9], n=20)
+    )
+    (tmp_path / "pivot.json").write_text(json.dumps({"unit": "m", "poses": T.tolist()}))
+    proc = run(
+        "calibrate", "pivot", "--poses", str(tmp_path / "pivot.json"), "--json", str(tmp_path)
+    )
+    assert "tip (tool frame) m:" in proc.stdout, proc.stdout + proc.stderr[-2000:]
+    assert proc.returncode == 1 and "Is a directory" in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1  # no traceback
+
+
 def test_help_texts_explain_frames():
     proc = run("calibrate", "hand-eye", "--help")
     assert proc.returncode == 0 and "T_base_gripper" in proc.stdout and "eye-to-hand" in proc.stdout

@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from pathlib import Path
 
 import numpy as np
 
@@ -110,6 +111,34 @@ def add_calibrate_parsers(sub) -> None:
     gr.set_defaults(run=_geometry_runner("groove"))
 
 
+def files_unit(units, unit: str = "", what: str = "pose files") -> str:
+    """The length unit of input files, from ``[(path, the file's own unit or "")]``: the caller's
+    ``unit`` when given (the readers have checked every file against it), else the one unit the
+    files state; files stating different units are refused (nothing is converted silently)."""
+    stated = {u for _, u in units if u}
+    if not unit and len(stated) > 1:
+        raise ValueError(
+            f"the {what} disagree on the length unit ("
+            + ", ".join(f"{path}: {u}" for path, u in units if u)
+            + "); convert one of them (nothing is converted silently)"
+        )
+    return unit or (stated.pop() if stated else "")
+
+
+def noise_radians(noise):
+    """``--noise ROT_DEG TRANS`` as ``(rotation_rad, translation)``, ``None`` when not given;
+    refused, in the option's own units, unless both are positive and finite."""
+    if noise is None:
+        return None
+    rot_deg, trans = (float(v) for v in noise)
+    if not (np.isfinite(rot_deg) and np.isfinite(trans) and rot_deg > 0 and trans > 0):
+        raise ValueError(
+            f"--noise ROT_DEG TRANS: both 1-sigma must be positive (deg, length unit), got "
+            f"{rot_deg:g} {trans:g}"
+        )
+    return float(np.radians(rot_deg)), trans
+
+
 def _load_pair(args):
     from .. import io
 
@@ -122,7 +151,7 @@ def _load_pair(args):
     else:
         robot = io.load_poses(args.robot, unit=args.unit or None)
         sensor = io.load_poses(args.sensor, unit=args.unit or None)
-    unit = args.unit or robot.unit or sensor.unit
+    unit = files_unit([(robot.source, robot.unit), (sensor.source, sensor.unit)], args.unit)
     T_cam = sensor.T
     if args.sensor_inverse:
         T_cam = np.linalg.inv(T_cam)
@@ -182,9 +211,9 @@ def run_hand_eye(args) -> int:
         from ._calibrate_images import run_hand_eye_images
 
         return run_hand_eye_images(args)
+    noise = noise_radians(args.noise)
     G, C, unit, offset = _load_pair(args)
     setup = args.setup.replace("-", "_")
-    noise = None if args.noise is None else (np.radians(args.noise[0]), args.noise[1])
     result = jc.hand_eye(
         G,
         C,
@@ -221,28 +250,34 @@ def _geometry_runner(problem: str):
         import jaxcal as jc
 
         from .. import io
+        from ..io._posefile import _sidecar_unit
 
+        if problem == "pivot":
+            poses = io.load_poses(args.poses, unit=args.unit or None)
+            unit = args.unit or poses.unit  # load_poses checked that they agree
+        else:
+            # Point files carry their unit in a sidecar <file>.meta.json: it must agree with --unit
+            # (and, without --unit, the files with each other), as for pose files.
+            names = ("points", "points_x", "points_y", "origin")
+            paths = [getattr(args, a) for a in names if getattr(args, a, None)]
+            pts = [io.load_points(p, unit=args.unit or None) for p in paths]
+            units = [(p, _sidecar_unit(Path(p))) for p in paths]
+            unit = files_unit(units, args.unit, "point files")
         if problem == "plane":
-            fit = jc.fit_plane(io.load_points(args.points), unit=args.unit)
+            fit = jc.fit_plane(pts[0], unit=unit)
             doc = {"point": fit.point, "normal": fit.normal}
         elif problem == "cylinder":
-            fit = jc.fit_cylinder(io.load_points(args.points), method=args.method, unit=args.unit)
+            fit = jc.fit_cylinder(pts[0], method=args.method, unit=unit)
             doc = {"point": fit.point, "axis": fit.axis, "radius": fit.radius}
         elif problem == "sphere":
-            fit = jc.fit_sphere(io.load_points(args.points), unit=args.unit)
+            fit = jc.fit_sphere(pts[0], unit=unit)
             doc = {"center": fit.center, "radius": fit.radius}
         elif problem == "pivot":
-            fit = jc.pivot_calibration(io.load_poses(args.poses).T, unit=args.unit)
+            fit = jc.pivot_calibration(poses.T, unit=unit)
             doc = {"tip": fit.tip, "pivot": fit.pivot}
         else:
-            origin = io.load_points(args.origin)[0] if args.origin else None
-            fit = jc.groove_frame(
-                io.load_points(args.points_x),
-                io.load_points(args.points_y),
-                origin,
-                method=args.method,
-                unit=args.unit,
-            )
+            origin = pts[2][0] if args.origin else None
+            fit = jc.groove_frame(pts[0], pts[1], origin, method=args.method, unit=unit)
             doc = {"T": fit.T}
         print(fit.summary())
         if args.json:
@@ -251,7 +286,7 @@ def _geometry_runner(problem: str):
             out["covariance"] = np.where(np.isfinite(fit.covariance), fit.covariance, None).tolist()
             out["std"] = [float(v) if np.isfinite(v) else None for v in np.asarray(fit.std)]
             out["residual_rms"] = float(fit.residual_rms)
-            out["unit"] = args.unit
+            out["unit"] = unit
             _write_json(args.json, out)
         if str(fit.status) != "ok":
             print(f"jaxcal calibrate {problem}: {fit.status}", file=sys.stderr)

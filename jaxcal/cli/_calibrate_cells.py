@@ -12,7 +12,7 @@ import sys
 
 import numpy as np
 
-from ._calibrate import _common, _write_json, result_json
+from ._calibrate import _common, _write_json, files_unit, noise_radians, result_json
 
 METHODS_ROBOT_WORLD = ("lm", "shah", "li")
 METHODS_AXBYCZ = ("lm", "two_step", "kronecker")
@@ -156,13 +156,7 @@ def load_pose_files(files: dict[str, str], unit: str = ""):
     from .. import io
 
     series = {role: io.load_poses(path, unit=unit or None) for role, path in files.items()}
-    units = {s.unit for s in series.values() if s.unit}
-    if not unit and len(units) > 1:
-        raise ValueError(
-            "the pose files disagree on the length unit ("
-            + ", ".join(f"{files[r]}: {s.unit}" for r, s in series.items() if s.unit)
-            + "); convert one of them (nothing is converted silently)"
-        )
+    unit = files_unit([(files[r], s.unit) for r, s in series.items()], unit)
     counts = {role: len(s) for role, s in series.items()}
     if len(set(counts.values())) > 1:
         raise ValueError(
@@ -170,7 +164,7 @@ def load_pose_files(files: dict[str, str], unit: str = ""):
             + ", ".join(f"{files[r]} ({r}) has {n}" for r, n in counts.items())
             + " poses"
         )
-    return {role: s.T for role, s in series.items()}, unit or (units.pop() if units else "")
+    return {role: s.T for role, s in series.items()}, unit
 
 
 def pose_distance(T_pred, T_meas):
@@ -273,7 +267,7 @@ def cell_warnings(
 
 
 def _noise(args):
-    return None if args.noise is None else (float(np.radians(args.noise[0])), float(args.noise[1]))
+    return noise_radians(args.noise)
 
 
 def report(

@@ -104,8 +104,14 @@ def main(argv: list[str] | None = None) -> int:
             from ._bench import run_bench
 
             return run_bench(args.names)
-    except (ValueError, FileNotFoundError) as exc:
+    except ValueError as exc:
         print(f"jaxcal {args.command}: error: {exc}", file=sys.stderr)
+        return 1
+    except BrokenPipeError:  # stdout closed early (| head): not a user error to report
+        raise
+    except OSError as exc:  # a path the user gave: missing, a directory, unreadable, disk full
+        where = f"{exc.filename}: " if exc.filename is not None else ""
+        print(f"jaxcal {args.command}: error: {where}{exc.strerror or exc}", file=sys.stderr)
         return 1
     return 2
 

@@ -32,6 +32,9 @@ def run_sweep(args) -> int:
 
     import jaxcal as jc
 
+    for name, value in (("--levels", args.levels), ("--trials", args.trials)):
+        if value < 1:
+            raise ValueError(f"{name} must be at least 1, got {value}")
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     levels = np.linspace(1.0 / args.levels, 1.0, args.levels)
     problem = functools.partial(
