@@ -72,6 +72,7 @@ def test_calibrate_hand_eye_round_trip_with_json(cell):
     assert float(ang) < 1e-3 and float(dist) < 0.2  # noise 0.006 deg / 0.05 mm
     assert len(doc["std"]) == 6 and np.array(doc["covariance"]).shape == (6, 6)
     assert 0 < doc["std"][3] < 1.0
+    assert "rows" not in doc  # outliers: row i of both files
     assert (d / "res.png").read_bytes()[:4] == b"\x89PNG"
 
 
@@ -99,6 +100,38 @@ def test_mismatched_files_and_missing_file_fail_clearly(cell, tmp_path):
         "calibrate", "hand-eye", "--robot", str(tmp_path / "nope.csv"), "--sensor", str(short)
     )
     assert proc.returncode == 1 and "no such file" in proc.stderr
+
+
+def test_max_poses_outliers_name_the_files_rows(cell, tmp_path):
+    """With --max-poses the outliers are the files' rows (0-based, as without it), not positions
+    among the poses used; the JSON lists the rows used."""
+    d, prob = cell
+    G, C = np.asarray(prob.T_base_gripper), np.asarray(prob.T_cam_target).copy()
+    used = np.sort(jc.io.select_spread_poses(G, 10))
+    k = 7
+    row = int(used[k])
+    assert row != k  # the selection skips earlier rows
+    C[row, :3, :3] = np.asarray(jc.lie.so3.exp_matrix(np.array([0.0, 0.1, 0.0]))) @ C[row, :3, :3]
+    jc.io.save_poses(tmp_path / "sensor.csv", C)
+    out = tmp_path / "r.json"
+    proc = run(
+        "calibrate",
+        "hand-eye",
+        "--robot",
+        str(d / "robot.csv"),
+        "--sensor",
+        str(tmp_path / "sensor.csv"),
+        "--unit",
+        "mm",
+        "--max-poses",
+        "10",
+        "--json",
+        str(out),
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert f"1 of 10 poses used down-weighted (file rows #{row}, 0-based)" in proc.stdout
+    doc = json.loads(out.read_text())
+    assert doc["outliers"] == [row] and doc["rows"] == used.tolist()
 
 
 def _main(capsys, *args):

@@ -140,6 +140,9 @@ def noise_radians(noise):
 
 
 def _load_pair(args):
+    """``(G, C, unit, offset, rows)``: the paired robot and sensor poses; ``rows`` the 0-based
+    rows of the files (with --align or --bag: the sensor stream's samples) each pair came from,
+    or ``None`` where pair i is row i of both files."""
     from .. import io
 
     if getattr(args, "bag", None):
@@ -156,13 +159,14 @@ def _load_pair(args):
     if args.sensor_inverse:
         T_cam = np.linalg.inv(T_cam)
         sensor = io.PoseSeries(T_cam, sensor.t, sensor.unit, sensor.source)
-    offset = None
+    offset, rows = None, None
     if args.align or getattr(args, "bag", None):
         if robot.t is None or sensor.t is None:
             raise ValueError("--align needs time stamps (a leading t column) in both files")
         # A bag's streams share the ROS clock: pair at zero offset unless --align estimates one.
         aligned = io.align_streams(robot, sensor, offset=None if args.align else 0.0)
         G, C, offset = aligned.T_a, aligned.T_b, aligned.offset
+        rows = np.searchsorted(sensor.t, aligned.t)  # aligned.t: the sensor's stamps kept
     else:
         G, C = robot.T, T_cam
         if len(G) != len(C):
@@ -174,12 +178,14 @@ def _load_pair(args):
     if args.max_poses is not None and args.max_poses < len(G):
         idx = np.sort(io.select_spread_poses(G, args.max_poses))
         G, C = G[idx], C[idx]
-    return G, C, unit, offset
+        rows = idx if rows is None else rows[idx]
+    return G, C, unit, offset, rows
 
 
-def result_json(result, unit: str, extra: dict | None = None) -> dict:
+def result_json(result, unit: str, extra: dict | None = None, rows=None) -> dict:
     """The ``--json`` document of a calibration result (docs/io.md, 'The --json result
-    document')."""
+    document'); ``rows``: the file row of each measurement, where ``outliers`` should name those
+    instead of the measurements' own indices."""
     doc = {"status": str(result.status)}
     for name, T in result.unknowns():
         doc[name] = np.asarray(T).tolist()
@@ -193,7 +199,8 @@ def result_json(result, unit: str, extra: dict | None = None) -> dict:
     doc["num_rejected"] = int(result.num_rejected)
     outliers = getattr(result, "outliers", None)
     if outliers is not None and np.ndim(outliers) == 1:
-        doc["outliers"] = [int(i) for i in np.flatnonzero(np.asarray(outliers))]
+        idx = np.flatnonzero(np.asarray(outliers))
+        doc["outliers"] = [int(i) for i in (idx if rows is None else np.asarray(rows)[idx])]
     doc.update(extra or {})
     return doc
 
@@ -212,7 +219,7 @@ def run_hand_eye(args) -> int:
 
         return run_hand_eye_images(args)
     noise = noise_radians(args.noise)
-    G, C, unit, offset = _load_pair(args)
+    G, C, unit, offset, rows = _load_pair(args)
     setup = args.setup.replace("-", "_")
     result = jc.hand_eye(
         G,
@@ -228,7 +235,19 @@ def run_hand_eye(args) -> int:
         f"hand-eye ({args.setup}), {len(G)} stations"
         + (f", time offset {offset * 1e3:.2f} ms" if offset is not None else "")
     )
-    print(result.summary())
+    aligned = offset is not None
+    text, line = result.summary(), result.outliers_line()
+    if rows is not None and line:  # name the files' rows, not the indices among those used
+        shown = np.asarray(rows)[np.flatnonzero(np.asarray(result.outliers))]
+        text = text.replace(
+            line,
+            f"outliers: {shown.size} of {len(G)} {'paired samples' if aligned else 'poses used'} "
+            f"down-weighted ({'sensor' if aligned else 'file'} rows "
+            + ", ".join(f"#{i}" for i in shown[:12])
+            + (", ..." if shown.size > 12 else "")
+            + ", 0-based)",
+        )
+    print(text)
     if args.plot:
         from ..plot import plot_hand_eye_residuals
 
@@ -238,7 +257,14 @@ def run_hand_eye(args) -> int:
         extra = {"num_stations": int(len(G))}
         if offset is not None:
             extra["time_offset_s"] = float(offset)
-        _write_json(args.json, result_json(result, unit, extra))
+        if rows is not None:  # what "outliers" and "rows" count (0-based)
+            extra["rows"] = [int(i) for i in rows]
+            extra["rows_of"] = (
+                "the sensor stream's samples (the robot's interpolated at their stamps)"
+                if aligned
+                else "--robot and --sensor"
+            )
+        _write_json(args.json, result_json(result, unit, extra, rows))
     if str(result.status) != "ok":
         print(f"jaxcal calibrate hand-eye: {result.status}", file=sys.stderr)
         return 1
