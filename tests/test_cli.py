@@ -72,7 +72,7 @@ def test_calibrate_hand_eye_round_trip_with_json(cell):
     assert float(ang) < 1e-3 and float(dist) < 0.2  # noise 0.006 deg / 0.05 mm
     assert len(doc["std"]) == 6 and np.array(doc["covariance"]).shape == (6, 6)
     assert 0 < doc["std"][3] < 1.0
-    assert "rows" not in doc  # outliers: row i of both files
+    assert doc["warnings"] == [] and "rows" not in doc  # outliers: row i of both files
     assert (d / "res.png").read_bytes()[:4] == b"\x89PNG"
 
 
@@ -100,6 +100,23 @@ def test_mismatched_files_and_missing_file_fail_clearly(cell, tmp_path):
         "calibrate", "hand-eye", "--robot", str(tmp_path / "nope.csv"), "--sensor", str(short)
     )
     assert proc.returncode == 1 and "no such file" in proc.stderr
+
+
+def test_hand_eye_warns_when_the_frames_do_not_fit(cell):
+    """A wrong --sensor-inverse (or --setup) leaves a rotation residual no camera has: warned as
+    robot-world does, naming the likely causes."""
+    d, _ = cell
+    proc = run(
+        "calibrate",
+        "hand-eye",
+        "--robot",
+        str(d / "robot.csv"),
+        "--sensor",
+        str(d / "sensor.csv"),
+        "--sensor-inverse",
+    )
+    assert "warning: rotation residual RMS" in proc.stdout, proc.stdout + proc.stderr[-2000:]
+    assert "--setup? --sensor-inverse?" in proc.stdout
 
 
 def test_max_poses_outliers_name_the_files_rows(cell, tmp_path):

@@ -218,6 +218,8 @@ def run_hand_eye(args) -> int:
         from ._calibrate_images import run_hand_eye_images
 
         return run_hand_eye_images(args)
+    from ._calibrate_cells import residual_warnings
+
     noise = noise_radians(args.noise)
     G, C, unit, offset, rows = _load_pair(args)
     setup = args.setup.replace("-", "_")
@@ -248,13 +250,22 @@ def run_hand_eye(args) -> int:
             + ", 0-based)",
         )
     print(text)
+    warnings = residual_warnings(
+        float(result.residual_rms_rotation),
+        float(result.residual_rms_translation),
+        args.noise,
+        unit,
+        "--help; --setup? --sensor-inverse?",
+    )
+    for w in warnings:
+        print(f"warning: {w}")
     if args.plot:
         from ..plot import plot_hand_eye_residuals
 
         plot_hand_eye_residuals(G, C, result, args.plot, setup=setup, unit=unit)
         print(f"residual plot: {args.plot}")
     if args.json:
-        extra = {"num_stations": int(len(G))}
+        extra = {"num_stations": int(len(G)), "warnings": warnings}
         if offset is not None:
             extra["time_offset_s"] = float(offset)
         if rows is not None:  # what "outliers" and "rows" count (0-based)

@@ -237,6 +237,24 @@ def cell_warnings(
         )
     rot_rms = float(np.sqrt(np.mean(residuals[0] ** 2)))
     trans_rms = float(np.sqrt(np.mean(residuals[1] ** 2)))
+    out += residual_warnings(rot_rms, trans_rms, noise_deg, unit, frames_hint)
+    redundancy = 6 * n - std.size
+    if noise_deg is None and redundancy < _FEW_REDUNDANCY:
+        out.append(
+            f"only {n} measurements ({redundancy} residual degrees of freedom): the "
+            f"1-sigma rest on a rough "
+            "noise estimate; record more, or give --noise"
+        )
+    return out
+
+
+def residual_warnings(
+    rot_rms: float, trans_rms: float, noise_deg=None, unit: str = "", frames_hint: str = "--help"
+) -> list[str]:
+    """Advice on residuals too large for the stated ``--noise`` (deg, length) or, without it, a
+    rotation residual RMS (rad) too large for a camera or tracker (mismatched frames)."""
+    out = []
+    u = unit or "length units"
     if noise_deg is not None:
         # Angle / distance RMS of a 3-vector with per-component sigma is sqrt(3) sigma.
         for what, rms, sigma, shown in (
@@ -255,13 +273,6 @@ def cell_warnings(
             f"rotation residual RMS {np.degrees(rot_rms):.3g} deg is large for a camera "
             f"or tracker: check the "
             f"frames ({frames_hint}) and that row i of every file is the same measurement"
-        )
-    redundancy = 6 * n - std.size
-    if noise_deg is None and redundancy < _FEW_REDUNDANCY:
-        out.append(
-            f"only {n} measurements ({redundancy} residual degrees of freedom): the "
-            f"1-sigma rest on a rough "
-            "noise estimate; record more, or give --noise"
         )
     return out
 
