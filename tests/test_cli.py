@@ -72,6 +72,7 @@ def test_calibrate_hand_eye_round_trip_with_json(cell):
     assert float(ang) < 1e-3 and float(dist) < 0.2  # noise 0.006 deg / 0.05 mm
     assert len(doc["std"]) == 6 and np.array(doc["covariance"]).shape == (6, 6)
     assert 0 < doc["std"][3] < 1.0
+    assert doc["warnings"] == [] and "rows" not in doc  # outliers: row i of both files
     assert (d / "res.png").read_bytes()[:4] == b"\x89PNG"
 
 
@@ -99,6 +100,118 @@ def test_mismatched_files_and_missing_file_fail_clearly(cell, tmp_path):
         "calibrate", "hand-eye", "--robot", str(tmp_path / "nope.csv"), "--sensor", str(short)
     )
     assert proc.returncode == 1 and "no such file" in proc.stderr
+
+
+def test_hand_eye_warns_when_the_frames_do_not_fit(cell):
+    """A wrong --sensor-inverse (or --setup) leaves a rotation residual no camera has: warned as
+    robot-world does, naming the likely causes."""
+    d, _ = cell
+    proc = run(
+        "calibrate",
+        "hand-eye",
+        "--robot",
+        str(d / "robot.csv"),
+        "--sensor",
+        str(d / "sensor.csv"),
+        "--sensor-inverse",
+    )
+    assert "warning: rotation residual RMS" in proc.stdout, proc.stdout + proc.stderr[-2000:]
+    assert "--setup? --sensor-inverse?" in proc.stdout
+
+
+def test_max_poses_outliers_name_the_files_rows(cell, tmp_path):
+    """With --max-poses the outliers are the files' rows (0-based, as without it), not positions
+    among the poses used; the JSON lists the rows used."""
+    d, prob = cell
+    G, C = np.asarray(prob.T_base_gripper), np.asarray(prob.T_cam_target).copy()
+    used = np.sort(jc.io.select_spread_poses(G, 10))
+    k = 7
+    row = int(used[k])
+    assert row != k  # the selection skips earlier rows
+    C[row, :3, :3] = np.asarray(jc.lie.so3.exp_matrix(np.array([0.0, 0.1, 0.0]))) @ C[row, :3, :3]
+    jc.io.save_poses(tmp_path / "sensor.csv", C)
+    out = tmp_path / "r.json"
+    proc = run(
+        "calibrate",
+        "hand-eye",
+        "--robot",
+        str(d / "robot.csv"),
+        "--sensor",
+        str(tmp_path / "sensor.csv"),
+        "--unit",
+        "mm",
+        "--max-poses",
+        "10",
+        "--json",
+        str(out),
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert f"1 of 10 poses used down-weighted (file rows #{row}, 0-based)" in proc.stdout
+    doc = json.loads(out.read_text())
+    assert doc["outliers"] == [row] and doc["rows"] == used.tolist()
+
+
+def _main(capsys, *args):
+    """``jaxcal ARGS`` in this process (input errors stop before any solve): exit code, stderr."""
+    from jaxcal.cli._main import main
+
+    code = main(list(args))
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1, err  # one line, no traceback
+    return code, err
+
+
+def test_input_errors_are_one_line(capsys, tmp_path):
+    """Units that disagree (pose JSON, point sidecars), a directory for a file, bad option values
+    and stamps that repeat: exit 1 with one line naming the file or option."""
+    T = np.asarray(se3.random(jax.random.PRNGKey(0), (12,), translation_scale=0.5))
+    for name, unit in (("mm.json", "mm"), ("m.json", "m")):
+        (tmp_path / name).write_text(json.dumps({"unit": unit, "poses": T.tolist()}))
+    for name, unit in (("x.csv", "mm"), ("y.csv", "m")):
+        np.savetxt(tmp_path / name, np.eye(3), delimiter=",")
+        (tmp_path / f"{name}.meta.json").write_text(json.dumps({"unit": unit}))
+    jc.io.save_poses(tmp_path / "r.csv", T, t=np.r_[0.0, 1.0, 1.0, np.arange(3.0, 12.0)])
+    jc.io.save_poses(tmp_path / "c.csv", T, t=np.arange(12.0))
+    p = str(tmp_path)
+    cases = [
+        (
+            ["hand-eye", "--robot", f"{p}/mm.json", "--sensor", f"{p}/m.json"],
+            "pose files disagree on the length unit (",
+        ),
+        (["pivot", "--poses", f"{p}/m.json", "--unit", "mm"], "file unit is 'm', caller"),
+        (["plane", "--points", f"{p}/x.csv", "--unit", "m"], "sidecar unit is 'mm', caller"),
+        (
+            ["groove", "--points-x", f"{p}/x.csv", "--points-y", f"{p}/y.csv"],
+            "point files disagree on the length unit",
+        ),
+        (["plane", "--points", p], "is a directory"),
+        (
+            ["hand-eye", "--robot", f"{p}/r.csv", "--sensor", f"{p}/c.csv", "--noise", "0", "0"],
+            "--noise ROT_DEG TRANS: both 1-sigma must be positive (deg, length unit), got 0 0",
+        ),
+        (
+            ["hand-eye", "--robot", f"{p}/r.csv", "--sensor", f"{p}/c.csv", "--align"],
+            "r.csv: time stamps must be strictly increasing, but t[2] = 1.0 follows t[1] = 1.0",
+        ),
+    ]
+    for args, message in cases:
+        code, err = _main(capsys, "calibrate", *args)
+        assert code == 1 and err.startswith("jaxcal calibrate: error: ") and message in err, err
+    code, err = _main(capsys, "sweep", "--levels", "0")
+    assert code == 1 and "--levels must be at least 1, got 0" in err
+
+
+def test_pivot_takes_the_files_unit_and_json_to_a_directory_fails(tmp_path):
+    T = np.asarray(
+        jc.sim.pivot_poses(jax.random.PRNGKey(1), [0.0, 0.0, 0.15], [0.1, 0.05, 0.9], n=20)
+    )
+    (tmp_path / "pivot.json").write_text(json.dumps({"unit": "m", "poses": T.tolist()}))
+    proc = run(
+        "calibrate", "pivot", "--poses", str(tmp_path / "pivot.json"), "--json", str(tmp_path)
+    )
+    assert "tip (tool frame) m:" in proc.stdout, proc.stdout + proc.stderr[-2000:]
+    assert proc.returncode == 1 and "Is a directory" in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1  # no traceback
 
 
 def test_help_texts_explain_frames():

@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from pathlib import Path
 
 import numpy as np
 
@@ -110,7 +111,38 @@ def add_calibrate_parsers(sub) -> None:
     gr.set_defaults(run=_geometry_runner("groove"))
 
 
+def files_unit(units, unit: str = "", what: str = "pose files") -> str:
+    """The length unit of input files, from ``[(path, the file's own unit or "")]``: the caller's
+    ``unit`` when given (the readers have checked every file against it), else the one unit the
+    files state; files stating different units are refused (nothing is converted silently)."""
+    stated = {u for _, u in units if u}
+    if not unit and len(stated) > 1:
+        raise ValueError(
+            f"the {what} disagree on the length unit ("
+            + ", ".join(f"{path}: {u}" for path, u in units if u)
+            + "); convert one of them (nothing is converted silently)"
+        )
+    return unit or (stated.pop() if stated else "")
+
+
+def noise_radians(noise):
+    """``--noise ROT_DEG TRANS`` as ``(rotation_rad, translation)``, ``None`` when not given;
+    refused, in the option's own units, unless both are positive and finite."""
+    if noise is None:
+        return None
+    rot_deg, trans = (float(v) for v in noise)
+    if not (np.isfinite(rot_deg) and np.isfinite(trans) and rot_deg > 0 and trans > 0):
+        raise ValueError(
+            f"--noise ROT_DEG TRANS: both 1-sigma must be positive (deg, length unit), got "
+            f"{rot_deg:g} {trans:g}"
+        )
+    return float(np.radians(rot_deg)), trans
+
+
 def _load_pair(args):
+    """``(G, C, unit, offset, rows)``: the paired robot and sensor poses; ``rows`` the 0-based
+    rows of the files (with --align or --bag: the sensor stream's samples) each pair came from,
+    or ``None`` where pair i is row i of both files."""
     from .. import io
 
     if getattr(args, "bag", None):
@@ -122,18 +154,19 @@ def _load_pair(args):
     else:
         robot = io.load_poses(args.robot, unit=args.unit or None)
         sensor = io.load_poses(args.sensor, unit=args.unit or None)
-    unit = args.unit or robot.unit or sensor.unit
+    unit = files_unit([(robot.source, robot.unit), (sensor.source, sensor.unit)], args.unit)
     T_cam = sensor.T
     if args.sensor_inverse:
         T_cam = np.linalg.inv(T_cam)
         sensor = io.PoseSeries(T_cam, sensor.t, sensor.unit, sensor.source)
-    offset = None
+    offset, rows = None, None
     if args.align or getattr(args, "bag", None):
         if robot.t is None or sensor.t is None:
             raise ValueError("--align needs time stamps (a leading t column) in both files")
         # A bag's streams share the ROS clock: pair at zero offset unless --align estimates one.
         aligned = io.align_streams(robot, sensor, offset=None if args.align else 0.0)
         G, C, offset = aligned.T_a, aligned.T_b, aligned.offset
+        rows = np.searchsorted(sensor.t, aligned.t)  # aligned.t: the sensor's stamps kept
     else:
         G, C = robot.T, T_cam
         if len(G) != len(C):
@@ -145,12 +178,14 @@ def _load_pair(args):
     if args.max_poses is not None and args.max_poses < len(G):
         idx = np.sort(io.select_spread_poses(G, args.max_poses))
         G, C = G[idx], C[idx]
-    return G, C, unit, offset
+        rows = idx if rows is None else rows[idx]
+    return G, C, unit, offset, rows
 
 
-def result_json(result, unit: str, extra: dict | None = None) -> dict:
+def result_json(result, unit: str, extra: dict | None = None, rows=None) -> dict:
     """The ``--json`` document of a calibration result (docs/io.md, 'The --json result
-    document')."""
+    document'); ``rows``: the file row of each measurement, where ``outliers`` should name those
+    instead of the measurements' own indices."""
     doc = {"status": str(result.status)}
     for name, T in result.unknowns():
         doc[name] = np.asarray(T).tolist()
@@ -164,7 +199,8 @@ def result_json(result, unit: str, extra: dict | None = None) -> dict:
     doc["num_rejected"] = int(result.num_rejected)
     outliers = getattr(result, "outliers", None)
     if outliers is not None and np.ndim(outliers) == 1:
-        doc["outliers"] = [int(i) for i in np.flatnonzero(np.asarray(outliers))]
+        idx = np.flatnonzero(np.asarray(outliers))
+        doc["outliers"] = [int(i) for i in (idx if rows is None else np.asarray(rows)[idx])]
     doc.update(extra or {})
     return doc
 
@@ -182,9 +218,11 @@ def run_hand_eye(args) -> int:
         from ._calibrate_images import run_hand_eye_images
 
         return run_hand_eye_images(args)
-    G, C, unit, offset = _load_pair(args)
+    from ._calibrate_cells import residual_warnings
+
+    noise = noise_radians(args.noise)
+    G, C, unit, offset, rows = _load_pair(args)
     setup = args.setup.replace("-", "_")
-    noise = None if args.noise is None else (np.radians(args.noise[0]), args.noise[1])
     result = jc.hand_eye(
         G,
         C,
@@ -199,17 +237,45 @@ def run_hand_eye(args) -> int:
         f"hand-eye ({args.setup}), {len(G)} stations"
         + (f", time offset {offset * 1e3:.2f} ms" if offset is not None else "")
     )
-    print(result.summary())
+    aligned = offset is not None
+    text, line = result.summary(), result.outliers_line()
+    if rows is not None and line:  # name the files' rows, not the indices among those used
+        shown = np.asarray(rows)[np.flatnonzero(np.asarray(result.outliers))]
+        text = text.replace(
+            line,
+            f"outliers: {shown.size} of {len(G)} {'paired samples' if aligned else 'poses used'} "
+            f"down-weighted ({'sensor' if aligned else 'file'} rows "
+            + ", ".join(f"#{i}" for i in shown[:12])
+            + (", ..." if shown.size > 12 else "")
+            + ", 0-based)",
+        )
+    print(text)
+    warnings = residual_warnings(
+        float(result.residual_rms_rotation),
+        float(result.residual_rms_translation),
+        args.noise,
+        unit,
+        "--help; --setup? --sensor-inverse?",
+    )
+    for w in warnings:
+        print(f"warning: {w}")
     if args.plot:
         from ..plot import plot_hand_eye_residuals
 
         plot_hand_eye_residuals(G, C, result, args.plot, setup=setup, unit=unit)
         print(f"residual plot: {args.plot}")
     if args.json:
-        extra = {"num_stations": int(len(G))}
+        extra = {"num_stations": int(len(G)), "warnings": warnings}
         if offset is not None:
             extra["time_offset_s"] = float(offset)
-        _write_json(args.json, result_json(result, unit, extra))
+        if rows is not None:  # what "outliers" and "rows" count (0-based)
+            extra["rows"] = [int(i) for i in rows]
+            extra["rows_of"] = (
+                "the sensor stream's samples (the robot's interpolated at their stamps)"
+                if aligned
+                else "--robot and --sensor"
+            )
+        _write_json(args.json, result_json(result, unit, extra, rows))
     if str(result.status) != "ok":
         print(f"jaxcal calibrate hand-eye: {result.status}", file=sys.stderr)
         return 1
@@ -221,28 +287,34 @@ def _geometry_runner(problem: str):
         import jaxcal as jc
 
         from .. import io
+        from ..io._posefile import _sidecar_unit
 
+        if problem == "pivot":
+            poses = io.load_poses(args.poses, unit=args.unit or None)
+            unit = args.unit or poses.unit  # load_poses checked that they agree
+        else:
+            # Point files carry their unit in a sidecar <file>.meta.json: it must agree with --unit
+            # (and, without --unit, the files with each other), as for pose files.
+            names = ("points", "points_x", "points_y", "origin")
+            paths = [getattr(args, a) for a in names if getattr(args, a, None)]
+            pts = [io.load_points(p, unit=args.unit or None) for p in paths]
+            units = [(p, _sidecar_unit(Path(p))) for p in paths]
+            unit = files_unit(units, args.unit, "point files")
         if problem == "plane":
-            fit = jc.fit_plane(io.load_points(args.points), unit=args.unit)
+            fit = jc.fit_plane(pts[0], unit=unit)
             doc = {"point": fit.point, "normal": fit.normal}
         elif problem == "cylinder":
-            fit = jc.fit_cylinder(io.load_points(args.points), method=args.method, unit=args.unit)
+            fit = jc.fit_cylinder(pts[0], method=args.method, unit=unit)
             doc = {"point": fit.point, "axis": fit.axis, "radius": fit.radius}
         elif problem == "sphere":
-            fit = jc.fit_sphere(io.load_points(args.points), unit=args.unit)
+            fit = jc.fit_sphere(pts[0], unit=unit)
             doc = {"center": fit.center, "radius": fit.radius}
         elif problem == "pivot":
-            fit = jc.pivot_calibration(io.load_poses(args.poses).T, unit=args.unit)
+            fit = jc.pivot_calibration(poses.T, unit=unit)
             doc = {"tip": fit.tip, "pivot": fit.pivot}
         else:
-            origin = io.load_points(args.origin)[0] if args.origin else None
-            fit = jc.groove_frame(
-                io.load_points(args.points_x),
-                io.load_points(args.points_y),
-                origin,
-                method=args.method,
-                unit=args.unit,
-            )
+            origin = pts[2][0] if args.origin else None
+            fit = jc.groove_frame(pts[0], pts[1], origin, method=args.method, unit=unit)
             doc = {"T": fit.T}
         print(fit.summary())
         if args.json:
@@ -251,7 +323,7 @@ def _geometry_runner(problem: str):
             out["covariance"] = np.where(np.isfinite(fit.covariance), fit.covariance, None).tolist()
             out["std"] = [float(v) if np.isfinite(v) else None for v in np.asarray(fit.std)]
             out["residual_rms"] = float(fit.residual_rms)
-            out["unit"] = args.unit
+            out["unit"] = unit
             _write_json(args.json, out)
         if str(fit.status) != "ok":
             print(f"jaxcal calibrate {problem}: {fit.status}", file=sys.stderr)

@@ -12,7 +12,7 @@ import sys
 
 import numpy as np
 
-from ._calibrate import _common, _write_json, result_json
+from ._calibrate import _common, _write_json, files_unit, noise_radians, result_json
 
 METHODS_ROBOT_WORLD = ("lm", "shah", "li")
 METHODS_AXBYCZ = ("lm", "two_step", "kronecker")
@@ -156,13 +156,7 @@ def load_pose_files(files: dict[str, str], unit: str = ""):
     from .. import io
 
     series = {role: io.load_poses(path, unit=unit or None) for role, path in files.items()}
-    units = {s.unit for s in series.values() if s.unit}
-    if not unit and len(units) > 1:
-        raise ValueError(
-            "the pose files disagree on the length unit ("
-            + ", ".join(f"{files[r]}: {s.unit}" for r, s in series.items() if s.unit)
-            + "); convert one of them (nothing is converted silently)"
-        )
+    unit = files_unit([(files[r], s.unit) for r, s in series.items()], unit)
     counts = {role: len(s) for role, s in series.items()}
     if len(set(counts.values())) > 1:
         raise ValueError(
@@ -170,7 +164,7 @@ def load_pose_files(files: dict[str, str], unit: str = ""):
             + ", ".join(f"{files[r]} ({r}) has {n}" for r, n in counts.items())
             + " poses"
         )
-    return {role: s.T for role, s in series.items()}, unit or (units.pop() if units else "")
+    return {role: s.T for role, s in series.items()}, unit
 
 
 def pose_distance(T_pred, T_meas):
@@ -243,6 +237,24 @@ def cell_warnings(
         )
     rot_rms = float(np.sqrt(np.mean(residuals[0] ** 2)))
     trans_rms = float(np.sqrt(np.mean(residuals[1] ** 2)))
+    out += residual_warnings(rot_rms, trans_rms, noise_deg, unit, frames_hint)
+    redundancy = 6 * n - std.size
+    if noise_deg is None and redundancy < _FEW_REDUNDANCY:
+        out.append(
+            f"only {n} measurements ({redundancy} residual degrees of freedom): the "
+            f"1-sigma rest on a rough "
+            "noise estimate; record more, or give --noise"
+        )
+    return out
+
+
+def residual_warnings(
+    rot_rms: float, trans_rms: float, noise_deg=None, unit: str = "", frames_hint: str = "--help"
+) -> list[str]:
+    """Advice on residuals too large for the stated ``--noise`` (deg, length) or, without it, a
+    rotation residual RMS (rad) too large for a camera or tracker (mismatched frames)."""
+    out = []
+    u = unit or "length units"
     if noise_deg is not None:
         # Angle / distance RMS of a 3-vector with per-component sigma is sqrt(3) sigma.
         for what, rms, sigma, shown in (
@@ -262,18 +274,11 @@ def cell_warnings(
             f"or tracker: check the "
             f"frames ({frames_hint}) and that row i of every file is the same measurement"
         )
-    redundancy = 6 * n - std.size
-    if noise_deg is None and redundancy < _FEW_REDUNDANCY:
-        out.append(
-            f"only {n} measurements ({redundancy} residual degrees of freedom): the "
-            f"1-sigma rest on a rough "
-            "noise estimate; record more, or give --noise"
-        )
     return out
 
 
 def _noise(args):
-    return None if args.noise is None else (float(np.radians(args.noise[0])), float(args.noise[1]))
+    return noise_radians(args.noise)
 
 
 def report(
