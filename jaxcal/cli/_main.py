@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 
 _HELP = """\
@@ -107,8 +108,10 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as exc:
         print(f"jaxcal {args.command}: error: {exc}", file=sys.stderr)
         return 1
-    except BrokenPipeError:  # stdout closed early (| head): not a user error to report
-        raise
+    except BrokenPipeError:  # stdout closed early (| head): stop quietly, no traceback
+        # (Python's documented recipe: the interpreter's last flush of stdout would fail again.)
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 1
     except OSError as exc:  # a path the user gave: missing, a directory, unreadable, disk full
         where = f"{exc.filename}: " if exc.filename is not None else ""
         print(f"jaxcal {args.command}: error: {where}{exc.strerror or exc}", file=sys.stderr)
