@@ -201,6 +201,21 @@ def test_input_errors_are_one_line(capsys, tmp_path):
     assert code == 1 and "--levels must be at least 1, got 0" in err
 
 
+def test_library_warnings_print_as_one_line(capsys, monkeypatch):
+    # (A truncated bag's BagTruncatedWarning printed with Python's file:line and source line.)
+    from jaxcal.cli import _sweep
+
+    def warns(args):
+        import warnings
+
+        warnings.warn("the bag ends mid-message: 3 samples kept", jc.io.BagTruncatedWarning)
+        return 0
+
+    monkeypatch.setattr(_sweep, "run_sweep", warns)
+    code, err = _main(capsys, "sweep")
+    assert code == 0 and err == "warning: the bag ends mid-message: 3 samples kept\n", err
+
+
 def test_pivot_takes_the_files_unit_and_json_to_a_directory_fails(tmp_path):
     T = np.asarray(
         jc.sim.pivot_poses(jax.random.PRNGKey(1), [0.0, 0.0, 0.15], [0.1, 0.05, 0.9], n=20)

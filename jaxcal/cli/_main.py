@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+import warnings
 
 _HELP = """\
 Frames and units: a pose T_a_b maps frame-b coordinates into frame a (T_base_gripper is the gripper
@@ -90,6 +91,16 @@ def main(argv: list[str] | None = None) -> int:
     bench = sub.add_parser("bench", help="run the benchmarks in bench/")
     bench.add_argument("names", nargs="*", help="bench modules to run (default: all)")
     args = parser.parse_args(argv)
+    with warnings.catch_warnings():  # the library's warnings as one line each, not with source
+        warnings.showwarning = _show_warning
+        return _run(args)
+
+
+def _show_warning(message, category, filename, lineno, file=None, line=None):
+    print(f"warning: {message}", file=sys.stderr if file is None else file)
+
+
+def _run(args) -> int:
     try:
         if args.command == "demo":
             from ._demo import run_demo
