@@ -208,7 +208,7 @@ def test_library_warnings_print_as_one_line(capsys, monkeypatch):
     def warns(args):
         import warnings
 
-        warnings.warn("the bag ends mid-message: 3 samples kept", jc.io.BagTruncatedWarning)
+        warnings.warn("the bag ends mid-message: 3 samples kept", jc.io.BagTruncatedWarning, 2)
         return 0
 
     monkeypatch.setattr(_sweep, "run_sweep", warns)
