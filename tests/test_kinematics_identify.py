@@ -190,6 +190,29 @@ def test_clear_errors(ur5e, ur_noise_free):
         jc.calibrate_kinematics(ur5e, q, T, fixed=["a9"])
 
 
+def test_cli_kinematics_takes_the_measurement_files_unit(tmp_path):
+    import argparse
+
+    from jaxcal.cli._calibrate_kinematics import load_measurements
+
+    T = np.asarray(se3.random(jax.random.PRNGKey(2), (5,), translation_scale=0.5))
+    jc.io.save_poses(tmp_path / "m.csv", T, unit="m")
+    np.savetxt(tmp_path / "p.csv", T[:, :3, 3], delimiter=",")
+    (tmp_path / "p.csv.meta.json").write_text('{"unit": "m"}')
+    np.savetxt(tmp_path / "bare.csv", T[:, :3, 3], delimiter=",")
+
+    def unit(kind, path, given=""):
+        ns = argparse.Namespace(camera=None, kind=kind, measurements=str(path), unit=given)
+        return load_measurements(ns)[2]
+
+    assert unit("pose", tmp_path / "m.csv") == "m"  # was mm: the model scaled to mm, data in m
+    assert unit("point", tmp_path / "p.csv") == "m"
+    assert unit("point", tmp_path / "bare.csv") == "mm"  # nothing stated: the documented default
+    assert unit("point", tmp_path / "bare.csv", "m") == "m"
+    with pytest.raises(ValueError, match="caller asked for 'mm'"):
+        unit("pose", tmp_path / "m.csv", "mm")
+
+
 def test_cli_calibrate_kinematics(tmp_path, capsys, ur_noise_free):
     import json
 

@@ -135,10 +135,29 @@ def _model(args, unit):
     )
 
 
+def load_measurements(args):
+    """``(path, data, unit)``: the measurement (or camera) file, its poses ``(N, 4, 4)`` or points
+    ``(N, 3)``, and the length unit: ``--unit``, else the file's own (a JSON ``unit``, a CSV's
+    sidecar), else mm. The model's lengths are scaled to it (a file in m read as mm once gave a
+    wrong model silently)."""
+    from .. import io
+    from ..io._posefile import _sidecar_unit
+
+    if args.camera or args.kind == "pose":
+        path = args.camera or args.measurements
+        series = io.load_poses(path, unit=args.unit or None)
+        data, file_unit = series.T, series.unit
+    else:
+        path = args.measurements
+        data = io.load_points(path, unit=args.unit or None)
+        file_unit = _sidecar_unit(Path(path))
+    return path, data, args.unit or file_unit or "mm"
+
+
 def run_kinematics(args) -> int:
     import jaxcal as jc
 
-    unit = args.unit or "mm"
+    path, data, unit = load_measurements(args)
     model = _model(args, unit)
     q = load_joints(args.joints)
     if args.degrees:
@@ -150,24 +169,21 @@ def run_kinematics(args) -> int:
         )
     fixed = [s.strip() for s in args.fix.split(",") if s.strip()] or None
     noise = args.noise
+    _check_rows(path, len(data), len(q), args.joints)
     if args.camera:
-        C = jc.io.load_poses(args.camera, unit=args.unit or None).T
-        _check_rows(args.camera, len(C), len(q), args.joints)
         sigma = None if noise is None else _pose_sigma(noise)
         res = jc.kinematic_hand_eye(
-            model, q, C, setup=args.setup.replace("-", "_"), sigma=sigma, fixed=fixed
+            model, q, data, setup=args.setup.replace("-", "_"), sigma=sigma, fixed=fixed
         )
         r = res.calibration
     else:
+        meas = data
         if args.kind == "pose":
-            meas = jc.io.load_poses(args.measurements, unit=args.unit or None).T
             sigma = None if noise is None else _pose_sigma(noise)
         else:
-            meas = jc.io.load_points(args.measurements, unit=args.unit or None)
             if noise is not None and len(noise) != 1:
                 raise ValueError("--noise takes one LENGTH for point data")
             sigma = None if noise is None else noise[0]
-        _check_rows(args.measurements, len(meas), len(q), args.joints)
         res = r = jc.calibrate_kinematics(
             model, q, meas, kind=args.kind, sigma=sigma, fixed=fixed, unit=unit
         )

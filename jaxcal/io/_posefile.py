@@ -330,7 +330,9 @@ def _load_json(path: Path, unit: str | None) -> PoseSeries:
 
 def save_poses(path, T, t=None, unit: str = "", fmt: str | None = None) -> None:
     """Write poses ``(N, 4, 4)`` (and optional stamps ``t`` in s) as CSV (``x,y,z,qw,qx,qy,qz``,
-    quaternion ``w >= 0``, full precision) or JSON (by the suffix, or ``fmt="csv"|"json"``)."""
+    quaternion ``w >= 0``, full precision) or JSON (by the suffix, or ``fmt="csv"|"json"``).
+    ``unit``: in the JSON document, or for a CSV in a sidecar ``<file>.meta.json`` (what
+    :func:`load_poses` reads back; it was dropped for CSV files)."""
     path = Path(path)
     T = np.asarray(T, dtype=float)
     if T.ndim != 3 or T.shape[1:] != (4, 4):
@@ -346,6 +348,11 @@ def save_poses(path, T, t=None, unit: str = "", fmt: str | None = None) -> None:
             doc["t"] = t.tolist()
         path.write_text(json.dumps(doc))
         return
+    meta = path.with_name(path.name + ".meta.json")
+    if unit:
+        meta.write_text(json.dumps({"unit": unit}))
+    elif meta.is_file():  # a stale sidecar would lend the new file its unit
+        meta.unlink()
     with path.open("w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow((["t"] if t is not None else []) + list(_QUAT_COLUMNS))
