@@ -188,6 +188,10 @@ def test_clear_errors(ur5e, ur_noise_free):
         jc.calibrate_kinematics(ur5e, q, T, kind="ballbar")
     with pytest.raises(ValueError, match="not parameters"):
         jc.calibrate_kinematics(ur5e, q, T, fixed=["a9"])
+    # (sigma 0 once read as 'cannot determine base.rx ...'; a negative one passed silently.)
+    for sigma in ((0.0, 0.0), (-1e-5, -0.01), (np.nan, 0.1)):
+        with pytest.raises(ValueError, match="sigma must be positive and finite"):
+            jc.calibrate_kinematics(ur5e, q, T, sigma=sigma)
 
 
 def test_cli_kinematics_takes_the_measurement_files_unit(tmp_path):

@@ -237,3 +237,13 @@ def test_bad_tables():
     with pytest.raises(ValueError, match="unit"):
         kinematics.robot("ur5e", unit="inch")
     assert jc.kinematics.robot("ur5e").n_parameters == 30
+
+
+def test_joint_vectors_of_the_wrong_length_are_refused():
+    # A length-1 q once broadcast to every joint (forward([0.5]) == forward(full(6, 0.5))).
+    for model in (kinematics.robot("ur5e"), kinematics.robot("ur5e").to_poe()):
+        for q in ([0.5], np.zeros((4, 1)), np.zeros(5), np.zeros((3, 7)), 0.5):
+            with pytest.raises(ValueError, match="q must end in the 6 joints"):
+                model.forward(q)
+        with pytest.raises(ValueError, match="q must end in the 6 joints"):
+            model.jacobian(np.zeros(5))

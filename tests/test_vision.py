@@ -114,6 +114,18 @@ def test_homography_pnp_exact_without_noise(poses):
     np.testing.assert_allclose(np.asarray(r.T_cam_target), poses, atol=1e-8)
     assert np.all(np.asarray(r.rms_px) < 1e-6)
     assert list(np.asarray(r.num_corners)[:2]) == [12, 24]
+    # Checked at the boundary (it returned NaN poses with only a status code, or a broadcasting
+    # error): too few corners, NaN where seen, points of the wrong shape.
+    few = np.ones((N_IMG, 24), bool)
+    few[1, 3:] = False
+    with pytest.raises(ValueError, match="image 1 has 3 observed corners, needs at least 4"):
+        vision.solve_pnp(px, few, TGT.points, CAM)
+    bad = np.array(px)
+    bad[2, 5, 0] = np.nan
+    with pytest.raises(ValueError, match="NaN or infinity where mask is True"):
+        vision.solve_pnp(bad, mask, TGT.points, CAM)
+    with pytest.raises(ValueError, match="points must have shape"):
+        vision.solve_pnp(px, mask, TGT.points[:10], CAM)
 
 
 # --- calibrate_camera --------------------------------------------------------------------------

@@ -82,6 +82,21 @@ def test_noise_free_recovers_intrinsics_with_refine(exact_cells):
     assert rel.max() < 1e-8, rel
     assert r.covariance.shape == (21, 21) and "k3" in r.summary()
     assert "rank(J^T J): 21 of 21" in r.summary()
+    # Under jit (traced only here, not compiled): the intrinsics' covariance indices once came
+    # from a traced array (TracerArrayConversionError).
+    out = jax.eval_shape(
+        jax.jit(
+            lambda G, px, m: (
+                vision.reprojection_hand_eye(
+                    G, px, m, PTS, cam0, setup="eye_to_hand", refine_intrinsics=True
+                ).covariance
+            )
+        ),
+        cell.T_base_gripper,
+        cell.pixels,
+        cell.mask,
+    )
+    assert out.shape == (21, 21)
 
 
 def _pnp_opencv(pixels, mask):

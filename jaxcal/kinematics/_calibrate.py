@@ -435,6 +435,12 @@ def calibrate_kinematics(
             "calibrate_kinematics: sigma is (rotation_rad, length) for poses, a length for "
             f"points and planes; got {sigma!r}"
         )
+    if sig is not None and not _checks.is_traced(sig):
+        s_np = np.asarray(sig)
+        if not np.all(np.isfinite(s_np) & (s_np > 0)):
+            raise ValueError(
+                f"calibrate_kinematics: sigma must be positive and finite, got {sigma!r}"
+            )
     cfg = _Config(kind, identify_base or kind == "plane", sig is not None, bool(_inverse))
     x0, args, w = _start(cfg, nominal, q, meas, base0, tool0, sig)
     if not cfg.identify_base and kind != "plane":

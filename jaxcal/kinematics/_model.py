@@ -95,15 +95,26 @@ class KinematicModel(eqx.Module):
     def forward(self, q: Float[Array, "... n"]) -> Float[Array, "... 4 4"]:
         """``T_base_flange`` for joints ``q`` (rad for revolute, length for prismatic), batched over
         leading dimensions; works under ``jit``/``vmap``/``grad``."""
-        q = jnp.asarray(q)
+        q = self._joints(q)
         # Eager calls run one compiled program; inside a transformation the chain is inlined.
         return _forward_impl(self, q) if _checks.is_traced(self, q) else _forward(self, q)
+
+    def _joints(self, q):
+        """``q`` as an array whose last axis holds the ``n`` joints (a static shape check, so it
+        holds under jit too: a length-1 ``q`` once broadcast to every joint)."""
+        q = jnp.asarray(q)
+        if q.ndim == 0 or q.shape[-1] != self.n_joints:
+            raise ValueError(
+                f"q must end in the {self.n_joints} joints of {self.name or 'the model'}, got "
+                f"shape {tuple(q.shape)}"
+            )
+        return q
 
     def jacobian(self, q: Float[Array, "... n"]) -> Float[Array, "... 6 n"]:
         """Geometric Jacobian in the base frame: rows ``[omega (3), v (3)]`` (docs/conventions.md
         order), ``v`` the velocity of the flange origin, so ``d p_flange = J[3:] dq`` and
         ``dR R^T = hat(J[:3] dq)``."""
-        q = jnp.asarray(q)
+        q = self._joints(q)
         return self._jacobian_impl(q) if _checks.is_traced(self, q) else _jacobian(self, q)
 
     def _jacobian_impl(self, q):

@@ -18,7 +18,7 @@ from ..solve import Pose, least_squares
 from ..solve._result import Result, Statistics, pose_lines
 from ._calibrate import check_observations, masked_stats, param_lines
 from ._camera import PARAM_NAMES, Camera, project_params
-from ._pnp import solve_pnp
+from ._pnp import _solve_pnp
 
 __all__ = ["ReprojectionHandEyeResult", "reprojection_hand_eye", "reprojection_robot_world"]
 
@@ -97,7 +97,7 @@ def _start(T_bg, pixels, mask, points, camera, setup, eager):
     ``jaxcal.hand_eye(method="lm")``; eagerly, images with fewer than 6 corners are left out."""
     from ..handeye import hand_eye
 
-    C = solve_pnp(pixels, mask, points, camera, refine=False).T_cam_target
+    C = _solve_pnp(pixels, mask, points, camera, refine=False).T_cam_target
     if eager:
         keep = np.asarray(mask).sum(-1) >= 6
         if keep.sum() < 3:
@@ -231,7 +231,9 @@ def _finish(sol, base, free, scale, mask, setup, refine, fixed, camera):
         camera = Camera.from_params(params)
         S = jnp.concatenate([jnp.ones(12, cov.dtype), scale])
         cov = cov * jnp.outer(S, S)
-        idx = np.concatenate([np.arange(12), 12 + np.asarray(free)])
+        # The free parameters' indices from the static `fixed` (not the traced `free`: under jit).
+        free_np = [i for i, n in enumerate(PARAM_NAMES) if n not in fixed]
+        idx = np.concatenate([np.arange(12), 12 + np.asarray(free_np, int)])
         cov = jnp.zeros((21, 21), cov.dtype).at[np.ix_(idx, idx)].set(cov)
     return ReprojectionHandEyeResult(
         X=sol.x["X"],

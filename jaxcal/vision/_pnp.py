@@ -110,6 +110,18 @@ def solve_pnp(pixels, mask, points, camera: Camera, *, refine: bool = True) -> P
         refine: minimise the reprojection error (maximum likelihood); ``False`` keeps the
             homography pose of the undistorted corners (exact without noise, cheaper to compile).
     """
+    from ._calibrate import check_observations
+
+    # Shapes, NaN where seen and at least 4 corners per image, eagerly (it returned NaN poses with
+    # only a status code, or an opaque broadcasting error).
+    mask = jnp.asarray(mask, bool)
+    pixels, mask, points = check_observations("solve_pnp", pixels, mask, points, min_per_image=4)
+    return _solve_pnp(pixels, mask, points, camera, refine)
+
+
+def _solve_pnp(pixels, mask, points, camera: Camera, refine: bool) -> PnPResult:
+    """:func:`solve_pnp` without its checks, for callers that pass images with fewer than 4
+    corners (left out by their status code)."""
     pixels = jnp.asarray(pixels)
     if not jnp.issubdtype(pixels.dtype, jnp.floating):
         pixels = pixels.astype(jnp.result_type(float))
