@@ -234,3 +234,24 @@ def test_collect_command(tmp_path, capsys) -> None:
         )
         == 1
     )
+
+
+def test_record_refuses_a_port_in_use(tmp_path, capsys) -> None:
+    from jaxcal.devices import SerialLink
+
+    proc, path = start_simulator("robot")
+    try:
+        other = SerialLink(path, 115200)
+        other.open()  # another recorder has the port
+        try:
+            t0 = time.monotonic()
+            out = tmp_path / "b.jsonl"
+            rc = record_command(["--device", "robot", "--port", path, "--out", str(out), "--quiet"])
+            assert rc == 1 and time.monotonic() - t0 < 5
+            err = capsys.readouterr().err
+            assert "in use by another program" in err and "Traceback" not in err
+            assert not out.exists()
+        finally:
+            other.close()
+    finally:
+        stop_simulator(proc)

@@ -15,7 +15,9 @@ from jaxcal.devices import (
     DeviceError,
     NDIError,
     PolarisTracker,
+    PortBusyError,
     RobotPoseStream,
+    SerialLink,
     encode_robot_pose,
 )
 from jaxcal.devices.sim import Faults, ILD1700Simulator, PolarisSimulator, RobotSimulator
@@ -240,3 +242,22 @@ def test_ild1700_receive_only_cable_falls_back_to_listening() -> None:
     with ILD1700Simulator(rate_hz=1000.0) as sim:  # a wired sensor still answers: no fallback
         with ILD1700(sim.path, 50.0) as sess:
             assert sess.info["serial_number"] == 1700123 and not sess.listen_only
+
+
+def test_port_is_locked_while_open_and_after_a_reconnect() -> None:
+    """A second program on the same port is refused at once (not waited for like a missing port);
+    the lock is released on close and taken again by a reconnect."""
+    faults = Faults(disconnect_after_s=0.5, reconnect_delay_s=0.2)
+    with RobotSimulator(faults) as sim:
+        with RobotPoseStream(sim.path, reconnect_timeout_s=5.0) as sess:
+            t0 = time.monotonic()
+            with pytest.raises(PortBusyError, match="in use by another program"):
+                RobotPoseStream(sim.path, reconnect_timeout_s=5.0).open()
+            assert time.monotonic() - t0 < 1.0
+            until_reconnected(sess, after=5)
+            assert sess.reconnects == 1
+            with pytest.raises(PortBusyError):
+                SerialLink(sim.path, 115200).open()
+        link = SerialLink(sim.path, 115200)
+        link.open()  # closed: free again
+        link.close()

@@ -72,7 +72,7 @@ from ._robot_stream import (
     matrix_to_euler,
 )
 from ._session import Session
-from ._transport import DeviceError, Sample, SerialLink
+from ._transport import DeviceError, PortBusyError, Sample, SerialLink
 
 __all__ = [
     # ILD1700 laser
@@ -112,6 +112,7 @@ __all__ = [
     "Sample",
     "SerialLink",
     "DeviceError",
+    "PortBusyError",
     "Recorder",
     "read_recording",
     "record",

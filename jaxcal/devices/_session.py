@@ -8,7 +8,7 @@ from collections.abc import Iterator
 
 import serial
 
-from ._transport import DeviceError, Sample, SerialLink
+from ._transport import DeviceError, PortBusyError, Sample, SerialLink
 
 __all__ = ["Session"]
 
@@ -67,6 +67,9 @@ class Session:
         try:
             self.link.open()
             self._startup()
+        except PortBusyError:
+            self.link.close()
+            raise
         except (OSError, serial.SerialException, DeviceError) as e:
             if not self.reconnect:
                 self.link.close()
@@ -147,6 +150,9 @@ class Session:
                 self.reconnects += count
                 self._last_record = time.monotonic()
                 return
+            except PortBusyError:
+                self.link.close()
+                raise
             except (OSError, serial.SerialException, DeviceError) as e:
                 if time.monotonic() > deadline or self._stop.is_set():
                     self.link.close()

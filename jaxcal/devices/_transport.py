@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import errno
 import functools
 import threading
 import time
@@ -18,11 +19,15 @@ except ImportError:  # pragma: no cover - Windows
         pass
 
 
-__all__ = ["DeviceError", "Sample", "SerialLink"]
+__all__ = ["DeviceError", "PortBusyError", "Sample", "SerialLink"]
 
 
 class DeviceError(RuntimeError):
     """A device did not answer as its protocol requires (after the retries)."""
+
+
+class PortBusyError(DeviceError):
+    """The port is held by another program (a second recorder): it is locked, not waited for."""
 
 
 class Sample(NamedTuple):
@@ -64,7 +69,9 @@ class SerialLink:
 
     Reads return what is available (waiting at most ``timeout_s`` for the first byte); an unplugged
     device raises :class:`serial.SerialException` from :meth:`read`/:meth:`write`, and
-    :meth:`reopen` waits for it to come back.
+    :meth:`reopen` waits for it to come back. The port is opened for exclusive use (pySerial's
+    ``exclusive=True``: an ``flock`` on POSIX, released on :meth:`close`), so a second program
+    opening it gets :class:`PortBusyError` instead of half of the bytes.
     """
 
     def __init__(self, url: str, baudrate: int, timeout_s: float = 0.05) -> None:
@@ -76,9 +83,21 @@ class SerialLink:
 
     @_port_errors
     def open(self) -> None:
-        self.port = serial.serial_for_url(
-            self.url, baudrate=self.baudrate, timeout=self.timeout_s, write_timeout=2.0
-        )
+        try:
+            self.port = serial.serial_for_url(
+                self.url,
+                baudrate=self.baudrate,
+                timeout=self.timeout_s,
+                write_timeout=2.0,
+                exclusive=True,
+            )
+        except serial.SerialException as e:
+            if e.errno in (errno.EAGAIN, errno.EWOULDBLOCK):  # the flock is held elsewhere
+                raise PortBusyError(
+                    f"{self.url} is in use by another program (a second jaxcal record?); "
+                    "close that first"
+                ) from None
+            raise
 
     def close(self) -> None:
         if self.port is not None:
@@ -97,7 +116,7 @@ class SerialLink:
         delay = 0.05
         while True:
             try:
-                self.open()
+                self.open()  # PortBusyError (another program has it) is not waited for
                 return
             except (OSError, serial.SerialException):
                 if time.monotonic() + delay > deadline or (stop is not None and stop.is_set()):
