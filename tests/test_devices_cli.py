@@ -10,6 +10,7 @@ import sys
 import time
 
 import numpy as np
+import pytest
 
 from jaxcal.devices import read_recording
 from jaxcal.devices._cli import record_command, simulate_command
@@ -255,3 +256,43 @@ def test_record_refuses_a_port_in_use(tmp_path, capsys) -> None:
             other.close()
     finally:
         stop_simulator(proc)
+
+
+def wait_for_stop_handlers(pid: int, timeout_s: float = 20.0) -> None:
+    """Until the process catches SIGTERM (``record`` installs its SIGINT/SIGTERM handlers together),
+    read from /proc so that no sleep races the start-up."""
+    status = f"/proc/{pid}/status"
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        with open(status) as f:
+            caught = next(int(line.split()[1], 16) for line in f if line.startswith("SigCgt:"))
+        if caught & (1 << (signal.SIGTERM - 1)):
+            return
+        time.sleep(0.01)
+    raise AssertionError("record did not install its signal handlers")
+
+
+@pytest.mark.skipif(not os.path.exists("/proc/self/status"), reason="needs /proc")
+def test_record_stops_on_sigint_while_waiting_for_the_port(tmp_path) -> None:
+    out = tmp_path / "rec.jsonl"
+    args = ["--device", "robot", "--port", str(tmp_path / "nothere"), "--out", str(out)]
+    rec = subprocess.Popen(
+        [sys.executable, "-m", "jaxcal.devices", "record", *args, "--reconnect-timeout", "60"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        wait_for_stop_handlers(rec.pid)
+        t0 = time.monotonic()
+        rec.send_signal(signal.SIGINT)
+        assert rec.wait(timeout=10) == 1
+        assert time.monotonic() - t0 < 3.0
+        err = rec.stderr.read()
+    finally:
+        rec.kill()
+        rec.wait()
+        rec.stdout.close()
+        rec.stderr.close()
+    assert "stopped before robot" in err and "nothing recorded" in err
+    assert "lost" not in err and "Traceback" not in err and not out.exists()

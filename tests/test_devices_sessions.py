@@ -5,7 +5,10 @@ through, nothing lost while connected)."""
 
 from __future__ import annotations
 
+import os
+import threading
 import time
+import tty
 
 import numpy as np
 import pytest
@@ -261,3 +264,53 @@ def test_port_is_locked_while_open_and_after_a_reconnect() -> None:
         link = SerialLink(sim.path, 115200)
         link.open()  # closed: free again
         link.close()
+
+
+def test_stop_ends_the_wait_for_a_missing_port(tmp_path) -> None:
+    """stop() from another thread ends open()'s wait for a port that is not there promptly (not
+    after reconnect_timeout_s); a port that never appears is 'could not open', not 'lost'."""
+    sess = RobotPoseStream(str(tmp_path / "nothere"), reconnect_timeout_s=30.0)
+    timer = threading.Timer(0.2, sess.stop)
+    t0 = time.monotonic()
+    timer.start()
+    try:
+        sess.open()
+    finally:
+        timer.cancel()
+    assert time.monotonic() - t0 < 2.0
+    assert sess.link.port is None and list(sess.samples()) == []
+    sess.close()
+    with pytest.raises(DeviceError, match="could not open .*nothere within 0.3 s") as e:
+        RobotPoseStream(str(tmp_path / "nothere"), reconnect_timeout_s=0.3).open()
+    assert "lost" not in str(e.value)
+
+
+def test_stop_ends_a_start_up_handshake() -> None:
+    """A tracker that never answers: stop() during the reset/handshake returns from open() at once
+    instead of after the break wait, the reset at every baud rate and the reconnect timeout."""
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    try:
+        sess = PolarisTracker(os.ttyname(slave), break_wait_s=3.0, reconnect_timeout_s=30.0)
+        timer = threading.Timer(0.3, sess.stop)
+        t0 = time.monotonic()
+        timer.start()
+        try:
+            with sess:
+                assert sess.link.port is None
+        finally:
+            timer.cancel()
+        assert time.monotonic() - t0 < 2.0
+    finally:
+        os.close(master)
+        os.close(slave)
+
+
+def test_stop_before_open_and_reopen_after_close() -> None:
+    with RobotSimulator(rate_hz=200.0) as sim:
+        sess = RobotPoseStream(sim.path)
+        sess.stop()  # e.g. Ctrl-C before the recorder got to open the port
+        assert sess.open().link.port is None
+        sess.close()
+        with sess:  # closed sessions open afresh
+            assert len(list(sess.samples(max_samples=3, duration_s=5.0))) == 3

@@ -210,7 +210,8 @@ def record_parser() -> argparse.ArgumentParser:
         type=float,
         default=10.0,
         metavar="SECONDS",
-        help="how long to wait for an unplugged device to come back",
+        help="how long to wait for the port to appear at start-up, or for an unplugged device to "
+        "come back",
     )
     p.add_argument("--quiet", action="store_true", help="no live counter")
     return p
@@ -244,33 +245,51 @@ def record_command(argv: list[str]) -> int:
     if isinstance(args, int):
         return args
     stop = threading.Event()
-    restore = _on_stop_signals(stop.set)
+    sessions: list = []
+
+    def on_stop() -> None:  # Ctrl-C / SIGTERM: also ends a start-up or a wait for the port
+        stop.set()
+        for s in sessions:
+            s.stop()
+
+    restore = _on_stop_signals(on_stop)
     t0 = time.monotonic()
     last = [t0, 0]
     try:
         session = _open_session(args)
-        with session, Recorder(args.out) as rec:
-            first = rec.n_written
-
-            def progress(counts: dict[str, int]) -> None:
-                if args.quiet:
-                    return
-                now, n = time.monotonic(), counts[args.device]
-                rate = (n - last[1]) / max(now - last[0], 1e-9)
-                last[0], last[1] = now, n
-                dec = session.decoder
-                dropped = getattr(dec, "dropped_bytes", 0)
-                bad = getattr(dec, "crc_errors", getattr(dec, "checksum_errors", 0))
-                sys.stderr.write(
-                    f"\r{args.device}: {n} samples  {rate:7.1f}/s  bad checksums {bad}  "
-                    f"dropped bytes {dropped}  reconnects {session.reconnects}  "
-                    f"synced {rec.n_synced - first}   "
+        sessions.append(session)
+        if stop.is_set():  # a signal before the session existed
+            session.stop()
+        with session:
+            if stop.is_set():
+                print(
+                    f"jaxcal record: stopped before {args.device} on {args.port} was ready; "
+                    "nothing recorded",
+                    file=sys.stderr,
                 )
-                sys.stderr.flush()
+                return 1
+            with Recorder(args.out) as rec:
+                first = rec.n_written
 
-            counts = record(
-                [session], rec, duration_s=args.duration, stop=stop, on_progress=progress
-            )
+                def progress(counts: dict[str, int]) -> None:
+                    if args.quiet:
+                        return
+                    now, n = time.monotonic(), counts[args.device]
+                    rate = (n - last[1]) / max(now - last[0], 1e-9)
+                    last[0], last[1] = now, n
+                    dec = session.decoder
+                    dropped = getattr(dec, "dropped_bytes", 0)
+                    bad = getattr(dec, "crc_errors", getattr(dec, "checksum_errors", 0))
+                    sys.stderr.write(
+                        f"\r{args.device}: {n} samples  {rate:7.1f}/s  bad checksums {bad}  "
+                        f"dropped bytes {dropped}  reconnects {session.reconnects}  "
+                        f"synced {rec.n_synced - first}   "
+                    )
+                    sys.stderr.flush()
+
+                counts = record(
+                    [session], rec, duration_s=args.duration, stop=stop, on_progress=progress
+                )
         if not args.quiet:
             sys.stderr.write("\n")
         print(

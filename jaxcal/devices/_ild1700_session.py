@@ -104,10 +104,12 @@ class ILD1700(Session):
         """Send a command; return (payload, bytes that followed the reply). Raises DeviceError."""
         seen = b""
         for _ in range(self.retries + 1):
+            if self._interrupted():  # stop(): give up at once
+                break
             self.link.write(ild1700_command(word))
             buf = b""
             end = time.monotonic() + self.reply_timeout_s
-            while time.monotonic() < end:
+            while time.monotonic() < end and not self._interrupted():
                 buf += self.link.read()
                 found = find_ild1700_reply(buf, word)
                 if found is not None:
@@ -153,7 +155,7 @@ class ILD1700(Session):
         try:
             self.command(DAT_OUT_OFF)
         except _NoReply as e:
-            if self._fall_back_to_listening(e):
+            if not self._interrupted() and self._fall_back_to_listening(e):
                 self.link.flush_input()  # restart decoding from fresh bytes
                 self._decoder.reset()
                 return

@@ -114,7 +114,7 @@ class PolarisTracker(Session):
     def _await(self, timeout_s: float) -> NDIRecord | None:
         end = time.monotonic() + timeout_s
         crc0 = self._decoder.crc_errors
-        while time.monotonic() < end:
+        while time.monotonic() < end and not self._interrupted():
             recs = self._decoder.feed(self.link.read())
             if recs:
                 return recs[-1]
@@ -128,6 +128,8 @@ class PolarisTracker(Session):
         """Send one command (no CRC form, ``NAME args``) and return its reply; ``ERRORxx`` raises
         :class:`NDIError`, silence or damaged replies are retried ``retries`` times."""
         for _ in range((self.retries if retries is None else retries) + 1):
+            if self._interrupted():  # stop(): give up at once (close() still waits for TSTOP)
+                break
             self.link.reset_input()  # a late reply to an earlier try must not answer this one
             self._decoder.reset()
             self.link.write(text.encode("ascii") + b"\r")
@@ -168,6 +170,8 @@ class PolarisTracker(Session):
             [9600] + [last] * (last != 9600) + [b for b in _RESET_BAUDS if b not in (9600, last)]
         )
         for baud in bauds:  # no break on this line (e.g. a pty): reset by command
+            if self._interrupted():
+                break
             self.link.set_baudrate(baud)
             self.link.flush_input()
             self.link.write(b"RESET 0\r")

@@ -19,7 +19,9 @@ class Session:
     On a read error (cable pulled), or when no record arrives for ``stall_timeout_s``, the session
     closes the port, reopens it (waiting up to ``reconnect_timeout_s`` for the device to reappear),
     repeats the start-up and carries on; ``reconnects`` counts this. Samples already yielded are
-    never affected. With ``reconnect=False`` such errors propagate instead.
+    never affected. With ``reconnect=False`` such errors propagate instead. A port held by another
+    program raises :class:`~jaxcal.devices.PortBusyError` at once. :meth:`stop` (from another
+    thread or a signal handler) also ends a start-up or a wait for the port promptly.
     """
 
     device = "device"
@@ -41,6 +43,8 @@ class Session:
         self.reconnects = 0
         self.samples_out = 0
         self._stop = threading.Event()
+        self._closed = False  # close() ran: a later open() starts afresh
+        self._closing = False  # close() is running _shutdown: its commands wait for replies
         self._last_record = time.monotonic()
 
     # -- hooks ------------------------------------------------------------------------------------
@@ -58,12 +62,24 @@ class Session:
     def decoder(self):  # pragma: no cover - overridden
         raise NotImplementedError
 
+    def _interrupted(self) -> bool:
+        """True once :meth:`stop` asks a start-up or a read to give up (command loops of the
+        subclasses check it), but not while :meth:`close` shuts the device down."""
+        return self._stop.is_set() and not self._closing
+
     # -- lifecycle
     # ----------------------------------------------------------------------------------
     def open(self) -> Session:
-        """Open the port and run the start-up; with ``reconnect``, a device that drops out during
-        start-up is waited for like one lost later."""
-        self._stop.clear()
+        """Open the port and run the start-up; with ``reconnect``, a port not there yet, or a device
+        that drops out during start-up, is waited for (``reconnect_timeout_s``) like one lost later.
+        :meth:`stop` before or during ``open()`` makes it return promptly with the port closed
+        (:meth:`samples` then yields nothing); after :meth:`close` the session can be opened
+        again."""
+        if self._closed:
+            self._stop.clear()
+            self._closed = False
+        if self._stop.is_set():
+            return self
         try:
             self.link.open()
             self._startup()
@@ -71,8 +87,10 @@ class Session:
             self.link.close()
             raise
         except (OSError, serial.SerialException, DeviceError) as e:
-            if not self.reconnect:
+            if not self.reconnect or self._stop.is_set():
                 self.link.close()
+                if self._stop.is_set():
+                    return self
                 raise
             self._recover(e, count=False)
         except BaseException:
@@ -84,11 +102,15 @@ class Session:
     def close(self) -> None:
         """Stop the device cleanly (best effort) and close the port (idempotent)."""
         self._stop.set()
+        self._closed = True
         if self.link.port is not None:
+            self._closing = True
             try:
                 self._shutdown()
             except (OSError, serial.SerialException, DeviceError):
                 pass
+            finally:
+                self._closing = False
         self.link.close()
 
     def stop(self) -> None:
@@ -141,6 +163,8 @@ class Session:
         return self.samples()
 
     def _recover(self, error: BaseException, count: bool = True) -> None:
+        """Reopen and start up again until ``reconnect_timeout_s`` passes (raises DeviceError) or
+        :meth:`stop` (returns, the port closed). ``count``: a reconnect, not the first open."""
         deadline = time.monotonic() + self.reconnect_timeout_s
         while not self._stop.is_set():
             try:
@@ -154,10 +178,19 @@ class Session:
                 self.link.close()
                 raise
             except (OSError, serial.SerialException, DeviceError) as e:
-                if time.monotonic() > deadline or self._stop.is_set():
+                if self._stop.is_set():
                     self.link.close()
-                    raise DeviceError(
-                        f"{self.device}: lost and not back within "
-                        f"{self.reconnect_timeout_s} s ({error})"
-                    ) from e
+                    return
+                if time.monotonic() > deadline:
+                    opened = self.link.port is not None
+                    self.link.close()
+                    within = f"within {self.reconnect_timeout_s} s"
+                    if count:
+                        msg = f"{self.device}: lost and not back {within} ({error})"
+                    elif not opened:  # never there (a wrong path, a device not plugged in)
+                        msg = f"{self.device}: could not open {self.link.url} {within} ({e})"
+                    else:
+                        msg = f"{self.device}: no start-up on {self.link.url} {within} ({e})"
+                    raise DeviceError(msg) from e
                 self._stop.wait(0.1)
+        self.link.close()
