@@ -296,3 +296,16 @@ def test_record_stops_on_sigint_while_waiting_for_the_port(tmp_path) -> None:
         rec.stderr.close()
     assert "stopped before robot" in err and "nothing recorded" in err
     assert "lost" not in err and "Traceback" not in err and not out.exists()
+
+
+@pytest.mark.skipif(not os.path.exists("/dev/full"), reason="needs /dev/full")
+def test_record_names_why_writing_failed(capsys) -> None:
+    proc, path = start_simulator("robot", "--rate", "200")
+    try:
+        rc = record_command(
+            ["--device", "robot", "--port", path, "--out", "/dev/full", "--duration", "5"]
+        )
+    finally:
+        stop_simulator(proc)
+    err = capsys.readouterr().err
+    assert rc == 1 and "recorder for /dev/full failed: No space left on device" in err

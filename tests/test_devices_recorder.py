@@ -180,3 +180,71 @@ def test_concurrent_syncs_keep_the_order(tmp_path, monkeypatch) -> None:
         th.join()
         rec.close()
         assert [row["n"] for row in read_recording(path)] == list(range(2000))
+
+
+class FullDisk:
+    """``os`` for the recorder with room for ``room`` more bytes (then ENOSPC, like a full disk);
+    counts fsyncs."""
+
+    def __init__(self, room: int) -> None:
+        self.room, self.fsyncs = room, 0
+
+    def __getattr__(self, name):
+        return getattr(os, name)
+
+    def write(self, fd, data):
+        if self.room <= 0:
+            raise OSError(28, os.strerror(28))
+        n = os.write(fd, bytes(data[: self.room]))
+        self.room -= n
+        return n
+
+    def fsync(self, fd):
+        self.fsyncs += 1
+        return os.fsync(fd)
+
+
+def test_full_disk_names_the_cause_and_keeps_what_was_written(tmp_path, monkeypatch) -> None:
+    from jaxcal.devices import _recorder
+
+    path = tmp_path / "full.jsonl"
+    disk = FullDisk(room=10**9)
+    monkeypatch.setattr(_recorder, "os", disk)
+    rec = Recorder(path, sync_interval_s=3600.0)  # only the explicit syncs below
+    for i in range(10):
+        rec.write(data={"i": i}, t=float(i))
+    rec.sync()
+    for i in range(10, 20):
+        rec.write(data={"i": i}, t=float(i))
+    disk.room = sum(len(line) for line in rec._pending[:5]) + 7  # five more lines, a torn one
+    fsyncs = disk.fsyncs
+    with pytest.raises(OSError, match=r"recorder for .*full.jsonl failed: No space left on device"):
+        rec.sync()
+    assert disk.fsyncs > fsyncs  # what did reach the file was synced
+    disk.room = 10**9  # room again: still nothing is written (no line glued to the torn one)
+    with pytest.raises(OSError, match="No space left on device"):
+        rec.write(data={"i": 20}, t=20.0)
+    rec.close()  # the failure was reported already
+    rows = read_recording(path)  # all received up to the full disk, the torn line skipped
+    assert [r["data"]["i"] for r in rows] == list(range(15))
+    with Recorder(path) as again:  # resuming cuts the torn line and numbers on
+        assert again.n_written == 15
+
+
+def test_failure_in_the_background_is_raised_by_close(tmp_path, monkeypatch) -> None:
+    from jaxcal.devices import _recorder
+
+    monkeypatch.setattr(_recorder, "os", FullDisk(room=0))
+    rec = Recorder(tmp_path / "r.jsonl", sync_interval_s=0.02)
+    rec.write(data={"i": 0})
+    deadline = time.monotonic() + 5.0
+    while rec._error is None and time.monotonic() < deadline:  # the background sync fails
+        time.sleep(0.01)
+    with pytest.raises(OSError, match="No space left on device"):
+        rec.close()  # not silently: nothing else reported it
+
+
+def test_out_to_a_file_that_cannot_be_synced(tmp_path) -> None:
+    with Recorder(os.devnull) as rec:  # fsync gives EINVAL: nothing to sync, not a failure
+        rec.write(data={"i": 0})
+        rec.sync()

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+import errno
 import json
 import os
 import threading
@@ -31,6 +33,14 @@ def _last_complete_line(path: str) -> tuple[int, bytes]:
         return 0, b""
     start = tail.rfind(b"\n", 0, end) + 1
     return size - len(tail) + end + 1, tail[start:end]
+
+
+def _fsync(fd: int) -> None:
+    try:
+        os.fsync(fd)
+    except OSError as e:
+        if e.errno != errno.EINVAL:  # EINVAL: a file that cannot be synced (a pipe, /dev/null)
+            raise
 
 
 class Recorder:
@@ -64,7 +74,8 @@ class Recorder:
         # could each take a batch and write the later one first, reordering the file.
         self._sync_lock = threading.Lock()
         self._pending: list[bytes] = []
-        self._error: BaseException | None = None
+        self._error: BaseException | None = None  # why writing failed; nothing is written after
+        self._reported = False  # the failure was raised to the caller
         self._n = 0
         if os.path.exists(self.path):
             keep, last = _last_complete_line(self.path)
@@ -113,7 +124,7 @@ class Recorder:
                 data cannot be written as JSON.
         """
         if self._error is not None:
-            raise OSError(f"recorder for {self.path} failed") from self._error
+            raise self._failure() from self._error
         if self._closed.is_set():
             raise ValueError("recorder is closed")
         if sample is not None:
@@ -155,17 +166,41 @@ class Recorder:
             self._pending.append(line.encode())
             self._n += 1
 
+    def _failure(self, report: bool = True) -> OSError:
+        """What write(), sync() and close() raise once writing failed: the file and the cause."""
+        e = self._error
+        cause = (e.strerror if isinstance(e, OSError) else None) or str(e) or type(e).__name__
+        self._reported |= report
+        return OSError(f"recorder for {self.path} failed: {cause}")
+
     def sync(self) -> None:
-        """Write the pending batch and fsync it now."""
+        """Write the pending batch and fsync it now.
+
+        Raises:
+            OSError: writing failed (a full disk), now or before; the message names the cause.
+                What reached the file is fsynced and stays readable; nothing is written after.
+        """
+        self._sync(report=True)
+
+    def _sync(self, report: bool) -> None:
         with self._sync_lock:
+            if self._error is not None:
+                raise self._failure(report) from self._error
             with self._lock:
                 batch, self._pending = self._pending, []
                 n = self._n
             if batch:
                 data = b"".join(batch)
-                while data:  # os.write may write less than asked
-                    data = data[os.write(self._fd, data) :]
-                os.fsync(self._fd)
+                try:
+                    while data:  # os.write may write less than asked
+                        data = data[os.write(self._fd, data) :]
+                    _fsync(self._fd)
+                except OSError as e:
+                    # No more writes: a later line would be glued to the torn one left behind.
+                    self._error = e
+                    with contextlib.suppress(OSError):
+                        os.fsync(self._fd)  # keep what did reach the file
+                    raise self._failure(report) from e
             self.n_synced = n
         if self._on_sync is not None and batch:
             self._on_sync(n)
@@ -173,19 +208,24 @@ class Recorder:
     def _sync_loop(self) -> None:
         while not self._closed.wait(self.sync_interval_s / 2):
             try:
-                self.sync()
-            except BaseException as e:  # surfaced by the next write()
-                self._error = e
+                self._sync(report=False)
+            except BaseException as e:  # surfaced by the next write(), sync() or close()
+                if self._error is None:
+                    self._error = e
                 return
 
     def close(self) -> None:
-        """Sync everything and close the file (idempotent)."""
+        """Sync everything and close the file (idempotent). Raises OSError like :meth:`sync` if
+        writing failed and no earlier call reported it."""
         if self._closed.is_set():
             return
         self._closed.set()
         self._thread.join()
         try:
-            self.sync()
+            if self._error is None:
+                self.sync()
+            elif not self._reported:
+                raise self._failure() from self._error
         finally:
             os.close(self._fd)
 
