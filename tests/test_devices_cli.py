@@ -25,6 +25,19 @@ def test_help_and_usage_errors(capsys) -> None:
     assert simulate_command(["toaster"]) == 2
 
 
+def test_bad_option_values_are_one_line_usage_errors(tmp_path, capsys) -> None:
+    where = ["--port", str(tmp_path / "nothere"), "--out", str(tmp_path / "o.jsonl")]
+    for bad, message in [
+        (["--device", "polaris", "--baud", "12345"], "baudrate must be one of"),
+        (["--device", "robot", "--convention", "zyx"], "unknown convention 'zyx'"),
+    ]:
+        assert record_command([*bad, *where]) == 2
+        err = capsys.readouterr().err
+        assert err.startswith("jaxcal record: error: ") and message in err
+        assert err.count("\n") == 1 and "Traceback" not in err
+    assert not (tmp_path / "o.jsonl").exists()
+
+
 def start_simulator(device: str, *extra: str) -> tuple[subprocess.Popen, str]:
     proc = subprocess.Popen(
         [sys.executable, "-m", "jaxcal.devices", "simulate", device, "--duration", "20", *extra],

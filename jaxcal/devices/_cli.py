@@ -255,8 +255,13 @@ def record_command(argv: list[str]) -> int:
     restore = _on_stop_signals(on_stop)
     t0 = time.monotonic()
     last = [t0, 0]
+    shown = [False]  # the live counter is on the screen: end its line before a message
     try:
-        session = _open_session(args)
+        try:
+            session = _open_session(args)
+        except ValueError as e:  # an option value the device does not take (--baud, --convention)
+            print(f"jaxcal record: error: {e}", file=sys.stderr)
+            return 2
         sessions.append(session)
         if stop.is_set():  # a signal before the session existed
             session.stop()
@@ -286,6 +291,7 @@ def record_command(argv: list[str]) -> int:
                         f"synced {rec.n_synced - first}   "
                     )
                     sys.stderr.flush()
+                    shown[0] = True
 
                 counts = record(
                     [session], rec, duration_s=args.duration, stop=stop, on_progress=progress
@@ -298,8 +304,8 @@ def record_command(argv: list[str]) -> int:
             file=sys.stderr,
         )
         return 0
-    except (DeviceError, OSError) as e:
-        print(f"\njaxcal record: {e}", file=sys.stderr)
+    except (DeviceError, OSError, ValueError) as e:
+        print("\n" * shown[0] + f"jaxcal record: {e}", file=sys.stderr)
         return 1
     finally:
         restore()

@@ -91,9 +91,9 @@ class PolarisTracker(Session):
         **session_options,
     ) -> None:
         if mode not in ("bx", "tx"):
-            raise ValueError("mode must be 'bx' or 'tx'")
+            raise ValueError(f"mode must be 'bx' or 'tx', got {mode!r}")
         if baudrate not in _COMM_CODE:
-            raise ValueError(f"baudrate must be one of {sorted(_COMM_CODE)}")
+            raise ValueError(f"baudrate must be one of {sorted(_COMM_CODE)}, got {baudrate}")
         super().__init__(port, baudrate=9600, **session_options)
         self.target_baudrate = baudrate
         self.mode = mode
