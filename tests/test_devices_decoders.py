@@ -369,6 +369,28 @@ def test_robot_exact_line_and_kuka_convention() -> None:
     ) == robot_line("P,42,123456,100.50,-20.25,300.00,90.00,0.00,0.00")
 
 
+def padded_line(length: int) -> bytes:
+    """A valid pose line of exactly ``length`` bytes ("$" to "\\n"), padded with leading zeros."""
+    short = robot_line("P,1,2,1.5,2,3,4,5,6")
+    return robot_line("P,1,2," + "0" * (length - len(short)) + "1.5,2,3,4,5,6")
+
+
+@pytest.mark.parametrize("chunk", [1, 7, 10_000])
+def test_robot_lines_over_512_bytes_are_dropped_however_they_arrive(chunk: int) -> None:
+    ok, long = padded_line(512), padded_line(513)
+    assert (len(ok), len(long)) == (512, 513)
+    huge_seq = robot_line("P," + "1" * 5000 + ",2,1,2,3,4,5,6")  # past int()'s 4300-digit limit
+    tail = robot_line("P,7,8,1,2,3,4,5,6")
+    data = ok + long + huge_seq + tail
+    dec = RobotStreamDecoder()
+    got = feed_all(dec, data, list(range(chunk, len(data), chunk)))  # never raises
+    assert [(r.seq, r.xyzabc) for r in got] == [
+        (1, (1.5, 2.0, 3.0, 4.0, 5.0, 6.0)),
+        (7, (1.0, 2.0, 3.0, 4.0, 5.0, 6.0)),
+    ]
+    assert dec.dropped_bytes == len(long) + len(huge_seq) and dec.checksum_errors == 0
+
+
 @FAST
 @given(
     st.floats(-179, 179),

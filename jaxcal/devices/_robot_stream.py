@@ -34,7 +34,7 @@ CONVENTIONS: dict[str, str] = {
 _LINE = re.compile(
     rb"\$(P,(\d+),(-?\d+),([^,*]+),([^,*]+),([^,*]+),([^,*]+),([^,*]+),([^,*]+))\*([0-9A-Fa-f]{2})\r?\n\Z"
 )
-_MAX_LINE = 512
+_MAX_LINE = 512  # bytes, from "$" to "\n": longer lines are dropped however they arrive
 
 
 def _rx(t: float) -> np.ndarray:
@@ -151,8 +151,9 @@ class RobotStreamDecoder:
     """Incremental decoder of the pose stream; never raises.
 
     Lines with a wrong checksum are dropped and counted in ``checksum_errors``; other bytes that
-    form no pose (noise, torn lines) are counted in ``dropped_bytes``. A ``$`` always starts a new
-    line, so a line torn by a lost byte costs only itself.
+    form no pose (noise, torn lines, lines longer than 512 bytes from ``$`` to the newline, numbers
+    that do not convert) are counted in ``dropped_bytes``. A ``$`` always starts a new line, so a
+    line torn by a lost byte costs only itself.
     """
 
     def __init__(self, convention: str = "kuka") -> None:
@@ -192,6 +193,9 @@ class RobotStreamDecoder:
                 break
             line = bytes(buf[: end + 1])
             del buf[: end + 1]
+            if len(line) > _MAX_LINE:  # arrived in one piece: the same limit as while it grows
+                self.dropped_bytes += len(line)
+                continue
             rec = self._parse(line)
             if rec is not None:
                 out.append(rec)
@@ -206,6 +210,7 @@ class RobotStreamDecoder:
             self.checksum_errors += 1
             return None
         try:
+            seq, ms = int(m.group(2)), int(m.group(3))  # ValueError past int's digit limit
             vals = tuple(float(m.group(i)) for i in range(4, 10))
         except ValueError:
             self.dropped_bytes += len(line)
@@ -213,4 +218,4 @@ class RobotStreamDecoder:
         if not all(np.isfinite(vals)):
             self.dropped_bytes += len(line)
             return None
-        return RobotPose(int(m.group(2)), int(m.group(3)), vals, self.convention)  # type: ignore[arg-type]
+        return RobotPose(seq, ms, vals, self.convention)  # type: ignore[arg-type]
