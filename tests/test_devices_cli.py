@@ -322,3 +322,16 @@ def test_record_names_why_writing_failed(capsys) -> None:
         stop_simulator(proc)
     err = capsys.readouterr().err
     assert rc == 1 and "recorder for /dev/full failed: No space left on device" in err
+
+
+def test_record_polaris_without_tools_warns_in_one_line(tmp_path, capsys) -> None:
+    proc, path = start_simulator("polaris")
+    try:
+        out = tmp_path / "cam.jsonl"
+        args = ["--device", "polaris", "--port", path, "--out", str(out), "--no-break", "--quiet"]
+        assert record_command([*args, "--duration", "1.0"]) == 0
+    finally:
+        stop_simulator(proc)
+    err = capsys.readouterr().err
+    assert f"warning: polaris on {path}: no tool is enabled" in err and "Warning" not in err
+    assert "recorded 0 polaris samples" in err and read_recording(out) == []

@@ -314,3 +314,17 @@ def test_stop_before_open_and_reopen_after_close() -> None:
         sess.close()
         with sess:  # closed sessions open afresh
             assert len(list(sess.samples(max_samples=3, duration_s=5.0))) == 3
+
+
+def test_polaris_without_tools_yields_no_empty_frames() -> None:
+    """No tool enabled: the replies carry no frame number and nothing to record. The session warns
+    once, yields nothing, polls at about the camera's rate and does not take the silence for a
+    stall (no reconnects)."""
+    with PolarisSimulator() as sim:
+        with PolarisTracker(sim.path, break_wait_s=0.0, stall_timeout_s=0.3) as sess:
+            with pytest.warns(RuntimeWarning, match="no tool is enabled") as w:
+                got = list(sess.samples(duration_s=1.0))
+            assert got == [] and sess.reconnects == 0
+            assert len([x for x in w if "no tool" in str(x.message)]) == 1
+        polls = sim.commands.count("BX")
+    assert 0 < polls < 40  # ~20 a second, not thousands

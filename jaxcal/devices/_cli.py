@@ -7,6 +7,7 @@ import signal
 import sys
 import threading
 import time
+import warnings
 from collections.abc import Callable
 
 from ._record import record
@@ -256,6 +257,12 @@ def record_command(argv: list[str]) -> int:
     t0 = time.monotonic()
     last = [t0, 0]
     shown = [False]  # the live counter is on the screen: end its line before a message
+
+    def show_warning(message, *_) -> None:  # one line, not Python's file:line and source
+        print("\n" * shown[0] + f"warning: {message}", file=sys.stderr)
+        shown[0] = False
+
+    old_show, warnings.showwarning = warnings.showwarning, show_warning
     try:
         try:
             session = _open_session(args)
@@ -309,6 +316,7 @@ def record_command(argv: list[str]) -> int:
         return 1
     finally:
         restore()
+        warnings.showwarning = old_show
 
 
 def collect_parser() -> argparse.ArgumentParser:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import os
 import time
+import warnings
 from collections.abc import Sequence
 
 from ._ndi import NDI_ERRORS, NDIDecoder, NDIFrame, NDIRecord, NDIReply
@@ -26,6 +27,7 @@ _COMM_CODE = {
     230400: "A",
 }
 _RESET_BAUDS = (9600, 115200, 921600, 230400, 57600, 38400, 19200, 14400)
+_IDLE_POLL_S = 0.05  # between polls while no tool is enabled (20 Hz, about the camera's rate)
 
 
 def _read_rom(tool: str | os.PathLike | bytes) -> tuple[bytes, str]:
@@ -64,7 +66,10 @@ class PolarisTracker(Session):
     no reply comes, ``RESET 0`` is tried at the usual baud rates. Then ``COMM`` to ``baudrate``,
     ``INIT``, per tool ``PHRQ`` and ``PVWR`` (the ROM file in 64-byte chunks), ``PINIT`` and
     ``PENA`` for the handles that ``PHSR`` reports, and ``TSTART``. Iterating polls ``BX 0001`` (or
-    ``TX 0001``) and yields each new tracker frame once; :meth:`close` sends ``TSTOP``.
+    ``TX 0001``) and yields each new tracker frame once; :meth:`close` sends ``TSTOP``. A reply
+    without any enabled tool (no ROM given and no wired tool, or all unplugged) carries no frame
+    number and nothing to record: it is not yielded, the session warns once (``RuntimeWarning``),
+    counts it as a live tracker (no stall) and polls 20 times a second until tools report again.
 
     Samples carry :class:`~jaxcal.devices.NDIFrame` records (poses of the tools in the tracker
     frame, mm), ``frame`` the tracker's frame number and ``t`` the host receive time. :attr:`tools`
@@ -103,7 +108,9 @@ class PolarisTracker(Session):
         self._roms = [_read_rom(t) for t in tools]
         self._decoder = NDIDecoder()
         self.tools: dict[int, str] = {}
+        self._enabled: list[int] = []  # port handles enabled by the last start-up
         self._last_frame: int | None = None
+        self._warned_no_tools = False
 
     @property
     def decoder(self) -> NDIDecoder:
@@ -212,7 +219,8 @@ class PolarisTracker(Session):
                 except NDIError as e2:
                     if e2.code != 0x08:  # 08: already gone (the OKAY of an earlier try was lost)
                         raise
-        for hid in self._phsr("03"):
+        self._enabled = self._phsr("03")
+        for hid in self._enabled:
             self._okay(f"PENA {hid:02X}D")
         self._okay("TSTART ")
         self._last_frame = None
@@ -256,8 +264,28 @@ class PolarisTracker(Session):
         t = time.time()
         if not isinstance(rec, NDIFrame):
             raise DeviceError(f"NDI: tracking reply expected, got {rec!r}")
-        if rec.frame is not None and rec.frame == self._last_frame:
+        if rec.frame is None:  # no enabled tool: nothing to record, but the tracker is alive
+            self._warn_no_tools()
+            self._last_record = time.monotonic()  # not a stall: no reconnect
+            self._stop.wait(_IDLE_POLL_S)
+            return []
+        if rec.frame == self._last_frame:
             time.sleep(0.002)  # polled faster than the camera's frame rate
             return []
         self._last_frame = rec.frame
         return [Sample(t, self.device, rec.frame, rec)]
+
+    def _warn_no_tools(self) -> None:
+        if self._warned_no_tools:
+            return
+        self._warned_no_tools = True
+        what = (
+            "every tool reports DISABLED (unplugged?)"
+            if self._enabled
+            else "no tool is enabled (give tool ROMs: --tool, tools=; or plug in a wired tool)"
+        )
+        warnings.warn(
+            f"polaris on {self.link.url}: {what}; frames without tools are not recorded",
+            RuntimeWarning,
+            stacklevel=3,
+        )
