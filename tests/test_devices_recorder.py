@@ -63,6 +63,20 @@ def test_resume_cuts_torn_line(tmp_path) -> None:
     assert [(r["n"], r["data"]["i"]) for r in read_recording(path)] == [(i, i) for i in range(4)]
 
 
+@pytest.mark.parametrize("tail", [b"\n", b"\n\n\n", b"\n" * 5000 + b'{"n":3,"t'])
+def test_resume_after_empty_lines_numbers_on(tmp_path, tail: bytes) -> None:
+    path = tmp_path / "r.jsonl"
+    with Recorder(path) as rec:
+        for i in range(3):
+            rec.write(data={"i": i}, t=float(i))
+    with open(path, "ab") as f:
+        f.write(tail)  # an editor or `echo >>` added newlines (and maybe a kill tore a line)
+    with Recorder(path) as rec:
+        assert rec.n_written == 3
+        rec.write(data={"i": 3}, t=3.0)
+    assert [r["n"] for r in read_recording(path)] == [0, 1, 2, 3]
+
+
 def test_corrupt_middle_line_is_an_error(tmp_path) -> None:
     path = tmp_path / "r.jsonl"
     path.write_bytes(b'{"n":0}\nnot json\n{"n":2}\n')

@@ -17,7 +17,7 @@ __all__ = ["Recorder", "read_recording"]
 
 
 def _last_complete_line(path: str) -> tuple[int, bytes]:
-    """(byte size up to and including the last newline, that last complete line)."""
+    """(byte size up to and including the last newline, the last non-empty complete line)."""
     size = os.path.getsize(path)
     with open(path, "rb") as f:
         pos, tail = size, b""
@@ -26,13 +26,14 @@ def _last_complete_line(path: str) -> tuple[int, bytes]:
             pos -= step
             f.seek(pos)
             tail = f.read(step) + tail
-            if tail.count(b"\n") >= 2 or pos == 0:
+            end = tail.rfind(b"\n")
+            if end >= 0 and b"\n" in tail[:end].rstrip(b"\n"):  # a whole line before blank ones
                 break
     end = tail.rfind(b"\n")
     if end < 0:
         return 0, b""
-    start = tail.rfind(b"\n", 0, end) + 1
-    return size - len(tail) + end + 1, tail[start:end]
+    body = tail[:end].rstrip(b"\n")  # empty lines at the end (an editor, `echo >>`) are skipped
+    return size - len(tail) + end + 1, body[body.rfind(b"\n") + 1 :]
 
 
 def _fsync(fd: int) -> None:
