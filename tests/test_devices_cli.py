@@ -335,3 +335,19 @@ def test_record_polaris_without_tools_warns_in_one_line(tmp_path, capsys) -> Non
     err = capsys.readouterr().err
     assert f"warning: polaris on {path}: no tool is enabled" in err and "Warning" not in err
     assert "recorded 0 polaris samples" in err and read_recording(out) == []
+
+
+def test_stall_timeout_option(tmp_path, capsys) -> None:
+    """--stall-timeout reaches the session (a robot streaming every 2.5 s would otherwise be
+    reconnected before each sample); it must be a positive number of seconds."""
+    from jaxcal.devices._cli import _open_session, record_parser
+
+    where = ["--port", str(tmp_path / "x"), "--out", str(tmp_path / "o.jsonl")]
+    for device in ("robot", "ild1700", "polaris"):
+        args = record_parser().parse_args(["--device", device, *where, "--stall-timeout", "7.5"])
+        assert _open_session(args).stall_timeout_s == 7.5
+    args = record_parser().parse_args(["--device", "robot", *where])
+    assert _open_session(args).stall_timeout_s == 2.0
+    for bad in ("0", "-1", "nan", "soon"):
+        assert record_command(["--device", "robot", *where, "--stall-timeout", bad]) == 2
+        assert "--stall-timeout" in capsys.readouterr().err

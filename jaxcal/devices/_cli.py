@@ -169,6 +169,17 @@ def simulate_command(argv: list[str]) -> int:
     return 0
 
 
+def _seconds(text: str) -> float:
+    """A positive number of seconds (argparse type)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number of seconds: {text!r}") from None
+    if not value > 0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"must be a positive number of seconds, got {text}")
+    return value
+
+
 def record_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="jaxcal record",
@@ -214,6 +225,14 @@ def record_parser() -> argparse.ArgumentParser:
         help="how long to wait for the port to appear at start-up, or for an unplugged device to "
         "come back",
     )
+    p.add_argument(
+        "--stall-timeout",
+        type=_seconds,
+        default=2.0,
+        metavar="SECONDS",
+        help="reconnect when no sample arrives for this long (default: %(default)s); set it above "
+        "the device's sample period for streams slower than one sample per 2 s",
+    )
     p.add_argument("--quiet", action="store_true", help="no live counter")
     return p
 
@@ -223,7 +242,7 @@ def _open_session(args: argparse.Namespace):
     from ._polaris_session import PolarisTracker
     from ._robot_session import RobotPoseStream
 
-    baud = {"reconnect_timeout_s": args.reconnect_timeout}
+    baud = {"reconnect_timeout_s": args.reconnect_timeout, "stall_timeout_s": args.stall_timeout}
     if args.baud is not None:
         baud["baudrate"] = args.baud
     if args.device == "ild1700":

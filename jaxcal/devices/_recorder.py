@@ -48,11 +48,11 @@ class Recorder:
     """Append samples to ``path``, one JSON object per line, syncing to disk in batches.
 
     Each line is ``{"n": index, "t": host receive time (s, Unix epoch), "device": name,
-    "frame": device frame counter or null, "data": record}``. Lines are handed to the OS and
-    ``fsync``-ed at least every ``sync_interval_s`` seconds (by a background thread, so a slow disk
-    never stalls the reader) and on :meth:`close`; a killed process loses at most the batch not yet
-    synced. Reopening an existing file resumes it: a torn last line (a kill during a write) is cut
-    off and numbering continues.
+    "frame": device frame counter or null, "data": record}``. :meth:`write` only queues a line; a
+    background thread writes the queued lines and ``fsync``-s them every ``sync_interval_s / 2``
+    seconds (so a slow disk never stalls the reader), and :meth:`close` the rest; a killed process
+    loses at most the batch not yet synced. Reopening an existing file resumes it: a torn last line
+    (a kill during a write) is cut off, empty lines at the end are skipped and numbering continues.
 
     Args:
         path: the ``.jsonl`` file, created if missing.
