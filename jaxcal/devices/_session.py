@@ -87,10 +87,11 @@ class Session:
             self.link.close()
             raise
         except (OSError, serial.SerialException, DeviceError) as e:
-            if not self.reconnect or self._stop.is_set():
+            if self._stop.is_set():  # stop() during the start-up
                 self.link.close()
-                if self._stop.is_set():
-                    return self
+                return self
+            if not self.reconnect:
+                self.link.close()
                 raise
             self._recover(e, count=False)
         except BaseException:
@@ -184,13 +185,13 @@ class Session:
                 if time.monotonic() > deadline:
                     opened = self.link.port is not None
                     self.link.close()
-                    within = f"within {self.reconnect_timeout_s} s"
+                    within, url = f"within {self.reconnect_timeout_s} s", self.link.url
                     if count:
                         msg = f"{self.device}: lost and not back {within} ({error})"
                     elif not opened:  # never there (a wrong path, a device not plugged in)
-                        msg = f"{self.device}: could not open {self.link.url} {within} ({e})"
+                        msg = f"{self.device}: could not open {url} {within} ({e})"
                     else:
-                        msg = f"{self.device}: no start-up on {self.link.url} {within} ({e})"
+                        msg = f"{self.device}: {url} opened but did not start {within} ({e})"
                     raise DeviceError(msg) from e
                 self._stop.wait(0.1)
         self.link.close()
