@@ -10,6 +10,7 @@ import sys
 import time
 
 import numpy as np
+import pytest
 
 from jaxcal.devices import read_recording
 from jaxcal.devices._cli import record_command, simulate_command
@@ -22,6 +23,19 @@ def test_help_and_usage_errors(capsys) -> None:
     assert "jaxcal record" in capsys.readouterr().out
     assert record_command(["--device", "laser"]) == 2
     assert simulate_command(["toaster"]) == 2
+
+
+def test_bad_option_values_are_one_line_usage_errors(tmp_path, capsys) -> None:
+    where = ["--port", str(tmp_path / "nothere"), "--out", str(tmp_path / "o.jsonl")]
+    for bad, message in [
+        (["--device", "polaris", "--baud", "12345"], "baudrate must be one of"),
+        (["--device", "robot", "--convention", "zyx"], "unknown convention 'zyx'"),
+    ]:
+        assert record_command([*bad, *where]) == 2
+        err = capsys.readouterr().err
+        assert err.startswith("jaxcal record: error: ") and message in err
+        assert err.count("\n") == 1 and "Traceback" not in err
+    assert not (tmp_path / "o.jsonl").exists()
 
 
 def start_simulator(device: str, *extra: str) -> tuple[subprocess.Popen, str]:
@@ -234,3 +248,106 @@ def test_collect_command(tmp_path, capsys) -> None:
         )
         == 1
     )
+
+
+def test_record_refuses_a_port_in_use(tmp_path, capsys) -> None:
+    from jaxcal.devices import SerialLink
+
+    proc, path = start_simulator("robot")
+    try:
+        other = SerialLink(path, 115200)
+        other.open()  # another recorder has the port
+        try:
+            t0 = time.monotonic()
+            out = tmp_path / "b.jsonl"
+            rc = record_command(["--device", "robot", "--port", path, "--out", str(out), "--quiet"])
+            assert rc == 1 and time.monotonic() - t0 < 5
+            err = capsys.readouterr().err
+            assert "in use by another program" in err and "Traceback" not in err
+            assert not out.exists()
+        finally:
+            other.close()
+    finally:
+        stop_simulator(proc)
+
+
+def wait_for_stop_handlers(pid: int, timeout_s: float = 20.0) -> None:
+    """Until the process catches SIGTERM (``record`` installs its SIGINT/SIGTERM handlers together),
+    read from /proc so that no sleep races the start-up."""
+    status = f"/proc/{pid}/status"
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        with open(status) as f:
+            caught = next(int(line.split()[1], 16) for line in f if line.startswith("SigCgt:"))
+        if caught & (1 << (signal.SIGTERM - 1)):
+            return
+        time.sleep(0.01)
+    raise AssertionError("record did not install its signal handlers")
+
+
+@pytest.mark.skipif(not os.path.exists("/proc/self/status"), reason="needs /proc")
+def test_record_stops_on_sigint_while_waiting_for_the_port(tmp_path) -> None:
+    out = tmp_path / "rec.jsonl"
+    args = ["--device", "robot", "--port", str(tmp_path / "nothere"), "--out", str(out)]
+    rec = subprocess.Popen(
+        [sys.executable, "-m", "jaxcal.devices", "record", *args, "--reconnect-timeout", "60"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        wait_for_stop_handlers(rec.pid)
+        t0 = time.monotonic()
+        rec.send_signal(signal.SIGINT)
+        assert rec.wait(timeout=10) == 1
+        assert time.monotonic() - t0 < 3.0
+        err = rec.stderr.read()
+    finally:
+        rec.kill()
+        rec.wait()
+        rec.stdout.close()
+        rec.stderr.close()
+    assert "stopped before robot" in err and "nothing recorded" in err
+    assert "lost" not in err and "Traceback" not in err and not out.exists()
+
+
+@pytest.mark.skipif(not os.path.exists("/dev/full"), reason="needs /dev/full")
+def test_record_names_why_writing_failed(capsys) -> None:
+    proc, path = start_simulator("robot", "--rate", "200")
+    try:
+        rc = record_command(
+            ["--device", "robot", "--port", path, "--out", "/dev/full", "--duration", "5"]
+        )
+    finally:
+        stop_simulator(proc)
+    err = capsys.readouterr().err
+    assert rc == 1 and "recorder for /dev/full failed: No space left on device" in err
+
+
+def test_record_polaris_without_tools_warns_in_one_line(tmp_path, capsys) -> None:
+    proc, path = start_simulator("polaris")
+    try:
+        out = tmp_path / "cam.jsonl"
+        args = ["--device", "polaris", "--port", path, "--out", str(out), "--no-break", "--quiet"]
+        assert record_command([*args, "--duration", "1.0"]) == 0
+    finally:
+        stop_simulator(proc)
+    err = capsys.readouterr().err
+    assert f"warning: polaris on {path}: no tool is enabled" in err and "Warning" not in err
+    assert "recorded 0 polaris samples" in err and read_recording(out) == []
+
+
+def test_stall_timeout_option(tmp_path, capsys) -> None:
+    """--stall-timeout reaches the session (a robot streaming every 2.5 s would otherwise be
+    reconnected before each sample); it must be a positive number of seconds."""
+    from jaxcal.devices._cli import _open_session, record_parser
+
+    where = ["--port", str(tmp_path / "x"), "--out", str(tmp_path / "o.jsonl")]
+    for device in ("robot", "ild1700", "polaris"):
+        args = record_parser().parse_args(["--device", device, *where, "--stall-timeout", "7.5"])
+        assert _open_session(args).stall_timeout_s == 7.5
+    args = record_parser().parse_args(["--device", "robot", *where])
+    assert _open_session(args).stall_timeout_s == 2.0
+    for bad in ("0", "-1", "nan", "soon"):
+        assert record_command(["--device", "robot", *where, "--stall-timeout", bad]) == 2
+        assert "--stall-timeout" in capsys.readouterr().err

@@ -5,7 +5,10 @@ through, nothing lost while connected)."""
 
 from __future__ import annotations
 
+import os
+import threading
 import time
+import tty
 
 import numpy as np
 import pytest
@@ -15,7 +18,9 @@ from jaxcal.devices import (
     DeviceError,
     NDIError,
     PolarisTracker,
+    PortBusyError,
     RobotPoseStream,
+    SerialLink,
     encode_robot_pose,
 )
 from jaxcal.devices.sim import Faults, ILD1700Simulator, PolarisSimulator, RobotSimulator
@@ -240,3 +245,86 @@ def test_ild1700_receive_only_cable_falls_back_to_listening() -> None:
     with ILD1700Simulator(rate_hz=1000.0) as sim:  # a wired sensor still answers: no fallback
         with ILD1700(sim.path, 50.0) as sess:
             assert sess.info["serial_number"] == 1700123 and not sess.listen_only
+
+
+def test_port_is_locked_while_open_and_after_a_reconnect() -> None:
+    """A second program on the same port is refused at once (not waited for like a missing port);
+    the lock is released on close and taken again by a reconnect."""
+    faults = Faults(disconnect_after_s=0.5, reconnect_delay_s=0.2)
+    with RobotSimulator(faults) as sim:
+        with RobotPoseStream(sim.path, reconnect_timeout_s=5.0) as sess:
+            t0 = time.monotonic()
+            with pytest.raises(PortBusyError, match="in use by another program"):
+                RobotPoseStream(sim.path, reconnect_timeout_s=5.0).open()
+            assert time.monotonic() - t0 < 1.0
+            until_reconnected(sess, after=5)
+            assert sess.reconnects == 1
+            with pytest.raises(PortBusyError):
+                SerialLink(sim.path, 115200).open()
+        link = SerialLink(sim.path, 115200)
+        link.open()  # closed: free again
+        link.close()
+
+
+def test_stop_ends_the_wait_for_a_missing_port(tmp_path) -> None:
+    """stop() from another thread ends open()'s wait for a port that is not there promptly (not
+    after reconnect_timeout_s); a port that never appears is 'could not open', not 'lost'."""
+    sess = RobotPoseStream(str(tmp_path / "nothere"), reconnect_timeout_s=30.0)
+    timer = threading.Timer(0.2, sess.stop)
+    t0 = time.monotonic()
+    timer.start()
+    try:
+        sess.open()
+    finally:
+        timer.cancel()
+    assert time.monotonic() - t0 < 2.0
+    assert sess.link.port is None and list(sess.samples()) == []
+    sess.close()
+    with pytest.raises(DeviceError, match="could not open .*nothere within 0.3 s") as e:
+        RobotPoseStream(str(tmp_path / "nothere"), reconnect_timeout_s=0.3).open()
+    assert "lost" not in str(e.value)
+
+
+def test_stop_ends_a_start_up_handshake() -> None:
+    """A tracker that never answers: stop() during the reset/handshake returns from open() at once
+    instead of after the break wait, the reset at every baud rate and the reconnect timeout."""
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    try:
+        sess = PolarisTracker(os.ttyname(slave), break_wait_s=3.0, reconnect_timeout_s=30.0)
+        timer = threading.Timer(0.3, sess.stop)
+        t0 = time.monotonic()
+        timer.start()
+        try:
+            with sess:
+                assert sess.link.port is None
+        finally:
+            timer.cancel()
+        assert time.monotonic() - t0 < 2.0
+    finally:
+        os.close(master)
+        os.close(slave)
+
+
+def test_stop_before_open_and_reopen_after_close() -> None:
+    with RobotSimulator(rate_hz=200.0) as sim:
+        sess = RobotPoseStream(sim.path)
+        sess.stop()  # e.g. Ctrl-C before the recorder got to open the port
+        assert sess.open().link.port is None
+        sess.close()
+        with sess:  # closed sessions open afresh
+            assert len(list(sess.samples(max_samples=3, duration_s=5.0))) == 3
+
+
+def test_polaris_without_tools_yields_no_empty_frames() -> None:
+    """No tool enabled: the replies carry no frame number and nothing to record. The session warns
+    once, yields nothing, polls at about the camera's rate and does not take the silence for a
+    stall (no reconnects)."""
+    with PolarisSimulator() as sim:
+        with PolarisTracker(sim.path, break_wait_s=0.0, stall_timeout_s=0.3) as sess:
+            with pytest.warns(RuntimeWarning, match="no tool is enabled") as w:
+                got = list(sess.samples(duration_s=1.0))
+            assert got == [] and sess.reconnects == 0
+            assert len([x for x in w if "no tool" in str(x.message)]) == 1
+        polls = sim.commands.count("BX")
+    assert 0 < polls < 40  # ~20 a second, not thousands

@@ -7,6 +7,7 @@ import signal
 import sys
 import threading
 import time
+import warnings
 from collections.abc import Callable
 
 from ._record import record
@@ -168,6 +169,17 @@ def simulate_command(argv: list[str]) -> int:
     return 0
 
 
+def _seconds(text: str) -> float:
+    """A positive number of seconds (argparse type)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number of seconds: {text!r}") from None
+    if not value > 0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"must be a positive number of seconds, got {text}")
+    return value
+
+
 def record_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="jaxcal record",
@@ -210,7 +222,16 @@ def record_parser() -> argparse.ArgumentParser:
         type=float,
         default=10.0,
         metavar="SECONDS",
-        help="how long to wait for an unplugged device to come back",
+        help="how long to wait for the port to appear at start-up, or for an unplugged device to "
+        "come back",
+    )
+    p.add_argument(
+        "--stall-timeout",
+        type=_seconds,
+        default=2.0,
+        metavar="SECONDS",
+        help="reconnect when no sample arrives for this long (default: %(default)s); set it above "
+        "the device's sample period for streams slower than one sample per 2 s",
     )
     p.add_argument("--quiet", action="store_true", help="no live counter")
     return p
@@ -221,7 +242,7 @@ def _open_session(args: argparse.Namespace):
     from ._polaris_session import PolarisTracker
     from ._robot_session import RobotPoseStream
 
-    baud = {"reconnect_timeout_s": args.reconnect_timeout}
+    baud = {"reconnect_timeout_s": args.reconnect_timeout, "stall_timeout_s": args.stall_timeout}
     if args.baud is not None:
         baud["baudrate"] = args.baud
     if args.device == "ild1700":
@@ -244,33 +265,63 @@ def record_command(argv: list[str]) -> int:
     if isinstance(args, int):
         return args
     stop = threading.Event()
-    restore = _on_stop_signals(stop.set)
+    sessions: list = []
+
+    def on_stop() -> None:  # Ctrl-C / SIGTERM: also ends a start-up or a wait for the port
+        stop.set()
+        for s in sessions:
+            s.stop()
+
+    restore = _on_stop_signals(on_stop)
     t0 = time.monotonic()
     last = [t0, 0]
+    shown = [False]  # the live counter is on the screen: end its line before a message
+
+    def show_warning(message, *_) -> None:  # one line, not Python's file:line and source
+        print("\n" * shown[0] + f"warning: {message}", file=sys.stderr)
+        shown[0] = False
+
+    old_show, warnings.showwarning = warnings.showwarning, show_warning
     try:
-        session = _open_session(args)
-        with session, Recorder(args.out) as rec:
-            first = rec.n_written
-
-            def progress(counts: dict[str, int]) -> None:
-                if args.quiet:
-                    return
-                now, n = time.monotonic(), counts[args.device]
-                rate = (n - last[1]) / max(now - last[0], 1e-9)
-                last[0], last[1] = now, n
-                dec = session.decoder
-                dropped = getattr(dec, "dropped_bytes", 0)
-                bad = getattr(dec, "crc_errors", getattr(dec, "checksum_errors", 0))
-                sys.stderr.write(
-                    f"\r{args.device}: {n} samples  {rate:7.1f}/s  bad checksums {bad}  "
-                    f"dropped bytes {dropped}  reconnects {session.reconnects}  "
-                    f"synced {rec.n_synced - first}   "
+        try:
+            session = _open_session(args)
+        except ValueError as e:  # an option value the device does not take (--baud, --convention)
+            print(f"jaxcal record: error: {e}", file=sys.stderr)
+            return 2
+        sessions.append(session)
+        if stop.is_set():  # a signal before the session existed
+            session.stop()
+        with session:
+            if stop.is_set():
+                print(
+                    f"jaxcal record: stopped before {args.device} on {args.port} was ready; "
+                    "nothing recorded",
+                    file=sys.stderr,
                 )
-                sys.stderr.flush()
+                return 1
+            with Recorder(args.out) as rec:
+                first = rec.n_written
 
-            counts = record(
-                [session], rec, duration_s=args.duration, stop=stop, on_progress=progress
-            )
+                def progress(counts: dict[str, int]) -> None:
+                    if args.quiet:
+                        return
+                    now, n = time.monotonic(), counts[args.device]
+                    rate = (n - last[1]) / max(now - last[0], 1e-9)
+                    last[0], last[1] = now, n
+                    dec = session.decoder
+                    dropped = getattr(dec, "dropped_bytes", 0)
+                    bad = getattr(dec, "crc_errors", getattr(dec, "checksum_errors", 0))
+                    sys.stderr.write(
+                        f"\r{args.device}: {n} samples  {rate:7.1f}/s  bad checksums {bad}  "
+                        f"dropped bytes {dropped}  reconnects {session.reconnects}  "
+                        f"synced {rec.n_synced - first}   "
+                    )
+                    sys.stderr.flush()
+                    shown[0] = True
+
+                counts = record(
+                    [session], rec, duration_s=args.duration, stop=stop, on_progress=progress
+                )
         if not args.quiet:
             sys.stderr.write("\n")
         print(
@@ -279,11 +330,12 @@ def record_command(argv: list[str]) -> int:
             file=sys.stderr,
         )
         return 0
-    except (DeviceError, OSError) as e:
-        print(f"\njaxcal record: {e}", file=sys.stderr)
+    except (DeviceError, OSError, ValueError) as e:
+        print("\n" * shown[0] + f"jaxcal record: {e}", file=sys.stderr)
         return 1
     finally:
         restore()
+        warnings.showwarning = old_show
 
 
 def collect_parser() -> argparse.ArgumentParser:

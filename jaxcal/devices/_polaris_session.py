@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import os
 import time
+import warnings
 from collections.abc import Sequence
 
 from ._ndi import NDI_ERRORS, NDIDecoder, NDIFrame, NDIRecord, NDIReply
@@ -26,6 +27,7 @@ _COMM_CODE = {
     230400: "A",
 }
 _RESET_BAUDS = (9600, 115200, 921600, 230400, 57600, 38400, 19200, 14400)
+_IDLE_POLL_S = 0.05  # between polls while no tool is enabled (20 Hz, about the camera's rate)
 
 
 def _read_rom(tool: str | os.PathLike | bytes) -> tuple[bytes, str]:
@@ -64,7 +66,10 @@ class PolarisTracker(Session):
     no reply comes, ``RESET 0`` is tried at the usual baud rates. Then ``COMM`` to ``baudrate``,
     ``INIT``, per tool ``PHRQ`` and ``PVWR`` (the ROM file in 64-byte chunks), ``PINIT`` and
     ``PENA`` for the handles that ``PHSR`` reports, and ``TSTART``. Iterating polls ``BX 0001`` (or
-    ``TX 0001``) and yields each new tracker frame once; :meth:`close` sends ``TSTOP``.
+    ``TX 0001``) and yields each new tracker frame once; :meth:`close` sends ``TSTOP``. A reply
+    without any enabled tool (no ROM given and no wired tool, or all unplugged) carries no frame
+    number and nothing to record: it is not yielded, the session warns once (``RuntimeWarning``),
+    counts it as a live tracker (no stall) and polls 20 times a second until tools report again.
 
     Samples carry :class:`~jaxcal.devices.NDIFrame` records (poses of the tools in the tracker
     frame, mm), ``frame`` the tracker's frame number and ``t`` the host receive time. :attr:`tools`
@@ -91,9 +96,9 @@ class PolarisTracker(Session):
         **session_options,
     ) -> None:
         if mode not in ("bx", "tx"):
-            raise ValueError("mode must be 'bx' or 'tx'")
+            raise ValueError(f"mode must be 'bx' or 'tx', got {mode!r}")
         if baudrate not in _COMM_CODE:
-            raise ValueError(f"baudrate must be one of {sorted(_COMM_CODE)}")
+            raise ValueError(f"baudrate must be one of {sorted(_COMM_CODE)}, got {baudrate}")
         super().__init__(port, baudrate=9600, **session_options)
         self.target_baudrate = baudrate
         self.mode = mode
@@ -103,7 +108,9 @@ class PolarisTracker(Session):
         self._roms = [_read_rom(t) for t in tools]
         self._decoder = NDIDecoder()
         self.tools: dict[int, str] = {}
+        self._enabled: list[int] = []  # port handles enabled by the last start-up
         self._last_frame: int | None = None
+        self._warned_no_tools = False
 
     @property
     def decoder(self) -> NDIDecoder:
@@ -114,7 +121,7 @@ class PolarisTracker(Session):
     def _await(self, timeout_s: float) -> NDIRecord | None:
         end = time.monotonic() + timeout_s
         crc0 = self._decoder.crc_errors
-        while time.monotonic() < end:
+        while time.monotonic() < end and not self._interrupted():
             recs = self._decoder.feed(self.link.read())
             if recs:
                 return recs[-1]
@@ -128,6 +135,8 @@ class PolarisTracker(Session):
         """Send one command (no CRC form, ``NAME args``) and return its reply; ``ERRORxx`` raises
         :class:`NDIError`, silence or damaged replies are retried ``retries`` times."""
         for _ in range((self.retries if retries is None else retries) + 1):
+            if self._interrupted():  # stop(): give up at once (close() still waits for TSTOP)
+                break
             self.link.reset_input()  # a late reply to an earlier try must not answer this one
             self._decoder.reset()
             self.link.write(text.encode("ascii") + b"\r")
@@ -168,6 +177,8 @@ class PolarisTracker(Session):
             [9600] + [last] * (last != 9600) + [b for b in _RESET_BAUDS if b not in (9600, last)]
         )
         for baud in bauds:  # no break on this line (e.g. a pty): reset by command
+            if self._interrupted():
+                break
             self.link.set_baudrate(baud)
             self.link.flush_input()
             self.link.write(b"RESET 0\r")
@@ -208,7 +219,8 @@ class PolarisTracker(Session):
                 except NDIError as e2:
                     if e2.code != 0x08:  # 08: already gone (the OKAY of an earlier try was lost)
                         raise
-        for hid in self._phsr("03"):
+        self._enabled = self._phsr("03")
+        for hid in self._enabled:
             self._okay(f"PENA {hid:02X}D")
         self._okay("TSTART ")
         self._last_frame = None
@@ -252,8 +264,28 @@ class PolarisTracker(Session):
         t = time.time()
         if not isinstance(rec, NDIFrame):
             raise DeviceError(f"NDI: tracking reply expected, got {rec!r}")
-        if rec.frame is not None and rec.frame == self._last_frame:
+        if rec.frame is None:  # no enabled tool: nothing to record, but the tracker is alive
+            self._warn_no_tools()
+            self._last_record = time.monotonic()  # not a stall: no reconnect
+            self._stop.wait(_IDLE_POLL_S)
+            return []
+        if rec.frame == self._last_frame:
             time.sleep(0.002)  # polled faster than the camera's frame rate
             return []
         self._last_frame = rec.frame
         return [Sample(t, self.device, rec.frame, rec)]
+
+    def _warn_no_tools(self) -> None:
+        if self._warned_no_tools:
+            return
+        self._warned_no_tools = True
+        what = (
+            "every tool reports DISABLED (unplugged?)"
+            if self._enabled
+            else "no tool is enabled (give tool ROMs: --tool, tools=; or plug in a wired tool)"
+        )
+        warnings.warn(
+            f"polaris on {self.link.url}: {what}; frames without tools are not recorded",
+            RuntimeWarning,
+            stacklevel=3,
+        )

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+import errno
 import json
 import os
 import threading
@@ -15,7 +17,7 @@ __all__ = ["Recorder", "read_recording"]
 
 
 def _last_complete_line(path: str) -> tuple[int, bytes]:
-    """(byte size up to and including the last newline, that last complete line)."""
+    """(byte size up to and including the last newline, the last non-empty complete line)."""
     size = os.path.getsize(path)
     with open(path, "rb") as f:
         pos, tail = size, b""
@@ -24,24 +26,33 @@ def _last_complete_line(path: str) -> tuple[int, bytes]:
             pos -= step
             f.seek(pos)
             tail = f.read(step) + tail
-            if tail.count(b"\n") >= 2 or pos == 0:
+            end = tail.rfind(b"\n")
+            if end >= 0 and b"\n" in tail[:end].rstrip(b"\n"):  # a whole line before blank ones
                 break
     end = tail.rfind(b"\n")
     if end < 0:
         return 0, b""
-    start = tail.rfind(b"\n", 0, end) + 1
-    return size - len(tail) + end + 1, tail[start:end]
+    body = tail[:end].rstrip(b"\n")  # empty lines at the end (an editor, `echo >>`) are skipped
+    return size - len(tail) + end + 1, body[body.rfind(b"\n") + 1 :]
+
+
+def _fsync(fd: int) -> None:
+    try:
+        os.fsync(fd)
+    except OSError as e:
+        if e.errno != errno.EINVAL:  # EINVAL: a file that cannot be synced (a pipe, /dev/null)
+            raise
 
 
 class Recorder:
     """Append samples to ``path``, one JSON object per line, syncing to disk in batches.
 
     Each line is ``{"n": index, "t": host receive time (s, Unix epoch), "device": name,
-    "frame": device frame counter or null, "data": record}``. Lines are handed to the OS and
-    ``fsync``-ed at least every ``sync_interval_s`` seconds (by a background thread, so a slow disk
-    never stalls the reader) and on :meth:`close`; a killed process loses at most the batch not yet
-    synced. Reopening an existing file resumes it: a torn last line (a kill during a write) is cut
-    off and numbering continues.
+    "frame": device frame counter or null, "data": record}``. :meth:`write` only queues a line; a
+    background thread writes the queued lines and ``fsync``-s them every ``sync_interval_s / 2``
+    seconds (so a slow disk never stalls the reader), and :meth:`close` the rest; a killed process
+    loses at most the batch not yet synced. Reopening an existing file resumes it: a torn last line
+    (a kill during a write) is cut off, empty lines at the end are skipped and numbering continues.
 
     Args:
         path: the ``.jsonl`` file, created if missing.
@@ -64,7 +75,8 @@ class Recorder:
         # could each take a batch and write the later one first, reordering the file.
         self._sync_lock = threading.Lock()
         self._pending: list[bytes] = []
-        self._error: BaseException | None = None
+        self._error: BaseException | None = None  # why writing failed; nothing is written after
+        self._reported = False  # the failure was raised to the caller
         self._n = 0
         if os.path.exists(self.path):
             keep, last = _last_complete_line(self.path)
@@ -113,7 +125,7 @@ class Recorder:
                 data cannot be written as JSON.
         """
         if self._error is not None:
-            raise OSError(f"recorder for {self.path} failed") from self._error
+            raise self._failure() from self._error
         if self._closed.is_set():
             raise ValueError("recorder is closed")
         if sample is not None:
@@ -155,17 +167,41 @@ class Recorder:
             self._pending.append(line.encode())
             self._n += 1
 
+    def _failure(self, report: bool = True) -> OSError:
+        """What write(), sync() and close() raise once writing failed: the file and the cause."""
+        e = self._error
+        cause = (e.strerror if isinstance(e, OSError) else None) or str(e) or type(e).__name__
+        self._reported |= report
+        return OSError(f"recorder for {self.path} failed: {cause}")
+
     def sync(self) -> None:
-        """Write the pending batch and fsync it now."""
+        """Write the pending batch and fsync it now.
+
+        Raises:
+            OSError: writing failed (a full disk), now or before; the message names the cause.
+                What reached the file is fsynced and stays readable; nothing is written after.
+        """
+        self._sync(report=True)
+
+    def _sync(self, report: bool) -> None:
         with self._sync_lock:
+            if self._error is not None:
+                raise self._failure(report) from self._error
             with self._lock:
                 batch, self._pending = self._pending, []
                 n = self._n
             if batch:
                 data = b"".join(batch)
-                while data:  # os.write may write less than asked
-                    data = data[os.write(self._fd, data) :]
-                os.fsync(self._fd)
+                try:
+                    while data:  # os.write may write less than asked
+                        data = data[os.write(self._fd, data) :]
+                    _fsync(self._fd)
+                except OSError as e:
+                    # No more writes: a later line would be glued to the torn one left behind.
+                    self._error = e
+                    with contextlib.suppress(OSError):
+                        os.fsync(self._fd)  # keep what did reach the file
+                    raise self._failure(report) from e
             self.n_synced = n
         if self._on_sync is not None and batch:
             self._on_sync(n)
@@ -173,19 +209,24 @@ class Recorder:
     def _sync_loop(self) -> None:
         while not self._closed.wait(self.sync_interval_s / 2):
             try:
-                self.sync()
-            except BaseException as e:  # surfaced by the next write()
-                self._error = e
+                self._sync(report=False)
+            except BaseException as e:  # surfaced by the next write(), sync() or close()
+                if self._error is None:
+                    self._error = e
                 return
 
     def close(self) -> None:
-        """Sync everything and close the file (idempotent)."""
+        """Sync everything and close the file (idempotent). Raises OSError like :meth:`sync` if
+        writing failed and no earlier call reported it."""
         if self._closed.is_set():
             return
         self._closed.set()
         self._thread.join()
         try:
-            self.sync()
+            if self._error is None:
+                self.sync()
+            elif not self._reported:
+                raise self._failure() from self._error
         finally:
             os.close(self._fd)
 
