@@ -192,3 +192,31 @@ def check_points(name: str, P, min_count: int = 1) -> None:
     n = np.shape(P)[-2]
     if n < min_count:
         raise ValueError(f"{name}: need at least {min_count} points, got {n}")
+
+
+def check_positive(name: str, value, *, allow_zero: bool = False) -> None:
+    """Raise unless the scalar ``value`` is finite and ``> 0`` (``>= 0`` with ``allow_zero``);
+    skipped for tracers."""
+    if is_traced(value):
+        return
+    if isinstance(value, (str, bytes, bool)) or np.ndim(value) != 0:
+        raise TypeError(f"{name} must be a number, got {value!r}")
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise TypeError(f"{name} must be a number, got {value!r}") from None
+    ok = np.isfinite(v) and (v >= 0 if allow_zero else v > 0)
+    if not ok:
+        what = "non-negative" if allow_zero else "positive"
+        raise ValueError(f"{name} must be {what} and finite, got {v:g}")
+
+
+def check_int(name: str, value, minimum: int | None = None) -> int:
+    """The integer ``value`` (a Python or numpy integer, not a bool or float), at least
+    ``minimum`` when given; otherwise a ``TypeError``/``ValueError`` naming ``name``."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise TypeError(f"{name} must be an integer, got {value!r}")
+    v = int(value)
+    if minimum is not None and v < minimum:
+        raise ValueError(f"{name} must be an integer >= {minimum}, got {v}")
+    return v

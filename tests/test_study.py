@@ -227,6 +227,28 @@ def test_select_poses_is_d_optimal_on_a_brute_force_problem():
         jc.study.select_poses(J, 11)
 
 
+@pytest.mark.parametrize(
+    "args, kwargs, match",
+    [
+        ((6,), {"ridge": -1.0}, "ridge must be positive"),
+        ((6,), {"ridge": float("nan")}, "ridge must be positive"),
+        ((6,), {"required": (2, 2)}, "duplicate"),
+        ((6,), {"required": (-1,)}, r"in \[0, 14\]"),
+        ((2,), {"required": (0, 1, 2, 3)}, "4 required indices but k = 2"),
+        ((2.5,), {}, "k must be an integer"),
+    ],
+)
+def test_select_poses_refuses_bad_arguments(args, kwargs, match):
+    J = np.random.RandomState(0).normal(size=(15, 6, 12))
+    with pytest.raises((ValueError, TypeError), match=match):
+        jc.study.select_poses(J, *args, **kwargs)
+
+
+def test_select_poses_refuses_uninformative_candidates():
+    with pytest.raises(ValueError, match="no candidate adds information"):
+        jc.study.select_poses(np.zeros((10, 6, 12)), 3)
+
+
 def test_refine_design_reaches_the_closed_form_optimum():
     # One measurement of direction (cos a, sin a) per pose: two poses are D-optimal when orthogonal.
     jac = lambda a: jnp.stack([jnp.cos(a), jnp.sin(a)], -1)  # noqa: E731  (1,) -> (1, 2)

@@ -15,6 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import _linalg as la
+from .._checks import check_int, check_positive
 from ..lie import _se3 as se3, _so3 as so3
 
 
@@ -59,31 +60,54 @@ def select_poses(
     if J.ndim != 3:
         raise ValueError(f"candidate_jacobians must be (N, m, p), got shape {J.shape}")
     n, m, p = J.shape
+    k = check_int("select_poses: k", k)
     if not 1 <= k <= n:
         raise ValueError(f"k must be between 1 and the number of candidates {n}, got {k}")
+    check_positive("select_poses: ridge", ridge)
+    exchange_passes = check_int("select_poses: exchange_passes", exchange_passes, 0)
     if not bool(jnp.all(jnp.isfinite(J))):
         raise ValueError("candidate_jacobians contain NaN or infinity")
+    req = np.asarray(required).reshape(-1)
+    if req.size and not np.issubdtype(req.dtype, np.integer):
+        raise TypeError(f"select_poses: required must be integer indices, got {list(required)!r}")
+    if req.size and (req.min() < 0 or req.max() >= n):
+        raise ValueError(
+            f"select_poses: required indices must be in [0, {n - 1}], got {req.tolist()}"
+        )
+    if len(set(req.tolist())) != req.size:
+        raise ValueError(f"select_poses: required has duplicate indices: {req.tolist()}")
+    if req.size > k:
+        raise ValueError(f"select_poses: {req.size} required indices but k = {k}")
     info = jnp.einsum("nip,niq->npq", J, J)
     scale = float(jnp.trace(info.mean(0))) / p
-    M = ridge * max(scale, 1e-300) * jnp.eye(p)
-    chosen = [int(i) for i in required]
+    if not scale > 0:
+        raise ValueError(
+            "select_poses: candidate_jacobians are all zero: no candidate adds information"
+        )
+    M = ridge * scale * jnp.eye(p)
+    chosen = [int(i) for i in req]
     for i in chosen:
         M = M + info[i]
     mask = np.zeros(n, bool)
     mask[chosen] = True
     while len(chosen) < k:
         g = np.array(_gains(M, J))
-        g[mask] = -np.inf
+        g[mask | np.isnan(g)] = -np.inf
         best = int(np.argmax(g))
+        if not np.isfinite(g[best]):
+            raise ValueError(
+                f"select_poses: no remaining candidate adds finite information after "
+                f"{len(chosen)} of k = {k} (gains not finite; check the Jacobians' scale)"
+            )
         chosen.append(best)
         mask[best] = True
         M = M + info[best]
     # Fedorov exchange: swap a chosen measurement for an unchosen one while log det improves.
-    base = ridge * max(scale, 1e-300) * jnp.eye(p)
+    base = ridge * scale * jnp.eye(p)
     exchanges = 0
     for _ in range(exchange_passes):
         improved = False
-        for pos in range(len(required), k):
+        for pos in range(req.size, k):
             out = chosen[pos]
             M_without = M - info[out]
             g = np.array(_gains(M_without, J))
