@@ -245,3 +245,10 @@ def test_input_validation(data):
         fit_pecnn(B, A, key, epochs=1, val_fraction=0.0, patience=3)
     with pytest.raises(ValueError, match="kernel_size"):
         PECNN(key, kernel_size=2)
+
+
+def test_pose_to_vector_checks_shape_and_finiteness():
+    with pytest.raises(ValueError, match=r"pose_to_vector: T: expected shape \(4, 4\)"):
+        pose_to_vector(np.eye(3))
+    with pytest.raises(ValueError, match="pose_to_vector: T: contains NaN"):
+        pose_to_vector(np.full((4, 4), np.nan))

@@ -12,16 +12,27 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Float
 
+from .._checks import check_finite, check_trailing_shape
 from ..lie import se3, so3
 
 __all__ = ["pose_to_vector", "vector_to_pose"]
 
 
 @jax.jit
-def pose_to_vector(T: Float[ArrayLike, "... 4 4"]) -> Float[Array, "... 6"]:
-    """``(..., 4, 4)`` poses to ``(..., 6)`` vectors ``[rotvec (rad), t]``."""
-    R, t = se3.to_rt(jnp.asarray(T))
+def _pose_to_vector(T):
+    R, t = se3.to_rt(T)
     return jnp.concatenate([so3.log_matrix(R), t], axis=-1)
+
+
+def pose_to_vector(T: Float[ArrayLike, "... 4 4"]) -> Float[Array, "... 6"]:
+    """``(..., 4, 4)`` poses to ``(..., 6)`` vectors ``[rotvec (rad), t]``.
+
+    Raises:
+        ValueError: for a shape other than ``(..., 4, 4)`` or NaN/infinity (concrete input only).
+    """
+    check_trailing_shape("pose_to_vector: T", T, (4, 4))
+    check_finite("pose_to_vector: T", T)  # skipped for tracers
+    return _pose_to_vector(jnp.asarray(T))
 
 
 @jax.jit
