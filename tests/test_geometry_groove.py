@@ -121,3 +121,18 @@ def test_frame_does_not_depend_on_point_order_when_origin_is_given(batch):
     flipped = jc.groove_frame(px[::-1], py[::-1], None, method="odr")
     Rz180 = np.diag([-1.0, -1.0, 1.0])
     np.testing.assert_allclose(flipped.T[:3, :3], T_CAM_TOOL[:3, :3] @ Rz180, atol=1e-9)
+
+
+def test_mean_pose_validates_its_poses():
+    reflected = np.tile(np.eye(4), (3, 1, 1))
+    reflected[0, :3, 0] *= -1
+    cases = [
+        (np.full((3, 4, 4), np.nan), "NaN"),
+        (reflected, r"\[0\]: not a rigid transform: rotation block is a reflection"),
+        (np.zeros((0, 4, 4)), "at least 1"),
+        (np.eye(4), r"\(N, 4, 4\) poses with N >= 1, got shape \(4, 4\)"),
+        (np.tile(np.eye(3), (3, 1, 1)), r"got shape \(3, 3, 3\)"),
+    ]
+    for T, match in cases:
+        with pytest.raises(ValueError, match="mean_pose: T.*" + match):
+            jc.mean_pose(T)

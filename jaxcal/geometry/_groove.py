@@ -306,11 +306,26 @@ def probe_tips(
     return se3.apply(se3.inverse(M), p)
 
 
-@partial(jax.jit, static_argnames=("iterations",))
 def mean_pose(T: Float[Array, "K 4 4"], iterations: int = 3) -> tuple[Array, Array]:
     """Mean of nearby poses (iterated right-tangent average) and the covariance of that mean
-    (sample covariance of the tangents / K, right perturbation)."""
-    T = jnp.asarray(T, jnp.float64)
+    (sample covariance of the tangents / K, right perturbation).
+
+    Raises:
+        ValueError: unless ``T`` is ``(K, 4, 4)`` with ``K >= 1`` rigid, finite poses (concrete
+            input only; a single pose must be passed as ``T[None]``).
+    """
+    if isinstance(T, (str, bytes)):
+        raise TypeError(f"mean_pose: T: expected an array of 4x4 poses, got {type(T).__name__}")
+    shape = np.shape(T)
+    if len(shape) != 3 or shape[1:] != (4, 4):
+        raise ValueError(f"mean_pose: T must be (N, 4, 4) poses with N >= 1, got shape {shape}")
+    T = _checks.rigid_poses("mean_pose: T", T, min_count=1)[0]
+    iterations = _checks.check_int("mean_pose: iterations", iterations, 0)
+    return _mean_pose(jnp.asarray(T, jnp.float64), iterations)
+
+
+@partial(jax.jit, static_argnames=("iterations",))
+def _mean_pose(T, iterations):
     M = T[0]
     for _ in range(iterations):
         M = se3.retract(M, jnp.mean(se3.local(M[None], T), axis=0))
