@@ -189,3 +189,24 @@ def test_pivot_single_axis_is_rejected():
     T1[:, :3, 3] = np.asarray(PIVOT) - R @ np.asarray(TIP)
     with pytest.raises(ValueError, match="single axis"):
         jc.pivot_calibration(T1)
+
+
+_P = np.random.RandomState(0).normal(size=(12, 3))
+_T = np.tile(np.eye(4), (12, 1, 1))
+_SIGMA_FITS = {
+    "fit_plane": lambda **kw: jc.fit_plane(_P, **kw),
+    "fit_line": lambda **kw: jc.fit_line(_P, **kw),
+    "fit_sphere": lambda **kw: jc.fit_sphere(_P, **kw),
+    "fit_cylinder": lambda **kw: jc.fit_cylinder(_P, **kw),
+    "pivot_calibration": lambda **kw: jc.pivot_calibration(_T, **kw),
+    "groove_frame": lambda **kw: jc.groove_frame(_P, _P, **kw),
+    "fit_cube_corner": lambda **kw: jc.fit_cube_corner(_P, _P, _P, **kw),
+    "calibrate_laser": lambda **kw: jc.calibrate_laser(_T, np.ones(12), **kw),
+}
+
+
+@pytest.mark.parametrize("name", sorted(_SIGMA_FITS))
+@pytest.mark.parametrize("sigma", [float("nan"), -1.0, 0.0, float("inf")])
+def test_every_fit_refuses_a_bad_sigma_before_solving(name, sigma):
+    with pytest.raises(ValueError, match=f"{name}: sigma must be positive and finite"):
+        _SIGMA_FITS[name](sigma=sigma)

@@ -200,3 +200,33 @@ def first_bad(mask) -> str:
     if mask.ndim == 0:
         return ""
     return f" (batch index {tuple(int(i) for i in np.argwhere(mask)[0])})"
+
+
+def check_sigma(fn: str, sigma, name: str = "sigma") -> None:
+    """A known noise level must be positive and finite (``None``: estimate it); eager only."""
+    if sigma is not None:
+        _checks.check_positive(f"{fn}: {name}", sigma)
+
+
+def check_rank_tol(fn: str, rank_tol) -> None:
+    """``rank_tol`` is a relative eigenvalue threshold: finite, in ``(0, 1)``; eager only."""
+    if _checks.is_traced(rank_tol):
+        return
+    _checks.check_positive(f"{fn}: rank_tol", rank_tol)
+    if not float(rank_tol) < 1.0:
+        raise ValueError(f"{fn}: rank_tol must be in (0, 1), got {float(rank_tol):g}")
+
+
+def check_direction(fn: str, name: str, v) -> None:
+    """An optional ``(3,)`` direction (hint): the shape always, finite and nonzero when concrete."""
+    if v is None:
+        return
+    if np.shape(v) != (3,):
+        raise ValueError(f"{fn}: {name} must be a (3,) direction, got shape {np.shape(v)}")
+    if _checks.is_traced(v):
+        return
+    arr = _checks.as_numpy(f"{fn}: {name}", v)
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{fn}: {name} contains NaN or infinity: {arr.tolist()}")
+    if not np.linalg.norm(arr) > 0:
+        raise ValueError(f"{fn}: {name} is the zero vector: it gives no direction")

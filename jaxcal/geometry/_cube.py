@@ -100,6 +100,7 @@ def fit_cube_corner(
         ValueError: eagerly, for bad shapes, NaN/inf, fewer than 3 points per face, collinear face
         points, (nearly) parallel faces, or faces in left-handed order.
     """
+    common.check_sigma("fit_cube_corner", sigma)
     eager = True
     for name, P in (("points_a", points_a), ("points_b", points_b), ("points_c", points_c)):
         eager = common.check_points(f"fit_cube_corner {name}", P, 3) and eager

@@ -229,6 +229,7 @@ def fit_cylinder(
     """
     if method not in ("lm", "quadric"):
         raise ValueError(f"fit_cylinder: method must be 'lm' or 'quadric', got {method!r}")
+    common.check_sigma("fit_cylinder", sigma)
     eager = common.check_points("fit_cylinder points", points, 9)
     if eager:
         lam = common.scatter_eigenvalues(points)

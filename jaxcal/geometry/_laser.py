@@ -235,6 +235,7 @@ def calibrate_laser(
     """
     if target not in ("plane", "sphere"):
         raise ValueError(f"calibrate_laser: target must be 'plane' or 'sphere', got {target!r}")
+    common.check_sigma("calibrate_laser", sigma)
     T_base_flange, correction = _checks.rigid_poses(
         "calibrate_laser T_base_flange", T_base_flange, min_count=1
     )

@@ -131,6 +131,7 @@ def fit_line(
         ValueError: eagerly, for bad shapes, NaN/inf, fewer than 3 points, or points without a
         dominant direction (all coincident, or spread in a plane as much as along a line).
     """
+    common.check_sigma("fit_line", sigma)
     eager = common.check_points("fit_line points", points, 3)
     if eager:
         lam = common.scatter_eigenvalues(points)

@@ -114,6 +114,7 @@ def pivot_calibration(
         ValueError: eagerly, for bad poses, fewer than 3 poses, or rotations about a single axis
         (the tip's and pivot's components along it trade off).
     """
+    common.check_sigma("pivot_calibration", sigma)
     T_cam_marker, correction = _checks.rigid_poses(
         "pivot_calibration T_cam_marker", T_cam_marker, min_count=3
     )

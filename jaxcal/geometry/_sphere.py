@@ -120,6 +120,7 @@ def fit_sphere(
     """
     if method not in ("lm", "kasa"):
         raise ValueError(f"fit_sphere: method must be 'lm' or 'kasa', got {method!r}")
+    common.check_sigma("fit_sphere", sigma)
     eager = common.check_points("fit_sphere points", points, 4)
     if eager:
         lam = common.scatter_eigenvalues(points)
