@@ -220,3 +220,12 @@ def check_int(name: str, value, minimum: int | None = None) -> int:
     if minimum is not None and v < minimum:
         raise ValueError(f"{name} must be an integer >= {minimum}, got {v}")
     return v
+
+
+def check_rank_tol(name: str, value) -> None:
+    """A relative rank threshold must be finite and in ``(0, 1)``; skipped for tracers."""
+    if is_traced(value):
+        return
+    check_positive(name, value)
+    if not float(value) < 1.0:
+        raise ValueError(f"{name} must be in (0, 1), got {float(value):g}")

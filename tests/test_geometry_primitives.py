@@ -210,3 +210,10 @@ _SIGMA_FITS = {
 def test_every_fit_refuses_a_bad_sigma_before_solving(name, sigma):
     with pytest.raises(ValueError, match=f"{name}: sigma must be positive and finite"):
         _SIGMA_FITS[name](sigma=sigma)
+
+
+@pytest.mark.parametrize("fit", [jc.fit_plane, jc.fit_line])
+@pytest.mark.parametrize("rank_tol", [float("nan"), 0.0, -1e-9, 1.0, 2.0])
+def test_plane_and_line_refuse_a_rank_tol_outside_zero_one(fit, rank_tol):
+    with pytest.raises(ValueError, match=f"{fit.__name__}: rank_tol must be"):
+        fit(_P, rank_tol=rank_tol)

@@ -137,3 +137,11 @@ def test_d_optimal_configurations_beat_random(ur5e):
     random_sets = [logdet(rng.choice(120, 12, replace=False)) for _ in range(20)]
     print(f"log det: D-optimal {logdet(chosen):.2f}, random median {np.median(random_sets):.2f}")
     assert logdet(chosen) > max(random_sets)
+
+
+def test_rank_tol_must_be_in_zero_one(ur5e):
+    q = np.zeros((3, 6))
+    with pytest.raises(ValueError, match="candidate_jacobians: rank_tol must be in"):
+        kinematics.candidate_jacobians(ur5e, q, rank_tol=1.0)
+    with pytest.raises(ValueError, match="calibrate_kinematics: rank_tol must be positive"):
+        kinematics.calibrate_kinematics(ur5e, q, np.tile(np.eye(4), (3, 1, 1)), rank_tol=0.0)

@@ -188,6 +188,9 @@ def test_summary_reports_degrees_and_unit(monte_carlo):
         ({"method": "bfgs"}, "method must be"),
         ({"robust": "tukey"}, "robust must be"),
         ({"noise": "guess"}, "noise must be"),
+        ({"rank_tol": float("nan")}, "rank_tol must be positive and finite"),
+        ({"rank_tol": 1.5}, r"rank_tol must be in \(0, 1\)"),
+        ({"robust": "huber", "robust_threshold": -1.0}, "robust_threshold must be positive"),
     ],
 )
 def test_bad_options_raise(kwargs, message):

@@ -210,11 +210,7 @@ def check_sigma(fn: str, sigma, name: str = "sigma") -> None:
 
 def check_rank_tol(fn: str, rank_tol) -> None:
     """``rank_tol`` is a relative eigenvalue threshold: finite, in ``(0, 1)``; eager only."""
-    if _checks.is_traced(rank_tol):
-        return
-    _checks.check_positive(f"{fn}: rank_tol", rank_tol)
-    if not float(rank_tol) < 1.0:
-        raise ValueError(f"{fn}: rank_tol must be in (0, 1), got {float(rank_tol):g}")
+    _checks.check_rank_tol(f"{fn}: rank_tol", rank_tol)
 
 
 def check_direction(fn: str, name: str, v) -> None:

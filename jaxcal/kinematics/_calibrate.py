@@ -381,6 +381,7 @@ def calibrate_kinematics(
         )
     if not identify_base and kind != "plane" and base is None:
         raise ValueError("calibrate_kinematics: identify_base=False needs base=")
+    _checks.check_rank_tol("calibrate_kinematics: rank_tol", rank_tol)
     q = jnp.asarray(q, dtype=jnp.result_type(float))
     pnames = model.parameter_names
     user_fixed = {}
@@ -711,6 +712,7 @@ def candidate_jacobians(
     """
     if kind not in ("pose", "point"):
         raise ValueError(f"candidate_jacobians: kind must be 'pose' or 'point', got {kind!r}")
+    _checks.check_rank_tol("candidate_jacobians: rank_tol", rank_tol)
     q = jnp.asarray(q, dtype=jnp.result_type(float))
     B = jnp.eye(4) if base is None else jnp.asarray(base, q.dtype)
     X = (

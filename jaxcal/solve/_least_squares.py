@@ -219,6 +219,9 @@ def least_squares(
             )
         if noise == "known":
             raise ValueError("noise_groups re-estimates the noise: it needs noise='estimate'")
+    if robust_threshold is not None:
+        _checks.check_positive("least_squares: robust_threshold", robust_threshold)
+    _checks.check_rank_tol("least_squares: rank_tol", rank_tol)
     m = int(np.prod(out_shape.shape))
     if eager and m < p:
         raise ValueError(f"{m} residuals cannot determine {p} unknowns: add measurements")
