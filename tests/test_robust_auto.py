@@ -93,6 +93,11 @@ def test_options():
         jc.hand_eye(G, C, robust="tukey")
     with pytest.raises(ValueError, match="robust must be None or one of"):
         jc.solve_axxb(G, C, robust="auto-ish")
+    for bad in (-1.0, 0.0, float("nan")):
+        with pytest.raises(ValueError, match="robust_threshold must be positive and finite"):
+            jc.solve_axxb(G, C, robust="huber", robust_threshold=bad)
+        with pytest.raises(ValueError, match="robust_threshold must be positive and finite"):
+            jc.hand_eye(G, C, robust="huber", robust_threshold=bad)
 
 
 # --------------------------------------------------------------------------------------------

@@ -501,6 +501,8 @@ def _config(
         )
     if int(ransac_iterations) < 1:
         raise ValueError(f"ransac_iterations must be positive, got {ransac_iterations}")
+    if robust_threshold is not None:
+        _checks.check_positive("robust_threshold", robust_threshold)
     if not (min_angle >= 0 and min_axis_angle >= 0):
         raise ValueError("min_angle and min_axis_angle must be non-negative (radians)")
     lm = method == "lm"
