@@ -217,3 +217,22 @@ def test_every_fit_refuses_a_bad_sigma_before_solving(name, sigma):
 def test_plane_and_line_refuse_a_rank_tol_outside_zero_one(fit, rank_tol):
     with pytest.raises(ValueError, match=f"{fit.__name__}: rank_tol must be"):
         fit(_P, rank_tol=rank_tol)
+
+
+@pytest.mark.parametrize(
+    "name, call",
+    [
+        ("fit_plane: hint", lambda h: jc.fit_plane(_P, hint=h)),
+        ("fit_line: hint", lambda h: jc.fit_line(_P, hint=h)),
+        ("fit_cylinder: hint", lambda h: jc.fit_cylinder(_P, hint=h)),
+        ("groove_frame: x_hint", lambda h: jc.groove_frame(_P, _P, x_hint=h)),
+        ("groove_frame: y_hint", lambda h: jc.groove_frame(_P, _P, y_hint=h)),
+    ],
+)
+def test_direction_hints_must_be_finite_nonzero_3_vectors(name, call):
+    with pytest.raises(ValueError, match=rf"{name} must be a \(3,\) direction, got shape \(2,\)"):
+        call([1.0, 0.0])
+    with pytest.raises(ValueError, match=f"{name} contains NaN"):
+        call([np.nan, 0.0, 1.0])
+    with pytest.raises(ValueError, match=f"{name} is the zero vector"):
+        call([0.0, 0.0, 0.0])

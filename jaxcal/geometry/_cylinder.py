@@ -230,6 +230,7 @@ def fit_cylinder(
     if method not in ("lm", "quadric"):
         raise ValueError(f"fit_cylinder: method must be 'lm' or 'quadric', got {method!r}")
     common.check_sigma("fit_cylinder", sigma)
+    common.check_direction("fit_cylinder", "hint", hint)
     eager = common.check_points("fit_cylinder points", points, 9)
     if eager:
         lam = common.scatter_eigenvalues(points)

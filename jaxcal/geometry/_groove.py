@@ -242,6 +242,8 @@ def groove_frame(
     if method not in ("svd", "odr"):
         raise ValueError(f"groove_frame: method must be 'svd' or 'odr', got {method!r}")
     common.check_sigma("groove_frame", sigma)
+    common.check_direction("groove_frame", "x_hint", x_hint)
+    common.check_direction("groove_frame", "y_hint", y_hint)
     common.check_sigma("groove_frame", origin_sigma, "origin_sigma")
     eager = common.check_points("groove_frame points_x", points_x, 3)
     eager = common.check_points("groove_frame points_y", points_y, 3) and eager

@@ -132,6 +132,7 @@ def fit_line(
         dominant direction (all coincident, or spread in a plane as much as along a line).
     """
     common.check_sigma("fit_line", sigma)
+    common.check_direction("fit_line", "hint", hint)
     common.check_rank_tol("fit_line", rank_tol)
     eager = common.check_points("fit_line points", points, 3)
     if eager:

@@ -131,6 +131,7 @@ def fit_plane(
         ValueError: eagerly, for bad shapes, NaN/inf, fewer than 3 points, or collinear points.
     """
     common.check_sigma("fit_plane", sigma)
+    common.check_direction("fit_plane", "hint", hint)
     common.check_rank_tol("fit_plane", rank_tol)
     eager = common.check_points("fit_plane points", points, 3)
     if eager:
