@@ -136,3 +136,9 @@ def test_mean_pose_validates_its_poses():
     for T, match in cases:
         with pytest.raises(ValueError, match="mean_pose: T.*" + match):
             jc.mean_pose(T)
+
+
+def test_probe_tips_names_the_pose_counts_that_disagree():
+    T = np.tile(np.eye(4), (5, 1, 1))
+    with pytest.raises(ValueError, match=r"T_cam_marker holds \(3,\) poses but T_cam_probe \(5,\)"):
+        jc.probe_tips(T, [1.0, 2.0, 3.0], T[:3])

@@ -7,6 +7,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 import jaxcal as jc
 
@@ -110,3 +111,29 @@ def test_sphere_target_exact():
     np.testing.assert_allclose(f.origin, ORIGIN, atol=1e-9)
     np.testing.assert_allclose(f.sphere_center, c, atol=1e-9)
     np.testing.assert_allclose(f.sphere_radius, rho, atol=1e-9)
+
+
+def test_bad_laser_arguments_raise_before_solving():
+    T, d = np.tile(np.eye(4), (12, 1, 1)), np.ones(12)
+    cases = [
+        ({"direction0": (0, 1)}, r"direction0 must be a \(3,\) direction"),
+        ({"direction0": (0, 0, 0)}, "direction0 is the zero vector"),
+        ({"origin0": (np.nan, 0, 0)}, "origin0: contains NaN"),
+        ({"origin0": (0, 0)}, "origin0: expected shape"),
+        ({"target": "sphere", "radius": -5.0}, "radius must be positive"),
+    ]
+    for kw, match in cases:
+        with pytest.raises(ValueError, match=match):
+            jc.calibrate_laser(T, d, **kw)
+
+
+def test_laser_points_takes_lists_and_checks_shapes():
+    T, o, u, d = np.tile(np.eye(4), (4, 1, 1)), [1.0, 2.0, 3.0], [0.0, 0.0, 1.0], [1.0, 2, 3, 4]
+    P = jc.laser_points(T.tolist(), o, u, d)
+    np.testing.assert_allclose(np.asarray(P)[:, 2], [4.0, 5, 6, 7])
+    with pytest.raises(ValueError, match=r"laser_points: distances: expected shape \(4,\)"):
+        jc.laser_points(T, o, u, d[:-1])
+    with pytest.raises(ValueError, match="laser_points: direction"):
+        jc.laser_points(T, o, u[:2], d)
+    with pytest.raises(ValueError, match="laser_points: origin: contains NaN"):
+        jc.laser_points(T, [np.nan, 0.0, 0.0], u, d)

@@ -307,6 +307,11 @@ def probe_tips(
     M = jnp.asarray(T_cam_marker, jnp.float64)
     if M.ndim == 2:
         return se3.apply(se3.inverse(M)[None] if p.ndim == 2 else se3.inverse(M), p)
+    if p.ndim > 1 and M.shape[:-2] != p.shape[:-1]:
+        raise ValueError(
+            f"probe_tips: T_cam_marker holds {M.shape[:-2]} poses but T_cam_probe "
+            f"{p.shape[:-1]}: give one marker pose, or one per probe pose"
+        )
     return se3.apply(se3.inverse(M), p)
 
 

@@ -89,14 +89,43 @@ class LaserFit(Result):
         return out
 
 
-def laser_points(T_base_flange, origin, direction, distances):
-    """Measured points in the base frame, ``T_base_flange @ (origin + d * direction)``."""
+def _laser_points(T_base_flange, origin, direction, distances):
     return se3.apply(T_base_flange, origin + distances[..., None] * direction)
+
+
+def laser_points(T_base_flange, origin, direction, distances):
+    """Measured points in the base frame, ``T_base_flange @ (origin + d * direction)``.
+
+    ``T_base_flange`` ``(..., N, 4, 4)`` and ``distances`` ``(..., N)`` (arrays or nested lists),
+    ``origin`` and ``direction`` ``(3,)`` in the flange frame.
+
+    Raises:
+        ValueError: eagerly, for mismatched shapes or NaN/infinity.
+    """
+    name = "laser_points"
+    _checks.check_trailing_shape(f"{name}: T_base_flange", T_base_flange, (4, 4))
+    _checks.check_trailing_shape(f"{name}: origin", origin, (3,))
+    _checks.check_trailing_shape(f"{name}: direction", direction, (3,))
+    if np.shape(distances) != np.shape(T_base_flange)[:-2]:
+        raise ValueError(
+            f"{name}: distances: expected shape {np.shape(T_base_flange)[:-2]} (one reading per "
+            f"pose), got {np.shape(distances)}"
+        )
+    for arg, v in (
+        ("T_base_flange", T_base_flange),
+        ("origin", origin),
+        ("direction", direction),
+        ("distances", distances),
+    ):
+        _checks.check_finite(f"{name}: {arg}", v)
+
+    T, o, u, d = (jnp.asarray(a) for a in (T_base_flange, origin, direction, distances))
+    return _laser_points(T, o, u, d)
 
 
 def _core(T, d, o0, u0, target, radius, sigma, max_steps):
     R, t = T[:, :3, :3], T[:, :3, 3]
-    P = laser_points(T, o0, u0, d)
+    P = _laser_points(T, o0, u0, d)
     eu1, eu2 = common.perp_basis(u0)
     if target == "plane":
         c, n, _ = _plane.closed_form(P)
@@ -110,7 +139,7 @@ def _core(T, d, o0, u0, target, radius, sigma, max_steps):
         ok_lin = jnp.isfinite(sol_lin).all() & (jnp.abs(jnp.sqrt(jnp.sum(ut * ut)) - 1.0) < 0.2)
         o_start = jnp.where(ok_lin, sol_lin[:3], o0)
         u_start = jnp.where(ok_lin, common.normalize(ut), u0)
-        c, n, _ = _plane.closed_form(laser_points(T, o_start, u_start, d), n)
+        c, n, _ = _plane.closed_form(_laser_points(T, o_start, u_start, d), n)
         h = jnp.dot(n, c)
         tb = (n, *common.perp_basis(n), h)
         n_target = 3
@@ -128,7 +157,7 @@ def _core(T, d, o0, u0, target, radius, sigma, max_steps):
         T_, d_ = data
         o = ob + delta[:3]
         u = common.chart_unit(u_, e1, e2, delta[3:5])
-        p = laser_points(T_, o, u, d_)
+        p = _laser_points(T_, o, u, d_)
         if target == "plane":
             n_, f1, f2, h_ = tgt
             nn = common.chart_unit(n_, f1, f2, delta[5:7])
@@ -251,6 +280,11 @@ def calibrate_laser(
             f"calibrate_laser: need at least {need + 1} readings for {need} unknowns, got {n}"
         )
     _checks.check_finite("calibrate_laser distances", distances)
+    _checks.check_trailing_shape("calibrate_laser origin0", origin0, (3,))
+    _checks.check_finite("calibrate_laser origin0", origin0)
+    common.check_direction("calibrate_laser", "direction0", direction0)
+    if radius is not None:
+        _checks.check_positive("calibrate_laser: radius", radius)
     eager = not _checks.is_traced(T_base_flange, distances)
     T = jnp.asarray(T_base_flange, jnp.float64)
     dd = jnp.asarray(distances, jnp.float64)
