@@ -245,6 +245,15 @@ def test_input_validation(data):
         fit_pecnn(B, A, key, epochs=1, val_fraction=0.0, patience=3)
     with pytest.raises(ValueError, match="kernel_size"):
         PECNN(key, kernel_size=2)
+    for lr in (float("nan"), -1.0, 0.0):
+        with pytest.raises(ValueError, match="fit_pecnn: learning_rate must be positive"):
+            fit_pecnn(B, A, key, epochs=1, learning_rate=lr)
+    with pytest.raises(TypeError, match="fit_pecnn: epochs must be an integer"):
+        fit_pecnn(B, A, key, epochs=2.5)
+    with pytest.raises(ValueError, match="fit_pecnn: epochs must be an integer >= 1"):
+        fit_pecnn(B, A, key, epochs=0)
+    with pytest.raises(TypeError, match="fit_pecnn: dtype must be a float dtype"):
+        fit_pecnn(B, A, key, epochs=1, dtype=jnp.int32)
 
 
 def test_pose_to_vector_checks_shape_and_finiteness():
@@ -252,3 +261,10 @@ def test_pose_to_vector_checks_shape_and_finiteness():
         pose_to_vector(np.eye(3))
     with pytest.raises(ValueError, match="pose_to_vector: T: contains NaN"):
         pose_to_vector(np.full((4, 4), np.nan))
+
+
+def test_predict_refuses_non_rigid_motions(data):
+    B = np.asarray(data[0][:4]).copy()
+    B[3, :3, 0] *= -1
+    with pytest.raises(ValueError, match=r"PECNN.predict: B\[3\]: not a rigid transform"):
+        PECNN(jax.random.PRNGKey(0)).predict(B)

@@ -168,6 +168,14 @@ def fit_pecnn(
     conversions stay float64). Loss: MSE of the group-normalised outputs (see
     :class:`Normalisation`).
     """
+    epochs = _checks.check_int("fit_pecnn: epochs", epochs, 1)
+    _checks.check_positive("fit_pecnn: learning_rate", learning_rate)
+    try:
+        dt = jnp.dtype(dtype)
+    except TypeError:
+        raise TypeError(f"fit_pecnn: dtype must be a float dtype, got {dtype!r}") from None
+    if not jnp.issubdtype(dt, jnp.floating):
+        raise TypeError(f"fit_pecnn: dtype must be a float dtype (e.g. float32), got {dt}")
     xb = _as_vectors("B", B)
     ya = _as_vectors("A", A)
     if xb.shape[0] != ya.shape[0]:

@@ -194,8 +194,7 @@ class PECNN(eqx.Module):
     def predict(self, B: Float[ArrayLike, "... 4 4"]) -> Float[Array, "... 4 4"]:
         """Predicted robot motions ``A`` for camera motions ``B`` (``(..., 4, 4)``, same convention
         as the training pairs)."""
-        _checks.check_trailing_shape("B", B, (4, 4))
-        _checks.check_finite("B", B)
+        _checks.check_poses("PECNN.predict: B", B)
         return _predict(self, jnp.asarray(B, jnp.float64))
 
 
@@ -224,8 +223,7 @@ class PECNNEnsemble(eqx.Module):
         """Ensemble-mean robot motions for camera motions ``B`` (``(..., 4, 4)``); with
         ``return_spread`` also the members' sd of the 6-vector ``[rotvec (rad), t]`` (``(...,
         6)``)."""
-        _checks.check_trailing_shape("B", B, (4, 4))
-        _checks.check_finite("B", B)
+        _checks.check_poses("PECNNEnsemble.predict: B", B)
         mean, spread = _predict_ensemble(self, jnp.asarray(B, jnp.float64))
         return (mean, spread) if return_spread else mean
 
