@@ -145,3 +145,10 @@ def test_gradient_through_the_solution():
     h = 1e-3
     fd = (f(c.B + h * d) - f(c.B - h * d)) / (2 * h)
     np.testing.assert_allclose(float(jnp.sum(g * d)), float(fd), rtol=1e-5, atol=1e-8)
+
+
+def test_bad_options_are_refused_before_solving():
+    c = cell(3)
+    for steps in (0, -1):
+        with pytest.raises(ValueError, match="solve_axbycz: max_steps must be an integer >= 1"):
+            jc.solve_axbycz(c.A, c.B, c.C, max_steps=steps)

@@ -176,6 +176,11 @@ def test_input_validation():
         jc.solve_axyb(A, B, init="park")
     with pytest.raises(ValueError, match="setup"):
         jc.robot_world_hand_eye(A, B, setup="eye_on_base")
+    for steps in (0, -1):
+        with pytest.raises(ValueError, match="solve_axyb: max_steps must be an integer >= 1"):
+            jc.solve_axyb(A, B, max_steps=steps)
+        with pytest.raises(ValueError, match="robot_world_hand_eye: max_steps must be"):
+            jc.robot_world_hand_eye(A, B, max_steps=steps)
 
 
 def test_batch_matches_single_calls():

@@ -392,3 +392,8 @@ def test_covariance_rule_values_and_derivatives_match_the_matrix_inverse():
     _, std_def, rank_def, cond_def = covariance_from_information(jnp.asarray(B), 2.0)
     assert int(rank_def) == 5 and np.isinf(float(std_def[5])) and np.isinf(float(cond_def))
     assert np.all(np.isfinite(np.asarray(std_def[:5])))
+
+
+def test_negative_max_steps_is_refused():
+    with pytest.raises(ValueError, match="least_squares: max_steps must be an integer >= 0"):
+        solve_points(measure(jax.random.PRNGKey(0)), max_steps=-1)

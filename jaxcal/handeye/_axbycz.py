@@ -164,7 +164,7 @@ def solve_axbycz(
             without it both are estimated from the residuals.
         still_tol: two poses count as the same robot pose (a robot held still) when their rotation
             entries and their translations relative to the largest translation agree within this.
-        max_steps: optimiser steps per stage. ``unit``: length unit for reports.
+        max_steps: optimiser steps per stage (>= 1). ``unit``: length unit for reports.
 
     Returns:
         :class:`CalibrationResult` with ``X``, ``Y``, ``Z`` and the ``18 x 18`` covariance ``[X, Y,
@@ -178,6 +178,7 @@ def solve_axbycz(
     what = "solve_axbycz"
     if method not in METHODS:
         raise ValueError(f"{what}: method must be one of {METHODS}, got {method!r}")
+    max_steps = _checks.check_int(f"{what}: max_steps", max_steps, 1)  # as solve_axyb
     init_xyz = None
     if isinstance(init, str):
         if init not in INITS:

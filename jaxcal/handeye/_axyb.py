@@ -100,6 +100,8 @@ def _solve(
     if method not in METHODS:
         raise ValueError(f"{what}: method must be one of {METHODS}, got {method!r}")
     init_X = init_Y = None
+    # 0 steps would leave the driver without a linearisation (rank 0, a false "rank deficient")
+    max_steps = _checks.check_int(f"{what}: max_steps", max_steps, 1)
     if isinstance(init, str):
         if init not in INITS:
             raise ValueError(
@@ -186,7 +188,7 @@ def solve_axyb(
         noise_model: estimated noise of ``B`` (camera frame): ``"auto"``, ``"isotropic"``,
             ``"per_axis"`` or ``"full"``, as :func:`jaxcal.hand_eye`'s.
         init: start of ``"lm"``: ``"shah"``, ``"li"`` or a pair ``(X0, Y0)``.
-        max_steps: optimiser steps per stage. ``unit``: length unit for reports.
+        max_steps: optimiser steps per stage (>= 1). ``unit``: length unit for reports.
 
     Returns:
         :class:`CalibrationResult` with ``X``, ``Y`` and the ``12 x 12`` covariance ``[X, Y]`` of

@@ -222,6 +222,7 @@ def least_squares(
     if robust_threshold is not None:
         _checks.check_positive("least_squares: robust_threshold", robust_threshold)
     _checks.check_rank_tol("least_squares: rank_tol", rank_tol)
+    max_steps = _checks.check_int("least_squares: max_steps", max_steps, 0)
     m = int(np.prod(out_shape.shape))
     if eager and m < p:
         raise ValueError(f"{m} residuals cannot determine {p} unknowns: add measurements")
