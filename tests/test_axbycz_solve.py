@@ -152,3 +152,6 @@ def test_bad_options_are_refused_before_solving():
     for steps in (0, -1):
         with pytest.raises(ValueError, match="solve_axbycz: max_steps must be an integer >= 1"):
             jc.solve_axbycz(c.A, c.B, c.C, max_steps=steps)
+    for tol in (-1.0, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="solve_axbycz: still_tol must be non-negative"):
+            jc.solve_axbycz(c.A, c.B, c.C, still_tol=tol)

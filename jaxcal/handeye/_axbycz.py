@@ -179,6 +179,7 @@ def solve_axbycz(
     if method not in METHODS:
         raise ValueError(f"{what}: method must be one of {METHODS}, got {method!r}")
     max_steps = _checks.check_int(f"{what}: max_steps", max_steps, 1)  # as solve_axyb
+    _checks.check_positive(f"{what}: still_tol", still_tol, allow_zero=True)
     init_xyz = None
     if isinstance(init, str):
         if init not in INITS:
