@@ -259,6 +259,40 @@ def test_refine_design_reaches_the_closed_form_optimum():
     assert np.all((np.asarray(params) >= 0.0) & (np.asarray(params) <= np.pi))
 
 
+def test_refine_design_checks_its_box_and_start():
+    jac = lambda a: jnp.stack([jnp.cos(a), jnp.sin(a)], -1)  # noqa: E731
+    p0 = np.array([[0.1], [0.3]])
+    with pytest.raises(ValueError, match="refine_design: need lower <= upper"):
+        jc.study.refine_design(p0, jac, 3.0, -3.0)
+    with pytest.raises(
+        ValueError, match="refine_design: lower of shape \\(3,\\) does not broadcast"
+    ):
+        jc.study.refine_design(p0, jac, [0.0, 0.0, 0.0], 3.0)
+    with pytest.raises(ValueError, match="refine_design: params0: contains NaN"):
+        jc.study.refine_design(p0 * np.nan, jac, 0.0, 3.0)
+
+
+def test_hand_eye_pose_jacobians_checks_its_inputs():
+    G, I4 = np.tile(np.eye(4), (3, 1, 1)), np.eye(4)
+    f = jc.study.hand_eye_pose_jacobians
+    with pytest.raises(ValueError, match="T_base_gripper: contains NaN"):
+        f(np.full((3, 4, 4), np.nan), I4, I4, 0.002, 0.5)
+    with pytest.raises(ValueError, match=r"X must be one \(4, 4\) pose"):
+        f(G, G, I4, 0.002, 0.5)
+    with pytest.raises(ValueError, match="rotation_sigma must be positive"):
+        f(G, I4, I4, 0.0, 0.5)
+
+
+def test_monte_carlo_refuses_bad_arguments_before_compiling():
+    key = jax.random.PRNGKey(0)
+    with pytest.raises(ValueError, match="noise_levels is empty"):
+        jc.study.monte_carlo(registration_problem, [], 2, key, solve, extract=extract)
+    with pytest.raises(TypeError, match="n_trials must be an integer"):
+        jc.study.monte_carlo(registration_problem, [0.1], 2.5, key, solve, extract=extract)
+    with pytest.raises(TypeError, match="key must be a jax.random key"):
+        jc.study.monte_carlo(registration_problem, [0.1], 2, 0, solve, extract=extract)
+
+
 def _dh_numpy(dh, q):
     T = np.eye(4)
     for (th0, d, a, al), qi in zip(np.asarray(dh), q, strict=False):

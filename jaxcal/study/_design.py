@@ -15,7 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import _linalg as la
-from .._checks import check_int, check_positive
+from .._checks import check_finite, check_int, check_poses, check_positive, is_traced
 from ..lie import _se3 as se3, _so3 as so3
 
 
@@ -135,14 +135,36 @@ def refine_design(
     Args:
         params0: ``(k, d)`` starting parameters (e.g. from :func:`select_poses`).
         jacobian_fn: ``(d,) -> (m, p)`` whitened Jacobian of one measurement at those parameters.
-        lower, upper: ``(d,)`` or ``(k, d)`` bounds.
+        lower, upper: ``(d,)`` or ``(k, d)`` bounds (``lower <= upper``); the start is clipped
+            into them.
 
     Returns:
         ``(params (k, d), log_det_start, log_det_end)``.
     """
+    fn = "refine_design"
+    maxiter = check_int(f"{fn}: maxiter", maxiter, 1)
+    check_positive(f"{fn}: ridge", ridge)
+    check_finite(f"{fn}: params0", params0)
     params0 = jnp.asarray(params0, dtype=float)
-    lower = jnp.broadcast_to(jnp.asarray(lower, float), params0.shape)
-    upper = jnp.broadcast_to(jnp.asarray(upper, float), params0.shape)
+    bounds = []
+    for name, b in (("lower", lower), ("upper", upper)):
+        try:
+            bounds.append(jnp.broadcast_to(jnp.asarray(b, float), params0.shape))
+        except ValueError:
+            raise ValueError(
+                f"{fn}: {name} of shape {np.shape(b)} does not broadcast to params0's "
+                f"{params0.shape} (give (d,) or (k, d) bounds)"
+            ) from None
+    lower, upper = bounds
+    if not is_traced(lower, upper):
+        bad = ~(np.asarray(lower) <= np.asarray(upper))  # NaN bounds count as bad too
+        if bad.any():
+            idx = tuple(int(i) for i in np.argwhere(bad)[0])
+            raise ValueError(
+                f"{fn}: need lower <= upper, got lower {float(lower[idx]):g} > upper "
+                f"{float(upper[idx]):g} at {idx}"
+            )
+    params0 = jnp.clip(params0, lower, upper)  # the start inside the box (also the fallback)
 
     def neg_logdet(params):
         J = jax.vmap(jacobian_fn)(params)
@@ -154,7 +176,7 @@ def refine_design(
 
     solver = jaxopt.LBFGSB(fun=neg_logdet, maxiter=maxiter)
     start = float(-neg_logdet(params0))
-    res = solver.run(jnp.clip(params0, lower, upper), bounds=(lower, upper))
+    res = solver.run(params0, bounds=(lower, upper))
     end = float(-neg_logdet(res.params))
     if not end >= start:  # never return a worse design than the start
         return params0, start, start
@@ -182,6 +204,14 @@ def hand_eye_pose_jacobians(
     :func:`select_poses`. Noise: ``rotation_sigma`` rad and ``translation_sigma`` length units."""
     if setup not in ("eye_in_hand", "eye_to_hand"):
         raise ValueError(f"setup must be 'eye_in_hand' or 'eye_to_hand', got {setup!r}")
+    fn = "hand_eye_pose_jacobians"
+    check_poses(f"{fn}: T_base_gripper", T_base_gripper)
+    for name, T in (("X", X), ("Y", Y)):
+        if np.shape(T) != (4, 4):
+            raise ValueError(f"{fn}: {name} must be one (4, 4) pose, got shape {np.shape(T)}")
+        check_poses(f"{fn}: {name}", T)
+    check_positive(f"{fn}: rotation_sigma", rotation_sigma)
+    check_positive(f"{fn}: translation_sigma", translation_sigma)
     G = jnp.asarray(T_base_gripper, float)
     G = G if setup == "eye_in_hand" else se3.inverse(G)
     X, Y = jnp.asarray(X, float), jnp.asarray(Y, float)

@@ -17,7 +17,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from jaxtyping import Array, Float, Int
 
-from .. import _compile
+from .. import _checks, _compile
 from ..lie import _se3 as se3
 from ..solve import _status
 
@@ -198,6 +198,20 @@ def _mesh():
     return Mesh(devices, ("trials",)), len(devices)
 
 
+def _check_key(fn: str, key) -> None:
+    """A ``jax.random`` key: a typed key (``jax.random.key``) or a raw ``uint32`` one
+    (``jax.random.PRNGKey``)."""
+    dtype = getattr(key, "dtype", None)
+    if dtype is not None and jax.dtypes.issubdtype(dtype, jax.dtypes.prng_key):
+        return
+    if dtype == np.uint32 and np.ndim(key) == 1 and np.shape(key)[0] in (2, 4):
+        return
+    raise TypeError(
+        f"{fn}: key must be a jax.random key (jax.random.PRNGKey(0) or jax.random.key(0)), "
+        f"got {type(key).__name__} {key!r}"[:200]
+    )
+
+
 def monte_carlo(
     problem: Callable,
     noise_levels,
@@ -236,11 +250,13 @@ def monte_carlo(
     Returns:
         A :class:`Sweep` (or a dict of them for a dict of solvers).
     """
-    if n_trials < 1:
-        raise ValueError(f"n_trials must be >= 1, got {n_trials}")
+    n_trials = _checks.check_int("monte_carlo: n_trials", n_trials, 1)
     levels = np.atleast_1d(np.asarray(noise_levels, dtype=float))
     if levels.ndim != 1 or not np.all(np.isfinite(levels)):
         raise ValueError("noise_levels must be a finite 1-D sequence of scalars")
+    if levels.size == 0:
+        raise ValueError("monte_carlo: noise_levels is empty: give at least one noise level")
+    _check_key("monte_carlo", key)
     solvers = dict(solver) if isinstance(solver, Mapping) else {"": solver}
     if progress is None:
         progress = sys.stderr.isatty()
