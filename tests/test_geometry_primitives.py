@@ -189,3 +189,50 @@ def test_pivot_single_axis_is_rejected():
     T1[:, :3, 3] = np.asarray(PIVOT) - R @ np.asarray(TIP)
     with pytest.raises(ValueError, match="single axis"):
         jc.pivot_calibration(T1)
+
+
+_P = np.random.RandomState(0).normal(size=(12, 3))
+_T = np.tile(np.eye(4), (12, 1, 1))
+_SIGMA_FITS = {
+    "fit_plane": lambda **kw: jc.fit_plane(_P, **kw),
+    "fit_line": lambda **kw: jc.fit_line(_P, **kw),
+    "fit_sphere": lambda **kw: jc.fit_sphere(_P, **kw),
+    "fit_cylinder": lambda **kw: jc.fit_cylinder(_P, **kw),
+    "pivot_calibration": lambda **kw: jc.pivot_calibration(_T, **kw),
+    "groove_frame": lambda **kw: jc.groove_frame(_P, _P, **kw),
+    "fit_cube_corner": lambda **kw: jc.fit_cube_corner(_P, _P, _P, **kw),
+    "calibrate_laser": lambda **kw: jc.calibrate_laser(_T, np.ones(12), **kw),
+}
+
+
+@pytest.mark.parametrize("name", sorted(_SIGMA_FITS))
+@pytest.mark.parametrize("sigma", [float("nan"), -1.0, 0.0, float("inf")])
+def test_every_fit_refuses_a_bad_sigma_before_solving(name, sigma):
+    with pytest.raises(ValueError, match=f"{name}: sigma must be positive and finite"):
+        _SIGMA_FITS[name](sigma=sigma)
+
+
+@pytest.mark.parametrize("fit", [jc.fit_plane, jc.fit_line])
+@pytest.mark.parametrize("rank_tol", [float("nan"), 0.0, -1e-9, 1.0, 2.0])
+def test_plane_and_line_refuse_a_rank_tol_outside_zero_one(fit, rank_tol):
+    with pytest.raises(ValueError, match=f"{fit.__name__}: rank_tol must be"):
+        fit(_P, rank_tol=rank_tol)
+
+
+@pytest.mark.parametrize(
+    "name, call",
+    [
+        ("fit_plane: hint", lambda h: jc.fit_plane(_P, hint=h)),
+        ("fit_line: hint", lambda h: jc.fit_line(_P, hint=h)),
+        ("fit_cylinder: hint", lambda h: jc.fit_cylinder(_P, hint=h)),
+        ("groove_frame: x_hint", lambda h: jc.groove_frame(_P, _P, x_hint=h)),
+        ("groove_frame: y_hint", lambda h: jc.groove_frame(_P, _P, y_hint=h)),
+    ],
+)
+def test_direction_hints_must_be_finite_nonzero_3_vectors(name, call):
+    with pytest.raises(ValueError, match=rf"{name} must be a \(3,\) direction, got shape \(2,\)"):
+        call([1.0, 0.0])
+    with pytest.raises(ValueError, match=f"{name} contains NaN"):
+        call([np.nan, 0.0, 1.0])
+    with pytest.raises(ValueError, match=f"{name} is the zero vector"):
+        call([0.0, 0.0, 0.0])

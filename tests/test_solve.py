@@ -188,6 +188,9 @@ def test_summary_reports_degrees_and_unit(monte_carlo):
         ({"method": "bfgs"}, "method must be"),
         ({"robust": "tukey"}, "robust must be"),
         ({"noise": "guess"}, "noise must be"),
+        ({"rank_tol": float("nan")}, "rank_tol must be positive and finite"),
+        ({"rank_tol": 1.5}, r"rank_tol must be in \(0, 1\)"),
+        ({"robust": "huber", "robust_threshold": -1.0}, "robust_threshold must be positive"),
     ],
 )
 def test_bad_options_raise(kwargs, message):
@@ -389,3 +392,8 @@ def test_covariance_rule_values_and_derivatives_match_the_matrix_inverse():
     _, std_def, rank_def, cond_def = covariance_from_information(jnp.asarray(B), 2.0)
     assert int(rank_def) == 5 and np.isinf(float(std_def[5])) and np.isinf(float(cond_def))
     assert np.all(np.isfinite(np.asarray(std_def[:5])))
+
+
+def test_negative_max_steps_is_refused():
+    with pytest.raises(ValueError, match="least_squares: max_steps must be an integer >= 0"):
+        solve_points(measure(jax.random.PRNGKey(0)), max_steps=-1)

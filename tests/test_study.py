@@ -227,6 +227,28 @@ def test_select_poses_is_d_optimal_on_a_brute_force_problem():
         jc.study.select_poses(J, 11)
 
 
+@pytest.mark.parametrize(
+    "args, kwargs, match",
+    [
+        ((6,), {"ridge": -1.0}, "ridge must be positive"),
+        ((6,), {"ridge": float("nan")}, "ridge must be positive"),
+        ((6,), {"required": (2, 2)}, "duplicate"),
+        ((6,), {"required": (-1,)}, r"in \[0, 14\]"),
+        ((2,), {"required": (0, 1, 2, 3)}, "4 required indices but k = 2"),
+        ((2.5,), {}, "k must be an integer"),
+    ],
+)
+def test_select_poses_refuses_bad_arguments(args, kwargs, match):
+    J = np.random.RandomState(0).normal(size=(15, 6, 12))
+    with pytest.raises((ValueError, TypeError), match=match):
+        jc.study.select_poses(J, *args, **kwargs)
+
+
+def test_select_poses_refuses_uninformative_candidates():
+    with pytest.raises(ValueError, match="no candidate adds information"):
+        jc.study.select_poses(np.zeros((10, 6, 12)), 3)
+
+
 def test_refine_design_reaches_the_closed_form_optimum():
     # One measurement of direction (cos a, sin a) per pose: two poses are D-optimal when orthogonal.
     jac = lambda a: jnp.stack([jnp.cos(a), jnp.sin(a)], -1)  # noqa: E731  (1,) -> (1, 2)
@@ -235,6 +257,40 @@ def test_refine_design_reaches_the_closed_form_optimum():
     np.testing.assert_allclose(abs(float(params[1, 0] - params[0, 0])), np.pi / 2, atol=1e-4)
     np.testing.assert_allclose(end, 0.0, atol=1e-6)  # det = sin^2(pi/2) = 1
     assert np.all((np.asarray(params) >= 0.0) & (np.asarray(params) <= np.pi))
+
+
+def test_refine_design_checks_its_box_and_start():
+    jac = lambda a: jnp.stack([jnp.cos(a), jnp.sin(a)], -1)  # noqa: E731
+    p0 = np.array([[0.1], [0.3]])
+    with pytest.raises(ValueError, match="refine_design: need lower <= upper"):
+        jc.study.refine_design(p0, jac, 3.0, -3.0)
+    with pytest.raises(
+        ValueError, match="refine_design: lower of shape \\(3,\\) does not broadcast"
+    ):
+        jc.study.refine_design(p0, jac, [0.0, 0.0, 0.0], 3.0)
+    with pytest.raises(ValueError, match="refine_design: params0: contains NaN"):
+        jc.study.refine_design(p0 * np.nan, jac, 0.0, 3.0)
+
+
+def test_hand_eye_pose_jacobians_checks_its_inputs():
+    G, I4 = np.tile(np.eye(4), (3, 1, 1)), np.eye(4)
+    f = jc.study.hand_eye_pose_jacobians
+    with pytest.raises(ValueError, match="T_base_gripper: contains NaN"):
+        f(np.full((3, 4, 4), np.nan), I4, I4, 0.002, 0.5)
+    with pytest.raises(ValueError, match=r"X must be one \(4, 4\) pose"):
+        f(G, G, I4, 0.002, 0.5)
+    with pytest.raises(ValueError, match="rotation_sigma must be positive"):
+        f(G, I4, I4, 0.0, 0.5)
+
+
+def test_monte_carlo_refuses_bad_arguments_before_compiling():
+    key = jax.random.PRNGKey(0)
+    with pytest.raises(ValueError, match="noise_levels is empty"):
+        jc.study.monte_carlo(registration_problem, [], 2, key, solve, extract=extract)
+    with pytest.raises(TypeError, match="n_trials must be an integer"):
+        jc.study.monte_carlo(registration_problem, [0.1], 2.5, key, solve, extract=extract)
+    with pytest.raises(TypeError, match="key must be a jax.random key"):
+        jc.study.monte_carlo(registration_problem, [0.1], 2, 0, solve, extract=extract)
 
 
 def _dh_numpy(dh, q):

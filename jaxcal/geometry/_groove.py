@@ -241,6 +241,10 @@ def groove_frame(
     """
     if method not in ("svd", "odr"):
         raise ValueError(f"groove_frame: method must be 'svd' or 'odr', got {method!r}")
+    common.check_sigma("groove_frame", sigma)
+    common.check_direction("groove_frame", "x_hint", x_hint)
+    common.check_direction("groove_frame", "y_hint", y_hint)
+    common.check_sigma("groove_frame", origin_sigma, "origin_sigma")
     eager = common.check_points("groove_frame points_x", points_x, 3)
     eager = common.check_points("groove_frame points_y", points_y, 3) and eager
     if origin is not None:
@@ -303,14 +307,34 @@ def probe_tips(
     M = jnp.asarray(T_cam_marker, jnp.float64)
     if M.ndim == 2:
         return se3.apply(se3.inverse(M)[None] if p.ndim == 2 else se3.inverse(M), p)
+    if p.ndim > 1 and M.shape[:-2] != p.shape[:-1]:
+        raise ValueError(
+            f"probe_tips: T_cam_marker holds {M.shape[:-2]} poses but T_cam_probe "
+            f"{p.shape[:-1]}: give one marker pose, or one per probe pose"
+        )
     return se3.apply(se3.inverse(M), p)
 
 
-@partial(jax.jit, static_argnames=("iterations",))
 def mean_pose(T: Float[Array, "K 4 4"], iterations: int = 3) -> tuple[Array, Array]:
     """Mean of nearby poses (iterated right-tangent average) and the covariance of that mean
-    (sample covariance of the tangents / K, right perturbation)."""
-    T = jnp.asarray(T, jnp.float64)
+    (sample covariance of the tangents / K, right perturbation).
+
+    Raises:
+        ValueError: unless ``T`` is ``(K, 4, 4)`` with ``K >= 1`` rigid, finite poses (concrete
+            input only; a single pose must be passed as ``T[None]``).
+    """
+    if isinstance(T, (str, bytes)):
+        raise TypeError(f"mean_pose: T: expected an array of 4x4 poses, got {type(T).__name__}")
+    shape = np.shape(T)
+    if len(shape) != 3 or shape[1:] != (4, 4):
+        raise ValueError(f"mean_pose: T must be (N, 4, 4) poses with N >= 1, got shape {shape}")
+    T = _checks.rigid_poses("mean_pose: T", T, min_count=1)[0]
+    iterations = _checks.check_int("mean_pose: iterations", iterations, 0)
+    return _mean_pose(jnp.asarray(T, jnp.float64), iterations)
+
+
+@partial(jax.jit, static_argnames=("iterations",))
+def _mean_pose(T, iterations):
     M = T[0]
     for _ in range(iterations):
         M = se3.retract(M, jnp.mean(se3.local(M[None], T), axis=0))
