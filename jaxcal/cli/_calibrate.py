@@ -6,7 +6,6 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from pathlib import Path
 
 import numpy as np
 
@@ -287,7 +286,7 @@ def _geometry_runner(problem: str):
         import jaxcal as jc
 
         from .. import io
-        from ..io._posefile import _sidecar_unit
+        from ..io._posefile import read_points
 
         if problem == "pivot":
             poses = io.load_poses(args.poses, unit=args.unit or None)
@@ -297,9 +296,11 @@ def _geometry_runner(problem: str):
             # (and, without --unit, the files with each other), as for pose files.
             names = ("points", "points_x", "points_y", "origin")
             paths = [getattr(args, a) for a in names if getattr(args, a, None)]
-            pts = [io.load_points(p, unit=args.unit or None) for p in paths]
-            units = [(p, _sidecar_unit(Path(p))) for p in paths]
-            unit = files_unit(units, args.unit, "point files")
+            read = [read_points(p, unit=args.unit or None) for p in paths]
+            pts = [points for points, _ in read]
+            unit = files_unit(
+                [(p, u) for p, (_, u) in zip(paths, read, strict=True)], args.unit, "point files"
+            )
         if problem == "plane":
             fit = jc.fit_plane(pts[0], unit=unit)
             doc = {"point": fit.point, "normal": fit.normal}

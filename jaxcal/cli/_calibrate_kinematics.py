@@ -141,7 +141,7 @@ def load_measurements(args):
     sidecar), else mm. The model's lengths are scaled to it (a file in m read as mm once gave a
     wrong model silently)."""
     from .. import io
-    from ..io._posefile import _sidecar_unit
+    from ..io._posefile import read_points
 
     if args.camera or args.kind == "pose":
         path = args.camera or args.measurements
@@ -149,8 +149,7 @@ def load_measurements(args):
         data, file_unit = series.T, series.unit
     else:
         path = args.measurements
-        data = io.load_points(path, unit=args.unit or None)
-        file_unit = _sidecar_unit(Path(path))
+        data, file_unit = read_points(path, unit=args.unit or None)
     return path, data, args.unit or file_unit or "mm"
 
 

@@ -210,18 +210,20 @@ def _sidecar_unit(path: Path) -> str:
 
 
 def _csv_unit(path: Path, unit: str | None) -> str:
-    """The unit of a CSV file: its sidecar's, which must agree with the caller's ``unit``."""
+    """The unit a CSV file states (its sidecar's, ``""`` for none), which must agree with the
+    caller's ``unit``."""
     file_unit = _sidecar_unit(path)
     if unit is not None and file_unit and unit != file_unit:
         raise PoseFileError(
             f"{path}: sidecar unit is {file_unit!r}, caller asked for {unit!r} (no silent "
             f"conversion)"
         )
-    return unit or file_unit
+    return file_unit
 
 
 def _load_csv(path: Path, unit: str | None) -> PoseSeries:
-    unit = _csv_unit(path, unit)
+    file_unit = _csv_unit(path, unit)  # checked against the caller's unit
+    unit = unit or file_unit
     rows = _csv_rows(path)
     if not rows:
         raise PoseFileError(f"{path}: no poses in file")
@@ -372,8 +374,14 @@ def load_points(path, unit: str | None = None) -> np.ndarray:
             "mm"}``, written by ``jaxcal collect``) must agree with it (nothing is converted
             silently).
     """
+    return read_points(path, unit)[0]
+
+
+def read_points(path, unit: str | None = None) -> tuple[np.ndarray, str]:
+    """:func:`load_points` and the unit the file states (its sidecar's, ``""`` for none), read
+    once (the CLI needs both)."""
     path = Path(path)
-    _csv_unit(path, unit)
+    file_unit = _csv_unit(path, unit)
     rows = _csv_rows(path)
     if rows and _is_header(rows[0][1]):
         cols = [c.strip().lower() for c in rows[0][1]]
@@ -394,4 +402,4 @@ def load_points(path, unit: str | None = None) -> np.ndarray:
         )
     if not pts:
         raise PoseFileError(f"{path}: no points in file")
-    return np.asarray(pts)
+    return np.asarray(pts), file_unit
