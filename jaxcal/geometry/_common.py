@@ -208,11 +208,6 @@ def check_sigma(fn: str, sigma, name: str = "sigma") -> None:
         _checks.check_positive(f"{fn}: {name}", sigma)
 
 
-def check_rank_tol(fn: str, rank_tol) -> None:
-    """``rank_tol`` is a relative eigenvalue threshold: finite, in ``(0, 1)``; eager only."""
-    _checks.check_rank_tol(f"{fn}: rank_tol", rank_tol)
-
-
 def check_direction(fn: str, name: str, v) -> None:
     """An optional ``(3,)`` direction (hint): the shape always, finite and nonzero when concrete."""
     if v is None:

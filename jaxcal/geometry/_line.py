@@ -8,7 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from .. import _linalg as la
+from .. import _checks, _linalg as la
 from ..solve import _status
 from ..solve._result import Result, Statistics, value_line
 from . import _common as common
@@ -133,7 +133,7 @@ def fit_line(
     """
     common.check_sigma("fit_line", sigma)
     common.check_direction("fit_line", "hint", hint)
-    common.check_rank_tol("fit_line", rank_tol)
+    _checks.check_rank_tol("fit_line: rank_tol", rank_tol)
     eager = common.check_points("fit_line points", points, 3)
     if eager:
         lam = common.scatter_eigenvalues(points)

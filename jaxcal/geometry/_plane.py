@@ -8,7 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from .. import _linalg as la
+from .. import _checks, _linalg as la
 from ..solve import _status
 from ..solve._result import Result, Statistics, value_line
 from . import _common as common
@@ -132,7 +132,7 @@ def fit_plane(
     """
     common.check_sigma("fit_plane", sigma)
     common.check_direction("fit_plane", "hint", hint)
-    common.check_rank_tol("fit_plane", rank_tol)
+    _checks.check_rank_tol("fit_plane: rank_tol", rank_tol)
     eager = common.check_points("fit_plane points", points, 3)
     if eager:
         lam = common.scatter_eigenvalues(points)

@@ -437,11 +437,8 @@ def calibrate_kinematics(
             f"points and planes; got {sigma!r}"
         )
     if sig is not None and not _checks.is_traced(sig):
-        s_np = np.asarray(sig)
-        if not np.all(np.isfinite(s_np) & (s_np > 0)):
-            raise ValueError(
-                f"calibrate_kinematics: sigma must be positive and finite, got {sigma!r}"
-            )
+        for v in np.asarray(sig):
+            _checks.check_positive("calibrate_kinematics: sigma", v)
     cfg = _Config(kind, identify_base or kind == "plane", sig is not None, bool(_inverse))
     x0, args, w = _start(cfg, nominal, q, meas, base0, tool0, sig)
     if not cfg.identify_base and kind != "plane":
