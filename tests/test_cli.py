@@ -36,6 +36,11 @@ def run(*args, timeout=300):
     )
 
 
+def hand_eye(robot, sensor, *args):
+    """``jaxcal calibrate hand-eye --robot ROBOT --sensor SENSOR ARGS``."""
+    return run("calibrate", "hand-eye", "--robot", str(robot), "--sensor", str(sensor), *args)
+
+
 @pytest.fixture(scope="module")
 def cell(tmp_path_factory):
     d = tmp_path_factory.mktemp("cell")
@@ -50,19 +55,8 @@ def cell(tmp_path_factory):
 def test_calibrate_hand_eye_round_trip_with_json(cell):
     d, prob = cell
     out = d / "result.json"
-    proc = run(
-        "calibrate",
-        "hand-eye",
-        "--robot",
-        str(d / "robot.csv"),
-        "--sensor",
-        str(d / "sensor.csv"),
-        "--unit",
-        "mm",
-        "--json",
-        str(out),
-        "--plot",
-        str(d / "res.png"),
+    proc = hand_eye(
+        d / "robot.csv", d / "sensor.csv", "--unit", "mm", "--json", out, "--plot", d / "res.png"
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "1-sigma translation (mm" in proc.stdout and "status: ok" in proc.stdout
@@ -84,7 +78,7 @@ def test_bad_file_reports_line_and_column_and_fails(cell, tmp_path):
     lines[3] = ",".join(cells)
     bad = tmp_path / "sensor_bad.csv"
     bad.write_text("\n".join(lines) + "\n")
-    proc = run("calibrate", "hand-eye", "--robot", str(d / "robot.csv"), "--sensor", str(bad))
+    proc = hand_eye(d / "robot.csv", bad)
     assert proc.returncode == 1
     assert "sensor_bad.csv: line 4, column z: not a number: 'oops'" in proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1  # one-line reason, no traceback
@@ -94,11 +88,9 @@ def test_mismatched_files_and_missing_file_fail_clearly(cell, tmp_path):
     d, prob = cell
     short = tmp_path / "short.csv"
     jc.io.save_poses(short, np.asarray(prob.T_cam_target)[:5])
-    proc = run("calibrate", "hand-eye", "--robot", str(d / "robot.csv"), "--sensor", str(short))
+    proc = hand_eye(d / "robot.csv", short)
     assert proc.returncode == 1 and "rows must pair up" in proc.stderr
-    proc = run(
-        "calibrate", "hand-eye", "--robot", str(tmp_path / "nope.csv"), "--sensor", str(short)
-    )
+    proc = hand_eye(tmp_path / "nope.csv", short)
     assert proc.returncode == 1 and "no such file" in proc.stderr
 
 
@@ -106,15 +98,7 @@ def test_hand_eye_warns_when_the_frames_do_not_fit(cell):
     """A wrong --sensor-inverse (or --setup) leaves a rotation residual no camera has: warned as
     robot-world does, naming the likely causes."""
     d, _ = cell
-    proc = run(
-        "calibrate",
-        "hand-eye",
-        "--robot",
-        str(d / "robot.csv"),
-        "--sensor",
-        str(d / "sensor.csv"),
-        "--sensor-inverse",
-    )
+    proc = hand_eye(d / "robot.csv", d / "sensor.csv", "--sensor-inverse")
     assert "warning: rotation residual RMS" in proc.stdout, proc.stdout + proc.stderr[-2000:]
     assert "--setup? --sensor-inverse?" in proc.stdout
 
@@ -131,19 +115,8 @@ def test_max_poses_outliers_name_the_files_rows(cell, tmp_path):
     C[row, :3, :3] = np.asarray(jc.lie.so3.exp_matrix(np.array([0.0, 0.1, 0.0]))) @ C[row, :3, :3]
     jc.io.save_poses(tmp_path / "sensor.csv", C)
     out = tmp_path / "r.json"
-    proc = run(
-        "calibrate",
-        "hand-eye",
-        "--robot",
-        str(d / "robot.csv"),
-        "--sensor",
-        str(tmp_path / "sensor.csv"),
-        "--unit",
-        "mm",
-        "--max-poses",
-        "10",
-        "--json",
-        str(out),
+    proc = hand_eye(
+        d / "robot.csv", tmp_path / "sensor.csv", "--unit", "mm", "--max-poses", "10", "--json", out
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert f"1 of 10 poses used down-weighted (file rows #{row}, 0-based)" in proc.stdout
