@@ -15,6 +15,8 @@ import functools
 import jax
 import jax.numpy as jnp
 
+from ._branch import cond_any
+
 SWEEPS = {2: 2, 3: 5, 4: 5, 6: 6, 8: 7, 9: 7}
 
 
@@ -181,11 +183,18 @@ def _eigh_looped(A, sweeps):
     return jax.lax.fori_loop(0, sweeps * n_pairs, step, (A, jnp.eye(n, dtype=A.dtype)))
 
 
-def top_eigenvector(S, squarings: int = 16):
+def top_eigenvector(S, squarings: int = 16, first: int | None = 9):
     """Unit eigenvector of the largest eigenvalue of a symmetric positive semi-definite ``S`` by
     repeated squaring: ``S^(2^k)`` (rescaled) tends to ``v v^T`` as ``(l2 / l1)^(2^k)``, so 16
     squarings resolve eigenvalue ratios up to 0.9994 to double precision (a nearly repeated top
-    eigenvalue leaves ``v`` anywhere in its eigenspace). The sign is arbitrary."""
+    eigenvalue leaves ``v`` anywhere in its eigenspace). The sign is arbitrary.
+
+    ``first``: squarings taken before a convergence test (one squaring more changes the rescaled
+    power by <= 1e-8: its error, the square of the change, is then at round-off); the rest, up to
+    ``squarings``, run only where that fails, and under ``vmap`` only for batches where some
+    problem needs them (:func:`jaxcal._branch.cond_any`). The default suits ratios up to ~0.96
+    (Andreff's ``K K^T`` of 20 noisy poses: 0.78-0.93), which then take 10; ``None``: always
+    ``squarings``."""
 
     def square(_, P):
         P = P @ P
@@ -193,7 +202,19 @@ def top_eigenvector(S, squarings: int = 16):
 
     # A loop, not unrolled: one squaring in the compiled program (this runs in every solver's
     # covariance and in the hand-eye start).
-    P = jax.lax.fori_loop(0, squarings, square, S / jnp.maximum(jnp.max(jnp.abs(S)), 1e-300))
+    P = S / jnp.maximum(jnp.max(jnp.abs(S)), 1e-300)
+    if first is None or first + 1 >= squarings:
+        P = jax.lax.fori_loop(0, squarings, square, P)
+    else:
+        P_first = jax.lax.fori_loop(0, first, square, P)
+        P = square(0, P_first)
+        settled = jnp.max(jnp.abs(P - P_first)) <= 1e-8
+        P = cond_any(
+            ~settled,
+            lambda P: jax.lax.fori_loop(0, squarings - first - 1, square, P),
+            lambda P: P,
+            P,
+        )
     # P ~ v v^T: its largest entry sits on the diagonal, in the column of v's largest component.
     k = jnp.argmax(jnp.max(jnp.abs(P), axis=0))
     v = S @ P[:, k]
@@ -240,7 +261,8 @@ def nearest_rotation(M):
     # For M near a rotation the eigenvalues are ~(6, 2, 2, 2): ratio 1/3.
     N = horn_matrix(M)
     s = jnp.sqrt(3.0 * jnp.sum(M * M))
-    return quat_to_matrix(top_eigenvector(N + s * jnp.eye(4, dtype=N.dtype)))
+    # 5 squarings, then the test: (1/3)^32 ~ 1e-15 near a rotation.
+    return quat_to_matrix(top_eigenvector(N + s * jnp.eye(4, dtype=N.dtype), first=5))
 
 
 def quat_to_matrix(q):
