@@ -351,3 +351,26 @@ def test_stall_timeout_option(tmp_path, capsys) -> None:
     for bad in ("0", "-1", "nan", "soon"):
         assert record_command(["--device", "robot", *where, "--stall-timeout", bad]) == 2
         assert "--stall-timeout" in capsys.readouterr().err
+
+
+def test_record_checks_out_before_opening_the_device(tmp_path, capsys, monkeypatch) -> None:
+    # A bad --out is a usage error found before the device is opened (it was found only after the
+    # device had started, a start-up that can take --reconnect-timeout), and no file is created.
+    from jaxcal.devices import _cli
+
+    opened = []
+    monkeypatch.setattr(_cli, "_open_session", lambda args: opened.append(args))
+    (tmp_path / "ro").mkdir()
+    (tmp_path / "ro" / "old.jsonl").write_text("")
+    os.chmod(tmp_path / "ro" / "old.jsonl", 0o444)
+    cases = {
+        str(tmp_path): "is a directory",
+        str(tmp_path / "missing" / "o.jsonl"): "does not exist",
+    }
+    if os.geteuid() != 0:  # root writes through permissions
+        cases[str(tmp_path / "ro" / "old.jsonl")] = "is not writable"
+    for out, why in cases.items():
+        rc = record_command(["--device", "robot", "--port", str(tmp_path / "p"), "--out", out])
+        err = capsys.readouterr().err
+        assert rc == 2 and f"jaxcal record: error: --out {out}" in err and why in err, err
+    assert opened == [] and not (tmp_path / "missing").exists()

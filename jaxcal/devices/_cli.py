@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import signal
 import sys
 import threading
@@ -258,12 +259,33 @@ def _open_session(args: argparse.Namespace):
     )
 
 
+def _out_problem(path: str) -> str | None:
+    """Why ``--out`` cannot be recorded to, checked before the device is opened (and without
+    creating the file: a recording stopped before its device is ready leaves nothing behind), or
+    ``None``."""
+    if os.path.isdir(path):
+        return f"--out {path} is a directory; give a .jsonl file"
+    folder = os.path.dirname(os.path.abspath(path))
+    if not os.path.isdir(folder):
+        return f"--out {path}: folder {folder} does not exist"
+    if os.path.exists(path):
+        if not os.access(path, os.W_OK):
+            return f"--out {path} is not writable"
+    elif not os.access(folder, os.W_OK | os.X_OK):
+        return f"--out {path}: cannot create a file in {folder}"
+    return None
+
+
 def record_command(argv: list[str]) -> int:
     """``jaxcal record --device D --port URL --out FILE.jsonl [--duration S]``; returns the exit
     code."""
     args = _run_parser(record_parser(), argv)
     if isinstance(args, int):
         return args
+    problem = _out_problem(args.out)
+    if problem is not None:
+        print(f"jaxcal record: error: {problem}", file=sys.stderr)
+        return 2
     stop = threading.Event()
     sessions: list = []
 
