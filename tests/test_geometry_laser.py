@@ -121,6 +121,8 @@ def test_bad_laser_arguments_raise_before_solving():
         ({"origin0": (np.nan, 0, 0)}, "origin0: contains NaN"),
         ({"origin0": (0, 0)}, "origin0: expected shape"),
         ({"target": "sphere", "radius": -5.0}, "radius must be positive"),
+        # A radius with the plane target was silently ignored.
+        ({"radius": 25.0}, "radius fixes the sphere target's radius; target='plane' has none"),
     ]
     for kw, match in cases:
         with pytest.raises(ValueError, match=match):

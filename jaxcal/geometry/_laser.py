@@ -284,6 +284,11 @@ def calibrate_laser(
     _checks.check_finite("calibrate_laser origin0", origin0)
     common.check_direction("calibrate_laser", "direction0", direction0)
     if radius is not None:
+        if target != "sphere":
+            raise ValueError(
+                f"calibrate_laser: radius fixes the sphere target's radius; target={target!r} has "
+                "none (leave radius out)"
+            )
         _checks.check_positive("calibrate_laser: radius", radius)
     eager = not _checks.is_traced(T_base_flange, distances)
     T = jnp.asarray(T_base_flange, jnp.float64)
