@@ -284,3 +284,22 @@ def test_demo_prints_calibrations_with_uncertainty(tmp_path):
     assert np.all((real_std > 0) & (real_std < 0.01)), real_std  # m
     assert plot.read_bytes()[:4] == b"\x89PNG"
     assert (tmp_path / "demo_ethz.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_hand_eye_warns_when_the_files_seem_to_mix_m_and_mm(cell, tmp_path):
+    """Files without a stated unit, one in m and the other in mm: the rotation residual looks
+    normal, so nothing warned before; the translations' median lengths (1000x apart) do."""
+    from jaxcal.cli._calibrate_cells import unit_warnings
+
+    d, prob = cell
+    G, C = np.asarray(prob.T_base_gripper), np.asarray(prob.T_cam_target)
+    assert unit_warnings(G, C, "mm") == []  # the cell as simulated: both in mm
+    in_m = G.copy()
+    in_m[:, :3, 3] /= 1000.0
+    (w,) = unit_warnings(in_m, C)
+    assert w.startswith("the sensor translations are") and "same length unit" in w
+    assert unit_warnings(G, C * np.array([1.0, 1, 1, 0])[:, None]) == []  # no translation at all
+    jc.io.save_poses(tmp_path / "robot_m.csv", in_m)
+    jc.io.save_poses(tmp_path / "sensor_mm.csv", C)
+    proc = hand_eye(tmp_path / "robot_m.csv", tmp_path / "sensor_mm.csv")
+    assert "warning: the sensor translations are" in proc.stdout, proc.stdout + proc.stderr[-2000:]

@@ -217,7 +217,7 @@ def run_hand_eye(args) -> int:
         from ._calibrate_images import run_hand_eye_images
 
         return run_hand_eye_images(args)
-    from ._calibrate_cells import residual_warnings
+    from ._calibrate_cells import residual_warnings, unit_warnings
 
     noise = noise_radians(args.noise)
     G, C, unit, offset, rows = _load_pair(args)
@@ -249,7 +249,7 @@ def run_hand_eye(args) -> int:
             + ", 0-based)",
         )
     print(text)
-    warnings = residual_warnings(
+    warnings = unit_warnings(G, C, unit) + residual_warnings(
         float(result.residual_rms_rotation),
         float(result.residual_rms_translation),
         args.noise,

@@ -277,6 +277,32 @@ def residual_warnings(
     return out
 
 
+# Median |t| of the robot poses over the sensor's (or its inverse) beyond which the files are taken
+# to be in different length units: both are distances across a cell (robot reach, camera or tracker
+# to target), rarely 10x apart; m against mm is 1000x.
+_UNIT_RATIO_WARN = 100.0
+
+
+def unit_warnings(T_robot, T_sensor, unit: str = "") -> list[str]:
+    """Advice when the robot's and the sensor's translations differ by more than
+    :data:`_UNIT_RATIO_WARN` in median length: most likely one file in m and the other in mm (a
+    file without a stated unit cannot be checked otherwise; the rotation residual does not show
+    it)."""
+    a = float(np.median(np.linalg.norm(np.asarray(T_robot)[..., :3, 3], axis=-1)))
+    b = float(np.median(np.linalg.norm(np.asarray(T_sensor)[..., :3, 3], axis=-1)))
+    if not (a > 0 and b > 0 and np.isfinite(a) and np.isfinite(b)):
+        return []
+    ratio = max(a / b, b / a)
+    if ratio <= _UNIT_RATIO_WARN:
+        return []
+    big, small = ("robot", "sensor") if a > b else ("sensor", "robot")
+    return [
+        f"the {big} translations are {ratio:.0f}x the {small}'s (median |t| {max(a, b):.4g} "
+        f"against {min(a, b):.4g}{' ' + unit if unit else ''}): are both files in the same "
+        "length unit? State each file's unit (a unit column or sidecar, docs/io.md) or convert one"
+    ]
+
+
 def _noise(args):
     return noise_radians(args.noise)
 
