@@ -157,13 +157,14 @@ def _screen(z, raw, mask, length_scale):
     return live & big & (d2 > AUTO_CUTOFF)
 
 
-def _target_frame_residuals(X, Y, G, C):
-    """``(N, 6)`` pose residuals in the target frame, ``R_C^T [Log(R_C R_P^T), t_C - t_P]``: an
-    error of the target pose ``Y`` (which outliers pull, e.g. boards read flipped all about their
-    own normal) is the same offset in every row, so a median-centred screen of these sees through
-    it."""
-    r = mo.pose_residuals(X, Y, G, C)
-    return jnp.concatenate([r[:, :3], mo.mv(jnp.swapaxes(C[:, :3, :3], -1, -2), r[:, 3:])], -1)
+def _target_frame_residuals(raw, C):
+    """``(N, 6)`` pose residuals in the target frame, ``R_C^T [Log(R_C R_P^T), t_C - t_P]``, from
+    the camera-frame ones ``raw`` (the solver's, at its last evaluation: no residual evaluated
+    again): an error of the target pose ``Y`` (which outliers pull, e.g. boards read flipped all
+    about their own normal) is the same offset in every row, so a median-centred screen of these
+    sees through it."""
+    RCt = jnp.swapaxes(C[:, :3, :3], -1, -2)
+    return jnp.concatenate([mo.mv(RCt, raw[:, :3]), mo.mv(RCt, raw[:, 3:])], -1)
 
 
 def _weak_start(G, C, star, rotating, X_ref, inliers):
@@ -261,7 +262,7 @@ def _hand_eye_one(T_bg, C, valid, noise, threshold, key, closed, eye_to_hand, li
             if cfg.noise_kind in ("covariance", "robot") or cfg.robot_known:
                 z = fit.whitened
             else:
-                z = _target_frame_residuals(X, Y, G, C)
+                z = _target_frame_residuals(fit.raw, C)
             outliers = _screen(z, fit.raw, mask, mo.length_scale(C[:, :3, 3]))
         num_used = jnp.sum(inliers)
         num_rejected = jnp.sum(valid) - num_used

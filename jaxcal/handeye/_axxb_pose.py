@@ -498,7 +498,7 @@ class Refined(NamedTuple):
     robust_weights: jax.Array
     stats: tuple  # (cov, std, rank, condition, s2, rms_rot, rms_trans), see statistics()
     whitened: jax.Array  # (N, 6) the driver's weighted residuals at the estimate
-    raw: jax.Array  # (N, 6) the unweighted ones ([rotation (rad), translation])
+    raw: jax.Array  # (N, 6) the unweighted ones, camera frame (camera_residuals: rad, length)
 
 
 # The camera's estimated variance of a component is kept above this fraction of the component's
@@ -626,7 +626,7 @@ def refine(
     X, Y = sol.x["X"], sol.x["Y"]
     res = unweighted_residuals(sol)
     if res is None:  # whitening matrices
-        res = mo.pose_residuals(X, Y, G, C)
+        res = camera_residuals(X, Y, G, C)
     # Over the measurements used: a robust loss's rejected ones (weight < 0.1) left out.
     used = mask if robust is None else mask * (jax.lax.stop_gradient(sol.robust_weights) >= 0.1)
     rms_r, rms_t = stats.rms_rotation_translation(res, used)
