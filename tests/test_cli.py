@@ -209,6 +209,30 @@ def test_help_texts_explain_frames():
     assert proc.returncode == 0 and "T_a_b maps frame-b coordinates" in proc.stdout
 
 
+@pytest.mark.parametrize(
+    "problem, frames",
+    [
+        ("plane", ["unit normal (towards F's origin), in F", "all in one frame F"]),
+        ("cylinder", ["unit axis and radius, in F", "all in one frame F"]),
+        ("sphere", ["Centre and radius, in F", "all in one frame F"]),
+        ("pivot", ["T_cam_marker", "tip is in the marker frame, pivot in the\ncamera frame"]),
+        ("groove", ["T = T_F_tool", "x axis along the X groove", "all in one frame F"]),
+    ],
+)
+def test_geometry_help_texts_explain_frames(problem, frames, capsys):
+    # README: "jaxcal calibrate --help  # plane, sphere, pivot, groove, ...; every command explains
+    # its frames". These five printed only their options (no description): what frame the answer
+    # is in was nowhere in their help.
+    from jaxcal.cli._main import main
+
+    with pytest.raises(SystemExit) as exit_:
+        main(["calibrate", problem, "--help"])
+    out = capsys.readouterr().out
+    assert exit_.value.code == 0
+    for text in frames:
+        assert text in out, out
+
+
 def test_calibrate_plane_and_cylinder_from_point_files(tmp_path):
     rng = np.random.default_rng(0)
     n = np.array([0.2, -0.3, 0.93])

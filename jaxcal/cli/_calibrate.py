@@ -78,30 +78,65 @@ def add_calibrate_parsers(sub) -> None:
     add_cell_parsers(sub)
 
     pts_help = "CSV of points x,y,z (header optional), all in one frame"
-    plane = sub.add_parser("plane", help="plane through measured points (ODR) with covariance")
+    same_frame = (
+        "\nThe points are all in one frame F (e.g. the tracker's or the robot base's); the result\n"
+        "is in F, in the files' length unit (--unit names it), with 1-sigma."
+    )
+
+    def geometry_parser(name, summary, frames):
+        return sub.add_parser(
+            name,
+            help=summary,
+            formatter_class=argparse.RawDescriptionHelpFormatter,
+            description=summary[0].upper() + summary[1:] + ".\n" + frames,
+        )
+
+    plane = geometry_parser(
+        "plane",
+        "plane through measured points (ODR) with covariance",
+        "Point on the plane (the centroid) and unit normal (towards F's origin), in F."
+        + same_frame,
+    )
     plane.add_argument("--points", required=True, help=pts_help)
     _common(plane)
     plane.set_defaults(run=_geometry_runner("plane"))
-    cyl = sub.add_parser(
-        "cylinder", help="cylinder through measured points (quadric start, LM refinement)"
+    cyl = geometry_parser(
+        "cylinder",
+        "cylinder through measured points (quadric start, LM refinement)",
+        "Axis point (the one nearest the points' centroid), unit axis and radius, in F."
+        + same_frame,
     )
     cyl.add_argument("--points", required=True, help=pts_help)
     cyl.add_argument("--method", choices=("lm", "quadric"), default="lm")
     _common(cyl)
     cyl.set_defaults(run=_geometry_runner("cylinder"))
-    sph = sub.add_parser("sphere", help="sphere through measured points")
+    sph = geometry_parser(
+        "sphere", "sphere through measured points", "Centre and radius, in F." + same_frame
+    )
     sph.add_argument("--points", required=True, help=pts_help)
     _common(sph)
     sph.set_defaults(run=_geometry_runner("sphere"))
-    piv = sub.add_parser(
-        "pivot", help="probe tip (marker frame) and pivot point (camera frame) from tracker poses"
+    piv = geometry_parser(
+        "pivot",
+        "probe tip (marker frame) and pivot point (camera frame) from tracker poses",
+        "--poses holds T_cam_marker (the tool's marker seen by the tracker camera) while the tool\n"
+        "pivots about its tip: R_i tip + t_i = pivot. tip is in the marker frame, pivot in the\n"
+        "camera frame, in the file's length unit (--unit names it), with 1-sigma.",
     )
     piv.add_argument(
         "--poses", required=True, help="pose file of T_cam_marker while pivoting about the tip"
     )
     _common(piv)
     piv.set_defaults(run=_geometry_runner("pivot"))
-    gr = sub.add_parser("groove", help="tool frame from probe-tip points along its X and Y grooves")
+    gr = geometry_parser(
+        "groove",
+        "tool frame from probe-tip points along its X and Y grooves",
+        "The result T = T_F_tool maps tool coordinates into F: its x axis along the X groove,\n"
+        "y along the Y groove (made orthogonal), z = x cross y, its origin the touched --origin\n"
+        "point or, without one, where the grooves meet best. Each axis points from the origin\n"
+        "towards its groove's points (without --origin: from the first to the last point of its\n"
+        "file)." + same_frame,
+    )
     gr.add_argument("--points-x", required=True, help="points along the X groove (CSV x,y,z)")
     gr.add_argument("--points-y", required=True, help="points along the Y groove (CSV x,y,z)")
     gr.add_argument("--origin", help="CSV with the touched origin point (first row used)")
