@@ -152,6 +152,32 @@ def nearest_rigid(T: np.ndarray) -> np.ndarray:
     return T
 
 
+@jax.custom_jvp
+def snap_tangent(T):
+    """Traced poses ``(..., 4, 4)`` unchanged, with the derivative of the eager snap onto SE(3).
+
+    Eagerly :func:`rigid_poses` replaces each rotation block by its nearest rotation and the bottom
+    row by ``[0, 0, 0, 1]``, so the function a solver computes of its data is ``f(snap(T))``.
+    Traced inputs are not snapped (they are taken as rigid), but their derivative must be that of
+    the same function, or ``jax.grad`` with respect to a pose's entries disagrees with central
+    differences of the eager call wherever the direction leaves SE(3) (a rotation entry alone: up
+    to 2x off). At a rigid pose the polar factor's derivative is ``dR -> R skew(R^T dR)``, the
+    translation passes unchanged and the bottom row has none; on-manifold tangents
+    (``T hat(xi)``) are left as they are.
+    """
+    return T
+
+
+@snap_tangent.defjvp
+def _snap_tangent_jvp(primals, tangents):
+    (T,), (dT,) = primals, tangents
+    R = T[..., :3, :3]
+    M = jax.numpy.swapaxes(R, -1, -2) @ dT[..., :3, :3]
+    dR = R @ (0.5 * (M - jax.numpy.swapaxes(M, -1, -2)))
+    top = jax.numpy.concatenate([dR, dT[..., :3, 3:]], axis=-1)
+    return T, jax.numpy.concatenate([top, jax.numpy.zeros_like(dT[..., 3:, :])], axis=-2)
+
+
 def rigid_poses(name: str, T, *, tol: float = POSE_TOL, min_count: int | None = None):
     """Validate poses at the Python boundary and snap them onto SE(3).
 
@@ -160,7 +186,8 @@ def rigid_poses(name: str, T, *, tol: float = POSE_TOL, min_count: int | None = 
     rotations (polar projection) and bottom rows exactly ``[0, 0, 0, 1]``, and the largest Frobenius
     norm of ``T_fixed - T`` over the poses (0.0 for exact input; about 1e-6 for poses printed to 6
     digits or stored in float32). Inside a JAX transformation (tracers) only the shape is checked
-    and ``(T, 0.0)`` comes back unchanged.
+    and ``(T, 0.0)`` comes back with ``T``'s value unchanged and the snap's derivative
+    (:func:`snap_tangent`).
 
     Raises:
         TypeError: for a string or other non-array input.
@@ -170,7 +197,7 @@ def rigid_poses(name: str, T, *, tol: float = POSE_TOL, min_count: int | None = 
     """
     if is_traced(T):
         check_trailing_shape(name, T, (4, 4), min_leading=0 if min_count is None else 1)
-        return T, 0.0
+        return snap_tangent(T), 0.0
     arr, defect = _pose_defects(name, T, min_count, tol)
     # Poses already rigid to round-off are kept as they are (the SVD would change them by ~1e-16
     # only, at a LAPACK call per pose); the others are projected.

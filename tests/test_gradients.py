@@ -207,3 +207,53 @@ def test_cylinder_lm_gradient():
         return jc.fit_cylinder(P.at[7].add(t * e), method="lm").radius
 
     _check(f, 1e-4)
+
+
+def _eager_slope(f, T, idx, h=1e-6):
+    """Central difference of the eager call ``f(T)`` along one matrix entry of ``T``: the eager
+    boundary snaps the moved pose back onto SE(3), so this is the derivative a user measures."""
+    E = np.zeros(T.shape)
+    E[idx] = h
+    return (float(f(jnp.asarray(T) + E)) - float(f(jnp.asarray(T) - E))) / (2 * h)
+
+
+def test_traced_pose_check_has_the_eager_snaps_derivative():
+    # The eager boundary (_checks.rigid_poses) snaps each pose onto SE(3): its derivative along any
+    # 4x4 direction, by central differences of the numpy snap, is what a traced call must carry.
+    from jaxcal import _checks
+
+    T = np.asarray(jc.lie.se3.exp(jnp.array([[0.4, -1.1, 2.0, 10.0, -5.0, 30.0]] * 2)))
+    dT = np.random.default_rng(0).normal(size=T.shape)  # off SE(3): every entry moves
+    _, tangent = jax.jvp(lambda T: _checks.rigid_poses("T", T)[0], (jnp.asarray(T),), (dT,))
+    h = 1e-6
+    fd = (_checks.rigid_poses("T", T + h * dT)[0] - _checks.rigid_poses("T", T - h * dT)[0]) / (
+        2 * h
+    )
+    np.testing.assert_allclose(np.asarray(tangent), fd, atol=1e-8)
+    # On-manifold tangents T hat(xi) pass unchanged.
+    on = T @ np.asarray(jax.vmap(jax.jacfwd(jc.lie.se3.exp))(jnp.zeros((2, 6))) @ np.ones(6))
+    _, tangent = jax.jvp(lambda T: _checks.rigid_poses("T", T)[0], (jnp.asarray(T),), (on,))
+    np.testing.assert_allclose(np.asarray(tangent), on, atol=1e-12)
+
+
+@pytest.mark.slow  # 20-35 s of compiles
+@pytest.mark.parametrize("method", ["park", "lm"])
+def test_gradient_in_pose_entries_is_that_of_the_eager_call(hand_eye_data, method):
+    # DESIGN.md: jax.grad with respect to the data "agrees with finite differences". In a rotation
+    # entry alone (a direction off SE(3)) it did not: eagerly the moved pose is snapped back onto
+    # SE(3), traced it was not, so the gradient was that of another function (park: -2.06 against
+    # -4.26 for one entry). Translation entries always agreed; bottom-row entries have none.
+    G, C = hand_eye_data
+
+    def f(C):
+        X = jc.hand_eye(G, C, method=method).X
+        return X[0, 3] + 100.0 * X[1, 2]
+
+    g = jax.jit(jax.grad(f))(C)
+    for idx in [(3, 0, 0), (3, 1, 2), (3, 2, 1), (6, 0, 3), (3, 3, 1)]:
+        fd = _eager_slope(f, np.asarray(C), idx)
+        assert abs(float(g[idx]) - fd) <= 1e-5 * max(abs(fd), 1.0), (idx, float(g[idx]), fd)
+    # The rotation entries' gradient lies in the tangent space: R^T dR is skew.
+    R = np.asarray(C[3, :3, :3])
+    M = R.T @ np.asarray(g[3, :3, :3])
+    assert np.abs(M + M.T).max() <= 1e-9 * np.abs(M).max()
