@@ -86,6 +86,29 @@ def test_noise_free_pose_recovery(ur_noise_free):
     assert "a2" in r.names and "theta_offset3" in r.names and "fixed" in r.summary()
 
 
+def test_reported_base_and_tool_values_are_their_translations(ur_noise_free, tmp_path):
+    # The summary's and the CLI JSON's value of "base.tx" was the translation part of
+    # se3.log(T_tracker_base) (J_l^-1 t), which is not the base's x: for this base 1500 mm is
+    # written, its translation's x is 616 mm. The names promise the translation (and the rotation
+    # vector for rx, ry, rz).
+    from jaxcal.cli._calibrate_kinematics import result_doc
+    from jaxcal.kinematics._calibrate import _named_values
+
+    *_, r, _ = ur_noise_free
+    values = dict(zip(r.names, _named_values(r), strict=True))
+    base, tool = np.asarray(r.base), np.asarray(r.tool)
+    for T, head in ((base, "base"), (tool, "tool")):
+        for i, axis in enumerate("xyz"):
+            assert values[f"{head}.t{axis}"] == pytest.approx(T[i, 3], abs=1e-9)
+        rotvec = [values[f"{head}.r{axis}"] for axis in "xyz"]
+        np.testing.assert_allclose(
+            np.asarray(se3.exp(np.r_[rotvec, 0, 0, 0]))[:3, :3], T[:3, :3], atol=1e-12
+        )
+    assert abs(base[0, 3] - np.asarray(se3.log(base))[3]) > 100.0  # the two readings differ here
+    assert f"{base[0, 3]:.6g}" in r.summary()
+    assert result_doc(None, r, "mm")["values"][3] == pytest.approx(base[0, 3])
+
+
 def test_noise_free_point_recovery(ur5e):
     kq, ke = jax.random.split(jax.random.PRNGKey(3))
     q = jc.sim.joint_configurations(kq, ur5e, N)

@@ -231,9 +231,17 @@ def _summary_lines(r: KinematicCalibration) -> list[str]:
 
 
 def _named_values(r: KinematicCalibration) -> np.ndarray:
-    """Value of each named unknown: link errors, pose tangents ``log`` of base/tool, planes."""
+    """Value of each named unknown: link errors; for base/tool ``rx, ry, rz`` the rotation vector
+    (rad) and ``tx, ty, tz`` (or ``x, y, z``) the translation of ``T_tracker_base`` /
+    ``T_flange_tool`` (not the translation part of ``se3.log``, which differs from it by the SE(3)
+    left Jacobian: 1500 against 616 mm for a base 132 deg about z); planes' ``d``."""
+
+    def pose_values(T):
+        T = np.asarray(T)
+        return np.concatenate([np.asarray(se3.log(T))[:3], T[:3, 3]])
+
     out = []
-    lb, lt = np.asarray(se3.log(r.base)), np.asarray(se3.log(r.tool))
+    lb, lt = pose_values(r.base), pose_values(r.tool)
     err = np.asarray(r.errors)
     k = 0
     planes = np.asarray(r.planes)
