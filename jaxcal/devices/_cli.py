@@ -183,7 +183,8 @@ def _seconds(text: str) -> float:
 def record_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="jaxcal record",
-        description="Record a device to a JSON-lines file (crash-safe: synced every 0.5 s).",
+        description="Record a device to a JSON-lines file (crash-safe: fsynced every 0.25 s, so "
+        "each sample is on disk within 0.5 s).",
     )
     p.add_argument("--device", choices=DEVICES, required=True)
     p.add_argument(
