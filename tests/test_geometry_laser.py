@@ -137,3 +137,47 @@ def test_laser_points_takes_lists_and_checks_shapes():
         jc.laser_points(T, o, u[:2], d)
     with pytest.raises(ValueError, match="laser_points: origin: contains NaN"):
         jc.laser_points(T, [np.nan, 0.0, 0.0], u, d)
+
+
+def test_plane_noise_is_the_readings_at_oblique_incidence():
+    """The reading noise acts along the beam: at incidence angle ``theta`` it moves a point
+    ``sigma cos(theta)`` off the plane. With the flange tilted up to 0.6 rad (mean ``cos^2`` about
+    0.88), a residual in plane distance made the estimated noise variance ``0.88 sigma^2`` and,
+    with ``sigma`` given, every reported 1-sigma 6-13 % too large (1000 problems of 40 readings:
+    std ratios 0.87-0.94); in reading units, 0.94-1.03 and ``s^2 / sigma^2`` 0.999."""
+    sigma, n = jc.sim.ILD1700_NOISE, 40
+    T = jc.sim.laser_poses(
+        jax.random.fold_in(KEY, 7),
+        _plane_aims(jax.random.fold_in(KEY, 8), n),
+        ORIGIN,
+        U,
+        max_tilt=0.6,
+    )
+    beam = jnp.einsum("nij,j->ni", T[:, :3, :3], U)
+    cos2 = float(jnp.mean((beam @ N_PL) ** 2))
+    assert cos2 < 0.92  # oblique enough for the check to tell the two noise models apart
+    d_true = (H_PL - (jnp.einsum("nij,j->ni", T[:, :3, :3], ORIGIN) + T[:, :3, 3]) @ N_PL) / (
+        beam @ N_PL
+    )
+    d = d_true + sigma * jax.random.normal(jax.random.fold_in(KEY, 9), (TRIALS, n))
+    Tb = jnp.broadcast_to(T, (TRIALS, n, 4, 4))
+    known = jc.calibrate_laser(Tb, d, "plane", sigma=sigma, **START)
+    assert np.all(np.asarray(known.status_code) == 0)
+    # the noise variance estimated from the residuals, |r|^2 / (n - 8), against the simulated one:
+    # E = sigma^2, se of the mean of s^2/sigma^2 ~ sqrt(2/(n-8)/TRIALS)
+    s2 = np.asarray(known.residual_rms) ** 2 * n / (n - 8)
+    ratio = float(np.mean(s2)) / sigma**2
+    assert abs(ratio - 1.0) < 4 * np.sqrt(2.0 / (n - 8) / TRIALS), (ratio, cos2)
+    # known sigma: the errors whitened by the reported covariance have unit mean square per dof
+    sgn = np.sign(np.asarray(known.plane_normal @ N_PL))
+    err = jnp.concatenate(
+        [
+            ORIGIN - known.origin,
+            jnp.einsum("j,nkj->nk", U, known.basis),
+            jnp.einsum("nj,nkj->nk", sgn[:, None] * N_PL, known.plane_basis),
+            (sgn * H_PL - known.plane_offset)[:, None],
+        ],
+        -1,
+    )
+    m2 = np.einsum("ni,nij,nj->n", err, np.linalg.inv(np.asarray(known.covariance)), err) / 8
+    assert abs(float(np.mean(m2)) - 1.0) < 4 * np.sqrt(2.0 / 8 / TRIALS), float(np.mean(m2))

@@ -33,7 +33,8 @@ class LaserFit(Result):
             offset`` (plane) or ``center (3)[, radius]`` (sphere).
         std: ``(p,)``. singular_values: of the whitened Jacobian at the solution (identifiability:
             a near-zero value is a combination the poses cannot separate). rank, condition.
-        residual_rms: RMS residual (length). noise_variance, num_steps, status_code, unit.
+        residual_rms: RMS residual (length; plane target: of the readings, along the beam).
+        noise_variance, num_steps, status_code, unit.
         input_correction: largest Frobenius change made to an input pose when snapping it onto
             SE(3) (rounded or float32 poses; 0 for exact rotations).
     """
@@ -123,6 +124,12 @@ def laser_points(T_base_flange, origin, direction, distances):
     return _laser_points(T, o, u, d)
 
 
+def _per_cosine(r, cos):
+    """Plane distance ``r`` as a reading error: over the beam's cosine to the normal (kept off
+    zero: a beam parallel to the plane returns no reading)."""
+    return r / jnp.where(jnp.abs(cos) < 1e-3, jnp.where(cos < 0, -1e-3, 1e-3), cos)
+
+
 def _core(T, d, o0, u0, target, radius, sigma, max_steps):
     R, t = T[:, :3, :3], T[:, :3, 3]
     P = _laser_points(T, o0, u0, d)
@@ -159,9 +166,14 @@ def _core(T, d, o0, u0, target, radius, sigma, max_steps):
         u = common.chart_unit(u_, e1, e2, delta[3:5])
         p = _laser_points(T_, o, u, d_)
         if target == "plane":
+            # The noise is on the reading, along the beam: a distance error e moves the point by
+            # e * beam and its distance to the plane by e * (beam . n). The residual is the
+            # reading error (the plane distance over that cosine, exactly), so that `sigma` and
+            # the estimated noise are the reading's.
             n_, f1, f2, h_ = tgt
             nn = common.chart_unit(n_, f1, f2, delta[5:7])
-            return p @ nn - (h_ + delta[7]), (o, u, nn, h_ + delta[7])
+            beam = jnp.einsum("nij,j->ni", T_[:, :3, :3], u)
+            return _per_cosine(p @ nn - (h_ + delta[7]), beam @ nn), (o, u, nn, h_ + delta[7])
         cc, rr = tgt
         cen = cc + delta[5:8]
         rad = rr + delta[8] if radius is None else rr
