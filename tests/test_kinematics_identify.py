@@ -294,3 +294,26 @@ def test_noise_free_recovery_poe():
 @pytest.mark.parametrize("name,hayati", [("ur5e", True), ("panda", False), ("iiwa7", False)])
 def test_noise_free_recovery_other_models(name, hayati):
     _recovery(kinematics.robot(name, unit="mm", hayati=hayati), jax.random.PRNGKey(22))
+
+
+@pytest.mark.slow
+def test_estimated_noise_has_a_rotation_and_a_translation_level(ur5e, ur_noise_free):
+    """Without ``sigma`` the rotation and translation noise levels are estimated separately
+    (driver ``noise_groups``), so the reported 1-sigma matches the one computed with the simulated
+    noise given. Before, one level for both, with rotations scaled by the spread of the measured
+    positions: with tracker rotation noise 5x the share that scaling implies, the estimated-noise
+    1-sigma were 0.74-4.1x those of the known noise; now 0.98-1.02. Each group's variance comes from
+    3 * 60 - 14 residuals (relative sd of a std about 5.5 %): the band below is over 4 sd wide.
+    Monte-Carlo (500 problems, UR5e, 0.002 deg / 0.02 mm, 28 unknowns): empirical/reported std per
+    parameter 0.85-1.19 (N=30) and 0.89-1.10 (N=80) before, 0.95-1.10 and 0.93-1.07 after, as with
+    ``sigma`` given (0.94-1.08, 0.93-1.07)."""
+    report = ur_noise_free[-1]
+    noise = (0.01 * DEG, 0.02)
+    q, _, _, T = _data(ur5e, jax.random.PRNGKey(5), n=60, noise=noise, only=report.identified)
+    known = jc.calibrate_kinematics(ur5e, q, T, sigma=noise, fixed=report.fixed)
+    est = jc.calibrate_kinematics(ur5e, q, T, fixed=report.fixed)
+    assert est.names == known.names
+    ratio = np.asarray(est.std) / np.asarray(known.std)
+    assert np.all((ratio > 0.78) & (ratio < 1.28)), dict(
+        zip(est.names, np.round(ratio, 3), strict=True)
+    )

@@ -356,8 +356,8 @@ def calibrate_kinematics(
             by default estimated in closed form from the nominal model (tool from the flange).
         sigma: measurement 1-sigma: ``(rotation_rad, length)`` for poses, a length for
         points/planes.
-            Given: the covariance uses it (``noise="known"``); omitted: the noise is estimated and
-            rotation residuals are weighted by the spread of the measured positions.
+            Given: the covariance uses it (``noise="known"``); omitted: the noise is estimated (for
+            poses a rotation and a translation level, each its own).
         fixed: names (or a ``{name: reason}`` dict, e.g. a previous result's ``.fixed``) to hold at
             nominal. Eagerly, the data decide the rest (rank-revealing QR at the start, in the order
             base, tool, planes, then joint by joint); under ``jit``/``vmap`` ``fixed`` is required
@@ -509,6 +509,9 @@ def calibrate_kinematics(
         method=method,
         weights=w,
         noise="estimate" if sigma is None else "known",
+        # Estimated pose noise: rotation and translation levels each their own (the spread-scaled
+        # weights only start it); one level for both misweighted them (docs/kinematics.md).
+        noise_groups=(0, 0, 0, 1, 1, 1) if sigma is None and kind == "pose" else None,
         recentre=recentre,
         max_steps=max_steps,
         rtol=rtol,
