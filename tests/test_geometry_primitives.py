@@ -236,3 +236,38 @@ def test_direction_hints_must_be_finite_nonzero_3_vectors(name, call):
         call([np.nan, 0.0, 1.0])
     with pytest.raises(ValueError, match=f"{name} is the zero vector"):
         call([0.0, 0.0, 0.0])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("n_points, cap", [(20, np.pi), (8, np.pi / 2)])
+def test_sphere_one_sigma_is_calibrated_and_covers_as_student_t(n_points, cap):
+    """fit_sphere's reported 1-sigma against the simulated truth over 4000 problems. An earlier
+    check over 40 problems saw the 1-sigma intervals cover "slightly low"; with the noise estimated
+    from N - 4 residual dof they should: (error / reported std) is Student's t with N - 4 dof, whose
+    +-1 interval holds 0.668 (N = 20) or 0.626 (N = 8), not 0.683. Measured (2000 problems): std
+    ratios (empirical/reported) 0.99 (N = 20) and 0.95-1.06 (N = 8), coverage 0.665-0.679
+    (N = 20) and 0.62-0.64 (N = 8); with the noise given, 0.68-0.69."""
+    from scipy import stats
+
+    trials, noise = 4000, 0.05
+    c_true, r_true = jnp.array([10.0, -5.0, 30.0]), 25.0
+    keys = jax.random.split(jax.random.PRNGKey(23), trials)
+    P = jax.vmap(
+        lambda k: jc.sim.sphere_points(k, c_true, r_true, n=n_points, cap_angle=cap, noise=noise)
+    )(keys)
+    for sigma, p1 in ((None, 2 * stats.t.cdf(1.0, n_points - 4) - 1), (noise, 0.6827)):
+        f = jc.fit_sphere(P, sigma=sigma)
+        assert np.all(np.asarray(f.status_code) == 0)
+        err = np.concatenate(
+            [np.asarray(f.center - c_true), np.asarray(f.radius - r_true)[:, None]], 1
+        )
+        std = np.asarray(f.std)
+        ratio = err.std(0) / np.sqrt(np.mean(std**2, 0))
+        # 4 se of a std ratio, plus 3 % for the curvature of 8-point half-sphere fits (first-order
+        # covariance, measured 0.95-1.06 there)
+        assert np.all(np.abs(ratio - 1) < 4 / np.sqrt(2 * trials) + 0.03), ratio
+        cover = np.mean(np.abs(err) < std, 0)
+        assert np.all(np.abs(cover - p1) < 4 * np.sqrt(p1 * (1 - p1) / trials)), (cover, p1)
+        if sigma is None:  # E[s^2] = sigma^2
+            s2 = np.asarray(f.noise_variance) / noise**2
+            assert abs(s2.mean() - 1) < 4 * s2.std() / np.sqrt(trials), s2.mean()
