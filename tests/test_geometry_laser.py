@@ -181,3 +181,51 @@ def test_plane_noise_is_the_readings_at_oblique_incidence():
     )
     m2 = np.einsum("ni,nij,nj->n", err, np.linalg.inv(np.asarray(known.covariance)), err) / 8
     assert abs(float(np.mean(m2)) - 1.0) < 4 * np.sqrt(2.0 / 8 / TRIALS), float(np.mean(m2))
+
+
+@pytest.mark.slow  # 10 s, mostly compiling the two-stage sphere solve for a batch
+def test_sphere_noise_is_the_readings_at_oblique_incidence():
+    """As for the plane, on a sphere cap: a residual in sphere distance carries the reading noise
+    times the incidence cosine. Weighted by 1/|cos| at a first estimate and solved again, the
+    estimated noise is the reading's and the reported 1-sigma holds. Monte-Carlo (1000 problems of
+    40 readings, cap 57 deg, tilts up to 0.6 rad, mean cos^2 about 0.69): std ratios
+    (empirical/reported) 0.72-0.79 with sigma given and s^2/sigma^2 0.685 before, 0.99-1.03 and
+    0.989 after (100 readings: 0.95-1.04)."""
+    sigma, n = jc.sim.ILD1700_NOISE, 40
+    c, rho = jnp.array([10.0, 20.0, -30.0]), 25.0
+    ang = jax.random.uniform(jax.random.fold_in(KEY, 10), (n, 2), maxval=jnp.array([1.0, 6.28]))
+    g = jnp.stack(
+        [jnp.sin(ang[:, 0]) * jnp.cos(ang[:, 1]), jnp.sin(ang[:, 0]) * jnp.sin(ang[:, 1])]
+        + [jnp.cos(ang[:, 0])],
+        -1,
+    )
+    T = jc.sim.laser_poses(jax.random.fold_in(KEY, 11), c + rho * g, ORIGIN, U, max_tilt=0.6)
+    scan = jc.sim.laser_scan(KEY, T, ORIGIN, U, ("sphere", c, rho), noise=0.0)
+    T, n = scan.T_base_flange, scan.distances.shape[0]
+    beam = jnp.einsum("nij,j->ni", T[:, :3, :3], U)
+    cos2 = float(jnp.mean(jnp.sum(beam * (scan.points - c), -1) ** 2) / rho**2)
+    assert n >= 30 and cos2 < 0.8  # oblique enough for the check to tell the noise models apart
+    d = scan.distances + sigma * jax.random.normal(jax.random.fold_in(KEY, 12), (TRIALS, n))
+    f = jc.calibrate_laser(
+        jnp.broadcast_to(T, (TRIALS, n, 4, 4)),
+        d,
+        "sphere",
+        sigma=sigma,
+        origin0=ORIGIN + jnp.array([1.0, -1.0, 1.0]),
+        direction0=U,
+    )
+    assert np.all(np.asarray(f.status_code) == 0)
+    s2 = np.asarray(f.residual_rms) ** 2 * n / (n - 9)
+    ratio = float(np.mean(s2)) / sigma**2
+    assert abs(ratio - 1.0) < 4 * np.sqrt(2.0 / (n - 9) / TRIALS), (ratio, cos2)
+    err = jnp.concatenate(
+        [
+            ORIGIN - f.origin,
+            jnp.einsum("j,nkj->nk", U, f.basis),
+            c - f.sphere_center,
+            (rho - f.sphere_radius)[:, None],
+        ],
+        -1,
+    )
+    m2 = np.einsum("ni,nij,nj->n", err, np.linalg.inv(np.asarray(f.covariance)), err) / 9
+    assert abs(float(np.mean(m2)) - 1.0) < 4 * np.sqrt(2.0 / 9 / TRIALS), float(np.mean(m2))

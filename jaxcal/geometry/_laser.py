@@ -33,7 +33,7 @@ class LaserFit(Result):
             offset`` (plane) or ``center (3)[, radius]`` (sphere).
         std: ``(p,)``. singular_values: of the whitened Jacobian at the solution (identifiability:
             a near-zero value is a combination the poses cannot separate). rank, condition.
-        residual_rms: RMS residual (length; plane target: of the readings, along the beam).
+        residual_rms: RMS residual of the readings (length, along the beam; sphere: to first order).
         noise_variance, num_steps, status_code, unit.
         input_correction: largest Frobenius change made to an input pose when snapping it onto
             SE(3) (rounded or float32 poses; 0 for exact rotations).
@@ -190,6 +190,26 @@ def _core(T, d, o0, u0, target, radius, sigma, max_steps):
         max_steps=max_steps,
     )
     o, u, ta, tbv = model(sol.x, base, (T, d))[1]
+    k = jnp.ones_like(d)
+    if target == "sphere":
+        # Reading noise along the beam reaches the sphere distance times the incidence cosine:
+        # weigh each residual by 1/|cos| at this first estimate and solve again (the weights are
+        # held as data there, so the cost stays smooth; they keep their gradients).
+        p_hat = _laser_points(T, o, u, d)
+        nrm = p_hat - ta
+        cos = jnp.sum(jnp.einsum("nij,j->ni", R, u) * nrm, -1) / jnp.linalg.norm(nrm, axis=-1)
+        k = 1.0 / jnp.maximum(jnp.abs(cos), 0.1)
+        b1 = jax.lax.stop_gradient((o, (u, *common.perp_basis(u)), (ta, tbv)))
+        sol = least_squares(
+            lambda x, a: w * a[2] * model(x, a[0], a[1])[0],
+            jnp.zeros(p_dim),
+            (b1, (T, d), k),
+            recentre=0,
+            method="lm",
+            noise="estimate" if sigma is None else "known",
+            max_steps=max_steps,
+        )
+        o, u, ta, tbv = model(sol.x, b1, (T, d))[1]
     # Re-centre every chart at the estimate; covariance there.
     if target == "plane":
         tb2 = (ta, *common.perp_basis(jax.lax.stop_gradient(ta)), tbv)
@@ -198,7 +218,7 @@ def _core(T, d, o0, u0, target, radius, sigma, max_steps):
     b2 = (o, (u, *common.perp_basis(jax.lax.stop_gradient(u))), tb2)
 
     def fn(delta):
-        return w * model(delta, b2, (T, d))[0]
+        return w * k * model(delta, b2, (T, d))[0]
 
     r = fn(jnp.zeros(p_dim))
     s2 = jnp.asarray(1.0) if sigma is not None else common.noise_variance(r, p_dim, None)
