@@ -33,7 +33,8 @@ class LaserFit(Result):
             offset`` (plane) or ``center (3)[, radius]`` (sphere).
         std: ``(p,)``. singular_values: of the whitened Jacobian at the solution (identifiability:
             a near-zero value is a combination the poses cannot separate). rank, condition.
-        residual_rms: RMS residual (length). noise_variance, num_steps, status_code, unit.
+        residual_rms: RMS residual of the readings (length, along the beam; sphere: to first order).
+        noise_variance, num_steps, status_code, unit.
         input_correction: largest Frobenius change made to an input pose when snapping it onto
             SE(3) (rounded or float32 poses; 0 for exact rotations).
     """
@@ -123,6 +124,12 @@ def laser_points(T_base_flange, origin, direction, distances):
     return _laser_points(T, o, u, d)
 
 
+def _per_cosine(r, cos):
+    """Plane distance ``r`` as a reading error: over the beam's cosine to the normal (kept off
+    zero: a beam parallel to the plane returns no reading)."""
+    return r / jnp.where(jnp.abs(cos) < 1e-3, jnp.where(cos < 0, -1e-3, 1e-3), cos)
+
+
 def _core(T, d, o0, u0, target, radius, sigma, max_steps):
     R, t = T[:, :3, :3], T[:, :3, 3]
     P = _laser_points(T, o0, u0, d)
@@ -159,9 +166,14 @@ def _core(T, d, o0, u0, target, radius, sigma, max_steps):
         u = common.chart_unit(u_, e1, e2, delta[3:5])
         p = _laser_points(T_, o, u, d_)
         if target == "plane":
+            # The noise is on the reading, along the beam: a distance error e moves the point by
+            # e * beam and its distance to the plane by e * (beam . n). The residual is the
+            # reading error (the plane distance over that cosine, exactly), so that `sigma` and
+            # the estimated noise are the reading's.
             n_, f1, f2, h_ = tgt
             nn = common.chart_unit(n_, f1, f2, delta[5:7])
-            return p @ nn - (h_ + delta[7]), (o, u, nn, h_ + delta[7])
+            beam = jnp.einsum("nij,j->ni", T_[:, :3, :3], u)
+            return _per_cosine(p @ nn - (h_ + delta[7]), beam @ nn), (o, u, nn, h_ + delta[7])
         cc, rr = tgt
         cen = cc + delta[5:8]
         rad = rr + delta[8] if radius is None else rr
@@ -178,6 +190,26 @@ def _core(T, d, o0, u0, target, radius, sigma, max_steps):
         max_steps=max_steps,
     )
     o, u, ta, tbv = model(sol.x, base, (T, d))[1]
+    k = jnp.ones_like(d)
+    if target == "sphere":
+        # Reading noise along the beam reaches the sphere distance times the incidence cosine:
+        # weigh each residual by 1/|cos| at this first estimate and solve again (the weights are
+        # held as data there, so the cost stays smooth; they keep their gradients).
+        p_hat = _laser_points(T, o, u, d)
+        nrm = p_hat - ta
+        cos = jnp.sum(jnp.einsum("nij,j->ni", R, u) * nrm, -1) / jnp.linalg.norm(nrm, axis=-1)
+        k = 1.0 / jnp.maximum(jnp.abs(cos), 0.1)
+        b1 = jax.lax.stop_gradient((o, (u, *common.perp_basis(u)), (ta, tbv)))
+        sol = least_squares(
+            lambda x, a: w * a[2] * model(x, a[0], a[1])[0],
+            jnp.zeros(p_dim),
+            (b1, (T, d), k),
+            recentre=0,
+            method="lm",
+            noise="estimate" if sigma is None else "known",
+            max_steps=max_steps,
+        )
+        o, u, ta, tbv = model(sol.x, b1, (T, d))[1]
     # Re-centre every chart at the estimate; covariance there.
     if target == "plane":
         tb2 = (ta, *common.perp_basis(jax.lax.stop_gradient(ta)), tbv)
@@ -186,7 +218,7 @@ def _core(T, d, o0, u0, target, radius, sigma, max_steps):
     b2 = (o, (u, *common.perp_basis(jax.lax.stop_gradient(u))), tb2)
 
     def fn(delta):
-        return w * model(delta, b2, (T, d))[0]
+        return w * k * model(delta, b2, (T, d))[0]
 
     r = fn(jnp.zeros(p_dim))
     s2 = jnp.asarray(1.0) if sigma is not None else common.noise_variance(r, p_dim, None)
