@@ -590,12 +590,20 @@ def cho_solve_looped(L, b):
     return jax.lax.fori_loop(0, n, backward, jnp.zeros_like(b))
 
 
-def normal_cholesky_solve(N, g, ridge: float = 1e-13):
+def normal_cholesky_solve(N, g, ridge: float = 1e-13, refine: int = 2):
     """``x`` of the normal equations ``N x = g`` (``N = M^T M``, ``g = M^T b``), scaled to unit
     diagonal and solved with :func:`cholesky_looped` (a compiled program of constant size and
     ``O(n^3)`` work, where :func:`lstsq`'s Jacobi eigen-solver loops over every pair of columns). A
-    rounding-level ridge keeps a rank-deficient ``N`` finite."""
+    rounding-level ridge keeps a rank-deficient ``N`` finite; ``refine`` steps of iterative
+    refinement with the same factor take its bias back out (a factor ``ridge / lambda`` each, with
+    ``lambda`` the scaled eigenvalue: ill-conditioned but regular systems such as Li's AX = YB with
+    3 poses, ``lambda ~ 1e-7``, were off by ``1e-13 / lambda`` relative without them)."""
     scale = jnp.sqrt(jnp.diagonal(N))
     scale = jnp.where(scale > 0, scale, 1.0)
-    Ns = N / (scale[:, None] * scale[None, :]) + ridge * jnp.eye(N.shape[0], dtype=N.dtype)
-    return cho_solve_looped(cholesky_looped(Ns), g / scale) / scale
+    Ns = N / (scale[:, None] * scale[None, :])
+    L = cholesky_looped(Ns + ridge * jnp.eye(N.shape[0], dtype=N.dtype))
+    gs = g / scale
+    x = cho_solve_looped(L, gs)
+    for _ in range(refine):
+        x = x + cho_solve_looped(L, gs - Ns @ x)
+    return x / scale

@@ -88,6 +88,21 @@ def test_closed_forms_match_opencv(method, noise):
         np.testing.assert_allclose(np.asarray(r.Y), np.asarray(se3.inverse(cell.X)), atol=1e-8)
 
 
+@pytest.mark.parametrize("n", [3, 4, 5])
+def test_li_noise_free_few_poses_matches_opencv(n):
+    """Li with 3-5 poses (mm): its normal equations are ill-conditioned (smallest eigenvalue ~1e-7
+    at unit diagonal); a fixed 1e-13 ridge on them biased R_X by 1.8e-7 rad at N = 3 (OpenCV's
+    least squares: 1e-13). Ground truth and OpenCV LI to 1e-9."""
+    A, B, X, Y = exact_problem(jax.random.PRNGKey(10 + n), n)
+    X_cv, Y_cv = cv2_axyb(A, B, "li")
+    r = jc.solve_axyb(A, B, method="li")
+    for T, T_true, T_cv in ((r.X, X, X_cv), (r.Y, Y, Y_cv)):
+        a, d = pose_error(T, T_true)
+        a_cv, d_cv = pose_error(T_cv, T_true)
+        assert a_cv < 1e-9 and d_cv < 1e-9 * 1000  # OpenCV is right here
+        assert a < 1e-9 and d < 1e-9 * 1000, (n, a, d)
+
+
 @pytest.mark.parametrize("setup", ["eye_in_hand", "eye_to_hand"])
 def test_robot_world_hand_eye_noise_free(setup):
     cell = jc.sim.robot_world_cell(
