@@ -114,6 +114,21 @@ def test_no_closed_form_start():
         jc.solve_axbycz(c.A, c.B, c.C, init="kronecker")
 
 
+@pytest.mark.parametrize("traced", [False, True])
+def test_explicit_start_triple(traced):
+    """init=(X0, Y0, Z0), what the 'no closed-form start' error tells the user to pass (8 general
+    measurements, too few for the Kronecker form): it raised TypeError (unhashable array, the
+    triple was a static argument of the compiled solve), eagerly and under jit."""
+    c = cell(5, n=8, n_fixed_a=0, n_fixed_c=0)
+    nudge = se3.exp(jnp.array([0.02, -0.01, 0.015, 2.0, -1.0, 1.5]))
+    start = tuple(np.asarray(T @ nudge) for T in (c.X, c.Y, c.Z))
+    if traced:
+        r = jax.jit(lambda A, B, C, s: jc.solve_axbycz(A, B, C, init=s))(c.A, c.B, c.C, start)
+    else:
+        r = jc.solve_axbycz(np.asarray(c.A), np.asarray(c.B), np.asarray(c.C), init=start)
+    assert_recovers(r, c)
+
+
 def test_input_validation():
     c = cell(6)
     with pytest.raises(ValueError, match="same shape"):

@@ -218,7 +218,8 @@ def solve_axbycz(
         lead = A.shape[:-3]
         arrays += tuple(jnp.broadcast_to(jnp.asarray(T, A.dtype), (*lead, 4, 4)) for T in init_xyz)
     tol = np.asarray(float(still_tol), np.float64)
-    res = _run(arrays, noise, method, init, tol, max_steps, n_lead)
+    # The triple travels in ``arrays``; ``init`` is a static (hashable) argument of the run.
+    res = _run(arrays, noise, method, init if init_xyz is None else "", tol, max_steps, n_lead)
     res = dataclasses.replace(res, unit=unit, input_correction=correction)
     if eager and n_lead == 0:
         _raise_for(res, A, B, C, float(still_tol), method)
