@@ -152,6 +152,32 @@ def nearest_rigid(T: np.ndarray) -> np.ndarray:
     return T
 
 
+def snap_traced(T):
+    """JAX: each ``(..., 4, 4)`` pose with its rotation block replaced by its polar factor (the
+    nearest rotation, as :func:`nearest_rigid`) and its bottom row set to ``[0, 0, 0, 1]``, for
+    traced inputs (jit/vmap/grad), where :func:`nearest_rigid`'s numpy SVD cannot run.
+
+    Newton's polar iteration ``R <- (R + R^-T) / 2``: quadratic, so 3 steps take a defect of 1e-3
+    (:data:`POSE_TOL`) to round-off; on a rotation it is the identity, and its derivative keeps a
+    tangent ``R Omega`` and drops the symmetric part, as the projection's does. Blocks far from a
+    rotation (``|det - 1| > 0.1``: the eager check refuses them) are left as they are."""
+    import jax.numpy as jnp
+
+    T = jnp.asarray(T)
+    R = T[..., :3, :3]
+    det = jnp.sum(R[..., 0, :] * jnp.cross(R[..., 1, :], R[..., 2, :]), -1)
+    near = jnp.abs(det - 1.0) < 0.1
+    Rk = jnp.where(near[..., None, None], R, jnp.eye(3, dtype=R.dtype))  # double where
+    for _ in range(3):
+        r0, r1, r2 = Rk[..., 0, :], Rk[..., 1, :], Rk[..., 2, :]
+        cof = jnp.stack([jnp.cross(r1, r2), jnp.cross(r2, r0), jnp.cross(r0, r1)], -2)
+        d = jnp.sum(r0 * cof[..., 0, :], -1)
+        Rk = 0.5 * (Rk + cof / d[..., None, None])
+    R = jnp.where(near[..., None, None], Rk, R)
+    bottom = jnp.broadcast_to(jnp.array([0.0, 0.0, 0.0, 1.0], T.dtype), (*T.shape[:-2], 1, 4))
+    return jnp.concatenate([jnp.concatenate([R, T[..., :3, 3:]], -1), bottom], -2)
+
+
 def rigid_poses(name: str, T, *, tol: float = POSE_TOL, min_count: int | None = None):
     """Validate poses at the Python boundary and snap them onto SE(3).
 
@@ -160,7 +186,8 @@ def rigid_poses(name: str, T, *, tol: float = POSE_TOL, min_count: int | None = 
     rotations (polar projection) and bottom rows exactly ``[0, 0, 0, 1]``, and the largest Frobenius
     norm of ``T_fixed - T`` over the poses (0.0 for exact input; about 1e-6 for poses printed to 6
     digits or stored in float32). Inside a JAX transformation (tracers) only the shape is checked
-    and ``(T, 0.0)`` comes back unchanged.
+    and the poses are snapped by :func:`snap_traced` (``(T_snapped, 0.0)``), so a jitted call
+    answers as the eager one.
 
     Raises:
         TypeError: for a string or other non-array input.
@@ -170,7 +197,7 @@ def rigid_poses(name: str, T, *, tol: float = POSE_TOL, min_count: int | None = 
     """
     if is_traced(T):
         check_trailing_shape(name, T, (4, 4), min_leading=0 if min_count is None else 1)
-        return T, 0.0
+        return snap_traced(T), 0.0
     arr, defect = _pose_defects(name, T, min_count, tol)
     # Poses already rigid to round-off are kept as they are (the SVD would change them by ~1e-16
     # only, at a LAPACK call per pose); the others are projected.

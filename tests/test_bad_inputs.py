@@ -706,3 +706,29 @@ def test_zz_report_outcome_counts():
     )
     print("flagged: " + "; ".join(FLAGGED))
     assert total > 0
+
+
+def test_rounded_poses_under_jit_are_snapped_as_eagerly():
+    """6-decimal poses (|R^T R - I| ~ 1e-6) are snapped onto SE(3) at the Python boundary; under
+    ``jit`` they were passed on as they were, and the answers moved: Park's t_X was off by
+    7.1e-5 mm from the truth under jit against 8.0e-6 eagerly, robot_world_hand_eye's X 2.3e-4
+    against 6.6e-5 (other data). Now jit gives the eager answer (numpy's SVD polar factor there), to
+    1e-8, right to rounding level (5e-7 rad on 500 mm lever arms)."""
+    import jax
+
+    from jaxcal.lie import se3
+
+    kx, ky, kg = jax.random.split(jax.random.PRNGKey(61), 3)
+    X, Y = se3.random(kx, (), 100.0), se3.random(ky, (), 1000.0)
+    G = se3.random(kg, (10,), 500.0)
+    C = se3.inverse(X) @ se3.inverse(G) @ Y  # eye in hand: G X C = Y (T_base_target)
+    Gr, Cr = np.round(np.asarray(G), 6), np.round(np.asarray(C), 6)
+    calls = {
+        "park": lambda G, C: jc.hand_eye(G, C, method="park").X,
+        "lm": lambda G, C: jc.hand_eye(G, C).X,
+        "robot_world": lambda G, C: jc.robot_world_hand_eye(G, C).X,
+    }
+    for name, fn in calls.items():
+        eager, traced = np.asarray(fn(Gr, Cr)), np.asarray(jax.jit(fn)(Gr, Cr))
+        np.testing.assert_allclose(traced, eager, atol=1e-8, err_msg=name)
+        assert np.abs(traced[:3, 3] - np.asarray(X)[:3, 3]).max() < 5e-4, name

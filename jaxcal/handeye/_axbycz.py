@@ -210,7 +210,7 @@ def solve_axbycz(
                     f"{ini.MIN_KRONECKER} measurements, got {n}"
                 )
     else:
-        A, B, C = (jnp.asarray(T) for T in (A, B, C))
+        A, B, C = (_checks.snap_traced(T) for T in (A, B, C))  # as check_stack snaps eagerly
         n_lead = A.ndim - 3
     noise = rf.check_noise(noise)
     arrays = (A, B, C)

@@ -122,7 +122,7 @@ def _solve(
             _checks.check_poses("initial X", init_X)
             _checks.check_poses("initial Y", init_Y)
     else:
-        A, B = jnp.asarray(A), jnp.asarray(B)
+        A, B = _checks.snap_traced(A), _checks.snap_traced(B)  # as check_stack snaps eagerly
         n_lead = A.ndim - 3
     noise = rf.check_noise(noise)
     if init_X is not None:
@@ -257,6 +257,8 @@ def robot_world_hand_eye(
         (T_base_gripper, T_cam_world), _, correction = rf.check_stack(
             ((names[0], T_base_gripper), (names[1], T_cam_world)), 3
         )
+    else:  # snapped before the inversion below, as check_stack snaps eagerly
+        T_base_gripper = _checks.snap_traced(T_base_gripper)
     G = jnp.asarray(T_base_gripper)
     if setup == "eye_to_hand":
         G = se3.inverse(G)
