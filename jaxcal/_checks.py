@@ -160,10 +160,12 @@ def snap_traced(T):
     Newton's polar iteration ``R <- (R + R^-T) / 2``: quadratic, so 3 steps take a defect of 1e-3
     (:data:`POSE_TOL`) to round-off; on a rotation it is the identity, and its derivative keeps a
     tangent ``R Omega`` and drops the symmetric part, as the projection's does. Blocks far from a
-    rotation (``|det - 1| > 0.1``: the eager check refuses them) are left as they are."""
+    rotation (``|det - 1| > 0.1``: the eager check refuses them) are left as they are. Returned
+    in float64, as the eager path converts (float32 poses under jit failed in the solvers' loops,
+    whose carried states mixed float32 data with float64 constants)."""
     import jax.numpy as jnp
 
-    T = jnp.asarray(T)
+    T = jnp.asarray(T, jnp.float64)
     R = T[..., :3, :3]
     det = jnp.sum(R[..., 0, :] * jnp.cross(R[..., 1, :], R[..., 2, :]), -1)
     near = jnp.abs(det - 1.0) < 0.1

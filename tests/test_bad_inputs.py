@@ -732,3 +732,32 @@ def test_rounded_poses_under_jit_are_snapped_as_eagerly():
         eager, traced = np.asarray(fn(Gr, Cr)), np.asarray(jax.jit(fn)(Gr, Cr))
         np.testing.assert_allclose(traced, eager, atol=1e-8, err_msg=name)
         assert np.abs(traced[:3, 3] - np.asarray(X)[:3, 3]).max() < 5e-4, name
+
+
+def test_float32_poses_under_jit():
+    """float32 poses, accepted eagerly (converted to float64), raised TypeError under jit ("cond
+    branches must have equal output types": float32 data met float64 constants in the solvers'
+    loops) for hand_eye, solve_axxb and robot_world_hand_eye. Now the eager answer, near the truth
+    at float32 rounding (1e-7 relative on 500 mm)."""
+    import jax
+
+    from jaxcal.lie import se3
+
+    kx, ky, kg = jax.random.split(jax.random.PRNGKey(72), 3)
+    X, Y = se3.random(kx, (), 100.0), se3.random(ky, (), 1000.0)
+    G = se3.random(kg, (10,), 500.0)
+    C = se3.inverse(X) @ se3.inverse(G) @ Y
+    A, B = se3.inverse(G[:-1]) @ G[1:], C[:-1] @ se3.inverse(C[1:])
+    G32, C32, A32, B32 = (np.asarray(T, np.float32) for T in (G, C, A, B))
+    calls = {
+        "hand_eye": (lambda G, C: jc.hand_eye(G, C).X, G32, C32),
+        "solve_axxb park": (lambda A, B: jc.solve_axxb(A, B, method="park").X, A32, B32),
+        "robot_world": (lambda G, C: jc.robot_world_hand_eye(G, C).X, G32, C32),
+    }
+    for name, (fn, P, Q) in calls.items():
+        traced = jax.jit(fn)(P, Q)
+        assert traced.dtype == np.float64, name
+        np.testing.assert_allclose(
+            np.asarray(traced), np.asarray(fn(P, Q)), atol=1e-8, err_msg=name
+        )
+        assert np.abs(np.asarray(traced) - np.asarray(X)).max() < 1e-3, name
