@@ -224,3 +224,35 @@ def test_auto_noise_model_rule():
     A = jc.lie.se3.exp(jnp.asarray(np.random.default_rng(0).normal(size=(6, 6))))
     with pytest.raises(ValueError, match="needs the robot poses"):
         jc.solve_axxb(A, A, noise_model="robot")
+
+
+def test_full_noise_model_needs_enough_poses():
+    """noise_model="full" estimates a 6x6 covariance (21 parameters) from the residual 6-vectors:
+    from 3 poses (noise 1e-3 rad, 0.5 mm) it was singular and hand_eye answered "ok" with a
+    translation 1-sigma of 1e-6 mm (isotropic: 0.6 mm; the actual error ~0.5 mm), solve_axxb
+    (2 motions) 3e-7, robot_world_hand_eye 1e-4; 6 poses gave inf once in 5. Fewer than
+    MIN_FULL = 8 poses (motions) are refused; from 8 on the 1-sigma is the isotropic one's size."""
+    from jaxcal.handeye._axxb import MIN_FULL
+
+    def data(n, seed):
+        prob = jc.sim.hand_eye_problem(
+            jax.random.PRNGKey(seed), n_poses=n, rotation_noise=1e-3, translation_noise=0.5
+        )
+        return prob.T_base_gripper, prob.T_cam_target
+
+    G, C = data(3, 0)
+    A, B = se3.inverse(G[:-1]) @ G[1:], C[:-1] @ se3.inverse(C[1:])
+    for call in (
+        lambda: jc.hand_eye(G, C, noise_model="full"),
+        lambda: jc.robot_world_hand_eye(G, C, noise_model="full"),
+        lambda: jc.solve_axxb(A, B, noise_model="full"),
+    ):
+        with pytest.raises(ValueError, match=f"noise_model='full'.*at least {MIN_FULL}"):
+            call()
+    # known noise: nothing estimated, no count needed
+    assert jc.hand_eye(G, C, noise=(1e-3, 0.5)).status == "ok"
+    assert jc.robot_world_hand_eye(G, C, noise=(1e-3, 0.5), noise_model="full").status == "ok"
+    G, C = data(MIN_FULL, 1)
+    full = np.asarray(jc.hand_eye(G, C, noise_model="full", robust=None).std)
+    iso = np.asarray(jc.hand_eye(G, C, noise_model="isotropic", robust=None).std)
+    assert np.all((full > iso / 4) & (full < iso * 4)), (full, iso)

@@ -570,6 +570,10 @@ NOISE_MODELS = ("auto", "isotropic", "per_axis", "full", "robot")
 # eye-in-hand it enters through the constant X and per-axis camera variances absorb most of it.
 AUTO_FULL = 50
 AUTO_ROBOT = 12
+# noise_model="full" asked for: below this many poses (motions) the 6x6 sample covariance of the
+# residuals (nu = N - 2 dof, as Bartlett's test counts them) is singular or nearly so, and the
+# whitened covariance of X collapses (3 poses: 1-sigma 1e-6 mm for 0.5 mm noise) or is infinite.
+MIN_FULL = 8
 
 
 def resolve_noise_model(noise_model: str, n: int, robot_side: bool | None = None) -> str:
@@ -582,6 +586,12 @@ def resolve_noise_model(noise_model: str, n: int, robot_side: bool | None = None
         raise ValueError(
             "noise_model='robot' needs the robot poses (jaxcal.hand_eye); this solver has "
             "'auto', 'isotropic', 'per_axis' and 'full'"
+        )
+    if noise_model == "full" and n < MIN_FULL:
+        raise ValueError(
+            f"noise_model='full' estimates a 6x6 noise covariance (21 parameters) from the "
+            f"residuals: it needs at least {MIN_FULL} poses (motions for solve_axxb), got {n}; "
+            "use 'isotropic' or 'per_axis', or pass the known noise="
         )
     if noise_model != "auto":
         return noise_model

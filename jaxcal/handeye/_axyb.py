@@ -130,7 +130,7 @@ def _solve(
         init_X = jnp.broadcast_to(jnp.asarray(init_X, A.dtype), (*lead, 4, 4))
         init_Y = jnp.broadcast_to(jnp.asarray(init_Y, A.dtype), (*lead, 4, 4))
     arrays = (A, B) if init_X is None else (A, B, init_X, init_Y)
-    model = rf.noise_model_option(noise_model, A.shape[-3])
+    model = rf.noise_model_option(noise_model, A.shape[-3], estimated=noise is None)
     res = _run(arrays, noise, method, init if init_X is None else "", max_steps, n_lead, model)
     res = dataclasses.replace(res, unit=unit, input_correction=correction)
     if eager and n_lead == 0:

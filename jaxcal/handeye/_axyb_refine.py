@@ -65,11 +65,12 @@ def known_weights(noise, dtype):
     return jnp.concatenate([jnp.full(3, 1.0 / noise[0]), jnp.full(3, 1.0 / noise[1])])
 
 
-def noise_model_option(noise_model: str, n: int) -> str:
-    """The estimated noise model of ``n`` poses (``noise_model="auto"`` by hand_eye's rule)."""
-    from ._axxb import resolve_noise_model
+def noise_model_option(noise_model: str, n: int, estimated: bool = True) -> str:
+    """The estimated noise model of ``n`` poses (``noise_model="auto"`` by hand_eye's rule);
+    ``estimated=False`` (known noise given) skips the pose count ``"full"`` needs."""
+    from ._axxb import MIN_FULL, resolve_noise_model
 
-    return resolve_noise_model(noise_model, n)
+    return resolve_noise_model(noise_model, n if estimated else max(n, MIN_FULL))
 
 
 def translation_floor(*poses):
