@@ -207,3 +207,30 @@ def test_cylinder_lm_gradient():
         return jc.fit_cylinder(P.at[7].add(t * e), method="lm").radius
 
     _check(f, 1e-4)
+
+
+def test_grad_of_a_batch_with_one_nonfinite_problem():
+    """NaN in one pose of one problem of a batch: the forward solve marks that problem NONFINITE;
+    ``jax.grad`` through the batch raised (lineax: 'A linear solver returned non-finite output',
+    the implicit adjoint's solve checked over the whole vmapped batch) for hand_eye(lm) and
+    robot_world_hand_eye. Now the clean problems' gradients are those of the batch without the bad
+    problem (to 1e-9 relative), and the bad problem's is non-finite, not hidden."""
+    prob = jc.sim.hand_eye_problem(
+        KEY, n_poses=8, rotation_noise=1e-3, translation_noise=5e-4, shape=(3,)
+    )
+    G, C = prob.T_base_gripper, prob.T_cam_target
+    C_bad = C.at[1, 2, 0, 3].set(jnp.nan)
+    for name, solve in (
+        ("hand_eye", lambda G, C: jc.hand_eye(G, C, robust=None)),
+        ("robot_world", jc.robot_world_hand_eye),
+    ):
+
+        def f(C, G=G, solve=solve):
+            return jnp.sum(solve(G, C).X[..., :3, 3])
+
+        g_bad = np.asarray(jax.grad(f)(C_bad))
+        g_clean = np.asarray(jax.grad(f)(C))
+        assert np.all(np.isfinite(g_clean)), name
+        assert not np.all(np.isfinite(g_bad[1])), name
+        for k in (0, 2):
+            np.testing.assert_allclose(g_bad[k], g_clean[k], rtol=1e-9, atol=1e-12, err_msg=name)

@@ -48,6 +48,11 @@ class DenseQR(lx.AbstractLinearSolver):
             x = la.apply_q(V, beta, jnp.zeros(V.shape[0], y.dtype).at[: y.shape[0]].set(y))
         else:
             x = la.solve_upper(R, la.apply_qt(V, beta, b)[: R.shape[0]])
+        # Non-finite data (NaN/inf in one problem, status NONFINITE) give a non-finite system here;
+        # lineax's linear_solve (throw=True inside optimistix's implicit JVP) would raise for the
+        # whole batch under vmap, so jax.grad of a batch with one bad problem failed. Zero here:
+        # that problem's gradient stays non-finite through its data, the others are untouched.
+        x = jnp.where(jnp.isfinite(x), x, 0.0)
         unravel = ravel_pytree(
             jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), in_structure)
         )[1]
