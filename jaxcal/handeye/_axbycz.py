@@ -210,7 +210,7 @@ def solve_axbycz(
                     f"{ini.MIN_KRONECKER} measurements, got {n}"
                 )
     else:
-        A, B, C = (jnp.asarray(T) for T in (A, B, C))
+        A, B, C = (_checks.snap_traced(T) for T in (A, B, C))  # as check_stack snaps eagerly
         n_lead = A.ndim - 3
     noise = rf.check_noise(noise)
     arrays = (A, B, C)
@@ -218,7 +218,8 @@ def solve_axbycz(
         lead = A.shape[:-3]
         arrays += tuple(jnp.broadcast_to(jnp.asarray(T, A.dtype), (*lead, 4, 4)) for T in init_xyz)
     tol = np.asarray(float(still_tol), np.float64)
-    res = _run(arrays, noise, method, init, tol, max_steps, n_lead)
+    # The triple travels in ``arrays``; ``init`` is a static (hashable) argument of the run.
+    res = _run(arrays, noise, method, init if init_xyz is None else "", tol, max_steps, n_lead)
     res = dataclasses.replace(res, unit=unit, input_correction=correction)
     if eager and n_lead == 0:
         _raise_for(res, A, B, C, float(still_tol), method)
