@@ -152,20 +152,11 @@ def nearest_rigid(T: np.ndarray) -> np.ndarray:
     return T
 
 
-def snap_traced(T):
-    """JAX: each ``(..., 4, 4)`` pose with its rotation block replaced by its polar factor (the
-    nearest rotation, as :func:`nearest_rigid`) and its bottom row set to ``[0, 0, 0, 1]``, for
-    traced inputs (jit/vmap/grad), where :func:`nearest_rigid`'s numpy SVD cannot run.
-
-    Newton's polar iteration ``R <- (R + R^-T) / 2``: quadratic, so 3 steps take a defect of 1e-3
-    (:data:`POSE_TOL`) to round-off; on a rotation it is the identity, and its derivative keeps a
-    tangent ``R Omega`` and drops the symmetric part, as the projection's does. Blocks far from a
-    rotation (``|det - 1| > 0.1``: the eager check refuses them) are left as they are. Returned
-    in float64, as the eager path converts (float32 poses under jit failed in the solvers' loops,
-    whose carried states mixed float32 data with float64 constants)."""
+def _newton_snap(T):
+    """Newton's polar iteration on each rotation block of float64 ``T``, bottom rows set (see
+    :func:`snap_traced`)."""
     import jax.numpy as jnp
 
-    T = jnp.asarray(T, jnp.float64)
     R = T[..., :3, :3]
     det = jnp.sum(R[..., 0, :] * jnp.cross(R[..., 1, :], R[..., 2, :]), -1)
     near = jnp.abs(det - 1.0) < 0.1
@@ -178,6 +169,51 @@ def snap_traced(T):
     R = jnp.where(near[..., None, None], Rk, R)
     bottom = jnp.broadcast_to(jnp.array([0.0, 0.0, 0.0, 1.0], T.dtype), (*T.shape[:-2], 1, 4))
     return jnp.concatenate([jnp.concatenate([R, T[..., :3, 3:]], -1), bottom], -2)
+
+
+@jax.custom_jvp
+def snap_traced(T):
+    """JAX: each ``(..., 4, 4)`` pose with its rotation block replaced by its polar factor (the
+    nearest rotation, as :func:`nearest_rigid`) and its bottom row set to ``[0, 0, 0, 1]``, for
+    traced inputs (jit/vmap/grad), where :func:`nearest_rigid`'s numpy SVD cannot run.
+
+    Newton's polar iteration ``R <- (R + R^-T) / 2``: quadratic, so 3 steps take a defect of 1e-3
+    (:data:`POSE_TOL`) to round-off. It runs only where some pose of the stack is off SE(3) by more
+    than round-off (``|R^T R - I| > 1e-13`` or a bottom row; a branch, except under a caller's
+    ``vmap``): on rigid data the check is all it costs (a 1000 x 20 stack: 2.8 -> 0.5 ms). Blocks
+    far from a rotation (``|det - 1| > 0.1``: the eager check refuses them) are left as they are.
+    Returned in float64, as the eager path converts (float32 poses under jit failed in the solvers'
+    loops, whose carried states mixed float32 data with float64 constants).
+
+    Derivative: the projection's at the snapped pose, ``dR -> R skew(R^T dR)``, translation as is,
+    none for the bottom row (exact at a rotation, within the defect elsewhere), so ``jax.grad`` with
+    respect to a pose's 16 entries is the derivative of the eager call, also along directions that
+    leave SE(3); on-manifold tangents ``T hat(xi)`` pass unchanged."""
+    import jax.numpy as jnp
+
+    T = jnp.asarray(T, jnp.float64)
+    R = T[..., :3, :3]
+    # R^T R - I as elementwise sums (a batched 3x3 dot is slow on CPU)
+    gram = sum(R[..., k, :, None] * R[..., k, None, :] for k in range(3)) - jnp.eye(
+        3, dtype=T.dtype
+    )
+    unit_row = jnp.array([0.0, 0.0, 0.0, 1.0], T.dtype)
+    off = (jnp.max(jnp.abs(gram), initial=0.0) > 1e-13) | jnp.any(T[..., 3, :] != unit_row)
+    return jax.lax.cond(off, _newton_snap, lambda T: T, T)
+
+
+@snap_traced.defjvp
+def _snap_traced_jvp(primals, tangents):
+    import jax.numpy as jnp
+
+    (T,), (dT,) = primals, tangents
+    out = snap_traced(T)
+    dT = jnp.asarray(dT, out.dtype)
+    R = out[..., :3, :3]
+    M = jnp.swapaxes(R, -1, -2) @ dT[..., :3, :3]
+    dR = R @ (0.5 * (M - jnp.swapaxes(M, -1, -2)))
+    top = jnp.concatenate([dR, dT[..., :3, 3:]], -1)
+    return out, jnp.concatenate([top, jnp.zeros_like(dT[..., 3:, :])], -2)
 
 
 def rigid_poses(name: str, T, *, tol: float = POSE_TOL, min_count: int | None = None):
