@@ -34,7 +34,7 @@ lint: $(VENV)/.stamp-test
 	$(BIN)/ruff check $(LINT_PATHS)
 	$(BIN)/ruff format --check $(LINT_PATHS)
 
-# The suite CI runs (368-574 s of tests, 395-620 s in all, from fresh clones on 2 cores, 2026-12-18; the last 368 / 395 s); long checks are `slow`.
+# The suite CI runs (368-574 s of tests, 395-620 s in all, from fresh clones on 2 cores, 2026-12-18; 441 / 471 s on 2026-12-25, 741 tests); long checks are `slow`.
 # Tests check answers, not speed: XLA's backend optimisation and its new CPU fusion emitters off
 # compile every program (batches too) ~2x faster (one hand_eye: 11.9 s default, 8.9 s at level 0,
 # 5.4 s with both off; jaxcal/_compile.py does the same for single problems only).
