@@ -577,10 +577,14 @@ AUTO_ROBOT = 12
 MIN_FULL = 8
 
 
-def resolve_noise_model(noise_model: str, n: int, robot_side: bool | None = None) -> str:
+def resolve_noise_model(
+    noise_model: str, n: int, robot_side: bool | None = None, estimated: bool = True
+) -> str:
     """The estimated noise model for ``n`` poses (``"auto"`` resolved by its rule).
     ``robot_side``: whether the robot is eye-to-hand's (True) or eye-in-hand's (False) in
-    hand_eye's pose form; ``None`` where the solver has no robot-noise model (motions, AX=YB)."""
+    hand_eye's pose form; ``None`` where the solver has no robot-noise model (motions, AX=YB).
+    ``estimated=False``: the noise is given, so ``"full"`` estimates nothing and needs no
+    :data:`MIN_FULL` poses (the name is still checked)."""
     if noise_model not in NOISE_MODELS:
         raise ValueError(f"noise_model must be one of {NOISE_MODELS}, got {noise_model!r}")
     if noise_model == "robot" and robot_side is None:
@@ -588,7 +592,7 @@ def resolve_noise_model(noise_model: str, n: int, robot_side: bool | None = None
             "noise_model='robot' needs the robot poses (jaxcal.hand_eye); this solver has "
             "'auto', 'isotropic', 'per_axis' and 'full'"
         )
-    if noise_model == "full" and n < MIN_FULL:
+    if estimated and noise_model == "full" and n < MIN_FULL:
         raise ValueError(
             f"noise_model='full' estimates a 6x6 noise covariance (21 parameters) from the "
             f"residuals: it needs at least {MIN_FULL} poses (motions for solve_axxb), got {n}; "

@@ -68,9 +68,9 @@ def known_weights(noise, dtype):
 def noise_model_option(noise_model: str, n: int, estimated: bool = True) -> str:
     """The estimated noise model of ``n`` poses (``noise_model="auto"`` by hand_eye's rule);
     ``estimated=False`` (known noise given) skips the pose count ``"full"`` needs."""
-    from ._axxb import MIN_FULL, resolve_noise_model
+    from ._axxb import resolve_noise_model
 
-    return resolve_noise_model(noise_model, n if estimated else max(n, MIN_FULL))
+    return resolve_noise_model(noise_model, n, estimated=estimated)
 
 
 def translation_floor(*poses):
